@@ -1,0 +1,162 @@
+"""Export: per-piece GLBs, the in-place scene, manifest, preview, and a deterministic zip."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from typing import Any
+
+import numpy as np
+
+from .cut import INTERIOR, Piece
+from .interior import interior_corners
+from .io.glb import GlbBuilder, MeshPart, NodeSpec, material_json
+from .metadata import PieceInfo
+from .model import F64, Material, Surface
+from .options import FractureOptions
+from .preview import render_exploded
+
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Surface,
+           origin: F64) -> list[MeshPart]:
+    """One part per exterior material plus one for the cut faces; material n = default, n+1 = interior."""
+    parts: list[MeshPart] = []
+    ext_materials = sorted(set(piece.face_material.tolist()) - {INTERIOR})
+    for m in ext_materials:
+        sel = piece.faces[piece.face_material == m]
+        used, local = np.unique(sel, return_inverse=True)
+        parts.append(MeshPart(
+            positions=piece.positions[used] - origin,
+            faces=local.reshape(-1, 3),
+            normals=_unit(piece.normals[used]),
+            material=m if m >= 0 else n_materials,
+            uvs=piece.uvs[used] if surface.has_uvs else None,
+            colors=piece.colors[used] if surface.has_colors else None,
+        ))
+    interior = piece.face_material == INTERIOR
+    if interior.any():
+        normals, uvs = interior_corners(piece, options.interior.uv_scale)
+        corners = piece.faces[interior].reshape(-1)
+        pos = piece.positions[corners] - origin
+        key = np.hstack([pos, normals.reshape(-1, 3)])
+        uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        parts.append(MeshPart(
+            positions=uniq[:, :3],
+            faces=inverse.reshape(-1, 3),
+            normals=normals.reshape(-1, 3)[first],
+            material=n_materials + 1,
+            uvs=uvs.reshape(-1, 2)[first],
+            colors=np.tile(options.interior.color, (len(uniq), 1)) if surface.has_colors else None,
+        ))
+    return parts
+
+
+def _unit(n: F64) -> F64:
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
+    out[length[:, 0] <= 1e-12] = (0.0, 1.0, 0.0)
+    return out
+
+
+def _materials(surface: Surface, options: FractureOptions) -> list[dict[str, Any]]:
+    mats = [material_json(m) for m in surface.materials]
+    mats.append(material_json(Material(name="default", metallic_factor=0.0, roughness_factor=0.8)))
+    interior = material_json(Material(
+        name=options.interior.material,
+        base_color_factor=tuple(options.interior.color),  # type: ignore[arg-type]
+        metallic_factor=0.0,
+        roughness_factor=0.9,
+    ))
+    mats.append(interior)
+    return mats
+
+
+def _compact(parts_per_node: list[list[MeshPart]], materials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Keep only the materials the parts use, renumbering the parts in place."""
+    used = sorted({p.material for parts in parts_per_node for p in parts})
+    remap = {m: i for i, m in enumerate(used)}
+    for parts in parts_per_node:
+        for p in parts:
+            p.material = remap[p.material]
+    return [materials[m] for m in used]
+
+
+def build_outputs(
+    surface: Surface,
+    pieces: list[Piece],
+    infos: list[PieceInfo],
+    options: FractureOptions,
+    manifest: dict[str, Any],
+) -> dict[str, bytes]:
+    """Every file of the result zip, by name."""
+    files: dict[str, bytes] = {}
+    materials = _materials(surface, options)
+    n = len(surface.materials) + 1 - 1  # index of the default material
+    n_mat = len(surface.materials)
+    texture_names = [f"texture_{i:04d}.{img.extension}" for i, img in enumerate(surface.images)]
+    used_images = {img for m in surface.materials for img, _ in m.textures.values()}
+    for i in sorted(used_images):
+        if i < len(surface.images) and surface.images[i].data:
+            files[f"pieces/{texture_names[i]}"] = surface.images[i].data
+    del n
+    scene_nodes: list[NodeSpec] = []
+    for piece, info in zip(pieces, infos, strict=True):
+        origin = np.asarray(info.centroid)
+        parts = _parts(piece, n_mat, options, surface, origin)
+        node = NodeSpec(name=f"piece_{info.id:04d}", parts=parts, translation=tuple(info.centroid),  # type: ignore[arg-type]
+                        extras={"piece": info.id, "volume": info.volume, "mass": info.mass})
+        own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)
+        builder = GlbBuilder(_compact([own.parts], materials), surface.images, embed_images=False,
+                             image_uris=texture_names)
+        files[f"pieces/piece_{info.id:04d}.glb"] = builder.build([own], scene_name=node.name)
+        scene_nodes.append(node)
+    if options.output.scene:
+        scene_parts = [MeshPart(**vars(p)) for nd in scene_nodes for p in nd.parts]
+        del scene_parts
+        nodes = [NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras)
+                 for nd in scene_nodes]
+        mats = _compact([nd.parts for nd in nodes], materials)
+        files["scene.glb"] = GlbBuilder(mats, surface.images, embed_images=True).build(nodes)
+    if options.output.preview:
+        files["preview.png"] = preview(pieces, infos, surface, options)
+    files["manifest.json"] = (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode("utf-8")
+    return files
+
+
+def preview(pieces: list[Piece], infos: list[PieceInfo], surface: Surface, options: FractureOptions) -> bytes:
+    if not pieces:
+        return render_exploded([], [])
+    centre = np.mean([i.centroid for i in infos], axis=0)
+    extent = float(np.ptp(np.array([b for i in infos for b in i.bounds]), axis=0).max())
+    parts = []
+    offsets = []
+    base = np.array([m.base_color_factor[:3] for m in surface.materials] + [(0.75, 0.75, 0.72)])
+    for piece, info in zip(pieces, infos, strict=True):
+        tri = piece.positions[piece.faces]
+        mat = piece.face_material
+        rgb = np.where(
+            (mat == INTERIOR)[:, None],
+            np.asarray(options.interior.color[:3])[None, :],
+            base[np.where(mat >= 0, mat, len(base) - 1)],
+        )
+        parts.append((tri, rgb, mat))
+        d = np.asarray(info.centroid) - centre
+        offsets.append(d * 0.35 + 0.02 * extent * d / max(float(np.linalg.norm(d)), 1e-12))
+    return render_exploded(parts, offsets)
+
+
+def zip_files(files: dict[str, bytes]) -> bytes:
+    """A zip with sorted entries, fixed timestamps and permissions: same files, same bytes."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name in sorted(files):
+            info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+            info.external_attr = 0o644 << 16
+            info.create_system = 3
+            already = name.endswith((".png", ".jpg", ".webp"))
+            info.compress_type = zipfile.ZIP_STORED if already else zipfile.ZIP_DEFLATED
+            zf.writestr(info, files[name], compresslevel=6 if not already else None)
+    return buf.getvalue()

@@ -1,0 +1,67 @@
+"""Point-in-solid queries by ray parity, accelerated by a 2D grid over the triangles.
+
+Used to place sites inside the volume (not just its bounding box). A vertical
+ray from each point counts the triangles above it; random points hit an edge
+with probability zero, so no tie-breaking is needed for sampling.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import F64, I64
+
+
+class InsideTest:
+    """Reusable parity test for one closed mesh."""
+
+    def __init__(self, positions: F64, faces: I64) -> None:
+        tri = positions[faces]
+        self.tri = tri
+        lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+        self.lo, self.hi = positions[:, :2].min(axis=0), positions[:, :2].max(axis=0)
+        span = np.maximum(self.hi - self.lo, 1e-300)
+        g = int(np.clip(np.sqrt(len(faces)) / 2, 1, 512))
+        self.g = g
+        self.cell = span / g
+        c0 = np.clip(((lo - self.lo) / self.cell).astype(np.int64), 0, g - 1)
+        c1 = np.clip(((hi - self.lo) / self.cell).astype(np.int64), 0, g - 1)
+        nx, ny = c1[:, 0] - c0[:, 0] + 1, c1[:, 1] - c0[:, 1] + 1
+        count = nx * ny
+        tri_id = np.repeat(np.arange(len(faces)), count)
+        k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        cx = c0[tri_id, 0] + k % nx[tri_id]
+        cy = c0[tri_id, 1] + k // nx[tri_id]
+        key = cx * g + cy
+        order = np.argsort(key, kind="stable")
+        self.sorted_tri = tri_id[order]
+        self.starts = np.searchsorted(key[order], np.arange(g * g + 1))
+
+    def __call__(self, points: F64) -> np.ndarray:
+        points = np.asarray(points, dtype=np.float64)
+        out = np.zeros(len(points), dtype=bool)
+        xy = points[:, :2]
+        ok = np.all((xy >= self.lo) & (xy <= self.hi), axis=1)
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return out
+        c = np.clip(((xy[idx] - self.lo) / self.cell).astype(np.int64), 0, self.g - 1)
+        key = c[:, 0] * self.g + c[:, 1]
+        a, b = self.starts[key], self.starts[key + 1]
+        n = b - a
+        pt = np.repeat(idx, n)
+        cand = self.sorted_tri[np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))]
+        t = self.tri[cand]
+        p = points[pt]
+        # barycentric coordinates of p.xy in the projected triangle
+        v0, v1, v2 = t[:, 0, :2], t[:, 1, :2], t[:, 2, :2]
+        d = (v1[:, 1] - v2[:, 1]) * (v0[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (v0[:, 1] - v2[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w0 = ((v1[:, 1] - v2[:, 1]) * (p[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (p[:, 1] - v2[:, 1])) / d
+            w1 = ((v2[:, 1] - v0[:, 1]) * (p[:, 0] - v2[:, 0]) + (v0[:, 0] - v2[:, 0]) * (p[:, 1] - v2[:, 1])) / d
+        w2 = 1 - w0 - w1
+        hit = (d != 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
+        hit &= z > p[:, 2]
+        crossings = np.bincount(pt[hit], minlength=len(points))
+        return (crossings % 2) == 1

@@ -1,0 +1,35 @@
+"""Interior faces: flat normals and planar UVs per cut plane, in world units × uv_scale.
+
+The tangent frame depends only on the crack's plane, taken with a canonical
+orientation (from the lower site index to the higher), so both faces of one
+crack get the same UVs and the texture continues across it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .cut import INTERIOR, Piece
+from .model import F64
+
+
+def tangent_frame(n: F64) -> tuple[F64, F64]:
+    """(t1, t2) for unit normals n (k, 3): t1 = n × z, or n × x when n is close to ±z."""
+    ref = np.where(np.abs(n[:, 2:3]) > 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]))
+    t1 = np.cross(n, ref)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(t1, n)
+    return t1, t2
+
+
+def interior_corners(piece: Piece, uv_scale: float) -> tuple[F64, F64]:
+    """Per-corner normals (k, 3, 3) and UVs (k, 3, 2) of the piece's cut faces, in face order."""
+    idx = np.flatnonzero(piece.face_material == INTERIOR)
+    n = piece.face_normal[idx]
+    canonical = np.where((piece.face_neighbour[idx] > piece.cell)[:, None] | (piece.face_neighbour[idx] < 0)[:, None], n, -n)
+    t1, t2 = tangent_frame(canonical)
+    p = piece.positions[piece.faces[idx]]  # (k, 3, 3)
+    u = np.einsum("kcj,kj->kc", p, t1) * uv_scale
+    v = np.einsum("kcj,kj->kc", p, t2) * uv_scale
+    normals = np.repeat(n[:, None, :], 3, axis=1)
+    return normals, np.stack([u, v], axis=2)

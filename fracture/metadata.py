@@ -1,0 +1,130 @@
+"""Per-piece metadata: mass properties, areas and the contact (support) graph."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from .cut import INTERIOR, Piece
+from .model import F64
+
+
+@dataclass
+class PieceInfo:
+    id: int
+    cell: int
+    site: list[float]
+    volume: float
+    mass: float
+    centroid: list[float]
+    bounds: list[list[float]]
+    inertia: list[list[float]]
+    surface_area: float
+    interior_area: float
+    triangles: int
+    neighbours: list[dict[str, float | int]] = field(default_factory=list)
+
+
+def face_areas(positions: F64, faces: np.ndarray) -> F64:
+    t = positions[faces]
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+def piece_info(index: int, piece: Piece, site: F64, density: float) -> PieceInfo:
+    tri = piece.positions[piece.faces]
+    props = trimesh.triangles.mass_properties(tri, density=density)
+    areas = face_areas(piece.positions, piece.faces)
+    interior = piece.face_material == INTERIOR
+    return PieceInfo(
+        id=index,
+        cell=piece.cell,
+        site=[float(x) for x in site],
+        volume=piece.volume,
+        mass=piece.volume * density,
+        centroid=[float(x) for x in props.center_mass],
+        bounds=[[float(x) for x in piece.positions.min(axis=0)], [float(x) for x in piece.positions.max(axis=0)]],
+        inertia=[[float(x) for x in row] for row in props.inertia],
+        surface_area=float(areas[~interior].sum()),
+        interior_area=float(areas[interior].sum()),
+        triangles=len(piece.faces),
+    )
+
+
+def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
+    """Shared contact area of every touching pair (p, q), p < q, by piece index.
+
+    Two pieces touch where their cut faces lie on the same crack plane and overlap.
+    When a cell has a single island facing the crack the faces coincide exactly;
+    with several islands each face is assigned to the island whose faces contain
+    its centroid. The area is the mean of both sides' measurements.
+    """
+    by_cell: dict[int, list[int]] = {}
+    for k, p in enumerate(pieces):
+        by_cell.setdefault(p.cell, []).append(k)
+    # area each piece shows towards each neighbouring cell
+    toward: list[dict[int, tuple[F64, np.ndarray]]] = []
+    for p in pieces:
+        idx = np.flatnonzero((p.face_material == INTERIOR) & (p.face_neighbour >= 0))
+        groups: dict[int, tuple[F64, np.ndarray]] = {}
+        for j in np.unique(p.face_neighbour[idx]):
+            sel = idx[p.face_neighbour[idx] == j]
+            groups[int(j)] = (face_areas(p.positions, p.faces[sel]), sel)
+        toward.append(groups)
+    measured: dict[tuple[int, int], float] = {}
+    for a, p in enumerate(pieces):
+        for j, (areas, sel) in toward[a].items():
+            candidates = [b for b in by_cell.get(j, []) if p.cell in toward[b]]
+            if not candidates:
+                continue
+            if len(candidates) == 1:
+                measured[(a, candidates[0])] = float(areas.sum())
+                continue
+            centroids = p.positions[p.faces[sel]].mean(axis=1)
+            owner = np.full(len(sel), -1)
+            for b in candidates:
+                q = pieces[b]
+                q_sel = toward[b][p.cell][1]
+                inside = _points_in_triangles(centroids, q.positions[q.faces[q_sel]])
+                owner[(owner < 0) & inside] = b
+            for b in candidates:
+                area = float(areas[owner == b].sum())
+                if area > 0:
+                    measured[(a, b)] = area
+    graph: dict[tuple[int, int], float] = {}
+    for (a, b), area in measured.items():
+        key = (min(a, b), max(a, b))
+        if key in graph:
+            continue
+        other = measured.get((b, a), area)
+        graph[key] = 0.5 * (area + other)
+    return graph
+
+
+def _points_in_triangles(points: F64, tri: F64) -> np.ndarray:
+    """Which of the coplanar ``points`` (n, 3) lie in any of the triangles (m, 3, 3)."""
+    if len(tri) == 0 or len(points) == 0:
+        return np.zeros(len(points), dtype=bool)
+    n = np.cross(tri[0, 1] - tri[0, 0], tri[0, 2] - tri[0, 0])
+    n /= np.linalg.norm(n) or 1.0
+    ref = np.array([1.0, 0, 0]) if abs(n[2]) > 0.9 else np.array([0, 0, 1.0])
+    t1 = np.cross(n, ref)
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(t1, n)
+    P = np.stack([points @ t1, points @ t2], axis=1)
+    T = np.stack([tri @ t1, tri @ t2], axis=2)  # (m, 3, 2)
+    out = np.zeros(len(points), dtype=bool)
+    for s in range(0, len(P), 256):
+        p = P[s : s + 256, None, :]
+        a, b, c = T[None, :, 0], T[None, :, 1], T[None, :, 2]
+
+        def side(u: F64, v: F64) -> F64:
+            return (v[..., 0] - u[..., 0]) * (p[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (p[..., 0] - u[..., 0])
+
+        d1, d2, d3 = side(a, b), side(b, c), side(c, a)
+        eps = 1e-12
+        has_neg = (d1 < -eps) | (d2 < -eps) | (d3 < -eps)
+        has_pos = (d1 > eps) | (d2 > eps) | (d3 > eps)
+        out[s : s + 256] = (~(has_neg & has_pos)).any(axis=1)
+    return out

@@ -1,0 +1,120 @@
+"""Plain data the pipeline stages pass to each other.
+
+Array shapes in docstrings: ``(n, 3) float64`` etc. Positions are world space
+(node transforms applied) after loading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+F32 = npt.NDArray[np.float32]
+I64 = npt.NDArray[np.int64]
+U32 = npt.NDArray[np.uint32]
+
+
+@dataclass
+class Image:
+    """An encoded texture image, kept as the original bytes (never re-encoded)."""
+
+    data: bytes
+    mime_type: str  # "image/png" | "image/jpeg" | ...
+    name: str = ""
+
+    @property
+    def extension(self) -> str:
+        return {"image/png": "png", "image/jpeg": "jpg", "image/webp": "webp"}.get(self.mime_type, "bin")
+
+
+@dataclass
+class Material:
+    """A glTF 2.0 core material. Texture slots refer to ``Asset.images`` by index."""
+
+    name: str = ""
+    base_color_factor: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    metallic_factor: float = 1.0
+    roughness_factor: float = 1.0
+    emissive_factor: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    alpha_mode: str = "OPAQUE"
+    alpha_cutoff: float | None = None
+    double_sided: bool = False
+    #: slot ("baseColorTexture", "metallicRoughnessTexture", "normalTexture",
+    #: "occlusionTexture", "emissiveTexture") -> (image index, sampler dict or None)
+    textures: dict[str, tuple[int, dict[str, Any] | None]] = field(default_factory=dict)
+
+
+@dataclass
+class Primitive:
+    """One triangle list with one material, in world space.
+
+    positions : (n, 3) float64
+    faces     : (m, 3) int64 into positions
+    normals   : (n, 3) float64 or None
+    uvs       : (n, 2) float64 or None (TEXCOORD_0)
+    colors    : (n, 4) float64 or None (COLOR_0, linear RGBA)
+    """
+
+    positions: F64
+    faces: I64
+    normals: F64 | None = None
+    uvs: F64 | None = None
+    colors: F64 | None = None
+    material: int | None = None
+
+
+@dataclass
+class Asset:
+    """What a loader produced: triangles with attributes, materials and images."""
+
+    primitives: list[Primitive]
+    materials: list[Material] = field(default_factory=list)
+    images: list[Image] = field(default_factory=list)
+    source_format: str = ""
+    #: things the loader skipped or changed, shown by ``fracture info`` and in the manifest
+    notes: list[str] = field(default_factory=list)
+    instances: int = 0
+
+    @property
+    def triangle_count(self) -> int:
+        return int(sum(len(p.faces) for p in self.primitives))
+
+
+@dataclass
+class Surface:
+    """All primitives concatenated, with per-vertex attributes of one layout.
+
+    positions     : (n, 3) float64, seam copies still separate (as glTF stores them)
+    faces         : (m, 3) int64
+    normals       : (n, 3) float64
+    uvs           : (n, 2) float64 (zeros where the input had none)
+    colors        : (n, 4) float64 (ones where the input had none)
+    face_material : (m,) int64 index into ``materials`` (-1 = default material)
+    weld          : (n,) int64, the representative vertex of each vertex's position class
+    """
+
+    positions: F64
+    faces: I64
+    normals: F64
+    uvs: F64
+    colors: F64
+    face_material: I64
+    weld: I64
+    has_normals: bool
+    has_uvs: bool
+    has_colors: bool
+    materials: list[Material]
+    images: list[Image]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def triangle_count(self) -> int:
+        return len(self.faces)
+
+    def welded_faces(self) -> I64:
+        """Faces re-indexed onto position-welded vertices."""
+        return self.weld[self.faces]

@@ -1,0 +1,246 @@
+"""The engine's pipeline, stage by stage, as SPEC.md lists it.
+
+load → validate → sites → cells → cut → interior → cleanup → metadata → export
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from . import __version__
+from .cells import Cell, voronoi_cells
+from .cleanup import merge_small, simplify
+from .cut import Piece, Solid, build_solid, cut
+from .errors import TooLargeError
+from .export import build_outputs, zip_files
+from .inside import InsideTest
+from .io import load
+from .metadata import PieceInfo, contact_graph, piece_info
+from .model import Asset, Primitive, Surface
+from .options import FractureOptions, parse_options
+from .repair import repair as repair_surface
+from .sites import make_sites
+from .tolerances import TOL
+from .validate import Limits, check, to_surface, topology
+
+Source = str | Path | bytes | Asset | trimesh.Trimesh
+Progress = Callable[[str, float], None]
+
+STAGES = ("load", "validate", "sites", "cells", "cut", "interior", "cleanup", "metadata", "export")
+
+
+@dataclass
+class Fracture:
+    """The pieces and what is known about them, before export."""
+
+    surface: Surface
+    solid: Solid
+    sites: np.ndarray
+    cells: list[Cell]
+    pieces: list[Piece]
+    infos: list[PieceInfo]
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FractureResult:
+    manifest: dict[str, Any]
+    files: dict[str, bytes]
+    fracture: Fracture | None = None
+
+    @property
+    def preview_png(self) -> bytes | None:
+        return self.files.get("preview.png")
+
+    @property
+    def scene_glb(self) -> bytes | None:
+        return self.files.get("scene.glb")
+
+    def zip_bytes(self) -> bytes:
+        return zip_files(self.files)
+
+    def write_zip(self, path: str | Path) -> None:
+        Path(path).write_bytes(self.zip_bytes())
+
+
+def _noop(stage: str, fraction: float) -> None:
+    return None
+
+
+def load_asset(source: Source, limits: Limits) -> Asset:
+    if isinstance(source, Asset):
+        asset = source
+    elif isinstance(source, trimesh.Trimesh):
+        asset = Asset([Primitive(np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64))],
+                      source_format="trimesh")
+    else:
+        asset = load(source)
+    if asset.triangle_count > limits.max_triangles:
+        raise TooLargeError(
+            f"mesh has {asset.triangle_count} triangles; the limit is {limits.max_triangles}",
+            triangles=asset.triangle_count,
+            limit=limits.max_triangles,
+        )
+    return asset
+
+
+def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
+    surface = to_surface(asset)
+    if repair:
+        topo = topology(surface.positions, surface.welded_faces())
+        if not (topo.closed and topo.misoriented_edges == 0 and topo.volume > 0):
+            surface = repair_surface(surface)
+    check(surface, limits)
+    return surface
+
+
+def compute(surface: Surface, options: FractureOptions, progress: Progress = _noop) -> Fracture:
+    """Sites → cells → cut → clean-up → metadata on a validated surface."""
+    solid = build_solid(surface)
+    progress("sites", 0.0)
+    extent = float(np.ptp(surface.positions, axis=0).max())
+    inside = InsideTest(surface.positions, surface.welded_faces())
+    sites = make_sites(options, inside, solid.lo, solid.hi)
+    progress("cells", 0.0)
+    pad = TOL.box_pad * extent
+    lo = np.minimum(solid.lo, sites.min(axis=0)) - pad
+    hi = np.maximum(solid.hi, sites.max(axis=0)) + pad
+    cells = voronoi_cells(sites, lo, hi, options.gap)
+    progress("cut", 0.0)
+    pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f))
+    progress("cleanup", 0.0)
+    notes: list[str] = []
+    if options.min_piece_volume > 0:
+        before = len(pieces)
+        pieces = merge_small(pieces, {c.index: c for c in cells}, solid.run_material,
+                             options.min_piece_volume * solid.volume)
+        if len(pieces) < before:
+            notes.append(f"merged {before - len(pieces)} pieces under min_piece_volume into neighbours")
+    if options.simplify is not None:
+        kept = 0
+        for k, p in enumerate(pieces):
+            pieces[k], ok = simplify(p, options.simplify.ratio)
+            kept += not ok
+        if kept:
+            notes.append(f"simplify: {kept} pieces kept unsimplified to stay closed")
+    progress("metadata", 0.0)
+    infos = [piece_info(k, p, sites[p.cell], options.density) for k, p in enumerate(pieces)]
+    for (a, b), area in sorted(contact_graph(pieces).items()):
+        infos[a].neighbours.append({"id": b, "area": area})
+        infos[b].neighbours.append({"id": a, "area": area})
+    for info in infos:
+        info.neighbours.sort(key=lambda n: n["id"])
+    return Fracture(surface, solid, sites, cells, pieces, infos, notes)
+
+
+def manifest_of(result: Fracture, options: FractureOptions, source_format: str) -> dict[str, Any]:
+    s = result.surface
+    total = float(sum(i.volume for i in result.infos))
+    return {
+        "engine": {"name": "fracture", "version": __version__},
+        "options": options.model_dump(mode="json"),
+        "input": {
+            "format": source_format,
+            "triangles": s.triangle_count,
+            "vertices": int(len(np.unique(s.weld))),
+            "volume": result.solid.volume,
+            "bounds": [[float(x) for x in result.solid.lo], [float(x) for x in result.solid.hi]],
+            "materials": len(s.materials),
+            "has_uvs": s.has_uvs,
+            "has_colors": s.has_colors,
+        },
+        "notes": s.notes + result.notes,
+        "totals": {
+            "pieces": len(result.infos),
+            "volume": total,
+            "volume_relative_error": (total - result.solid.volume) / result.solid.volume,
+            "triangles": int(sum(i.triangles for i in result.infos)),
+        },
+        "files": {
+            "scene": "scene.glb" if options.output.scene else None,
+            "preview": "preview.png" if options.output.preview else None,
+        },
+        "pieces": [
+            {
+                "id": i.id,
+                "file": f"pieces/piece_{i.id:04d}.glb",
+                "cell": i.cell,
+                "site": i.site,
+                "volume": i.volume,
+                "mass": i.mass,
+                "centroid": i.centroid,
+                "offset": i.centroid,
+                "bounds": i.bounds,
+                "inertia": i.inertia,
+                "surface_area": i.surface_area,
+                "interior_area": i.interior_area,
+                "triangles": i.triangles,
+                "neighbours": i.neighbours,
+            }
+            for i in result.infos
+        ],
+    }
+
+
+def fracture(
+    source: Source,
+    options: FractureOptions | dict[str, Any] | str | None = None,
+    *,
+    progress: Progress | None = None,
+    limits: Limits | None = None,
+) -> FractureResult:
+    """Fracture ``source`` (a path, bytes, an ``Asset`` or a trimesh) into closed pieces."""
+    report = progress or _noop
+    opts = parse_options(options)
+    limits = limits or Limits()
+    report("load", 0.0)
+    asset = load_asset(source, limits)
+    report("validate", 0.0)
+    surface = validate_surface(asset, opts.repair, limits)
+    result = compute(surface, opts, report)
+    report("interior", 0.0)
+    manifest = manifest_of(result, opts, asset.source_format)
+    report("export", 0.0)
+    files = build_outputs(surface, result.pieces, result.infos, opts, manifest)
+    report("export", 1.0)
+    return FractureResult(manifest, files, result)
+
+
+def inspect(source: Source, limits: Limits | None = None) -> dict[str, Any]:
+    """What was loaded and what is wrong with it; raises only when the file cannot be read."""
+    from .errors import MeshError
+
+    limits = limits or Limits()
+    asset = load_asset(source, Limits(max_triangles=2**62))
+    surface = to_surface(asset)
+    topo = topology(surface.positions, surface.welded_faces())
+    problem = None
+    try:
+        check(surface, limits)
+    except (MeshError, TooLargeError) as exc:
+        problem = exc.to_dict()
+    lo, hi = surface.positions.min(axis=0), surface.positions.max(axis=0)
+    return {
+        "format": asset.source_format,
+        "primitives": len(asset.primitives),
+        "instances": asset.instances,
+        "triangles": surface.triangle_count,
+        "vertices": int(len(surface.positions)),
+        "welded_vertices": int(len(np.unique(surface.weld))),
+        "materials": len(asset.materials),
+        "images": len(asset.images),
+        "has_normals": surface.has_normals,
+        "has_uvs": surface.has_uvs,
+        "has_colors": surface.has_colors,
+        "bounds": [lo.tolist(), hi.tolist()],
+        "topology": topo.as_dict(),
+        "fracturable": problem is None,
+        "problem": problem,
+        "notes": asset.notes,
+    }
