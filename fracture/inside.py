@@ -59,9 +59,9 @@ class InsideTest:
         with np.errstate(divide="ignore", invalid="ignore"):
             w0 = ((v1[:, 1] - v2[:, 1]) * (p[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (p[:, 1] - v2[:, 1])) / d
             w1 = ((v2[:, 1] - v0[:, 1]) * (p[:, 0] - v2[:, 0]) + (v0[:, 0] - v2[:, 0]) * (p[:, 1] - v2[:, 1])) / d
-        w2 = 1 - w0 - w1
-        hit = (d != 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
-        z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
-        hit &= z > p[:, 2]
+            w2 = 1 - w0 - w1
+            hit = (d != 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+            z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
+            hit &= z > p[:, 2]
         crossings = np.bincount(pt[hit], minlength=len(points))
         return (crossings % 2) == 1

@@ -35,29 +35,41 @@ def repair(surface: Surface) -> Surface:
     mesh = trimesh.Trimesh(surface.positions, welded[keep], process=False, validate=False)
     trimesh.repair.fix_winding(mesh)
     trimesh.repair.fix_inversion(mesh, multibody=True)
-    n_before = len(mesh.faces)
-    trimesh.repair.fill_holes(mesh)
-    new = np.asarray(mesh.faces, dtype=np.int64)
-    faces = _follow_permutation(faces, surface.weld, new[: len(faces)])
-    if len(new) > n_before:
-        notes.append(f"repair: filled holes with {len(new) - n_before} triangles")
-        faces = np.vstack([faces, new[n_before:]])
-        material = np.concatenate([material, np.full(len(new) - n_before, _dominant(material))])
+    faces = _follow_permutation(faces, surface.weld, np.asarray(mesh.faces, dtype=np.int64))
+    positions, normals, uvs, colors, weld = (
+        surface.positions, surface.normals, surface.uvs, surface.colors, surface.weld
+    )
+    loops = _boundary_loops(weld[faces])
+    if loops:
+        # Close each hole with a fan around a new vertex at the loop's centroid; its
+        # attributes are the mean of the loop's, so a filled hole looks like its rim.
+        start = len(positions)
+        centre = np.array([positions[lp].mean(axis=0) for lp in loops])
+        fan = [np.stack([np.roll(lp, -1), lp, np.full(len(lp), start + k)], axis=1) for k, lp in enumerate(loops)]
+        positions = np.vstack([positions, centre])
+        normals = np.vstack([normals, [normals[lp].mean(axis=0) for lp in loops]])
+        uvs = np.vstack([uvs, [uvs[lp].mean(axis=0) for lp in loops]])
+        colors = np.vstack([colors, [colors[lp].mean(axis=0) for lp in loops]])
+        weld = np.concatenate([weld, np.arange(start, start + len(loops))])
+        added = np.vstack(fan)
+        faces = np.vstack([faces, added])
+        material = np.concatenate([material, np.full(len(added), _dominant(material))])
+        notes.append(f"repair: filled {len(loops)} holes with {len(added)} triangles")
 
     # Keep the bodies that are now closed; a multi-body asset is fractured body by body.
-    welded_new = surface.weld[faces]
+    welded_new = weld[faces]
     labels = _face_bodies(welded_new)
     kept: list[I64] = []
     dropped = 0
     for body in range(labels.max() + 1 if len(labels) else 0):
         idx = np.flatnonzero(labels == body)
-        t = topology(surface.positions, welded_new[idx])
+        t = topology(positions, welded_new[idx])
         if t.closed and t.misoriented_edges == 0 and t.volume > 0:
             kept.append(idx)
         else:
             dropped += 1
     if not kept:
-        t = topology(surface.positions, welded_new)
+        t = topology(positions, welded_new)
         raise NotClosedError(
             f"mesh is not closed and repair could not close it: {t.boundary_edges} boundary edges "
             f"in {t.holes} holes, {t.nonmanifold_edges} non-manifold edges remain",
@@ -67,13 +79,13 @@ def repair(surface: Surface) -> Surface:
         notes.append(f"repair: left out {dropped} of {dropped + len(kept)} bodies that could not be closed")
     idx = np.sort(np.concatenate(kept))
     return Surface(
-        positions=surface.positions,
+        positions=positions,
         faces=faces[idx],
-        normals=surface.normals,
-        uvs=surface.uvs,
-        colors=surface.colors,
+        normals=normals,
+        uvs=uvs,
+        colors=colors,
         face_material=material[idx],
-        weld=surface.weld,
+        weld=weld,
         has_normals=surface.has_normals,
         has_uvs=surface.has_uvs,
         has_colors=surface.has_colors,
@@ -92,6 +104,40 @@ def _follow_permutation(faces: I64, weld: I64, new_welded: I64) -> I64:
         corner = np.argmax(match, axis=1)
         out[:, j] = faces[np.arange(len(faces)), corner]
     return out
+
+
+def _boundary_loops(welded: I64) -> list[I64]:
+    """Ordered vertex loops of the open boundary (holes whose rim is a simple cycle).
+
+    Each boundary half-edge a→b belongs to an existing face; a loop lists the
+    vertices in that direction. Rims that touch themselves are left alone.
+    """
+    directed = np.stack([welded[:, [0, 1]], welded[:, [1, 2]], welded[:, [2, 0]]], axis=1).reshape(-1, 2)
+    key = np.sort(directed, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    boundary = directed[counts[inv.reshape(-1)] == 1]
+    if len(boundary) == 0:
+        return []
+    starts, n_out = np.unique(boundary[:, 0], return_counts=True)
+    if (n_out > 1).any():
+        bad = set(starts[n_out > 1].tolist())
+        boundary = boundary[[a not in bad and b not in bad for a, b in boundary]]
+    nxt = {int(a): int(b) for a, b in boundary}
+    loops: list[I64] = []
+    seen: set[int] = set()
+    for a in sorted(nxt):
+        if a in seen:
+            continue
+        loop = [a]
+        seen.add(a)
+        cur = nxt[a]
+        while cur != a and cur in nxt and cur not in seen:
+            loop.append(cur)
+            seen.add(cur)
+            cur = nxt[cur]
+        if cur == a and len(loop) >= 3:
+            loops.append(np.asarray(loop, dtype=np.int64))
+    return loops
 
 
 def _dominant(material: I64) -> int:
