@@ -1,0 +1,738 @@
+// The upload page: pick a mesh, preview and check it, set options, submit, follow the job, show
+// the pieces. State lives in `state` (also window.fracture, for debugging and the browser tests).
+
+import { Quaternion, Vector3 } from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import * as api from './api.js';
+import { describeProblem, formatBytes } from './errors.js';
+import { loadFile } from './loaders.js';
+import { analyseObject } from './meshcheck.js';
+import { Viewer, webglAvailable } from './viewer.js';
+
+const $ = (id) => document.getElementById(id);
+
+const STAGES = {
+  load: 'Loading the mesh', validate: 'Checking the mesh', sites: 'Placing sites',
+  cells: 'Building Voronoi cells', cut: 'Cutting the pieces', interior: 'Making interior faces',
+  cleanup: 'Cleaning up', metadata: 'Computing piece metadata', export: 'Writing the files',
+};
+
+// Field keys (see errors.js fieldKey) → id prefix of the input and of its "-error" paragraph.
+const FIELDS = {
+  pieces: ['pieces', 'pieces'], seed: ['seed', 'seed'], sites: ['mode-uniform-radio', 'sites'],
+  'sites.mode': ['mode-uniform-radio', 'sites'], 'sites.point': ['point-x', 'point'],
+  'sites.radius': ['radius', 'radius'], 'sites.concentration': ['radius', 'radius'],
+  'sites.points': ['points', 'points'], 'sites.name': ['pattern', 'pattern'],
+  'sites.pattern-point': ['ppoint-x', 'pattern-point'], 'sites.scale': ['pattern-scale', 'pattern-scale'],
+  'sites.rotation': ['pattern-rotation', 'pattern-rotation'], gap: ['gap', 'gap'],
+  min_piece_volume: ['min-volume', 'min-volume'], simplify: ['simplify', 'simplify'],
+  density: ['density', 'density'], repair: ['repair', 'repair'],
+};
+
+const state = {
+  file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
+  sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
+  abort: null, retryTimer: null, pendingAuthRetry: null, objectUrls: [],
+};
+window.fracture = state;
+
+const setState = (s) => { document.body.dataset.state = s; };
+const mode = () => document.querySelector('input[name="mode"]:checked')?.value || 'uniform';
+const round6 = (x) => Number(Number(x).toPrecision(6));
+const fmt = (x, digits = 4) => {
+  if (x == null || x === '') return '–';
+  if (typeof x !== 'number') return String(x);
+  if (Number.isInteger(x)) return x.toLocaleString('en-US');
+  return Math.abs(x) >= 1e-3 && Math.abs(x) < 1e5 ? Number(x.toPrecision(digits)).toString() : x.toExponential(digits - 1);
+};
+
+function objectUrl(blob) {
+  const url = URL.createObjectURL(blob);
+  state.objectUrls.push(url);
+  return url;
+}
+
+function el(tag, props = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(props)) {
+    if (k === 'class') e.className = v;
+    else if (k === 'dataset') Object.assign(e.dataset, v);
+    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
+    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? '' : v);
+  }
+  for (const c of children) if (c != null) e.append(c);
+  return e;
+}
+
+// ---------------------------------------------------------------- errors on the page
+
+function clearErrors() {
+  for (const id of ['file-error', 'submit-error']) { const e = $(id); e.hidden = true; e.replaceChildren(); delete e.dataset.code; }
+  for (const p of document.querySelectorAll('.field-error')) { p.hidden = true; p.textContent = ''; }
+  for (const i of document.querySelectorAll('[aria-invalid]')) i.removeAttribute('aria-invalid');
+  $('dropzone').classList.remove('invalid');
+  clearInterval(state.retryTimer);
+  state.retryTimer = null;
+  if (!state.busy) $('submit').disabled = !state.file;
+}
+
+function renderError(box, info) {
+  box.replaceChildren(
+    el('p', { class: 'error-title' }, el('strong', {}, info.title)),
+    el('p', { class: 'error-message' }, info.message),
+  );
+  if (info.detail) box.append(el('p', { class: 'error-detail' }, `Server: ${info.detail}`));
+  if (info.action === 'repair') {
+    box.append(el('button', {
+      type: 'button', class: 'secondary small', id: 'enable-repair',
+      onclick: () => {
+        $('advanced').open = true;
+        $('repair').checked = true;
+        $('status').textContent = 'Repair is on. Submit again.';
+        $('submit').focus();
+      },
+    }, 'Turn on repair'));
+  }
+  box.dataset.code = info.code || 'error';
+  box.hidden = false;
+}
+
+function showFieldErrors(fields) {
+  let first = null;
+  for (const { field, message } of fields) {
+    const [inputId, errId] = FIELDS[field] || [];
+    const p = errId && $(`${errId}-error`);
+    if (!p) continue;
+    p.textContent = p.textContent ? `${p.textContent} ${message}` : message;
+    p.hidden = false;
+    const input = $(inputId);
+    input?.setAttribute('aria-invalid', 'true');
+    if (p.closest('details')) p.closest('details').open = true;
+    first ||= input;
+  }
+  first?.focus();
+  return !!first;
+}
+
+function startRetryCountdown(seconds, textNode) {
+  const until = Date.now() + seconds * 1000;
+  $('submit').disabled = true;
+  const tick = () => {
+    const left = Math.ceil((until - Date.now()) / 1000);
+    if (left <= 0) {
+      clearInterval(state.retryTimer);
+      state.retryTimer = null;
+      textNode.textContent = textNode.textContent.replace(/ Try again in .*$/, ' You can try again now.');
+      $('submit').disabled = !state.file || state.busy;
+      return;
+    }
+    textNode.textContent = textNode.textContent.replace(/ Try again in .*$/, ` Try again in ${left} second${left === 1 ? '' : 's'}.`);
+  };
+  clearInterval(state.retryTimer);
+  state.retryTimer = setInterval(tick, 1000);
+}
+
+/** Show an API problem next to what caused it. `retry` re-runs the action after an API key is given. */
+function showProblem(problem, { status, retryAfter, retry } = {}) {
+  const info = describeProblem(problem, { status, retryAfter, mode: mode() });
+  state.lastProblem = { ...info };
+  switch (info.target) {
+    case 'file':
+      renderError($('file-error'), info);
+      $('dropzone').classList.add('invalid');
+      $('file').setAttribute('aria-invalid', 'true');
+      if (problem?.code === 'mesh-not-closed' || problem?.holes != null || problem?.details?.holes != null) {
+        const d = { ...(problem.details || {}), ...problem };
+        if (d.holes != null) $('info-closed').textContent = `No: ${d.holes} hole${d.holes === 1 ? '' : 's'}${d.boundary_edges != null ? ` (${d.boundary_edges} open edges)` : ''}`;
+      }
+      break;
+    case 'options': {
+      const placed = showFieldErrors(info.fields);
+      renderError($('submit-error'), info);
+      if (!placed) $('submit').focus();
+      break;
+    }
+    case 'auth':
+      $('auth').hidden = false;
+      $('auth-message').textContent = api.getApiKey()
+        ? 'The server did not accept the saved API key. Enter a valid one.'
+        : info.message;
+      state.pendingAuthRetry = retry || null;
+      $('api-key').setAttribute('aria-invalid', 'true');
+      $('api-key').focus();
+      renderError($('submit-error'), { ...info, message: 'An API key is needed: enter it in the “API key” box above.' });
+      break;
+    default: {
+      renderError($('submit-error'), info);
+      if (info.target === 'submit' && info.retryAfter != null) {
+        startRetryCountdown(info.retryAfter, $('submit-error').querySelector('.error-message'));
+      }
+    }
+  }
+  return info;
+}
+
+function showClientError(where, title, message) {
+  renderError($(where), { title, message, code: 'client', detail: '' });
+}
+
+// ---------------------------------------------------------------- file and preview
+
+async function selectFile(file) {
+  if (!file || state.busy) return;
+  state.file = file;
+  state.analysis = null;
+  state.format = '';
+  clearErrors();
+  hideResult();
+  $('dropzone').classList.add('has-file');
+  $('info-file').textContent = `${file.name} (${formatBytes(file.size)})`;
+  $('info-triangles').textContent = 'reading…';
+  $('info-closed').textContent = '…';
+  $('info-closed').className = '';
+  $('submit').disabled = false;
+  document.body.dataset.preview = 'loading';
+  setState('ready');
+  try {
+    const { object, format } = await loadFile(file);
+    if (state.file !== file) return;
+    state.format = format;
+    state.viewer?.showSource(object);
+    const a = analyseObject(object);
+    state.analysis = { triangles: a.triangles, closed: a.closed, holes: a.holes, boundaryEdges: a.boundaryEdges, nonManifoldEdges: a.nonManifoldEdges };
+    $('info-triangles').textContent = a.triangles.toLocaleString('en-US');
+    const closed = $('info-closed');
+    if (a.closed) {
+      closed.textContent = 'Yes';
+      closed.className = 'ok';
+    } else if (a.boundaryEdges) {
+      closed.textContent = `No: ${a.holes} hole${a.holes === 1 ? '' : 's'} (${a.boundaryEdges} open edges). Turn on repair to fill them.`;
+      closed.className = 'warn';
+    } else {
+      closed.textContent = `No: ${a.nonManifoldEdges} non-manifold edges. Turn on repair.`;
+      closed.className = 'warn';
+    }
+    const size = a.box.getSize(new Vector3());
+    const extent = Math.max(size.x, size.y, size.z) || 1;
+    $('radius').value = round6(extent * 0.2);
+    $('radius').step = 'any';
+    $('viewer-empty').hidden = !!state.viewer;
+    document.body.dataset.preview = 'shown';
+    applyMode();
+  } catch (err) {
+    if (state.file !== file) return;
+    state.viewer?.clearSource();
+    $('info-triangles').textContent = '–';
+    $('info-closed').textContent = 'checked on submit';
+    $('viewer-empty').hidden = false;
+    $('viewer-empty').textContent = `No preview: ${err.message || err}. The server checks the file when you submit.`;
+    document.body.dataset.preview = 'unavailable';
+  }
+}
+
+// ---------------------------------------------------------------- options
+
+function readNumber(id, field, errors, { integer = false, min, max, minExclusive = false, required = true } = {}) {
+  const raw = $(id).value.trim();
+  if (raw === '') {
+    if (required) errors.push({ field, message: 'Enter a number.' });
+    return undefined;
+  }
+  const v = Number(raw);
+  if (!Number.isFinite(v)) { errors.push({ field, message: 'Enter a number.' }); return undefined; }
+  if (integer && !Number.isInteger(v)) { errors.push({ field, message: 'Enter a whole number.' }); return undefined; }
+  if (min != null && (minExclusive ? v <= min : v < min)) {
+    errors.push({ field, message: `Must be ${minExclusive ? 'greater than' : 'at least'} ${min}.` });
+    return undefined;
+  }
+  if (max != null && v > max) { errors.push({ field, message: `Must be at most ${max}.` }); return undefined; }
+  return v;
+}
+
+function readPoint(prefix, field, errors, message) {
+  const xyz = ['x', 'y', 'z'].map((c) => $(`${prefix}-${c}`).value.trim());
+  if (xyz.some((v) => v === '' || !Number.isFinite(Number(v)))) {
+    errors.push({ field, message });
+    return undefined;
+  }
+  return xyz.map(Number);
+}
+
+function parsePoints(text) {
+  return text.split(/\r?\n/).map((l) => l.trim()).filter(Boolean).map((l) => l.split(/[\s,;]+/).map(Number));
+}
+
+/** The options JSON for the request, or the problems found in the form. */
+function collectOptions() {
+  const errors = [];
+  const opts = {};
+  opts.pieces = readNumber('pieces', 'pieces', errors, { integer: true, min: 2, max: 1000 });
+  opts.seed = readNumber('seed', 'seed', errors, { integer: true, min: 0 });
+  const m = mode();
+  if (m === 'uniform') opts.sites = { mode: 'uniform' };
+  if (m === 'impact') {
+    const point = readPoint('point', 'sites.point', errors, 'Click the model to place the impact point, or type x, y and z.');
+    const radius = readNumber('radius', 'sites.radius', errors, { min: 0, minExclusive: true });
+    opts.sites = { mode: 'impact', point, radius };
+  }
+  if (m === 'explicit') {
+    const points = parsePoints($('points').value);
+    if (points.some((p) => p.length !== 3 || !p.every(Number.isFinite))) {
+      errors.push({ field: 'sites.points', message: 'Each line needs three numbers: x y z.' });
+    } else if (points.length < 2) {
+      errors.push({ field: 'sites.points', message: 'Give at least two points (click the model to add them).' });
+    } else if (points.length > 1000) {
+      errors.push({ field: 'sites.points', message: 'At most 1000 points.' });
+    } else {
+      opts.pieces = points.length;
+    }
+    opts.sites = { mode: 'explicit', points };
+  }
+  if (m === 'pattern') {
+    const name = $('pattern').value;
+    if (!name) errors.push({ field: 'sites.name', message: 'Choose a pattern.' });
+    const point = readPoint('ppoint', 'sites.pattern-point', errors, 'Click the model to place the pattern, or type x, y and z.');
+    const scale = readNumber('pattern-scale', 'sites.scale', errors, { min: 0, minExclusive: true });
+    const deg = readNumber('pattern-rotation', 'sites.rotation', errors, {});
+    const q = new Quaternion().setFromAxisAngle(new Vector3(0, 1, 0), ((deg || 0) * Math.PI) / 180);
+    opts.sites = { mode: 'pattern', name, point, scale, rotation: [q.x, q.y, q.z, q.w].map(round6) };
+  }
+  opts.gap = readNumber('gap', 'gap', errors, { min: 0 });
+  opts.min_piece_volume = readNumber('min-volume', 'min_piece_volume', errors, { min: 0, max: 0.999999 });
+  const ratio = readNumber('simplify', 'simplify', errors, { min: 0, max: 1, minExclusive: true });
+  opts.simplify = ratio === undefined || ratio >= 1 ? null : { ratio };
+  opts.density = readNumber('density', 'density', errors, { min: 0, minExclusive: true });
+  opts.repair = $('repair').checked;
+  return { options: opts, errors };
+}
+
+function applyMode() {
+  const m = mode();
+  for (const k of ['uniform', 'impact', 'explicit', 'pattern']) $(`mode-${k}`).hidden = k !== m;
+  const v = state.viewer;
+  const hints = {
+    uniform: 'Drag to orbit, scroll to zoom.',
+    impact: 'Click the model to place the impact point.',
+    explicit: 'Click the model to add a site point.',
+    pattern: 'Click the model to place the pattern origin.',
+  };
+  $('viewer-hint').textContent = hints[m];
+  if (!v) return;
+  v.setPickMode(m === 'uniform' ? null : m);
+  updateMarkers();
+}
+
+function updateMarkers() {
+  const v = state.viewer;
+  if (!v) return;
+  const m = mode();
+  const point = (prefix) => {
+    const xyz = ['x', 'y', 'z'].map((c) => $(`${prefix}-${c}`).value.trim());
+    return xyz.every((s) => s !== '' && Number.isFinite(Number(s))) ? xyz.map(Number) : null;
+  };
+  if (m === 'impact') v.setImpact(point('point'), Number($('radius').value));
+  else if (m === 'pattern') v.setImpact(point('ppoint'), null);
+  else v.setImpact(null);
+  const pts = m === 'explicit' ? parsePoints($('points').value).filter((p) => p.length === 3 && p.every(Number.isFinite)) : [];
+  v.setPoints(pts);
+}
+
+function onPick(p) {
+  const xyz = [p.x, p.y, p.z].map(round6);
+  state.lastPick = xyz;
+  const m = mode();
+  if (m === 'impact' || m === 'pattern') {
+    const prefix = m === 'impact' ? 'point' : 'ppoint';
+    ['x', 'y', 'z'].forEach((c, i) => { $(`${prefix}-${c}`).value = xyz[i]; });
+    $('status').textContent = `${m === 'impact' ? 'Impact point' : 'Pattern origin'} set to ${xyz.join(', ')}.`;
+    for (const id of [`${m === 'impact' ? 'point' : 'pattern-point'}-error`]) { $(id).hidden = true; }
+  } else if (m === 'explicit') {
+    const ta = $('points');
+    ta.value = `${ta.value.replace(/\s+$/, '')}${ta.value.trim() ? '\n' : ''}${xyz.join(' ')}`;
+    $('status').textContent = `Point ${parsePoints(ta.value).length} added at ${xyz.join(', ')}.`;
+  }
+  updateMarkers();
+}
+
+// ---------------------------------------------------------------- patterns
+
+async function loadPatterns() {
+  const select = $('pattern');
+  try {
+    state.patterns = await api.listPatterns();
+    select.replaceChildren(...(state.patterns.length
+      ? state.patterns.map((p) => {
+        const n = p.sites ?? p.count ?? p.points?.length ?? p.pieces;
+        const label = [p.title || p.name, p.description, n != null ? `${Array.isArray(n) ? n.length : n} sites` : null].filter(Boolean).join(' · ');
+        return el('option', { value: p.name }, label);
+      })
+      : [el('option', { value: '' }, 'No patterns on this server')]));
+  } catch (err) {
+    select.replaceChildren(el('option', { value: '' }, 'Patterns could not be loaded'));
+    if (err instanceof api.ApiError && err.status === 401) showProblem(err.problem, { status: 401, retry: loadPatterns });
+    else $('pattern-error').textContent = `Patterns could not be loaded: ${err.message}`;
+  }
+}
+
+// ---------------------------------------------------------------- submit, progress, cancel
+
+function setBusy(busy) {
+  state.busy = busy;
+  $('submit').disabled = busy || !state.file || !!state.retryTimer;
+  $('file').disabled = busy;
+  $('cancel').hidden = !busy;
+  $('cancel').disabled = false;
+  $('progress-box').hidden = !busy;
+  $('options-form').setAttribute('aria-busy', busy ? 'true' : 'false');
+}
+
+function updateProgress(job) {
+  state.job = job;
+  const p = Math.max(0, Math.min(1, Number(job.progress) || 0));
+  const bar = $('progress');
+  let label;
+  if (job.status === 'queued') label = 'Waiting in the queue';
+  else if (job.status === 'running') label = STAGES[job.stage] || (job.stage ? `Working: ${job.stage}` : 'Working');
+  else if (job.status === 'succeeded') label = 'Done';
+  else label = job.status;
+  bar.value = job.status === 'succeeded' ? 1 : p;
+  bar.setAttribute('aria-valuetext', `${label}, ${Math.round(p * 100)}%`);
+  $('progress-label').textContent = label;
+  $('progress-text').textContent = `${Math.round(bar.value * 100)}%`;
+  if (state.lastStatusLabel !== label) {
+    state.lastStatusLabel = label;
+    $('status').textContent = `${label}…`;
+  }
+  setState(job.status);
+}
+
+async function submit(event) {
+  event?.preventDefault();
+  if (state.busy) return;
+  if (!state.file) {
+    showClientError('file-error', 'No mesh yet', 'Choose or drop a mesh file first.');
+    $('file').focus();
+    return;
+  }
+  clearErrors();
+  const { options, errors } = collectOptions();
+  if (errors.length) {
+    showFieldErrors(errors);
+    $('status').textContent = 'Some options need fixing.';
+    return;
+  }
+  state.sentOptions = options;
+  hideResult();
+  setBusy(true);
+  setState('submitting');
+  state.job = null;
+  state.lastStatusLabel = null;
+  $('progress').removeAttribute('value');
+  $('progress-label').textContent = 'Uploading';
+  $('progress-text').textContent = '';
+  $('status').textContent = 'Uploading…';
+  const abort = new AbortController();
+  state.abort = abort;
+  try {
+    let job = await api.submitJob(state.file, options, { signal: abort.signal });
+    updateProgress(job);
+    job = await api.watchJob(job, updateProgress, { signal: abort.signal, onTransport: (t) => { state.transport = t; } });
+    state.job = job;
+    if (job.status === 'succeeded') {
+      updateProgress(job);
+      await showResult(job);
+    } else if (job.status === 'failed') {
+      setState('failed');
+      $('status').textContent = 'The job failed.';
+      showProblem(job.error || { title: 'The job failed' }, { status: job.error?.status });
+    } else if (job.status === 'cancelled') {
+      markCancelled();
+    }
+  } catch (err) {
+    if (err.name === 'AbortError') return;
+    setState('failed');
+    if (err instanceof api.ApiError) {
+      $('status').textContent = err.problem.title || 'The request failed.';
+      showProblem(err.problem, { status: err.status, retryAfter: err.retryAfter, retry: () => submit() });
+    } else {
+      console.error(err);
+      $('status').textContent = 'Something went wrong.';
+      showClientError('submit-error', 'Something went wrong', String(err.message || err));
+    }
+  } finally {
+    if (state.abort === abort) {
+      state.abort = null;
+      setBusy(false);
+    }
+  }
+}
+
+function markCancelled() {
+  setState('cancelled');
+  $('status').textContent = 'Cancelled.';
+}
+
+async function cancel() {
+  $('cancel').disabled = true;
+  $('status').textContent = 'Cancelling…';
+  const job = state.job;
+  const abort = state.abort;
+  if (!job) { // still uploading: just stop
+    abort?.abort();
+    state.abort = null;
+    setBusy(false);
+    markCancelled();
+    return;
+  }
+  try {
+    const res = await api.cancelJob(job);
+    if (res && (res.status === 'succeeded' || res.status === 'failed')) return; // too late: the watch shows it
+    if (!res || res.status === 'cancelled') {
+      abort?.abort();
+      state.abort = null;
+      setBusy(false);
+      markCancelled();
+    }
+    // else: cancellation requested; the event stream brings the final state
+  } catch (err) {
+    $('cancel').disabled = false;
+    if (err instanceof api.ApiError && err.status === 409) return; // already finished
+    if (err instanceof api.ApiError) showProblem(err.problem, { status: err.status, retryAfter: err.retryAfter, retry: cancel });
+  }
+}
+
+// ---------------------------------------------------------------- result
+
+const first = (o, ...keys) => { for (const k of keys) if (o && o[k] != null) return o[k]; return undefined; };
+
+function pieceRowData(p, i, density) {
+  const id = first(p, 'id', 'index') ?? i;
+  let tri = first(p, 'triangles', 'triangle_count', 'n_triangles', 'faces');
+  if (tri && typeof tri === 'object') tri = tri.total ?? Object.values(tri).reduce((a, b) => a + (Number(b) || 0), 0);
+  const volume = first(p, 'volume');
+  const mass = first(p, 'mass') ?? (volume != null && density != null ? volume * density : undefined);
+  const raw = first(p, 'neighbours', 'neighbors', 'adjacent') || [];
+  const neighbours = (Array.isArray(raw) ? raw : Object.entries(raw).map(([k, v]) => ({ id: k, area: v })))
+    .map((n) => (typeof n === 'object' ? { id: first(n, 'id', 'piece', 'index'), area: first(n, 'area', 'contact_area') } : { id: n }));
+  const name = first(p, 'name') || (typeof id === 'number' ? `piece_${String(id).padStart(4, '0')}` : String(id));
+  return { id, name, volume, mass, triangles: tri, neighbours };
+}
+
+function renderTable(pieces, density) {
+  const body = $('pieces-table').tBodies[0];
+  body.replaceChildren(...pieces.map((p, i) => {
+    const d = pieceRowData(p, i, density);
+    const nb = d.neighbours;
+    const nbText = nb.length ? `${nb.length}: ${nb.map((n) => n.id).join(', ')}` : 'none';
+    const nbTitle = nb.map((n) => `${n.id}${n.area != null ? ` (contact ${fmt(n.area)})` : ''}`).join(', ');
+    const row = el('tr', {
+      tabindex: '0', dataset: { index: String(i), id: String(d.id) },
+      'aria-label': `${d.name}: volume ${fmt(d.volume)}, mass ${fmt(d.mass)}, ${fmt(d.triangles)} triangles, ${nb.length} neighbours`,
+    },
+    el('th', { scope: 'row' }, d.name),
+    el('td', { class: 'num' }, fmt(d.volume)),
+    el('td', { class: 'num' }, fmt(d.mass)),
+    el('td', { class: 'num' }, fmt(d.triangles)),
+    el('td', { title: nbTitle || null }, nbText));
+    row.addEventListener('mouseenter', () => highlightPiece(i));
+    row.addEventListener('mouseleave', () => highlightPiece(null));
+    row.addEventListener('focus', () => highlightPiece(i));
+    row.addEventListener('blur', () => highlightPiece(null));
+    return row;
+  }));
+}
+
+function highlightPiece(i) {
+  state.highlighted = i;
+  for (const row of $('pieces-table').tBodies[0].rows) row.classList.toggle('highlight', Number(row.dataset.index) === i);
+  state.viewer?.highlight(i);
+}
+
+function hideResult() {
+  $('result').hidden = true;
+  $('result-controls').hidden = true;
+  state.viewer?.clearPieces();
+  state.viewer?.setView('source');
+  state.manifest = null;
+  state.pieces = [];
+  state.highlighted = null;
+  $('preview').hidden = true;
+  $('preview').removeAttribute('src');
+  for (const u of state.objectUrls) URL.revokeObjectURL(u);
+  state.objectUrls = [];
+  $('toggle-source').setAttribute('aria-pressed', 'false');
+  $('toggle-source').textContent = 'Show original';
+}
+
+async function showResult(job) {
+  const opts = state.sentOptions || {};
+  const manifest = await api.getJson(api.jobLink(job, 'manifest'));
+  state.manifest = manifest;
+  const pieces = Array.isArray(manifest) ? manifest : (manifest.pieces || manifest.items || []);
+  state.pieces = pieces;
+  const density = first(manifest, 'density') ?? first(manifest.options || {}, 'density') ?? opts.density ?? 1;
+  renderTable(pieces, density);
+
+  const stem = (state.file?.name || 'mesh').replace(/\.[^.]+$/, '');
+  const dl = $('download');
+  dl.setAttribute('download', `${stem}-fracture.zip`);
+  dl.href = api.jobLink(job, 'result');
+  dl.onclick = null;
+  if (api.getApiKey()) {
+    // A plain link cannot send the Authorization header: fetch the zip, then save it.
+    dl.onclick = async (e) => {
+      e.preventDefault();
+      try {
+        const blob = await api.getBlob(api.jobLink(job, 'result'));
+        const a = el('a', { href: objectUrl(blob), download: `${stem}-fracture.zip` });
+        document.body.append(a); a.click(); a.remove();
+      } catch (err) {
+        if (err instanceof api.ApiError) showProblem(err.problem, { status: err.status });
+      }
+    };
+  }
+  $('manifest-link').href = objectUrl(new Blob([JSON.stringify(manifest, null, 2)], { type: 'application/json' }));
+  $('manifest-link').setAttribute('download', `${stem}-manifest.json`);
+
+  const r = job.result || {};
+  const total = pieces.length || r.pieces;
+  const parts = [`${total} pieces`];
+  if (r.triangles != null) parts.push(`${fmt(r.triangles)} triangles`);
+  if (r.volume != null) parts.push(`volume ${fmt(r.volume)}`);
+  if (r.bytes != null) parts.push(`zip ${formatBytes(r.bytes)}`);
+  $('result-summary').textContent = parts.join(' · ');
+
+  $('result').hidden = false;
+  setState('succeeded');
+  $('status').textContent = `Done: ${total} pieces.`;
+
+  const tasks = [];
+  if (opts.output?.preview !== false) {
+    tasks.push(api.getBlob(api.jobLink(job, 'preview')).then((blob) => {
+      $('preview').src = objectUrl(blob);
+      $('preview').hidden = false;
+      $('preview-caption').textContent = 'Exploded preview rendered by the server';
+    }).catch((err) => { $('preview-caption').textContent = `No preview image (${err.message}).`; }));
+  }
+  if (state.viewer) {
+    tasks.push(api.getArrayBuffer(api.jobLink(job, 'scene'))
+      .then((buf) => new GLTFLoader().parseAsync(buf, ''))
+      .then((gltf) => {
+        const interior = opts.interior || {};
+        const found = state.viewer.showPieces(gltf.scene, pieces, {
+          interiorMaterial: interior.material || 'interior', interiorColor: interior.color || undefined,
+        });
+        state.scenePieces = found;
+        state.viewer.setExplode(Number($('explode').value) / 100);
+        state.viewer.setInteriorHighlight($('show-interior').checked);
+        $('result-controls').hidden = false;
+        $('viewer-empty').hidden = true;
+        document.body.dataset.scene = 'shown';
+      })
+      .catch((err) => {
+        document.body.dataset.scene = 'unavailable';
+        $('viewer-hint').textContent = `The pieces cannot be shown in 3D (${err.message}); the zip has them.`;
+      }));
+  }
+  await Promise.all(tasks);
+}
+
+// ---------------------------------------------------------------- wiring
+
+function init() {
+  setState('empty');
+  document.body.dataset.preview = 'none';
+  if (webglAvailable()) {
+    try {
+      state.viewer = new Viewer($('view'), { onPick, onHoverPiece: (i) => highlightPiece(i) });
+    } catch (err) {
+      console.error(err);
+    }
+  }
+  if (!state.viewer) {
+    $('view').hidden = true;
+    $('viewer-empty').textContent = 'This browser cannot show 3D (WebGL is off). You can still upload and fracture.';
+  }
+
+  const input = $('file');
+  input.addEventListener('change', () => selectFile(input.files[0]));
+  const dz = $('dropzone');
+  let depth = 0;
+  window.addEventListener('dragenter', (e) => { e.preventDefault(); depth += 1; dz.classList.add('dragging'); });
+  window.addEventListener('dragleave', () => { depth = Math.max(0, depth - 1); if (!depth) dz.classList.remove('dragging'); });
+  window.addEventListener('dragover', (e) => { e.preventDefault(); if (e.dataTransfer) e.dataTransfer.dropEffect = state.busy ? 'none' : 'copy'; });
+  window.addEventListener('drop', (e) => {
+    e.preventDefault();
+    depth = 0;
+    dz.classList.remove('dragging');
+    const file = e.dataTransfer?.files?.[0];
+    if (file && !state.busy) {
+      try { input.files = e.dataTransfer.files; } catch { /* read-only in some browsers */ }
+      selectFile(file);
+    }
+  });
+
+  for (const r of document.querySelectorAll('input[name="mode"]')) r.addEventListener('change', applyMode);
+  document.querySelector('input[name="mode"][value="uniform"]').id = 'mode-uniform-radio';
+  for (const id of ['point-x', 'point-y', 'point-z', 'radius', 'ppoint-x', 'ppoint-y', 'ppoint-z', 'points']) {
+    $(id).addEventListener('input', updateMarkers);
+  }
+  $('point-centre').addEventListener('click', () => {
+    const c = state.viewer?.centre() || new Vector3();
+    ['x', 'y', 'z'].forEach((k) => { $(`point-${k}`).value = round6(c[k]); });
+    updateMarkers();
+  });
+  $('points-clear').addEventListener('click', () => { $('points').value = ''; updateMarkers(); });
+
+  $('options-form').addEventListener('submit', submit);
+  $('cancel').addEventListener('click', cancel);
+
+  $('explode').addEventListener('input', () => {
+    const v = Number($('explode').value);
+    $('explode-value').textContent = `${v}%`;
+    state.viewer?.setExplode(v / 100);
+  });
+  $('show-interior').addEventListener('change', () => state.viewer?.setInteriorHighlight($('show-interior').checked));
+  $('toggle-source').addEventListener('click', () => {
+    const v = state.viewer;
+    if (!v) return;
+    const showSource = v.view === 'pieces';
+    v.setView(showSource ? 'source' : 'pieces');
+    $('toggle-source').setAttribute('aria-pressed', String(showSource));
+    $('toggle-source').textContent = showSource ? 'Show pieces' : 'Show original';
+    $('explode').disabled = showSource;
+  });
+
+  const key = api.getApiKey();
+  if (key) {
+    $('auth').hidden = false;
+    $('auth-message').textContent = 'Using the API key saved in this browser.';
+    $('api-key').value = key;
+  }
+  $('auth-form').addEventListener('submit', (e) => {
+    e.preventDefault();
+    const value = $('api-key').value.trim();
+    api.setApiKey(value);
+    $('api-key').removeAttribute('aria-invalid');
+    $('auth-message').textContent = value ? 'API key saved in this browser.' : 'No API key set.';
+    const retry = state.pendingAuthRetry;
+    state.pendingAuthRetry = null;
+    if (retry && value) { clearErrors(); retry(); }
+  });
+  $('api-key-clear').addEventListener('click', () => {
+    api.setApiKey('');
+    $('api-key').value = '';
+    $('auth-message').textContent = 'API key removed from this browser.';
+  });
+
+  applyMode();
+  loadPatterns();
+}
+
+try {
+  init();
+} catch (err) {
+  console.error(err);
+  $('boot-error').textContent = `The page failed to start: ${err.message}`;
+  $('boot-error').hidden = false;
+}

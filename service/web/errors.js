@@ -1,0 +1,191 @@
+// Turns an API problem (RFC 9457 body + HTTP status) into a message for a person, and says
+// which part of the page caused it: the file, an option field, the submit (server busy), the
+// API key, or the job itself.
+
+const plural = (n, one, many = `${one}s`) => `${n} ${n === 1 ? one : many}`;
+const num = (v) => (typeof v === 'number' ? v.toLocaleString('en-US') : v);
+
+const REPAIR_HINT = 'Turn on “Repair mesh” under Advanced options and submit again, or close the mesh in your modelling tool.';
+
+/** Option-field paths from the engine ("sites.impact.radius", "simplify.ratio") → field keys of the form. */
+export function fieldKey(path, mode) {
+  const parts = String(path || '').split('.').filter((p) => p && p !== 'body' && p !== 'options');
+  // pydantic puts the union tag into the location: sites.impact.radius
+  if (parts[0] === 'sites' && ['uniform', 'impact', 'explicit', 'pattern'].includes(parts[1])) parts.splice(1, 1);
+  while (parts.length && /^\d+$/.test(parts[parts.length - 1])) parts.pop();
+  if (parts[0] === 'simplify') return 'simplify';
+  if (parts[0] === 'sites' && parts[1] === 'point' && mode === 'pattern') return 'sites.pattern-point';
+  if (parts[0] === 'sites' && parts.length > 1) return `sites.${parts[1]}`;
+  return parts[0] || '';
+}
+
+/**
+ * @returns {{target: 'file'|'options'|'submit'|'auth'|'job', title: string, message: string,
+ *            detail: string, fields: {field: string, message: string}[], retryAfter: number|null,
+ *            action: 'repair'|null, code: string}}
+ */
+export function describeProblem(problem, { status = problem?.status, retryAfter = null, mode } = {}) {
+  const p = problem || {};
+  const d = { ...(p.details || {}), ...p };
+  const code = p.code || codeFromType(p.type) || '';
+  const out = {
+    code, target: 'job', title: p.title || 'Request failed', message: '', detail: p.detail || '',
+    fields: [], retryAfter: retryAfter ?? p.retry_after ?? null, action: null,
+  };
+  switch (code) {
+    case 'mesh-not-closed': {
+      out.target = 'file';
+      const holes = d.holes ?? null;
+      const edges = d.boundary_edges ?? null;
+      out.title = 'The mesh is not closed';
+      out.message = holes != null
+        ? `The mesh is not closed: it has ${plural(holes, 'hole')}${edges != null ? ` (${plural(num(edges), 'open edge')})` : ''}. ${REPAIR_HINT}`
+        : `The mesh is not closed (it has holes). ${REPAIR_HINT}`;
+      out.action = 'repair';
+      break;
+    }
+    case 'mesh-not-manifold':
+      out.target = 'file';
+      out.title = 'The mesh is not manifold';
+      out.message = `The mesh is not manifold${d.nonmanifold_edges != null ? `: ${plural(num(d.nonmanifold_edges), 'edge')} ${d.nonmanifold_edges === 1 ? 'is' : 'are'} shared by more than two faces` : ''}. ${REPAIR_HINT}`;
+      out.action = 'repair';
+      break;
+    case 'mesh-inside-out':
+      out.target = 'file';
+      out.title = 'The mesh is inside out';
+      out.message = `The mesh is inside out: its faces point inwards. ${REPAIR_HINT}`;
+      out.action = 'repair';
+      break;
+    case 'zero-volume':
+      out.target = 'file';
+      out.title = 'The mesh has no volume';
+      out.message = 'The mesh encloses no volume: it is flat or empty. Fracture needs a closed solid.';
+      break;
+    case 'non-finite-coordinates':
+      out.target = 'file';
+      out.title = 'Invalid coordinates';
+      out.message = `The mesh has ${d.count != null ? plural(num(d.count), 'coordinate') : 'coordinates'} that are not finite numbers (NaN or infinity).`;
+      break;
+    case 'too-large': {
+      out.target = 'file';
+      out.title = 'The mesh is too large';
+      const tri = d.triangles ?? d.count;
+      const limit = d.limit ?? d.max_triangles;
+      out.message = `The mesh is too large${tri != null ? `: ${num(tri)} triangles` : ''}${limit != null ? `, the limit is ${num(limit)}` : ''}. Simplify it before uploading.`;
+      break;
+    }
+    case 'payload-too-large': {
+      out.target = 'file';
+      out.title = 'The file is too large';
+      const limit = d.limit ?? d.max_bytes ?? d.limit_bytes;
+      out.message = `The file is too large to upload${limit != null ? ` (the limit is ${formatBytes(limit)})` : ''}.`;
+      break;
+    }
+    case 'unsupported-format':
+      out.target = 'file';
+      out.title = 'Unsupported file type';
+      out.message = 'This file type is not supported. Use GLB, glTF, a zip with a .gltf, OBJ, STL or PLY.';
+      break;
+    case 'unreadable-file':
+      out.target = 'file';
+      out.title = 'The file cannot be read';
+      out.message = 'The file cannot be read: it looks damaged or is not what its name says.';
+      break;
+    case 'unsupported-feature':
+      out.target = 'file';
+      out.title = 'Unsupported feature';
+      out.message = 'The file uses a feature the service cannot decode (for example Draco or meshopt compression). Export it without compression.';
+      break;
+    case 'no-mesh':
+      out.target = 'file';
+      out.title = 'No mesh in the file';
+      out.message = 'The file holds no triangle mesh.';
+      break;
+    case 'invalid-options': {
+      out.target = 'options';
+      out.title = 'Some options are invalid';
+      const errors = Array.isArray(d.errors) ? d.errors : [];
+      out.fields = errors.map((e) => ({ field: fieldKey(e.field || e.loc, mode), path: e.field || '', message: e.message || e.msg || 'invalid' }));
+      out.message = errors.length
+        ? `Some options are invalid: ${errors.map((e) => `${e.field || 'options'}: ${e.message || e.msg}`).join('; ')}.`
+        : `The options are invalid${p.detail ? `: ${p.detail}` : '.'}`;
+      break;
+    }
+    case 'queue-full':
+      out.target = 'submit';
+      out.title = 'The server is busy';
+      out.message = 'The server’s queue is full.';
+      break;
+    case 'service-unavailable':
+      out.target = 'submit';
+      out.title = 'The service is unavailable';
+      out.message = 'The service cannot take jobs right now.';
+      break;
+    case 'unauthorized':
+      out.target = 'auth';
+      out.title = 'API key needed';
+      out.message = 'This server needs an API key. Enter it below; it is kept in this browser.';
+      break;
+    case 'not-found':
+      out.title = 'Not found';
+      out.message = 'The job is not known to the server (it may have been removed). Submit again.';
+      break;
+    case 'not-ready':
+      out.title = 'Not ready';
+      out.message = 'The result is not ready yet.';
+      break;
+    case 'job-timeout':
+      out.title = 'Timed out';
+      out.message = 'The job took too long and was stopped. Try fewer pieces or a simpler mesh.';
+      break;
+    case 'worker-crashed':
+      out.title = 'Worker crashed';
+      out.message = 'The worker running this job stopped unexpectedly. Try again; if it happens again, try fewer pieces or a simpler mesh.';
+      break;
+    case 'engine-error':
+      out.title = 'Fracture failed';
+      out.message = 'The fracture engine failed on this mesh.';
+      break;
+    case 'cancelled':
+      out.title = 'Cancelled';
+      out.message = 'The job was cancelled.';
+      break;
+    case 'network':
+      out.target = 'submit';
+      out.title = 'No connection';
+      out.message = 'The server cannot be reached. Check the connection and try again.';
+      break;
+    default:
+      if (status === 401) return describeProblem({ ...p, code: 'unauthorized' }, { status, retryAfter, mode });
+      if (status === 413) return describeProblem({ ...p, code: 'payload-too-large' }, { status, retryAfter, mode });
+      if (status === 415) return describeProblem({ ...p, code: 'unsupported-format' }, { status, retryAfter, mode });
+      if (status === 429 || (status === 503 && out.retryAfter != null)) {
+        return describeProblem({ ...p, code: 'queue-full' }, { status, retryAfter, mode });
+      }
+      out.message = p.detail || p.title || `The server answered ${status || 'with an error'}.`;
+      out.detail = '';
+  }
+  if (out.target === 'submit' && out.retryAfter != null) {
+    out.message += ` Try again in ${plural(out.retryAfter, 'second')}.`;
+  } else if (out.target === 'submit' && code !== 'network') {
+    out.message += ' Try again in a moment.';
+  }
+  // The server's own sentence adds the specifics (which part, which counts); keep it, unless it
+  // says the same as ours.
+  if (out.detail && out.message.includes(out.detail)) out.detail = '';
+  return out;
+}
+
+export function codeFromType(type) {
+  if (!type || typeof type !== 'string') return '';
+  const m = type.match(/\/problems\/([\w-]+)\/?$/);
+  return m ? m[1] : '';
+}
+
+export function formatBytes(n) {
+  if (typeof n !== 'number') return String(n);
+  const units = ['bytes', 'KB', 'MB', 'GB'];
+  let i = 0;
+  while (n >= 1024 && i < units.length - 1) { n /= 1024; i += 1; }
+  return `${i ? n.toFixed(1) : n} ${units[i]}`;
+}
