@@ -20,6 +20,7 @@ import numpy as np
 
 from .cells import Cell
 from .errors import EngineError, MeshError
+from .geometry import cross
 from .model import F64, I64, Surface
 from .tolerances import TOL
 
@@ -187,7 +188,7 @@ def read_piece(
         centroid = positions[faces[cut_faces]].mean(axis=1)
         # a cut face lies on a plane of its cell and faces outwards along its normal
         tri = positions[faces[cut_faces]]
-        geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         dist = np.abs(centroid @ normals.T - offsets[None, :]) + np.where(geo @ normals.T > 0, 0.0, np.inf)
         best = np.argmin(dist, axis=1)
         face_neighbour[cut_faces] = neighbours[best]

@@ -10,15 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from .cut import INTERIOR, Piece
+from .geometry import cross
 from .model import F64
 
 
 def tangent_frame(n: F64) -> tuple[F64, F64]:
     """(t1, t2) for unit normals n (k, 3): t1 = n × z, or n × x when n is close to ±z."""
     ref = np.where(np.abs(n[:, 2:3]) > 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]))
-    t1 = np.cross(n, ref)
+    t1 = cross(n, ref)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(t1, n)
+    t2 = cross(t1, n)
     return t1, t2
 
 

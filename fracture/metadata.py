@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import trimesh
 
 from .cut import INTERIOR, Piece
+from .geometry import mass_properties, triangle_areas
 from .model import F64
 
 
@@ -28,14 +28,13 @@ class PieceInfo:
 
 
 def face_areas(positions: F64, faces: np.ndarray) -> F64:
-    t = positions[faces]
-    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    return triangle_areas(positions[faces])
 
 
 def piece_info(index: int, piece: Piece, site: F64, density: float) -> PieceInfo:
     tri = piece.positions[piece.faces]
-    props = trimesh.triangles.mass_properties(tri, density=density)
-    areas = face_areas(piece.positions, piece.faces)
+    props = mass_properties(tri, density)
+    areas = triangle_areas(tri)
     interior = piece.face_material == INTERIOR
     return PieceInfo(
         id=index,
@@ -43,7 +42,7 @@ def piece_info(index: int, piece: Piece, site: F64, density: float) -> PieceInfo
         site=[float(x) for x in site],
         volume=piece.volume,
         mass=piece.volume * density,
-        centroid=[float(x) for x in props.center_mass],
+        centroid=[float(x) for x in props.centroid],
         bounds=[[float(x) for x in piece.positions.min(axis=0)], [float(x) for x in piece.positions.max(axis=0)]],
         inertia=[[float(x) for x in row] for row in props.inertia],
         surface_area=float(areas[~interior].sum()),
@@ -68,9 +67,14 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     for p in pieces:
         idx = np.flatnonzero((p.face_material == INTERIOR) & (p.face_neighbour >= 0))
         groups: dict[int, tuple[F64, np.ndarray]] = {}
-        for j in np.unique(p.face_neighbour[idx]):
-            sel = idx[p.face_neighbour[idx] == j]
-            groups[int(j)] = (face_areas(p.positions, p.faces[sel]), sel)
+        areas = face_areas(p.positions, p.faces[idx])
+        nb = p.face_neighbour[idx]
+        order = np.argsort(nb, kind="stable")
+        uniq, start = np.unique(nb[order], return_index=True)
+        bounds = np.append(start, len(order))
+        for g, j in enumerate(uniq):
+            sel = order[bounds[g] : bounds[g + 1]]
+            groups[int(j)] = (areas[sel], idx[sel])
         toward.append(groups)
     measured: dict[tuple[int, int], float] = {}
     for a, p in enumerate(pieces):
