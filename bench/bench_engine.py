@@ -38,8 +38,17 @@ CASES = [
 ]
 THESIS_MS = {"cube": 18.0, "tree1k": 74.0}
 # Blender 3.4 Cell Fracture, fracture call only, median of 3 (../shared/peers/results/table.md)
-BLENDER_S = {"cube": 0.035, "tree1k": 0.315, "sphere20k": 9.694, "torus": 2.844, "peer-cube-100": 0.397,
-             "peer-ico3-100": 0.553, "peer-ico5-50": 6.748, "peer-torus-100": 4.227, "peer-tree-100": 0.911}
+BLENDER_S = {
+    "cube": 0.035,
+    "tree1k": 0.315,
+    "sphere20k": 9.694,
+    "torus": 2.844,
+    "peer-cube-100": 0.397,
+    "peer-ico3-100": 0.553,
+    "peer-ico5-50": 6.748,
+    "peer-torus-100": 4.227,
+    "peer-tree-100": 0.911,
+}
 
 
 def make_mesh(kind: str):  # type: ignore[no-untyped-def]
@@ -55,8 +64,12 @@ def make_mesh(kind: str):  # type: ignore[no-untyped-def]
     # tree: trunk + 3 branches + canopy (as ../shared/peers/make_meshes.py), ~1k triangles
     parts = [m3d.Manifold.cylinder(1.2, 0.12, 0.09, 20)]
     for z0, ang, tilt, length in [(0.55, 0.0, 50.0, 0.6), (0.75, 120.0, 45.0, 0.55), (0.95, 240.0, 40.0, 0.5)]:
-        parts.append(m3d.Manifold.cylinder(length, 0.06, 0.04, 20).rotate((0.0, tilt, 0.0))
-                     .rotate((0.0, 0.0, ang)).translate((0.0, 0.0, z0)))
+        parts.append(
+            m3d.Manifold.cylinder(length, 0.06, 0.04, 20)
+            .rotate((0.0, tilt, 0.0))
+            .rotate((0.0, 0.0, ang))
+            .translate((0.0, 0.0, z0))
+        )
     parts.append(m3d.Manifold.sphere(0.45, 36).translate((0.0, 0.0, 1.45)))
     u = parts[0]
     for p in parts[1:]:
@@ -70,16 +83,29 @@ def naive(vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray) -> int:
     import manifold3d as m3d
     from scipy.spatial import Delaunay, HalfspaceIntersection
 
-    mesh = m3d.Manifold(m3d.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-                                 tri_verts=np.ascontiguousarray(faces, dtype=np.uint32)))
+    mesh = m3d.Manifold(
+        m3d.Mesh(
+            vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+            tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
+        )
+    )
     lo, hi = vertices.min(axis=0) - 0.05, vertices.max(axis=0) + 0.05
-    box = np.array([[1, 0, 0, -hi[0]], [-1, 0, 0, lo[0]], [0, 1, 0, -hi[1]], [0, -1, 0, lo[1]],
-                    [0, 0, 1, -hi[2]], [0, 0, -1, lo[2]]], dtype=np.float64)
+    box = np.array(
+        [
+            [1, 0, 0, -hi[0]],
+            [-1, 0, 0, lo[0]],
+            [0, 1, 0, -hi[1]],
+            [0, -1, 0, lo[1]],
+            [0, 0, 1, -hi[2]],
+            [0, 0, -1, lo[2]],
+        ],
+        dtype=np.float64,
+    )
     tri = Delaunay(sites)
     indptr, nbrs = tri.vertex_neighbor_vertices
     total = 0
     for i in range(len(sites)):
-        nb = nbrs[indptr[i]:indptr[i + 1]]
+        nb = nbrs[indptr[i] : indptr[i + 1]]
         n = sites[nb] - sites[i]
         off = -np.einsum("ij,ij->i", n, 0.5 * (sites[nb] + sites[i]))
         hs = np.vstack([np.hstack([n, off[:, None]]), box])
@@ -100,8 +126,7 @@ def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
     from fracture.sites import sample_inside
 
     inside = InsideTest(surface.positions, surface.welded_faces())
-    sites = sample_inside(inside, surface.positions.min(0), surface.positions.max(0), pieces,
-                          np.random.default_rng(1))
+    sites = sample_inside(inside, surface.positions.min(0), surface.positions.max(0), pieces, np.random.default_rng(1))
     opts = parse_options({"sites": {"mode": "explicit", "points": sites.tolist()}})
     compute(surface, opts)  # warm-up (imports, first-call costs)
     ours, base = [], []
@@ -114,8 +139,11 @@ def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
         base.append(time.perf_counter() - t)
     vol = sum(i.volume for i in result.infos)
     return {
-        "case": name, "triangles": int(len(mesh.faces)), "pieces_requested": pieces,
-        "pieces": len(result.pieces), "ours_ms": 1000 * statistics.median(ours),
+        "case": name,
+        "triangles": int(len(mesh.faces)),
+        "pieces_requested": pieces,
+        "pieces": len(result.pieces),
+        "ours_ms": 1000 * statistics.median(ours),
         "naive_ms": 1000 * statistics.median(base),
         "volume_rel_err": abs(vol - result.solid.volume) / result.solid.volume,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -132,21 +160,27 @@ def main() -> None:
         name, kind, pieces = next(c for c in CASES if c[0] == a.case)
         print(json.dumps(run_case(name, kind, pieces, a.reps)))
         return
-    print(f"{'case':<16}{'tris':>8}{'K':>5}{'pieces':>7}{'ours ms':>10}{'naive ms':>10}{'naive/ours':>11}"
-          f"{'thesis/ours':>12}{'blender/ours':>13}{'vol err':>10}{'peak MB':>9}")
+    print(
+        f"{'case':<16}{'tris':>8}{'K':>5}{'pieces':>7}{'ours ms':>10}{'naive ms':>10}{'naive/ours':>11}"
+        f"{'thesis/ours':>12}{'blender/ours':>13}{'vol err':>10}{'peak MB':>9}"
+    )
     for name, _, _ in CASES:
         if a.quick and name == "sphere300k":
             continue
         reps = max(1, a.reps // 2) if name == "sphere300k" else a.reps
-        out = subprocess.run([sys.executable, __file__, "--case", name, "--reps", str(reps)],
-                             capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, __file__, "--case", name, "--reps", str(reps)], capture_output=True, text=True, check=True
+        )
         r = json.loads(out.stdout.strip().splitlines()[-1])
         ours = float(r["ours_ms"])
         thesis = f"{THESIS_MS[name] / ours:.1f}x" if name in THESIS_MS else "-"
         blender = f"{1000 * BLENDER_S[name] / ours:.1f}x" if name in BLENDER_S else "-"
-        print(f"{name:<16}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}"
-              f"{float(r['naive_ms']):>10.1f}{float(r['naive_ms']) / ours:>10.2f}x{thesis:>12}{blender:>13}"
-              f"{float(r['volume_rel_err']):>10.1e}{float(r['peak_rss_mb']):>9.0f}", flush=True)
+        print(
+            f"{name:<16}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}"
+            f"{float(r['naive_ms']):>10.1f}{float(r['naive_ms']) / ours:>10.2f}x{thesis:>12}{blender:>13}"
+            f"{float(r['volume_rel_err']):>10.1e}{float(r['peak_rss_mb']):>9.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -54,9 +54,7 @@ def merge_small(
     members: list[list[int]] = [[p.cell] for p in pieces]
     while True:
         graph = contact_graph(pieces)
-        small = sorted(
-            (p.volume, k) for k, p in enumerate(pieces) if p.volume < threshold
-        )
+        small = sorted((p.volume, k) for k, p in enumerate(pieces) if p.volume < threshold)
         target = None
         for _, k in small:
             best = max(

@@ -49,8 +49,10 @@ class _Bar:
         done = (STAGES.index(stage) + fraction) / len(STAGES) if stage in STAGES else fraction
         width = 30
         fill = int(round(done * width))
-        sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {done * 100:5.1f}% {stage:<9} "
-                         f"{time.perf_counter() - self.start:6.1f}s")
+        sys.stderr.write(
+            f"\r[{'#' * fill}{'.' * (width - fill)}] {done * 100:5.1f}% {stage:<9} "
+            f"{time.perf_counter() - self.start:6.1f}s"
+        )
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -94,21 +96,31 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(report, indent=1))
             else:
                 t = report["topology"]
-                print(f"{args.input}: {report['format']}, {report['triangles']} triangles, "
-                      f"{report['primitives']} primitives, {report['materials']} materials, "
-                      f"uv={report['has_uvs']} colours={report['has_colors']}")
-                print(f"  closed={t['closed']} boundary_edges={t['boundary_edges']} holes={t['holes']} "
-                      f"nonmanifold_edges={t['nonmanifold_edges']} bodies={t['bodies']} volume={t['volume']:.6g}")
+                print(
+                    f"{args.input}: {report['format']}, {report['triangles']} triangles, "
+                    f"{report['primitives']} primitives, {report['materials']} materials, "
+                    f"uv={report['has_uvs']} colours={report['has_colors']}"
+                )
+                print(
+                    f"  closed={t['closed']} boundary_edges={t['boundary_edges']} holes={t['holes']} "
+                    f"nonmanifold_edges={t['nonmanifold_edges']} bodies={t['bodies']} volume={t['volume']:.6g}"
+                )
                 for note in report["notes"]:
                     print(f"  note: {note}")
-                print("  fracturable" if report["fracturable"] else f"  not fracturable: {report['problem']['message']}")
+                print(
+                    "  fracturable" if report["fracturable"] else f"  not fracturable: {report['problem']['message']}"
+                )
             return 0 if report["fracturable"] else 1
         if args.options:
             options: Any = args.options
         else:
             options = {
-                "pieces": args.pieces, "seed": args.seed, "repair": args.repair, "gap": args.gap,
-                "min_piece_volume": args.min_piece_volume, "density": args.density,
+                "pieces": args.pieces,
+                "seed": args.seed,
+                "repair": args.repair,
+                "gap": args.gap,
+                "min_piece_volume": args.min_piece_volume,
+                "density": args.density,
             }
             if args.simplify is not None:
                 options["simplify"] = {"ratio": args.simplify}
@@ -123,14 +135,21 @@ def main(argv: list[str] | None = None) -> int:
         out = args.output or (args.input.rsplit(".", 1)[0] + "-pieces.zip")
         result.write_zip(out)
         m = result.manifest
-        summary = {"output": out, "pieces": m["totals"]["pieces"], "volume": m["totals"]["volume"],
-                   "volume_relative_error": m["totals"]["volume_relative_error"],
-                   "triangles": m["totals"]["triangles"], "notes": m["notes"]}
+        summary = {
+            "output": out,
+            "pieces": m["totals"]["pieces"],
+            "volume": m["totals"]["volume"],
+            "volume_relative_error": m["totals"]["volume_relative_error"],
+            "triangles": m["totals"]["triangles"],
+            "notes": m["notes"],
+        }
         if args.json:
             print(json.dumps(summary, indent=1))
         else:
-            print(f"{out}: {summary['pieces']} pieces, {summary['triangles']} triangles, "
-                  f"volume error {summary['volume_relative_error']:.1e}")
+            print(
+                f"{out}: {summary['pieces']} pieces, {summary['triangles']} triangles, "
+                f"volume error {summary['volume_relative_error']:.1e}"
+            )
         return 0
     except FractureError as exc:
         if getattr(args, "json", False):

@@ -159,9 +159,7 @@ def _read_piece(island: m3d.Manifold, cell: Cell, run_material: dict[int, int], 
     return read_piece(island, cell.index, [cell], run_material)
 
 
-def read_piece(
-    island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]
-) -> Piece | None:
+def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
     """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
     mesh = island.to_mesh64(normal_idx=0)
     props = np.asarray(mesh.vert_properties, dtype=np.float64)

@@ -20,22 +20,23 @@ from .preview import render_exploded
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
-def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Surface,
-           origin: F64) -> list[MeshPart]:
+def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Surface, origin: F64) -> list[MeshPart]:
     """One part per exterior material plus one for the cut faces; material n = default, n+1 = interior."""
     parts: list[MeshPart] = []
     ext_materials = sorted(set(piece.face_material.tolist()) - {INTERIOR})
     for m in ext_materials:
         sel = piece.faces[piece.face_material == m]
         used, local = np.unique(sel, return_inverse=True)
-        parts.append(MeshPart(
-            positions=piece.positions[used] - origin,
-            faces=local.reshape(-1, 3),
-            normals=_unit(piece.normals[used]),
-            material=m if m >= 0 else n_materials,
-            uvs=piece.uvs[used] if surface.has_uvs else None,
-            colors=piece.colors[used] if surface.has_colors else None,
-        ))
+        parts.append(
+            MeshPart(
+                positions=piece.positions[used] - origin,
+                faces=local.reshape(-1, 3),
+                normals=_unit(piece.normals[used]),
+                material=m if m >= 0 else n_materials,
+                uvs=piece.uvs[used] if surface.has_uvs else None,
+                colors=piece.colors[used] if surface.has_colors else None,
+            )
+        )
     interior = piece.face_material == INTERIOR
     if interior.any():
         normals, uvs = interior_corners(piece, options.interior.uv_scale)
@@ -43,14 +44,16 @@ def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Su
         pos = piece.positions[corners] - origin
         key = np.hstack([pos, normals.reshape(-1, 3)])
         uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-        parts.append(MeshPart(
-            positions=uniq[:, :3],
-            faces=inverse.reshape(-1, 3),
-            normals=normals.reshape(-1, 3)[first],
-            material=n_materials + 1,
-            uvs=uvs.reshape(-1, 2)[first],
-            colors=np.tile(options.interior.color, (len(uniq), 1)) if surface.has_colors else None,
-        ))
+        parts.append(
+            MeshPart(
+                positions=uniq[:, :3],
+                faces=inverse.reshape(-1, 3),
+                normals=normals.reshape(-1, 3)[first],
+                material=n_materials + 1,
+                uvs=uvs.reshape(-1, 2)[first],
+                colors=np.tile(options.interior.color, (len(uniq), 1)) if surface.has_colors else None,
+            )
+        )
     return parts
 
 
@@ -64,12 +67,14 @@ def _unit(n: F64) -> F64:
 def _materials(surface: Surface, options: FractureOptions) -> list[dict[str, Any]]:
     mats = [material_json(m) for m in surface.materials]
     mats.append(material_json(Material(name="default", metallic_factor=0.0, roughness_factor=0.8)))
-    interior = material_json(Material(
-        name=options.interior.material,
-        base_color_factor=tuple(options.interior.color),  # type: ignore[arg-type]
-        metallic_factor=0.0,
-        roughness_factor=0.9,
-    ))
+    interior = material_json(
+        Material(
+            name=options.interior.material,
+            base_color_factor=tuple(options.interior.color),  # type: ignore[arg-type]
+            metallic_factor=0.0,
+            roughness_factor=0.9,
+        )
+    )
     mats.append(interior)
     return mats
 
@@ -106,18 +111,24 @@ def build_outputs(
     for piece, info in zip(pieces, infos, strict=True):
         origin = np.asarray(info.centroid)
         parts = _parts(piece, n_mat, options, surface, origin)
-        node = NodeSpec(name=f"piece_{info.id:04d}", parts=parts, translation=tuple(info.centroid),  # type: ignore[arg-type]
-                        extras={"piece": info.id, "volume": info.volume, "mass": info.mass})
+        node = NodeSpec(
+            name=f"piece_{info.id:04d}",
+            parts=parts,
+            translation=tuple(info.centroid),  # type: ignore[arg-type]
+            extras={"piece": info.id, "volume": info.volume, "mass": info.mass},
+        )
         own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)
-        builder = GlbBuilder(_compact([own.parts], materials), surface.images, embed_images=False,
-                             image_uris=texture_names)
+        builder = GlbBuilder(
+            _compact([own.parts], materials), surface.images, embed_images=False, image_uris=texture_names
+        )
         files[f"pieces/piece_{info.id:04d}.glb"] = builder.build([own], scene_name=node.name)
         scene_nodes.append(node)
     if options.output.scene:
         scene_parts = [MeshPart(**vars(p)) for nd in scene_nodes for p in nd.parts]
         del scene_parts
-        nodes = [NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras)
-                 for nd in scene_nodes]
+        nodes = [
+            NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras) for nd in scene_nodes
+        ]
         mats = _compact([nd.parts for nd in nodes], materials)
         files["scene.glb"] = GlbBuilder(mats, surface.images, embed_images=True).build(nodes)
     if options.output.preview:

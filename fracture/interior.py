@@ -27,7 +27,8 @@ def interior_corners(piece: Piece, uv_scale: float) -> tuple[F64, F64]:
     """Per-corner normals (k, 3, 3) and UVs (k, 3, 2) of the piece's cut faces, in face order."""
     idx = np.flatnonzero(piece.face_material == INTERIOR)
     n = piece.face_normal[idx]
-    canonical = np.where((piece.face_neighbour[idx] > piece.cell)[:, None] | (piece.face_neighbour[idx] < 0)[:, None], n, -n)
+    forward = (piece.face_neighbour[idx] > piece.cell) | (piece.face_neighbour[idx] < 0)
+    canonical = np.where(forward[:, None], n, -n)
     t1, t2 = tangent_frame(canonical)
     p = piece.positions[piece.faces[idx]]  # (k, 3, 3)
     u = np.einsum("kcj,kj->kc", p, t1) * uv_scale

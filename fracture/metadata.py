@@ -123,12 +123,14 @@ def _points_in_triangles(points: F64, tri: F64) -> np.ndarray:
         p = P[s : s + 256, None, :]
         a, b, c = T[None, :, 0], T[None, :, 1], T[None, :, 2]
 
-        def side(u: F64, v: F64) -> F64:
-            return (v[..., 0] - u[..., 0]) * (p[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (p[..., 0] - u[..., 0])
-
-        d1, d2, d3 = side(a, b), side(b, c), side(c, a)
+        d1, d2, d3 = _side(a, b, p), _side(b, c, p), _side(c, a, p)
         eps = 1e-12
         has_neg = (d1 < -eps) | (d2 < -eps) | (d3 < -eps)
         has_pos = (d1 > eps) | (d2 > eps) | (d3 > eps)
         out[s : s + 256] = (~(has_neg & has_pos)).any(axis=1)
     return out
+
+
+def _side(u: F64, v: F64, p: F64) -> F64:
+    """Twice the signed area of (u, v, p): which side of the line u→v the point p is on."""
+    return (v[..., 0] - u[..., 0]) * (p[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (p[..., 0] - u[..., 0])

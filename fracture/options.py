@@ -73,9 +73,7 @@ class PatternSites(_Strict):
         return q
 
 
-SiteOptions = Annotated[
-    UniformSites | ImpactSites | ExplicitSites | PatternSites, Field(discriminator="mode")
-]
+SiteOptions = Annotated[UniformSites | ImpactSites | ExplicitSites | PatternSites, Field(discriminator="mode")]
 
 
 class InteriorOptions(_Strict):

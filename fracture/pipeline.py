@@ -77,8 +77,10 @@ def load_asset(source: Source, limits: Limits) -> Asset:
     if isinstance(source, Asset):
         asset = source
     elif isinstance(source, trimesh.Trimesh):
-        asset = Asset([Primitive(np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64))],
-                      source_format="trimesh")
+        asset = Asset(
+            [Primitive(np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64))],
+            source_format="trimesh",
+        )
     else:
         asset = load(source)
     if asset.triangle_count > limits.max_triangles:
@@ -118,8 +120,9 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     notes: list[str] = []
     if options.min_piece_volume > 0:
         before = len(pieces)
-        pieces = merge_small(pieces, {c.index: c for c in cells}, solid.run_material,
-                             options.min_piece_volume * solid.volume)
+        pieces = merge_small(
+            pieces, {c.index: c for c in cells}, solid.run_material, options.min_piece_volume * solid.volume
+        )
         if len(pieces) < before:
             notes.append(f"merged {before - len(pieces)} pieces under min_piece_volume into neighbours")
     if options.simplify is not None:

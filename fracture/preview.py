@@ -19,7 +19,9 @@ def render_exploded(
     size: tuple[int, int] = (640, 480),
 ) -> bytes:
     """PNG bytes. ``parts`` = (triangles (m, 3, 3), rgb (m, 3) in 0..1, unused) per piece."""
-    tris = np.concatenate([t + o for (t, _, _), o in zip(parts, offsets, strict=True)]) if parts else np.zeros((0, 3, 3))
+    tris: np.ndarray = (
+        np.concatenate([t + o for (t, _, _), o in zip(parts, offsets, strict=True)]) if parts else np.zeros((0, 3, 3))
+    )
     rgb = np.concatenate([c for _, c, _ in parts]) if parts else np.zeros((0, 3))
     if len(tris) > _MAX_TRIANGLES:
         keep = np.linspace(0, len(tris) - 1, _MAX_TRIANGLES).astype(np.int64)
@@ -35,7 +37,7 @@ def render_exploded(
         lo, hi = p.min(axis=0), p.max(axis=0)
         scale = 0.9 * min(size[0] / max(hi[0] - lo[0], 1e-12), size[1] / max(hi[1] - lo[1], 1e-12))
         centre = (lo + hi) / 2
-        xy = np.empty((len(p), 2))
+        xy: np.ndarray = np.empty((len(p), 2))
         xy[:, 0] = (p[:, 0] - centre[0]) * scale + size[0] / 2
         xy[:, 1] = size[1] / 2 - (p[:, 1] - centre[1]) * scale
         xy = xy.reshape(-1, 3, 2)

@@ -37,7 +37,11 @@ def repair(surface: Surface) -> Surface:
     trimesh.repair.fix_inversion(mesh, multibody=True)
     faces = _follow_permutation(faces, surface.weld, np.asarray(mesh.faces, dtype=np.int64))
     positions, normals, uvs, colors, weld = (
-        surface.positions, surface.normals, surface.uvs, surface.colors, surface.weld
+        surface.positions,
+        surface.normals,
+        surface.uvs,
+        surface.colors,
+        surface.weld,
     )
     loops = _boundary_loops(weld[faces])
     if loops:

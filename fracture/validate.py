@@ -15,9 +15,9 @@ from scipy.spatial import cKDTree
 
 from .errors import (
     InsideOutError,
+    NoMeshError,
     NonFiniteError,
     NonManifoldError,
-    NoMeshError,
     NotClosedError,
     TooLargeError,
     ZeroVolumeError,
@@ -78,9 +78,7 @@ def to_surface(asset: Asset) -> Surface:
     colors = np.concatenate([p.colors if p.colors is not None else np.ones((len(p.positions), 4)) for p in prims])
     bad = ~np.isfinite(positions).all(axis=1)
     if bad.any():
-        raise NonFiniteError(
-            f"{int(bad.sum())} vertex positions are NaN or infinite", count=int(bad.sum())
-        )
+        raise NonFiniteError(f"{int(bad.sum())} vertex positions are NaN or infinite", count=int(bad.sum()))
     weld = weld_by_position(positions)
     if has_normals:
         normals = np.concatenate([p.normals for p in prims if p.normals is not None])
@@ -213,7 +211,5 @@ def check(surface: Surface, limits: Limits) -> Topology:
     if extent <= 0 or abs(topo.volume) <= TOL.zero_volume * extent**3:
         raise ZeroVolumeError("mesh encloses no volume (it is flat or empty)", **topo.as_dict())
     if topo.volume < 0:
-        raise InsideOutError(
-            f"mesh is inside out: its volume is {topo.volume:.6g} (negative)" + hint, **topo.as_dict()
-        )
+        raise InsideOutError(f"mesh is inside out: its volume is {topo.volume:.6g} (negative)" + hint, **topo.as_dict())
     return topo

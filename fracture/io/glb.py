@@ -38,8 +38,14 @@ class NodeSpec:
 
 
 class GlbBuilder:
-    def __init__(self, materials: list[dict[str, Any]], images: list[Image], *, embed_images: bool,
-                 image_uris: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        materials: list[dict[str, Any]],
+        images: list[Image],
+        *,
+        embed_images: bool,
+        image_uris: list[str] | None = None,
+    ) -> None:
         self.doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": GENERATOR}}
         self.bin = bytearray()
         self.accessors: list[dict[str, Any]] = []
@@ -66,7 +72,12 @@ class GlbBuilder:
             data = flat.astype(np.uint32 if big else np.uint16)
             ctype = 5125 if big else 5123
             view = self._view(data.tobytes(), 34963)
-            acc: dict[str, Any] = {"bufferView": view, "componentType": ctype, "count": int(flat.size), "type": "SCALAR"}
+            acc: dict[str, Any] = {
+                "bufferView": view,
+                "componentType": ctype,
+                "count": int(flat.size),
+                "type": "SCALAR",
+            }
         else:
             data32 = np.ascontiguousarray(array, dtype="<f4")
             view = self._view(data32.tobytes(), 34962)
@@ -94,12 +105,14 @@ class GlbBuilder:
                     attrs["TEXCOORD_0"] = self._accessor(part.uvs, "VEC2")
                 if part.colors is not None:
                     attrs["COLOR_0"] = self._accessor(part.colors, "VEC4")
-                prims.append({
-                    "attributes": attrs,
-                    "indices": self._accessor(part.faces, "SCALAR", indices=True),
-                    "material": part.material,
-                    "mode": 4,
-                })
+                prims.append(
+                    {
+                        "attributes": attrs,
+                        "indices": self._accessor(part.faces, "SCALAR", indices=True),
+                        "material": part.material,
+                        "mode": 4,
+                    }
+                )
                 used_materials.add(part.material)
             node: dict[str, Any] = {"name": spec.name}
             if prims:
@@ -152,7 +165,9 @@ class GlbBuilder:
                     image_index[img] = len(images) - 1
                 tex: dict[str, Any] = {"source": image_index[img]}
                 if sampler:
-                    samplers.append({k: v for k, v in sampler.items() if k in ("magFilter", "minFilter", "wrapS", "wrapT")})
+                    samplers.append(
+                        {k: v for k, v in sampler.items() if k in ("magFilter", "minFilter", "wrapS", "wrapT")}
+                    )
                     tex["sampler"] = len(samplers) - 1
                 textures.append(tex)
                 texture_index[(img, skey)] = len(textures) - 1

@@ -243,8 +243,7 @@ class _Reader:
                 self.notes.append(f"required extension {name} ignored: only core glTF materials are kept")
                 continue
             raise UnsupportedFeatureError(
-                f"this file uses {what} ({name}), which the engine cannot decode; "
-                "export it without compression",
+                f"this file uses {what} ({name}), which the engine cannot decode; export it without compression",
                 extension=name,
             )
         images = self.read_images()
@@ -281,7 +280,9 @@ class _Reader:
             for child in reversed(node.get("children", [])):
                 stack.append((int(child), world, depth + 1))
         if not primitives:
-            raise NoMeshError("the file holds no triangle geometry" + (f" ({'; '.join(self.notes)})" if self.notes else ""))
+            raise NoMeshError(
+                "the file holds no triangle geometry" + (f" ({'; '.join(self.notes)})" if self.notes else "")
+            )
         return Asset(primitives, materials, images, "gltf", self.notes, instances)
 
     def instance_matrices(self, node: dict[str, Any], world: F64) -> list[F64]:
