@@ -1,0 +1,74 @@
+"""The ``fracture`` command: ``serve`` runs the HTTP service; every other verb is the engine's.
+
+``fracture serve [--host H] [--port P] [--workers N] [--data-dir DIR]``; ``fracture run …`` and
+``fracture info …`` go to ``fracture.cli.main``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+SERVE_HELP = "serve the HTTP API, the browser page and the worker pool"
+
+
+def serve_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fracture serve", description=SERVE_HELP + " (settings: FRACTURE_* variables)")
+    p.add_argument("--host", help="bind address (FRACTURE_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (FRACTURE_PORT, default 8000; 0 picks a free one)")
+    p.add_argument("--workers", type=int, help="worker processes (FRACTURE_WORKERS, default: CPU count)")
+    p.add_argument("--data-dir", help="job store and cache (FRACTURE_DATA_DIR, default ./data)")
+    return p
+
+
+def serve(argv: list[str]) -> int:
+    args = serve_parser().parse_args(argv)
+    from .config import SettingsError, load_settings
+
+    try:
+        settings = load_settings(host=args.host, port=args.port, workers=args.workers, data_dir=args.data_dir)
+    except SettingsError as exc:
+        print(f"fracture serve: {exc}", file=sys.stderr)
+        return 2
+
+    import uvicorn
+
+    from . import logs
+    from .main import create_app
+
+    logs.configure(settings.log_level)
+    app = create_app(settings)
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_config=None,
+        log_level=settings.log_level,
+        access_log=False,
+        # open SSE streams must not hold up shutdown; running jobs get shutdown_grace_s after this
+        timeout_graceful_shutdown=5,
+        server_header=False,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "serve":
+        return serve(args[1:])
+    if not args or args[0] in ("-h", "--help"):
+        print(
+            "usage: fracture {serve,run,info} ...\n\n"
+            f"  serve   {SERVE_HELP}\n"
+            "  run     fracture a mesh into a zip of pieces\n"
+            "  info    what a mesh file holds and what is wrong with it\n\n"
+            "`fracture VERB --help` for a verb's options."
+        )
+        return 0 if args else 2
+    from fracture.cli import main as engine_main
+
+    return engine_main(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""Shared route dependencies as ``Annotated`` aliases."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from .config import Settings
+from .jobs.backend import JobBackend
+from .metrics import Metrics
+from .problems import Unauthorized
+
+
+def get_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+def get_backend(request: Request) -> JobBackend:
+    backend: JobBackend = request.app.state.backend
+    return backend
+
+
+def get_metrics(request: Request) -> Metrics:
+    metrics: Metrics = request.app.state.metrics
+    return metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+BackendDep = Annotated[JobBackend, Depends(get_backend)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+
+_bearer = HTTPBearer(auto_error=False, description="an API key, when the server has FRACTURE_API_KEYS")
+
+
+def key_matches(given: str, keys: list[str]) -> bool:
+    """Constant-time: every key is compared, whatever matched before."""
+    ok = False
+    for key in keys:
+        ok |= hmac.compare_digest(given.encode(), key.encode())
+    return ok
+
+
+def require_api_key(
+    settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> None:
+    if not settings.api_keys:
+        return
+    if credentials is None or credentials.scheme.lower() != "bearer":
+        raise Unauthorized(
+            "this server needs an API key: send `Authorization: Bearer <key>`",
+            headers={"WWW-Authenticate": 'Bearer realm="fracture"'},
+        )
+    if not key_matches(credentials.credentials, settings.api_keys):
+        raise Unauthorized("the API key is not valid", headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})

@@ -1,0 +1,156 @@
+"""The worker process: runs the engine on one job at a time, talking to the pool over a pipe.
+
+Messages to the pool, ``(kind, job_id, payload)``:
+``("ready", None, pid)`` once the engine is imported; ``("progress", id, {stage, progress})``;
+``("done", id, {artifacts, summary, stages})``; ``("failed", id, {code, message, details, stages})``.
+The pool sends a task dict, or None to stop. This module imports no web code; the engine is
+imported with it, so a worker is "ready" only once the first job would not pay for that.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import hashlib
+import io
+import json
+import os
+import signal
+import sys
+import time
+import traceback
+import zipfile
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import fracture
+from fracture import STAGES
+from fracture.errors import FractureError
+
+PROGRESS_INTERVAL_S = 0.1
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to kill us when the service dies, so no orphan keeps computing."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+
+def worker_main(conn: Connection, parent_pid: int) -> None:
+    """Entry point of a spawned worker process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the service, which stops us
+    _die_with_parent(parent_pid)
+    conn.send(("ready", None, os.getpid()))
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        try:
+            conn.send(run_task(task, conn))
+        except (BrokenPipeError, OSError):
+            return
+
+
+class _Progress:
+    """The engine's progress callback: overall fraction, stage timings, throttled messages."""
+
+    def __init__(self, job_id: str, conn: Connection | None) -> None:
+        self.job_id = job_id
+        self.conn = conn
+        self.stage: str | None = None
+        self.stage_started = time.monotonic()
+        self.durations: dict[str, float] = {}
+        self.overall = 0.0
+        self.last_sent = 0.0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        changed = stage != self.stage
+        if changed:
+            self._close_stage(now)
+            self.stage, self.stage_started = stage, now
+        # overall progress: the stages share 0..1 evenly
+        index = STAGES.index(stage) if stage in STAGES else len(STAGES) - 1
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        self.overall = max(self.overall, min((index + fraction) / len(STAGES), 1.0))
+        if self.conn is not None and (changed or now - self.last_sent >= PROGRESS_INTERVAL_S):
+            self.last_sent = now
+            self.conn.send(("progress", self.job_id, {"stage": stage, "progress": round(self.overall, 4)}))
+
+    def _close_stage(self, now: float) -> None:
+        if self.stage is not None:
+            self.durations[self.stage] = self.durations.get(self.stage, 0.0) + now - self.stage_started
+
+    def finish(self) -> dict[str, float]:
+        self._close_stage(time.monotonic())
+        self.stage = None
+        return self.durations
+
+
+def _write(out_dir: Path, name: str, data: bytes) -> dict[str, Any]:
+    path = out_dir / name
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    return {"path": str(path), "sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+
+
+def summarize(manifest: dict[str, Any], zip_size: int) -> dict[str, Any]:
+    """The job resource's ``result`` summary, read from the engine's manifest."""
+    totals = manifest.get("totals") or {}
+    source = manifest.get("input") or {}
+    volume = source.get("volume", totals.get("volume"))
+    return {
+        "pieces": int(totals.get("pieces", len(manifest.get("pieces") or ()))),
+        "bytes": zip_size,
+        "triangles": int(totals.get("triangles", 0)),
+        "volume": float(volume) if volume is not None else None,
+    }
+
+
+def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str, str, dict[str, Any]]:
+    """Run one job: the engine on the input blob, artifacts written (fsynced) into ``out_dir``."""
+    job_id = task["job_id"]
+    progress = _Progress(job_id, conn)
+    try:
+        # bytes, not the path: a .gltf must not resolve URIs against our disk
+        data = Path(task["input"]).read_bytes()
+        options = fracture.parse_options(task["options"])
+        result = fracture.fracture(
+            data, options, progress=progress, limits=fracture.Limits(max_triangles=task["max_triangles"])
+        )
+        zip_bytes = result.zip_bytes()
+        out_dir = Path(task["out_dir"])
+        out_dir.mkdir(parents=True, exist_ok=True)
+        artifacts = {"zip": _write(out_dir, "result.zip", zip_bytes)}
+        with zipfile.ZipFile(io.BytesIO(zip_bytes)) as archive:
+            names = set(archive.namelist())
+            manifest_bytes = (
+                archive.read("manifest.json")
+                if "manifest.json" in names
+                else json.dumps(result.manifest, sort_keys=True).encode()
+            )
+        artifacts["manifest"] = _write(out_dir, "manifest.json", manifest_bytes)
+        if result.preview_png:
+            artifacts["preview"] = _write(out_dir, "preview.png", result.preview_png)
+        if result.scene_glb:
+            artifacts["scene"] = _write(out_dir, "scene.glb", result.scene_glb)
+        summary = summarize(json.loads(manifest_bytes), len(zip_bytes))
+        return ("done", job_id, {"artifacts": artifacts, "summary": summary, "stages": progress.finish()})
+    except FractureError as exc:
+        error = exc.to_dict()
+    except MemoryError:
+        error = {"code": "engine-error", "message": "the engine ran out of memory", "details": {}}
+    except Exception as exc:  # the engine's bug is one job's failure, not the worker's
+        traceback.print_exc(file=sys.stderr)
+        error = {"code": "engine-error", "message": f"{type(exc).__name__}: {exc}", "details": {}}
+    error["stages"] = progress.finish()
+    return ("failed", job_id, error)

@@ -1,0 +1,84 @@
+"""Builds the FastAPI app: ``create_app(settings)``."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+
+from . import __version__
+from .config import Settings
+from .jobs.backend import JobBackend, make_backend
+from .metrics import Metrics
+from .middleware import RequestContext
+from .problems import Problem, install_handlers
+from .routes import fractures, health, patterns, web
+
+DESCRIPTION = """Voronoi fracture of glTF/GLB (and OBJ/STL/PLY) meshes into closed pieces.
+
+Submit a mesh to `POST /v1/fractures`; the job id is the content hash of the upload, the
+canonical options and the engine version, so the same submission is computed once. Errors are
+`application/problem+json` with a stable `type` (`/problems/<code>`).
+"""
+
+
+def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI:
+    """The app; the backend (workers, store) starts with the app's lifespan, not here."""
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if app.state.backend is None:
+            app.state.backend = make_backend(settings, metrics)
+        await app.state.backend.start()
+        try:
+            yield
+        finally:
+            await app.state.backend.stop()
+
+    app = FastAPI(
+        title="fracture",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.state.backend = backend
+    install_handlers(app)
+    app.include_router(fractures.router)
+    app.include_router(patterns.router)
+    app.include_router(health.router)
+    app.include_router(web.router)
+    web.mount_static(app)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST", "DELETE", "OPTIONS"],
+            allow_headers=["Authorization", "Content-Type", "Prefer", "If-None-Match", "X-Request-ID"],
+            expose_headers=["Location", "ETag", "Retry-After", "X-Request-ID", "Preference-Applied"],
+            max_age=600,
+        )
+    app.add_middleware(RequestContext, metrics=metrics)
+    _document_problems(app)
+    return app
+
+
+def _document_problems(app: FastAPI) -> None:
+    """Add the Problem schema to the OpenAPI components (the routes refer to it)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            schema.setdefault("components", {}).setdefault("schemas", {})["Problem"] = Problem.model_json_schema()
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -1,0 +1,303 @@
+"""``/v1/fractures``: submit, status, results, progress events, cancel."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Header, Request, Response
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+
+import fracture
+from fracture.errors import OptionsError
+
+from ..config import Settings
+from ..deps import BackendDep, MetricsDep, SettingsDep, require_api_key
+from ..jobs.backend import Upload
+from ..jobs.model import Job, job_id_for
+from ..problems import (
+    INPUT_ERROR_CODES,
+    JobProblem,
+    NotFound,
+    NotReady,
+    ServiceUnavailable,
+    problem_dict,
+    problem_responses,
+)
+from ..schemas import JobResource, job_resource
+from ..uploads import RAW_TYPES, options_from, receive
+
+router = APIRouter(prefix="/v1/fractures", tags=["fractures"], dependencies=[Depends(require_api_key)])
+
+IMMUTABLE = "public, max-age=31536000, immutable"
+SSE_HEARTBEAT_S = 15.0
+_PREFER_WAIT = re.compile(r"(?:^|[,;\s])wait\s*=\s*(\d+(?:\.\d+)?)", re.IGNORECASE)
+
+_binary = {"schema": {"type": "string", "format": "binary"}}
+SUBMIT_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": "multipart with a `mesh` file and an `options` JSON field, or the file itself "
+        "(options as query parameters); the format is read from the bytes",
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["mesh"],
+                    "properties": {
+                        "mesh": {"type": "string", "format": "binary"},
+                        "options": {"type": "string", "description": "fracture options as a JSON object"},
+                    },
+                }
+            },
+            **{media: _binary for media in sorted(RAW_TYPES)},
+        },
+    },
+    "parameters": [
+        {
+            "name": "options",
+            "in": "query",
+            "required": False,
+            "schema": {"type": "string"},
+            "description": "fracture options as a JSON object",
+        },
+        {
+            "name": "pieces",
+            "in": "query",
+            "required": False,
+            "schema": {"type": "integer"},
+            "description": "any option can be given as a query parameter (JSON value; dotted names nest)",
+        },
+        {"name": "seed", "in": "query", "required": False, "schema": {"type": "integer"}},
+    ],
+}
+JOB_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "model": JobResource,
+        "description": "the result is already there (or the job ended within `wait`)",
+    },
+    202: {
+        "model": JobResource,
+        "description": "queued or running; poll `Location` or follow `links.events`",
+        "headers": {"Location": {"schema": {"type": "string"}}},
+    },
+}
+
+
+def _prefer_wait(prefer: str | None, settings: Settings) -> float:
+    match = _PREFER_WAIT.search(prefer or "")
+    return min(float(match.group(1)), settings.wait_max_s) if match else 0.0
+
+
+def _check_limits(options: fracture.FractureOptions, settings: Settings) -> None:
+    sites = getattr(options.sites, "points", None)
+    count, field = (len(sites), "sites.points") if sites is not None else (options.pieces, "pieces")
+    if count > settings.max_pieces:
+        message = f"at most {settings.max_pieces} pieces on this server"
+        raise OptionsError(f"invalid options: {field}: {message}", errors=[{"field": field, "message": message}])
+
+
+def _job_response(job: Job, status: int, extra: dict[str, str] | None = None) -> JSONResponse:
+    headers = {"Location": f"/v1/fractures/{job.id}", **(extra or {})}
+    return JSONResponse(job_resource(job), status_code=status, headers=headers)
+
+
+def _get_job(backend: BackendDep, job_id: str) -> Job:
+    job = backend.get(job_id) if re.fullmatch(r"[0-9a-f]{64}", job_id) else None
+    if job is None:
+        raise NotFound(f"no fracture job {job_id[:80]!r}")
+    return job
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=None,
+    summary="Submit a mesh to fracture",
+    responses={**JOB_RESPONSES, **problem_responses(401, 413, 415, 422, 503)},
+    openapi_extra=SUBMIT_BODY,
+)
+async def submit(
+    request: Request,
+    backend: BackendDep,
+    settings: SettingsDep,
+    metrics: MetricsDep,
+    prefer: Annotated[str | None, Header(description="`wait=N`: wait up to N s for the job to end")] = None,
+) -> Response:
+    if not backend.accepting():
+        raise ServiceUnavailable("the service is shutting down; retry shortly", headers={"Retry-After": "5"})
+    received = await receive(request, backend.blobs, settings.max_upload_bytes)
+    try:
+        options = fracture.parse_options(options_from(request.query_params, received))
+        _check_limits(options, settings)
+        canonical = options.canonical_json()
+        job_id = job_id_for(received.hasher, canonical, fracture.ENGINE_VERSION)
+        upload = Upload(received.path, received.hasher.hexdigest(), received.size, received.format, received.filename)
+        submission = backend.submit(upload, job_id, json.loads(canonical))
+    except BaseException:
+        received.path.unlink(missing_ok=True)
+        metrics.submissions.labels("rejected").inc()
+        raise
+    metrics.submissions.labels(submission.outcome).inc()
+    if submission.outcome == "cached":
+        metrics.cache_hits.inc()
+    elif submission.outcome == "computed":
+        metrics.cache_misses.inc()
+    job = submission.job
+    extra: dict[str, str] = {}
+    wait = _prefer_wait(prefer, settings)
+    if prefer and _PREFER_WAIT.search(prefer):
+        extra["Preference-Applied"] = f"wait={wait:g}"
+        if not job.terminal:
+            job = await backend.wait(job.id, wait) or job
+        if job.status == "failed" and job.error is not None and job.error.code in INPUT_ERROR_CODES:
+            raise JobProblem(problem_dict(job.error.code, job.error.message, job.error.details))
+    return _job_response(job, 200 if job.terminal else 202, extra)
+
+
+@router.get("/{job_id}", response_model=JobResource, summary="The job resource", responses=problem_responses(401, 404))
+async def get_job(job_id: str, backend: BackendDep) -> JSONResponse:
+    return JSONResponse(job_resource(_get_job(backend, job_id)))
+
+
+@router.delete(
+    "/{job_id}",
+    response_model=JobResource,
+    summary="Cancel a queued or running job (a finished job is returned unchanged)",
+    responses=problem_responses(401, 404),
+)
+async def cancel_job(job_id: str, backend: BackendDep) -> JSONResponse:
+    _get_job(backend, job_id)
+    job = backend.cancel(job_id)
+    if job is None:
+        raise NotFound(f"no fracture job {job_id!r}")
+    return JSONResponse(job_resource(job))
+
+
+def _etag_matches(header: str | None, etag: str) -> bool:
+    if not header:
+        return False
+    if header.strip() == "*":
+        return True
+    return any(tag.strip().removeprefix("W/") == etag for tag in header.split(","))
+
+
+async def _artifact(
+    request: Request,
+    backend: BackendDep,
+    metrics: MetricsDep,
+    job_id: str,
+    name: str,
+    media_type: str,
+    download_name: str | None = None,
+) -> Response:
+    job = _get_job(backend, job_id)
+    if job.status != "succeeded":
+        retry = {"Retry-After": "1"} if not job.terminal else {}
+        raise NotReady(f"the job is {job.status}; there is no result (yet)", headers=retry, job_status=job.status)
+    try:
+        blob = await asyncio.to_thread(backend.artifact, job, name)
+    except LookupError:
+        raise NotFound(f"this job has no {name} (see the job's options.output)") from None
+    if blob is None:
+        raise NotReady(
+            "the stored result was damaged or evicted; it is being recomputed",
+            headers={"Retry-After": "1"},
+            job_status="queued",
+        )
+    etag = f'"{blob.sha256}"'
+    headers = {"ETag": etag, "Cache-Control": IMMUTABLE}
+    if _etag_matches(request.headers.get("if-none-match"), etag):
+        return Response(status_code=304, headers=headers)
+    metrics.bytes_served.labels(name).inc(blob.size)
+    if download_name:
+        headers["Content-Disposition"] = f'attachment; filename="{download_name}"'
+    if blob.path is not None:
+        return FileResponse(blob.path, media_type=media_type, headers=headers)
+    return StreamingResponse(blob.iter_bytes(), media_type=media_type, headers=headers)
+
+
+def _binary_response(media_type: str, description: str) -> dict[int | str, dict[str, Any]]:
+    return {
+        200: {"description": description, "content": {media_type: _binary}},
+        304: {"description": "not modified (`If-None-Match` matched the ETag)"},
+        **problem_responses(401, 404, 409),
+    }
+
+
+@router.get(
+    "/{job_id}/result",
+    response_class=Response,
+    summary="The result zip",
+    responses=_binary_response("application/zip", "the result zip (immutable)"),
+)
+async def get_result(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "zip", "application/zip", f"fracture-{job_id[:12]}.zip")
+
+
+@router.get(
+    "/{job_id}/manifest",
+    response_class=Response,
+    summary="manifest.json of the result",
+    responses={
+        **_binary_response("application/json", "the manifest"),
+        200: {"description": "the manifest", "content": {"application/json": {"schema": {"type": "object"}}}},
+    },
+)
+async def get_manifest(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "manifest", "application/json")
+
+
+@router.get(
+    "/{job_id}/preview.png",
+    response_class=Response,
+    summary="The exploded-view preview",
+    responses=_binary_response("image/png", "preview.png"),
+)
+async def get_preview(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "preview", "image/png")
+
+
+@router.get(
+    "/{job_id}/scene.glb",
+    response_class=Response,
+    summary="All pieces in place, one GLB",
+    responses=_binary_response("model/gltf-binary", "scene.glb"),
+)
+async def get_scene(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "scene", "model/gltf-binary")
+
+
+@router.get(
+    "/{job_id}/events",
+    response_class=StreamingResponse,
+    summary="Progress as server-sent events",
+    responses={
+        200: {
+            "description": "`event: progress` (data: the job resource) for each change, then `event: done`",
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+        },
+        **problem_responses(401, 404),
+    },
+)
+async def job_events(job_id: str, backend: BackendDep) -> StreamingResponse:
+    _get_job(backend, job_id)
+
+    async def stream() -> AsyncIterator[str]:
+        async for job in backend.subscribe(job_id, SSE_HEARTBEAT_S):
+            if job is None:
+                yield ": keep-alive\n\n"
+                continue
+            data = json.dumps(job_resource(job), separators=(",", ":"))
+            yield f"event: progress\ndata: {data}\n\n"
+            if job.terminal:
+                yield f"event: done\ndata: {data}\n\n"
+
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )

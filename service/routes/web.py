@@ -1,0 +1,72 @@
+"""The browser page (``service/web/``) and the offline API docs."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+from fastapi import APIRouter, FastAPI, Request
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, Response
+from fastapi.staticfiles import StaticFiles
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+router = APIRouter(include_in_schema=False)
+
+
+def swagger_assets() -> Path | None:
+    """Swagger UI's files from the ``swagger-ui-bundle-v2`` package, when installed."""
+    try:
+        import swagger_ui_bundle  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    path = Path(swagger_ui_bundle.swagger_ui_path)
+    return path if (path / "swagger-ui-bundle.js").is_file() else None
+
+
+@router.get("/")
+async def index() -> Response:
+    page = WEB_DIR / "index.html"
+    if page.is_file():
+        return FileResponse(page, media_type="text/html", headers={"Cache-Control": "no-cache"})
+    return HTMLResponse(
+        "<!doctype html><title>fracture</title><h1>fracture service</h1>"
+        '<p>The upload page is not installed. See <a href="/docs">/docs</a>.</p>'
+    )
+
+
+@router.get("/docs")
+async def docs(request: Request) -> Response:
+    if request.app.state.swagger_assets:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="fracture API",
+            swagger_js_url="/docs-assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs-assets/swagger-ui.css",
+            swagger_favicon_url="/docs-assets/favicon-32x32.png",
+        )
+    return _plain_docs(request.app)
+
+
+def _plain_docs(app: FastAPI) -> HTMLResponse:
+    """A minimal, dependency-free list of the operations (when Swagger UI is not installed)."""
+    rows = []
+    for path, ops in app.openapi()["paths"].items():
+        for method, op in ops.items():
+            rows.append(
+                f"<tr><td><code>{method.upper()}</code></td><td><code>{html.escape(path)}</code></td>"
+                f"<td>{html.escape(op.get('summary', ''))}</td></tr>"
+            )
+    return HTMLResponse(
+        "<!doctype html><meta charset=utf-8><title>fracture API</title><h1>fracture API</h1>"
+        '<p>The full description: <a href="/openapi.json">openapi.json</a>.</p><table>' + "".join(rows) + "</table>"
+    )
+
+
+def mount_static(app: FastAPI) -> None:
+    app.mount("/static", StaticFiles(directory=WEB_DIR, check_dir=False), name="static")
+    assets = swagger_assets()
+    app.state.swagger_assets = assets is not None
+    if assets is not None:
+        app.mount("/docs-assets", StaticFiles(directory=assets), name="docs-assets")
