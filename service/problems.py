@@ -139,7 +139,7 @@ class JobProblem(ServiceError):
     """A job that failed on its input, answered directly (``Prefer: wait``)."""
 
     def __init__(self, error: dict[str, Any]) -> None:
-        super().__init__(str(error.get("detail", "")), **error)
+        super().__init__(str(error.get("detail", "")))
         self.error = error
 
     @property
