@@ -86,9 +86,7 @@ class BaseClient:
         elif isinstance(timeout, httpx.Timeout):
             self.timeout = timeout
         else:
-            self.timeout = httpx.Timeout(
-                float(timeout), connect=min(float(timeout), C.DEFAULT_TIMEOUT.connect or 5.0)
-            )
+            self.timeout = httpx.Timeout(float(timeout), connect=min(float(timeout), C.DEFAULT_TIMEOUT.connect or 5.0))
         self.max_retries = C.DEFAULT_MAX_RETRIES if max_retries is None else int(max_retries)
         if self.max_retries < 0:
             raise ValueError("max_retries must be >= 0")
@@ -197,9 +195,7 @@ class SyncAPIClient(BaseClient):
             default_headers=default_headers,
         )
         self._owns_http = http_client is None
-        self._http = http_client or httpx.Client(
-            base_url=self.base_url, timeout=self.timeout, follow_redirects=True
-        )
+        self._http = http_client or httpx.Client(base_url=self.base_url, timeout=self.timeout, follow_redirects=True)
         if http_client is not None and not str(http_client.base_url):
             http_client.base_url = httpx.URL(self.base_url)
 

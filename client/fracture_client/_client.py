@@ -67,9 +67,7 @@ class _Digest:
 
     def __init__(self, response: httpx.Response) -> None:
         tag = response.headers.get("etag", "").removeprefix("W/").strip('"')
-        self.expected = (
-            tag.lower() if len(tag) == 64 and all(c in "0123456789abcdefABCDEF" for c in tag) else None
-        )
+        self.expected = tag.lower() if len(tag) == 64 and all(c in "0123456789abcdefABCDEF" for c in tag) else None
         self.request = response.request
         self._h = hashlib.sha256()
 
@@ -79,8 +77,7 @@ class _Digest:
     def verify(self) -> None:
         if self.expected is not None and self._h.hexdigest() != self.expected:
             raise DownloadIntegrityError(
-                f"downloaded zip does not match its ETag (sha256 {self._h.hexdigest()[:12]}… "
-                f"!= {self.expected[:12]}…)",
+                f"downloaded zip does not match its ETag (sha256 {self._h.hexdigest()[:12]}… != {self.expected[:12]}…)",
                 request=self.request,
             )
 
@@ -431,9 +428,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
             except httpx.TransportError as exc:
                 raise self._connection_error(exc, response.request) from exc
 
-    def _open_result(
-        self, job_id: str, state: JobState, path: str | os.PathLike[str] | None
-    ) -> FractureResult:
+    def _open_result(self, job_id: str, state: JobState, path: str | os.PathLike[str] | None) -> FractureResult:
         etag = state.result.etag if state.result else None
         if path is not None:
             return FractureResult(self.download(job_id, path), job=state, etag=etag)
@@ -514,9 +509,7 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
             timeout=timeout,
         )
         response = await self.request(request)
-        return AsyncJob(
-            self, self._state(self.parse_json(response), response), cached=response.status_code == 200
-        )
+        return AsyncJob(self, self._state(self.parse_json(response), response), cached=response.status_code == 200)
 
     async def retrieve(self, job_id: str) -> AsyncJob:
         return AsyncJob(self, await self._get_state(job_id))
@@ -647,9 +640,7 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
             except httpx.TransportError as exc:
                 raise self._connection_error(exc, response.request) from exc
 
-    async def _open_result(
-        self, job_id: str, state: JobState, path: str | os.PathLike[str] | None
-    ) -> FractureResult:
+    async def _open_result(self, job_id: str, state: JobState, path: str | os.PathLike[str] | None) -> FractureResult:
         etag = state.result.etag if state.result else None
         if path is not None:
             return FractureResult(await self.download(job_id, path), job=state, etag=etag)

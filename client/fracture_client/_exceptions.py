@@ -465,9 +465,7 @@ def error_from_response(response: httpx.Response) -> APIStatusError:
             problem = {"detail": str(problem["detail"]), "raw": problem["detail"]}
     code = _code_of(problem)
     cls = error_class_for(code, response.status_code)
-    return cls(
-        _message(problem, response.status_code, response.reason_phrase), response=response, problem=problem
-    )
+    return cls(_message(problem, response.status_code, response.reason_phrase), response=response, problem=problem)
 
 
 def error_from_job_problem(problem: dict[str, Any], job: Job | AsyncJob) -> FractureAPIError:

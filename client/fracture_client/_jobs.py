@@ -233,9 +233,7 @@ class Job(_JobBase):
 
     def _follow_events(self, deadline: _Deadline, on_progress: ProgressCallback | None) -> bool:
         got_any = False
-        events = self._client._iter_event_states(
-            self.id, read_timeout=deadline.clamp(C.SSE_READ_TIMEOUT) or 0.1
-        )
+        events = self._client._iter_event_states(self.id, read_timeout=deadline.clamp(C.SSE_READ_TIMEOUT) or 0.1)
         with contextlib.closing(events):
             for state in events:
                 got_any = True
@@ -246,9 +244,7 @@ class Job(_JobBase):
                     break
         return got_any
 
-    def result(
-        self, path: str | os.PathLike[str] | None = None, *, timeout: float | None = None
-    ) -> FractureResult:
+    def result(self, path: str | os.PathLike[str] | None = None, *, timeout: float | None = None) -> FractureResult:
         """Wait if needed, download the zip and open it.
 
         With ``path`` the zip is streamed to that file (kept); otherwise to a temporary file
@@ -343,9 +339,7 @@ class AsyncJob(_JobBase):
 
     async def _follow_events(self, deadline: _Deadline, on_progress: AsyncProgressCallback | None) -> bool:
         got_any = False
-        events = self._client._iter_event_states(
-            self.id, read_timeout=deadline.clamp(C.SSE_READ_TIMEOUT) or 0.1
-        )
+        events = self._client._iter_event_states(self.id, read_timeout=deadline.clamp(C.SSE_READ_TIMEOUT) or 0.1)
         async with contextlib.aclosing(events):
             async for state in events:
                 got_any = True

@@ -246,9 +246,7 @@ class FractureOptions:
         return cls(**{k: v for k, v in d.items() if k in known})
 
 
-def merge_options(
-    options: FractureOptions | Mapping[str, Any] | None, overrides: Mapping[str, Any]
-) -> dict[str, Any]:
+def merge_options(options: FractureOptions | Mapping[str, Any] | None, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """``options`` (model or dict) with the non-None ``overrides`` on top, as JSON-ready dict."""
     if options is None:
         base: dict[str, Any] = {}
@@ -270,11 +268,10 @@ def merge_options(
 class InputInfo:
     """What was uploaded."""
 
-    __schema__: ClassVar[str] = "JobInput"
+    __schema__: ClassVar[str] = "JobInputOut"
     filename: str | None = None
     bytes: int | None = None
     format: str | None = None
-    sha256: str | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -286,7 +283,7 @@ class InputInfo:
 class ResultSummary:
     """The summary of a finished job's result (``pieces``, zip ``bytes``, ``etag``…)."""
 
-    __schema__: ClassVar[str] = "JobResultSummary"
+    __schema__: ClassVar[str] = "JobResultOut"
     pieces: int | None = None
     bytes: int | None = None
     etag: str | None = None
@@ -303,7 +300,7 @@ class ResultSummary:
 class JobState:
     """One snapshot of the job resource (``GET /v1/fractures/{id}``)."""
 
-    __schema__: ClassVar[str] = "Job"
+    __schema__: ClassVar[str] = "JobResource"
     id: str
     status: str
     progress: float = 0.0
@@ -418,9 +415,7 @@ class Piece:
         if isinstance(d.get("inertia"), list | tuple):
             d["inertia"] = tuple(_floats(row) for row in d["inertia"])
         neighbours = d.get("neighbours", d.pop("neighbors", None))
-        d["neighbours"] = (
-            tuple(Neighbour.parse(n) for n in neighbours) if isinstance(neighbours, list) else ()
-        )
+        d["neighbours"] = tuple(Neighbour.parse(n) for n in neighbours) if isinstance(neighbours, list) else ()
         return _lenient(cls, d)
 
 

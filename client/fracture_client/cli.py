@@ -87,9 +87,7 @@ def _floats(text: str, n: int, what: str) -> list[float]:
     try:
         values = [float(x) for x in text.replace(" ", "").split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{what}: expected {n} comma-separated numbers, got {text!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}") from None
     if len(values) != n:
         raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers, got {text!r}")
     return values
@@ -146,14 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--pattern-point", type=_vec3, metavar="X,Y,Z")
     o.add_argument("--pattern-scale", type=float)
     o.add_argument("--pattern-rotation", type=_vec4, metavar="X,Y,Z,W")
-    o.add_argument(
-        "--sites", type=_json_arg, metavar="JSON", help='sites object, e.g. \'{"mode":"explicit",...}\''
-    )
+    o.add_argument("--sites", type=_json_arg, metavar="JSON", help='sites object, e.g. \'{"mode":"explicit",...}\'')
     o.add_argument("--gap", type=float)
     o.add_argument("--min-piece-volume", type=float, metavar="FRACTION")
-    o.add_argument(
-        "--simplify", type=float, metavar="RATIO", help="keep this fraction of triangles per piece"
-    )
+    o.add_argument("--simplify", type=float, metavar="RATIO", help="keep this fraction of triangles per piece")
     o.add_argument("--density", type=float)
     o.add_argument("--repair", action="store_true", default=None, help="try to close/fix the mesh first")
     o.add_argument("--interior-material", metavar="NAME")
@@ -161,9 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--uv-scale", type=float)
     o.add_argument("--no-scene", action="store_true", help="leave scene.glb out of the zip")
     o.add_argument("--no-preview", action="store_true", help="leave preview.png out of the zip")
-    o.add_argument(
-        "--options", type=_json_arg, metavar="JSON|@FILE", help="options object; flags override it"
-    )
+    o.add_argument("--options", type=_json_arg, metavar="JSON|@FILE", help="options object; flags override it")
     w = p.add_argument_group("waiting")
     w.add_argument("--wait", action="store_true", help="wait for the job to finish")
     w.add_argument("--timeout", type=float, default=None, metavar="S", help="give up waiting after S seconds")
@@ -257,9 +249,7 @@ def _print_job(job: Job, args: argparse.Namespace, stdout: IO[str]) -> None:
     stdout.write(line + "\n")
 
 
-def _report_error(
-    exc: FractureClientError, args: argparse.Namespace, stdout: IO[str], stderr: IO[str]
-) -> int:
+def _report_error(exc: FractureClientError, args: argparse.Namespace, stdout: IO[str], stderr: IO[str]) -> int:
     if args.json and isinstance(exc, FractureAPIError):
         body = exc.problem or {"title": str(exc), "code": exc.code}
         json.dump(body, stdout, indent=2, sort_keys=True)
@@ -277,9 +267,7 @@ def _report_error(
     return EXIT_FAILED
 
 
-def _finish(
-    client: FractureClient, job: Job, args: argparse.Namespace, bar: ProgressBar, stderr: IO[str]
-) -> None:
+def _finish(client: FractureClient, job: Job, args: argparse.Namespace, bar: ProgressBar, stderr: IO[str]) -> None:
     """Wait (with the bar), then download / extract what was asked for."""
     try:
         job.wait(args.timeout, on_progress=bar)
@@ -298,9 +286,7 @@ def _finish(
             stderr.write(f"extracted into {extract}\n")
 
 
-def main(
-    argv: Sequence[str] | None = None, *, stdout: IO[str] | None = None, stderr: IO[str] | None = None
-) -> int:
+def main(argv: Sequence[str] | None = None, *, stdout: IO[str] | None = None, stderr: IO[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr

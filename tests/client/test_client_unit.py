@@ -1,0 +1,258 @@
+"""Unit tests of the SDK alone: retry timing, error mapping, SSE decoding, models.
+
+httpx.MockTransport stands in for the network here only; everything that talks to the service
+is tested against the real one in the other test_client_* modules.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import Any
+
+import fracture_client as fc
+import httpx
+import pytest
+from fracture_client import _constants as C
+from fracture_client._exceptions import error_from_job_problem
+from fracture_client._streaming import SSEDecoder
+
+JOB_ID = "a" * 64
+
+
+def job_json(status: str = "queued", **extra: Any) -> dict[str, Any]:
+    return {"id": JOB_ID, "status": status, "progress": 0.0, "stage": None, "links": {}, **extra}
+
+
+def problem(code: str, status: int, **details: Any) -> httpx.Response:
+    body = {"type": f"/problems/{code}", "title": code, "status": status, "detail": f"{code}!", "code": code}
+    body.update(details)
+    body.setdefault("request_id", "req-1")
+    return httpx.Response(status, json=body, headers={"content-type": "application/problem+json"})
+
+
+def make_client(handler: Any, **kwargs: Any) -> tuple[fc.FractureClient, list[float]]:
+    sleeps: list[float] = []
+    http = httpx.Client(base_url="http://test", transport=httpx.MockTransport(handler))
+    client = fc.FractureClient("http://test", http_client=http, **kwargs)
+    client.sleep = sleeps.append  # type: ignore[method-assign]
+    return client, sleeps
+
+
+def test_retries_429_honouring_retry_after() -> None:
+    calls = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(request)
+        if len(calls) < 3:
+            r = problem("queue-full", 429)
+            r.headers["Retry-After"] = "2"
+            return r
+        return httpx.Response(202, json=job_json())
+
+    client, sleeps = make_client(handler, max_retries=3)
+    job = client.submit(b"glTF....", pieces=4)
+    assert job.id == JOB_ID and len(calls) == 3
+    assert all(2.0 <= s <= 2.3 for s in sleeps) and len(sleeps) == 2
+    # the upload is sent whole on every attempt
+    assert all(b"glTF...." in r.content for r in calls)
+
+
+def test_backoff_is_exponential_capped_and_jittered() -> None:
+    delays = [fc.FractureClient.retry_delay(a) for a in range(10) for _ in range(20)]
+    assert max(delays) <= C.MAX_RETRY_DELAY
+    first = [fc.FractureClient.retry_delay(0) for _ in range(50)]
+    assert all(0.75 * C.INITIAL_RETRY_DELAY <= d <= C.INITIAL_RETRY_DELAY for d in first)
+    assert len(set(first)) > 1  # jitter
+    assert fc.FractureClient.retry_delay(3) > fc.FractureClient.retry_delay(0)
+    # a Retry-After beyond the cap falls back to backoff
+    r = httpx.Response(503, headers={"Retry-After": "3600"})
+    assert fc.FractureClient.retry_delay(0, r) <= C.INITIAL_RETRY_DELAY
+
+
+def test_gives_up_after_max_retries_and_raises_typed() -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        r = problem("queue-full", 503)
+        r.headers["Retry-After"] = "1"
+        return r
+
+    client, sleeps = make_client(handler, max_retries=2)
+    with pytest.raises(fc.QueueFullError) as info:
+        client.retrieve(JOB_ID)
+    assert len(sleeps) == 2
+    assert info.value.status_code == 503 and info.value.retry_after == 1.0
+    assert info.value.request_id == "req-1" and isinstance(info.value, fc.RateLimitError)
+
+
+def test_connection_errors_are_retried_then_raised() -> None:
+    n = 0
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        nonlocal n
+        n += 1
+        if n == 1:
+            raise httpx.ConnectError("refused", request=request)
+        return httpx.Response(200, json=job_json("succeeded"))
+
+    client, sleeps = make_client(handler)
+    assert client.retrieve(JOB_ID).status == "succeeded" and len(sleeps) == 1
+
+    def always(request: httpx.Request) -> httpx.Response:
+        raise httpx.ReadTimeout("slow", request=request)
+
+    client, sleeps = make_client(always, max_retries=1)
+    with pytest.raises(fc.APITimeoutError):
+        client.retrieve(JOB_ID)
+    assert len(sleeps) == 1
+
+
+def test_client_errors_are_not_retried() -> None:
+    n = 0
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        nonlocal n
+        n += 1
+        return problem("invalid-options", 422, errors=[{"field": "pieces", "message": "too small"}])
+
+    client, sleeps = make_client(handler)
+    with pytest.raises(fc.InvalidOptionsError) as info:
+        client.submit(b"x", pieces=1)
+    assert n == 1 and sleeps == []
+    assert info.value.fields == ["pieces"] and info.value.status_code == 422
+
+
+@pytest.mark.parametrize(
+    ("code", "status", "cls"),
+    [
+        ("invalid-options", 422, fc.InvalidOptionsError),
+        ("unsupported-format", 415, fc.UnsupportedFormatError),
+        ("unreadable-file", 422, fc.UnreadableFileError),
+        ("unsupported-feature", 422, fc.UnsupportedFeatureError),
+        ("no-mesh", 422, fc.NoMeshError),
+        ("too-large", 413, fc.TooLargeError),
+        ("payload-too-large", 413, fc.PayloadTooLargeError),
+        ("mesh-not-closed", 422, fc.MeshNotClosedError),
+        ("mesh-not-manifold", 422, fc.MeshNotManifoldError),
+        ("mesh-inside-out", 422, fc.MeshInsideOutError),
+        ("zero-volume", 422, fc.ZeroVolumeError),
+        ("non-finite-coordinates", 422, fc.NonFiniteCoordinatesError),
+        ("queue-full", 503, fc.QueueFullError),
+        ("service-unavailable", 503, fc.ServiceUnavailableError),
+        ("not-found", 404, fc.NotFoundError),
+        ("not-ready", 409, fc.NotReadyError),
+        ("unauthorized", 401, fc.AuthenticationError),
+        ("something-new", 422, fc.UnprocessableEntityError),
+        ("something-new", 500, fc.InternalServerError),
+    ],
+)
+def test_problem_codes_map_to_classes(code: str, status: int, cls: type[fc.APIStatusError]) -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        return problem(code, status, boundary_edges=12, holes=2)
+
+    client, _ = make_client(handler, max_retries=0)
+    with pytest.raises(cls) as info:
+        client.retrieve(JOB_ID)
+    err = info.value
+    assert type(err) is cls
+    assert err.status_code == status and err.code == code and err.problem["code"] == code
+    assert err.request_id == "req-1" and "req-1" in str(err)
+    if cls is fc.MeshNotClosedError:
+        assert (err.boundary_edges, err.holes) == (12, 2)  # type: ignore[attr-defined]
+
+
+def test_job_problems_map_to_input_errors_or_job_failed() -> None:
+    job = fc.Job(None, fc.JobState.from_dict(job_json("failed")))  # type: ignore[arg-type]
+    err = error_from_job_problem(
+        {"type": "/problems/mesh-not-closed", "status": 422, "code": "mesh-not-closed", "holes": 3}, job
+    )
+    assert isinstance(err, fc.MeshNotClosedError) and err.holes == 3 and err.job is job
+    assert err.response is None and err.status_code == 422
+    err2 = error_from_job_problem({"code": "job-timeout", "status": 500, "detail": "over 300 s"}, job)
+    assert type(err2) is fc.JobFailedError and err2.reason == "over 300 s"
+    cancelled = fc.Job(None, fc.JobState.from_dict(job_json("cancelled")))  # type: ignore[arg-type]
+    assert isinstance(error_from_job_problem({}, cancelled), fc.JobCancelledError)
+
+
+def test_sse_decoder() -> None:
+    d = SSEDecoder()
+    lines = [": keepalive", "event: progress", 'data: {"a":', "data: 1}", "id: 7", "", "", "data: x", ""]
+    events = [e for e in (d.decode(x) for x in lines) if e is not None]
+    assert [e.event for e in events] == ["progress", "message"]
+    assert events[0].data == '{"a":\n1}' and events[0].json() == {"a": 1} and d.last_event_id == "7"
+
+
+def test_options_models_serialise_and_merge() -> None:
+    opts = fc.FractureOptions(pieces=8, sites=fc.ImpactSites(point=(0, 1, 0), radius=0.5), simplify=0.5)
+    assert opts.to_dict() == {
+        "pieces": 8,
+        "sites": {"mode": "impact", "point": [0, 1, 0], "radius": 0.5},
+        "simplify": {"ratio": 0.5},
+    }
+    from fracture_client._models import merge_options
+
+    merged = merge_options({"pieces": 4, "seed": 1}, {"pieces": 9, "gap": None, "repair": True})
+    assert merged == {"pieces": 9, "seed": 1, "repair": True}
+    back = fc.FractureOptions.from_dict({"pieces": 3, "sites": {"mode": "explicit", "points": [[0, 0, 0]] * 2}})
+    assert isinstance(back.sites, fc.ExplicitSites) and back.pieces == 3
+
+
+def test_manifest_parses_engine_shape() -> None:
+    raw = {
+        "engine": {"name": "fracture", "version": "0.1.0"},
+        "input": {"format": "glb", "bounds": [[0, 0, 0], [1, 1, 1]], "volume": 1.0},
+        "totals": {"pieces": 2, "volume": 1.0},
+        "files": {"scene": "scene.glb", "preview": None},
+        "notes": [],
+        "future_field": 1,
+        "pieces": [
+            {
+                "id": i,
+                "file": f"pieces/piece_{i:04d}.glb",
+                "volume": 0.5,
+                "mass": 0.5,
+                "centroid": [0.5, 0.5, 0.25 + 0.5 * i],
+                "bounds": [[0, 0, 0.5 * i], [1, 1, 0.5 + 0.5 * i]],
+                "inertia": [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                "neighbours": [{"id": 1 - i, "area": 1.0}],
+            }
+            for i in range(2)
+        ],
+    }
+    m = fc.Manifest.from_dict(raw)
+    assert m.engine_version == "0.1.0" and m.total_volume == 1.0 and m.extra == {"future_field": 1}
+    assert m.input is not None and m.input.bounds is not None and m.input.bounds.size == (1.0, 1.0, 1.0)
+    assert m.piece(1).neighbours[0].id == 0 and m.pieces[0].inertia is not None
+
+
+def test_settings_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FRACTURE_URL", "http://example.invalid:9/")
+    monkeypatch.setenv("FRACTURE_API_KEY", "k" * 20)
+    with fc.FractureClient() as client:
+        assert client.base_url == "http://example.invalid:9"
+        assert client.default_headers()["Authorization"] == "Bearer " + "k" * 20
+
+
+def test_async_client_retries_the_same_way() -> None:
+    n = 0
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        nonlocal n
+        n += 1
+        if n == 1:
+            return httpx.Response(502)
+        return httpx.Response(202, json=job_json())
+
+    async def main() -> str:
+        http = httpx.AsyncClient(base_url="http://test", transport=httpx.MockTransport(handler))
+        async with fc.AsyncFractureClient("http://test", http_client=http) as client:
+            slept: list[float] = []
+
+            async def sleep(s: float) -> None:
+                slept.append(s)
+
+            client.sleep = sleep  # type: ignore[method-assign]
+            job = await client.submit(json.dumps({"asset": {}}).encode())
+            assert len(slept) == 1
+            return job.id
+
+    assert asyncio.run(main()) == JOB_ID
