@@ -104,13 +104,36 @@ export async function listPatterns() {
   return list.map((p) => (typeof p === 'string' ? { name: p } : p)).filter((p) => p && p.name);
 }
 
+/**
+ * multipart/form-data with the `options` JSON and the `mesh` file. Built by hand instead of with
+ * FormData so that the body is plain bytes: browsers hide file parts of a FormData body from
+ * DevTools, and the browser tests read the options from the request itself.
+ */
+export async function multipartBody(file, options) {
+  const rnd = crypto.getRandomValues(new Uint8Array(12));
+  const boundary = `----fracture${Array.from(rnd, (b) => b.toString(16).padStart(2, '0')).join('')}`;
+  const name = (file.name || 'mesh').replace(/[\r\n]/g, ' ').replace(/"/g, '%22');
+  const enc = new TextEncoder();
+  const head = enc.encode(
+    `--${boundary}\r\nContent-Disposition: form-data; name="options"\r\nContent-Type: application/json\r\n\r\n`
+    + `${JSON.stringify(options)}\r\n`
+    + `--${boundary}\r\nContent-Disposition: form-data; name="mesh"; filename="${name}"\r\n`
+    + `Content-Type: ${file.type || 'application/octet-stream'}\r\n\r\n`,
+  );
+  const data = new Uint8Array(await file.arrayBuffer());
+  const tail = enc.encode(`\r\n--${boundary}--\r\n`);
+  const body = new Uint8Array(head.length + data.length + tail.length);
+  body.set(head, 0);
+  body.set(data, head.length);
+  body.set(tail, head.length + data.length);
+  return { body, contentType: `multipart/form-data; boundary=${boundary}` };
+}
+
 /** POST the mesh and options; resolves to the job resource (202 queued/running, 200 cached). */
 export async function submitJob(file, options, { signal } = {}) {
-  const form = new FormData();
-  form.append('mesh', file, file.name);
-  form.append('options', JSON.stringify(options));
+  const { body, contentType } = await multipartBody(file, options);
   const response = await request('/v1/fractures', {
-    method: 'POST', body: form, signal, headers: { Accept: 'application/json' },
+    method: 'POST', body, signal, headers: { Accept: 'application/json', 'Content-Type': contentType },
   });
   const job = await response.json();
   job.links = job.links || {};

@@ -215,7 +215,7 @@ async function selectFile(file) {
     const size = a.box.getSize(new Vector3());
     const extent = Math.max(size.x, size.y, size.z) || 1;
     $('radius').value = round6(extent * 0.2);
-    $('radius').step = 'any';
+    $('pattern-scale').value = round6(extent * 0.5);
     $('viewer-empty').hidden = !!state.viewer;
     document.body.dataset.preview = 'shown';
     applyMode();

@@ -398,22 +398,6 @@ export class Viewer {
       }
     });
   }
-
-  /** Fraction of canvas pixels that differ from the background (for tests and sanity checks). */
-  coverage() {
-    const gl = this.renderer.getContext();
-    this.renderer.render(this.scene, this.camera);
-    const w = gl.drawingBufferWidth; const h = gl.drawingBufferHeight;
-    const px = new Uint8Array(w * h * 4);
-    gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, px);
-    const bg = new Color(BACKGROUND);
-    const br = Math.round(bg.r * 255); const bgc = Math.round(bg.g * 255); const bb = Math.round(bg.b * 255);
-    let diff = 0;
-    for (let i = 0; i < px.length; i += 4) {
-      if (Math.abs(px[i] - br) + Math.abs(px[i + 1] - bgc) + Math.abs(px[i + 2] - bb) > 24) diff += 1;
-    }
-    return diff / (w * h);
-  }
 }
 
 /** Whether this browser can draw WebGL at all. */

@@ -1,0 +1,131 @@
+"""Bad requests get their documented status and problem type, and the server stays healthy."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import pytest
+from conftest import GLB, Server, assert_problem, bad_inputs, box_glb, submit, unique_seed, wait_job
+
+BAD = bad_inputs()
+
+
+@pytest.mark.parametrize("name", sorted(BAD))
+def test_bad_mesh_gives_its_problem(name: str, client: httpx.Client, server: Server) -> None:
+    data, status, code = BAD[name]
+    r = submit(client, data, {"pieces": 3}, wait=30)
+    body = assert_problem(r, status, code)
+    if code == "mesh-not-closed":
+        assert body["boundary_edges"] == 4 and body["holes"] == 1
+    if status == 415:
+        return  # refused at upload: no job
+    # the job exists, failed with the same problem; a resubmission is not recomputed
+    job_id = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB},
+                         params={"pieces": 3}).json()["id"]
+    job = client.get(f"/v1/fractures/{job_id}").json()
+    assert job["status"] == "failed" and job["error"]["type"] == f"/problems/{code}"
+    assert_problem(client.get(f"/v1/fractures/{job_id}/result"), 409, "not-ready")
+    assert server.healthy()
+
+
+def test_without_wait_a_bad_mesh_is_a_failed_job(client: httpx.Client) -> None:
+    data, _, code = BAD["open"]
+    r = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB},
+                    params={"seed": unique_seed()})
+    assert r.status_code == 202
+    job = wait_job(client, r.json()["id"])
+    assert job["status"] == "failed" and job["error"]["code"] == code and job["error"]["status"] == 422
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"pieces": 1}, "pieces"),
+        ({"pieces": 201}, "pieces"),  # over this server's FRACTURE_MAX_PIECES
+        ({"piecez": 4}, "piecez"),
+        ({"sites": {"mode": "impact", "point": [0, 0]}}, "sites.impact.point"),
+        ({"gap": -1}, "gap"),
+    ],
+)
+def test_bad_options_name_the_field(options: dict[str, object], field: str, client: httpx.Client) -> None:
+    body = assert_problem(submit(client, box_glb(), options), 422, "invalid-options")
+    assert any(e["field"] == field for e in body["errors"]), body["errors"]
+
+
+def test_options_that_are_not_json(client: httpx.Client) -> None:
+    r = client.post("/v1/fractures", files={"mesh": ("a.glb", box_glb())}, data={"options": "{pieces: 3"})
+    assert_problem(r, 422, "invalid-options")
+    r = client.post("/v1/fractures", content=box_glb(), headers={"Content-Type": GLB}, params={"options": "[1]"})
+    assert_problem(r, 422, "invalid-options")
+
+
+def test_oversized_bodies_get_413(client: httpx.Client, server: Server) -> None:
+    big = b"glTF" + b"\0" * (5 * 1024 * 1024)
+    assert_problem(client.post("/v1/fractures", content=big, headers={"Content-Type": GLB}), 413,
+                   "payload-too-large")
+    assert_problem(client.post("/v1/fractures", files={"mesh": ("big.glb", big)}), 413, "payload-too-large")
+
+    def chunks() -> object:  # no Content-Length: refused once the limit is passed
+        for _ in range(6):
+            yield b"\0" * (1024 * 1024)
+
+    r = client.post("/v1/fractures", content=chunks(), headers={"Content-Type": GLB})  # type: ignore[arg-type]
+    assert_problem(r, 413, "payload-too-large")
+    assert server.healthy()
+
+
+def test_wrong_content_type_is_415(client: httpx.Client) -> None:
+    r = client.post("/v1/fractures", content=box_glb(), headers={"Content-Type": "application/json"})
+    body = assert_problem(r, 415, "unsupported-format")
+    assert body["content_type"] == "application/json"
+
+
+def test_header_says_glb_but_bytes_are_not(client: httpx.Client) -> None:
+    r = client.post("/v1/fractures", content=b"<html>not a mesh</html>", headers={"Content-Type": GLB})
+    assert_problem(r, 415, "unsupported-format")
+
+
+def test_the_bytes_decide_the_format(client: httpx.Client) -> None:
+    import trimesh
+
+    stl = trimesh.creation.box().export(file_type="stl")
+    r = client.post("/v1/fractures", content=stl, headers={"Content-Type": GLB, "Prefer": "wait=30"},
+                    params={"pieces": 3, "seed": unique_seed()})
+    assert r.status_code == 200 and r.json()["input"]["format"] == "stl" and r.json()["status"] == "succeeded"
+
+
+def test_multipart_without_a_mesh_part(client: httpx.Client) -> None:
+    r = client.post("/v1/fractures", files={"other": ("a.glb", box_glb())}, data={"options": "{}"})
+    assert_problem(r, 422, "invalid-request")
+    r = client.post("/v1/fractures", content=b"--x\r\n", headers={"Content-Type": "multipart/form-data"})
+    assert_problem(r, 422, "invalid-request")
+
+
+@pytest.mark.parametrize("suffix", ["", "/result", "/manifest", "/preview.png", "/scene.glb", "/events"])
+def test_unknown_job_is_404(suffix: str, client: httpx.Client) -> None:
+    for job_id in ("0" * 64, "not-a-job", "..%2f..%2fetc"):
+        assert_problem(client.get(f"/v1/fractures/{job_id}{suffix}"), 404, "not-found")
+
+
+def test_cancel_unknown_job_is_404(client: httpx.Client) -> None:
+    assert_problem(client.delete(f"/v1/fractures/{'f' * 64}"), 404, "not-found")
+
+
+def test_unknown_route_and_method_are_problems(client: httpx.Client) -> None:
+    assert_problem(client.get("/v1/nothing"), 404, "not-found")
+    assert_problem(client.put("/v1/fractures"), 405, "method-not-allowed")
+
+
+def test_problem_carries_the_request_id(client: httpx.Client) -> None:
+    r = client.get(f"/v1/fractures/{'0' * 64}", headers={"X-Request-ID": "trace-42"})
+    assert r.headers["x-request-id"] == "trace-42" and r.json()["request_id"] == "trace-42"
+    r = client.get(f"/v1/fractures/{'0' * 64}", headers={"X-Request-ID": "bad id\twith junk"})
+    assert r.headers["x-request-id"] != "bad id\twith junk" and len(r.json()["request_id"]) == 32
+
+
+def test_job_errors_are_json_ready(client: httpx.Client) -> None:
+    data, _, _ = BAD["nan"]
+    r = submit(client, data, {"seed": unique_seed()}, wait=30)
+    json.dumps(r.json())
+    assert r.json()["count"] == 1
