@@ -1,0 +1,396 @@
+"""The upload page (``GET /``) in a real browser against the real service."""
+
+from __future__ import annotations
+
+import json
+import random
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from web_util import API_KEY, ASSETS, canvas_stats, image_difference, open_box_glb, request_options, surface_distance
+
+pytestmark = pytest.mark.browser
+
+DUCK = ASSETS / "khronos" / "Duck.glb"
+JOB_TIMEOUT_MS = 240_000
+
+
+def expect(*args: Any, **kwargs: Any) -> Any:
+    from playwright.sync_api import expect as _expect
+
+    return _expect(*args, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def duck() -> Path:
+    if not DUCK.is_file():
+        pytest.skip(f"{DUCK} is missing (the shared Khronos sample assets)")
+    return DUCK
+
+
+@pytest.fixture(scope="module")
+def duck_mesh(duck: Path) -> Any:
+    import trimesh
+
+    return trimesh.load(duck, force="mesh")
+
+
+def open_page(page: Any, url: str) -> None:
+    page.goto(url + "/")
+    expect(page.locator("body")).not_to_have_attribute("data-state", "loading")
+    expect(page.locator("#boot-error")).to_be_hidden()
+
+
+def upload(page: Any, path: Path, *, preview: str = "shown") -> None:
+    page.set_input_files("#file", str(path))
+    expect(page.locator("body")).to_have_attribute("data-preview", preview)
+
+
+def assert_drawn(png: bytes, what: str) -> None:
+    coverage, corner = canvas_stats(png)
+    assert coverage > 0.02, f"{what}: the canvas is blank ({coverage:.1%} of pixels differ from the background)"
+    assert coverage < 0.98, f"{what}: the background is not visible ({coverage:.1%} differ)"
+
+
+def wait_for_result(page: Any) -> None:
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("body")).to_have_attribute("data-scene", "shown")
+
+
+def test_duck_upload_fracture_explode_download(page: Any, service_url: str, duck: Path, duck_mesh: Any,
+                                                artifacts: Path, tmp_path: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    expect(page.locator("#info-triangles")).to_have_text(f"{len(duck_mesh.faces):,}")
+    expect(page.locator("#info-closed")).to_have_text("Yes")
+    page.wait_for_timeout(300)  # a frame after the camera fit
+    page.screenshot(path=str(artifacts / "duck-loaded.png"))
+    loaded = page.locator("#view").screenshot()
+    assert_drawn(loaded, "loaded model")
+
+    page.get_by_label("Pieces", exact=True).fill("8")
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    assert posted.value.status in (200, 202), posted.value.text()
+    job = posted.value.json()
+    assert request_options(posted.value.request)["pieces"] == 8
+    wait_for_result(page)
+
+    manifest = httpx.get(f"{service_url}/v1/fractures/{job['id']}/manifest").json()
+    n = len(manifest["pieces"])
+    assert n >= 2
+    rows = page.locator("#pieces-table tbody tr")
+    expect(rows).to_have_count(n)
+    assert page.evaluate("window.fracture.scenePieces") == n
+    assert page.evaluate("window.fracture.viewer.interiorMeshes") > 0, "no interior material in scene.glb"
+    first = manifest["pieces"][0]
+    expect(rows.first).to_contain_text(f"{first['triangles']:,}")
+    expect(page.locator("#result-summary")).to_contain_text(f"{n} pieces")
+    preview = page.locator("#preview")
+    expect(preview).to_be_visible()
+    assert page.evaluate("document.getElementById('preview').naturalWidth") > 0
+
+    # Hovering a row highlights that piece (row class and the viewer's state).
+    rows.nth(1).hover()
+    expect(rows.nth(1)).to_have_class("highlight")
+    assert page.evaluate("window.fracture.viewer.highlighted") == 1
+    page.mouse.move(2, 2)
+    expect(rows.nth(1)).not_to_have_class("highlight")
+
+    page.wait_for_timeout(300)
+    together = page.locator("#view").screenshot()
+    assert_drawn(together, "pieces")
+    page.get_by_label("Explode", exact=True).fill("100")
+    expect(page.locator("#explode-value")).to_have_text("100%")
+    page.wait_for_timeout(300)
+    page.screenshot(path=str(artifacts / "duck-exploded.png"), full_page=True)
+    exploded = page.locator("#view").screenshot()
+    assert_drawn(exploded, "exploded pieces")
+    assert image_difference(together, exploded) > 0.01, "the explode slider did not move the pieces"
+
+    with page.expect_download() as download:
+        page.get_by_role("link", name="Download zip").click()
+    path = tmp_path / "result.zip"
+    download.value.save_as(path)
+    with zipfile.ZipFile(path) as zf:
+        assert zf.testzip() is None
+        names = set(zf.namelist())
+        in_zip = json.loads(zf.read("manifest.json"))
+        assert len(in_zip["pieces"]) == n
+        assert {"scene.glb", "preview.png"} <= names
+        glbs = sorted(x for x in names if x.startswith("pieces/") and x.endswith(".glb"))
+        assert len(glbs) == n
+        for name in glbs:
+            assert zf.read(name)[:4] == b"glTF", name
+        for piece in in_zip["pieces"]:
+            assert piece["file"] in names
+
+
+def test_impact_point_is_the_clicked_point(page: Any, service_url: str, duck: Path, duck_mesh: Any,
+                                           artifacts: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_role("radio", name="Impact").check()
+    expect(page.locator("#mode-impact")).to_be_visible()
+    box = page.locator("#view").bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    expect(page.locator("#point-x")).not_to_have_value("")
+    clicked = [float(page.locator(f"#point-{c}").input_value()) for c in "xyz"]
+    radius = float(page.locator("#radius").input_value())
+    assert radius > 0
+    # The point lies on the duck's surface (it came from a ray hit, in the model's coordinates).
+    distance = surface_distance(duck_mesh, clicked)
+    assert distance < 1e-3 * duck_mesh.extents.max(), (clicked, distance)
+    page.wait_for_timeout(200)
+    page.screenshot(path=str(artifacts / "duck-impact-marker.png"))
+
+    page.get_by_label("Pieces", exact=True).fill("12")
+    sent: list[Any] = []
+    page.on("request", lambda r: sent.append(r) if r.method == "POST" and r.url.endswith("/v1/fractures") else None)
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    assert len(sent) == 1
+    options = request_options(sent[0])
+    assert options["sites"]["mode"] == "impact"
+    assert options["sites"]["point"] == pytest.approx(clicked, abs=1e-9)
+    assert options["sites"]["radius"] == pytest.approx(radius)
+    job = posted.value.json()
+    assert job["options"]["sites"]["point"] == pytest.approx(clicked)
+    wait_for_result(page)
+
+
+def test_open_mesh_without_repair_says_holes_and_repair(page: Any, service_url: str, tmp_path: Path,
+                                                        artifacts: Path) -> None:
+    mesh = open_box_glb(tmp_path / "open-box.glb")
+    open_page(page, service_url)
+    upload(page, mesh)
+    expect(page.locator("#info-closed")).to_contain_text("No: 1 hole")
+    page.get_by_role("button", name="Fracture").click()
+    error = page.locator("#file-error")
+    expect(error).to_be_visible(timeout=JOB_TIMEOUT_MS)
+    expect(error).to_have_attribute("data-code", "mesh-not-closed")
+    expect(error).to_contain_text("not closed")
+    expect(error).to_contain_text("1 hole")
+    expect(error).to_contain_text("Repair")
+    page.screenshot(path=str(artifacts / "open-mesh-error.png"), full_page=True)
+
+    # The hint's button turns repair on; the repaired box then fractures.
+    page.get_by_role("button", name="Turn on repair").click()
+    expect(page.get_by_label("Repair mesh")).to_be_checked()
+    expect(page.locator("#advanced")).to_have_attribute("open", "")
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    expect(error).to_be_hidden()
+
+
+@pytest.mark.parametrize("name", ["noise.glb", "noise.bin"])
+def test_random_bytes_show_a_file_error(page: Any, service_url: str, tmp_path: Path, artifacts: Path,
+                                        name: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(random.Random(7).randbytes(8192))
+    open_page(page, service_url)
+    upload(page, path, preview="unavailable")
+    expect(page.locator("#info-closed")).to_have_text("checked on submit")
+    page.get_by_role("button", name="Fracture").click()
+    error = page.locator("#file-error")
+    expect(error).to_be_visible(timeout=JOB_TIMEOUT_MS)
+    code = error.get_attribute("data-code")
+    assert code in {"unreadable-file", "unsupported-format"}, code
+    expect(error).to_contain_text("cannot be read" if code == "unreadable-file" else "not supported")
+    expect(page.locator("#submit-error")).to_be_hidden()
+    page.screenshot(path=str(artifacts / f"random-bytes-{name.replace('.', '-')}.png"), full_page=True)
+
+
+def test_invalid_option_is_shown_next_to_its_field(page: Any, service_url: str, duck: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_label("Pieces", exact=True).fill("900")  # allowed by the form, over the server's limit
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("#pieces-error")).to_be_visible()
+    expect(page.locator("#pieces-error")).to_contain_text("pieces")
+    expect(page.get_by_label("Pieces", exact=True)).to_have_attribute("aria-invalid", "true")
+    expect(page.locator("#submit-error")).to_have_attribute("data-code", "invalid-options")
+
+
+def test_patterns_are_listed(page: Any, service_url: str, duck: Path) -> None:
+    listed = httpx.get(f"{service_url}/v1/patterns").json()
+    listed = listed["patterns"] if isinstance(listed, dict) else listed
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_role("radio", name="Pattern").check()
+    options = page.locator("#pattern option")
+    expect(options).to_have_count(len(listed))
+    values = [options.nth(i).get_attribute("value") for i in range(len(listed))]
+    assert values == [p["name"] for p in listed]
+    box = page.locator("#view").bounding_box()
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    expect(page.locator("#ppoint-x")).not_to_have_value("0")
+    sent: list[Any] = []
+    page.on("request", lambda r: sent.append(r) if r.method == "POST" and r.url.endswith("/v1/fractures") else None)
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    sites = request_options(sent[0])["sites"]
+    assert sites["mode"] == "pattern" and sites["name"] == listed[0]["name"]
+    assert sites["scale"] > 0 and len(sites["rotation"]) == 4
+
+
+def test_explicit_points_from_clicks(page: Any, service_url: str, duck: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_role("radio", name="Explicit").check()
+    box = page.locator("#view").bounding_box()
+    for dx in (-0.08, 0.0, 0.08):
+        page.mouse.click(box["x"] + box["width"] * (0.5 + dx), box["y"] + box["height"] * 0.55)
+    lines = [x for x in page.locator("#points").input_value().splitlines() if x.strip()]
+    assert len(lines) == 3, lines
+    assert all(len(line.split()) == 3 for line in lines)
+
+
+def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, duck: Path) -> None:
+    page = make_page()
+    open_page(page, keyed_service_url)
+    # The page asks the server for the patterns at once, so the 401 shows the key field.
+    auth = page.locator("#auth")
+    expect(auth).to_be_visible()
+    expect(page.locator("#auth-message")).to_contain_text("API key")
+    page.get_by_role("textbox", name="API key").fill(API_KEY)
+    page.get_by_role("button", name="Save key").click()
+    expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
+    assert page.evaluate("localStorage.getItem('fracture.apiKey')") == API_KEY
+
+    upload(page, duck)
+    page.get_by_label("Pieces", exact=True).fill("4")
+    with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/v1/fractures")) as req:
+        page.get_by_role("button", name="Fracture").click()
+    assert req.value.headers.get("authorization") == f"Bearer {API_KEY}"
+    wait_for_result(page)
+    expect(page.locator("#pieces-table tbody tr").first).to_be_visible()
+
+    # A reload keeps the key (localStorage) and needs no prompt.
+    page.reload()
+    expect(page.locator("#auth-message")).to_contain_text("saved")
+    expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
+
+
+def _problem_route(status: int, body: dict[str, Any], headers: dict[str, str] | None = None) -> Any:
+    def handle(route: Any) -> None:
+        if route.request.method != "POST":
+            route.continue_()
+            return
+        route.fulfill(status=status, body=json.dumps(body), content_type="application/problem+json",
+                      headers=headers or {})
+    return handle
+
+
+@pytest.mark.parametrize(
+    ("status", "body", "headers", "where", "texts"),
+    [
+        (503, {"type": "/problems/queue-full", "title": "Queue full", "status": 503, "code": "queue-full",
+               "detail": "100 jobs are waiting"}, {"Retry-After": "7"}, "#submit-error",
+         ["queue is full", "7 seconds"]),
+        (429, {"type": "/problems/queue-full", "title": "Too many requests", "status": 429}, {"Retry-After": "3"},
+         "#submit-error", ["queue is full", "3 seconds"]),
+        (413, {"type": "/problems/too-large", "title": "Too large", "status": 413, "code": "too-large",
+               "detail": "5000000 triangles", "triangles": 5_000_000, "limit": 2_000_000}, {}, "#file-error",
+         ["too large", "5,000,000 triangles", "2,000,000"]),
+        (413, {"type": "/problems/payload-too-large", "title": "Payload too large", "status": 413,
+               "code": "payload-too-large", "limit": 104857600}, {}, "#file-error", ["too large", "100.0 MB"]),
+        (422, {"type": "/problems/invalid-options", "title": "Invalid options", "status": 422,
+               "code": "invalid-options", "detail": "invalid options",
+               "errors": [{"field": "sites.impact.radius", "message": "Input should be greater than 0"}]}, {},
+         "#radius-error", ["greater than 0"]),
+        (422, {"type": "/problems/unsupported-feature", "title": "Unsupported feature", "status": 422,
+               "code": "unsupported-feature", "detail": "KHR_draco_mesh_compression"}, {}, "#file-error",
+         ["Draco", "KHR_draco_mesh_compression"]),
+    ],
+    ids=["queue-full-503", "queue-full-429", "too-large", "payload-too-large", "invalid-options", "draco"],
+)
+def test_problem_responses_are_readable(page: Any, service_url: str, duck: Path, status: int,
+                                        body: dict[str, Any], headers: dict[str, str], where: str,
+                                        texts: list[str]) -> None:
+    """Problems that are hard to provoke for real (a full queue, a huge mesh): the page's rendering of them."""
+    page.route("**/v1/fractures", _problem_route(status, body, headers))
+    open_page(page, service_url)
+    upload(page, duck)
+    if body.get("code") == "invalid-options":
+        page.get_by_role("radio", name="Impact").check()
+        page.get_by_role("button", name="Use model centre").click()
+    page.get_by_role("button", name="Fracture").click()
+    box = page.locator(where)
+    expect(box).to_be_visible()
+    for text in texts:
+        expect(box).to_contain_text(text)
+    if status in (429, 503):
+        expect(page.get_by_role("button", name="Fracture")).to_be_disabled()
+
+
+def test_cancel_sends_delete(page: Any, service_url: str, duck: Path) -> None:
+    """A job that stays queued (faked), then Cancel: DELETE goes out, the page says cancelled."""
+    job_id = "f" * 64
+    base = f"/v1/fractures/{job_id}"
+    job = {"id": job_id, "status": "queued", "progress": 0.0, "stage": None, "error": None, "result": None,
+           "links": {"self": base, "events": base + "/events", "manifest": base + "/manifest",
+                     "result": base + "/result", "preview": base + "/preview.png", "scene": base + "/scene.glb"}}
+    deleted: list[str] = []
+
+    def handle(route: Any) -> None:
+        method, url = route.request.method, route.request.url
+        if method == "POST" and url.endswith("/v1/fractures"):
+            route.fulfill(status=202, json=job, headers={"Location": base})
+        elif method == "DELETE":
+            deleted.append(url)
+            route.fulfill(status=200, json={**job, "status": "cancelled"})
+        elif url.endswith("/events"):
+            route.fulfill(status=200, body=f"event: progress\ndata: {json.dumps(job)}\n\n",
+                          content_type="text/event-stream")
+        else:
+            route.fulfill(status=200, json=job)
+
+    page.route("**/v1/fractures**", handle)
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("#progress-label")).to_have_text("Waiting in the queue")
+    page.get_by_role("button", name="Cancel").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "cancelled")
+    expect(page.locator("#status")).to_have_text("Cancelled.")
+    assert deleted and deleted[0].endswith(base)
+    expect(page.get_by_role("button", name="Cancel")).to_be_hidden()
+
+
+def test_phone_width_keyboard_and_labels(make_page: Any, service_url: str, duck: Path, artifacts: Path) -> None:
+    page = make_page(390, 844, device_scale_factor=2, is_mobile=True, has_touch=True)
+    open_page(page, service_url)
+    upload(page, duck)
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390, "the page scrolls sideways at phone width"
+    view = page.locator("#view").bounding_box()
+    assert view["width"] <= 390 and view["height"] >= 200
+    page.wait_for_timeout(300)
+    page.screenshot(path=str(artifacts / "phone-loaded.png"), full_page=True)
+    assert_drawn(page.locator("#view").screenshot(), "phone view")
+
+    # Every control has an accessible name.
+    unnamed = page.evaluate("""() => [...document.querySelectorAll('input, select, textarea, button, canvas[tabindex]')]
+        .filter(e => e.type !== 'hidden')
+        .filter(e => !(e.labels && e.labels.length) && !e.getAttribute('aria-label')
+                     && !e.getAttribute('aria-labelledby') && !(e.tagName === 'BUTTON' && e.textContent.trim()))
+        .map(e => e.id || e.name || e.outerHTML.slice(0, 60))""")
+    assert unnamed == []
+
+    # Keyboard: Tab reaches the file picker, the options and the submit button; arrows switch the mode.
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+    seen = []
+    for _ in range(40):
+        page.keyboard.press("Tab")
+        seen.append(page.evaluate("(e => e.id || e.name || e.tagName)(document.activeElement)"))
+    assert {"file", "view", "pieces", "seed", "mode-uniform-radio", "submit"} <= set(seen), seen
+    page.focus("input[name=mode]:checked")
+    page.keyboard.press("ArrowRight")
+    expect(page.locator("#mode-impact")).to_be_visible()
+    page.focus("#pieces")
+    page.keyboard.press("Enter")  # Enter in a field submits the form
+    expect(page.locator("#point-error")).to_be_visible()
+    expect(page.locator("#point-error")).to_contain_text("Click the model")

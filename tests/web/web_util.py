@@ -1,0 +1,79 @@
+"""Helpers for the browser tests (pixels of screenshots, multipart bodies, test meshes)."""
+
+from __future__ import annotations
+
+import email.parser
+import email.policy
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+ASSETS = Path(os.environ.get("FRACTURE_ASSETS_DIR", ROOT.parent / "shared" / "assets"))
+API_KEY = "web-test-key-0123456789abcdef"
+
+# The page's 3D view background (viewer.js BACKGROUND), to tell a drawn canvas from an empty one.
+VIEW_BACKGROUND = (0x1B, 0x1F, 0x27)
+
+
+def canvas_stats(png: bytes) -> tuple[float, tuple[int, int, int]]:
+    """(fraction of pixels that are not the view background, the corner pixel) of a screenshot."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    diff = np.abs(img - np.array(VIEW_BACKGROUND)).sum(axis=2) > 30
+    corner = tuple(int(x) for x in img[2, 2])
+    return float(diff.mean()), corner  # type: ignore[return-value]
+
+
+def image_difference(a: bytes, b: bytes) -> float:
+    """Fraction of pixels that differ between two same-sized screenshots."""
+    from PIL import Image
+
+    ia = np.asarray(Image.open(io.BytesIO(a)).convert("RGB")).astype(int)
+    ib = np.asarray(Image.open(io.BytesIO(b)).convert("RGB")).astype(int)
+    if ia.shape != ib.shape:
+        return 1.0
+    return float((np.abs(ia - ib).sum(axis=2) > 30).mean())
+
+
+def multipart_fields(content_type: str, body: bytes) -> dict[str, bytes]:
+    """The parts of a multipart/form-data body, by field name."""
+    message = email.parser.BytesParser(policy=email.policy.HTTP).parsebytes(
+        b"Content-Type: " + content_type.encode() + b"\r\n\r\n" + body
+    )
+    fields = {}
+    for part in message.iter_parts():
+        name = part.get_param("name", header="content-disposition")
+        fields[str(name)] = part.get_payload(decode=True) or b""
+    return fields
+
+
+def request_options(request: Any) -> dict[str, Any]:
+    """The ``options`` JSON of an intercepted ``POST /v1/fractures`` (Playwright Request)."""
+    fields = multipart_fields(request.headers["content-type"], request.post_data_buffer or b"")
+    return json.loads(fields["options"])
+
+
+def open_box_glb(path: Path) -> Path:
+    """A unit box with one triangle removed (one hole, three open edges), as GLB."""
+    import trimesh
+
+    box = trimesh.creation.box()
+    box.update_faces(np.arange(len(box.faces)) != 0)
+    box.remove_unreferenced_vertices()
+    path.write_bytes(box.export(file_type="glb"))
+    return path
+
+
+def surface_distance(mesh: Any, point: list[float]) -> float:
+    """Distance from ``point`` to the nearest triangle of a trimesh (no rtree needed)."""
+    import trimesh
+
+    triangles = mesh.triangles
+    closest = trimesh.triangles.closest_point(triangles, np.repeat([point], len(triangles), axis=0))
+    return float(np.linalg.norm(closest - np.asarray(point), axis=1).min())
