@@ -35,7 +35,7 @@ def make_client(handler: Any, **kwargs: Any) -> tuple[fc.FractureClient, list[fl
     sleeps: list[float] = []
     http = httpx.Client(base_url="http://test", transport=httpx.MockTransport(handler))
     client = fc.FractureClient("http://test", http_client=http, **kwargs)
-    client.sleep = sleeps.append  # type: ignore[method-assign]
+    client.sleep = sleeps.append  # type: ignore[method-assign, assignment]
     return client, sleeps
 
 
@@ -250,7 +250,7 @@ def test_async_client_retries_the_same_way() -> None:
             async def sleep(s: float) -> None:
                 slept.append(s)
 
-            client.sleep = sleep  # type: ignore[method-assign]
+            client.sleep = sleep  # type: ignore[method-assign, assignment]
             job = await client.submit(json.dumps({"asset": {}}).encode())
             assert len(slept) == 1
             return job.id
