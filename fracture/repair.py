@@ -11,7 +11,7 @@ import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .errors import NotClosedError
+from .errors import NotClosedError, ZeroVolumeError
 from .model import I64, Surface
 from .validate import topology
 
@@ -74,6 +74,8 @@ def repair(surface: Surface) -> Surface:
             dropped += 1
     if not kept:
         t = topology(positions, welded_new)
+        if t.closed and t.misoriented_edges == 0:  # closed now, but flat: say so, not "not closed"
+            raise ZeroVolumeError("mesh encloses no volume (it is flat), also after repair", **t.as_dict())
         raise NotClosedError(
             f"mesh is not closed and repair could not close it: {t.boundary_edges} boundary edges "
             f"in {t.holes} holes, {t.nonmanifold_edges} non-manifold edges remain",
