@@ -39,6 +39,7 @@ window.fracture = state;
 const setState = (s) => { document.body.dataset.state = s; };
 const mode = () => document.querySelector('input[name="mode"]:checked')?.value || 'uniform';
 const round6 = (x) => Number(Number(x).toPrecision(6));
+const round5 = (x) => Number(Number(x).toPrecision(5));
 const fmt = (x, digits = 4) => {
   if (x == null || x === '') return '–';
   if (typeof x !== 'number') return String(x);
@@ -199,6 +200,7 @@ async function selectFile(file) {
     state.format = format;
     state.viewer?.showSource(object);
     const a = analyseObject(object);
+    state.viewer?.setOpenEdges(a.openEdgeSegments);
     state.analysis = { triangles: a.triangles, closed: a.closed, holes: a.holes, boundaryEdges: a.boundaryEdges, nonManifoldEdges: a.nonManifoldEdges };
     $('info-triangles').textContent = a.triangles.toLocaleString('en-US');
     const closed = $('info-closed');
@@ -206,7 +208,7 @@ async function selectFile(file) {
       closed.textContent = 'Yes';
       closed.className = 'ok';
     } else if (a.boundaryEdges) {
-      closed.textContent = `No: ${a.holes} hole${a.holes === 1 ? '' : 's'} (${a.boundaryEdges} open edges). Turn on repair to fill them.`;
+      closed.textContent = `No: ${a.holes} hole${a.holes === 1 ? '' : 's'} (${a.boundaryEdges} open edges, drawn in red). Turn on repair to fill them.`;
       closed.className = 'warn';
     } else {
       closed.textContent = `No: ${a.nonManifoldEdges} non-manifold edges. Turn on repair.`;
@@ -338,7 +340,7 @@ function updateMarkers() {
 }
 
 function onPick(p) {
-  const xyz = [p.x, p.y, p.z].map(round6);
+  const xyz = [p.x, p.y, p.z].map(round5);
   state.lastPick = xyz;
   const m = mode();
   if (m === 'impact' || m === 'pattern') {

@@ -6,11 +6,14 @@ import { Box3, Vector3 } from 'three';
 
 /** Grid cells per mesh extent: positions closer than extent / 2^17 weld (float32 seam copies are identical). */
 const WELD_CELLS = 2 ** 17;
+/** Open edges drawn in the view at most (a mesh full of holes would otherwise flood it). */
+const MAX_DRAWN_EDGES = 200_000;
 
 /**
  * @param {import('three').Object3D} root
  * @returns {{triangles: number, vertices: number, boundaryEdges: number, holes: number,
- *            nonManifoldEdges: number, closed: boolean, meshes: number, box: Box3}}
+ *            nonManifoldEdges: number, closed: boolean, meshes: number, box: Box3,
+ *            openEdgeSegments: Float32Array}}  open edges as line-segment end points (world)
  */
 export function analyseObject(root) {
   root.updateMatrixWorld(true);
@@ -41,6 +44,7 @@ export function analyseObject(root) {
   // Weld: one id per grid cell (numeric key stays below 2^53 since K^3 < 2^53).
   const weld = new Map();
   const ids = new Int32Array(nVerts);
+  const firstVertex = []; // welded id -> one original vertex, for drawing open edges
   const min = box.isEmpty() ? new Vector3() : box.min;
   for (let i = 0; i < nVerts; i += 1) {
     const qx = Math.round((world[3 * i] - min.x) / cell) + 2;
@@ -48,7 +52,7 @@ export function analyseObject(root) {
     const qz = Math.round((world[3 * i + 2] - min.z) / cell) + 2;
     const key = (qx * K + qy) * K + qz;
     let id = weld.get(key);
-    if (id === undefined) { id = weld.size; weld.set(key, id); }
+    if (id === undefined) { id = weld.size; weld.set(key, id); firstVertex.push(i); }
     ids[i] = id;
   }
   const nWelded = weld.size;
@@ -96,10 +100,18 @@ export function analyseObject(root) {
   };
   let boundaryEdges = 0;
   let nonManifoldEdges = 0;
+  const open = [];
   for (const [key, n] of edges) {
     if (n === 1) {
       boundaryEdges += 1;
-      union(Math.floor(key / nWelded), key % nWelded);
+      const a = Math.floor(key / nWelded); const b = key % nWelded;
+      union(a, b);
+      if (open.length < MAX_DRAWN_EDGES * 6) {
+        for (const w of [a, b]) {
+          const j = firstVertex[w];
+          open.push(world[3 * j], world[3 * j + 1], world[3 * j + 2]);
+        }
+      }
     } else if (n > 2) {
       nonManifoldEdges += 1;
     }
@@ -110,5 +122,6 @@ export function analyseObject(root) {
   return {
     triangles, vertices: nWelded, boundaryEdges, holes, nonManifoldEdges, meshes: meshes.length,
     closed: triangles > 0 && boundaryEdges === 0 && nonManifoldEdges === 0, box,
+    openEdgeSegments: new Float32Array(open),
   };
 }

@@ -3,7 +3,7 @@
 // picked point can be sent as it is.
 
 import {
-  AmbientLight, Box3, Box3Helper, Color, DirectionalLight, Group, HemisphereLight, Mesh,
+  AmbientLight, Box3, Box3Helper, BufferGeometry, Float32BufferAttribute, LineBasicMaterial, LineSegments, Color, DirectionalLight, Group, HemisphereLight, Mesh,
   MeshBasicMaterial, PerspectiveCamera, PropertyBinding, Raycaster, Scene, SphereGeometry,
   Sphere, SRGBColorSpace, Vector2, Vector3, WebGLRenderer,
 } from 'three';
@@ -81,6 +81,10 @@ export class Viewer {
     this.overlay.add(this.marker, this.radiusSphere);
     this.pointMarkers = new Group();
     this.overlay.add(this.pointMarkers);
+    this.openEdges = new LineSegments(new BufferGeometry(), new LineBasicMaterial({ color: 0xff2d55, depthTest: false }));
+    this.openEdges.renderOrder = 997;
+    this.openEdges.userData.helper = true;
+    this.overlay.add(this.openEdges);
     this.boxHelper = new Box3Helper(new Box3(), 0x5b9dff);
     this.boxHelper.visible = false;
     this.scene.add(this.boxHelper);
@@ -95,6 +99,15 @@ export class Viewer {
 
     this._resize();
     new ResizeObserver(() => this._resize()).observe(canvas.parentElement);
+  }
+
+  /** Draw the mesh's open (boundary) edges, so holes can be found: `segments` as from meshcheck. */
+  setOpenEdges(segments) {
+    this.openEdges.geometry.dispose();
+    const g = new BufferGeometry();
+    if (segments?.length) g.setAttribute('position', new Float32BufferAttribute(segments, 3));
+    this.openEdges.geometry = g;
+    this.render();
   }
 
   _makeMarker(color) {
@@ -172,11 +185,12 @@ export class Viewer {
     this.clearPieces();
     this.setImpact(null);
     this.setPoints([]);
+    this.setOpenEdges(null);
     this.render();
   }
 
   _scaleMarkers() {
-    const s = this.extent * 0.018;
+    const s = this.extent * 0.022;
     this.marker.scale.setScalar(s);
     for (const m of this.pointMarkers.children) m.scale.setScalar(s * 0.8);
   }
@@ -263,6 +277,7 @@ export class Viewer {
     if (this.source) this.source.visible = view === 'source';
     if (this.piecesRoot) this.piecesRoot.visible = view === 'pieces';
     this.pointMarkers.visible = view === 'source';
+    this.openEdges.visible = view === 'source';
     if (this._impact) this.setImpact(this._impact.point, this._impact.radius);
     else { this.marker.visible = false; this.radiusSphere.visible = false; }
     this.boxHelper.visible = view === 'pieces' && this.highlighted != null;
