@@ -73,10 +73,9 @@ class JobBackend(Protocol):
 
 def make_backend(settings: Settings, metrics: Metrics) -> JobBackend:
     if settings.broker_url:
-        raise RuntimeError(
-            "FRACTURE_BROKER_URL is set, but the scale-out backend (Celery + Redis + S3) is not part "
-            "of this build yet; unset it to run the embedded default"
-        )
+        from ..scaleout.backend import CeleryBackend  # issue 6: Celery + Redis + S3
+
+        return CeleryBackend(settings, metrics)
     from .local import LocalBackend
 
     return LocalBackend(settings, metrics)

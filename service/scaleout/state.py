@@ -1,0 +1,279 @@
+"""Job records in Redis, shared by every API replica and worker.
+
+One JSON document per job (``<p>:job:<id>``) is the truth; every change is a
+compare-and-set (``WATCH``/``MULTI``), so two replicas submitting the same content agree on
+one job and a stale worker cannot overwrite a newer attempt. A running job also has an owner
+token (``<p>:owner:<id>``) and a lease with a TTL (``<p>:lease:<id>``) that the worker's
+heartbeat renews: a job whose lease ran out lost its worker and is requeued by the reaper.
+Each change is published on ``<p>:ev:<id>`` for the SSE streams of every replica.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any
+
+import redis
+
+from ..jobs.model import Job, JobError, JobInput, JobResult, utc_now
+
+#: what a compare-and-set decision returns: the new record (None: leave it), and the lease
+#: action: "take" (owner and lease are ours), "drop" (no owner, no lease) or None (untouched)
+Decision = tuple[Job | None, str | None]
+
+
+def job_to_json(job: Job) -> str:
+    return json.dumps(asdict(job), separators=(",", ":"), sort_keys=True)
+
+
+def job_from_json(text: str | bytes) -> Job:
+    d: dict[str, Any] = json.loads(text)
+    d["input"] = JobInput(**d["input"])
+    d["error"] = JobError(**d["error"]) if d.get("error") else None
+    d["result"] = JobResult(**d["result"]) if d.get("result") else None
+    return Job(**d)
+
+
+class Keys:
+    def __init__(self, prefix: str) -> None:
+        self.p = prefix.rstrip(":")
+
+    def job(self, job_id: str) -> str:
+        return f"{self.p}:job:{job_id}"
+
+    def owner(self, job_id: str) -> str:
+        return f"{self.p}:owner:{job_id}"
+
+    def lease(self, job_id: str) -> str:
+        return f"{self.p}:lease:{job_id}"
+
+    def events(self, job_id: str) -> str:
+        return f"{self.p}:ev:{job_id}"
+
+    @property
+    def active(self) -> str:
+        return f"{self.p}:active"
+
+    @property
+    def suspects(self) -> str:
+        return f"{self.p}:suspects"
+
+    def lock(self, name: str) -> str:
+        return f"{self.p}:lock:{name}"
+
+
+def new_token() -> str:
+    return uuid.uuid4().hex
+
+
+_CREATE = """
+if redis.call('SET', KEYS[1], ARGV[1], 'NX') then
+  redis.call('SADD', KEYS[2], ARGV[2])
+  redis.call('PUBLISH', KEYS[3], 'queued')
+  return 1
+end
+return 0
+"""
+
+
+class JobState:
+    """Reads and compare-and-set writes of job records (sync client; callers handle RedisError)."""
+
+    def __init__(self, client: redis.Redis, prefix: str, lease_s: float) -> None:
+        self.r = client
+        self.keys = Keys(prefix)
+        self.lease_ms = max(1, int(lease_s * 1000))
+        self._create = client.register_script(_CREATE)
+
+    def get(self, job_id: str) -> Job | None:
+        raw = self.r.get(self.keys.job(job_id))
+        return job_from_json(raw) if raw is not None else None
+
+    def create(self, job: Job) -> bool:
+        """Store a new job unless one with its id exists (``SET NX``: one winner across replicas)."""
+        k = self.keys
+        created = self._create(keys=[k.job(job.id), k.active, k.events(job.id)], args=[job_to_json(job), job.id])
+        return bool(created)
+
+    def transact(self, job_id: str, decide: Callable[[Job | None, str | None, bool], Decision],
+                 token: str | None = None) -> Job | None:
+        """Apply ``decide(job, owner, lease_alive)`` atomically; the stored job afterwards.
+
+        ``decide`` may run several times (another writer changed the job meanwhile).
+        """
+        k = self.keys
+        with self.r.pipeline(transaction=True) as pipe:
+            while True:
+                try:
+                    pipe.watch(k.job(job_id), k.owner(job_id), k.lease(job_id))
+                    raw = pipe.get(k.job(job_id))
+                    owner_raw = pipe.get(k.owner(job_id))
+                    alive = bool(pipe.exists(k.lease(job_id)))
+                    job = job_from_json(raw) if raw is not None else None
+                    owner = owner_raw.decode() if isinstance(owner_raw, bytes) else owner_raw
+                    new, lease_action = decide(job, owner, alive)
+                    if new is None:
+                        pipe.unwatch()
+                        return job
+                    pipe.multi()
+                    pipe.set(k.job(job_id), job_to_json(new))
+                    if lease_action == "take":
+                        assert token is not None
+                        pipe.set(k.owner(job_id), token)
+                        pipe.set(k.lease(job_id), token, px=self.lease_ms)
+                    elif lease_action == "drop":
+                        pipe.delete(k.owner(job_id), k.lease(job_id))
+                    if new.terminal:
+                        pipe.srem(k.active, job_id)
+                    else:
+                        pipe.sadd(k.active, job_id)
+                    pipe.publish(k.events(job_id), new.status)
+                    pipe.execute()
+                    return new
+                except redis.WatchError:
+                    continue
+
+    # -- worker side ---------------------------------------------------------------------
+
+    def claim(self, job_id: str, token: str, max_attempts: int) -> tuple[str, Job | None]:
+        """Take the job for this delivery: ``("run", job)``, ``("exhausted", job)`` or ``("skip", job)``.
+
+        Skipped: unknown, finished, or running under a live lease (the reaper requeues it
+        if that worker dies, so acknowledging this duplicate delivery loses nothing).
+        """
+        verdict = "skip"
+
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            nonlocal verdict
+            verdict = "skip"
+            if job is None or job.terminal or (job.status == "running" and alive):
+                return None, None
+            if job.attempts >= max_attempts:
+                verdict = "exhausted"
+                error = JobError(
+                    "worker-crashed",
+                    f"the job was started {job.attempts} times and never finished: its worker died or "
+                    "it exceeded the hard time limit",
+                    {"attempts": job.attempts},
+                )
+                return finished(job, "failed", error=error), "drop"
+            verdict = "run"
+            return job.evolve(status="running", started_at=utc_now(), attempts=job.attempts + 1,
+                              progress=0.0, stage=None), "take"
+
+        job = self.transact(job_id, decide, token)
+        return verdict, job
+
+    def renew(self, job_id: str, token: str) -> bool:
+        """Extend our lease; False when the job is no longer ours (cancelled, requeued, finished)."""
+        k = self.keys
+        with self.r.pipeline(transaction=True) as pipe:
+            try:
+                pipe.watch(k.owner(job_id))
+                owner = pipe.get(k.owner(job_id))
+                if (owner.decode() if isinstance(owner, bytes) else owner) != token:
+                    pipe.unwatch()
+                    return False
+                pipe.multi()
+                pipe.set(k.lease(job_id), token, px=self.lease_ms)
+                pipe.execute()
+                return True
+            except redis.WatchError:
+                return False
+
+    def progress(self, job_id: str, token: str, stage: str, progress: float) -> bool:
+        """Record progress of our attempt; False when the job is no longer ours."""
+        ours = True
+
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            nonlocal ours
+            ours = job is not None and job.status == "running" and owner == token
+            if not ours or job is None:
+                return None, None
+            if job.stage == stage and abs(job.progress - progress) < 1e-4:
+                return None, None
+            return job.evolve(stage=stage, progress=progress), None
+
+        self.transact(job_id, decide, token)
+        return ours
+
+    def succeed(self, job_id: str, result: JobResult) -> Job | None:
+        """A complete, stored result ends the job unless it was cancelled or already ended.
+
+        Not tied to the owner: the engine is deterministic, so a late attempt's result is as
+        good as the newest one's.
+        """
+
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            if job is None or job.terminal:
+                return None, None
+            return finished(job, "succeeded", result=result), "drop"
+
+        return self.transact(job_id, decide)
+
+    def fail(self, job_id: str, token: str, error: JobError) -> Job | None:
+        """Our attempt failed; ignored when the job is no longer ours."""
+
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            if job is None or job.terminal or owner != token:
+                return None, None
+            return finished(job, "failed", error=error), "drop"
+
+        return self.transact(job_id, decide)
+
+    # -- API side ------------------------------------------------------------------------
+
+    def cancel(self, job_id: str) -> Job | None:
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            if job is None or job.terminal:
+                return None, None
+            return finished(job, "cancelled", error=JobError("cancelled", "the job was cancelled")), "drop"
+
+        return self.transact(job_id, decide)
+
+    def requeue(self, job_id: str, expect: Callable[[Job, bool], bool],
+                change: Callable[[Job], Job] | None = None) -> Job | None:
+        """Put the job back in the queue if ``expect(job, lease_alive)``; the requeued job or None."""
+        done: Job | None = None
+
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+            nonlocal done
+            done = None
+            if job is None or not expect(job, alive):
+                return None, None
+            base = change(job) if change else job
+            done = base.evolve(status="queued", progress=0.0, stage=None, started_at=None,
+                               finished_at=None, error=None, result=None)
+            return done, "drop"
+
+        self.transact(job_id, decide)
+        return done
+
+    def delete(self, job_id: str) -> None:
+        k = self.keys
+        self.r.delete(k.job(job_id), k.owner(job_id), k.lease(job_id))
+        self.r.srem(k.active, job_id)
+
+    def active_ids(self) -> list[str]:
+        return sorted(m.decode() if isinstance(m, bytes) else str(m) for m in self.r.smembers(self.keys.active))
+
+    def active_jobs(self) -> list[Job]:
+        ids = self.active_ids()
+        if not ids:
+            return []
+        raws = self.r.mget([self.keys.job(i) for i in ids])
+        return [job_from_json(raw) for raw in raws if raw is not None]
+
+    def lock(self, name: str, ttl_s: float) -> bool:
+        """A best-effort mutex across processes (``SET NX PX``), released by expiry."""
+        return bool(self.r.set(self.keys.lock(name), "1", nx=True, px=max(1, int(ttl_s * 1000))))
+
+
+def finished(job: Job, status: str, *, error: JobError | None = None, result: JobResult | None = None) -> Job:
+    return job.evolve(
+        status=status, finished_at=utc_now(), error=error, result=result,
+        progress=1.0 if status == "succeeded" else job.progress,
+    )

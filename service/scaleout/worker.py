@@ -1,0 +1,285 @@
+"""The Celery worker side: ``celery -A service.scaleout.worker:app worker``.
+
+The task ``fracture.run(job_id)`` claims the job in Redis, fetches the input from the store,
+runs the engine through ``service.jobs.worker.run_task`` (the same code the embedded pool
+runs), uploads the artifacts and only then marks the job succeeded. While it runs, a
+heartbeat renews the job's lease; a cancelled or requeued job is noticed at the next progress
+report and abandoned.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar, cast
+
+import redis
+from celery import Celery, signals
+from celery.exceptions import Reject, SoftTimeLimitExceeded
+
+from ..config import load_settings
+from ..jobs.model import ARTIFACTS, JobError, JobResult
+from ..jobs.worker import run_task
+from ..logs import configure, event
+from ..problems import ServiceUnavailable
+from .celery_app import TASK_NAME, make_celery
+from .runtime import Runtime, build_runtime
+from .settings import ScaleoutSettings
+from .state import new_token
+
+log = logging.getLogger("fracture.scaleout.worker")
+
+T = TypeVar("T")
+#: how long a finished job waits for Redis or the store to come back before giving up
+#: (the lease then runs out and the reaper runs the job again)
+OUTAGE_PATIENCE_S = 300.0
+PROGRESS_INTERVAL_S = 0.2
+
+
+class _Abandon(BaseException):
+    """The job is no longer ours (cancelled, requeued): unwind through the engine at once."""
+
+
+class _Heartbeat(threading.Thread):
+    def __init__(self, rt: Runtime, job_id: str, token: str) -> None:
+        super().__init__(name=f"lease-{job_id[:8]}", daemon=True)
+        self.rt, self.job_id, self.token = rt, job_id, token
+        self.interval = max(0.2, rt.so.lease_s / 3)
+        self.lost = False
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.interval):
+            try:
+                if not self.rt.state.renew(self.job_id, self.token):
+                    self.lost = True
+                    return
+            except redis.RedisError:
+                continue  # Redis is away; the lease may lapse, which is then the truth
+
+    def stop(self) -> None:
+        self._stop_event.set()
+
+
+class _ProgressSink:
+    """Stands in for the pool pipe ``run_task`` reports to; progress goes to Redis."""
+
+    def __init__(self, rt: Runtime, job_id: str, token: str, heartbeat: _Heartbeat) -> None:
+        self.rt, self.job_id, self.token, self.heartbeat = rt, job_id, token, heartbeat
+        self.abandoned = False
+        self._last = 0.0
+        self._stage: str | None = None
+
+    def send(self, message: tuple[str, str, dict[str, Any]]) -> None:
+        kind, _, payload = message
+        if self.heartbeat.lost:
+            self.abandoned = True
+            raise _Abandon
+        if kind != "progress":
+            return
+        now = time.monotonic()
+        stage = str(payload.get("stage"))
+        if stage == self._stage and now - self._last < PROGRESS_INTERVAL_S:
+            return
+        self._stage, self._last = stage, now
+        try:
+            ours = self.rt.state.progress(self.job_id, self.token, stage, float(payload.get("progress", 0.0)))
+        except redis.RedisError:
+            return  # progress is best effort; the result write waits for Redis
+        if not ours:
+            self.abandoned = True
+            raise _Abandon
+
+
+def _patiently(what: str, fn: Callable[[], T]) -> T:
+    """``fn()``, retried while Redis or the store is unreachable (up to ``OUTAGE_PATIENCE_S``)."""
+    deadline = time.monotonic() + OUTAGE_PATIENCE_S
+    delay = 0.5
+    while True:
+        try:
+            return fn()
+        except (redis.RedisError, ServiceUnavailable) as exc:
+            if time.monotonic() > deadline:
+                raise
+            event(log, f"{what}: waiting for the backend", logging.WARNING, error=str(exc))
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
+
+
+def run_job(rt: Runtime, job_id: str) -> str:
+    """Run one delivery of ``job_id``; returns what happened (for logs and tests)."""
+    token = new_token()
+    try:
+        verdict, job = rt.state.claim(job_id, token, rt.so.max_attempts)
+    except redis.RedisError as exc:
+        # not claimed: put the task back (or, with Redis gone, leave it to the visibility timeout)
+        raise Reject(str(exc), requeue=True) from exc
+    if verdict != "run" or job is None:
+        event(log, f"delivery {verdict}", job_id=job_id, status=job.status if job else None)
+        return verdict
+    event(log, "job running", job_id=job_id, attempt=job.attempts, pid=os.getpid())
+    heartbeat = _Heartbeat(rt, job_id, token)
+    heartbeat.start()
+    work = Path(tempfile.mkdtemp(prefix=f"{job_id[:16]}-", dir=_work_root(rt)))
+    try:
+        blob = _patiently("fetch input", lambda: rt.store.get(job.input.sha256))
+        if blob is None or blob.path is None:
+            _patiently("record failure", lambda: rt.state.fail(
+                job_id, token, JobError("engine-error", "the job's input is no longer in the store")))
+            return "failed"
+        sink = _ProgressSink(rt, job_id, token, heartbeat)
+        task = {
+            "job_id": job_id, "input": str(blob.path), "options": job.options,
+            "out_dir": str(work / "out"), "max_triangles": rt.settings.max_triangles,
+        }
+        started = time.monotonic()
+        try:
+            kind, _, payload = run_task(task, cast(Any, sink))
+        except _Abandon:
+            kind, payload = "abandoned", {}
+        if sink.abandoned or kind == "abandoned" or (kind != "done" and heartbeat.lost):
+            event(log, "job abandoned: no longer ours", job_id=job_id)
+            return "abandoned"
+        if kind == "done":
+            result = _store_result(rt, payload)
+            _patiently("record result", lambda: rt.state.succeed(job_id, result))
+            event(log, "job succeeded", job_id=job_id, seconds=round(time.monotonic() - started, 3))
+            return "succeeded"
+        error = _job_error(rt, payload)
+        _patiently("record failure", lambda: rt.state.fail(job_id, token, error))
+        event(log, "job failed", job_id=job_id, code=error.code)
+        return "failed"
+    except SoftTimeLimitExceeded:
+        error = JobError("job-timeout", f"the job took longer than {rt.settings.job_timeout_s:g} s")
+        _patiently("record failure", lambda: rt.state.fail(job_id, token, error))
+        return "failed"
+    finally:
+        heartbeat.stop()
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _store_result(rt: Runtime, payload: dict[str, Any]) -> JobResult:
+    blobs: dict[str, str] = {}
+    for name, info in payload["artifacts"].items():
+        if name in ARTIFACTS:
+            path, sha = Path(info["path"]), str(info["sha256"])
+            _patiently("upload result", lambda p=path, s=sha: rt.store.put_file(p, s))  # type: ignore[misc]
+            blobs[name] = sha
+    summary = payload["summary"]
+    return JobResult(
+        pieces=int(summary["pieces"]), bytes=int(summary["bytes"]), triangles=int(summary["triangles"]),
+        volume=summary.get("volume"), blobs=blobs,
+    )
+
+
+def _job_error(rt: Runtime, payload: dict[str, Any]) -> JobError:
+    message = str(payload.get("message", ""))
+    if message.startswith("SoftTimeLimitExceeded"):  # raised inside the engine, caught by run_task
+        return JobError("job-timeout", f"the job took longer than {rt.settings.job_timeout_s:g} s")
+    return JobError(str(payload.get("code", "engine-error")), message, dict(payload.get("details") or {}))
+
+
+def _work_root(rt: Runtime) -> Path:
+    root = rt.settings.data_dir / "work"
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+# -- the process-wide app ---------------------------------------------------------------
+
+_runtime: Runtime | None = None
+_runtime_pid = 0
+
+
+def runtime() -> Runtime:
+    """This process's connections, made on first use (after the prefork pool forked us)."""
+    global _runtime, _runtime_pid
+    if _runtime is None or _runtime_pid != os.getpid():
+        settings = load_settings()
+        caches = settings.data_dir / "worker-cache"
+        _remove_dead_caches(caches)
+        cache = caches / str(os.getpid())
+        shutil.rmtree(cache, ignore_errors=True)
+        _runtime = build_runtime(settings, ScaleoutSettings(), cache_dir=cache)
+        _runtime_pid = os.getpid()
+    return _runtime
+
+
+def _remove_dead_caches(root: Path) -> None:
+    """Copies left by pool processes that were killed (named by their pid)."""
+    if not root.is_dir():
+        return
+    for entry in root.iterdir():
+        if entry.name.isdigit():
+            try:
+                os.kill(int(entry.name), 0)
+            except ProcessLookupError:
+                shutil.rmtree(entry, ignore_errors=True)
+            except PermissionError:
+                pass
+
+
+def _make_app() -> Celery:
+    settings = load_settings()
+    celery_app = make_celery(settings, ScaleoutSettings())
+
+    @celery_app.task(name=TASK_NAME)
+    def fracture_run(job_id: str) -> str:
+        return run_job(runtime(), job_id)
+
+    return celery_app
+
+
+app = _make_app()
+
+
+@signals.setup_logging.connect
+def _logging(**_: object) -> None:
+    configure(load_settings().log_level)
+
+
+class _Presence(threading.Thread):
+    """The worker's entry in ``<p>:workers`` (a sorted set of last-seen times) for the gauges."""
+
+    def __init__(self, hostname: str) -> None:
+        super().__init__(name="presence", daemon=True)
+        self.hostname = hostname
+
+    def run(self) -> None:
+        so = ScaleoutSettings()
+        settings = load_settings()
+        client = redis.Redis.from_url(settings.broker_url or "", socket_timeout=so.redis_timeout_s,
+                                      socket_connect_timeout=so.redis_timeout_s)
+        key = so.redis_prefix.rstrip(":") + ":workers"
+        while True:
+            try:
+                client.zadd(key, {self.hostname: time.time()})
+                client.zremrangebyscore(key, "-inf", time.time() - 3600)
+            except redis.RedisError:
+                pass
+            time.sleep(5)
+
+
+@signals.worker_ready.connect
+def _announce(sender: Any = None, **_: object) -> None:
+    _Presence(str(getattr(sender, "hostname", os.getpid()))).start()
+
+
+@signals.worker_process_init.connect
+def _warm(**_: object) -> None:
+    """Connect and import the engine before the first task, not during it."""
+    import fracture  # noqa: F401
+
+    runtime()
+
+
+@signals.worker_process_shutdown.connect
+def _cleanup(**_: object) -> None:
+    if _runtime is not None and _runtime_pid == os.getpid():
+        shutil.rmtree(_runtime.store.local.root, ignore_errors=True)
