@@ -260,7 +260,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
         STL, PLY). Keyword options override those in ``options``. ``wait`` asks the service to
         hold the response up to that many seconds (``Prefer: wait``), so that small jobs come
         back finished and bad input raises at once. ``job.cached`` is True when the service
-        already had the result.
+        answered 200: it already had the result (or, with ``wait``, finished within it).
 
         >>> job = client.submit("rock.glb", pieces=8, seed=3)       # doctest: +SKIP
         >>> job.status                                              # doctest: +SKIP
@@ -425,6 +425,8 @@ class FractureClient(SyncAPIClient, _Endpoints):
                     state = self._states_from_event(sse)
                     if state is not None:
                         yield state
+            except httpx.ReadTimeout:
+                return  # a quiet stream (long queue, long stage): the caller polls and reopens it
             except httpx.TransportError as exc:
                 raise self._connection_error(exc, response.request) from exc
 
@@ -637,6 +639,8 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
                     state = self._states_from_event(sse)
                     if state is not None:
                         yield state
+            except httpx.ReadTimeout:
+                return  # a quiet stream: the caller polls and reopens it
             except httpx.TransportError as exc:
                 raise self._connection_error(exc, response.request) from exc
 

@@ -256,3 +256,40 @@ def test_async_client_retries_the_same_way() -> None:
             return job.id
 
     assert asyncio.run(main()) == JOB_ID
+
+
+def test_docstring_examples() -> None:
+    import doctest
+
+    from fracture_client import _models
+
+    assert doctest.testmod(_models).failed == 0
+
+
+def test_wait_polls_when_the_service_has_no_event_stream() -> None:
+    statuses = iter(["running", "running", "succeeded"])
+    paths: list[str] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        paths.append(request.url.path)
+        if request.url.path.endswith("/events"):
+            return httpx.Response(404)
+        return httpx.Response(200, json=job_json(next(statuses)))
+
+    client, sleeps = make_client(handler)
+    job = fc.Job(client, fc.JobState.from_dict(job_json("queued")))
+    seen: list[str] = []
+    job.wait(timeout=10, on_progress=lambda j: seen.append(j.status))
+    assert seen == ["queued", "running", "succeeded"]
+    assert sum(p.endswith("/events") for p in paths) == 1  # tried once, then polled
+
+
+def test_wait_rides_out_connection_errors_until_its_timeout() -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        raise httpx.ConnectError("refused", request=request)
+
+    client, sleeps = make_client(handler, max_retries=0)
+    job = fc.Job(client, fc.JobState.from_dict(job_json("running")))
+    with pytest.raises(fc.WaitTimeoutError):
+        job.wait(timeout=0.2)
+    assert sleeps  # it backed off instead of raising the first connection error
