@@ -219,8 +219,8 @@ export async function watchJob(job, onUpdate, { signal, onTransport } = {}) {
     // survivable by polling.
     if (err instanceof ApiError && err.status === 401) throw err;
   }
-  if (isTerminal(last) && last.status !== 'succeeded') return last;
-  // Poll: after a stream that ended early, or to confirm the final state (result summary).
+  if (isTerminal(last)) return last;
+  // The stream is unavailable or ended early: poll the job resource.
   onTransport?.('poll');
   for (;;) {
     const fresh = await getJson(last.links?.self || `/v1/fractures/${last.id}`, { signal });

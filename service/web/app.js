@@ -32,7 +32,7 @@ const FIELDS = {
 const state = {
   file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
   sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
-  abort: null, retryTimer: null, pendingAuthRetry: null, objectUrls: [],
+  abort: null, retryTimer: null, progressLog: [], pendingAuthRetry: null, objectUrls: [],
 };
 window.fracture = state;
 
@@ -390,6 +390,7 @@ function setBusy(busy) {
 
 function updateProgress(job) {
   state.job = job;
+  state.progressLog.push([job.status, job.stage ?? null, job.progress ?? null]);
   const p = Math.max(0, Math.min(1, Number(job.progress) || 0));
   const bar = $('progress');
   let label;
@@ -429,6 +430,8 @@ async function submit(event) {
   setState('submitting');
   state.job = null;
   state.lastStatusLabel = null;
+  state.progressLog = [];
+  state.transport = '';
   $('progress').removeAttribute('value');
   $('progress-label').textContent = 'Uploading';
   $('progress-text').textContent = '';

@@ -394,3 +394,74 @@ def test_phone_width_keyboard_and_labels(make_page: Any, service_url: str, duck:
     page.keyboard.press("Enter")  # Enter in a field submits the form
     expect(page.locator("#point-error")).to_be_visible()
     expect(page.locator("#point-error")).to_contain_text("Click the model")
+
+
+@pytest.mark.parametrize("file_type", ["stl", "ply", "obj"])
+def test_other_formats_preview_locally(page: Any, service_url: str, tmp_path: Path, file_type: str) -> None:
+    import trimesh
+
+    path = tmp_path / f"box.{file_type}"
+    trimesh.creation.box(extents=(1, 2, 3)).export(path)
+    open_page(page, service_url)
+    upload(page, path)
+    expect(page.locator("#info-triangles")).to_have_text("12")
+    expect(page.locator("#info-closed")).to_have_text("Yes")
+    assert_drawn(page.locator("#view").screenshot(), f"{file_type} preview")
+
+
+KHRONOS_PARITY = ["Duck.glb", "Box.glb", "BoxTextured.glb", "BoxVertexColors.glb", "Avocado.zip"]
+
+
+@pytest.mark.parametrize("name", KHRONOS_PARITY)
+def test_local_closedness_matches_the_engine(page: Any, service_url: str, tmp_path: Path, name: str) -> None:
+    """The page's triangle count and closed verdict are the engine's (fracture.inspect)."""
+    import fracture
+
+    khronos = ASSETS / "khronos"
+    if name.endswith(".zip"):
+        folder = khronos / name.removesuffix(".zip")
+        if not folder.is_dir():
+            pytest.skip(f"{folder} is missing")
+        path = tmp_path / name
+        with zipfile.ZipFile(path, "w") as zf:
+            for f in sorted(folder.iterdir()):
+                zf.write(f, f"{folder.name}/{f.name}")
+        engine = fracture.inspect(next(folder.glob("*.gltf")))
+    else:
+        path = khronos / name
+        if not path.is_file():
+            pytest.skip(f"{path} is missing")
+        engine = fracture.inspect(path)
+    topo = engine["topology"]
+    open_page(page, service_url)
+    upload(page, path)
+    expect(page.locator("#info-triangles")).to_have_text(f"{engine['triangles']:,}")
+    local = page.evaluate("window.fracture.analysis")
+    assert local["closed"] == topo["closed"], (local, topo)
+    if not topo["closed"]:
+        assert local["boundaryEdges"] == topo["boundary_edges"], (local, topo)
+        assert local["holes"] == topo["holes"], (local, topo)
+        expect(page.locator("#info-closed")).to_contain_text(f"{topo['holes']} hole")
+
+
+def test_progress_comes_from_the_event_stream(page: Any, service_url: str, duck: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_label("Seed", exact=True).fill("11")  # a new job, not the cached one
+    page.get_by_role("button", name="Fracture").click()
+    wait_for_result(page)
+    assert page.evaluate("window.fracture.transport") == "sse"
+    log = page.evaluate("window.fracture.progressLog")
+    assert log[-1][0] == "succeeded"
+    assert all(0 <= (p or 0) <= 1 for _, _, p in log)
+
+
+def test_progress_falls_back_to_polling(page: Any, service_url: str, duck: Path) -> None:
+    page.route("**/v1/fractures/*/events", lambda route: route.fulfill(status=404, body="no streams here"))
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_label("Seed", exact=True).fill("12")
+    page.get_by_role("button", name="Fracture").click()
+    wait_for_result(page)
+    assert page.evaluate("window.fracture.transport") == "poll"
+    expect(page.locator("#pieces-table tbody tr").first).to_be_visible()
