@@ -36,7 +36,8 @@ def test_client_installs_alone_without_geometry_packages(tmp_path: Path) -> None
     code = (
         "import sys, fracture_client, fracture_client.cli; "
         "bad = [m for m in ('numpy', 'trimesh', 'fracture', 'service', 'manifold3d') if m in sys.modules]; "
-        "assert not bad, bad; print(fracture_client.__version__)"
+        "assert not bad, bad; import importlib.resources as r; "
+        "assert r.files('fracture_client').joinpath('py.typed').is_file(); print(fracture_client.__version__)"
     )
     out = subprocess.run([str(py), "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path)
     assert out.stdout.strip()

@@ -293,3 +293,24 @@ def test_wait_rides_out_connection_errors_until_its_timeout() -> None:
     with pytest.raises(fc.WaitTimeoutError):
         job.wait(timeout=0.2)
     assert sleeps  # it backed off instead of raising the first connection error
+
+
+def test_progress_bar_redraws_on_a_terminal_and_prints_lines_otherwise() -> None:
+    import io
+
+    from fracture_client.cli import ProgressBar
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    job = fc.Job(None, fc.JobState.from_dict(job_json("running", stage="cut", progress=0.5)))  # type: ignore[arg-type]
+    tty = Tty()
+    bar = ProgressBar(tty)
+    bar(job)
+    bar(job)  # unchanged: not redrawn
+    bar.close()
+    assert tty.getvalue().count("\r") == 1 and " 50% cut" in tty.getvalue() and tty.getvalue().endswith("\n")
+    plain = io.StringIO()
+    ProgressBar(plain)(job)
+    assert plain.getvalue() == f"{JOB_ID[:12]} cut 50%\n"
