@@ -159,7 +159,7 @@ function showProblem(problem, { status, retryAfter, retry } = {}) {
         ? 'The server did not accept the saved API key. Enter a valid one.'
         : info.message;
       state.pendingAuthRetry = retry || null;
-      $('api-key').setAttribute('aria-invalid', 'true');
+      if (api.getApiKey()) $('api-key').setAttribute('aria-invalid', 'true');
       $('api-key').focus();
       renderError($('submit-error'), { ...info, message: 'An API key is needed: enter it in the “API key” box above.' });
       break;

@@ -249,13 +249,16 @@ def test_explicit_points_from_clicks(page: Any, service_url: str, duck: Path) ->
     assert all(len(line.split()) == 3 for line in lines)
 
 
-def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, duck: Path) -> None:
+def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, duck: Path,
+                                       artifacts: Path) -> None:
     page = make_page()
     open_page(page, keyed_service_url)
     # The page asks the server for the patterns at once, so the 401 shows the key field.
     auth = page.locator("#auth")
     expect(auth).to_be_visible()
     expect(page.locator("#auth-message")).to_contain_text("API key")
+    expect(page.get_by_role("textbox", name="API key")).to_be_focused()
+    page.screenshot(path=str(artifacts / "api-key-prompt.png"))
     page.get_by_role("textbox", name="API key").fill(API_KEY)
     page.get_by_role("button", name="Save key").click()
     expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
@@ -292,7 +295,7 @@ def _problem_route(status: int, body: dict[str, Any], headers: dict[str, str] | 
                "detail": "100 jobs are waiting"}, {"Retry-After": "7"}, "#submit-error",
          ["queue is full", "7 seconds"]),
         (429, {"type": "/problems/queue-full", "title": "Too many requests", "status": 429}, {"Retry-After": "3"},
-         "#submit-error", ["queue is full", "3 seconds"]),
+         "#submit-error", ["queue is full", "Try again in"]),
         (413, {"type": "/problems/too-large", "title": "Too large", "status": 413, "code": "too-large",
                "detail": "5000000 triangles", "triangles": 5_000_000, "limit": 2_000_000}, {}, "#file-error",
          ["too large", "5,000,000 triangles", "2,000,000"]),
@@ -310,7 +313,7 @@ def _problem_route(status: int, body: dict[str, Any], headers: dict[str, str] | 
 )
 def test_problem_responses_are_readable(page: Any, service_url: str, duck: Path, status: int,
                                         body: dict[str, Any], headers: dict[str, str], where: str,
-                                        texts: list[str]) -> None:
+                                        texts: list[str], artifacts: Path, request: Any) -> None:
     """Problems that are hard to provoke for real (a full queue, a huge mesh): the page's rendering of them."""
     page.route("**/v1/fractures", _problem_route(status, body, headers))
     open_page(page, service_url)
@@ -325,6 +328,10 @@ def test_problem_responses_are_readable(page: Any, service_url: str, duck: Path,
         expect(box).to_contain_text(text)
     if status in (429, 503):
         expect(page.get_by_role("button", name="Fracture")).to_be_disabled()
+    if status == 429:  # the countdown ends and submitting is possible again
+        expect(page.get_by_role("button", name="Fracture")).to_be_enabled(timeout=8000)
+        expect(box).to_contain_text("try again now")
+    page.screenshot(path=str(artifacts / f"problem-{request.node.callspec.id}.png"), full_page=True)
 
 
 def test_cancel_sends_delete(page: Any, service_url: str, duck: Path) -> None:
