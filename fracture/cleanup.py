@@ -11,6 +11,7 @@ from .cells import Cell
 from .cut import INTERIOR, Piece, read_piece
 from .errors import EngineError
 from .metadata import contact_graph
+from .tolerances import TOL
 from .validate import topology, weld_by_position
 
 
@@ -51,6 +52,7 @@ def merge_small(
     material_ids = {m: oid for oid, m in run_material.items()}
     interior_id = m3d.Manifold.reserve_ids(1)
     pieces = list(pieces)
+    total = sum(p.volume for p in pieces)
     members: list[list[int]] = [[p.cell] for p in pieces]
     while True:
         graph = contact_graph(pieces)
@@ -71,8 +73,13 @@ def merge_small(
             pieces[k], material_ids, interior_id
         )
         group = members[into] + members[k]
+        # near-coincident crack faces can leave zero-volume slivers next to the union: drop that dust
+        solids = [c for c in union.decompose() if c.volume() > TOL.dust_volume * total]
+        if len(solids) != 1:
+            raise EngineError("merging a small piece did not give one solid")
+        union = solids[0]
         merged = read_piece(union, pieces[into].cell, [cells[c] for c in group], run_material)
-        if merged is None or len(union.decompose()) != 1:
+        if merged is None:
             raise EngineError("merging a small piece did not give one solid")
         merged.volume = float(union.volume())
         pieces[into] = merged

@@ -1,0 +1,151 @@
+"""Site placement: uniform inside the volume, impact, explicit, built-in patterns, seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from engine_checks import check_closed_pieces, check_no_overlap, check_volume_sum, check_within_cells
+from engine_util import FAST_OUTPUT, GENERATED, generated, reference, run, winding_number
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+import fracture
+from fracture.errors import OptionsError
+
+few = settings(max_examples=8, deadline=None, derandomize=True, database=None)
+
+
+def sites_of(source: object, **options: object) -> np.ndarray:
+    result = fracture.fracture(source, {"output": FAST_OUTPUT, **options})
+    assert result.fracture is not None
+    return np.asarray(result.fracture.sites)
+
+
+@pytest.mark.parametrize("name", GENERATED)
+@few
+@given(seed=st.integers(0, 2**32 - 1), pieces=st.integers(2, 40))
+def test_uniform_sites_inside_the_volume(name: str, seed: int, pieces: int) -> None:
+    ref = reference(name)
+    sites = sites_of(ref.source, pieces=pieces, seed=seed)
+    assert sites.shape == (pieces, 3)
+    w = winding_number(ref.positions, ref.faces, sites)
+    assert np.all(w > 0.5), w.min()
+
+
+def test_uniform_sites_not_in_the_torus_hole() -> None:
+    sites = sites_of(generated("torus").glb, pieces=200, seed=4)
+    radial = np.hypot(sites[:, 0], sites[:, 1])
+    assert radial.min() > 1.0 - 0.35 - 1e-9  # the hole has radius 0.65
+    assert np.all((radial - 1.0) ** 2 + sites[:, 2] ** 2 <= 0.35**2 + 1e-9)
+
+
+def test_uniform_sites_fill_the_volume_evenly() -> None:
+    # a 2×2×2 cube: each octant gets about an eighth of 400 sites
+    sites = sites_of(generated("cube").glb, pieces=400, seed=11)
+    octant = (sites > 0).astype(int) @ [1, 2, 4]
+    counts = np.bincount(octant, minlength=8)
+    assert counts.min() > 25, counts
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_impact_small_pieces_near_the_point(seed: int) -> None:
+    point, radius = np.array([1.0, 0.0, 0.0]), 0.6  # centre of the cube's +x face
+    result, unz = run(generated("cube").glb, pieces=24, seed=seed, output=FAST_OUTPUT,
+                      sites={"mode": "impact", "point": point.tolist(), "radius": radius})
+    sites = np.asarray(result.fracture.sites)
+    near_sites = np.linalg.norm(sites - point, axis=1) <= radius
+    assert near_sites.sum() >= round(24 * 0.75)  # default concentration (uniform ones may land there too)
+    infos = unz.manifest["pieces"]
+    dist = np.array([np.linalg.norm(np.asarray(p["site"]) - point) for p in infos])
+    vols = np.array([p["volume"] for p in infos])
+    near, far = vols[dist <= radius], vols[dist > radius]
+    assert len(near) and len(far)
+    assert np.median(near) < np.median(far) / 3, (np.median(near), np.median(far))
+    check_closed_pieces(unz)
+    check_volume_sum(unz, reference("cube"))
+
+
+def test_impact_outside_the_mesh_is_an_options_error() -> None:
+    with pytest.raises(OptionsError) as info:
+        sites_of(generated("cube").glb, pieces=8, sites={"mode": "impact", "point": [50, 0, 0], "radius": 0.5})
+    assert "sites.point" in info.value.message
+
+
+def test_explicit_sites_are_used_as_given() -> None:
+    points = [[-0.5, -0.5, -0.5], [0.5, 0.5, 0.5], [0.5, -0.5, 0.25], [-0.25, 0.5, -0.5]]
+    result, unz = run(generated("cube").glb, pieces=99, output=FAST_OUTPUT,
+                      sites={"mode": "explicit", "points": points})
+    assert np.array_equal(np.asarray(result.fracture.sites), np.asarray(points))
+    assert len(unz.manifest["pieces"]) == 4
+    for p in unz.manifest["pieces"]:
+        assert p["site"] == points[p["cell"]]
+    check_within_cells(unz, 2.0)
+    check_volume_sum(unz, reference("cube"))
+
+
+def test_explicit_sites_outside_the_mesh_still_partition_it() -> None:
+    points = [[-0.5, 0, 0], [0.5, 0, 0], [5, 5, 5]]  # the third cell misses the cube
+    result, unz = run(generated("cube").glb, output=FAST_OUTPUT, sites={"mode": "explicit", "points": points})
+    assert sorted(p["cell"] for p in unz.manifest["pieces"]) == [0, 1]
+    check_volume_sum(unz, reference("cube"))
+
+
+def test_explicit_duplicate_points_rejected() -> None:
+    with pytest.raises(OptionsError) as info:
+        sites_of(generated("cube").glb, sites={"mode": "explicit", "points": [[0, 0, 0], [0, 0, 0], [1, 0, 0]]})
+    assert "sites.points" in info.value.message
+
+
+@pytest.mark.parametrize("name", sorted(fracture.PATTERNS))
+def test_pattern_placed_by_point_scale_rotation(name: str) -> None:
+    pattern = fracture.PATTERNS[name]
+    assert len(pattern.points) >= 8
+    point, scale = np.array([0.1, -0.2, 0.15]), 0.9
+    q = Rotation.from_euler("xyz", [20, -35, 50], degrees=True).as_quat()  # x, y, z, w
+    result, unz = run(generated("cube").glb, seed=5, output=FAST_OUTPUT,
+                      sites={"mode": "pattern", "name": name, "point": point.tolist(), "scale": scale,
+                             "rotation": q.tolist()})
+    expect = point + Rotation.from_quat(q).apply(np.asarray(pattern.points) * scale)
+    sites = np.asarray(result.fracture.sites)
+    assert sites.shape == expect.shape
+    assert np.allclose(sites, expect, atol=1e-12)
+    check_closed_pieces(unz)
+    check_volume_sum(unz, reference("cube"))
+    check_no_overlap(unz, reference("cube"), np.random.default_rng(0), count=100)
+    assert len(unz.manifest["pieces"]) >= 4
+
+
+@pytest.mark.parametrize("name", sorted(fracture.PATTERNS))
+def test_pattern_points_are_fixed(name: str) -> None:
+    """A pattern is the same set of points regardless of the request's seed."""
+    spec = {"mode": "pattern", "name": name}
+    a = sites_of(generated("cube").glb, seed=1, sites=spec)
+    b = sites_of(generated("cube").glb, seed=2, sites=spec)
+    assert np.array_equal(a, b)
+
+
+def test_pattern_quaternion_is_normalised() -> None:
+    spec = {"mode": "pattern", "name": "chunks", "rotation": [0, 0, 0.5, 0.5]}
+    a = sites_of(generated("cube").glb, sites=spec)
+    b = sites_of(generated("cube").glb, sites={**spec, "rotation": [0, 0, 2**-0.5, 2**-0.5]})
+    assert np.allclose(a, b, atol=1e-12)
+
+
+def test_unknown_pattern() -> None:
+    with pytest.raises(OptionsError) as info:
+        sites_of(generated("cube").glb, sites={"mode": "pattern", "name": "no-such-pattern"})
+    assert "sites.name" in info.value.message
+    for name in fracture.PATTERNS:
+        assert name in info.value.message
+
+
+@pytest.mark.parametrize("mode", ["uniform", "impact"])
+def test_same_seed_same_sites(mode: str) -> None:
+    spec = {"mode": "uniform"} if mode == "uniform" else {"mode": "impact", "point": [0, 0, 1], "radius": 0.5}
+    src = generated("sphere").glb
+    a = sites_of(src, pieces=12, seed=42, sites=spec)
+    b = sites_of(src, pieces=12, seed=42, sites=spec)
+    c = sites_of(src, pieces=12, seed=43, sites=spec)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c)
