@@ -45,13 +45,6 @@ def _requirements() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _browser_requirements() -> None:
-    reason = _requirements()
-    if reason:
-        pytest.skip(reason)
-
-
 @pytest.fixture(scope="session")
 def artifacts() -> Path:
     base = Path(os.environ.get("FRACTURE_TEST_ARTIFACTS") or ROOT / "artifacts")
@@ -137,6 +130,9 @@ def keyed_service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]
 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
+    reason = _requirements()
+    if reason:
+        pytest.skip(reason)
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:

@@ -1,0 +1,119 @@
+"""The page's modules without a browser: syntax (node --check), local-only references, and the
+pure parts (problem messages, closedness check) run under Node against the installed three.js."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+WEB = Path(__file__).resolve().parents[2] / "service" / "web"
+MODULES = sorted(WEB.glob("*.js"))
+NODE = shutil.which("node")
+
+
+def test_index_references_only_local_files() -> None:
+    html = (WEB / "index.html").read_text()
+    refs = re.findall(r'(?:src|href)="([^"#]+)"', html)
+    refs += re.findall(r'"(/static/[^"]+)"', html)  # the import map
+    assert refs
+    for ref in refs:
+        assert not re.match(r"^(https?:)?//", ref), f"index.html fetches from elsewhere: {ref}"
+    for ref in refs:
+        if ref.startswith("/static/") and not ref.startswith("/static/vendor/"):
+            assert (WEB / ref.removeprefix("/static/")).is_file(), ref
+
+
+def test_modules_import_only_the_import_map_and_local_files() -> None:
+    for path in MODULES:
+        for spec in re.findall(r"^\s*import\b[^'\"]*['\"]([^'\"]+)['\"]", path.read_text(), re.M):
+            if spec.startswith("./"):
+                assert (WEB / spec).is_file(), f"{path.name}: {spec}"
+            else:
+                assert spec == "three" or spec.startswith("three/addons/"), f"{path.name}: {spec}"
+                if spec.startswith("three/addons/") and (WEB / "vendor").is_dir():
+                    target = WEB / "vendor" / "addons" / spec.removeprefix("three/addons/")
+                    assert target.is_file(), f"{path.name} imports {spec}, which install.sh does not vendor"
+
+
+def _node(script: str) -> str:
+    if NODE is None:
+        pytest.skip("node is not installed")
+    if not (WEB / "node_modules" / "three").is_dir():
+        pytest.skip("service/web/node_modules is missing (bash service/web/install.sh)")
+    out = subprocess.run([NODE, "--input-type=module", "-e", script], cwd=WEB, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+@pytest.mark.parametrize("path", MODULES, ids=[p.name for p in MODULES])
+def test_module_syntax(path: Path) -> None:
+    if NODE is None:
+        pytest.skip("node is not installed")
+    out = subprocess.run([NODE, "--check", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_problem_messages() -> None:
+    cases = {
+        "closed": {"code": "mesh-not-closed", "detail": "mesh is not closed", "holes": 3, "boundary_edges": 412},
+        "type_only": {"type": "/problems/mesh-not-closed", "details": {"holes": 1, "boundary_edges": 3}},
+        "too_large": {"code": "too-large", "triangles": 3000000, "limit": 2000000},
+        "options": {"code": "invalid-options", "errors": [{"field": "sites.impact.radius", "message": "must be > 0"},
+                                                          {"field": "simplify.ratio", "message": "too big"}]},
+        "queue": {"code": "queue-full", "status": 503},
+        "bare_401": {"status": 401},
+        "bare_429": {"status": 429},
+        "unknown": {"status": 500, "title": "Internal Server Error", "detail": "boom"},
+    }
+    script = (
+        "import { describeProblem, fieldKey } from './errors.js';\n"
+        f"const cases = {json.dumps(cases)};\n"
+        "const out = {};\n"
+        "for (const [k, p] of Object.entries(cases)) out[k] = describeProblem(p, { status: p.status, retryAfter: k === 'queue' ? 12 : null, mode: 'impact' });\n"  # noqa: E501
+        "out.pattern_point = fieldKey('sites.pattern.point.1', 'pattern');\n"
+        "console.log(JSON.stringify(out));\n"
+    )
+    out = json.loads(_node(script))
+    assert out["closed"]["target"] == "file" and out["closed"]["action"] == "repair"
+    assert "3 holes" in out["closed"]["message"] and "412 open edges" in out["closed"]["message"]
+    assert "Repair" in out["closed"]["message"]
+    assert "1 hole (3 open edges)" in out["type_only"]["message"]
+    assert "3,000,000 triangles" in out["too_large"]["message"] and "2,000,000" in out["too_large"]["message"]
+    assert out["options"]["target"] == "options"
+    assert [f["field"] for f in out["options"]["fields"]] == ["sites.radius", "simplify"]
+    assert out["queue"]["target"] == "submit" and "12 seconds" in out["queue"]["message"]
+    assert out["bare_401"]["target"] == "auth"
+    assert out["bare_429"]["target"] == "submit"
+    assert out["unknown"]["message"] == "boom"
+    assert out["pattern_point"] == "sites.pattern-point"
+
+
+def test_closedness_check() -> None:
+    script = """
+import { BoxGeometry, BufferGeometry, Float32BufferAttribute, Group, Mesh } from 'three';
+import { analyseObject } from './meshcheck.js';
+const box = () => new Mesh(new BoxGeometry(1, 2, 3));
+const open = new Mesh(new BoxGeometry(1, 2, 3));
+open.geometry.setIndex(Array.from(open.geometry.index.array).slice(3));   // one triangle removed
+const two = new Group(); const a = box(); const b = box(); b.position.set(5, 0, 0); two.add(a, b);
+const strip = new Mesh(new BufferGeometry().setAttribute('position', new Float32BufferAttribute(
+  [0,0,0, 1,0,0, 0,1,0, 1,0,0, 1,1,0, 0,1,0], 3)));                       // a flat square: 1 hole, 4 edges
+const r = {};
+for (const [k, o] of Object.entries({ box: box(), open, two, strip })) {
+  const x = analyseObject(o); delete x.box; x.openEdgeSegments = x.openEdgeSegments.length; r[k] = x;
+}
+console.log(JSON.stringify(r));
+"""
+    r = json.loads(_node(script))
+    assert r["box"] == {"triangles": 12, "vertices": 8, "boundaryEdges": 0, "holes": 0, "nonManifoldEdges": 0,
+                        "meshes": 1, "closed": True, "openEdgeSegments": 0}
+    assert r["open"]["closed"] is False and r["open"]["holes"] == 1 and r["open"]["boundaryEdges"] == 3
+    assert r["open"]["openEdgeSegments"] == 3 * 2 * 3
+    assert r["two"]["closed"] is True and r["two"]["triangles"] == 24 and r["two"]["vertices"] == 16
+    assert r["strip"]["holes"] == 1 and r["strip"]["boundaryEdges"] == 4
