@@ -20,6 +20,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,6 +34,8 @@ STORE_PREFIX = "local"
 
 #: what compose runs, per service (compose.yaml: ``command``)
 ROLE_ARGS: dict[str, list[str]] = {"api": ["api"], "worker": ["worker"]}
+#: compose's one-shot ``s3-init`` service: wait for the store, create the bucket
+BUCKET_INIT_ARGS = ["python", "-m", "service.scaleout.bucket"]
 #: Redis persistence: an accepted job survives a Redis restart
 REDIS_ARGS = ["--appendonly", "yes", "--appendfsync", "everysec", "--save", ""]
 #: the S3 store (compose: the ``s3`` service runs ``weed`` with these and its ports)
@@ -159,21 +162,10 @@ class Topology:
                            f"-s3.port={self.s3_port}", f"-s3.port.grpc={free_port()}",
                            f"-master.port={ports['master']}", f"-volume.port={ports['volume']}",
                            f"-filer.port={ports['filer']}"])
-        _wait(self._make_bucket, 60, "the S3 store")
-
-    def _make_bucket(self) -> bool:
-        import boto3
-        from botocore.exceptions import BotoCoreError, ClientError
-
-        s3 = boto3.client("s3", endpoint_url=self.s3_endpoint, region_name="us-east-1",
-                          aws_access_key_id="fracture", aws_secret_access_key="fracture-local-secret")
-        try:
-            with contextlib.suppress(ClientError):
-                s3.create_bucket(Bucket=BUCKET)
-            s3.put_object(Bucket=BUCKET, Key=f"{STORE_PREFIX}/.probe", Body=b"")
-            return True
-        except (BotoCoreError, ClientError):
-            return False
+        init = subprocess.run([sys.executable, *BUCKET_INIT_ARGS[1:]], cwd=REPO, env=self.env("api", "s3-init"),
+                              capture_output=True, timeout=180)
+        if init.returncode != 0:
+            raise RuntimeError(f"s3-init failed: {init.stderr.decode(errors='replace')[-2000:]}")
 
     def start_worker(self, name: str) -> subprocess.Popen[bytes]:
         return self._spawn(name, ["sh", str(ENTRYPOINT), *ROLE_ARGS["worker"]], self.env("worker", name))
@@ -256,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--api-ports", default="8101,8102", help="one API replica per port (default 8101,8102)")
     p.add_argument("--redis-port", type=int, default=6390)
     p.add_argument("--s3-port", type=int, default=18333)
-    p.add_argument("--dir", type=Path, default=REPO / ".scaleout", help="data and logs (default ./.scaleout)")
+    default_dir = Path(tempfile.gettempdir()) / "fracture-scaleout"
+    p.add_argument("--dir", type=Path, default=default_dir, help=f"data and logs (default {default_dir})")
     args = p.parse_args(argv)
     ports = [int(x) for x in args.api_ports.split(",") if x.strip()]
     stop = {"now": False}
