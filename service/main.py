@@ -14,7 +14,7 @@ from .config import Settings
 from .jobs.backend import JobBackend, make_backend
 from .metrics import Metrics
 from .middleware import RequestContext
-from .problems import Problem, install_handlers
+from .problems import Problem, install_handlers, problem_responses
 from .routes import fractures, health, patterns, web
 
 DESCRIPTION = """Voronoi fracture of glTF/GLB (and OBJ/STL/PLY) meshes into closed pieces.
@@ -46,6 +46,8 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
         lifespan=lifespan,
         docs_url=None,
         redoc_url=None,
+        # operation ids are the handler names: submit, get_job, get_result, …
+        generate_unique_id_function=lambda route: route.name,
     )
     app.state.settings = settings
     app.state.metrics = metrics
@@ -71,13 +73,22 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
 
 
 def _document_problems(app: FastAPI) -> None:
-    """Add the Problem schema to the OpenAPI components (the routes refer to it)."""
+    """Add the Problem schema to the OpenAPI components, and declare FastAPI's own validation
+    errors (422) as the problems they are answered with."""
     build = app.openapi
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
             schema = build()
-            schema.setdefault("components", {}).setdefault("schemas", {})["Problem"] = Problem.model_json_schema()
+            schemas = schema.setdefault("components", {}).setdefault("schemas", {})
+            schemas["Problem"] = Problem.model_json_schema()
+            for ops in schema["paths"].values():
+                for op in ops.values():
+                    response = op.get("responses", {}).get("422", {})
+                    if "HTTPValidationError" in str(response.get("content", "")):
+                        op["responses"]["422"] = problem_responses(422)[422]
+            for name in ("HTTPValidationError", "ValidationError"):
+                schemas.pop(name, None)
             app.openapi_schema = schema
         return app.openapi_schema
 

@@ -74,15 +74,34 @@ SUBMIT_BODY: dict[str, Any] = {
         {"name": "seed", "in": "query", "required": False, "schema": {"type": "integer"}},
     ],
 }
+#: one server-sent event, as OpenAPI 3.1 tools read a `text/event-stream` schema
+SSE_EVENT = {
+    "type": "object",
+    "required": ["event", "data"],
+    "properties": {
+        "event": {"type": "string", "enum": ["progress", "done"]},
+        "data": {"type": "string", "contentMediaType": "application/json", "description": "the job resource"},
+    },
+}
+#: OpenAPI links: where a job resource's id leads (clients and schemathesis follow them)
+JOB_LINKS = {
+    name: {"operationId": operation, "parameters": {"job_id": "$response.body#/id"}}
+    for name, operation in (
+        ("self", "get_job"), ("result", "get_result"), ("manifest", "get_manifest"),
+        ("preview", "get_preview"), ("scene", "get_scene"), ("events", "job_events"), ("cancel", "cancel_job"),
+    )
+}
 JOB_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {
         "model": JobResource,
         "description": "the result is already there (or the job ended within `wait`)",
+        "links": JOB_LINKS,
     },
     202: {
         "model": JobResource,
         "description": "queued or running; poll `Location` or follow `links.events`",
         "headers": {"Location": {"schema": {"type": "string"}}},
+        "links": JOB_LINKS,
     },
 }
 
@@ -278,7 +297,7 @@ async def get_scene(job_id: str, request: Request, backend: BackendDep, metrics:
     responses={
         200: {
             "description": "`event: progress` (data: the job resource) for each change, then `event: done`",
-            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            "content": {"text/event-stream": {"schema": SSE_EVENT}},
         },
         **problem_responses(401, 404),
     },
