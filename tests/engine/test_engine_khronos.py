@@ -1,0 +1,75 @@
+"""Sweep over every Khronos sample asset: with repair on, each either fractures into closed
+pieces that conserve volume, or is rejected with an ``InputError`` that says why."""
+
+from __future__ import annotations
+
+import pytest
+from engine_checks import check_closed_pieces
+from engine_util import FAST_OUTPUT, KHRONOS, unzip_result, volume
+
+import fracture
+from fracture.errors import InputError
+
+
+def _assets() -> list[str]:
+    if not KHRONOS.is_dir():
+        return []
+    found = [*KHRONOS.glob("*.glb"), *KHRONOS.glob("*.gltf"), *KHRONOS.glob("*/*.gltf")]
+    return sorted(str(p.relative_to(KHRONOS)) for p in found)
+
+
+SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 cores
+#: repaired multi-body assets whose bodies overlap each other (measured: pairwise body
+#: intersections are 30 %, 0.03 % and 0.6 % of the volume): the engine hands the overlapping
+#: bodies to manifold3d as one self-intersecting solid, so its input volume counts the overlap
+#: twice and the pieces do not sum to it.
+OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf"}
+#: what the sweep expects to be rejected, and with what
+REJECTED = {
+    "BoxAnimated.glb": "NotClosedError",
+    "MeshPrimitiveModes.gltf": "ZeroVolumeError",
+    "Triangle.gltf": "ZeroVolumeError",
+    "TriangleWithoutIndices.gltf": "ZeroVolumeError",
+    "TwoSidedPlane/TwoSidedPlane.gltf": "ZeroVolumeError",
+}
+
+
+def _param(name: str) -> object:
+    marks = []
+    if name in SLOW:
+        marks.append(pytest.mark.slow)
+    if name in OVERLAPPING_BODIES:
+        marks.append(pytest.mark.xfail(
+            strict=True,
+            reason="engine bug: overlapping repaired bodies are cut as one self-intersecting manifold; "
+            "piece volumes miss the input volume by 1e-5..1e-3 relative",
+        ))
+    return pytest.param(name, marks=marks, id=name)
+
+
+ASSETS = _assets()
+
+
+@pytest.mark.skipif(not ASSETS, reason="no ../shared/assets/khronos")
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("name", [_param(n) for n in ASSETS])
+def test_khronos_asset_fractures_or_is_rejected(name: str) -> None:
+    path = KHRONOS / name
+    try:
+        result = fracture.fracture(path, {"pieces": 4, "seed": 1, "repair": True, "output": FAST_OUTPUT})
+    except InputError as exc:
+        assert exc.message.strip(), type(exc)
+        assert exc.code != InputError.code
+        assert name in REJECTED, f"{name} rejected: {type(exc).__name__}: {exc.message}"
+        assert type(exc).__name__ == REJECTED[name], exc.message
+        return
+    assert name not in REJECTED, f"{name} used to be rejected with {REJECTED[name]}"
+    unz = unzip_result(result.zip_bytes())
+    check_closed_pieces(unz)
+    m = result.manifest
+    v_in = m["input"]["volume"]
+    assert v_in > 0
+    assert abs(m["totals"]["volume"] - v_in) <= 1e-6 * v_in, m["totals"]["volume_relative_error"]
+    assert abs(m["totals"]["volume_relative_error"]) <= 1e-6
+    glb_total = sum(volume(*p.soup()) for p in unz.pieces)
+    assert abs(glb_total - v_in) <= 1e-5 * v_in, (glb_total, v_in)
