@@ -548,6 +548,7 @@ function renderTable(pieces, density) {
 }
 
 function highlightPiece(i) {
+  if (state.highlighted === i) return;
   state.highlighted = i;
   for (const row of $('pieces-table').tBodies[0].rows) row.classList.toggle('highlight', Number(row.dataset.index) === i);
   state.viewer?.highlight(i);
@@ -567,6 +568,8 @@ function hideResult() {
   state.objectUrls = [];
   $('toggle-source').setAttribute('aria-pressed', 'false');
   $('toggle-source').textContent = 'Show original';
+  $('explode').disabled = false;
+  delete document.body.dataset.scene;
 }
 
 async function showResult(job) {

@@ -10,7 +10,8 @@ import {
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
 export const BACKGROUND = 0x1b1f27;
-const HIGHLIGHT = new Color(0.1, 0.35, 0.95);
+const HIGHLIGHT = new Color(0.05, 0.12, 0.32); // emissive added to the hovered piece
+const HIGHLIGHT_UNLIT = new Color(0.3, 0.55, 1); // tint, for materials without emissive
 const INTERIOR_DEFAULT = [0.8, 0.35, 0.25, 1];
 const EXPLODE_SCALE = 1.2;
 const CLICK_SLOP_PX = 5;
@@ -349,6 +350,7 @@ export class Viewer {
           const c = m.clone();
           c.userData.baseColor = c.color ? c.color.clone() : null;
           c.userData.baseEmissive = c.emissive ? c.emissive.clone() : null;
+          c.userData.base = { transparent: c.transparent, opacity: c.opacity, depthWrite: c.depthWrite };
           c.userData.interior = (m.name || '') === interiorMaterial;
           if (c.userData.interior) this.interiorMeshes += 1;
           c.userData.interiorColor = ic;
@@ -398,17 +400,26 @@ export class Viewer {
   }
 
   _applyMaterials() {
+    const any = this.highlighted != null && !!this.pieces[this.highlighted];
     this.pieces.forEach((p, i) => {
       if (!p) return;
       const lit = i === this.highlighted;
+      // The highlighted piece stays solid and glows a little; the others fade to glass.
+      const faded = any && !lit;
       for (const m of p.materials) {
+        const base = m.userData.base;
+        const transparent = faded || base.transparent;
+        if (m.transparent !== transparent) m.needsUpdate = true;
+        m.transparent = transparent;
+        m.opacity = faded ? 0.18 : base.opacity;
+        m.depthWrite = faded ? false : base.depthWrite;
         if (m.color && m.userData.baseColor) {
           m.color.copy(m.userData.interior && this.interiorHighlight ? m.userData.interiorColor : m.userData.baseColor);
         }
         if (m.emissive && m.userData.baseEmissive) {
           m.emissive.copy(lit ? HIGHLIGHT : m.userData.baseEmissive);
         } else if (m.color && lit) {
-          m.color.lerp(HIGHLIGHT, 0.6);
+          m.color.lerp(HIGHLIGHT_UNLIT, 0.4);
         }
       }
     });

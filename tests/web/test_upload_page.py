@@ -110,6 +110,15 @@ def test_duck_upload_fracture_explode_download(page: Any, service_url: str, duck
     exploded = page.locator("#view").screenshot()
     assert_drawn(exploded, "exploded pieces")
     assert image_difference(together, exploded) > 0.01, "the explode slider did not move the pieces"
+    # Focus highlights like hover (and survives the scrolling that an element screenshot does).
+    page.mouse.move(2, 2)
+    rows.nth(1).focus()
+    expect(rows.nth(1)).to_have_class("highlight")
+    page.wait_for_timeout(300)
+    highlighted = page.locator("#view").screenshot()
+    page.screenshot(path=str(artifacts / "duck-highlight.png"))
+    assert image_difference(exploded, highlighted) > 0.01, "highlighting a piece changed nothing in the view"
+    rows.nth(1).blur()
 
     with page.expect_download() as download:
         page.get_by_role("link", name="Download zip").click()
@@ -472,3 +481,18 @@ def test_progress_falls_back_to_polling(page: Any, service_url: str, duck: Path)
     wait_for_result(page)
     assert page.evaluate("window.fracture.transport") == "poll"
     expect(page.locator("#pieces-table tbody tr").first).to_be_visible()
+
+
+def test_phone_width_result(make_page: Any, service_url: str, duck: Path, artifacts: Path) -> None:
+    page = make_page(390, 844, device_scale_factor=2, is_mobile=True, has_touch=True)
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_label("Pieces", exact=True).fill("8")
+    page.get_by_role("button", name="Fracture").click()
+    wait_for_result(page)
+    page.get_by_label("Explode", exact=True).fill("60")
+    page.locator("#pieces-table tbody tr").first.tap()
+    page.wait_for_timeout(300)
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390, "the result scrolls sideways"
+    page.screenshot(path=str(artifacts / "phone-result.png"), full_page=True)
+    assert_drawn(page.locator("#view").screenshot(), "phone result")
