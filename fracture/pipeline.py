@@ -116,6 +116,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     cells = voronoi_cells(sites, lo, hi, options.gap)
     progress("cut", 0.0)
     pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f))
+    progress("interior", 0.0)  # cut faces are tagged by cut(); their attributes are made at export
     progress("cleanup", 0.0)
     notes: list[str] = []
     if options.min_piece_volume > 0:
@@ -207,7 +208,6 @@ def fracture(
     report("validate", 0.0)
     surface = validate_surface(asset, opts.repair, limits)
     result = compute(surface, opts, report)
-    report("interior", 0.0)
     manifest = manifest_of(result, opts, asset.source_format)
     report("export", 0.0)
     files = build_outputs(surface, result.pieces, result.infos, opts, manifest)

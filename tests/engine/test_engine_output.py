@@ -235,3 +235,16 @@ def test_cli_missing_file(tmp_path: Path) -> None:
     proc = _cli("run", str(tmp_path / "nope.glb"), "-o", str(tmp_path / "o.zip"), cwd=tmp_path)
     assert proc.returncode != 0
     assert len([ln for ln in proc.stderr.splitlines() if ln.strip()]) == 1
+
+
+def test_progress_stages_in_contract_order() -> None:
+    """docs/contract.md: load, validate, sites, cells, cut, interior, cleanup, metadata, export."""
+    seen: list[tuple[str, float]] = []
+    fracture.fracture(generated("cube").glb, {"pieces": 6, "min_piece_volume": 0.01, "output": {"preview": False}},
+                      progress=lambda stage, f: seen.append((stage, f)))
+    stages = [s for s, _ in seen]
+    assert set(stages) == set(fracture.STAGES)
+    order = [fracture.STAGES.index(s) for s in stages]
+    assert order == sorted(order), stages
+    assert stages[0] == "load" and stages[-1] == "export"
+    assert all(0.0 <= f <= 1.0 for _, f in seen)
