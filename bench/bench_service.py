@@ -50,8 +50,9 @@ class Proc:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         args = [a.replace("{port}", str(self.port)) for a in args]
-        self.p = subprocess.Popen(args, cwd=REPO, env={**os.environ, **env}, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL)
+        self.p = subprocess.Popen(
+            args, cwd=REPO, env={**os.environ, **env}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
             try:
@@ -70,8 +71,12 @@ class Proc:
 
 
 def service(data: Path, workers: int) -> Proc:
-    env = {"FRACTURE_DATA_DIR": str(data), "FRACTURE_WORKERS": str(workers), "FRACTURE_LOG_LEVEL": "warning",
-           "FRACTURE_QUEUE_MAX": "1000"}
+    env = {
+        "FRACTURE_DATA_DIR": str(data),
+        "FRACTURE_WORKERS": str(workers),
+        "FRACTURE_LOG_LEVEL": "warning",
+        "FRACTURE_QUEUE_MAX": "1000",
+    }
     return Proc([sys.executable, "-m", "service", "serve", "--port", "{port}"], env, "/readyz")
 
 
@@ -91,12 +96,20 @@ def bench_overhead(tmp: Path, runs: int) -> tuple[float, float]:
         with httpx.Client(base_url=srv.url, timeout=60) as c:
             import json
 
-            c.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB, "Prefer": "wait=30"},
-                   params={"options": json.dumps({**options, "seed": 1})})  # warm the worker
+            c.post(
+                "/v1/fractures",
+                content=mesh,
+                headers={"Content-Type": GLB, "Prefer": "wait=30"},
+                params={"options": json.dumps({**options, "seed": 1})},
+            )  # warm the worker
             for seed in range(runs):
                 t = time.perf_counter()
-                r = c.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB, "Prefer": "wait=30"},
-                           params={"options": json.dumps({**options, "seed": 20_000 + seed})})
+                r = c.post(
+                    "/v1/fractures",
+                    content=mesh,
+                    headers={"Content-Type": GLB, "Prefer": "wait=30"},
+                    params={"options": json.dumps({**options, "seed": 20_000 + seed})},
+                )
                 assert r.json()["status"] == "succeeded", r.text
                 c.get(r.json()["links"]["result"]).raise_for_status()
                 http.append(time.perf_counter() - t)
@@ -126,8 +139,12 @@ def bench_cache_hits(tmp: Path, total: int) -> tuple[float, float, int]:
     srv = service(tmp / "cache", 1)
     try:
         with httpx.Client(base_url=srv.url, timeout=60) as c:
-            r = c.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB, "Prefer": "wait=60"},
-                       params={"pieces": 24, "output": '{"preview":false}'})
+            r = c.post(
+                "/v1/fractures",
+                content=mesh,
+                headers={"Content-Type": GLB, "Prefer": "wait=60"},
+                params={"pieces": 24, "output": '{"preview":false}'},
+            )
             job = r.json()
             size = job["result"]["bytes"]
             sha = job["result"]["etag"].strip('"')
@@ -136,7 +153,8 @@ def bench_cache_hits(tmp: Path, total: int) -> tuple[float, float, int]:
     finally:
         srv.stop()
     bare_app = tmp / "bare_app.py"
-    bare_app.write_text(textwrap.dedent(f"""
+    bare_app.write_text(
+        textwrap.dedent(f"""
         from starlette.applications import Starlette
         from starlette.responses import FileResponse
         from starlette.routing import Route
@@ -145,9 +163,23 @@ def bench_cache_hits(tmp: Path, total: int) -> tuple[float, float, int]:
             return FileResponse({str(blob)!r}, media_type="application/zip")
 
         app = Starlette(routes=[Route("/result", result)])
-    """))
-    bare = Proc([sys.executable, "-m", "uvicorn", "bare_app:app", "--port", "{port}", "--no-access-log",
-                 "--log-level", "warning"], {"PYTHONPATH": str(tmp)}, "/result")
+    """)
+    )
+    bare = Proc(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "bare_app:app",
+            "--port",
+            "{port}",
+            "--no-access-log",
+            "--log-level",
+            "warning",
+        ],
+        {"PYTHONPATH": str(tmp)},
+        "/result",
+    )
     try:
         bare_rps = asyncio.run(_hammer(bare.url + "/result", total, 16))
     finally:
@@ -162,11 +194,19 @@ def bench_workers(tmp: Path, jobs: int) -> dict[int, float]:
         srv = service(tmp / f"workers{workers}", workers)
         try:
             with httpx.Client(base_url=srv.url, timeout=120) as c:
-                c.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB, "Prefer": "wait=60"},
-                       params={"pieces": 24, "seed": 999})  # warm
+                c.post(
+                    "/v1/fractures",
+                    content=mesh,
+                    headers={"Content-Type": GLB, "Prefer": "wait=60"},
+                    params={"pieces": 24, "seed": 999},
+                )  # warm
                 t = time.perf_counter()
-                ids = [c.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB},
-                              params={"pieces": 48, "seed": s}).json()["id"] for s in range(jobs)]
+                ids = [
+                    c.post(
+                        "/v1/fractures", content=mesh, headers={"Content-Type": GLB}, params={"pieces": 48, "seed": s}
+                    ).json()["id"]
+                    for s in range(jobs)
+                ]
                 pending = set(ids)
                 while pending:
                     for job_id in list(pending):
@@ -187,14 +227,20 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-service-"))
     try:
         direct_ms, http_ms = bench_overhead(tmp, runs)
-        print(f"1. overhead: engine in process {direct_ms:.1f} ms, over HTTP {http_ms:.1f} ms (median of {runs})"
-              f" -> added {http_ms - direct_ms:.1f} ms (target <= 15 ms)")
+        print(
+            f"1. overhead: engine in process {direct_ms:.1f} ms, over HTTP {http_ms:.1f} ms (median of {runs})"
+            f" -> added {http_ms - direct_ms:.1f} ms (target <= 15 ms)"
+        )
         service_rps, bare_rps, size = bench_cache_hits(tmp, hits)
-        print(f"2. cache hits: {size / 1024:.0f} KB result, service {service_rps:.0f} req/s, bare Starlette "
-              f"FileResponse {bare_rps:.0f} req/s -> ratio {service_rps / bare_rps:.2f} (target >= 0.7)")
+        print(
+            f"2. cache hits: {size / 1024:.0f} KB result, service {service_rps:.0f} req/s, bare Starlette "
+            f"FileResponse {bare_rps:.0f} req/s -> ratio {service_rps / bare_rps:.2f} (target >= 0.7)"
+        )
         rates = bench_workers(tmp, jobs)
-        print(f"3. workers: {jobs} jobs, 1 worker {rates[1]:.2f} jobs/s, 2 workers {rates[2]:.2f} jobs/s "
-              f"-> {rates[2] / rates[1]:.2f}x (target >= 1.7x; {os.cpu_count()} cores)")
+        print(
+            f"3. workers: {jobs} jobs, 1 worker {rates[1]:.2f} jobs/s, 2 workers {rates[2]:.2f} jobs/s "
+            f"-> {rates[2] / rates[1]:.2f}x (target >= 1.7x; {os.cpu_count()} cores)"
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

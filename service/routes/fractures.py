@@ -87,8 +87,13 @@ SSE_EVENT = {
 JOB_LINKS = {
     name: {"operationId": operation, "parameters": {"job_id": "$response.body#/id"}}
     for name, operation in (
-        ("self", "get_job"), ("result", "get_result"), ("manifest", "get_manifest"),
-        ("preview", "get_preview"), ("scene", "get_scene"), ("events", "job_events"), ("cancel", "cancel_job"),
+        ("self", "get_job"),
+        ("result", "get_result"),
+        ("manifest", "get_manifest"),
+        ("preview", "get_preview"),
+        ("scene", "get_scene"),
+        ("events", "job_events"),
+        ("cancel", "cancel_job"),
     )
 }
 JOB_RESPONSES: dict[int | str, dict[str, Any]] = {

@@ -75,7 +75,10 @@ class Server:
         log = open(self.log_path, "ab")  # noqa: SIM115  (the process writes it until stopped)
         self.process = subprocess.Popen(
             [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(self.port)],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
         )
         log.close()
         deadline = time.monotonic() + timeout
@@ -199,10 +202,13 @@ def bad_inputs() -> dict[str, tuple[bytes, int, str]]:
     flat[:, 2] = 0
     sheet_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float64)
     draco = make_glb(
-        V, F,
+        V,
+        F,
         prim_patch={"extensions": {"KHR_draco_mesh_compression": {"bufferView": 0, "attributes": {"POSITION": 0}}}},
-        doc_patch={"extensionsUsed": ["KHR_draco_mesh_compression"],
-                   "extensionsRequired": ["KHR_draco_mesh_compression"]},
+        doc_patch={
+            "extensionsUsed": ["KHR_draco_mesh_compression"],
+            "extensionsRequired": ["KHR_draco_mesh_compression"],
+        },
     )
     rng = np.random.default_rng(7)
     return {
@@ -215,8 +221,11 @@ def bad_inputs() -> dict[str, tuple[bytes, int, str]]:
         "non-manifold": (make_glb(flat, F), 422, "mesh-not-manifold"),
         "inside-out": (make_glb(V, F[:, ::-1]), 422, "mesh-inside-out"),
         "zero-volume": (make_glb(sheet_v, np.array([[0, 1, 2], [0, 2, 1]])), 422, "zero-volume"),
-        "no-mesh": (glb_from_parts({"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": []}]}, b""),
-                    422, "no-mesh"),
+        "no-mesh": (
+            glb_from_parts({"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": []}]}, b""),
+            422,
+            "no-mesh",
+        ),
         "draco": (draco, 422, "unsupported-feature"),
         "too-many-triangles": (sphere_glb(6), 413, "too-large"),
     }
@@ -225,20 +234,39 @@ def bad_inputs() -> dict[str, tuple[bytes, int, str]]:
 # -- HTTP helpers --------------------------------------------------------------------------
 
 
-def submit(client: httpx.Client, mesh: bytes, options: dict[str, Any] | None = None, *,
-           wait: float | None = None, multipart: bool = False, filename: str = "mesh.glb") -> httpx.Response:
+def submit(
+    client: httpx.Client,
+    mesh: bytes,
+    options: dict[str, Any] | None = None,
+    *,
+    wait: float | None = None,
+    multipart: bool = False,
+    filename: str = "mesh.glb",
+) -> httpx.Response:
     import json
 
     headers = {"Prefer": f"wait={wait:g}"} if wait is not None else {}
     if multipart:
-        return client.post("/v1/fractures", files={"mesh": (filename, mesh, GLB)},
-                           data={"options": json.dumps(options or {})}, headers=headers)
-    return client.post("/v1/fractures", content=mesh, params={"options": json.dumps(options or {})},
-                       headers={"Content-Type": GLB, **headers})
+        return client.post(
+            "/v1/fractures",
+            files={"mesh": (filename, mesh, GLB)},
+            data={"options": json.dumps(options or {})},
+            headers=headers,
+        )
+    return client.post(
+        "/v1/fractures",
+        content=mesh,
+        params={"options": json.dumps(options or {})},
+        headers={"Content-Type": GLB, **headers},
+    )
 
 
-def wait_job(client: httpx.Client, job_id: str, timeout: float = 60.0,
-             until: tuple[str, ...] = ("succeeded", "failed", "cancelled")) -> dict[str, Any]:
+def wait_job(
+    client: httpx.Client,
+    job_id: str,
+    timeout: float = 60.0,
+    until: tuple[str, ...] = ("succeeded", "failed", "cancelled"),
+) -> dict[str, Any]:
     deadline = time.monotonic() + timeout
     while True:
         job: dict[str, Any] = client.get(f"/v1/fractures/{job_id}").json()

@@ -58,8 +58,14 @@ def test_unwritable_data_dir(tmp_path: Path) -> None:
 def run_cli(*args: str, **env: str) -> subprocess.CompletedProcess[str]:
     import os
 
-    return subprocess.run([sys.executable, "-m", "service", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=60, env={**os.environ, **env})
+    return subprocess.run(
+        [sys.executable, "-m", "service", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, **env},
+    )
 
 
 def test_serve_stops_at_start_on_bad_settings(tmp_path: Path) -> None:
@@ -69,12 +75,11 @@ def test_serve_stops_at_start_on_bad_settings(tmp_path: Path) -> None:
 
 
 def test_broker_url_without_the_scale_out_backend_is_refused(tmp_path: Path) -> None:
-    from service.jobs import backend
+    import importlib.util
 
-    if getattr(backend, "SCALEOUT_AVAILABLE", False):
-        pytest.skip("the scale-out backend is installed")
-    proc = run_cli("serve", "--port", "0", FRACTURE_BROKER_URL="redis://127.0.0.1:1/0",
-                   FRACTURE_DATA_DIR=str(tmp_path))
+    if importlib.util.find_spec("service.scaleout.backend") is not None:
+        pytest.skip("the scale-out backend exists: its own tests cover FRACTURE_BROKER_URL")
+    proc = run_cli("serve", "--port", "0", FRACTURE_BROKER_URL="redis://127.0.0.1:1/0", FRACTURE_DATA_DIR=str(tmp_path))
     assert proc.returncode != 0
 
 

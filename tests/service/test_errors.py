@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
 import httpx
 import pytest
@@ -21,8 +22,9 @@ def test_bad_mesh_gives_its_problem(name: str, client: httpx.Client, server: Ser
     if status == 415:
         return  # refused at upload: no job
     # the job exists, failed with the same problem; a resubmission is not recomputed
-    job_id = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB},
-                         params={"pieces": 3}).json()["id"]
+    job_id = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB}, params={"pieces": 3}).json()[
+        "id"
+    ]
     job = client.get(f"/v1/fractures/{job_id}").json()
     assert job["status"] == "failed" and job["error"]["type"] == f"/problems/{code}"
     assert_problem(client.get(f"/v1/fractures/{job_id}/result"), 409, "not-ready")
@@ -31,8 +33,7 @@ def test_bad_mesh_gives_its_problem(name: str, client: httpx.Client, server: Ser
 
 def test_without_wait_a_bad_mesh_is_a_failed_job(client: httpx.Client) -> None:
     data, _, code = BAD["open"]
-    r = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB},
-                    params={"seed": unique_seed()})
+    r = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB}, params={"seed": unique_seed()})
     assert r.status_code == 202
     job = wait_job(client, r.json()["id"])
     assert job["status"] == "failed" and job["error"]["code"] == code and job["error"]["status"] == 422
@@ -62,8 +63,7 @@ def test_options_that_are_not_json(client: httpx.Client) -> None:
 
 def test_oversized_bodies_get_413(client: httpx.Client, server: Server) -> None:
     big = b"glTF" + b"\0" * (5 * 1024 * 1024)
-    assert_problem(client.post("/v1/fractures", content=big, headers={"Content-Type": GLB}), 413,
-                   "payload-too-large")
+    assert_problem(client.post("/v1/fractures", content=big, headers={"Content-Type": GLB}), 413, "payload-too-large")
     assert_problem(client.post("/v1/fractures", files={"mesh": ("big.glb", big)}), 413, "payload-too-large")
 
     def chunks() -> object:  # no Content-Length: refused once the limit is passed
@@ -90,8 +90,12 @@ def test_the_bytes_decide_the_format(client: httpx.Client) -> None:
     import trimesh
 
     stl = trimesh.creation.box().export(file_type="stl")
-    r = client.post("/v1/fractures", content=stl, headers={"Content-Type": GLB, "Prefer": "wait=30"},
-                    params={"pieces": 3, "seed": unique_seed()})
+    r = client.post(
+        "/v1/fractures",
+        content=stl,
+        headers={"Content-Type": GLB, "Prefer": "wait=30"},
+        params={"pieces": 3, "seed": unique_seed()},
+    )
     assert r.status_code == 200 and r.json()["input"]["format"] == "stl" and r.json()["status"] == "succeeded"
 
 
@@ -129,3 +133,21 @@ def test_job_errors_are_json_ready(client: httpx.Client) -> None:
     r = submit(client, data, {"seed": unique_seed()}, wait=30)
     json.dumps(r.json())
     assert r.json()["count"] == 1
+
+
+def test_a_full_queue_answers_503_with_retry_after(make_server: Callable[..., Server]) -> None:
+    from conftest import sphere_glb
+
+    srv = make_server(FRACTURE_WORKERS="1", FRACTURE_QUEUE_MAX="1")
+    c = srv.client()
+    running = submit(c, sphere_glb(5), {"pieces": 150, "seed": 1}).json()["id"]
+    wait_job(c, running, until=("running",))
+    queued = submit(c, box_glb(), {"pieces": 2, "seed": 2})
+    assert queued.status_code == 202
+    full = submit(c, box_glb(), {"pieces": 2, "seed": 3})
+    body = assert_problem(full, 503, "queue-full")
+    assert int(full.headers["retry-after"]) > 0 and "queue" in body["detail"]
+    # the same job again is not a new one: it joins the queued job instead of being refused
+    assert submit(c, box_glb(), {"pieces": 2, "seed": 2}).status_code == 202
+    c.delete(f"/v1/fractures/{running}")
+    assert wait_job(c, queued.json()["id"])["status"] == "succeeded"

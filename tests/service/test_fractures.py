@@ -14,9 +14,7 @@ from engine_util import generated_reference, unzip_result
 def test_raw_body_submit_poll_download_holds_the_invariants(client: httpx.Client) -> None:
     ref = generated_reference("sphere")
     seed = unique_seed()
-    r = client.post(
-        f"/v1/fractures?pieces=6&seed={seed}", content=ref.source, headers={"Content-Type": GLB}
-    )
+    r = client.post(f"/v1/fractures?pieces=6&seed={seed}", content=ref.source, headers={"Content-Type": GLB})
     assert r.status_code == 202, r.text
     job = r.json()
     assert r.headers["location"] == f"/v1/fractures/{job['id']}" == job["links"]["self"]
@@ -57,9 +55,17 @@ def test_multipart_gives_the_same_job_as_the_raw_body(client: httpx.Client) -> N
 def test_options_as_flat_query_parameters_and_dotted_names(client: httpx.Client) -> None:
     seed = unique_seed()
     r = client.post(
-        "/v1/fractures", content=sphere_glb(), headers={"Content-Type": "application/octet-stream"},
-        params={"pieces": "5", "seed": str(seed), "sites.mode": "impact", "sites.point": "[0,0,1]",
-                "sites.radius": "0.5", "output": json.dumps({"preview": False})},
+        "/v1/fractures",
+        content=sphere_glb(),
+        headers={"Content-Type": "application/octet-stream"},
+        params={
+            "pieces": "5",
+            "seed": str(seed),
+            "sites.mode": "impact",
+            "sites.point": "[0,0,1]",
+            "sites.radius": "0.5",
+            "output": json.dumps({"preview": False}),
+        },
     )
     assert r.status_code == 202, r.text
     options = r.json()["options"]

@@ -22,9 +22,13 @@ def test_metrics_expose_jobs_queue_stages_cache_and_bytes(client: httpx.Client) 
     client.get(job["links"]["result"])
     text = client.get("/metrics").text
     for name in (
-        'fracture_jobs{status="succeeded"}', "fracture_queue_depth", "fracture_workers_alive 2.0",
-        'fracture_stage_duration_seconds_count{stage="cut"}', "fracture_cache_hits_total",
-        "fracture_cache_misses_total", 'fracture_bytes_served_total{artifact="zip"}',
+        'fracture_jobs{status="succeeded"}',
+        "fracture_queue_depth",
+        "fracture_workers_alive 2.0",
+        'fracture_stage_duration_seconds_count{stage="cut"}',
+        "fracture_cache_hits_total",
+        "fracture_cache_misses_total",
+        'fracture_bytes_served_total{artifact="zip"}',
         'fracture_http_requests_total{method="GET",route="/v1/fractures/{job_id}/result",status="200"}',
     ):
         assert name in text, name

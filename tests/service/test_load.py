@@ -15,15 +15,17 @@ FRESH_JOBS = 20
 
 
 def test_mixed_load_has_no_5xx_and_no_wrong_result(server: Server, client: httpx.Client) -> None:
-    warm = [submit(client, sphere_glb(2), {"pieces": 4 + k, "seed": unique_seed()}, wait=60).json()
-            for k in range(3)]
+    warm = [submit(client, sphere_glb(2), {"pieces": 4 + k, "seed": unique_seed()}, wait=60).json() for k in range(3)]
     expected = {j["id"]: client.get(j["links"]["result"]).content for j in warm}
-    assert all(hashlib.sha256(b).hexdigest() == j["result"]["etag"].strip('"')
-               for j, b in zip(warm, expected.values(), strict=True))
+    assert all(
+        hashlib.sha256(b).hexdigest() == j["result"]["etag"].strip('"')
+        for j, b in zip(warm, expected.values(), strict=True)
+    )
     seeds = [unique_seed() for _ in range(FRESH_JOBS)]
     rng = random.Random(5)
-    plan = ["fresh"] * FRESH_JOBS + [rng.choice(["result", "status", "resubmit", "manifest"])
-                                     for _ in range(REQUESTS - FRESH_JOBS)]
+    plan = ["fresh"] * FRESH_JOBS + [
+        rng.choice(["result", "status", "resubmit", "manifest"]) for _ in range(REQUESTS - FRESH_JOBS)
+    ]
     rng.shuffle(plan)
     mesh = box_glb()
     fresh_ids: list[str] = []
@@ -38,8 +40,12 @@ def test_mixed_load_has_no_5xx_and_no_wrong_result(server: Server, client: httpx
                 job_id = list(expected)[k % len(expected)]
                 async with sem:
                     if kind == "fresh":
-                        r = await ac.post("/v1/fractures", content=mesh, headers={"Content-Type": GLB},
-                                          params={"pieces": 3, "seed": seeds.pop()})
+                        r = await ac.post(
+                            "/v1/fractures",
+                            content=mesh,
+                            headers={"Content-Type": GLB},
+                            params={"pieces": 3, "seed": seeds.pop()},
+                        )
                         if r.status_code == 202:
                             fresh_ids.append(r.json()["id"])
                     elif kind == "result":
@@ -54,8 +60,12 @@ def test_mixed_load_has_no_5xx_and_no_wrong_result(server: Server, client: httpx
                             errors.append(f"status of {job_id} went {r.json()['status']}")
                     else:
                         w = warm[k % len(warm)]
-                        r = await ac.post("/v1/fractures", content=sphere_glb(2), headers={"Content-Type": GLB},
-                                          params={"options": __import__("json").dumps(w["options"])})
+                        r = await ac.post(
+                            "/v1/fractures",
+                            content=sphere_glb(2),
+                            headers={"Content-Type": GLB},
+                            params={"options": __import__("json").dumps(w["options"])},
+                        )
                         if r.status_code != 200 or r.json()["id"] != w["id"]:
                             errors.append(f"resubmission not a cache hit: {r.status_code}")
                 if r.status_code >= 500 or r.status_code not in (200, 202):

@@ -50,11 +50,26 @@ def test_docs_work_offline(client: httpx.Client) -> None:
 
 def test_schemathesis_finds_no_server_error_and_no_schema_mismatch(server: Server) -> None:
     cmd = [
-        sys.executable, "-m", "schemathesis.cli", "run", str(OPENAPI), "--url", server.url,
-        "--max-examples", "10", "--seed", "1", "--workers", "2", "--no-color", "--request-timeout", "30",
-        "--phases", "examples,coverage,fuzzing,stateful",
-        "--checks", "not_a_server_error,status_code_conformance,content_type_conformance,"
-        "response_schema_conformance",
+        sys.executable,
+        "-m",
+        "schemathesis.cli",
+        "run",
+        str(OPENAPI),
+        "--url",
+        server.url,
+        "--max-examples",
+        "10",
+        "--seed",
+        "1",
+        "--workers",
+        "2",
+        "--no-color",
+        "--request-timeout",
+        "30",
+        "--phases",
+        "examples,coverage,fuzzing,stateful",
+        "--checks",
+        "not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance",
     ]
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     (REPO / ".pytest_cache").mkdir(exist_ok=True)

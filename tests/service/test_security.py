@@ -31,9 +31,14 @@ def test_api_keys_are_required_when_configured(make_server: Callable[..., Server
         assert anon.get(path).status_code == 200, path
 
     # CORS: the allowed origin gets the headers (also on a preflight), another does not
-    pre = anon.options("/v1/fractures", headers={
-        "Origin": "https://app.example", "Access-Control-Request-Method": "POST",
-        "Access-Control-Request-Headers": "authorization,content-type"})
+    pre = anon.options(
+        "/v1/fractures",
+        headers={
+            "Origin": "https://app.example",
+            "Access-Control-Request-Method": "POST",
+            "Access-Control-Request-Headers": "authorization,content-type",
+        },
+    )
     assert pre.status_code == 200 and pre.headers["access-control-allow-origin"] == "https://app.example"
     r = authed.get("/v1/patterns", headers={"Origin": "https://app.example"})
     assert r.headers["access-control-allow-origin"] == "https://app.example"
