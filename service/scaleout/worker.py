@@ -16,6 +16,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
@@ -165,16 +166,18 @@ def run_job(rt: Runtime, job_id: str) -> str:
 
 
 def _store_result(rt: Runtime, payload: dict[str, Any]) -> JobResult:
-    blobs: dict[str, str] = {}
-    for name, info in payload["artifacts"].items():
-        if name in ARTIFACTS:
-            path, sha = Path(info["path"]), str(info["sha256"])
-            _patiently("upload result", lambda p=path, s=sha: rt.store.put_file(p, s))  # type: ignore[misc]
-            blobs[name] = sha
+    """Upload the artifacts (in parallel: each is a round trip or several) before the job ends."""
+    items = [(name, Path(info["path"]), str(info["sha256"])) for name, info in payload["artifacts"].items()
+             if name in ARTIFACTS]
+    with ThreadPoolExecutor(max_workers=len(items) or 1) as pool:
+        uploads = [pool.submit(_patiently, f"upload {name}", lambda p=path, s=sha: rt.store.put_file(p, s))
+                   for name, path, sha in items]
+        for future in uploads:
+            future.result()
     summary = payload["summary"]
     return JobResult(
         pieces=int(summary["pieces"]), bytes=int(summary["bytes"]), triangles=int(summary["triangles"]),
-        volume=summary.get("volume"), blobs=blobs,
+        volume=summary.get("volume"), blobs={name: sha for name, _, sha in items},
     )
 
 

@@ -135,3 +135,52 @@ def test_redis_outage_503_then_every_accepted_job_finishes(topology, apis: list[
         job = wait_done(a, job_id, timeout=180)
         assert job["status"] == "succeeded", job
     assert submit(b, sphere(2), {"pieces": 4, "seed": 999}).status_code == 202
+
+
+def test_cancel_on_the_other_replica_stops_the_worker(topology, apis: list[httpx.Client]) -> None:
+    a, b = apis
+    job_id = submit(a, sphere(5), {"pieces": 160, "seed": 14}).json()["id"]
+    deadline = time.monotonic() + 60
+    while b.get(f"/v1/fractures/{job_id}").json()["status"] != "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    cancelled = b.delete(f"/v1/fractures/{job_id}")
+    assert cancelled.status_code == 200 and cancelled.json()["status"] == "cancelled"
+    deadline = time.monotonic() + 30
+    while not any(f'"job abandoned: no longer ours","job_id":"{job_id}"' in topology.log(w)
+                  for w in ("worker1", "worker2")):
+        assert time.monotonic() < deadline, "the worker kept computing a cancelled job"
+        time.sleep(0.2)
+    assert a.get(f"/v1/fractures/{job_id}").json()["status"] == "cancelled"
+
+
+def test_store_is_bounded_lru_with_pinned_inputs(topology) -> None:
+    import os
+
+    import redis
+
+    from service.jobs.cache import LocalBlobStore
+    from service.scaleout.s3store import S3BlobStore, make_s3_client
+
+    os.environ.setdefault("AWS_ACCESS_KEY_ID", "fracture")
+    os.environ.setdefault("AWS_SECRET_ACCESS_KEY", "fracture-local-secret")
+    client = redis.Redis.from_url(topology.broker_url)
+    pinned: set[str] = set()
+    store = S3BlobStore(make_s3_client(topology.s3_endpoint, "us-east-1"), "fracture", "lru-test", client,
+                        "lru-test", LocalBlobStore(topology.root / "lru-local", 64 * 1024 * 1024),
+                        max_bytes=1024 * 1024, pinned=lambda: pinned)
+    blobs = [store.put_bytes(os.urandom(400 * 1024)) for _ in range(2)]
+    pinned.add(blobs[0].sha256)
+    time.sleep(0.01)
+    store.put_bytes(os.urandom(400 * 1024))  # 1.2 MiB > 1 MiB: the oldest unpinned goes
+    s3 = store.s3
+    keys = {o["Key"] for o in s3.list_objects_v2(Bucket="fracture", Prefix="lru-test/")["Contents"]}
+    assert store.key_of(blobs[0].sha256) in keys  # pinned (an input of a queued job) stays
+    assert store.key_of(blobs[1].sha256) not in keys  # least recently used, evicted
+    assert store.total_bytes <= 1024 * 1024
+    assert store.evictions == 1
+    # a blob whose object was damaged in the store is never served
+    victim = store.put_bytes(b"x" * 1000)
+    s3.put_object(Bucket="fracture", Key=store.key_of(victim.sha256), Body=b"y" * 1000)
+    store.local.discard(victim.sha256)
+    assert store.get(victim.sha256) is None and store.corruptions == 1
