@@ -85,6 +85,7 @@ def bench_overhead(tmp: Path, runs: int) -> tuple[float, float]:
 
     mesh = sphere(2)
     options = {"pieces": 8, "output": {"scene": True, "preview": True}}
+    fracture.fracture(mesh, {**options, "seed": 1}).zip_bytes()  # warm, like the worker
     direct = []
     for seed in range(runs):
         t = time.perf_counter()

@@ -30,6 +30,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("fracture.jobs")
 
+#: a job found "running" at start this many times (it was running whenever the service died) fails
+MAX_ATTEMPTS_ACROSS_RESTARTS = 3
+
 
 class LocalBackend:
     def __init__(self, settings: Settings, metrics: Metrics) -> None:
@@ -60,6 +63,11 @@ class LocalBackend:
         for job in self.store.unfinished():
             if self.blobs.get(job.input.sha256) is None:
                 self._finish(job, "failed", error=JobError("engine-error", "the job's input was lost"))
+                continue
+            if job.status == "running" and job.attempts >= MAX_ATTEMPTS_ACROSS_RESTARTS:
+                # it was running each time the service died: do not let it take the service down again
+                message = f"the service stopped {job.attempts} times while running this job"
+                self._finish(job, "failed", error=JobError("worker-crashed", message, {"attempts": job.attempts}))
                 continue
             job = job.evolve(status="queued", progress=0.0, stage=None, started_at=None)
             self.store.save(job)
