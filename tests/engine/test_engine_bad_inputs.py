@@ -92,6 +92,7 @@ def test_bad_json() -> None:
     fails(b'{"asset": {"version": "2.0"', E.UnreadableFileError, "json")
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # numpy on inf × 0
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("repair", [False, True])
 def test_non_finite_coordinates(value: float, repair: bool) -> None:
