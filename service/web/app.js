@@ -534,7 +534,7 @@ function renderTable(pieces, density) {
       tabindex: '0', dataset: { index: String(i), id: String(d.id) },
       'aria-label': `${d.name}: volume ${fmt(d.volume)}, mass ${fmt(d.mass)}, ${fmt(d.triangles)} triangles, ${nb.length} neighbours`,
     },
-    el('th', { scope: 'row' }, d.name),
+    el('th', { scope: 'row', title: d.name }, String(d.id)),
     el('td', { class: 'num' }, fmt(d.volume)),
     el('td', { class: 'num' }, fmt(d.mass)),
     el('td', { class: 'num' }, fmt(d.triangles)),
