@@ -496,3 +496,45 @@ def test_phone_width_result(make_page: Any, service_url: str, duck: Path, artifa
     assert page.evaluate("document.documentElement.scrollWidth") <= 390, "the result scrolls sideways"
     page.screenshot(path=str(artifacts / "phone-result.png"), full_page=True)
     assert_drawn(page.locator("#view").screenshot(), "phone result")
+
+
+def test_drop_a_file_on_the_page(page: Any, service_url: str, tmp_path: Path) -> None:
+    import base64
+
+    path = open_box_glb(tmp_path / "dropped.glb")
+    open_page(page, service_url)
+    page.evaluate(
+        """([name, b64]) => {
+            const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+            const dt = new DataTransfer();
+            dt.items.add(new File([bytes], name, { type: 'model/gltf-binary' }));
+            const zone = document.getElementById('dropzone');
+            zone.dispatchEvent(new DragEvent('dragenter', { dataTransfer: dt, bubbles: true }));
+            zone.dispatchEvent(new DragEvent('drop', { dataTransfer: dt, bubbles: true }));
+        }""",
+        [path.name, base64.b64encode(path.read_bytes()).decode()],
+    )
+    expect(page.locator("body")).to_have_attribute("data-preview", "shown")
+    expect(page.locator("#info-file")).to_contain_text("dropped.glb")
+    expect(page.locator("#info-closed")).to_contain_text("1 hole")
+
+
+def test_keyboard_zoom_in_the_view(page: Any, service_url: str, duck: Path) -> None:
+    open_page(page, service_url)
+    upload(page, duck)
+    distance = "(v => v.camera.position.distanceTo(v.controls.target))(window.fracture.viewer)"
+    before = page.evaluate(distance)
+    page.focus("#view")
+    page.keyboard.press("+")
+    page.keyboard.press("+")
+    closer = page.evaluate(distance)
+    page.keyboard.press("-")
+    assert closer < before * 0.9
+    assert closer < page.evaluate(distance) < before
+
+
+def test_missing_vendor_files_are_reported(page: Any, service_url: str) -> None:
+    page.route("**/static/vendor/**", lambda route: route.fulfill(status=404, body="not found"))
+    page.goto(service_url + "/")
+    expect(page.locator("#boot-error")).to_be_visible()
+    expect(page.locator("#boot-error")).to_contain_text("install.sh")
