@@ -687,7 +687,7 @@ function init() {
   }
   $('point-centre').addEventListener('click', () => {
     const c = state.viewer?.centre() || new Vector3();
-    ['x', 'y', 'z'].forEach((k) => { $(`point-${k}`).value = round6(c[k]); });
+    ['x', 'y', 'z'].forEach((k) => { $(`point-${k}`).value = round5(c[k]); });
     updateMarkers();
   });
   $('points-clear').addEventListener('click', () => { $('points').value = ''; updateMarkers(); });

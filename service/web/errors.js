@@ -172,7 +172,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
   }
   // The server's own sentence adds the specifics (which part, which counts); keep it, unless it
   // says the same as ours.
-  if (out.detail && out.message.includes(out.detail)) out.detail = '';
+  if (out.detail && out.message.toLowerCase().includes(out.detail.toLowerCase().replace(/[.\s]+$/, ''))) out.detail = '';
   return out;
 }
 
