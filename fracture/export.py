@@ -99,14 +99,12 @@ def build_outputs(
     """Every file of the result zip, by name."""
     files: dict[str, bytes] = {}
     materials = _materials(surface, options)
-    n = len(surface.materials) + 1 - 1  # index of the default material
     n_mat = len(surface.materials)
     texture_names = [f"texture_{i:04d}.{img.extension}" for i, img in enumerate(surface.images)]
     used_images = {img for m in surface.materials for img, _ in m.textures.values()}
     for i in sorted(used_images):
         if i < len(surface.images) and surface.images[i].data:
             files[f"pieces/{texture_names[i]}"] = surface.images[i].data
-    del n
     scene_nodes: list[NodeSpec] = []
     for piece, info in zip(pieces, infos, strict=True):
         origin = np.asarray(info.centroid)
@@ -124,8 +122,6 @@ def build_outputs(
         files[f"pieces/piece_{info.id:04d}.glb"] = builder.build([own], scene_name=node.name)
         scene_nodes.append(node)
     if options.output.scene:
-        scene_parts = [MeshPart(**vars(p)) for nd in scene_nodes for p in nd.parts]
-        del scene_parts
         nodes = [
             NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras) for nd in scene_nodes
         ]
