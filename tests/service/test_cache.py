@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
-from conftest import Server, box_glb, metric, sphere_glb, submit, unique_seed, wait_job
+from service_util import Server, box_glb, metric, sphere_glb, submit, unique_seed, wait_job
 
 
 def blob_path(server: Server, sha256: str) -> Path:

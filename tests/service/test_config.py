@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import REPO
+from service_util import REPO
 
 from service.config import SettingsError, load_settings
 

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import httpx
 import pytest
-from conftest import GLB, Server, assert_problem, bad_inputs, box_glb, submit, unique_seed, wait_job
+from service_util import GLB, Server, assert_problem, bad_inputs, box_glb, submit, unique_seed, wait_job
 
 BAD = bad_inputs()
 
@@ -136,7 +136,7 @@ def test_job_errors_are_json_ready(client: httpx.Client) -> None:
 
 
 def test_a_full_queue_answers_503_with_retry_after(make_server: Callable[..., Server]) -> None:
-    from conftest import sphere_glb
+    from service_util import sphere_glb
 
     srv = make_server(FRACTURE_WORKERS="1", FRACTURE_QUEUE_MAX="1")
     c = srv.client()

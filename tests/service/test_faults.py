@@ -7,7 +7,7 @@ import signal
 import time
 from collections.abc import Callable
 
-from conftest import Server, box_glb, metric, sphere_glb, submit, wait_job
+from service_util import Server, box_glb, metric, sphere_glb, submit, wait_job
 
 HEAVY = {"pieces": 150}  # a few seconds on sphere_glb(5)
 

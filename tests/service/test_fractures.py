@@ -6,9 +6,9 @@ import json
 
 import httpx
 import numpy as np
-from conftest import GLB, Server, box_glb, sphere_glb, submit, unique_seed, wait_job
 from engine_checks import check_closed_pieces, check_no_overlap, check_volume_sum
 from engine_util import generated_reference, unzip_result
+from service_util import GLB, Server, box_glb, sphere_glb, submit, unique_seed, wait_job
 
 
 def test_raw_body_submit_poll_download_holds_the_invariants(client: httpx.Client) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import httpx
-from conftest import Server, box_glb, submit, unique_seed
+from service_util import Server, box_glb, submit, unique_seed
 
 
 def test_healthz_and_readyz(client: httpx.Client) -> None:

@@ -7,7 +7,7 @@ import hashlib
 import random
 
 import httpx
-from conftest import GLB, Server, box_glb, sphere_glb, submit, unique_seed, wait_job
+from service_util import GLB, Server, box_glb, sphere_glb, submit, unique_seed, wait_job
 
 REQUESTS = 1000
 CONCURRENCY = 32

@@ -9,7 +9,7 @@ import sys
 
 import httpx
 import pytest
-from conftest import REPO, Server
+from service_util import REPO, Server
 
 OPENAPI = REPO / "openapi" / "openapi.json"
 

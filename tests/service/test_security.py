@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import httpx
-from conftest import Server, assert_problem, box_glb, submit
+from service_util import Server, assert_problem, box_glb, submit
 
 KEY = "k" * 24
 OTHER = "o" * 24
