@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 SERVE_HELP = "serve the HTTP API, the browser page and the worker pool"
@@ -38,6 +39,12 @@ def serve(argv: list[str]) -> int:
 
     logs.configure(settings.log_level)
     app = create_app(settings)
+    # uvicorn takes SIGTERM/SIGINT over while it serves, drains, then restores the handlers it
+    # found and re-raises the signal. With this handler in place (instead of the default, which
+    # dies of the signal: status 143) the re-raise ends the process with status 0 after a
+    # drained stop; a signal before uvicorn starts serving stops the process the same way.
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, _exit_cleanly)
     uvicorn.run(
         app,
         host=settings.host,
@@ -50,6 +57,10 @@ def serve(argv: list[str]) -> int:
         server_header=False,
     )
     return 0
+
+
+def _exit_cleanly(signum: int, frame: object) -> None:
+    raise SystemExit(0)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,6 +14,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 ENV_PREFIX = "FRACTURE_"
+#: the smallest worker memory limit accepted (the engine's libraries map ~400 MiB at start)
+MIN_WORKER_MEMORY_MB = 512
 
 
 def _default_workers() -> int:
@@ -54,6 +56,9 @@ class Settings(BaseSettings):
     store_url: str | None = None
     shutdown_grace_s: float = Field(default=30.0, ge=0, description="SIGTERM: time running jobs get")
     wait_max_s: float = Field(default=60.0, ge=0, description="cap on `Prefer: wait=N`")
+    worker_max_memory_mb: int = Field(
+        default=0, ge=0, description="address-space limit (RLIMIT_AS) of each worker process in MiB; 0: none"
+    )
 
     @field_validator("api_keys", "cors_origins", mode="before")
     @classmethod
@@ -80,6 +85,16 @@ class Settings(BaseSettings):
             if origin != "*" and not origin.startswith(("http://", "https://")):
                 raise ValueError(f"CORS origin {origin!r} must start with http:// or https:// (or be *)")
         return origins
+
+    @field_validator("worker_max_memory_mb")
+    @classmethod
+    def _memory_limit(cls, mb: int) -> int:
+        if 0 < mb < MIN_WORKER_MEMORY_MB:
+            raise ValueError(
+                f"must be 0 (no limit) or at least {MIN_WORKER_MEMORY_MB}: "
+                "a worker maps about 400 MiB of address space for the engine's libraries alone"
+            )
+        return mb
 
     @model_validator(mode="after")
     def _store_needs_broker(self) -> Settings:

@@ -49,6 +49,7 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
     "method-not-allowed": (405, "Method not allowed"),
     "job-timeout": (500, "Job timed out"),
     "worker-crashed": (500, "Worker crashed"),
+    "out-of-memory": (500, "Out of memory"),
     "cancelled": (409, "Job cancelled"),
     "internal-error": (500, "Internal server error"),
 }

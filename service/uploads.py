@@ -7,6 +7,7 @@ names are kept for display only; they never become a path.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import mmap
@@ -45,6 +46,8 @@ RAW_TYPES = frozenset(
 )
 MULTIPART = "multipart/form-data"
 MAX_FIELD_BYTES = 1 << 20
+#: upload bytes buffered on the event loop before a thread hashes and writes them
+FLUSH_BYTES = 1 << 20
 _UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\]")
 
 
@@ -70,7 +73,12 @@ def clean_filename(name: str | None) -> str | None:
 
 
 class _Sink:
-    """A temp file in the blob store that hashes and counts what is written to it."""
+    """A temp file in the blob store that hashes and counts what is written to it.
+
+    ``write`` (on the event loop, also from the multipart parser's callbacks) only counts and
+    buffers; hashing and writing happen in a thread (``drain``), a MiB at a time, so a large
+    upload never holds the event loop for its hash, its disk writes or its fsync.
+    """
 
     def __init__(self, blobs: BlobStore, limit: int) -> None:
         self.file = blobs.new_temp()
@@ -78,20 +86,40 @@ class _Sink:
         self.hasher = hashlib.sha256()
         self.size = 0
         self.limit = limit
+        self._pending: list[bytes] = []
+        self._pending_bytes = 0
 
     def write(self, data: bytes) -> None:
         self.size += len(data)
         if self.size > self.limit:
             raise too_large(self.limit)
+        if data:
+            self._pending.append(bytes(data))
+            self._pending_bytes += len(data)
+
+    async def drain(self, force: bool = False) -> None:
+        """Hash and write the buffered bytes in a thread once a MiB is buffered (or ``force``)."""
+        if self._pending_bytes and (force or self._pending_bytes >= FLUSH_BYTES):
+            data = b"".join(self._pending)
+            self._pending.clear()
+            self._pending_bytes = 0
+            await asyncio.to_thread(self._store, data)
+
+    def _store(self, data: bytes) -> None:
         self.hasher.update(data)
         self.file.write(data)
 
-    def finish(self) -> None:
+    async def finish(self) -> None:
+        await self.drain(force=True)
+        await asyncio.to_thread(self._close)
+
+    def _close(self) -> None:
         self.file.flush()
         os.fsync(self.file.fileno())
         self.file.close()
 
     def discard(self) -> None:
+        self._pending.clear()
         self.file.close()
         self.path.unlink(missing_ok=True)
 
@@ -132,7 +160,8 @@ async def receive(request: Request, blobs: BlobStore, limit: int) -> Received:
         try:
             async for chunk in request.stream():
                 sink.write(chunk)
-            sink.finish()
+                await sink.drain()
+            await sink.finish()
         except BaseException:
             sink.discard()
             raise
@@ -145,7 +174,7 @@ async def receive(request: Request, blobs: BlobStore, limit: int) -> Received:
             content_type=media_type,
         )
     try:
-        received.format = _sniff(received.path, received.size)
+        received.format = await asyncio.to_thread(_sniff, received.path, received.size)
     except BaseException:
         received.path.unlink(missing_ok=True)
         raise
@@ -221,7 +250,11 @@ async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, bou
             if total > limit + MAX_FIELD_BYTES:
                 raise too_large(limit)
             parser.write(chunk)
+            if sink is not None:
+                await sink.drain()
         parser.finalize()
+        if sink is not None:
+            await sink.finish()
     except BaseException as exc:
         if sink is not None:
             sink.discard()
@@ -230,7 +263,6 @@ async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, bou
         raise
     if sink is None:
         raise InvalidRequest("the multipart body has no `mesh` file part", field="mesh")
-    sink.finish()
     options_text = fields.pop("options", None)
     return Received(sink.path, sink.hasher, sink.size, "", filename, options_text, fields)
 

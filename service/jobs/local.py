@@ -43,7 +43,9 @@ class LocalBackend:
         self.work_dir = root / "work"
         self.store = JobStore(root / "jobs.sqlite3")
         self.blobs = LocalBlobStore(root / "cache", settings.cache_max_bytes, pinned=self.store.pinned_inputs)
-        self.pool = WorkerPool(settings.workers, settings.job_timeout_s, handler=self)
+        self.pool = WorkerPool(
+            settings.workers, settings.job_timeout_s, handler=self, memory_limit_mb=settings.worker_max_memory_mb
+        )
         self.pool.restarts = lambda reason: metrics.worker_restarts.labels(reason).inc()
         self._lock = threading.RLock()
         self._live: dict[str, Job] = {}
@@ -80,6 +82,9 @@ class LocalBackend:
         self._accepting = False
         event(log, "backend stopping", running=self.pool.busy(), queued=self.pool.queued())
         await asyncio.to_thread(self.pool.stop, self.settings.shutdown_grace_s)
+        left = self.store.counts()
+        # what is left runs again at the next start (running: it was stopped at the end of the grace period)
+        event(log, "backend stopped", running=left.get("running", 0), queued=left.get("queued", 0))
         self.store.close()
 
     def accepting(self) -> bool:
@@ -107,8 +112,8 @@ class LocalBackend:
     # -- requests (event loop) ----------------------------------------------------------
 
     def get(self, job_id: str) -> Job | None:
-        with self._lock:
-            return self._live.get(job_id) or self.store.get(job_id)
+        # no backend lock: a read must not wait for a submission that is storing its upload
+        return self._live.get(job_id) or self.store.get(job_id)
 
     def submit(self, upload: Upload, job_id: str, options: dict[str, object]) -> Submission:
         with self._lock:

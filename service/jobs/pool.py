@@ -44,6 +44,8 @@ class _Slot:
     job_id: str | None = None
     deadline: float = 0.0
     pid: int | None = None
+    #: set when the worker reported its job and exits on its own (after running out of memory)
+    retire: str | None = None
 
 
 @dataclass
@@ -53,9 +55,10 @@ class Task:
 
 
 class WorkerPool:
-    def __init__(self, size: int, timeout_s: float, handler: PoolHandler) -> None:
+    def __init__(self, size: int, timeout_s: float, handler: PoolHandler, memory_limit_mb: int = 0) -> None:
         self.size = size
         self.timeout_s = timeout_s
+        self.memory_limit_mb = memory_limit_mb
         self.handler = handler
         self.restarts: Callable[[str], None] = lambda reason: None
         self._ctx = mp.get_context("spawn")
@@ -126,7 +129,12 @@ class WorkerPool:
 
     def _spawn(self) -> _Slot:
         parent, child = self._ctx.Pipe(duplex=True)
-        process = self._ctx.Process(target=worker_main, args=(child, os.getpid()), name="fracture-worker", daemon=True)
+        process = self._ctx.Process(
+            target=worker_main,
+            args=(child, os.getpid(), self.memory_limit_mb),
+            name="fracture-worker",
+            daemon=True,
+        )
         process.start()
         child.close()
         return _Slot(process=process, conn=parent)
@@ -190,9 +198,9 @@ class WorkerPool:
             for slot in slots:
                 if ready is slot.conn:
                     if not self._drain(slot):
-                        self._replace(slot, "worker-crashed")
+                        self._replace(slot, slot.retire or "worker-crashed")
                 elif ready == slot.process.sentinel:
-                    self._replace(slot, "worker-crashed")
+                    self._replace(slot, slot.retire or "worker-crashed")
 
     def _drain(self, slot: _Slot) -> bool:
         """Handle every message waiting on ``slot``'s pipe; False when the pipe is closed."""
@@ -208,6 +216,9 @@ class WorkerPool:
                 else:
                     with self._lock:
                         slot.job_id = None
+                        if isinstance(payload, dict) and payload.get("restart"):
+                            # the worker exits after this message: give it no new job
+                            slot.ready, slot.retire = False, str(payload.get("code") or "worker-crashed")
                     method = self.handler.on_done if kind == "done" else self.handler.on_failed
                     self._emit(method, job_id, payload)
         except (EOFError, OSError):
@@ -216,7 +227,7 @@ class WorkerPool:
 
     def _replace(self, slot: _Slot, reason: str) -> None:
         """Kill ``slot``'s worker if still alive, report its job (unless cancelled), respawn."""
-        if reason == "worker-crashed":
+        if reason in ("worker-crashed", slot.retire):
             self._drain(slot)  # a result sent just before the exit still counts
         with self._lock:
             if slot not in self._slots:
@@ -239,7 +250,7 @@ class WorkerPool:
             job_id=job_id,
         )
         self._emit(self.restarts, reason)
-        if not slot.ready and not self._stopping:
+        if not slot.ready and not slot.retire and not self._stopping:
             time.sleep(RESPAWN_BACKOFF_S)  # it died while starting: do not spin
         with self._lock:
             index = self._slots.index(slot)
@@ -256,6 +267,14 @@ class WorkerPool:
                 details = {"exitcode": exitcode}
                 if exitcode is not None and exitcode < 0:
                     details["signal"] = -exitcode
+                    message += f" (signal {-exitcode})"
+                if self.memory_limit_mb:
+                    # native code that cannot allocate under RLIMIT_AS often crashes instead of raising
+                    message += (
+                        f"; it may have run out of memory: each worker may use {self.memory_limit_mb} MiB "
+                        "(FRACTURE_WORKER_MAX_MEMORY_MB)"
+                    )
+                    details["memory_limit_mb"] = self.memory_limit_mb
             self._emit(self.handler.on_failed, job_id, {"code": reason, "message": message, "details": details})
 
     def _handle_kills(self) -> None:

@@ -29,6 +29,8 @@ from fracture import STAGES
 from fracture.errors import FractureError
 
 PROGRESS_INTERVAL_S = 0.1
+#: this worker's address-space limit in MiB (0: none), set by ``worker_main``
+_memory_limit_mb = 0
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -40,10 +42,31 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(0)
 
 
-def worker_main(conn: Connection, parent_pid: int) -> None:
+def limit_memory(mb: int) -> None:
+    """Cap this process's address space (RLIMIT_AS) at ``mb`` MiB; 0 leaves it unlimited.
+
+    Set after the engine is imported, so the limit is what jobs may grow to. An allocation
+    over it fails: Python and numpy raise ``MemoryError`` (the job fails ``out-of-memory``);
+    native code may crash the worker instead (the job fails ``worker-crashed``).
+    """
+    global _memory_limit_mb
+    if mb <= 0:
+        return
+    import resource
+
+    _soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = mb << 20
+    if hard != resource.RLIM_INFINITY:
+        limit = min(limit, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    _memory_limit_mb = mb
+
+
+def worker_main(conn: Connection, parent_pid: int, memory_limit_mb: int = 0) -> None:
     """Entry point of a spawned worker process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the service, which stops us
     _die_with_parent(parent_pid)
+    limit_memory(memory_limit_mb)
     conn.send(("ready", None, os.getpid()))
     while True:
         try:
@@ -53,9 +76,12 @@ def worker_main(conn: Connection, parent_pid: int) -> None:
         if task is None:
             return
         try:
-            conn.send(run_task(task, conn))
+            outcome = run_task(task, conn)
+            conn.send(outcome)
         except (BrokenPipeError, OSError):
             return
+        if outcome[2].get("restart"):
+            return  # after running out of memory a fresh process is safer; the pool replaces us
 
 
 class _Progress:
@@ -116,6 +142,20 @@ def summarize(manifest: dict[str, Any], zip_size: int) -> dict[str, Any]:
     }
 
 
+def out_of_memory() -> dict[str, Any]:
+    """The job error for a ``MemoryError``; ``restart`` asks the pool for a fresh worker."""
+    if _memory_limit_mb:
+        message = (
+            f"the job needed more memory than a worker may use ({_memory_limit_mb} MiB, "
+            "FRACTURE_WORKER_MAX_MEMORY_MB): try fewer pieces or a smaller mesh"
+        )
+        details: dict[str, Any] = {"memory_limit_mb": _memory_limit_mb}
+    else:
+        message = "the job ran out of memory: try fewer pieces or a smaller mesh"
+        details = {}
+    return {"code": "out-of-memory", "message": message, "details": details, "restart": True}
+
+
 def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str, str, dict[str, Any]]:
     """Run one job: the engine on the input blob, artifacts written (fsynced) into ``out_dir``."""
     job_id = task["job_id"]
@@ -146,9 +186,11 @@ def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str,
         summary = summarize(json.loads(manifest_bytes), len(zip_bytes))
         return ("done", job_id, {"artifacts": artifacts, "summary": summary, "stages": progress.finish()})
     except FractureError as exc:
-        error = exc.to_dict()
+        # the OBJ/STL/PLY loader reports any parser exception as unreadable-file, MemoryError too:
+        # that is not a property of the input (and must not be cached as one)
+        error = out_of_memory() if isinstance(exc.__context__, MemoryError) else exc.to_dict()
     except MemoryError:
-        error = {"code": "engine-error", "message": "the engine ran out of memory", "details": {}}
+        error = out_of_memory()
     except Exception as exc:  # the engine's bug is one job's failure, not the worker's
         traceback.print_exc(file=sys.stderr)
         error = {"code": "engine-error", "message": f"{type(exc).__name__}: {exc}", "details": {}}

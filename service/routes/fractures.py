@@ -259,7 +259,8 @@ def _binary_response(media_type: str, description: str) -> dict[int | str, dict[
     responses=_binary_response("application/zip", "the result zip (immutable)"),
 )
 async def get_result(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
-    return await _artifact(request, backend, metrics, job_id, "zip", "application/zip", f"fracture-{job_id[:12]}.zip")
+    # job_id is a known job's id here (64 hex digits), so it is safe in the header
+    return await _artifact(request, backend, metrics, job_id, "zip", "application/zip", f"{job_id}.zip")
 
 
 @router.get(

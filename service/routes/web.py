@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import html
+import logging
+import os
 from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request
@@ -10,6 +12,9 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from ..logs import event
+
+log = logging.getLogger("fracture.web")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 router = APIRouter(include_in_schema=False)
@@ -64,8 +69,41 @@ def _plain_docs(app: FastAPI) -> HTMLResponse:
     )
 
 
+#: what ``service/web/`` holds besides the page's own files: never served (nor packaged)
+NOT_SERVED_DIRS = frozenset({"node_modules", "tests", "test", "__pycache__"})
+NOT_SERVED_FILES = frozenset({"install.sh", "package.json", "package-lock.json"})
+
+
+class PageFiles(StaticFiles):
+    """The page's files at ``/static``: revalidated on every use, never the tooling around them.
+
+    ``Cache-Control: no-cache`` makes a browser revalidate (``ETag`` / ``Last-Modified`` give a
+    304 when nothing changed), so a redeploy is picked up at once. ``node_modules``, npm's files,
+    the install script and dotfiles answer 404.
+    """
+
+    def lookup_path(self, path: str) -> tuple[str, os.stat_result | None]:
+        parts = Path(path).parts
+        if any(p.startswith(".") or p in NOT_SERVED_DIRS for p in parts) or (parts and parts[-1] in NOT_SERVED_FILES):
+            return "", None  # answered 404
+        return super().lookup_path(path)
+
+    def file_response(self, *args: object, **kwargs: object) -> Response:
+        response = super().file_response(*args, **kwargs)  # type: ignore[arg-type]
+        response.headers["Cache-Control"] = "no-cache"
+        return response
+
+
 def mount_static(app: FastAPI) -> None:
-    app.mount("/static", StaticFiles(directory=WEB_DIR, check_dir=False), name="static")
+    if not (WEB_DIR / "vendor" / "three.module.js").is_file():
+        event(
+            log,
+            "page vendor files missing: the page cannot load three.js; run `make web-vendor` "
+            "(before building a wheel, which ships service/web/vendor/)",
+            logging.WARNING,
+            path=str(WEB_DIR / "vendor"),
+        )
+    app.mount("/static", PageFiles(directory=WEB_DIR, check_dir=False), name="static")
     assets = swagger_assets()
     app.state.swagger_assets = assets is not None
     if assets is not None:

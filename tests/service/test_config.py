@@ -37,6 +37,7 @@ def test_lists_are_comma_separated(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         ("FRACTURE_CORS_ORIGINS", "app.example", "must start with http"),
         ("FRACTURE_LOG_LEVEL", "loud", "FRACTURE_LOG_LEVEL"),
         ("FRACTURE_STORE_URL", "s3://bucket/x", "only used with FRACTURE_BROKER_URL"),
+        ("FRACTURE_WORKER_MAX_MEMORY_MB", "100", "FRACTURE_WORKER_MAX_MEMORY_MB: .*at least 512"),
     ],
 )
 def test_bad_values_fail_with_the_variable_name(

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
-from service_util import Server, box_glb, metric, sphere_glb, submit, wait_job
+import httpx
+from service_util import GLB, REPO, Server, box_glb, metric, sphere_glb, submit, wait_job
+
+from service.config import MIN_WORKER_MEMORY_MB
 
 HEAVY = {"pieces": 150}  # a few seconds on sphere_glb(5)
 
@@ -65,20 +70,88 @@ def test_queued_jobs_finish_after_the_server_is_killed_and_restarted(
     assert c2.get(f"/v1/fractures/{queued[0]}/result").status_code == 200
 
 
-def test_sigterm_lets_the_running_job_finish(make_server: Callable[..., Server]) -> None:
+def test_sigterm_drains_lets_the_running_job_finish_and_exits_0(make_server: Callable[..., Server]) -> None:
     srv = make_server(FRACTURE_WORKERS="1", FRACTURE_SHUTDOWN_GRACE_S="60")
     c = srv.client()
     running = submit(c, sphere_glb(5), {**HEAVY, "seed": 4}).json()["id"]
     queued = submit(c, box_glb(), {"pieces": 3, "seed": 99}).json()["id"]
     wait_job(c, running, until=("running",))
-    # uvicorn re-raises the signal once shut down gracefully
-    assert srv.stop(signal.SIGTERM, timeout=90) in (0, -signal.SIGTERM)
-    assert '"msg":"backend stopping","running":1' in srv.log()
+    c.close()
+    assert srv.process is not None
+    srv.process.send_signal(signal.SIGTERM)
+    # draining: the process is still finishing the job, and takes no new submission
+    refused = False
+    deadline = time.monotonic() + 30
+    while srv.process.poll() is None and time.monotonic() < deadline and not refused:
+        try:
+            httpx.post(f"{srv.url}/v1/fractures", content=box_glb(), headers={"Content-Type": GLB}, timeout=2)
+        except httpx.TransportError:
+            refused = True
+        time.sleep(0.05)
+    assert refused, "a submission was accepted after SIGTERM"
+    assert srv.process.wait(90) == 0
+    log = srv.log()
+    assert '"msg":"backend stopping","running":1' in log
+    assert '"msg":"backend stopped","running":0,"queued":1' in log
     again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
     c2 = again.client()
     finished = c2.get(f"/v1/fractures/{running}").json()
     assert finished["status"] == "succeeded" and finished["result"]["pieces"] == HEAVY["pieces"]
     assert wait_job(c2, queued)["status"] == "succeeded"
+
+
+def test_sigterm_past_the_grace_period_stops_the_job_and_it_reruns_at_start(
+    make_server: Callable[..., Server],
+) -> None:
+    srv = make_server(FRACTURE_WORKERS="1", FRACTURE_SHUTDOWN_GRACE_S="0.2")
+    c = srv.client()
+    running = submit(c, sphere_glb(5), {**HEAVY, "seed": 5}).json()["id"]
+    wait_job(c, running, until=("running",))
+    started = time.monotonic()
+    assert srv.stop(signal.SIGTERM, timeout=60) == 0
+    assert time.monotonic() - started < 20
+    assert '"msg":"backend stopped","running":1,"queued":0' in srv.log()
+    again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
+    job = wait_job(again.client(), running, timeout=120)
+    assert job["status"] == "succeeded" and job["result"]["pieces"] == HEAVY["pieces"]
+
+
+def _worker_footprint_mib() -> int:
+    """Peak address space of a process like a worker (engine imported, one small job run), in MiB."""
+    probe = (
+        "import sys; sys.path.insert(0, 'tests/service')\n"
+        "import fracture, service.jobs.worker\n"
+        "from service_util import box_glb\n"
+        "fracture.fracture(box_glb(), fracture.parse_options({'pieces': 3})).zip_bytes()\n"
+        "print([l.split()[1] for l in open('/proc/self/status') if l.startswith('VmPeak')][0])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1]) // 1024
+
+
+def test_a_job_over_the_worker_memory_limit_fails_and_the_pool_recovers(make_server: Callable[..., Server]) -> None:
+    # room for what a worker maps at start and a small job, not for a 330k-triangle mesh
+    limit = max(MIN_WORKER_MEMORY_MB, _worker_footprint_mib() + 128)
+    srv = make_server(
+        FRACTURE_WORKERS="1",
+        FRACTURE_WORKER_MAX_MEMORY_MB=str(limit),
+        FRACTURE_MAX_TRIANGLES="400000",
+        FRACTURE_MAX_UPLOAD_BYTES=str(16 << 20),
+    )
+    c = srv.client()
+    assert submit(c, box_glb(), {"pieces": 3, "seed": 7}, wait=60).json()["status"] == "succeeded"
+    job = submit(c, sphere_glb(7), {"pieces": 4}, wait=120).json()
+    assert job["status"] == "failed", job
+    error = job["error"]
+    assert error["memory_limit_mb"] == limit and "FRACTURE_WORKER_MAX_MEMORY_MB" in error["detail"]
+    # a MemoryError is reported as such; native code that cannot allocate may crash the worker instead
+    assert error["code"] in ("out-of-memory", "worker-crashed"), error
+    assert error["status"] == 500
+    assert srv.healthy()
+    assert submit(c, box_glb(), {"pieces": 3, "seed": 8}, wait=60).json()["status"] == "succeeded"
+    assert metric(c, "fracture_worker_restarts_total", reason=error["code"]) == 1
+    # not a property of the input: submitted again (to a server with room), it runs again
+    assert submit(c, sphere_glb(7), {"pieces": 4}).status_code == 202
 
 
 def _alive(pid: int) -> bool:

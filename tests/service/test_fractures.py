@@ -97,6 +97,18 @@ def test_etag_if_none_match_gives_304(client: httpx.Client) -> None:
     assert ranged.status_code == 206 and ranged.content == first.content[:10]
 
 
+def test_result_download_is_an_immutable_attachment_named_by_the_job_id(client: httpx.Client) -> None:
+    job = submit(client, box_glb(), {"pieces": 3, "seed": unique_seed()}, wait=30).json()
+    r = client.get(job["links"]["result"])
+    assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
+    job_id = job["id"]
+    assert r.headers["content-disposition"] == f'attachment; filename="{job_id}.zip"'
+    assert r.headers["cache-control"] == "public, max-age=31536000, immutable"
+    assert int(r.headers["content-length"]) == len(r.content) == job["result"]["bytes"]
+    manifest = client.get(job["links"]["manifest"])
+    assert manifest.status_code == 200 and "content-disposition" not in manifest.headers
+
+
 def test_events_stream_progress_then_done(client: httpx.Client) -> None:
     r = submit(client, sphere_glb(3), {"pieces": 24, "seed": unique_seed()})
     job_id = r.json()["id"]

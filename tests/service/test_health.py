@@ -46,6 +46,20 @@ def test_browser_page_and_static_files(client: httpx.Client) -> None:
     assert client.get("/static/../config.py").status_code == 404
 
 
+def test_static_files_revalidate_and_hide_the_tooling(client: httpx.Client) -> None:
+    from service.routes.web import WEB_DIR
+
+    asset = sorted(p.name for p in WEB_DIR.glob("*.js"))[0]
+    r = client.get(f"/static/{asset}")
+    assert r.status_code == 200 and r.headers["cache-control"] == "no-cache"
+    etag = r.headers["etag"]
+    again = client.get(f"/static/{asset}", headers={"If-None-Match": etag})
+    assert again.status_code == 304 and again.content == b""
+    # not part of the page: npm's files, the install script, node_modules, dotfiles
+    for path in ("package.json", "package-lock.json", "install.sh", ".gitignore", "node_modules/three/package.json"):
+        assert client.get(f"/static/{path}").status_code == 404, path
+
+
 def test_one_json_log_line_per_request_with_its_ids(client: httpx.Client, server: Server) -> None:
     job = submit(client, box_glb(), {"pieces": 2, "seed": unique_seed()}, wait=30).json()
     client.get(f"/v1/fractures/{job['id']}", headers={"X-Request-ID": "log-check-1"})
