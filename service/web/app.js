@@ -531,14 +531,15 @@ function renderTable(pieces, density) {
     const nbText = nb.length ? `${nb.length}: ${nb.map((n) => n.id).join(', ')}` : 'none';
     const nbTitle = nb.map((n) => `${n.id}${n.area != null ? ` (contact ${fmt(n.area)})` : ''}`).join(', ');
     const row = el('tr', {
-      tabindex: '0', dataset: { index: String(i), id: String(d.id) },
+      role: 'row', tabindex: '0', dataset: { index: String(i), id: String(d.id) },
       'aria-label': `${d.name}: volume ${fmt(d.volume)}, mass ${fmt(d.mass)}, ${fmt(d.triangles)} triangles, ${nb.length} neighbours`,
     },
-    el('th', { scope: 'row', title: d.name }, String(d.id)),
-    el('td', { class: 'num' }, fmt(d.volume)),
-    el('td', { class: 'num' }, fmt(d.mass)),
-    el('td', { class: 'num' }, fmt(d.triangles)),
-    el('td', { title: nbTitle || null }, nbText));
+    // data-label: the column name, shown in each cell when rows stack at phone width (style.css).
+    el('th', { scope: 'row', role: 'rowheader', title: d.name, dataset: { label: 'Piece' } }, String(d.id)),
+    el('td', { class: 'num', role: 'cell', dataset: { label: 'Volume' } }, fmt(d.volume)),
+    el('td', { class: 'num', role: 'cell', dataset: { label: 'Mass' } }, fmt(d.mass)),
+    el('td', { class: 'num', role: 'cell', dataset: { label: 'Triangles' } }, fmt(d.triangles)),
+    el('td', { role: 'cell', title: nbTitle || null, dataset: { label: 'Neighbours' } }, nbText));
     row.addEventListener('mouseenter', () => highlightPiece(i));
     row.addEventListener('mouseleave', () => highlightPiece(null));
     row.addEventListener('focus', () => highlightPiece(i));

@@ -55,6 +55,16 @@ def assert_drawn(png: bytes, what: str) -> None:
     assert coverage < 0.98, f"{what}: the background is not visible ({coverage:.1%} differ)"
 
 
+def assert_no_sideways_scroll(page: Any, width: int) -> None:
+    """Neither the page nor any scrolling box in it (the pieces table) scrolls horizontally."""
+    assert page.evaluate("document.documentElement.scrollWidth") <= width, "the page scrolls sideways"
+    scrollers = page.evaluate("""() => [...document.querySelectorAll('body *')]
+        .filter((e) => e.offsetParent !== null && e.scrollWidth > e.clientWidth + 1
+                       && ['auto', 'scroll'].includes(getComputedStyle(e).overflowX))
+        .map((e) => `${e.id || e.className || e.tagName}: ${e.scrollWidth} > ${e.clientWidth}`)""")
+    assert scrollers == [], f"boxes that scroll sideways at {width} px: {scrollers}"
+
+
 def wait_for_result(page: Any) -> None:
     expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
     expect(page.locator("body")).to_have_attribute("data-scene", "shown")
@@ -381,7 +391,7 @@ def test_phone_width_keyboard_and_labels(make_page: Any, service_url: str, duck:
     page = make_page(390, 844, device_scale_factor=2, is_mobile=True, has_touch=True)
     open_page(page, service_url)
     upload(page, duck)
-    assert page.evaluate("document.documentElement.scrollWidth") <= 390, "the page scrolls sideways at phone width"
+    assert_no_sideways_scroll(page, 390)
     view = page.locator("#view").bounding_box()
     assert view["width"] <= 390 and view["height"] >= 200
     page.wait_for_timeout(300)
@@ -493,8 +503,20 @@ def test_phone_width_result(make_page: Any, service_url: str, duck: Path, artifa
     page.get_by_label("Explode", exact=True).fill("60")
     page.locator("#pieces-table tbody tr").first.tap()
     page.wait_for_timeout(300)
-    assert page.evaluate("document.documentElement.scrollWidth") <= 390, "the result scrolls sideways"
     page.screenshot(path=str(artifacts / "phone-result.png"), full_page=True)
+    assert_no_sideways_scroll(page, 390)
+    # Every value of every row is on screen: nothing hides behind the table's own scrolling.
+    overflow = page.evaluate("""() => {
+        const wrap = document.querySelector('.table-wrap').getBoundingClientRect();
+        return [...document.querySelectorAll('#pieces-table tbody th, #pieces-table tbody td')]
+            .map((c) => [c.textContent, c.getBoundingClientRect()])
+            .filter(([, r]) => r.width === 0 || r.left < wrap.left - 0.5 || r.right > wrap.right + 0.5)
+            .map(([t, r]) => `${t} at ${Math.round(r.left)}..${Math.round(r.right)}`);
+    }""")
+    assert overflow == [], f"table cells outside the table at phone width: {overflow[:5]}"
+    first = page.locator("#pieces-table tbody tr").first
+    for label in ("Volume", "Mass", "Triangles", "Neighbours"):
+        expect(first.locator(f"[data-label={label}]")).to_be_visible()
     assert_drawn(page.locator("#view").screenshot(), "phone result")
 
 
