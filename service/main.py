@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -34,9 +35,11 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
         if app.state.backend is None:
             app.state.backend = make_backend(settings, metrics)
         await app.state.backend.start()
+        watcher = asyncio.create_task(metrics.watch_loop(), name="fracture-loop-lag")
         try:
             yield
         finally:
+            watcher.cancel()
             await app.state.backend.stop()
 
     app = FastAPI(

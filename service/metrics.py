@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Iterator
 
 from prometheus_client import CollectorRegistry, Counter, Histogram
@@ -9,6 +10,8 @@ from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 STAGE_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300)
+LOOP_LAG_BUCKETS = (0.001, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5)
+LOOP_TICK_S = 0.05
 HTTP_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60)
 
 
@@ -65,6 +68,21 @@ class Metrics:
             buckets=HTTP_BUCKETS,
             registry=r,
         )
+
+        self.loop_lag = Histogram(
+            "fracture_event_loop_lag_seconds",
+            f"How late the event loop ran a {LOOP_TICK_S:g} s timer: time something blocked the loop",
+            buckets=LOOP_LAG_BUCKETS,
+            registry=r,
+        )
+
+    async def watch_loop(self) -> None:
+        """Measure the event loop's lag until cancelled (a task started with the app)."""
+        loop = asyncio.get_running_loop()
+        while True:
+            before = loop.time()
+            await asyncio.sleep(LOOP_TICK_S)
+            self.loop_lag.observe(max(0.0, loop.time() - before - LOOP_TICK_S))
 
     def add_gauges(self, sample: Callable[[], dict[str, object]]) -> None:
         """Gauges read at scrape time from ``sample()`` (see ``LocalBackend.gauges``)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 from collections.abc import Callable
 
 import httpx
@@ -72,6 +73,19 @@ def test_oversized_bodies_get_413(client: httpx.Client, server: Server) -> None:
 
     r = client.post("/v1/fractures", content=chunks(), headers={"Content-Type": GLB})  # type: ignore[arg-type]
     assert_problem(r, 413, "payload-too-large")
+    assert server.healthy()
+
+
+def test_413_comes_before_the_body_is_read(server: Server) -> None:
+    # announce 1 GiB, send 1 KiB and wait: the answer must come without the rest of the body
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+        sock.sendall(
+            b"POST /v1/fractures HTTP/1.1\r\nHost: x\r\nContent-Type: model/gltf-binary\r\n"
+            b"Content-Length: 1073741824\r\n\r\nglTF" + bytes(1020)
+        )
+        reply = sock.recv(65536)
+    assert reply.startswith(b"HTTP/1.1 413"), reply[:200]
+    assert b"/problems/payload-too-large" in reply
     assert server.healthy()
 
 

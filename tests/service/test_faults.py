@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -114,6 +115,31 @@ def test_sigterm_past_the_grace_period_stops_the_job_and_it_reruns_at_start(
     again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
     job = wait_job(again.client(), running, timeout=120)
     assert job["status"] == "succeeded" and job["result"]["pieces"] == HEAVY["pieces"]
+
+
+def test_cancel_a_queued_job_and_a_running_one(make_server: Callable[..., Server]) -> None:
+    srv = make_server(FRACTURE_WORKERS="1")
+    c = srv.client()
+    running = submit(c, sphere_glb(5), {**HEAVY, "seed": 6}).json()["id"]
+    queued = submit(c, box_glb(), {"pieces": 3, "seed": 6}).json()["id"]
+    wait_job(c, running, until=("running",))
+    # queued: dropped from the queue, never started
+    body = c.delete(f"/v1/fractures/{queued}").json()
+    assert body["status"] == "cancelled" and body["error"]["code"] == "cancelled" and body["started_at"] is None
+    # running: its worker is killed and replaced
+    (pid,) = srv.worker_pids()
+    body = c.delete(f"/v1/fractures/{running}").json()
+    assert body["status"] == "cancelled" and body["started_at"] is not None
+    assert wait_job(c, running)["status"] == "cancelled"
+    assert c.get(f"/v1/fractures/{running}/result").status_code == 409
+    assert submit(c, box_glb(), {"pieces": 2, "seed": 6}, wait=60).json()["status"] == "succeeded"
+    assert metric(c, "fracture_worker_restarts_total", reason="cancelled") == 1
+    assert metric(c, "fracture_jobs_started_total") == 2  # the heavy job and the last one, not the cancelled one
+    assert srv.worker_pids() != [pid]
+    assert c.get(f"/v1/fractures/{queued}").json()["status"] == "cancelled"
+    # the store is SQLite in WAL mode
+    with sqlite3.connect(srv.data_dir / "jobs.sqlite3") as db:
+        assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
 
 
 def _worker_footprint_mib() -> int:

@@ -128,6 +128,13 @@ def test_events_stream_progress_then_done(client: httpx.Client) -> None:
     assert kinds[-1] == "done" and kinds.count("done") == 1 and "progress" in kinds
     progress = [float(e["progress"]) for k, e in events if k == "progress"]  # type: ignore[arg-type]
     assert progress == sorted(progress) and events[-1][1]["status"] == "succeeded"
+    # each engine stage is reported, in the engine's order
+    from fracture import STAGES
+
+    stages = [e["stage"] for k, e in events if k == "progress" and e["status"] == "running" and e["stage"]]
+    seen = [st for i, st in enumerate(stages) if i == 0 or st != stages[i - 1]]
+    assert seen == [st for st in STAGES if st in seen] and len(seen) == len(set(seen)), seen
+    assert {"load", "cut", "export"} <= set(seen), seen
 
 
 def test_cancel_a_running_job_and_the_pool_recovers(client: httpx.Client, server: Server) -> None:
