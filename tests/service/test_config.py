@@ -96,3 +96,20 @@ def test_other_verbs_go_to_the_engine_cli(tmp_path: Path) -> None:
     assert run.returncode == 0, run.stderr
     assert out.stat().st_size > 0
     assert run_cli("--help").returncode == 0 and "serve" in run_cli("--help").stdout
+
+
+def test_every_setting_is_in_the_readme_with_its_default() -> None:
+    from service.config import ENV_PREFIX, Settings
+
+    readme = (REPO / "README.md").read_text()
+    section = readme[readme.index("### Configuration (environment variables)") :]
+    section = section[: section.index("\n## ")]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].startswith("`FRACTURE_"):
+            rows[cells[0].strip("`")] = cells[1]
+    for name in Settings.model_fields:
+        var = f"{ENV_PREFIX}{name.upper()}"
+        assert var in rows, f"{var} is not in README's configuration table"
+        assert rows[var], f"{var} has no default in README"
