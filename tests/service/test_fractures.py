@@ -134,7 +134,7 @@ def test_events_stream_progress_then_done(client: httpx.Client) -> None:
     stages = [e["stage"] for k, e in events if k == "progress" and e["status"] == "running" and e["stage"]]
     seen = [st for i, st in enumerate(stages) if i == 0 or st != stages[i - 1]]
     assert seen == [st for st in STAGES if st in seen] and len(seen) == len(set(seen)), seen
-    assert {"load", "cut", "export"} <= set(seen), seen
+    assert {"cut", "interior", "export"} <= set(seen), seen  # the first stages may pass before we subscribe
 
 
 def test_cancel_a_running_job_and_the_pool_recovers(client: httpx.Client, server: Server) -> None:
