@@ -98,21 +98,34 @@ function renderError(box, info) {
   box.hidden = false;
 }
 
+const sentence = (t) => { const x = String(t).trim(); return x ? `${x[0].toUpperCase()}${x.slice(1)}${/[.!?]$/.test(x) ? '' : '.'}` : x; };
+
+/** The name a person sees for a form control: its fieldset's legend (x/y/z boxes) or its label. */
+function controlName(input) {
+  const legend = input?.closest('fieldset.point')?.querySelector('legend');
+  const label = legend || input?.labels?.[0];
+  return (label?.textContent || input?.id || '').trim();
+}
+
+/** Put each message under its field; returns the names of the fields that got one. */
 function showFieldErrors(fields) {
   let first = null;
+  const names = [];
   for (const { field, message } of fields) {
     const [inputId, errId] = FIELDS[field] || [];
     const p = errId && $(`${errId}-error`);
     if (!p) continue;
-    p.textContent = p.textContent ? `${p.textContent} ${message}` : message;
+    p.textContent = p.textContent ? `${p.textContent} ${sentence(message)}` : sentence(message);
     p.hidden = false;
     const input = $(inputId);
     input?.setAttribute('aria-invalid', 'true');
     if (p.closest('details')) p.closest('details').open = true;
     first ||= input;
+    const name = field.startsWith('sites') && !field.includes('.') ? 'Site placement' : controlName(input);
+    if (name && !names.includes(name)) names.push(name);
   }
   first?.focus();
-  return !!first;
+  return names;
 }
 
 function startRetryCountdown(seconds, textNode) {
@@ -149,8 +162,13 @@ function showProblem(problem, { status, retryAfter, retry } = {}) {
       break;
     case 'options': {
       const placed = showFieldErrors(info.fields);
-      renderError($('submit-error'), info);
-      if (!placed) $('submit').focus();
+      // Each message is at its field; the box by the button only says where to look.
+      const all = placed.length && info.fields.every((f) => FIELDS[f.field] && $(`${FIELDS[f.field][1]}-error`));
+      const where = placed.map((n) => `“${n}”`).join(', ');
+      renderError($('submit-error'), all
+        ? { ...info, message: `The server did not accept ${placed.length === 1 ? 'an option' : 'some options'}: see ${where} above.` }
+        : info);
+      if (!placed.length) $('submit').focus();
       break;
     }
     case 'auth':

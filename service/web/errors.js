@@ -5,6 +5,14 @@
 const plural = (n, one, many = `${one}s`) => `${n} ${n === 1 ? one : many}`;
 const num = (v) => (typeof v === 'number' ? v.toLocaleString('en-US') : v);
 
+/** glTF extensions the engine cannot decode, by what exporters call them. */
+const EXTENSIONS = {
+  KHR_draco_mesh_compression: 'Draco mesh compression',
+  EXT_meshopt_compression: 'meshopt compression',
+  KHR_meshopt_compression: 'meshopt compression',
+  KHR_texture_basisu: 'KTX2 (Basis Universal) textures',
+};
+
 const REPAIR_HINT = 'Turn on “Repair mesh” under Advanced options and submit again, or close the mesh in your modelling tool.';
 
 /** Option-field paths from the engine ("sites.impact.radius", "simplify.ratio") → field keys of the form. */
@@ -42,6 +50,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
         ? `The mesh is not closed: it has ${plural(holes, 'hole')}${edges != null ? ` (${plural(num(edges), 'open edge')})` : ''}. ${REPAIR_HINT}`
         : `The mesh is not closed (it has holes). ${REPAIR_HINT}`;
       out.action = 'repair';
+      out.covered = holes != null;
       break;
     }
     case 'mesh-not-manifold':
@@ -49,6 +58,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.title = 'The mesh is not manifold';
       out.message = `The mesh is not manifold${d.nonmanifold_edges != null ? `: ${plural(num(d.nonmanifold_edges), 'edge')} ${d.nonmanifold_edges === 1 ? 'is' : 'are'} shared by more than two faces` : ''}. ${REPAIR_HINT}`;
       out.action = 'repair';
+      out.covered = d.nonmanifold_edges != null;
       break;
     case 'mesh-inside-out':
       out.target = 'file';
@@ -65,6 +75,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.target = 'file';
       out.title = 'Invalid coordinates';
       out.message = `The mesh has ${d.count != null ? plural(num(d.count), 'coordinate') : 'coordinates'} that are not finite numbers (NaN or infinity).`;
+      out.covered = d.count != null;
       break;
     case 'too-large': {
       out.target = 'file';
@@ -72,6 +83,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       const tri = d.triangles ?? d.count;
       const limit = d.limit ?? d.max_triangles;
       out.message = `The mesh is too large${tri != null ? `: ${num(tri)} triangles` : ''}${limit != null ? `, the limit is ${num(limit)}` : ''}. Simplify it before uploading.`;
+      out.covered = tri != null && limit != null;
       break;
     }
     case 'payload-too-large': {
@@ -79,6 +91,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.title = 'The file is too large';
       const limit = d.limit ?? d.max_bytes ?? d.limit_bytes;
       out.message = `The file is too large to upload${limit != null ? ` (the limit is ${formatBytes(limit)})` : ''}.`;
+      out.covered = limit != null;
       break;
     }
     case 'unsupported-format':
@@ -91,11 +104,18 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.title = 'The file cannot be read';
       out.message = 'The file cannot be read: it looks damaged or is not what its name says.';
       break;
-    case 'unsupported-feature':
+    case 'unsupported-feature': {
       out.target = 'file';
       out.title = 'Unsupported feature';
-      out.message = 'The file uses a feature the service cannot decode (for example Draco or meshopt compression). Export it without compression.';
+      const ext = d.extension || Object.keys(EXTENSIONS).find((e) => String(p.detail || '').includes(e));
+      if (ext) {
+        out.message = `The file uses ${EXTENSIONS[ext] || 'a glTF extension'} (${ext}), which the service cannot decode. Export it without ${EXTENSIONS[ext] ? 'it' : 'that extension'}.`;
+        out.covered = true;
+      } else {
+        out.message = 'The file uses a feature the service cannot decode (for example Draco or meshopt compression). Export it without compression.';
+      }
       break;
+    }
     case 'no-mesh':
       out.target = 'file';
       out.title = 'No mesh in the file';
@@ -104,17 +124,25 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
     case 'invalid-options': {
       out.target = 'options';
       out.title = 'Some options are invalid';
-      const errors = Array.isArray(d.errors) ? d.errors : [];
+      // A list of {field, message}, or one field at the top level with the sentence in `detail`.
+      let errors = Array.isArray(d.errors) ? d.errors : [];
+      if (!errors.length && d.field) {
+        const prefix = `${d.field}: `;
+        const text = String(p.detail || 'invalid');
+        errors = [{ field: d.field, message: text.startsWith(prefix) ? text.slice(prefix.length) : text }];
+      }
       out.fields = errors.map((e) => ({ field: fieldKey(e.field || e.loc, mode), path: e.field || '', message: e.message || e.msg || 'invalid' }));
       out.message = errors.length
         ? `Some options are invalid: ${errors.map((e) => `${e.field || 'options'}: ${e.message || e.msg}`).join('; ')}.`
         : `The options are invalid${p.detail ? `: ${p.detail}` : '.'}`;
+      out.covered = true;
       break;
     }
     case 'queue-full':
       out.target = 'submit';
       out.title = 'The server is busy';
       out.message = 'The server’s queue is full.';
+      out.covered = true; // "the queue is full (N jobs waiting); retry later" says no more
       break;
     case 'service-unavailable':
       out.target = 'submit';
@@ -125,6 +153,7 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.target = 'auth';
       out.title = 'API key needed';
       out.message = 'This server needs an API key. Enter it below; it is kept in this browser.';
+      out.covered = true;
       break;
     case 'not-found':
       out.title = 'Not found';
@@ -170,9 +199,11 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
   } else if (out.target === 'submit' && code !== 'network') {
     out.message += ' Try again in a moment.';
   }
-  // The server's own sentence adds the specifics (which part, which counts); keep it, unless it
-  // says the same as ours.
-  if (out.detail && out.message.toLowerCase().includes(out.detail.toLowerCase().replace(/[.\s]+$/, ''))) out.detail = '';
+  // The server's own sentence adds the specifics (what is wrong in the file); keep it, unless
+  // our message already has them (`covered`: built from the same fields) or says the same.
+  const flat = (t) => t.toLowerCase().replace(/[^a-z0-9]+/g, ' ').trim();
+  if (out.covered || (out.detail && flat(out.message).includes(flat(out.detail)))) out.detail = '';
+  delete out.covered;
   return out;
 }
 

@@ -16,6 +16,13 @@ export const PREVIEW_LIMIT_BYTES = 256 * 1024 * 1024;
 
 export class PreviewError extends Error {}
 
+/** three.js's GLTFLoader names the decoder it lacks; the page ships none of them. */
+const COMPRESSION = {
+  DRACOLoader: 'Draco mesh compression (KHR_draco_mesh_compression)',
+  MeshoptDecoder: 'meshopt compression (EXT_meshopt_compression)',
+  KTX2Loader: 'KTX2 textures (KHR_texture_basisu)',
+};
+
 /** The format from the first bytes, falling back to the file name's extension. */
 export function sniffFormat(name, bytes) {
   const head = new TextDecoder('latin1').decode(bytes.subarray(0, Math.min(bytes.length, 512)));
@@ -104,6 +111,8 @@ export async function loadFile(file) {
     }
   } catch (err) {
     if (err instanceof PreviewError) throw err;
+    const compressed = Object.entries(COMPRESSION).find(([decoder]) => String(err.message).includes(decoder));
+    if (compressed) throw new PreviewError(`it uses ${compressed[1]}, which this page cannot decode`);
     throw new PreviewError(`the browser cannot read it as ${format.toUpperCase()} (${err.message || err})`);
   }
   let meshes = 0;

@@ -3,7 +3,7 @@
 // picked point can be sent as it is.
 
 import {
-  AmbientLight, Box3, Box3Helper, BufferGeometry, Float32BufferAttribute, LineBasicMaterial, LineSegments, Color, DirectionalLight, Group, HemisphereLight, Mesh,
+  AmbientLight, Box3, Box3Helper, BufferGeometry, Float32BufferAttribute, LineBasicMaterial, LineSegments, Color, DirectionalLight, Group, HemisphereLight, InstancedMesh, Matrix4, Mesh,
   MeshBasicMaterial, PerspectiveCamera, PropertyBinding, Raycaster, Scene, SphereGeometry,
   Sphere, SRGBColorSpace, Vector2, Vector3, WebGLRenderer,
 } from 'three';
@@ -193,7 +193,12 @@ export class Viewer {
   _scaleMarkers() {
     const s = this.extent * 0.022;
     this.marker.scale.setScalar(s);
-    for (const m of this.pointMarkers.children) m.scale.setScalar(s * 0.8);
+    const mesh = this.pointMarkers.children[0];
+    if (!mesh) return;
+    const m = new Matrix4();
+    this.points.forEach((p, i) => mesh.setMatrixAt(i, m.makeScale(s * 0.8, s * 0.8, s * 0.8).setPosition(...p)));
+    mesh.instanceMatrix.needsUpdate = true;
+    mesh.computeBoundingSphere();
   }
 
   setPickMode(mode) {
@@ -216,13 +221,17 @@ export class Viewer {
     this.render();
   }
 
+  /** Explicit site points as markers: one instanced mesh (up to 1000 points stay one draw call). */
   setPoints(points) {
-    for (const m of [...this.pointMarkers.children]) { this.pointMarkers.remove(m); m.geometry.dispose(); m.material.dispose(); }
-    for (const p of points) {
-      const m = this._makeMarker(0x34d1bf);
-      m.visible = true;
-      m.position.set(...p);
-      this.pointMarkers.add(m);
+    for (const m of [...this.pointMarkers.children]) { this.pointMarkers.remove(m); m.dispose(); }
+    this.points = points;
+    if (points.length) {
+      this.pointGeometry ||= new SphereGeometry(1, 16, 8);
+      this.pointMaterial ||= new MeshBasicMaterial({ color: 0x34d1bf, depthTest: false });
+      const mesh = new InstancedMesh(this.pointGeometry, this.pointMaterial, points.length);
+      mesh.renderOrder = 999;
+      mesh.userData.helper = true;
+      this.pointMarkers.add(mesh);
     }
     this.pointMarkers.visible = this.view === 'source';
     this._scaleMarkers();

@@ -9,7 +9,9 @@ service that is already running instead of starting one. Screenshots go to
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -20,7 +22,7 @@ from typing import Any
 
 import httpx
 import pytest
-from web_util import API_KEY
+from web_util import API_KEY, LIMITED_TRIANGLES, LIMITED_UPLOAD_BYTES
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path(os.environ.get("FRACTURE_CHROMIUM", "/usr/bin/chromium"))
@@ -98,6 +100,21 @@ class Service:
         self.stop()
         pytest.fail(f"the service did not answer /healthz within {timeout:.0f} s:\n{self.log_tail()}")
 
+    def worker_pids(self) -> list[int]:
+        """The service's worker processes: its children started by multiprocessing's spawn."""
+        pids = []
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                cmdline = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == self.proc.pid and b"spawn_main" in cmdline:
+                pids.append(int(entry.name))
+        return pids
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()
@@ -126,6 +143,90 @@ def keyed_service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]
     service = Service(tmp_path_factory.mktemp("web-service-keyed"), {"FRACTURE_API_KEYS": API_KEY})
     yield service.url
     service.stop()
+
+
+@pytest.fixture(scope="session")
+def limited_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """A service with tiny limits, so that real uploads are too large (by bytes or by triangles)."""
+    service = Service(
+        tmp_path_factory.mktemp("web-service-limited"),
+        {"FRACTURE_MAX_UPLOAD_BYTES": str(LIMITED_UPLOAD_BYTES), "FRACTURE_MAX_TRIANGLES": str(LIMITED_TRIANGLES)},
+    )
+    yield service
+    service.stop()
+
+
+@pytest.fixture(scope="session")
+def busy_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    """A service with one worker and room for one queued job (see ``paused_worker``)."""
+    service = Service(
+        tmp_path_factory.mktemp("web-service-busy"), {"FRACTURE_WORKERS": "1", "FRACTURE_QUEUE_MAX": "1"}
+    )
+    yield service
+    service.stop()
+
+
+class PausedWorker:
+    """The busy service's one worker, stopped with SIGSTOP: a job sent to it stays ``running``.
+
+    A stuck worker stands in for a long job, so the tests do not race the engine's speed (a big
+    sphere in many pieces takes seconds today, less after the next speed-up). The jobs, the queue,
+    the 503 and the cancel are the service's own.
+    """
+
+    def __init__(self, service: Service) -> None:
+        self.service = service
+        self.client = httpx.Client(base_url=service.url, timeout=60)
+        self.jobs: list[str] = []
+        # A job that finishes proves the worker is up and waiting for the next one.
+        warm = self.submit(warm_up=True, wait=60)
+        assert warm.json()["status"] == "succeeded", warm.text
+        (self.pid,) = service.worker_pids()
+        os.kill(self.pid, signal.SIGSTOP)
+
+    def submit(self, *, wait: float | None = None, warm_up: bool = False) -> httpx.Response:
+        """A new (never cached) box job, as a raw GLB body."""
+        import json
+
+        import trimesh
+
+        seed = time.monotonic_ns() % 2**62
+        headers = {"Content-Type": "model/gltf-binary"}
+        if wait is not None:
+            headers["Prefer"] = f"wait={wait:g}"
+        r = self.client.post(
+            "/v1/fractures",
+            content=trimesh.creation.box().export(file_type="glb"),
+            params={"options": json.dumps({"pieces": 2, "seed": seed})},
+            headers=headers,
+        )
+        if r.status_code in (200, 202) and not warm_up:
+            self.jobs.append(r.json()["id"])
+        return r
+
+    def status(self, job_id: str) -> str:
+        return str(self.client.get(f"/v1/fractures/{job_id}").json()["status"])
+
+    def release(self) -> None:
+        """Cancel what the test left behind, wake the worker (cancelling a running job kills it)."""
+        for job_id in self.jobs:
+            self.client.delete(f"/v1/fractures/{job_id}")
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGCONT)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            pids = self.service.worker_pids()
+            if pids and self.client.get("/readyz").status_code == 200:
+                break
+            time.sleep(0.2)
+        self.client.close()
+
+
+@pytest.fixture
+def paused_worker(busy_service: Service) -> Iterator[PausedWorker]:
+    worker = PausedWorker(busy_service)
+    yield worker
+    worker.release()
 
 
 @pytest.fixture(scope="session")

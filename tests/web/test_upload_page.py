@@ -4,13 +4,26 @@ from __future__ import annotations
 
 import json
 import random
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-from web_util import API_KEY, ASSETS, canvas_stats, image_difference, open_box_glb, request_options, surface_distance
+from web_util import (
+    API_KEY,
+    ASSETS,
+    LIMITED_TRIANGLES,
+    LIMITED_UPLOAD_BYTES,
+    canvas_stats,
+    draco_glb,
+    image_difference,
+    open_box_glb,
+    request_options,
+    sphere_glb,
+    surface_distance,
+)
 
 pytestmark = pytest.mark.browser
 
@@ -297,94 +310,162 @@ def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, d
     expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
 
 
-def _problem_route(status: int, body: dict[str, Any], headers: dict[str, str] | None = None) -> Any:
+def submit_for_problem(page: Any, status: int, code: str) -> Any:
+    """Click Fracture and return the service's error response (asserting its status and code)."""
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    response = posted.value
+    assert response.status == status, response.text()
+    assert response.json()["code"] == code, response.text()
+    return response
+
+
+def assert_error_box(page: Any, where: str, code: str, texts: list[str]) -> None:
+    box = page.locator(where)
+    expect(box).to_be_visible(timeout=60_000)
+    expect(box).to_have_attribute("data-code", code)
+    for text in texts:
+        expect(box).to_contain_text(text)
+    # The server's sentence is shown only where it adds to the page's own (no repeated message).
+    expect(box.locator(".error-detail")).to_have_count(0)
+
+
+def test_too_many_triangles_is_too_large(page: Any, limited_service: Any, tmp_path: Path, artifacts: Path) -> None:
+    mesh = sphere_glb(tmp_path / "sphere.glb", 3)  # 1,280 triangles, 23 KB
+    open_page(page, limited_service.url)
+    upload(page, mesh)
+    expect(page.locator("#info-triangles")).to_have_text("1,280")
+    page.get_by_label("Pieces", exact=True).fill("4")
+    page.get_by_role("button", name="Fracture").click()
+    assert_error_box(page, "#file-error", "too-large", ["too large", "1,280 triangles", f"{LIMITED_TRIANGLES:,}"])
+    expect(page.locator("#submit-error")).to_be_hidden()
+    page.screenshot(path=str(artifacts / "problem-too-large.png"), full_page=True)
+
+
+def test_upload_over_the_size_limit(page: Any, limited_service: Any, tmp_path: Path, artifacts: Path) -> None:
+    mesh = sphere_glb(tmp_path / "sphere.glb", 5)  # 369 KB
+    assert mesh.stat().st_size > LIMITED_UPLOAD_BYTES
+    open_page(page, limited_service.url)
+    upload(page, mesh)
+    submit_for_problem(page, 413, "payload-too-large")
+    assert_error_box(page, "#file-error", "payload-too-large", ["too large to upload", "100.0 KB"])
+    page.screenshot(path=str(artifacts / "problem-payload-too-large.png"), full_page=True)
+
+
+def test_draco_file_is_unsupported(page: Any, service_url: str, tmp_path: Path, artifacts: Path) -> None:
+    mesh = draco_glb(tmp_path / "draco.glb")
+    open_page(page, service_url)
+    upload(page, mesh, preview="unavailable")  # the page has no Draco decoder either
+    expect(page.locator("#viewer-empty")).to_contain_text("Draco")
+    # The service takes the upload (202) and the job fails reading it: the job's error.
+    page.get_by_role("button", name="Fracture").click()
+    assert_error_box(page, "#file-error", "unsupported-feature", ["Draco", "KHR_draco_mesh_compression"])
+    page.screenshot(path=str(artifacts / "problem-draco.png"), full_page=True)
+
+
+@pytest.mark.parametrize("mode", ["impact", "explicit"])
+def test_server_rejects_a_site_option(page: Any, service_url: str, duck: Path, artifacts: Path, mode: str) -> None:
+    """Site options that pass the form's checks but not the service's, shown at their field."""
+    open_page(page, service_url)
+    upload(page, duck)
+    page.get_by_role("radio", name=mode.title()).check()
+    if mode == "impact":  # a point far off the model: the impact sphere misses it
+        for c in "xyz":
+            page.locator(f"#point-{c}").fill("100")
+        page.locator("#radius").fill("0.01")
+        where, field, text = "#point-error", "#point-x", "does not reach"
+    else:  # more points than the server's piece limit (500 by default; the form allows 1000)
+        page.locator("#points").fill("\n".join(f"{i * 0.001:.3f} 0.5 0" for i in range(600)))
+        where, field, text = "#points-error", "#points", "500 pieces on this server"
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator(where)).to_be_visible(timeout=60_000)
+    expect(page.locator(where)).to_contain_text(text)
+    expect(page.locator(field)).to_have_attribute("aria-invalid", "true")
+    summary = page.locator("#submit-error")
+    expect(summary).to_have_attribute("data-code", "invalid-options")
+    # The summary by the button points at the field instead of repeating its message.
+    expect(summary).not_to_contain_text(text)
+    expect(summary.locator(".error-detail")).to_have_count(0)
+    page.screenshot(path=str(artifacts / f"problem-invalid-{mode}.png"), full_page=True)
+
+
+def test_full_queue_says_when_to_retry(page: Any, busy_service: Any, paused_worker: Any, duck: Path,
+                                       artifacts: Path) -> None:
+    running = paused_worker.submit()
+    assert running.status_code == 202, running.text
+    assert paused_worker.status(running.json()["id"]) == "running"  # sent to the (stopped) worker
+    queued = paused_worker.submit()
+    assert queued.status_code == 202 and queued.json()["status"] == "queued", queued.text
+    open_page(page, busy_service.url)
+    upload(page, duck)
+    response = submit_for_problem(page, 503, "queue-full")
+    retry = int(response.headers["retry-after"])
+    assert retry > 0
+    box = page.locator("#submit-error")
+    expect(box).to_be_visible()
+    expect(box).to_contain_text("queue is full")
+    expect(box).to_contain_text(f"Try again in {retry} second")
+    expect(box.locator(".error-detail")).to_have_count(0)
+    expect(page.locator("#file-error")).to_be_hidden()
+    expect(page.get_by_role("button", name="Fracture")).to_be_disabled()
+    page.screenshot(path=str(artifacts / "problem-queue-full.png"), full_page=True)
+    # The countdown ends and submitting is possible again.
+    expect(page.get_by_role("button", name="Fracture")).to_be_enabled(timeout=(retry + 5) * 1000)
+    expect(box).to_contain_text("try again now")
+
+
+def test_rate_limited_429_counts_down(page: Any, service_url: str, duck: Path) -> None:
+    """Faked: the service answers a full queue with 503 (tested above) and has no rate limit, so
+    only a proxy or gateway in front of it sends 429 + Retry-After. The page treats both alike."""
+
     def handle(route: Any) -> None:
         if route.request.method != "POST":
             route.continue_()
             return
-        route.fulfill(status=status, body=json.dumps(body), content_type="application/problem+json",
-                      headers=headers or {})
-    return handle
+        body = {"type": "about:blank", "title": "Too Many Requests", "status": 429}
+        route.fulfill(status=429, body=json.dumps(body), content_type="application/problem+json",
+                      headers={"Retry-After": "3"})
 
-
-@pytest.mark.parametrize(
-    ("status", "body", "headers", "where", "texts"),
-    [
-        (503, {"type": "/problems/queue-full", "title": "Queue full", "status": 503, "code": "queue-full",
-               "detail": "100 jobs are waiting"}, {"Retry-After": "7"}, "#submit-error",
-         ["queue is full", "7 seconds"]),
-        (429, {"type": "/problems/queue-full", "title": "Too many requests", "status": 429}, {"Retry-After": "3"},
-         "#submit-error", ["queue is full", "Try again in"]),
-        (413, {"type": "/problems/too-large", "title": "Too large", "status": 413, "code": "too-large",
-               "detail": "5000000 triangles", "triangles": 5_000_000, "limit": 2_000_000}, {}, "#file-error",
-         ["too large", "5,000,000 triangles", "2,000,000"]),
-        (413, {"type": "/problems/payload-too-large", "title": "Payload too large", "status": 413,
-               "code": "payload-too-large", "limit": 104857600}, {}, "#file-error", ["too large", "100.0 MB"]),
-        (422, {"type": "/problems/invalid-options", "title": "Invalid options", "status": 422,
-               "code": "invalid-options", "detail": "invalid options",
-               "errors": [{"field": "sites.impact.radius", "message": "Input should be greater than 0"}]}, {},
-         "#radius-error", ["greater than 0"]),
-        (422, {"type": "/problems/unsupported-feature", "title": "Unsupported feature", "status": 422,
-               "code": "unsupported-feature", "detail": "KHR_draco_mesh_compression"}, {}, "#file-error",
-         ["Draco", "KHR_draco_mesh_compression"]),
-    ],
-    ids=["queue-full-503", "queue-full-429", "too-large", "payload-too-large", "invalid-options", "draco"],
-)
-def test_problem_responses_are_readable(page: Any, service_url: str, duck: Path, status: int,
-                                        body: dict[str, Any], headers: dict[str, str], where: str,
-                                        texts: list[str], artifacts: Path, request: Any) -> None:
-    """Problems that are hard to provoke for real (a full queue, a huge mesh): the page's rendering of them."""
-    page.route("**/v1/fractures", _problem_route(status, body, headers))
-    open_page(page, service_url)
-    upload(page, duck)
-    if body.get("code") == "invalid-options":
-        page.get_by_role("radio", name="Impact").check()
-        page.get_by_role("button", name="Use model centre").click()
-    page.get_by_role("button", name="Fracture").click()
-    box = page.locator(where)
-    expect(box).to_be_visible()
-    for text in texts:
-        expect(box).to_contain_text(text)
-    if status in (429, 503):
-        expect(page.get_by_role("button", name="Fracture")).to_be_disabled()
-    if status == 429:  # the countdown ends and submitting is possible again
-        expect(page.get_by_role("button", name="Fracture")).to_be_enabled(timeout=8000)
-        expect(box).to_contain_text("try again now")
-    page.screenshot(path=str(artifacts / f"problem-{request.node.callspec.id}.png"), full_page=True)
-
-
-def test_cancel_sends_delete(page: Any, service_url: str, duck: Path) -> None:
-    """A job that stays queued (faked), then Cancel: DELETE goes out, the page says cancelled."""
-    job_id = "f" * 64
-    base = f"/v1/fractures/{job_id}"
-    job = {"id": job_id, "status": "queued", "progress": 0.0, "stage": None, "error": None, "result": None,
-           "links": {"self": base, "events": base + "/events", "manifest": base + "/manifest",
-                     "result": base + "/result", "preview": base + "/preview.png", "scene": base + "/scene.glb"}}
-    deleted: list[str] = []
-
-    def handle(route: Any) -> None:
-        method, url = route.request.method, route.request.url
-        if method == "POST" and url.endswith("/v1/fractures"):
-            route.fulfill(status=202, json=job, headers={"Location": base})
-        elif method == "DELETE":
-            deleted.append(url)
-            route.fulfill(status=200, json={**job, "status": "cancelled"})
-        elif url.endswith("/events"):
-            route.fulfill(status=200, body=f"event: progress\ndata: {json.dumps(job)}\n\n",
-                          content_type="text/event-stream")
-        else:
-            route.fulfill(status=200, json=job)
-
-    page.route("**/v1/fractures**", handle)
+    page.route("**/v1/fractures", handle)
     open_page(page, service_url)
     upload(page, duck)
     page.get_by_role("button", name="Fracture").click()
-    expect(page.locator("#progress-label")).to_have_text("Waiting in the queue")
-    page.get_by_role("button", name="Cancel").click()
+    box = page.locator("#submit-error")
+    expect(box).to_contain_text("queue is full")
+    expect(box).to_contain_text("Try again in")
+    expect(page.get_by_role("button", name="Fracture")).to_be_disabled()
+    expect(page.get_by_role("button", name="Fracture")).to_be_enabled(timeout=8000)
+    expect(box).to_contain_text("try again now")
+
+
+@pytest.mark.parametrize("where", ["queued", "running"])
+def test_cancel_a_job(page: Any, busy_service: Any, paused_worker: Any, duck: Path, artifacts: Path,
+                      where: str) -> None:
+    """Cancel a job waiting in the real queue (behind a job on the stopped worker) or running on it."""
+    if where == "queued":
+        blocker = paused_worker.submit()
+        assert paused_worker.status(blocker.json()["id"]) == "running"
+    open_page(page, busy_service.url)
+    upload(page, duck)
+    page.get_by_label("Seed", exact=True).fill(str(time.monotonic_ns() % 10**9))  # a new job
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    job_id = posted.value.json()["id"]
+    paused_worker.jobs.append(job_id)
+    label = "Waiting in the queue" if where == "queued" else "Working"
+    expect(page.locator("#progress-label")).to_have_text(label)
+    expect(page.locator("#progress-box")).to_be_visible()
+    assert paused_worker.status(job_id) == where
+    page.screenshot(path=str(artifacts / f"cancel-{where}-before.png"))
+    with page.expect_request(lambda r: r.method == "DELETE") as deleted:
+        page.get_by_role("button", name="Cancel").click()
+    assert deleted.value.url.endswith(f"/v1/fractures/{job_id}")
     expect(page.locator("body")).to_have_attribute("data-state", "cancelled")
     expect(page.locator("#status")).to_have_text("Cancelled.")
-    assert deleted and deleted[0].endswith(base)
     expect(page.get_by_role("button", name="Cancel")).to_be_hidden()
+    expect(page.locator("#progress-box")).to_be_hidden()
+    expect(page.get_by_role("button", name="Fracture")).to_be_enabled()
+    assert paused_worker.status(job_id) == "cancelled"
 
 
 def test_phone_width_keyboard_and_labels(make_page: Any, service_url: str, duck: Path, artifacts: Path) -> None:

@@ -15,6 +15,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 ASSETS = Path(os.environ.get("FRACTURE_ASSETS_DIR", ROOT.parent / "shared" / "assets"))
 API_KEY = "web-test-key-0123456789abcdef"
+#: limits of the ``limited_service`` fixture: 100 KiB uploads, 1,000 triangles
+LIMITED_UPLOAD_BYTES = 100 * 1024
+LIMITED_TRIANGLES = 1000
 
 # The page's 3D view background (viewer.js BACKGROUND), to tell a drawn canvas from an empty one.
 VIEW_BACKGROUND = (0x1B, 0x1F, 0x27)
@@ -77,3 +80,36 @@ def surface_distance(mesh: Any, point: list[float]) -> float:
     triangles = mesh.triangles
     closest = trimesh.triangles.closest_point(triangles, np.repeat([point], len(triangles), axis=0))
     return float(np.linalg.norm(closest - np.asarray(point), axis=1).min())
+
+
+def sphere_glb(path: Path, subdivisions: int) -> Path:
+    """An icosphere (20·4^n triangles) as GLB."""
+    import trimesh
+
+    path.write_bytes(trimesh.creation.icosphere(subdivisions=subdivisions).export(file_type="glb"))
+    return path
+
+
+def draco_glb(path: Path) -> Path:
+    """A box GLB whose primitive says it is Draco-compressed (``KHR_draco_mesh_compression`` in
+    ``extensionsRequired``), as exporters write it. The shared assets hold no Draco sample, and
+    only the declaration matters: a reader that cannot decode Draco must refuse the file."""
+    import struct
+
+    import trimesh
+
+    glb = trimesh.creation.box().export(file_type="glb")
+    json_len = struct.unpack_from("<I", glb, 12)[0]
+    doc = json.loads(glb[20 : 20 + json_len])
+    rest = glb[20 + json_len :]  # the BIN chunk, unchanged
+    ext = "KHR_draco_mesh_compression"
+    doc["extensionsUsed"] = [*doc.get("extensionsUsed", []), ext]
+    doc["extensionsRequired"] = [*doc.get("extensionsRequired", []), ext]
+    for mesh in doc["meshes"]:
+        for prim in mesh["primitives"]:
+            prim.setdefault("extensions", {})[ext] = {"bufferView": 0, "attributes": {"POSITION": 0}}
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+    path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+    return path
