@@ -7,85 +7,230 @@ import manifold3d as m3d
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .band import no_band
 from .cells import Cell
-from .cut import INTERIOR, Piece, read_piece
+from .cut import INTERIOR, Piece, Solid, kernel_solid, read_piece
 from .errors import EngineError
+from .geometry import cross
 from .metadata import contact_graph
-from .tolerances import TOL
+from .model import F64, I64
 from .validate import topology, weld_by_position
 
 
-def _to_manifold(piece: Piece, material_ids: dict[int, int], interior_id: int) -> m3d.Manifold:
-    order = np.argsort(piece.face_material, kind="stable")
-    faces = piece.faces[order]
-    mats = piece.face_material[order]
-    change = np.flatnonzero(np.diff(mats)) + 1
-    starts = np.concatenate([[0], change, [len(faces)]])
-    ids = [interior_id if mats[s] == INTERIOR else material_ids[int(mats[s])] for s in starts[:-1]]
-    weld = weld_by_position(piece.positions)
-    merge_from = np.flatnonzero(weld != np.arange(len(weld)))
-    props = np.hstack([piece.positions[weld], piece.normals, piece.uvs, piece.colors])
-    mesh = m3d.Mesh64(
-        vert_properties=np.ascontiguousarray(props, dtype=np.float64),
-        tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
-        merge_from_vert=np.ascontiguousarray(merge_from, dtype=np.uint64),
-        merge_to_vert=np.ascontiguousarray(weld[merge_from], dtype=np.uint64),
-        run_index=np.ascontiguousarray(starts * 3, dtype=np.uint64),
-        run_original_id=np.asarray(ids, dtype=np.uint32),
-    )
-    out = m3d.Manifold(mesh)
-    if out.status() != m3d.Error.NoError:
-        raise EngineError(f"piece of cell {piece.cell} is not a manifold: {out.status().name}")
-    return out
-
-
-def merge_small(
-    pieces: list[Piece], cells: dict[int, Cell], run_material: dict[int, int], threshold: float
-) -> list[Piece]:
+def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, threshold: float) -> list[Piece]:
     """Merge every piece under ``threshold`` volume into the neighbour it shares most area with.
 
-    Volume is conserved: a merge is the exact union of two pieces that touch
-    along a crack. A small piece that touches nothing (a separate body) stays.
+    The merged piece is cut afresh: mesh ∩ (the union of the convex cells of
+    every piece merged into it so far), read back from manifold3d. Voronoi
+    cells share their faces exactly, so that union has no face between the
+    merged cells and the result no internal wall; uniting the two pieces
+    instead keeps both of their near-coincident, differently triangulated crack
+    faces. Volume is conserved (checked).
+
+    Which islands of the re-cut make up the merged piece is decided by a point
+    strictly inside each original piece. Where an island also holds a piece
+    that was not asked for (on a non-convex input, another island of one of the
+    cells that touches the merged piece through the removed crack), that piece
+    is merged too. A small piece that touches nothing (a separate body) stays.
     """
     if threshold <= 0:
         return pieces
-    material_ids = {m: oid for oid, m in run_material.items()}
-    interior_id = m3d.Manifold.reserve_ids(1)
     pieces = list(pieces)
-    total = sum(p.volume for p in pieces)
-    members: list[list[int]] = [[p.cell] for p in pieces]
+    # the original pieces (islands of mesh ∩ one cell) by index; a current piece holds a set of them
+    orig_cell = [p.cell for p in pieces]
+    orig_volume = [p.volume for p in pieces]
+    orig_point = [_inside_point(p) for p in pieces]
+    held: list[list[int]] = [[k] for k in range(len(pieces))]
+    raw_neighbour = [p.face_neighbour for p in pieces]
+    kernel: m3d.Manifold | None = None
+    hulls: dict[int, m3d.Manifold] = {}
     while True:
-        graph = contact_graph(pieces)
-        small = sorted((p.volume, k) for k, p in enumerate(pieces) if p.volume < threshold)
-        target = None
-        for _, k in small:
-            best = max(
-                ((area, b if a == k else a) for (a, b), area in graph.items() if k in (a, b)),
-                default=None,
-            )
-            if best is not None:
-                target = (k, best[1])
-                break
+        target = _merge_target(pieces, threshold)
         if target is None:
             return pieces
         k, into = target
-        union = _to_manifold(pieces[into], material_ids, interior_id) + _to_manifold(
-            pieces[k], material_ids, interior_id
-        )
-        group = members[into] + members[k]
-        # near-coincident crack faces can leave zero-volume slivers next to the union: drop that dust
-        solids = [c for c in union.decompose() if c.volume() > TOL.dust_volume * total]
-        if len(solids) != 1:
-            raise EngineError("merging a small piece did not give one solid")
-        union = solids[0]
-        merged = read_piece(union, pieces[into].cell, [cells[c] for c in group], run_material)
+        if kernel is None:
+            kernel = kernel_solid(solid, no_band(solid.surface))
+        merging = {k, into}
+        while True:
+            origs = sorted(o for i in merging for o in held[i])
+            region_cells = sorted({orig_cell[o] for o in origs})
+            for c in region_cells:
+                if c not in hulls:
+                    hulls[c] = _cell_solid(cells[c])
+            region = m3d.Manifold.batch_boolean([hulls[c] for c in region_cells], m3d.OpType.Add)
+            part = kernel ^ region
+            if part.status() != m3d.Error.NoError:
+                raise EngineError(f"merging a small piece: the boolean failed: {part.status().name}")
+            islands = part.decompose()
+            # every island of mesh ∩ region is a union of original pieces of the region's cells
+            near = [o for o in range(len(orig_cell)) if orig_cell[o] in region_cells]
+            owner = dict(zip(near, _owners(islands, np.array([orig_point[o] for o in near])), strict=True))
+            if any(w < 0 for w in owner.values()):
+                raise EngineError("merging a small piece: a piece was not found again in the re-cut")
+            kept = sorted({owner[o] for o in origs})
+            extra = {o for o in near if owner[o] in kept} - set(origs)
+            if not extra:
+                break
+            merging |= {i for i, h in enumerate(held) if extra & set(h)}
+        expected = sum(orig_volume[o] for o in origs)
+        got = sum(float(islands[i].volume()) for i in kept)
+        if abs(got - expected) > 1e-9 * abs(solid.volume):
+            raise EngineError(f"merging a small piece changed the volume from {expected!r} to {got!r}")
+        union = islands[kept[0]] if len(kept) == 1 else m3d.Manifold.compose([islands[i] for i in kept])
+        merged = read_piece(union, pieces[into].cell, [cells[c] for c in region_cells], solid.run_material)
         if merged is None:
-            raise EngineError("merging a small piece did not give one solid")
-        merged.volume = float(union.volume())
-        pieces[into] = merged
-        members[into] = group
-        del pieces[k]
-        del members[k]
+            raise EngineError("merging a small piece gave an empty solid")
+        pieces[into], held[into], raw_neighbour[into] = merged, origs, merged.face_neighbour
+        stay = [i for i in range(len(pieces)) if i == into or i not in merging]
+        pieces = [pieces[i] for i in stay]
+        held = [held[i] for i in stay]
+        raw_neighbour = [raw_neighbour[i] for i in stay]
+        _alias_neighbours(pieces, held, orig_cell, raw_neighbour)
+
+
+def _cell_solid(cell: Cell) -> m3d.Manifold:
+    """A convex cell as a manifold whose face triangulation depends only on the face.
+
+    Two cells sharing a face then carry the very same triangles on it, so their
+    union has no trace of it. (A plain convex hull of each cell triangulates a
+    shared polygon each its own way; its corners are not exactly coplanar, so
+    the union keeps a zero-volume wall between the cells.)
+    """
+    v = cell.vertices
+    tol = 1e-9 * (float(np.ptp(v, axis=0).max()) or 1.0)
+    tris: list[I64] = []
+    for n, off in zip(cell.normals, cell.offsets, strict=True):
+        on = np.flatnonzero(np.abs(v @ n - off) <= tol)
+        if len(on) < 3:
+            continue
+        centre = v[on].mean(axis=0)
+        t1 = cross(n[None, :], np.array([[1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]]))[0]
+        t1 /= np.linalg.norm(t1)
+        t2 = cross(n[None, :], t1[None, :])[0]
+        ring = on[np.argsort(np.arctan2((v[on] - centre) @ t2, (v[on] - centre) @ t1), kind="stable")]
+        # a fan from the face's lexicographically smallest corner: the same from either side
+        first = min(range(len(ring)), key=lambda i: tuple(v[ring[i]]))
+        ring = np.roll(ring, -first)
+        tris.append(np.stack([np.full(len(ring) - 2, ring[0]), ring[1:-1], ring[2:]], axis=1))
+    if tris:
+        mesh = m3d.Mesh64(
+            vert_properties=np.ascontiguousarray(v, dtype=np.float64),
+            tri_verts=np.ascontiguousarray(np.vstack(tris), dtype=np.uint64),
+        )
+        solid = m3d.Manifold(mesh)
+        if solid.status() == m3d.Error.NoError and solid.volume() > 0:
+            return solid
+    # degenerate corners (e.g. a gap's half-space intersection): the hull is still the cell
+    return m3d.Manifold.hull_points(np.ascontiguousarray(v, dtype=np.float64))
+
+
+def _merge_target(pieces: list[Piece], threshold: float) -> tuple[int, int] | None:
+    """(small piece, the neighbour it shares most contact area with), smallest first, or None."""
+    graph = contact_graph(pieces)
+    for _, k in sorted((p.volume, k) for k, p in enumerate(pieces) if p.volume < threshold):
+        best = max(
+            ((area, b if a == k else a) for (a, b), area in graph.items() if k in (a, b)),
+            default=None,
+        )
+        if best is not None:
+            return k, best[1]
+    return None
+
+
+def _alias_neighbours(pieces: list[Piece], held: list[list[int]], orig_cell: list[int], raw: list[I64]) -> None:
+    """Point cut faces at the cell of the piece that now holds all of their neighbour cell.
+
+    The contact graph finds the piece across a crack by the cell index in
+    ``face_neighbour``; once every island of cell ``c`` lies in a merged piece
+    of cell ``d``, faces towards ``c`` face ``d``. (A cell whose islands went
+    to different pieces keeps its index: its faces then find no piece.)
+    """
+    holders: dict[int, set[int]] = {}
+    for i, h in enumerate(held):
+        for o in h:
+            holders.setdefault(orig_cell[o], set()).add(i)
+    alias = {c: pieces[next(iter(hs))].cell for c, hs in holders.items() if len(hs) == 1}
+    alias = {c: d for c, d in alias.items() if c != d}
+    for p, nb in zip(pieces, raw, strict=True):
+        out = nb.copy()
+        for c, d in alias.items():
+            out[nb == c] = d
+        p.face_neighbour = out
+
+
+def _inside_point(piece: Piece) -> F64:
+    """A point strictly inside a closed piece: halfway along an inward ray from a large face."""
+    tri = piece.positions[piece.faces]
+    geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = np.linalg.norm(geo, axis=1)
+    size = float(np.ptp(piece.positions, axis=0).max()) or 1.0
+    best: tuple[float, F64] | None = None
+    for f in np.argsort(-area, kind="stable")[:4]:
+        if area[f] <= 0:
+            break
+        origin = tri[f].mean(axis=0)
+        direction = -geo[f] / area[f]
+        t = _ray_hits(origin, direction, tri)
+        t[f] = np.inf
+        t = t[t > 1e-9 * size]
+        if len(t) and (best is None or t.min() > best[0]):
+            best = (float(t.min()), origin + direction * 0.5 * float(t.min()))
+    if best is None:
+        return np.asarray(piece.positions.mean(axis=0), dtype=np.float64)
+    return best[1]
+
+
+def _ray_hits(origin: F64, direction: F64, tri: F64) -> F64:
+    """Distance along the ray to each triangle (Möller-Trumbore), inf where it misses."""
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    p = cross(np.broadcast_to(direction, e2.shape), e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-300
+    inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+    s = origin - tri[:, 0]
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = cross(s, e1)
+    v = (q @ direction) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
+    return np.where(hit, t, np.inf)
+
+
+def _owners(islands: list[m3d.Manifold], points: F64) -> list[int]:
+    """Index of the island each point lies in (winding number > 1/2), or -1."""
+    owner = np.full(len(points), -1, dtype=np.int64)
+    for i, island in enumerate(islands):
+        lo, hi = np.split(np.asarray(island.bounding_box(), dtype=np.float64), 2)
+        sel = np.flatnonzero((owner < 0) & np.all((points >= lo) & (points <= hi), axis=1))
+        if len(sel) == 0:
+            continue
+        mesh = island.to_mesh64()
+        pos = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+        tri = pos[np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)]
+        w = _winding_numbers(tri, points[sel])
+        owner[sel[w > 0.5]] = i
+    return [int(x) for x in owner]
+
+
+def _winding_numbers(tri: F64, points: F64, chunk: int = 1 << 20) -> F64:
+    """Generalised winding number of the closed triangle soup ``tri`` at each point."""
+    out = np.zeros(len(points))
+    step = max(1, chunk // max(len(points), 1))
+    for s in range(0, len(tri), step):
+        t = tri[None, s : s + step] - points[:, None, None, :]  # (k, m, 3, 3)
+        a, b, c = t[:, :, 0], t[:, :, 1], t[:, :, 2]
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("kmj,kmj->km", a, cross(b, c))
+        den = (
+            la * lb * lc
+            + np.einsum("kmj,kmj->km", a, b) * lc
+            + np.einsum("kmj,kmj->km", b, c) * la
+            + np.einsum("kmj,kmj->km", c, a) * lb
+        )
+        out += 2.0 * np.arctan2(det, den).sum(axis=1)
+    return out / (4.0 * np.pi)
 
 
 def simplify(piece: Piece, ratio: float) -> tuple[Piece, bool]:

@@ -121,9 +121,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     notes: list[str] = []
     if options.min_piece_volume > 0:
         before = len(pieces)
-        pieces = merge_small(
-            pieces, {c.index: c for c in cells}, solid.run_material, options.min_piece_volume * solid.volume
-        )
+        pieces = merge_small(pieces, {c.index: c for c in cells}, solid, options.min_piece_volume * solid.volume)
         if len(pieces) < before:
             notes.append(f"merged {before - len(pieces)} pieces under min_piece_volume into neighbours")
     if options.simplify is not None:
