@@ -28,8 +28,14 @@ ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path(os.environ.get("FRACTURE_CHROMIUM", "/usr/bin/chromium"))
 VENDOR = ROOT / "service" / "web" / "vendor"
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
     # WebGL on SwiftShader (no GPU here); newer Chromium wants this to allow it.
     "--enable-unsafe-swiftshader",
 ]
@@ -75,7 +81,10 @@ class Service:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(self.port)],
-            cwd=ROOT, env=full_env, stdout=self._log, stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            env=full_env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
         )
         self._wait_ready()
 
@@ -159,9 +168,7 @@ def limited_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Servic
 @pytest.fixture(scope="session")
 def busy_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     """A service with one worker and room for one queued job (see ``paused_worker``)."""
-    service = Service(
-        tmp_path_factory.mktemp("web-service-busy"), {"FRACTURE_WORKERS": "1", "FRACTURE_QUEUE_MAX": "1"}
-    )
+    service = Service(tmp_path_factory.mktemp("web-service-busy"), {"FRACTURE_WORKERS": "1", "FRACTURE_QUEUE_MAX": "1"})
     yield service
     service.stop()
 

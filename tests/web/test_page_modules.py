@@ -45,8 +45,9 @@ def _node(script: str) -> str:
         pytest.skip("node is not installed")
     if not (WEB / "node_modules" / "three").is_dir():
         pytest.skip("service/web/node_modules is missing (bash service/web/install.sh)")
-    out = subprocess.run([NODE, "--input-type=module", "-e", script], cwd=WEB, capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [NODE, "--input-type=module", "-e", script], cwd=WEB, capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     return out.stdout
 
@@ -64,12 +65,40 @@ def test_problem_messages() -> None:
         "closed": {"code": "mesh-not-closed", "detail": "mesh is not closed", "holes": 3, "boundary_edges": 412},
         "type_only": {"type": "/problems/mesh-not-closed", "details": {"holes": 1, "boundary_edges": 3}},
         "too_large": {"code": "too-large", "triangles": 3000000, "limit": 2000000},
-        "options": {"code": "invalid-options", "errors": [{"field": "sites.impact.radius", "message": "must be > 0"},
-                                                          {"field": "simplify.ratio", "message": "too big"}]},
+        "options": {
+            "code": "invalid-options",
+            "errors": [
+                {"field": "sites.impact.radius", "message": "must be > 0"},
+                {"field": "simplify.ratio", "message": "too big"},
+            ],
+        },
         "queue": {"code": "queue-full", "status": 503},
         "bare_401": {"status": 401},
         "bare_429": {"status": 429},
         "unknown": {"status": 500, "title": "Internal Server Error", "detail": "boom"},
+        # the service's real bodies (detail repeats what the page builds from the fields)
+        "options_detail": {
+            "code": "invalid-options",
+            "detail": "invalid options: pieces: Input should be less than or equal to 1000",
+            "errors": [{"field": "pieces", "message": "Input should be less than or equal to 1000"}],
+        },
+        "top_field": {
+            "code": "invalid-options",
+            "field": "sites.point",
+            "detail": "sites.point: the impact sphere does not reach inside the mesh",
+        },
+        "too_large_detail": {
+            "code": "too-large",
+            "triangles": 4212,
+            "limit": 1000,
+            "detail": "mesh has 4212 triangles; the limit is 1000",
+        },
+        "draco": {
+            "code": "unsupported-feature",
+            "extension": "KHR_draco_mesh_compression",
+            "detail": "this file uses Draco-compressed geometry (KHR_draco_mesh_compression)",
+        },
+        "unreadable": {"code": "unreadable-file", "detail": "accessor 0 reads past the end of buffer view 1"},
     }
     script = (
         "import { describeProblem, fieldKey } from './errors.js';\n"
@@ -92,6 +121,15 @@ def test_problem_messages() -> None:
     assert out["bare_429"]["target"] == "submit"
     assert out["unknown"]["message"] == "boom"
     assert out["pattern_point"] == "sites.pattern-point"
+    # No "Server: …" line that says the message again (the old "Server: invalid options …").
+    for key in ("closed", "options", "options_detail", "top_field", "too_large_detail", "draco", "queue"):
+        assert out[key]["detail"] == "", (key, out[key])
+    assert out["top_field"]["fields"] == [
+        {"field": "sites.point", "path": "sites.point", "message": "the impact sphere does not reach inside the mesh"}
+    ]
+    assert "Draco mesh compression (KHR_draco_mesh_compression)" in out["draco"]["message"]
+    # where the page's sentence is generic, the server's specifics stay
+    assert out["unreadable"]["detail"] == "accessor 0 reads past the end of buffer view 1"
 
 
 def test_closedness_check() -> None:
@@ -111,8 +149,16 @@ for (const [k, o] of Object.entries({ box: box(), open, two, strip })) {
 console.log(JSON.stringify(r));
 """
     r = json.loads(_node(script))
-    assert r["box"] == {"triangles": 12, "vertices": 8, "boundaryEdges": 0, "holes": 0, "nonManifoldEdges": 0,
-                        "meshes": 1, "closed": True, "openEdgeSegments": 0}
+    assert r["box"] == {
+        "triangles": 12,
+        "vertices": 8,
+        "boundaryEdges": 0,
+        "holes": 0,
+        "nonManifoldEdges": 0,
+        "meshes": 1,
+        "closed": True,
+        "openEdgeSegments": 0,
+    }
     assert r["open"]["closed"] is False and r["open"]["holes"] == 1 and r["open"]["boundaryEdges"] == 3
     assert r["open"]["openEdgeSegments"] == 3 * 2 * 3
     assert r["two"]["closed"] is True and r["two"]["triangles"] == 24 and r["two"]["vertices"] == 16

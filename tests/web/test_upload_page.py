@@ -83,8 +83,9 @@ def wait_for_result(page: Any) -> None:
     expect(page.locator("body")).to_have_attribute("data-scene", "shown")
 
 
-def test_duck_upload_fracture_explode_download(page: Any, service_url: str, duck: Path, duck_mesh: Any,
-                                                artifacts: Path, tmp_path: Path) -> None:
+def test_duck_upload_fracture_explode_download(
+    page: Any, service_url: str, duck: Path, duck_mesh: Any, artifacts: Path, tmp_path: Path
+) -> None:
     open_page(page, service_url)
     upload(page, duck)
     expect(page.locator("#info-triangles")).to_have_text(f"{len(duck_mesh.faces):,}")
@@ -161,8 +162,9 @@ def test_duck_upload_fracture_explode_download(page: Any, service_url: str, duck
             assert piece["file"] in names
 
 
-def test_impact_point_is_the_clicked_point(page: Any, service_url: str, duck: Path, duck_mesh: Any,
-                                           artifacts: Path) -> None:
+def test_impact_point_is_the_clicked_point(
+    page: Any, service_url: str, duck: Path, duck_mesh: Any, artifacts: Path
+) -> None:
     open_page(page, service_url)
     upload(page, duck)
     page.get_by_role("radio", name="Impact").check()
@@ -194,8 +196,9 @@ def test_impact_point_is_the_clicked_point(page: Any, service_url: str, duck: Pa
     wait_for_result(page)
 
 
-def test_open_mesh_without_repair_says_holes_and_repair(page: Any, service_url: str, tmp_path: Path,
-                                                        artifacts: Path) -> None:
+def test_open_mesh_without_repair_says_holes_and_repair(
+    page: Any, service_url: str, tmp_path: Path, artifacts: Path
+) -> None:
     mesh = open_box_glb(tmp_path / "open-box.glb")
     open_page(page, service_url)
     upload(page, mesh)
@@ -219,8 +222,9 @@ def test_open_mesh_without_repair_says_holes_and_repair(page: Any, service_url: 
 
 
 @pytest.mark.parametrize("name", ["noise.glb", "noise.bin"])
-def test_random_bytes_show_a_file_error(page: Any, service_url: str, tmp_path: Path, artifacts: Path,
-                                        name: str) -> None:
+def test_random_bytes_show_a_file_error(
+    page: Any, service_url: str, tmp_path: Path, artifacts: Path, name: str
+) -> None:
     path = tmp_path / name
     path.write_bytes(random.Random(7).randbytes(8192))
     open_page(page, service_url)
@@ -281,8 +285,7 @@ def test_explicit_points_from_clicks(page: Any, service_url: str, duck: Path) ->
     assert all(len(line.split()) == 3 for line in lines)
 
 
-def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, duck: Path,
-                                       artifacts: Path) -> None:
+def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, duck: Path, artifacts: Path) -> None:
     page = make_page()
     open_page(page, keyed_service_url)
     # The page asks the server for the patterns at once, so the 401 shows the key field.
@@ -389,8 +392,9 @@ def test_server_rejects_a_site_option(page: Any, service_url: str, duck: Path, a
     page.screenshot(path=str(artifacts / f"problem-invalid-{mode}.png"), full_page=True)
 
 
-def test_full_queue_says_when_to_retry(page: Any, busy_service: Any, paused_worker: Any, duck: Path,
-                                       artifacts: Path) -> None:
+def test_full_queue_says_when_to_retry(
+    page: Any, busy_service: Any, paused_worker: Any, duck: Path, artifacts: Path
+) -> None:
     running = paused_worker.submit()
     assert running.status_code == 202, running.text
     assert paused_worker.status(running.json()["id"]) == "running"  # sent to the (stopped) worker
@@ -423,8 +427,9 @@ def test_rate_limited_429_counts_down(page: Any, service_url: str, duck: Path) -
             route.continue_()
             return
         body = {"type": "about:blank", "title": "Too Many Requests", "status": 429}
-        route.fulfill(status=429, body=json.dumps(body), content_type="application/problem+json",
-                      headers={"Retry-After": "3"})
+        route.fulfill(
+            status=429, body=json.dumps(body), content_type="application/problem+json", headers={"Retry-After": "3"}
+        )
 
     page.route("**/v1/fractures", handle)
     open_page(page, service_url)
@@ -439,8 +444,9 @@ def test_rate_limited_429_counts_down(page: Any, service_url: str, duck: Path) -
 
 
 @pytest.mark.parametrize("where", ["queued", "running"])
-def test_cancel_a_job(page: Any, busy_service: Any, paused_worker: Any, duck: Path, artifacts: Path,
-                      where: str) -> None:
+def test_cancel_a_job(
+    page: Any, busy_service: Any, paused_worker: Any, duck: Path, artifacts: Path, where: str
+) -> None:
     """Cancel a job waiting in the real queue (behind a job on the stopped worker) or running on it."""
     if where == "queued":
         blocker = paused_worker.submit()
