@@ -7,10 +7,12 @@ default. A scale-out backend (Celery on Redis, blobs in S3; issue 6) implements 
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
+
+from starlette.concurrency import run_in_threadpool
 
 from .cache import Blob, BlobStore
 from .model import Job
@@ -69,6 +71,17 @@ class JobBackend(Protocol):
 
     def readiness(self) -> dict[str, bool]: ...
     def accepting(self) -> bool: ...
+
+
+T = TypeVar("T")
+
+
+async def call(backend: object, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` for a route: in a worker thread when the backend's calls block on the network
+    (``blocking_io = True``, as the scale-out backend's do: Redis and S3), else right here."""
+    if getattr(backend, "blocking_io", False):
+        return await run_in_threadpool(fn, *args)
+    return fn(*args)
 
 
 def make_backend(settings: Settings, metrics: Metrics) -> JobBackend:

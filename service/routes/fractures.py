@@ -16,7 +16,7 @@ from fracture.errors import OptionsError
 
 from ..config import Settings
 from ..deps import BackendDep, MetricsDep, SettingsDep, require_api_key
-from ..jobs.backend import Upload
+from ..jobs.backend import Upload, call
 from ..jobs.model import Job, job_id_for
 from ..problems import (
     INPUT_ERROR_CODES,
@@ -129,8 +129,8 @@ def _job_response(job: Job, status: int, extra: dict[str, str] | None = None) ->
     return JSONResponse(job_resource(job), status_code=status, headers=headers)
 
 
-def _get_job(backend: BackendDep, job_id: str) -> Job:
-    job = backend.get(job_id) if re.fullmatch(r"[0-9a-f]{64}", job_id) else None
+async def _get_job(backend: BackendDep, job_id: str) -> Job:
+    job = await call(backend, backend.get, job_id) if re.fullmatch(r"[0-9a-f]{64}", job_id) else None
     if job is None:
         raise NotFound(f"no fracture job {job_id[:80]!r}")
     return job
@@ -160,7 +160,7 @@ async def submit(
         canonical = options.canonical_json()
         job_id = job_id_for(received.hasher, canonical, fracture.ENGINE_VERSION)
         upload = Upload(received.path, received.hasher.hexdigest(), received.size, received.format, received.filename)
-        submission = backend.submit(upload, job_id, json.loads(canonical))
+        submission = await call(backend, backend.submit, upload, job_id, json.loads(canonical))
     except BaseException:
         received.path.unlink(missing_ok=True)
         metrics.submissions.labels("rejected").inc()
@@ -184,7 +184,7 @@ async def submit(
 
 @router.get("/{job_id}", response_model=JobResource, summary="The job resource", responses=problem_responses(401, 404))
 async def get_job(job_id: str, backend: BackendDep) -> JSONResponse:
-    return JSONResponse(job_resource(_get_job(backend, job_id)))
+    return JSONResponse(job_resource(await _get_job(backend, job_id)))
 
 
 @router.delete(
@@ -194,8 +194,8 @@ async def get_job(job_id: str, backend: BackendDep) -> JSONResponse:
     responses=problem_responses(401, 404),
 )
 async def cancel_job(job_id: str, backend: BackendDep) -> JSONResponse:
-    _get_job(backend, job_id)
-    job = backend.cancel(job_id)
+    await _get_job(backend, job_id)
+    job = await call(backend, backend.cancel, job_id)
     if job is None:
         raise NotFound(f"no fracture job {job_id!r}")
     return JSONResponse(job_resource(job))
@@ -218,7 +218,7 @@ async def _artifact(
     media_type: str,
     download_name: str | None = None,
 ) -> Response:
-    job = _get_job(backend, job_id)
+    job = await _get_job(backend, job_id)
     if job.status != "succeeded":
         retry = {"Retry-After": "1"} if not job.terminal else {}
         raise NotReady(f"the job is {job.status}; there is no result (yet)", headers=retry, job_status=job.status)
@@ -309,7 +309,7 @@ async def get_scene(job_id: str, request: Request, backend: BackendDep, metrics:
     },
 )
 async def job_events(job_id: str, backend: BackendDep) -> StreamingResponse:
-    _get_job(backend, job_id)
+    await _get_job(backend, job_id)
 
     async def stream() -> AsyncIterator[str]:
         async for job in backend.subscribe(job_id, SSE_HEARTBEAT_S):

@@ -10,6 +10,7 @@ import fracture
 
 from .. import __version__
 from ..deps import BackendDep, MetricsDep
+from ..jobs.backend import call
 from ..problems import problem_response, problem_responses
 from ..schemas import Health, Readiness
 
@@ -28,7 +29,7 @@ async def healthz() -> dict[str, str]:
     responses=problem_responses(503),
 )
 async def readyz(backend: BackendDep) -> Response:
-    checks = backend.readiness()
+    checks = await call(backend, backend.readiness)
     if all(checks.values()):
         return JSONResponse({"status": "ready", "checks": checks})
     failing = ", ".join(name for name, ok in checks.items() if not ok)
@@ -48,5 +49,6 @@ async def readyz(backend: BackendDep) -> Response:
         }
     },
 )
-async def metrics(m: MetricsDep) -> Response:
-    return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
+async def metrics(m: MetricsDep, backend: BackendDep) -> Response:
+    # the gauges read the backend's state (Redis in scale-out mode)
+    return Response(await call(backend, generate_latest, m.registry), media_type=CONTENT_TYPE_LATEST)

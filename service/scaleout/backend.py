@@ -37,6 +37,7 @@ from .runtime import Runtime, build_runtime
 from .s3store import RETRY_AFTER_S, S3BlobStore, unavailable
 from .settings import ScaleoutSettings
 from .state import job_from_json
+from .stats import job_counts, read, use_cluster_metrics
 
 if TYPE_CHECKING:
     from ..config import Settings
@@ -54,6 +55,10 @@ WORKER_SEEN_S = 15.0
 
 
 class CeleryBackend:
+    #: the routes call ``get``/``submit``/``cancel``/``readiness`` (and scrape the gauges) in a
+    #: worker thread: they talk to Redis and S3 (``service.jobs.backend.call``)
+    blocking_io = True
+
     def __init__(self, settings: Settings, metrics: Metrics, runtime: Runtime | None = None) -> None:
         self.settings = settings
         self.metrics = metrics
@@ -65,6 +70,7 @@ class CeleryBackend:
         self._accepting = False
         self._suspects: dict[str, int] = {}
         metrics.add_gauges(self.gauges)
+        use_cluster_metrics(metrics, self.rt.redis, self.so.redis_prefix)
 
     @property
     def blobs(self) -> S3BlobStore:
@@ -74,13 +80,19 @@ class CeleryBackend:
 
     async def start(self) -> None:
         self._aredis = aioredis.Redis.from_url(
-            self.settings.broker_url or "", socket_timeout=None,
+            self.settings.broker_url or "",
+            socket_timeout=None,
             socket_connect_timeout=self.so.redis_timeout_s,
         )
         self._reaper = asyncio.create_task(self._reap_forever(), name="fracture-reaper")
         self._accepting = True
-        event(log, "scale-out backend started", broker=_redact(self.settings.broker_url),
-              store=self.settings.store_url, queue=self.so.queue)
+        event(
+            log,
+            "scale-out backend started",
+            broker=_redact(self.settings.broker_url),
+            store=self.settings.store_url,
+            queue=self.so.queue,
+        )
 
     async def stop(self) -> None:
         self._accepting = False
@@ -103,23 +115,22 @@ class CeleryBackend:
         return {"accepting": self._accepting, "redis": redis_ok, "store": self.blobs.reachable()}
 
     def gauges(self) -> dict[str, object]:
+        """Read at scrape time from Redis: the same numbers on every replica (``stats``)."""
         try:
-            active = self.state.active_jobs()
+            values = read(self.rt.redis, self.so.redis_prefix)
             depth = int(self.rt.redis.llen(self.so.queue))
             alive = int(self.rt.redis.zcount(self.state.keys.p + ":workers", time.time() - WORKER_SEEN_S, "+inf"))
         except redis.RedisError:
-            active, depth, alive = [], 0, 0
-        counts: dict[str, int] = {}
-        for job in active:
-            counts[job.status] = counts.get(job.status, 0) + 1
+            values, depth, alive = {}, 0, 0
+        counts = job_counts(values)
         return {
             "jobs": counts,
             "queue_depth": depth,
             "workers_busy": counts.get("running", 0),
             "workers_alive": alive,
             "cache_bytes": self.blobs.total_bytes,
-            "cache_evictions": self.blobs.evictions,
-            "cache_corruptions": self.blobs.corruptions,
+            "cache_evictions": int(values.get("evictions", 0)),
+            "cache_corruptions": int(values.get("corruptions", 0)),
         }
 
     # -- requests -----------------------------------------------------------------------
@@ -160,7 +171,8 @@ class CeleryBackend:
                     continue  # another replica created it a moment ago: answer with that one
             else:
                 requeued = self.state.requeue(
-                    job_id, expect=lambda j, alive, before=existing: j == before,  # type: ignore[misc]
+                    job_id,
+                    expect=lambda j, alive, before=existing: j == before,  # type: ignore[misc]
                     change=lambda j: j.evolve(input=job_input),
                 )
                 if requeued is None:
@@ -260,7 +272,8 @@ class CeleryBackend:
         return job_from_json(raw) if raw is not None else None
 
     async def wait(self, job_id: str, timeout: float) -> Job | None:
-        job = self.get(job_id)
+        """Wait on the event loop's own (async) Redis client: never a blocking call here."""
+        job = await self._aget_or_unavailable(job_id)
         if job is None or job.terminal or timeout <= 0:
             return job
 
@@ -270,7 +283,13 @@ class CeleryBackend:
 
         with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(until_terminal(), timeout)
-        return self.get(job_id)
+        return await self._aget_or_unavailable(job_id)
+
+    async def _aget_or_unavailable(self, job_id: str) -> Job | None:
+        try:
+            return await self._aget(job_id)
+        except redis.RedisError as exc:
+            raise unavailable("Redis", exc) from exc
 
     # -- broker -------------------------------------------------------------------------
 
@@ -284,8 +303,7 @@ class CeleryBackend:
                 TASK_NAME, args=[job_id], task_id=f"{job_id}.{uuid.uuid4().hex[:12]}", queue=self.so.queue
             )
         except (OperationalError, redis.RedisError, OSError) as exc:
-            event(log, "task publish failed; the reaper will resend it", logging.WARNING, job_id=job_id,
-                  error=str(exc))
+            event(log, "task publish failed; the reaper will resend it", logging.WARNING, job_id=job_id, error=str(exc))
             raise ServiceUnavailable(
                 "the broker is unreachable; the job is recorded and will run when it is back",
                 headers={"Retry-After": RETRY_AFTER_S},
@@ -330,8 +348,13 @@ class CeleryBackend:
             if job.status == "running":
                 requeued = self.state.requeue(job_id, expect=lambda j, alive: j.status == "running" and not alive)
                 if requeued is not None:
-                    event(log, "job requeued: its worker stopped renewing the lease", logging.WARNING,
-                          job_id=job_id, attempts=requeued.attempts)
+                    event(
+                        log,
+                        "job requeued: its worker stopped renewing the lease",
+                        logging.WARNING,
+                        job_id=job_id,
+                        attempts=requeued.attempts,
+                    )
                     self._send_quietly(job_id)
                     done["requeued"] += 1
                 continue

@@ -35,7 +35,9 @@ def make_celery(settings: Settings, so: ScaleoutSettings) -> Celery:
         task_serializer="json",
         accept_content=["json"],
         task_soft_time_limit=settings.job_timeout_s,
-        task_time_limit=settings.job_timeout_s + 30,
+        # the hard limit kills a pool process the soft one could not stop (stuck in native code);
+        # the job then fails as job-timeout (worker._hard_time_limit)
+        task_time_limit=settings.job_timeout_s + so.time_limit_grace_s,
         broker_transport_options={
             "visibility_timeout": visibility_timeout_s(settings, so),
             "socket_timeout": so.redis_timeout_s,
@@ -47,8 +49,7 @@ def make_celery(settings: Settings, so: ScaleoutSettings) -> Celery:
         broker_connection_max_retries=None,  # a worker waits for Redis as long as it takes
         broker_connection_timeout=so.redis_timeout_s,
         task_publish_retry=True,
-        task_publish_retry_policy={"max_retries": 2, "interval_start": 0, "interval_step": 0.5,
-                                   "interval_max": 1},
+        task_publish_retry_policy={"max_retries": 2, "interval_start": 0, "interval_step": 0.5, "interval_max": 1},
         worker_cancel_long_running_tasks_on_connection_loss=False,
         worker_hijack_root_logger=False,
         worker_send_task_events=False,

@@ -33,6 +33,7 @@ from botocore.exceptions import BotoCoreError, ClientError
 from ..jobs.cache import CHUNK, Blob, LocalBlobStore
 from ..logs import event
 from ..problems import ServiceUnavailable
+from . import stats
 
 log = logging.getLogger("fracture.s3store")
 
@@ -59,8 +60,9 @@ return 0
 
 
 def unavailable(what: str, exc: Exception) -> ServiceUnavailable:
-    return ServiceUnavailable(f"{what} is unreachable; retry later ({type(exc).__name__})",
-                              headers={"Retry-After": RETRY_AFTER_S})
+    return ServiceUnavailable(
+        f"{what} is unreachable; retry later ({type(exc).__name__})", headers={"Retry-After": RETRY_AFTER_S}
+    )
 
 
 def _missing(exc: ClientError) -> bool:
@@ -70,7 +72,8 @@ def _missing(exc: ClientError) -> bool:
 
 def make_s3_client(endpoint_url: str | None, region: str, timeout_s: float = 5.0) -> Any:
     config = Config(
-        connect_timeout=timeout_s, read_timeout=max(30.0, timeout_s),
+        connect_timeout=timeout_s,
+        read_timeout=max(30.0, timeout_s),
         retries={"max_attempts": 2, "mode": "standard"},
         s3={"addressing_style": "path"},  # MinIO and SeaweedFS serve path-style buckets
     )
@@ -80,8 +83,17 @@ def make_s3_client(endpoint_url: str | None, region: str, timeout_s: float = 5.0
 class S3BlobStore:
     """``BlobStore`` on S3; ``redis_client`` keeps the shared LRU accounting."""
 
-    def __init__(self, s3: Any, bucket: str, prefix: str, redis_client: redis.Redis, redis_prefix: str,
-                 local: LocalBlobStore, max_bytes: int, pinned: Callable[[], set[str]] = set) -> None:
+    def __init__(
+        self,
+        s3: Any,
+        bucket: str,
+        prefix: str,
+        redis_client: redis.Redis,
+        redis_prefix: str,
+        local: LocalBlobStore,
+        max_bytes: int,
+        pinned: Callable[[], set[str]] = set,
+    ) -> None:
         self.s3 = s3
         self.bucket = bucket
         self.prefix = prefix
@@ -89,7 +101,7 @@ class S3BlobStore:
         self.local = local
         self.max_bytes = max_bytes
         self._pinned = pinned
-        p = redis_prefix.rstrip(":")
+        p = self._redis_prefix = redis_prefix.rstrip(":")
         self._lru_keys = [f"{p}:lru", f"{p}:sizes", f"{p}:bytes"]
         self._evict_lock = f"{p}:lock:evict"
         self._account = redis_client.register_script(_ACCOUNT)
@@ -163,8 +175,15 @@ class S3BlobStore:
         if h.hexdigest() != sha256 or (expected >= 0 and size != expected):
             tmp.unlink(missing_ok=True)
             self.corruptions += 1
-            event(log, "store blob corrupted or truncated, discarded", logging.WARNING, blob=sha256,
-                  size=size, expected=expected)
+            self._count("corruptions")
+            event(
+                log,
+                "store blob corrupted or truncated, discarded",
+                logging.WARNING,
+                blob=sha256,
+                size=size,
+                expected=expected,
+            )
             self.discard(sha256)
             return None
         self._touch(sha256)
@@ -229,6 +248,11 @@ class S3BlobStore:
         if total > self.max_bytes:
             self.evict(keep={sha256})
 
+    def _count(self, field: str) -> None:
+        """Cluster-wide counters (``stats``); ``self.evictions`` etc. are this process's."""
+        with contextlib.suppress(redis.RedisError):
+            stats.count(self.r, self._redis_prefix, field)
+
     def _touch(self, sha256: str) -> None:
         with contextlib.suppress(redis.RedisError):
             self.r.zadd(self._lru_keys[0], {sha256: time.time()}, xx=True)
@@ -259,6 +283,7 @@ class S3BlobStore:
                     self.discard(sha)
                     gone += 1
                     self.evictions += 1
+                    self._count("evictions")
                     event(log, "store blob evicted", blob=sha)
         finally:
             self.r.delete(self._evict_lock)

@@ -22,13 +22,16 @@ class ScaleoutSettings(BaseSettings):
     #: Redis key prefix; different deployments may share one Redis
     redis_prefix: str = Field(default="fracture", min_length=1)
     queue: str = Field(default="fracture", min_length=1, description="Celery queue name")
-    lease_s: float = Field(
-        default=30.0, gt=0, description="a running job without a heartbeat this long is requeued"
-    )
+    lease_s: float = Field(default=30.0, gt=0, description="a running job without a heartbeat this long is requeued")
     visibility_timeout_s: float | None = Field(
         default=None,
         gt=0,
         description="broker redelivery of unacknowledged tasks; default 2 x job timeout + 60 s",
+    )
+    time_limit_grace_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="Celery's hard time limit comes this long after the soft one (FRACTURE_JOB_TIMEOUT_S)",
     )
     max_attempts: int = Field(default=3, ge=1, description="deliveries of one job before it fails as crashed")
     reaper_interval_s: float = Field(default=5.0, gt=0)

@@ -5,7 +5,9 @@ compare-and-set (``WATCH``/``MULTI``), so two replicas submitting the same conte
 one job and a stale worker cannot overwrite a newer attempt. A running job also has an owner
 token (``<p>:owner:<id>``) and a lease with a TTL (``<p>:lease:<id>``) that the worker's
 heartbeat renews: a job whose lease ran out lost its worker and is requeued by the reaper.
-Each change is published on ``<p>:ev:<id>`` for the SSE streams of every replica.
+Each change is published on ``<p>:ev:<id>`` for the SSE streams of every replica, and
+counted in ``<p>:stats`` in the same transaction (records by status, jobs started and
+finished: the cluster-wide metrics of ``stats``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 import redis
 
 from ..jobs.model import Job, JobError, JobInput, JobResult, utc_now
+from .stats import stats_key
 
 #: what a compare-and-set decision returns: the new record (None: leave it), and the lease
 #: action: "take" (owner and lease are ours), "drop" (no owner, no lease) or None (untouched)
@@ -64,6 +67,14 @@ class Keys:
     def lock(self, name: str) -> str:
         return f"{self.p}:lock:{name}"
 
+    def delivery(self, task_id: str) -> str:
+        """The owner token a Celery delivery (task id) took, for its worker's parent process."""
+        return f"{self.p}:delivery:{task_id}"
+
+    @property
+    def stats(self) -> str:
+        return stats_key(self.p)
+
 
 def new_token() -> str:
     return uuid.uuid4().hex
@@ -72,6 +83,7 @@ def new_token() -> str:
 _CREATE = """
 if redis.call('SET', KEYS[1], ARGV[1], 'NX') then
   redis.call('SADD', KEYS[2], ARGV[2])
+  redis.call('HINCRBY', KEYS[4], 'jobs:queued', 1)
   redis.call('PUBLISH', KEYS[3], 'queued')
   return 1
 end
@@ -95,11 +107,14 @@ class JobState:
     def create(self, job: Job) -> bool:
         """Store a new job unless one with its id exists (``SET NX``: one winner across replicas)."""
         k = self.keys
-        created = self._create(keys=[k.job(job.id), k.active, k.events(job.id)], args=[job_to_json(job), job.id])
+        created = self._create(
+            keys=[k.job(job.id), k.active, k.events(job.id), k.stats], args=[job_to_json(job), job.id]
+        )
         return bool(created)
 
-    def transact(self, job_id: str, decide: Callable[[Job | None, str | None, bool], Decision],
-                 token: str | None = None) -> Job | None:
+    def transact(
+        self, job_id: str, decide: Callable[[Job | None, str | None, bool], Decision], token: str | None = None
+    ) -> Job | None:
         """Apply ``decide(job, owner, lease_alive)`` atomically; the stored job afterwards.
 
         ``decide`` may run several times (another writer changed the job meanwhile).
@@ -130,6 +145,7 @@ class JobState:
                         pipe.srem(k.active, job_id)
                     else:
                         pipe.sadd(k.active, job_id)
+                    _count_change(pipe, k.stats, job, new)
                     pipe.publish(k.events(job_id), new.status)
                     pipe.execute()
                     return new
@@ -161,8 +177,9 @@ class JobState:
                 )
                 return finished(job, "failed", error=error), "drop"
             verdict = "run"
-            return job.evolve(status="running", started_at=utc_now(), attempts=job.attempts + 1,
-                              progress=0.0, stage=None), "take"
+            return job.evolve(
+                status="running", started_at=utc_now(), attempts=job.attempts + 1, progress=0.0, stage=None
+            ), "take"
 
         job = self.transact(job_id, decide, token)
         return verdict, job
@@ -234,8 +251,9 @@ class JobState:
 
         return self.transact(job_id, decide)
 
-    def requeue(self, job_id: str, expect: Callable[[Job, bool], bool],
-                change: Callable[[Job], Job] | None = None) -> Job | None:
+    def requeue(
+        self, job_id: str, expect: Callable[[Job, bool], bool], change: Callable[[Job], Job] | None = None
+    ) -> Job | None:
         """Put the job back in the queue if ``expect(job, lease_alive)``; the requeued job or None."""
         done: Job | None = None
 
@@ -245,8 +263,9 @@ class JobState:
             if job is None or not expect(job, alive):
                 return None, None
             base = change(job) if change else job
-            done = base.evolve(status="queued", progress=0.0, stage=None, started_at=None,
-                               finished_at=None, error=None, result=None)
+            done = base.evolve(
+                status="queued", progress=0.0, stage=None, started_at=None, finished_at=None, error=None, result=None
+            )
             return done, "drop"
 
         self.transact(job_id, decide)
@@ -254,8 +273,32 @@ class JobState:
 
     def delete(self, job_id: str) -> None:
         k = self.keys
-        self.r.delete(k.job(job_id), k.owner(job_id), k.lease(job_id))
-        self.r.srem(k.active, job_id)
+        with self.r.pipeline(transaction=True) as pipe:
+            while True:
+                try:
+                    pipe.watch(k.job(job_id))
+                    raw = pipe.get(k.job(job_id))
+                    pipe.multi()
+                    pipe.delete(k.job(job_id), k.owner(job_id), k.lease(job_id))
+                    pipe.srem(k.active, job_id)
+                    if raw is not None:
+                        pipe.hincrby(k.stats, f"jobs:{job_from_json(raw).status}", -1)
+                    pipe.execute()
+                    return
+                except redis.WatchError:
+                    continue
+
+    def fail_delivery(self, job_id: str, task_id: str, error: JobError) -> Job | None:
+        """Fail the attempt a delivery started, if it is still the job's current one.
+
+        For the worker's parent process when Celery's hard time limit killed the pool process
+        running ``task_id``: the child recorded its owner token under the task id at claim time.
+        """
+        raw = self.r.get(self.keys.delivery(task_id))
+        if raw is None:
+            return None
+        token = raw.decode() if isinstance(raw, bytes) else str(raw)
+        return self.fail(job_id, token, error)
 
     def active_ids(self) -> list[str]:
         return sorted(m.decode() if isinstance(m, bytes) else str(m) for m in self.r.smembers(self.keys.active))
@@ -272,8 +315,24 @@ class JobState:
         return bool(self.r.set(self.keys.lock(name), "1", nx=True, px=max(1, int(ttl_s * 1000))))
 
 
+def _count_change(pipe: Any, key: str, old: Job | None, new: Job) -> None:
+    """The ``<p>:stats`` updates for one record change (queued inside the transaction)."""
+    if old is not None and old.status == new.status:
+        return
+    if old is not None:
+        pipe.hincrby(key, f"jobs:{old.status}", -1)
+    pipe.hincrby(key, f"jobs:{new.status}", 1)
+    if new.status == "running":
+        pipe.hincrby(key, "started", 1)
+    if new.terminal:
+        pipe.hincrby(key, f"finished:{new.status}:{new.error.code if new.error else ''}", 1)
+
+
 def finished(job: Job, status: str, *, error: JobError | None = None, result: JobResult | None = None) -> Job:
     return job.evolve(
-        status=status, finished_at=utc_now(), error=error, result=result,
+        status=status,
+        finished_at=utc_now(),
+        error=error,
+        result=result,
         progress=1.0 if status == "succeeded" else job.progress,
     )

@@ -5,10 +5,16 @@ runs the engine through ``service.jobs.worker.run_task`` (the same code the embe
 runs), uploads the artifacts and only then marks the job succeeded. While it runs, a
 heartbeat renews the job's lease; a cancelled or requeued job is noticed at the next progress
 report and abandoned.
+
+Time limits: the soft limit (``FRACTURE_JOB_TIMEOUT_S``) raises inside the engine; the hard
+limit (30 s later) kills the pool process, and the worker's parent then fails the job as
+``job-timeout`` too (``_hard_time_limit``), as the embedded default does; it is not a crash.
+The stage timings go to the cluster-wide histograms in Redis (``stats``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -22,17 +28,18 @@ from typing import Any, TypeVar, cast
 
 import redis
 from celery import Celery, signals
-from celery.exceptions import Reject, SoftTimeLimitExceeded
+from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
 from ..config import load_settings
 from ..jobs.model import ARTIFACTS, JobError, JobResult
 from ..jobs.worker import run_task
 from ..logs import configure, event
 from ..problems import ServiceUnavailable
-from .celery_app import TASK_NAME, make_celery
+from . import stats
+from .celery_app import TASK_NAME, make_celery, visibility_timeout_s
 from .runtime import Runtime, build_runtime
 from .settings import ScaleoutSettings
-from .state import new_token
+from .state import JobState, new_token
 
 log = logging.getLogger("fracture.scaleout.worker")
 
@@ -113,9 +120,22 @@ def _patiently(what: str, fn: Callable[[], T]) -> T:
             delay = min(delay * 2, 5.0)
 
 
-def run_job(rt: Runtime, job_id: str) -> str:
-    """Run one delivery of ``job_id``; returns what happened (for logs and tests)."""
+def timeout_error(rt_settings_timeout_s: float) -> JobError:
+    """The embedded pool's words for a job stopped at its time limit (service/jobs/pool.py)."""
+    return JobError(
+        "job-timeout",
+        f"the job ran past its time limit of {rt_settings_timeout_s:g} s and was stopped",
+        {"timeout_s": rt_settings_timeout_s},
+    )
+
+
+def run_job(rt: Runtime, job_id: str, delivery: str | None = None) -> str:
+    """Run one delivery (Celery task id ``delivery``) of ``job_id``; what happened, for logs and tests."""
     token = new_token()
+    if delivery is not None:
+        # before the claim: the parent must be able to fail this attempt if the hard limit kills us
+        with contextlib.suppress(redis.RedisError):
+            rt.redis.set(rt.state.keys.delivery(delivery), token, ex=int(visibility_timeout_s(rt.settings, rt.so)) + 60)
     try:
         verdict, job = rt.state.claim(job_id, token, rt.so.max_attempts)
     except redis.RedisError as exc:
@@ -131,13 +151,20 @@ def run_job(rt: Runtime, job_id: str) -> str:
     try:
         blob = _patiently("fetch input", lambda: rt.store.get(job.input.sha256))
         if blob is None or blob.path is None:
-            _patiently("record failure", lambda: rt.state.fail(
-                job_id, token, JobError("engine-error", "the job's input is no longer in the store")))
+            _patiently(
+                "record failure",
+                lambda: rt.state.fail(
+                    job_id, token, JobError("engine-error", "the job's input is no longer in the store")
+                ),
+            )
             return "failed"
         sink = _ProgressSink(rt, job_id, token, heartbeat)
         task = {
-            "job_id": job_id, "input": str(blob.path), "options": job.options,
-            "out_dir": str(work / "out"), "max_triangles": rt.settings.max_triangles,
+            "job_id": job_id,
+            "input": str(blob.path),
+            "options": job.options,
+            "out_dir": str(work / "out"),
+            "max_triangles": rt.settings.max_triangles,
         }
         started = time.monotonic()
         try:
@@ -147,6 +174,8 @@ def run_job(rt: Runtime, job_id: str) -> str:
         if sink.abandoned or kind == "abandoned" or (kind != "done" and heartbeat.lost):
             event(log, "job abandoned: no longer ours", job_id=job_id)
             return "abandoned"
+        with contextlib.suppress(redis.RedisError):  # metrics are best effort
+            stats.observe_durations(rt.redis, rt.so.redis_prefix, dict(payload.get("stages") or {}))
         if kind == "done":
             result = _store_result(rt, payload)
             _patiently("record result", lambda: rt.state.succeed(job_id, result))
@@ -157,34 +186,46 @@ def run_job(rt: Runtime, job_id: str) -> str:
         event(log, "job failed", job_id=job_id, code=error.code)
         return "failed"
     except SoftTimeLimitExceeded:
-        error = JobError("job-timeout", f"the job took longer than {rt.settings.job_timeout_s:g} s")
+        error = timeout_error(rt.settings.job_timeout_s)
         _patiently("record failure", lambda: rt.state.fail(job_id, token, error))
+        event(log, "job failed", job_id=job_id, code=error.code)
         return "failed"
     finally:
         heartbeat.stop()
         shutil.rmtree(work, ignore_errors=True)
+        if delivery is not None:
+            with contextlib.suppress(redis.RedisError):
+                rt.redis.delete(rt.state.keys.delivery(delivery))
 
 
 def _store_result(rt: Runtime, payload: dict[str, Any]) -> JobResult:
     """Upload the artifacts (in parallel: each is a round trip or several) before the job ends."""
-    items = [(name, Path(info["path"]), str(info["sha256"])) for name, info in payload["artifacts"].items()
-             if name in ARTIFACTS]
+    items = [
+        (name, Path(info["path"]), str(info["sha256"]))
+        for name, info in payload["artifacts"].items()
+        if name in ARTIFACTS
+    ]
     with ThreadPoolExecutor(max_workers=len(items) or 1) as pool:
-        uploads = [pool.submit(_patiently, f"upload {name}", lambda p=path, s=sha: rt.store.put_file(p, s))
-                   for name, path, sha in items]
+        uploads = [
+            pool.submit(_patiently, f"upload {name}", lambda p=path, s=sha: rt.store.put_file(p, s))
+            for name, path, sha in items
+        ]
         for future in uploads:
             future.result()
     summary = payload["summary"]
     return JobResult(
-        pieces=int(summary["pieces"]), bytes=int(summary["bytes"]), triangles=int(summary["triangles"]),
-        volume=summary.get("volume"), blobs={name: sha for name, _, sha in items},
+        pieces=int(summary["pieces"]),
+        bytes=int(summary["bytes"]),
+        triangles=int(summary["triangles"]),
+        volume=summary.get("volume"),
+        blobs={name: sha for name, _, sha in items},
     )
 
 
 def _job_error(rt: Runtime, payload: dict[str, Any]) -> JobError:
     message = str(payload.get("message", ""))
     if message.startswith("SoftTimeLimitExceeded"):  # raised inside the engine, caught by run_task
-        return JobError("job-timeout", f"the job took longer than {rt.settings.job_timeout_s:g} s")
+        return timeout_error(rt.settings.job_timeout_s)
     return JobError(str(payload.get("code", "engine-error")), message, dict(payload.get("details") or {}))
 
 
@@ -232,14 +273,66 @@ def _make_app() -> Celery:
     settings = load_settings()
     celery_app = make_celery(settings, ScaleoutSettings())
 
-    @celery_app.task(name=TASK_NAME)
-    def fracture_run(job_id: str) -> str:
-        return run_job(runtime(), job_id)
+    @celery_app.task(name=TASK_NAME, bind=True)
+    def fracture_run(self: Any, job_id: str) -> str:
+        return run_job(runtime(), job_id, delivery=self.request.id)
 
     return celery_app
 
 
 app = _make_app()
+
+
+_parent_state: JobState | None = None
+
+
+@signals.task_failure.connect
+def _hard_time_limit(
+    sender: Any = None,
+    task_id: str | None = None,
+    exception: BaseException | None = None,
+    args: Any = None,
+    **_: object,
+) -> None:
+    """In the worker's main process: the hard time limit killed the pool process running ``task_id``.
+
+    Celery acknowledges such a task (it is not redelivered), so without this the job would
+    stay "running" until its lease ran out and then be retried as if its worker had crashed.
+    """
+    global _parent_state
+    if not isinstance(exception, TimeLimitExceeded) or not task_id or not args:
+        return
+    settings = load_settings()
+    if _parent_state is None:
+        so = ScaleoutSettings()
+        client = redis.Redis.from_url(
+            settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
+        )
+        _parent_state = JobState(client, so.redis_prefix, so.lease_s)
+    job_id = str(args[0])
+    error = timeout_error(settings.job_timeout_s)
+    state = _parent_state
+    try:
+        job = _patiently("record hard time limit", lambda: state.fail_delivery(job_id, task_id, error))
+        with contextlib.suppress(redis.RedisError):
+            state.r.delete(state.keys.delivery(task_id))
+    except redis.RedisError as exc:
+        event(
+            log,
+            "hard time limit not recorded; the reaper will retry the job",
+            logging.WARNING,
+            job_id=job_id,
+            error=str(exc),
+        )
+        return
+    event(
+        log,
+        "job failed: hard time limit",
+        logging.WARNING,
+        job_id=job_id,
+        code=error.code,
+        recorded=job is not None and job.status == "failed",
+    )
 
 
 @signals.setup_logging.connect
@@ -257,8 +350,9 @@ class _Presence(threading.Thread):
     def run(self) -> None:
         so = ScaleoutSettings()
         settings = load_settings()
-        client = redis.Redis.from_url(settings.broker_url or "", socket_timeout=so.redis_timeout_s,
-                                      socket_connect_timeout=so.redis_timeout_s)
+        client = redis.Redis.from_url(
+            settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
+        )
         key = so.redis_prefix.rstrip(":") + ":workers"
         while True:
             try:
