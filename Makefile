@@ -27,8 +27,8 @@ serve: venv web-vendor
 	$(VENV)/bin/fracture serve --host $(HOST) --port $(PORT)
 
 lint: venv
-	$(VENV)/bin/ruff check fracture service client tests bench
-	$(VENV)/bin/mypy fracture service client/fracture_client
+	$(VENV)/bin/ruff check fracture service client tests bench scripts docker/healthcheck.py
+	$(VENV)/bin/mypy fracture service client/fracture_client scripts docker/healthcheck.py
 
 test: venv web-vendor node-tools
 	$(VENV)/bin/pytest -q -p no:cacheprovider $(PYTEST_ARGS)

@@ -64,8 +64,7 @@ def topology(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Topology]:
 
 @pytest.fixture(scope="session")
 def apis(topology: Topology) -> Iterator[list[httpx.Client]]:
-    clients = [httpx.Client(base_url=f"http://127.0.0.1:{p}", timeout=30)
-               for p in topology.api_ports]  # type: ignore[attr-defined]
+    clients = [httpx.Client(base_url=f"http://127.0.0.1:{p}", timeout=30) for p in topology.api_ports]  # type: ignore[attr-defined]
     yield clients
     for c in clients:
         c.close()
@@ -78,8 +77,11 @@ def sphere(subdivisions: int = 3, radius: float = 1.0) -> bytes:
 
 
 def submit(client: httpx.Client, mesh: bytes, options: dict[str, Any]) -> httpx.Response:
-    return client.post("/v1/fractures", files={"mesh": ("sphere.glb", mesh, "model/gltf-binary")},
-                       data={"options": json.dumps(options)})
+    return client.post(
+        "/v1/fractures",
+        files={"mesh": ("sphere.glb", mesh, "model/gltf-binary")},
+        data={"options": json.dumps(options)},
+    )
 
 
 def wait_done(client: httpx.Client, job_id: str, timeout: float = 120) -> dict[str, Any]:

@@ -88,8 +88,9 @@ def test_sigkill_worker_mid_job_completes_on_the_other(topology, apis: list[http
     while victim is None and time.monotonic() < deadline:
         job = b.get(f"/v1/fractures/{job_id}").json()
         if job["status"] == "running" and job["progress"] > 0:
-            victim = next((w for w in ("worker1", "worker2") if f'"job running","job_id":"{job_id}"'
-                           in topology.log(w)), None)
+            victim = next(
+                (w for w in ("worker1", "worker2") if f'"job running","job_id":"{job_id}"' in topology.log(w)), None
+            )
         time.sleep(0.1)
     assert victim is not None, "the job never started"
     topology.kill(victim, signal.SIGKILL)
@@ -122,7 +123,9 @@ def test_redis_outage_503_then_every_accepted_job_finishes(topology, apis: list[
         assert down.status_code == 503, down.text
         assert down.headers.get("retry-after")
         assert down.json()["code"] == "service-unavailable"
-        assert b.get("/readyz").status_code == 503
+        ready = b.get("/readyz")
+        assert ready.status_code == 503 and ready.headers.get("retry-after"), ready.text
+        assert ready.json()["checks"]["redis"] is False
         assert b.get(f"/v1/fractures/{accepted[0]}").status_code == 503
         time.sleep(3)
     finally:
@@ -147,8 +150,9 @@ def test_cancel_on_the_other_replica_stops_the_worker(topology, apis: list[httpx
     cancelled = b.delete(f"/v1/fractures/{job_id}")
     assert cancelled.status_code == 200 and cancelled.json()["status"] == "cancelled"
     deadline = time.monotonic() + 30
-    while not any(f'"job abandoned: no longer ours","job_id":"{job_id}"' in topology.log(w)
-                  for w in ("worker1", "worker2")):
+    while not any(
+        f'"job abandoned: no longer ours","job_id":"{job_id}"' in topology.log(w) for w in ("worker1", "worker2")
+    ):
         assert time.monotonic() < deadline, "the worker kept computing a cancelled job"
         time.sleep(0.2)
     assert a.get(f"/v1/fractures/{job_id}").json()["status"] == "cancelled"
@@ -166,9 +170,16 @@ def test_store_is_bounded_lru_with_pinned_inputs(topology) -> None:
     os.environ.setdefault("AWS_SECRET_ACCESS_KEY", "fracture-local-secret")
     client = redis.Redis.from_url(topology.broker_url)
     pinned: set[str] = set()
-    store = S3BlobStore(make_s3_client(topology.s3_endpoint, "us-east-1"), "fracture", "lru-test", client,
-                        "lru-test", LocalBlobStore(topology.root / "lru-local", 64 * 1024 * 1024),
-                        max_bytes=1024 * 1024, pinned=lambda: pinned)
+    store = S3BlobStore(
+        make_s3_client(topology.s3_endpoint, "us-east-1"),
+        "fracture",
+        "lru-test",
+        client,
+        "lru-test",
+        LocalBlobStore(topology.root / "lru-local", 64 * 1024 * 1024),
+        max_bytes=1024 * 1024,
+        pinned=lambda: pinned,
+    )
     blobs = [store.put_bytes(os.urandom(400 * 1024)) for _ in range(2)]
     pinned.add(blobs[0].sha256)
     time.sleep(0.01)
