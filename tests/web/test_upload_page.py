@@ -95,6 +95,12 @@ def test_duck_upload_fracture_explode_download(
     loaded = page.locator("#view").screenshot()
     assert_drawn(loaded, "loaded model")
 
+    advanced = page.locator("#advanced")
+    expect(advanced).not_to_have_attribute("open", "")  # folded away until asked for
+    expect(page.get_by_label("Gap", exact=True)).to_be_hidden()
+    page.get_by_text("Advanced options").click()
+    expect(page.get_by_label("Gap", exact=True)).to_be_visible()
+    page.get_by_text("Advanced options").click()
     page.get_by_label("Pieces", exact=True).fill("8")
     with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
         page.get_by_role("button", name="Fracture").click()
@@ -134,6 +140,13 @@ def test_duck_upload_fracture_explode_download(
     exploded = page.locator("#view").screenshot()
     assert_drawn(exploded, "exploded pieces")
     assert image_difference(together, exploded) > 0.01, "the explode slider did not move the pieces"
+    # The interior colour can be turned off (cut faces then keep the scene's own material) and on.
+    page.get_by_label("Interior colour").uncheck()
+    page.wait_for_timeout(300)
+    plain = page.locator("#view").screenshot()
+    assert image_difference(exploded, plain) > 0.005, "the interior colour toggle changed nothing"
+    page.get_by_label("Interior colour").check()
+    page.wait_for_timeout(300)
     # Focus highlights like hover (and survives the scrolling that an element screenshot does).
     page.mouse.move(2, 2)
     rows.nth(1).focus()
@@ -178,6 +191,17 @@ def test_impact_point_is_the_clicked_point(
     # The point lies on the duck's surface (it came from a ray hit, in the model's coordinates).
     distance = surface_distance(duck_mesh, clicked)
     assert distance < 1e-3 * duck_mesh.extents.max(), (clicked, distance)
+    # The marker sits at the point and the radius sphere follows the radius field.
+    marker = "(v => [v.marker.visible, v.marker.position.toArray(), v.radiusSphere.visible, v.radiusSphere.scale.x])"
+    shown, at, sphere, scale = page.evaluate(marker + "(window.fracture.viewer)")
+    assert shown and sphere and at == pytest.approx(clicked, abs=1e-4) and scale == pytest.approx(radius)
+    page.wait_for_timeout(200)
+    before = page.locator("#view").screenshot()
+    page.locator("#radius").fill(str(radius * 2))
+    assert page.evaluate(marker + "(window.fracture.viewer)")[3] == pytest.approx(radius * 2)
+    page.wait_for_timeout(200)
+    assert image_difference(before, page.locator("#view").screenshot()) > 0.005, "the radius sphere did not grow"
+    page.locator("#radius").fill(str(radius))
     page.wait_for_timeout(200)
     page.screenshot(path=str(artifacts / "duck-impact-marker.png"))
 
@@ -628,10 +652,26 @@ def test_drop_a_file_on_the_page(page: Any, service_url: str, tmp_path: Path) ->
     expect(page.locator("#info-closed")).to_contain_text("1 hole")
 
 
-def test_keyboard_zoom_in_the_view(page: Any, service_url: str, duck: Path) -> None:
+def test_orbit_and_zoom_in_the_view(page: Any, service_url: str, duck: Path) -> None:
     open_page(page, service_url)
     upload(page, duck)
+    camera = "window.fracture.viewer.camera.position.toArray()"
     distance = "(v => v.camera.position.distanceTo(v.controls.target))(window.fracture.viewer)"
+    # Drag to orbit: the camera moves around the target at the same distance.
+    start, d0 = page.evaluate(camera), page.evaluate(distance)
+    box = page.locator("#view").bounding_box()
+    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.7, box["y"] + box["height"] * 0.45, steps=8)
+    page.mouse.up()
+    moved = page.evaluate(camera)
+    assert max(abs(a - b) for a, b in zip(start, moved, strict=True)) > 0.05 * d0, (start, moved)
+    assert page.evaluate(distance) == pytest.approx(d0, rel=0.02)
+    # The wheel zooms in.
+    page.mouse.wheel(0, -400)
+    page.wait_for_timeout(300)
+    assert page.evaluate(distance) < d0 * 0.97
+    # And the keyboard: + and - in the focused view.
     before = page.evaluate(distance)
     page.focus("#view")
     page.keyboard.press("+")
