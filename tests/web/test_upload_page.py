@@ -531,6 +531,8 @@ def test_phone_width_keyboard_and_labels(make_page: Any, service_url: str, duck:
     page.keyboard.press("Enter")  # Enter in a field submits the form
     expect(page.locator("#point-error")).to_be_visible()
     expect(page.locator("#point-error")).to_contain_text("Click the model")
+    assert_no_sideways_scroll(page, 390)
+    page.screenshot(path=str(artifacts / "phone-point-error.png"), full_page=True)
 
 
 @pytest.mark.parametrize("file_type", ["stl", "ply", "obj"])
