@@ -159,6 +159,7 @@ def test_duck_upload_fracture_explode_download(
 
     with page.expect_download() as download:
         page.get_by_role("link", name="Download zip").click()
+    assert download.value.suggested_filename.endswith(".zip"), download.value.suggested_filename
     path = tmp_path / "result.zip"
     download.value.save_as(path)
     with zipfile.ZipFile(path) as zf:
