@@ -284,6 +284,7 @@ class Topology:
             self.stop(name)
         for name in [n for n in self.procs if n.startswith("worker")]:
             self.stop(name)
+        self.stop_store()
         for name in list(self.procs):
             self.stop(name)
 
