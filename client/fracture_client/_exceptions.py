@@ -16,7 +16,7 @@ wait``) or failed the job later.
         │   └── DownloadIntegrityError  the bytes do not match the ETag (sha256); retried
         ├── APIResponseValidationError  a response that is not what the contract says
         ├── JobFailedError              the job failed on the service's side (job-timeout,
-        │   │                           worker-crashed, engine-error); .reason, .job
+        │   │                           worker-crashed, out-of-memory, engine-error); .reason, .job
         │   └── JobCancelledError       the job was cancelled
         └── APIStatusError              an HTTP error status; .status_code, .problem, .request_id
             ├── BadRequestError             400
@@ -190,7 +190,8 @@ class JobFailedError(FractureAPIError):
     """The job failed for a reason that is not the input's fault.
 
     ``reason`` is the problem's detail (e.g. "job exceeded 300 s"), ``code`` one of
-    ``job-timeout``, ``worker-crashed``, ``engine-error``, ``job`` the job as last seen.
+    ``job-timeout``, ``worker-crashed``, ``out-of-memory``, ``engine-error``, ``job`` the job as
+    last seen. Submitting the same job again runs it again (the service does not keep these).
     """
 
     def __init__(
@@ -419,11 +420,21 @@ _BY_CODE: dict[str, type[APIStatusError]] = {
     "unauthorized": AuthenticationError,
     "internal-error": InternalServerError,
     "engine-error": InternalServerError,
+    "out-of-memory": InternalServerError,
 }
 
-#: codes that only appear as a failed job's error: the service's fault, not the input's
+#: codes that only appear as a failed job's error: the service's fault, not the input's, so a
+#: resubmission runs the job again (``out-of-memory``: a worker over FRACTURE_WORKER_MAX_MEMORY_MB)
 JOB_FAILURE_CODES = frozenset(
-    {"job-timeout", "worker-crashed", "engine-error", "fracture-error", "internal-error", "cancelled"}
+    {
+        "job-timeout",
+        "worker-crashed",
+        "out-of-memory",
+        "engine-error",
+        "fracture-error",
+        "internal-error",
+        "cancelled",
+    }
 )
 
 _BY_STATUS: dict[int, type[APIStatusError]] = {

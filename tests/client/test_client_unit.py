@@ -14,7 +14,7 @@ import fracture_client as fc
 import httpx
 import pytest
 from fracture_client import _constants as C
-from fracture_client._exceptions import error_from_job_problem
+from fracture_client._exceptions import JOB_FAILURE_CODES, error_class_for, error_from_job_problem
 from fracture_client._streaming import SSEDecoder
 
 JOB_ID = "a" * 64
@@ -171,6 +171,24 @@ def test_job_problems_map_to_input_errors_or_job_failed() -> None:
     assert type(err2) is fc.JobFailedError and err2.reason == "over 300 s"
     cancelled = fc.Job(None, fc.JobState.from_dict(job_json("cancelled")))  # type: ignore[arg-type]
     assert isinstance(error_from_job_problem({}, cancelled), fc.JobCancelledError)
+
+
+@pytest.mark.parametrize(
+    "problem_body",
+    [
+        {"type": "/problems/out-of-memory", "status": 500, "code": "out-of-memory", "memory_limit_mb": 1024},
+        # an older or trimmed error object: the code alone (via the type), no status
+        {"type": "/problems/out-of-memory", "detail": "the job ran out of memory"},
+    ],
+    ids=["full", "type-only"],
+)
+def test_out_of_memory_job_is_a_job_failure_worth_rerunning(problem_body: dict[str, Any]) -> None:
+    """A worker over FRACTURE_WORKER_MAX_MEMORY_MB is the service's failure, not the input's."""
+    job = fc.Job(None, fc.JobState.from_dict(job_json("failed")))  # type: ignore[arg-type]
+    err = error_from_job_problem(problem_body, job)
+    assert type(err) is fc.JobFailedError and err.job is job and err.code == "out-of-memory"
+    assert "out-of-memory" in JOB_FAILURE_CODES
+    assert error_class_for("out-of-memory", 500) is fc.InternalServerError
 
 
 def test_sse_decoder() -> None:
