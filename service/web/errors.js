@@ -171,6 +171,15 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.title = 'Worker crashed';
       out.message = 'The worker running this job stopped unexpectedly. Try again; if it happens again, try fewer pieces or a simpler mesh.';
       break;
+    case 'out-of-memory': {
+      out.title = 'Out of memory';
+      const mb = d.memory_limit_mb;
+      out.message = mb != null
+        ? `The job needed more memory than the server lets one job use (${num(mb)} MiB) and was stopped. Try fewer pieces or a smaller (simplified) mesh, or ask the server’s operator to raise the limit (FRACTURE_WORKER_MAX_MEMORY_MB).`
+        : 'The job ran out of memory on the server and was stopped. Try fewer pieces or a smaller (simplified) mesh, or ask the server’s operator to raise the memory limit.';
+      out.covered = true; // the server's sentence says the same (with the limit, shown here too)
+      break;
+    }
     case 'engine-error':
       out.title = 'Fracture failed';
       out.message = 'The fracture engine failed on this mesh.';

@@ -99,6 +99,16 @@ def test_problem_messages() -> None:
             "detail": "this file uses Draco-compressed geometry (KHR_draco_mesh_compression)",
         },
         "unreadable": {"code": "unreadable-file", "detail": "accessor 0 reads past the end of buffer view 1"},
+        # service/jobs/worker.py's error for a worker over FRACTURE_WORKER_MAX_MEMORY_MB
+        "oom": {
+            "type": "/problems/out-of-memory",
+            "code": "out-of-memory",
+            "status": 500,
+            "memory_limit_mb": 1024,
+            "detail": "the job needed more memory than a worker may use (1024 MiB, FRACTURE_WORKER_MAX_MEMORY_MB): "
+            "try fewer pieces or a smaller mesh",
+        },
+        "oom_no_limit": {"code": "out-of-memory", "status": 500, "detail": "the job ran out of memory"},
     }
     script = (
         "import { describeProblem, fieldKey } from './errors.js';\n"
@@ -130,6 +140,47 @@ def test_problem_messages() -> None:
     assert "Draco mesh compression (KHR_draco_mesh_compression)" in out["draco"]["message"]
     # where the page's sentence is generic, the server's specifics stay
     assert out["unreadable"]["detail"] == "accessor 0 reads past the end of buffer view 1"
+    # out of memory: what happened and what to try, the limit once (no repeated server sentence)
+    oom = out["oom"]
+    assert oom["target"] == "job" and oom["title"] == "Out of memory" and oom["detail"] == ""
+    assert "1,024 MiB" in oom["message"] and "fewer pieces" in oom["message"]
+    assert "smaller" in oom["message"] and "raise the limit" in oom["message"]
+    assert "fewer pieces" in out["oom_no_limit"]["message"] and "MiB" not in out["oom_no_limit"]["message"]
+
+
+#: codes the page deliberately leaves to the server's own sentence (bugs, malformed requests)
+GENERIC_CODES = {
+    "invalid-input",
+    "invalid-mesh",
+    "fracture-error",
+    "invalid-request",
+    "method-not-allowed",
+    "internal-error",
+}
+
+
+def test_every_problem_code_has_its_own_message() -> None:
+    """Each code the service can answer (service/problems.py) gets the page's own message."""
+    from service.problems import STATUS_BY_CODE
+
+    cases = {
+        code: {"code": code, "status": status, "title": "SERVER TITLE", "detail": "server detail"}
+        for code, (status, _title) in STATUS_BY_CODE.items()
+    }
+    script = (
+        "import { describeProblem } from './errors.js';\n"
+        f"const cases = {json.dumps(cases)};\n"
+        "const out = {};\n"
+        "for (const [k, p] of Object.entries(cases)) out[k] = describeProblem(p, { status: p.status });\n"
+        "console.log(JSON.stringify(out));\n"
+    )
+    out = json.loads(_node(script))
+    generic = {code for code, d in out.items() if d["message"] == "server detail"}
+    assert generic == GENERIC_CODES, "codes without a message of their own in service/web/errors.js"
+    for code, d in out.items():
+        assert d["code"] == code and d["message"], (code, d)
+        if code not in GENERIC_CODES:
+            assert d["title"] != "SERVER TITLE", (code, d)
 
 
 def test_closedness_check() -> None:
