@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from .errors import NotClosedError, ZeroVolumeError
-from .model import I64, Surface
-from .validate import topology
+from .geometry import cross
+from .model import F64, I64, Surface
+from .validate import face_bodies, topology, unite_bodies
+
+#: bodies whose hole fills cross their own surface are left out while their volume is at most this share
+_SELF_CROSSING_SHARE = 0.01
 
 
 def repair(surface: Surface) -> Surface:
@@ -62,16 +65,38 @@ def repair(surface: Surface) -> Surface:
 
     # Keep the bodies that are now closed; a multi-body asset is fractured body by body.
     welded_new = weld[faces]
-    labels = _face_bodies(welded_new)
+    labels = face_bodies(welded_new)
     kept: list[I64] = []
     dropped = 0
+    crossing: list[I64] = []
+    crossing_volume: list[float] = []
+    kept_volume = 0.0
+    filled = np.zeros(len(faces), dtype=bool)
+    if loops:
+        filled[len(faces) - len(added) :] = True
     for body in range(labels.max() + 1 if len(labels) else 0):
         idx = np.flatnonzero(labels == body)
         t = topology(positions, welded_new[idx])
-        if t.closed and t.misoriented_edges == 0 and t.volume > 0:
-            kept.append(idx)
-        else:
+        if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
             dropped += 1
+        elif filled[idx].any() and _crosses(positions, welded_new[idx[filled[idx]]], welded_new[idx]):
+            crossing.append(idx)
+            crossing_volume.append(t.volume)
+        else:
+            kept.append(idx)
+            kept_volume += t.volume
+    # A hole fill through the body's own surface makes a self-intersecting solid, which cannot be
+    # cut exactly: such bodies are left out while they are a small part of the whole (leaves, flaps);
+    # a main body is kept and cut as it is, with a note.
+    crossed = 0
+    if crossing and sum(crossing_volume) <= _SELF_CROSSING_SHARE * (kept_volume + sum(crossing_volume)):
+        crossed = len(crossing)
+    elif crossing:
+        kept.extend(crossing)
+        notes.append(
+            f"repair: the filled holes of {len(crossing)} bodies cross their own surface; "
+            "piece volumes there are not exact"
+        )
     if not kept:
         t = topology(positions, welded_new)
         if t.closed and t.misoriented_edges == 0:  # closed now, but flat: say so, not "not closed"
@@ -82,9 +107,14 @@ def repair(surface: Surface) -> Surface:
             **t.as_dict(),
         )
     if dropped:
-        notes.append(f"repair: left out {dropped} of {dropped + len(kept)} bodies that could not be closed")
+        notes.append(f"repair: left out {dropped} of {dropped + crossed + len(kept)} bodies that could not be closed")
+    if crossed:
+        notes.append(
+            f"repair: left out {crossed} of {dropped + crossed + len(kept)} bodies whose filled holes "
+            "would cross their own surface"
+        )
     idx = np.sort(np.concatenate(kept))
-    return Surface(
+    repaired = Surface(
         positions=positions,
         faces=faces[idx],
         normals=normals,
@@ -99,6 +129,8 @@ def repair(surface: Surface) -> Surface:
         images=surface.images,
         notes=notes,
     )
+    # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid
+    return unite_bodies(repaired)
 
 
 def _follow_permutation(faces: I64, weld: I64, new_welded: I64) -> I64:
@@ -153,14 +185,64 @@ def _dominant(material: I64) -> int:
     return int(values[np.argmax(counts)])
 
 
-def _face_bodies(welded: I64) -> I64:
-    m = len(welded)
-    edges = np.sort(np.stack([welded[:, [0, 1]], welded[:, [1, 2]], welded[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-    _, inv = np.unique(edges, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    face = np.repeat(np.arange(m), 3)
-    order = np.argsort(inv, kind="stable")
-    same = inv[order][1:] == inv[order][:-1]
-    a, b = face[order][:-1][same], face[order][1:][same]
-    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-    return connected_components(g, directed=False)[1].astype(np.int64)
+def _crosses(positions: F64, fill: I64, body: I64) -> bool:
+    """Whether any ``fill`` triangle crosses a triangle of ``body`` it shares no corner with.
+
+    Triangles are welded vertex indices into ``positions``. Two triangles cross
+    when an edge of one passes through the other (touching or coplanar
+    contact does not count).
+    """
+    centre = positions[body].mean(axis=1)
+    reach = np.linalg.norm(positions[body] - centre[:, None], axis=2).max(axis=1)
+    fill_centre = positions[fill].mean(axis=1)
+    fill_reach = np.linalg.norm(positions[fill] - fill_centre[:, None], axis=2).max(axis=1)
+    # candidate pairs: centres within both reaches; the few largest body triangles are paired with every fill
+    cap = float(np.quantile(reach, 0.99))
+    small = np.flatnonzero(reach <= cap)
+    near = cKDTree(centre[small]).query_ball_point(fill_centre, fill_reach + cap)
+    i = np.repeat(np.arange(len(fill)), [len(n) for n in near])
+    j = small[np.concatenate([np.asarray(n, dtype=np.int64) for n in near])] if len(i) else np.zeros(0, dtype=np.int64)
+    big = np.flatnonzero(reach > cap)
+    if len(big):
+        gap = np.linalg.norm(fill_centre[:, None] - centre[big][None, :], axis=2)
+        bi, bj = np.nonzero(gap <= fill_reach[:, None] + reach[big][None, :])
+        i, j = np.concatenate([i, bi]), np.concatenate([j, big[bj]])
+    for s in range(0, len(i), 1 << 17):
+        ci, cj = i[s : s + (1 << 17)], j[s : s + (1 << 17)]
+        shared = (fill[ci][:, :, None] == body[cj][:, None, :]).any(axis=(1, 2))
+        ci, cj = ci[~shared], cj[~shared]
+        a, b = positions[fill[ci]], positions[body[cj]]
+        # only pairs whose boxes overlap and whose planes each separate the other triangle's corners
+        keep = np.all((a.min(axis=1) <= b.max(axis=1)) & (b.min(axis=1) <= a.max(axis=1)), axis=1)
+        a, b = a[keep], b[keep]
+        keep = _straddles(a, b) & _straddles(b, a)
+        a, b = a[keep], b[keep]
+        if len(a) and (_edges_through(a, b).any() or _edges_through(b, a).any()):
+            return True
+    return False
+
+
+def _straddles(tri: F64, other: F64) -> np.ndarray:
+    """(k,) whether the plane of ``tri[k]`` has corners of ``other[k]`` strictly on both sides."""
+    n = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    d = np.einsum("kj,kcj->kc", n, other - tri[:, None, 0])
+    return (d.max(axis=1) > 0) & (d.min(axis=1) < 0)
+
+
+def _edges_through(edges_of: F64, tri: F64) -> np.ndarray:
+    """(k,) whether an edge of triangle ``edges_of[k]`` passes through triangle ``tri[k]``."""
+    x, y, z = tri[:, 0], tri[:, 1], tri[:, 2]
+    out = np.zeros(len(tri), dtype=bool)
+    for e in range(3):
+        p, q = edges_of[:, e], edges_of[:, (e + 1) % 3]
+        sp, sq = _orient(x, y, z, p), _orient(x, y, z, q)
+        straddle = sp * sq < 0
+        s1, s2, s3 = _orient(p, q, x, y), _orient(p, q, y, z), _orient(p, q, z, x)
+        inside = ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
+        out |= straddle & inside
+    return out
+
+
+def _orient(a: F64, b: F64, c: F64, d: F64) -> F64:
+    """Six times the signed volume of the tetrahedra (a, b, c, d), row-wise."""
+    return np.einsum("ij,ij->i", b - a, cross(c - a, d - a))

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import manifold3d as m3d
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .errors import (
+    EngineError,
     InsideOutError,
     NoMeshError,
     NonFiniteError,
@@ -213,3 +215,152 @@ def check(surface: Surface, limits: Limits) -> Topology:
     if topo.volume < 0:
         raise InsideOutError(f"mesh is inside out: its volume is {topo.volume:.6g} (negative)" + hint, **topo.as_dict())
     return topo
+
+
+def face_bodies(welded_faces: I64) -> I64:
+    """Label of the body (edge-connected component) of each face."""
+    f = welded_faces
+    m = len(f)
+    if m == 0:
+        return np.zeros(0, dtype=np.int64)
+    edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+    _, inv = np.unique(edges, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    face = np.repeat(np.arange(m), 3)
+    order = np.argsort(inv, kind="stable")
+    same = inv[order][1:] == inv[order][:-1]
+    a, b = face[order][:-1][same], face[order][1:][same]
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
+    return connected_components(g, directed=False)[1].astype(np.int64)
+
+
+_NPROP = 12  # x y z | nx ny nz | u v | r g b a
+
+
+def unite_bodies(surface: Surface) -> Surface:
+    """The surface with its closed bodies replaced by their exact union where any of them overlap.
+
+    Overlapping (or nested) bodies handed to the cutter as one mesh are one
+    self-intersecting solid: the overlap counts twice in every volume. Their
+    union (manifold3d, with normals, UVs, colours and materials carried as
+    vertex properties and runs) is one solid; bodies that only touch or lie
+    apart are left exactly as they are. Materials and images are shared, not
+    copied. Expects closed, consistently wound bodies of positive volume.
+    """
+    welded = surface.welded_faces()
+    labels = face_bodies(welded)
+    n_bodies = int(labels.max()) + 1 if len(labels) else 0
+    if n_bodies < 2:
+        return surface
+    order = np.argsort(labels, kind="stable")
+    cuts = np.searchsorted(labels[order], np.arange(n_bodies + 1))
+    bodies = [order[cuts[b] : cuts[b + 1]] for b in range(n_bodies)]
+    pos = surface.positions[surface.weld]
+    boxes = np.array([[pos[welded[f]].min(axis=(0, 1)), pos[welded[f]].max(axis=(0, 1))] for f in bodies])
+    lo, hi = boxes[:, 0], boxes[:, 1]
+    touch = np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]), axis=2)
+    np.fill_diagonal(touch, False)
+    if not touch.any():
+        return surface
+    materials = np.unique(surface.face_material)
+    first_id = m3d.Manifold.reserve_ids(len(materials))
+    run_material = {first_id + k: int(m) for k, m in enumerate(materials)}
+    solids = [_body_manifold(surface, f, materials, first_id) for f in bodies]
+    volumes = [s.volume() for s in solids]
+    union = m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)
+    if union.status() != m3d.Error.NoError:
+        raise EngineError(f"uniting the bodies failed: {union.status().name}")
+    total = float(sum(volumes))
+    if abs(total - union.volume()) <= 1e-12 * total:
+        return surface  # they touch at most: nothing counts twice
+    united = _read_surface(union, surface, run_material)
+    if not _clean(united):
+        # slivers whose corners weld onto each other in a way dropping them does not fix
+        extent = float(np.ptp(pos, axis=0).max())
+        united = _read_surface(union.simplify(4 * TOL.weld * extent), surface, run_material)
+        if not _clean(united):
+            surface.notes.append(f"{n_bodies} closed bodies overlap; their union is not clean, cut as they are")
+            return surface
+    lost = n_bodies - int(face_bodies(united.welded_faces()).max() + 1)
+    united.notes.append(
+        f"united {n_bodies} closed bodies into {n_bodies - lost} that do not overlap "
+        f"(overlap: {(total - union.volume()) / union.volume():.3g} of the volume)"
+    )
+    return united
+
+
+def _clean(surface: Surface) -> bool:
+    """Drop the faces the position weld collapses (union slivers); True when the rest is a closed solid."""
+    welded = surface.welded_faces()
+    ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
+    if not ok.all():
+        surface.faces = surface.faces[ok]
+        surface.face_material = surface.face_material[ok]
+        welded = welded[ok]
+    t = topology(surface.positions, welded)
+    return t.closed and t.misoriented_edges == 0 and t.volume > 0
+
+
+def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) -> m3d.Manifold:
+    """One closed body as a manifold: attributes as properties, one run (and original id) per material."""
+    faces = faces[np.argsort(surface.face_material[faces], kind="stable")]
+    mat = surface.face_material[faces]
+    tri = surface.faces[faces]
+    used, local = np.unique(tri, return_inverse=True)
+    rep = surface.weld[used]
+    # seam copies are merged onto the copy of their position class that this body uses first
+    rep_local = np.searchsorted(np.unique(rep), rep)
+    first = np.full(rep_local.max() + 1, len(used), dtype=np.int64)
+    np.minimum.at(first, rep_local, np.arange(len(used)))
+    target = first[rep_local]
+    merge_from = np.flatnonzero(target != np.arange(len(used)))
+    props = np.hstack([surface.positions[rep], surface.normals[used], surface.uvs[used], surface.colors[used]])
+    change = np.flatnonzero(np.diff(mat)) + 1
+    starts = np.concatenate([[0], change, [len(mat)]])
+    ids = [first_id + int(np.searchsorted(materials, mat[s])) for s in starts[:-1]]
+    mesh = m3d.Mesh64(
+        vert_properties=np.ascontiguousarray(props, dtype=np.float64),
+        tri_verts=np.ascontiguousarray(local.reshape(-1, 3), dtype=np.uint64),
+        merge_from_vert=np.ascontiguousarray(merge_from, dtype=np.uint64),
+        merge_to_vert=np.ascontiguousarray(target[merge_from], dtype=np.uint64),
+        run_index=np.ascontiguousarray(starts * 3, dtype=np.uint64),
+        run_original_id=np.asarray(ids, dtype=np.uint32),
+    )
+    solid = m3d.Manifold(mesh)
+    if solid.status() != m3d.Error.NoError:
+        raise EngineError(f"a closed body is not a manifold for the kernel: {solid.status().name}")
+    return solid
+
+
+def _read_surface(union: m3d.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
+    mesh = union.to_mesh64(normal_idx=0)
+    props = np.asarray(mesh.vert_properties, dtype=np.float64)
+    if props.shape[1] < _NPROP:
+        props = np.hstack([props, np.zeros((len(props), _NPROP - props.shape[1]))])
+    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
+    run_ids = np.asarray(mesh.run_original_id, dtype=np.int64)
+    face_material = np.repeat([run_material.get(int(i), -1) for i in run_ids], np.diff(run_index)).astype(np.int64)
+    positions = np.ascontiguousarray(props[:, :3])
+    merge_from = np.asarray(mesh.merge_from_vert, dtype=np.int64)
+    merge_to = np.asarray(mesh.merge_to_vert, dtype=np.int64)
+    positions[merge_from] = positions[merge_to]
+    if np.array_equal(like.positions, like.positions.astype(np.float32)):
+        # a float32 input (glTF) is written back as float32: new vertices are snapped to it here, so
+        # that the slivers the union leaves collapse (and are dropped) now rather than in the GLBs
+        positions = positions.astype(np.float32).astype(np.float64)
+    return Surface(
+        positions=positions,
+        faces=faces,
+        normals=np.ascontiguousarray(props[:, 3:6]),
+        uvs=np.ascontiguousarray(props[:, 6:8]),
+        colors=np.ascontiguousarray(props[:, 8:12]),
+        face_material=face_material,
+        weld=weld_by_position(positions),
+        has_normals=like.has_normals,
+        has_uvs=like.has_uvs,
+        has_colors=like.has_colors,
+        materials=like.materials,
+        images=like.images,
+        notes=list(like.notes),
+    )

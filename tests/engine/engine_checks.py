@@ -30,7 +30,10 @@ def check_closed_pieces(unz: Unzipped) -> None:
         assert v > 0, (info["id"], v)
         assert info["volume"] > 0
         assert abs(v - info["volume"]) <= 1e-5 * info["volume"] + 1e-7 * abs(np.ptp(pos, axis=0).max()) ** 3, (
-            info["id"], v, info["volume"])
+            info["id"],
+            v,
+            info["volume"],
+        )
         lo, hi = np.asarray(info["bounds"])
         tol = 1e-6 * max(1.0, float(np.abs(pos).max()))
         assert np.all(pos.min(axis=0) >= lo - tol) and np.all(pos.max(axis=0) <= hi + tol), info["id"]
@@ -96,7 +99,10 @@ def check_contact_area_sum(unz: Unzipped) -> None:
     for p in unz.manifest["pieces"]:
         total = sum(n["area"] for n in p["neighbours"])
         assert abs(total - p["interior_area"]) <= 1e-6 * max(p["interior_area"], 1e-300), (
-            p["id"], total, p["interior_area"])
+            p["id"],
+            total,
+            p["interior_area"],
+        )
 
 
 def check_interior_normals(unz: Unzipped) -> None:
@@ -157,3 +163,47 @@ def check_exterior_uvs(unz: Unzipped, ref: Reference, rng: np.random.Generator, 
         checked = int(inner.sum())
     assert checked > 0.5 * len(pick)
     return checked
+
+
+def check_no_internal_faces(unz: Unzipped, per_piece: int = 48) -> None:
+    """No piece holds a wall inside itself.
+
+    No two faces of a piece use the same three corners (a double wall welded
+    shut), and a point just in front of a cut face lies outside its piece (an
+    internal wall, however triangulated, has the piece on both sides).
+    """
+    for info, piece in zip(unz.manifest["pieces"], unz.pieces, strict=True):
+        pos, faces = piece.soup()
+        key = np.sort(weld(pos, faces), axis=1)
+        assert len(np.unique(key, axis=0)) == len(key), (info["id"], "coincident faces")
+        ipos, ifaces = piece.soup(INTERIOR)
+        if len(ifaces) == 0:
+            continue
+        tri = ipos[ifaces]
+        geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = np.linalg.norm(geo, axis=1)
+        pick = np.argsort(-area, kind="stable")[:per_piece]
+        pick = pick[area[pick] > 0]
+        size = float(np.ptp(pos, axis=0).max())
+        # step out by a little of the centroid's distance to the face's edges, so that a
+        # concave crease of a merged piece (two cells' parts meeting at an angle) is not crossed
+        longest = np.linalg.norm(tri[pick] - np.roll(tri[pick], 1, axis=1), axis=2).max(axis=1)
+        height = area[pick] / longest
+        pick, height = pick[height > 1e-4 * size], height[height > 1e-4 * size]
+        front = tri[pick].mean(axis=1) + geo[pick] / area[pick, None] * (0.01 * height / 3)[:, None]
+        w = winding_number(pos, faces, front)
+        assert np.all(w < 0.5), (info["id"], int((w >= 0.5).sum()), len(pick))
+
+
+def check_pieces_disjoint(unz: Unzipped, rng: np.random.Generator, count: int = 2000) -> int:
+    """Random points in the pieces' bounding box lie in at most one piece. Returns how many lie in one."""
+    lo = np.min([p["bounds"][0] for p in unz.manifest["pieces"]], axis=0)
+    hi = np.max([p["bounds"][1] for p in unz.manifest["pieces"]], axis=0)
+    pts = rng.uniform(lo, hi, size=(count, 3))
+    inside = np.zeros(count, dtype=np.int64)
+    for piece in unz.pieces:
+        pos, faces = piece.soup()
+        near = np.flatnonzero(np.all((pts >= pos.min(axis=0)) & (pts <= pos.max(axis=0)), axis=1))
+        inside[near] += winding_number(pos, faces, pts[near]) > 0.5
+    assert inside.max() <= 1, f"{int((inside > 1).sum())} of {count} points lie in several pieces"
+    return int((inside == 1).sum())

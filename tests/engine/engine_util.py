@@ -408,8 +408,9 @@ def uv_sphere(radius: float = 1.0, n_u: int = 32, n_v: int = 16) -> tuple[np.nda
             if j in (0, n_v):
                 pos.append((0.0, 0.0, radius * np.cos(theta)))
             else:
-                pos.append((radius * np.sin(theta) * np.cos(phi), radius * np.sin(theta) * np.sin(phi),
-                            radius * np.cos(theta)))
+                pos.append(
+                    (radius * np.sin(theta) * np.cos(phi), radius * np.sin(theta) * np.sin(phi), radius * np.cos(theta))
+                )
             uv.append((u, j / n_v))
     faces = []
     w = n_u + 1

@@ -16,8 +16,9 @@ from fracture import errors as E
 pytestmark = pytest.mark.timeout(60)
 
 
-def fails(source: object, cls: type[E.FractureError], *words: str, limits: fracture.Limits | None = None,
-          **options: object) -> E.FractureError:
+def fails(
+    source: object, cls: type[E.FractureError], *words: str, limits: fracture.Limits | None = None, **options: object
+) -> E.FractureError:
     """Fracturing ``source`` raises exactly ``cls``, whose message holds every one of ``words``."""
     with pytest.raises(E.FractureError) as info:
         fracture.fracture(source, {"pieces": 4, "output": FAST_OUTPUT, **options}, limits=limits)
@@ -183,7 +184,8 @@ DRACO = "KHR_draco_mesh_compression"
 def test_draco_required() -> None:
     m = cube()
     data = make_glb(
-        m.positions, m.faces,
+        m.positions,
+        m.faces,
         doc_patch={"extensionsUsed": [DRACO], "extensionsRequired": [DRACO]},
         prim_patch={"extensions": {DRACO: {"bufferView": 0, "attributes": {"POSITION": 0}}}},
     )
@@ -205,8 +207,7 @@ def test_meshopt_required() -> None:
 
 def test_gltf_version_1() -> None:
     m = cube()
-    fails(make_glb(m.positions, m.faces, doc_patch={"asset": {"version": "1.0"}}), E.UnsupportedFeatureError,
-          "version")
+    fails(make_glb(m.positions, m.faces, doc_patch={"asset": {"version": "1.0"}}), E.UnsupportedFeatureError, "version")
 
 
 def test_too_many_triangles() -> None:

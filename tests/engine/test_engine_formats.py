@@ -34,8 +34,9 @@ def test_trimesh_formats(fmt: str) -> None:
 
 def test_gltf_with_embedded_buffer() -> None:
     doc, binary = glb_parts(generated("cube").glb)
-    doc["buffers"] = [{"byteLength": len(binary),
-                       "uri": "data:application/octet-stream;base64," + base64.b64encode(binary).decode()}]
+    doc["buffers"] = [
+        {"byteLength": len(binary), "uri": "data:application/octet-stream;base64," + base64.b64encode(binary).decode()}
+    ]
     m = _volume_ok(json.dumps(doc).encode(), 8.0)
     assert m["input"]["format"] == "gltf"
 

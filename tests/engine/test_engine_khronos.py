@@ -3,8 +3,9 @@ pieces that conserve volume, or is rejected with an ``InputError`` that says why
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
-from engine_checks import check_closed_pieces
+from engine_checks import check_closed_pieces, check_pieces_disjoint
 from engine_util import FAST_OUTPUT, KHRONOS, unzip_result, volume
 
 import fracture
@@ -19,11 +20,14 @@ def _assets() -> list[str]:
 
 
 SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 cores
-#: repaired multi-body assets whose bodies overlap each other (measured: pairwise body
-#: intersections are 30 %, 0.03 % and 0.6 % of the volume): the engine hands the overlapping
-#: bodies to manifold3d as one self-intersecting solid, so its input volume counts the overlap
-#: twice and the pieces do not sum to it.
+#: repaired multi-body assets whose closed bodies overlap (pairwise intersections 30 %, 0.03 % and
+#: 0.6 % of the volume): repair replaces them by their exact union, so the input is one solid that
+#: does not intersect itself and the pieces sum to the union's volume
 OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf"}
+#: overlapping bodies that are still cut as they are
+SELF_CROSSING = {"ToyCar/ToyCar.gltf"}
+#: united, but the cut leaves collapsed faces along the union's seams
+SLIVER_PIECES = {"WaterBottle/WaterBottle.gltf"}
 #: what the sweep expects to be rejected, and with what
 REJECTED = {
     "BoxAnimated.glb": "NotClosedError",
@@ -38,12 +42,24 @@ def _param(name: str) -> object:
     marks = []
     if name in SLOW:
         marks.append(pytest.mark.slow)
-    if name in OVERLAPPING_BODIES:
-        marks.append(pytest.mark.xfail(
-            strict=True,
-            reason="engine bug: overlapping repaired bodies are cut as one self-intersecting manifold; "
-            "piece volumes miss the input volume by 1e-5..1e-3 relative",
-        ))
+    if name in SELF_CROSSING:
+        marks.append(
+            pytest.mark.xfail(
+                strict=True,
+                reason="engine limit: repair's hole fills of the car body cross its own surface, so the body "
+                "is one self-intersecting solid; the union of the bodies is then not clean (edges where "
+                "bodies touch) and they are cut as they are: piece volumes miss the input by ~2e-5 relative",
+            )
+        )
+    if name in SLIVER_PIECES:
+        marks.append(
+            pytest.mark.xfail(
+                strict=True,
+                reason="engine bug: volumes now sum exactly (union of the bodies), but the union's seams are "
+                "thin slivers and the cut through them leaves faces whose corners weld onto each other "
+                "(2-4 per piece, more in float32): pieces are not closed-manifold by position",
+            )
+        )
     return pytest.param(name, marks=marks, id=name)
 
 
@@ -73,3 +89,7 @@ def test_khronos_asset_fractures_or_is_rejected(name: str) -> None:
     assert abs(m["totals"]["volume_relative_error"]) <= 1e-6
     glb_total = sum(volume(*p.soup()) for p in unz.pieces)
     assert abs(glb_total - v_in) <= 1e-5 * v_in, (glb_total, v_in)
+    if name in OVERLAPPING_BODIES:
+        assert any(n.startswith("united ") for n in m["notes"]), m["notes"]
+        # the overlap is cut once: no point lies in two pieces
+        assert check_pieces_disjoint(unz, np.random.default_rng(0), count=1500) > 0

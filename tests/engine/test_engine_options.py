@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 from engine_checks import (
     check_closed_pieces,
+    check_contact_area_sum,
     check_neighbours,
+    check_no_internal_faces,
     check_no_overlap,
+    check_pieces_disjoint,
     check_volume_sum,
     check_within_cells,
 )
@@ -118,8 +121,13 @@ def test_gap_separates_pieces() -> None:
 
 
 def _impact(**extra: object) -> dict:
-    return {"pieces": 24, "seed": 2, "output": FAST_OUTPUT,
-            "sites": {"mode": "impact", "point": [1.0, 1.0, 1.0], "radius": 0.8}, **extra}
+    return {
+        "pieces": 24,
+        "seed": 2,
+        "output": FAST_OUTPUT,
+        "sites": {"mode": "impact", "point": [1.0, 1.0, 1.0], "radius": 0.8},
+        **extra,
+    }
 
 
 def test_min_piece_volume_merges_without_losing_volume() -> None:
@@ -146,8 +154,9 @@ def test_min_piece_volume_keeps_isolated_small_bodies() -> None:
     small = big.positions * 0.1 + [5.0, 0.0, 0.0]
     v = np.vstack([big.positions, small])
     f = np.vstack([big.faces, big.faces + len(big.positions)])
-    result = fracture.fracture(make_glb(v, f), {"pieces": 4, "seed": 1, "min_piece_volume": 0.05,
-                                                "output": FAST_OUTPUT})
+    result = fracture.fracture(
+        make_glb(v, f), {"pieces": 4, "seed": 1, "min_piece_volume": 0.05, "output": FAST_OUTPUT}
+    )
     vols = sorted(p["volume"] for p in result.manifest["pieces"])
     v_small = volume(small.astype(np.float32).astype(float), big.faces)  # as stored in the GLB
     assert abs(vols[0] - v_small) < 1e-12
@@ -184,8 +193,9 @@ def test_density_scales_mass_and_inertia() -> None:
 
 def test_interior_material_name_and_colour() -> None:
     ref = reference("cube")
-    _, unz = run(ref.source, pieces=3, seed=1, output=FAST_OUTPUT,
-                 interior={"material": "stone", "color": [0.1, 0.2, 0.3, 1.0]})
+    _, unz = run(
+        ref.source, pieces=3, seed=1, output=FAST_OUTPUT, interior={"material": "stone", "color": [0.1, 0.2, 0.3, 1.0]}
+    )
     for piece in unz.pieces:
         mats = {m["name"]: m for m in piece.doc["materials"]}
         assert "stone" in mats and "interior" not in mats
@@ -203,26 +213,66 @@ def test_output_flags() -> None:
     assert unz.manifest["files"] == {"scene": "scene.glb", "preview": "preview.png"}
 
 
-DOUBLE_WALL = pytest.mark.xfail(
-    strict=True,
-    reason="engine bug: merge_small unions two pieces whose crack faces are near-coincident but "
-    "triangulated differently; manifold3d keeps both faces, so on curved inputs the merged piece "
-    "holds an internal double wall (edges shared by 4 faces after welding by position)",
-)
-
-
-@pytest.mark.parametrize("name", ["cube", pytest.param("sphere", marks=DOUBLE_WALL),
-                                  pytest.param("torus", marks=DOUBLE_WALL)])
+@pytest.mark.parametrize("name", ["cube", "sphere", "torus"])
 @settings(max_examples=8, deadline=None, derandomize=True, database=None)
 @given(seed=st.integers(0, 2**32 - 1), threshold=st.sampled_from([0.005, 0.01, 0.03]))
 def test_min_piece_volume_over_seeds(name: str, seed: int, threshold: float) -> None:
     """Merging never fails and never loses volume (it used to leave zero-volume slivers and raise)."""
     ref = reference(name)
     point = [1.0, 1.0, 1.0] if name == "cube" else [1.0, 0.0, 0.0]
-    result, unz = run(ref.source, pieces=24, seed=seed, output=FAST_OUTPUT, min_piece_volume=threshold,
-                      sites={"mode": "impact", "point": point, "radius": 0.8})
+    result, unz = run(
+        ref.source,
+        pieces=24,
+        seed=seed,
+        output=FAST_OUTPUT,
+        min_piece_volume=threshold,
+        sites={"mode": "impact", "point": point, "radius": 0.8},
+    )
     check_closed_pieces(unz)
     check_volume_sum(unz, ref)
     check_neighbours(unz)
+    # merged pieces are re-cut, not united: no internal double walls where the crack was
+    check_no_internal_faces(unz)
     for p in unz.manifest["pieces"]:
         assert p["volume"] >= threshold * ref.volume or not p["neighbours"], p
+
+
+def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    return np.asarray(m.vertices, dtype=np.float32).astype(np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+@settings(max_examples=6, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    pieces=st.integers(24, 48),
+    threshold=st.sampled_from([0.01, 0.02, 0.04]),
+    subdivisions=st.sampled_from([2, 3]),
+)
+def test_min_piece_volume_icosphere_many_merges(seed: int, pieces: int, threshold: float, subdivisions: int) -> None:
+    """A curved, finely triangulated input with many pieces and a threshold that forces many merges."""
+    v, f = _icosphere(subdivisions)
+    v_in = volume(v, f)
+    data = make_glb(v, f)
+    _, base = run(data, pieces=pieces, seed=seed, output=FAST_OUTPUT)
+    _, unz = run(data, pieces=pieces, seed=seed, output=FAST_OUTPUT, min_piece_volume=threshold)
+    merged = len(base.manifest["pieces"]) - len(unz.manifest["pieces"])
+    small = sum(p["volume"] < threshold * v_in for p in base.manifest["pieces"])
+    assert merged >= min(small, 1), (merged, small)
+    check_closed_pieces(unz)
+    assert abs(unz.manifest["totals"]["volume"] - v_in) <= 1e-6 * v_in
+    assert abs(sum(p["volume"] for p in unz.manifest["pieces"]) - v_in) <= 1e-6 * v_in
+    glb_total = sum(volume(*p.soup()) for p in unz.pieces)
+    assert abs(glb_total - v_in) <= 1e-5 * v_in, (glb_total, v_in)
+    check_neighbours(unz)
+    check_contact_area_sum(unz)  # every cut face still faces a neighbour: none is left inside a piece
+    check_no_internal_faces(unz)
+    check_pieces_disjoint(unz, np.random.default_rng(seed % 1000), count=600)
+    # the cut area of the merged result is the unmerged cut area less the cracks that were merged away
+    a = sum(p["interior_area"] for p in base.manifest["pieces"])
+    b = sum(p["interior_area"] for p in unz.manifest["pieces"])
+    assert b < a or merged == 0
+    for p in unz.manifest["pieces"]:
+        assert p["volume"] >= threshold * v_in or not p["neighbours"], p

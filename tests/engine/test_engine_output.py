@@ -36,7 +36,12 @@ def _env(hashseed: str) -> dict[str, str]:
 def _digest_in_subprocess(path: Path, options: dict, hashseed: str) -> str:
     out = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(path), json.dumps(options)],
-        cwd=REPO, env=_env(hashseed), capture_output=True, text=True, timeout=120, check=True,
+        cwd=REPO,
+        env=_env(hashseed),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
     )
     return out.stdout.strip()
 
@@ -169,8 +174,14 @@ def test_validator_sees_errors(tmp_path: Path) -> None:
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "fracture.cli", *args], cwd=cwd, env=_env("0"),
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "fracture.cli", *args],
+        cwd=cwd,
+        env=_env("0"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_cli_run(tmp_path: Path) -> None:
@@ -240,8 +251,11 @@ def test_cli_missing_file(tmp_path: Path) -> None:
 def test_progress_stages_in_contract_order() -> None:
     """docs/contract.md: load, validate, sites, cells, cut, interior, cleanup, metadata, export."""
     seen: list[tuple[str, float]] = []
-    fracture.fracture(generated("cube").glb, {"pieces": 6, "min_piece_volume": 0.01, "output": {"preview": False}},
-                      progress=lambda stage, f: seen.append((stage, f)))
+    fracture.fracture(
+        generated("cube").glb,
+        {"pieces": 6, "min_piece_volume": 0.01, "output": {"preview": False}},
+        progress=lambda stage, f: seen.append((stage, f)),
+    )
     stages = [s for s, _ in seen]
     assert set(stages) == set(fracture.STAGES)
     order = [fracture.STAGES.index(s) for s in stages]

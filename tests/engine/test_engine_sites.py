@@ -51,8 +51,13 @@ def test_uniform_sites_fill_the_volume_evenly() -> None:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_impact_small_pieces_near_the_point(seed: int) -> None:
     point, radius = np.array([1.0, 0.0, 0.0]), 0.6  # centre of the cube's +x face
-    result, unz = run(generated("cube").glb, pieces=24, seed=seed, output=FAST_OUTPUT,
-                      sites={"mode": "impact", "point": point.tolist(), "radius": radius})
+    result, unz = run(
+        generated("cube").glb,
+        pieces=24,
+        seed=seed,
+        output=FAST_OUTPUT,
+        sites={"mode": "impact", "point": point.tolist(), "radius": radius},
+    )
     sites = np.asarray(result.fracture.sites)
     near_sites = np.linalg.norm(sites - point, axis=1) <= radius
     assert near_sites.sum() >= round(24 * 0.75)  # default concentration (uniform ones may land there too)
@@ -74,8 +79,9 @@ def test_impact_outside_the_mesh_is_an_options_error() -> None:
 
 def test_explicit_sites_are_used_as_given() -> None:
     points = [[-0.5, -0.5, -0.5], [0.5, 0.5, 0.5], [0.5, -0.5, 0.25], [-0.25, 0.5, -0.5]]
-    result, unz = run(generated("cube").glb, pieces=99, output=FAST_OUTPUT,
-                      sites={"mode": "explicit", "points": points})
+    result, unz = run(
+        generated("cube").glb, pieces=99, output=FAST_OUTPUT, sites={"mode": "explicit", "points": points}
+    )
     assert np.array_equal(np.asarray(result.fracture.sites), np.asarray(points))
     assert len(unz.manifest["pieces"]) == 4
     for p in unz.manifest["pieces"]:
@@ -103,9 +109,12 @@ def test_pattern_placed_by_point_scale_rotation(name: str) -> None:
     assert len(pattern.points) >= 8
     point, scale = np.array([0.1, -0.2, 0.15]), 0.9
     q = Rotation.from_euler("xyz", [20, -35, 50], degrees=True).as_quat()  # x, y, z, w
-    result, unz = run(generated("cube").glb, seed=5, output=FAST_OUTPUT,
-                      sites={"mode": "pattern", "name": name, "point": point.tolist(), "scale": scale,
-                             "rotation": q.tolist()})
+    result, unz = run(
+        generated("cube").glb,
+        seed=5,
+        output=FAST_OUTPUT,
+        sites={"mode": "pattern", "name": name, "point": point.tolist(), "scale": scale, "rotation": q.tolist()},
+    )
     expect = point + Rotation.from_quat(q).apply(np.asarray(pattern.points) * scale)
     sites = np.asarray(result.fracture.sites)
     assert sites.shape == expect.shape
