@@ -32,7 +32,7 @@ from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
 from ..config import load_settings
 from ..jobs.model import ARTIFACTS, JobError, JobResult
-from ..jobs.worker import run_task
+from ..jobs.worker import limit_memory, run_task
 from ..logs import configure, event
 from ..problems import ServiceUnavailable
 from . import stats
@@ -370,10 +370,18 @@ def _announce(sender: Any = None, **_: object) -> None:
 
 @signals.worker_process_init.connect
 def _warm(**_: object) -> None:
-    """Connect and import the engine before the first task, not during it."""
+    """Connect and import the engine before the first task, not during it; then cap memory.
+
+    ``FRACTURE_WORKER_MAX_MEMORY_MB`` caps this pool process's address space (RLIMIT_AS) as the
+    embedded worker does (``service.jobs.worker.limit_memory``), after the imports and the
+    connections, so the limit is what a job may grow to. A job over it fails ``out-of-memory``
+    (``run_task`` turns the ``MemoryError`` into that error); native code that cannot allocate
+    may kill the process instead, and the job then runs again after its lease, as after a crash.
+    """
     import fracture  # noqa: F401
 
-    runtime()
+    rt = runtime()
+    limit_memory(rt.settings.worker_max_memory_mb)
 
 
 @signals.worker_process_shutdown.connect
