@@ -145,9 +145,10 @@ class LocalBackend:
                     result=None,
                 )
                 self.store.save(job, requeue=True)
+            # before the hand-over: once the pool has it, "job running" may be logged at any moment
+            event(log, "job queued", job_id=job_id, rerun=existing is not None)
             self._enqueue(job)
         self._publish(job)
-        event(log, "job queued", job_id=job_id, rerun=existing is not None)
         return Submission(job, "computed")
 
     def _known_outcome(self, job: Job | None) -> str | None:
@@ -195,8 +196,8 @@ class LocalBackend:
                 status="queued", progress=0.0, stage=None, started_at=None, finished_at=None, result=None
             )
             self.store.save(job, requeue=True)
+            event(log, "job queued", job_id=job.id, rerun=True, reason="result missing or corrupted")
             self._enqueue(job)
-        event(log, "job queued", job_id=job.id, rerun=True, reason="result missing or corrupted")
         self._publish(job)
 
     async def subscribe(self, job_id: str, idle_s: float | None = None) -> AsyncIterator[Job | None]:
