@@ -1,12 +1,16 @@
-"""Convex Voronoi cells of the sites, clipped to a box around the mesh and the sites.
+"""Convex Voronoi cells of the sites, bounded by guard sites around a box.
 
-One Qhull call for all cells: every site is mirrored across the six faces of
-the box, which bounds every real cell exactly by the box (a cell's mirror
-neighbours put their bisector on the box face).
+One Qhull call for all cells. 26 guard sites far outside the box (around its
+centre, on a slightly jittered 3×3×3 grid) bound every real cell; a cell may
+reach past the box, which changes nothing since the mesh lies inside it.
+(Mirroring every site across the box faces bounds the cells by the box
+exactly, but makes every pair of sites co-circular with its mirrors, and
+Qhull was 10× slower on that: 30 ms against 3.5 ms at 100 sites.)
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,7 +19,15 @@ from scipy.spatial import HalfspaceIntersection, QhullError, Voronoi
 from .errors import EngineError, OptionsError
 from .model import F64, I64
 
-BOX_FACE = -1  # neighbour id of a cell face that lies on the bounding box
+BOX_FACE = -1  # neighbour id of a cell face towards a guard site (outside the box)
+
+#: guard directions: the 3×3×3 grid without its centre, jittered by a fixed amount so no
+#: four guards are co-spherical with a site by construction
+_GUARDS = np.array([p for p in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(p)]) + np.random.default_rng(
+    20261213
+).uniform(-0.05, 0.05, (26, 3))
+#: guards sit this many box half-diagonals from the centre: every point of the box is nearer some site
+_GUARD_DISTANCE = 4.0
 
 
 @dataclass
@@ -46,17 +58,13 @@ class Cell:
 
 
 def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
-    """Cells of ``sites`` inside the box [lo, hi]; with ``gap`` each face moves in by gap / 2."""
+    """Cells of ``sites``, covering the box [lo, hi]; with ``gap`` each face moves in by gap / 2."""
     k = len(sites)
     if k < 2:
         raise OptionsError("need at least two sites", field="pieces")
-    mirrored = [sites]
-    for axis in range(3):
-        for bound in (lo[axis], hi[axis]):
-            m = sites.copy()
-            m[:, axis] = 2 * bound - m[:, axis]
-            mirrored.append(m)
-    pts = np.vstack(mirrored)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo)) or 1.0
+    pts = np.vstack([sites, centre + _GUARDS * (_GUARD_DISTANCE * radius)])
     try:
         vor = Voronoi(pts)
     except QhullError as exc:
@@ -71,18 +79,18 @@ def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
     order = np.lexsort((b, a))
     a, b = a[order], b[order]
     starts = np.searchsorted(a, np.arange(k + 1))
+    d = pts[b] - sites[a]
+    all_normals = d / np.linalg.norm(d, axis=1, keepdims=True)
+    all_offsets = np.einsum("ij,ij->i", all_normals, 0.5 * (pts[b] + sites[a]))
+    all_neighbours = np.where(b < k, b, BOX_FACE)
     cells: list[Cell] = []
     for i in range(k):
-        nb = b[starts[i] : starts[i + 1]]
-        other = pts[nb]
-        d = other - sites[i]
-        normals = d / np.linalg.norm(d, axis=1, keepdims=True)
-        offsets = np.einsum("ij,ij->i", normals, 0.5 * (other + sites[i]))
+        span = slice(starts[i], starts[i + 1])
+        normals, offsets, neighbours = all_normals[span], all_offsets[span], all_neighbours[span]
         region = vor.regions[vor.point_region[i]]
         if -1 in region or not region:
             raise EngineError(f"Voronoi cell {i} is unbounded")
         verts = vor.vertices[region]
-        neighbours = np.where(nb < k, nb, BOX_FACE)
         if gap > 0:
             inner = neighbours != BOX_FACE
             offsets = offsets - np.where(inner, gap / 2, 0.0)

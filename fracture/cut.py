@@ -17,16 +17,20 @@ from dataclasses import dataclass
 
 import manifold3d as m3d
 import numpy as np
+import numpy.typing as npt
+from scipy.spatial import HalfspaceIntersection, QhullError
 
+from .band import Band, find_band, no_band
 from .cells import Cell
 from .errors import EngineError, MeshError
-from .geometry import cross
-from .model import F64, I64, Surface
+from .geometry import cross, volume
+from .model import F64, I64, U32, Surface
 from .tolerances import TOL
+from .validate import signed_volume
 
 INTERIOR = -2  # face_material of a triangle made by the cut
 NPROP = 12  # x y z | nx ny nz | u v | r g b a
-_GROUPING_MIN_TRIANGLES = 40_000
+_GROUPING_MIN_TRIANGLES = 20_000
 _GROUPING_MIN_CELLS = 24
 
 
@@ -58,50 +62,115 @@ class Piece:
 
 @dataclass
 class Solid:
-    """The input as a manifold3d solid plus what is needed to read its pieces back."""
+    """The input's runs (one reserved original id per material) and its measures.
 
-    manifold: m3d.Manifold
+    The manifold3d solid of the whole mesh is built only when needed: the cut
+    usually gives the kernel just the band (see ``band.py``).
+    """
+
+    surface: Surface
+    run_ids: U32  # original id of each run of ``order``
+    run_starts: I64  # run boundaries in ``order``
+    order: I64  # surface faces sorted by material
     run_material: dict[int, int]  # original id -> material index
+    fan_id: int  # original id of fan triangles
     volume: float
     lo: F64
     hi: F64
 
 
 def build_solid(surface: Surface) -> Solid:
-    order = np.argsort(surface.face_material, kind="stable")
-    faces = surface.faces[order]
+    order = np.argsort(surface.face_material, kind="stable").astype(np.int64)
     materials = surface.face_material[order]
     change = np.flatnonzero(np.diff(materials)) + 1
-    starts = np.concatenate([[0], change, [len(faces)]])
+    starts = np.concatenate([[0], change, [len(order)]]).astype(np.int64)
     run_materials = [int(materials[s]) for s in starts[:-1]]
-    first_id = m3d.Manifold.reserve_ids(len(run_materials))
+    first_id = m3d.Manifold.reserve_ids(len(run_materials) + 1)
     ids = np.arange(first_id, first_id + len(run_materials), dtype=np.uint32)
-    positions = surface.positions[surface.weld]  # seam copies snapped onto one position
-    props = np.hstack([positions, surface.normals, surface.uvs, surface.colors])
-    merge_from = np.flatnonzero(surface.weld != np.arange(len(surface.weld)))
-    mesh = m3d.Mesh64(
-        vert_properties=np.ascontiguousarray(props, dtype=np.float64),
-        tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
-        merge_from_vert=np.ascontiguousarray(merge_from, dtype=np.uint64),
-        merge_to_vert=np.ascontiguousarray(surface.weld[merge_from], dtype=np.uint64),
-        run_index=np.ascontiguousarray(starts * 3, dtype=np.uint64),
-        run_original_id=ids,
-    )
-    solid = m3d.Manifold(mesh)
-    status = solid.status()
-    if status != m3d.Error.NoError:
-        raise MeshError(f"the geometry kernel rejects the mesh: {status.name}", kernel_status=status.name)
+    positions = surface.positions[surface.weld]
     return Solid(
-        manifold=solid,
+        surface=surface,
+        run_ids=ids,
+        run_starts=starts,
+        order=order,
         run_material={int(i): m for i, m in zip(ids, run_materials, strict=True)},
-        volume=float(solid.volume()),
+        fan_id=int(first_id + len(run_materials)),
+        volume=signed_volume(positions, surface.welded_faces()),
         lo=positions.min(axis=0),
         hi=positions.max(axis=0),
     )
 
 
+def kernel_solid(solid: Solid, band: Band) -> m3d.Manifold:
+    """The band's triangles (with their attributes) closed by the fans, as a manifold3d solid."""
+    s = solid.surface
+    n = len(s.positions)
+    keep = np.zeros(len(s.faces), dtype=bool)
+    keep[band.band_faces] = True
+    faces_sorted = solid.order[keep[solid.order]]
+    # runs of the kept faces: one per material, then the fans
+    run_of = np.searchsorted(solid.run_starts, np.flatnonzero(keep[solid.order]), side="right") - 1
+    tri = np.vstack([s.faces[faces_sorted], band.fan_faces])
+    face_id = np.concatenate([faces_sorted, band.fan_loop]).astype(np.uint64)
+    counts = np.bincount(run_of, minlength=len(solid.run_ids))
+    present = np.flatnonzero(counts)
+    run_index = np.concatenate([[0], np.cumsum(counts[present]), [len(tri)] if len(band.fan_faces) else []])
+    run_ids = np.concatenate(
+        [solid.run_ids[present], np.array([solid.fan_id] if len(band.fan_faces) else [], dtype=np.uint32)]
+    )
+    # compact the vertices: the kernel only sees what the band and fans use (and their weld targets)
+    used = np.unique(tri[tri < n])
+    used = np.union1d(used, s.weld[used])
+    remap = np.full(n + len(band.loop_centres), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    remap[n:] = len(used) + np.arange(len(band.loop_centres))
+    props = np.hstack([s.positions[s.weld[used]], s.normals[used], s.uvs[used], s.colors[used]])
+    c = band.loop_centres
+    centres = np.hstack([c, np.zeros((len(c), 5)), np.ones((len(c), 4))])
+    merge_from = used[s.weld[used] != used]
+    mesh = m3d.Mesh64(
+        vert_properties=np.ascontiguousarray(np.vstack([props, centres]), dtype=np.float64),
+        tri_verts=np.ascontiguousarray(remap[tri], dtype=np.uint64),
+        merge_from_vert=np.ascontiguousarray(remap[merge_from], dtype=np.uint64),
+        merge_to_vert=np.ascontiguousarray(remap[s.weld[merge_from]], dtype=np.uint64),
+        run_index=np.ascontiguousarray(np.asarray(run_index) * 3, dtype=np.uint64),
+        run_original_id=np.ascontiguousarray(run_ids, dtype=np.uint32),
+        face_id=np.ascontiguousarray(face_id),
+    )
+    manifold = m3d.Manifold(mesh)
+    status = manifold.status()
+    if status != m3d.Error.NoError:
+        raise MeshError(f"the geometry kernel rejects the mesh: {status.name}", kernel_status=status.name)
+    return manifold
+
+
 def _hull(points: F64) -> m3d.Manifold:
     return m3d.Manifold.hull_points(np.ascontiguousarray(points, dtype=np.float64))
+
+
+def _clipped_vertices(cell: Cell, lo: F64, hi: F64) -> F64:
+    """Corners of the cell ∩ the box [lo, hi] (cells reach far past the mesh: see cells.py)."""
+    if np.all(cell.lo >= lo) and np.all(cell.hi <= hi):
+        return cell.vertices
+    pad = 1e-3 * float(np.max(hi - lo))
+    box = np.array(
+        [
+            [1, 0, 0, -hi[0] - pad],
+            [-1, 0, 0, lo[0] - pad],
+            [0, 1, 0, -hi[1] - pad],
+            [0, -1, 0, lo[1] - pad],
+            [0, 0, 1, -hi[2] - pad],
+            [0, 0, -1, lo[2] - pad],
+        ]
+    )
+    inner = np.clip(cell.site, lo, hi)
+    planes = np.vstack([np.hstack([cell.normals, -cell.offsets[:, None]]), box])
+    if np.any(planes[:, :3] @ inner + planes[:, 3] >= 0):
+        return cell.vertices  # no interior point at hand: keep the whole cell (correct, only slower)
+    try:
+        return np.asarray(HalfspaceIntersection(planes, inner).intersections, dtype=np.float64)
+    except QhullError:
+        return cell.vertices
 
 
 def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
@@ -120,72 +189,203 @@ def cut(
     cells: list[Cell],
     extent: float,
     progress: Callable[[float], None] | None = None,
+    gap: float = 0.0,
+    use_band: bool = True,
 ) -> list[Piece]:
     """Every island of solid ∩ cell, for every cell, in cell order."""
-    live = [c for c in cells if np.all(c.hi >= solid.lo) and np.all(c.lo <= solid.hi)]
-    pieces: list[Piece] = []
-    groups: list[tuple[m3d.Manifold, list[Cell]]]
-    if solid.manifold.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
-        size = max(4, int(round(np.sqrt(len(live)))))
-        groups = []
-        for g in _groups(live, size):
-            pts = np.vstack([c.vertices for c in g])
-            centre = pts.mean(axis=0)
-            # a little larger than the group's cells, so its faces never graze a cell face
-            hull = _hull(centre + (pts - centre) * (1 + 1e-3))
-            part = solid.manifold ^ hull
-            groups.append((part, g))
-    else:
-        groups = [(solid.manifold, live)]
-    done = 0
-    for part, group in groups:
-        for cell in group:
-            piece = part ^ _hull(cell.vertices)
-            if piece.status() != m3d.Error.NoError:
-                raise EngineError(f"boolean failed for cell {cell.index}: {piece.status().name}")
-            if not piece.is_empty():
-                for island in piece.decompose():
-                    p = _read_piece(island, cell, solid.run_material, extent)
-                    if p is not None and p.volume > TOL.dust_volume * solid.volume:
-                        pieces.append(p)
-            done += 1
-            if progress is not None:
-                progress(done / max(1, len(live)))
+    s = solid.surface
+    band = find_band(s, cells, TOL.on_plane * extent) if use_band else no_band(s)
+    try:
+        pieces = _cut_band(solid, band, cells, progress)
+    except _BandFailed:
+        return cut(solid, cells, extent, progress, gap, use_band=False)
+    if not band.trivial and gap == 0:
+        total = sum(p.volume for p in pieces)
+        # the fans are exact by construction; this only guards against the unforeseen
+        if abs(total - solid.volume) > 1e-7 * abs(solid.volume):
+            return cut(solid, cells, extent, progress, gap, use_band=False)
     pieces.sort(key=lambda p: (p.cell, -p.volume))
     return pieces
 
 
-def _read_piece(island: m3d.Manifold, cell: Cell, run_material: dict[int, int], extent: float) -> Piece | None:
-    return read_piece(island, cell.index, [cell], run_material)
+def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None) -> list[Piece]:
+    kernel = kernel_solid(solid, band) if len(band.band_faces) else None
+    k_lo = k_hi = None
+    if kernel is not None and not kernel.is_empty():
+        box = kernel.bounding_box()
+        k_lo, k_hi = np.array(box[:3]), np.array(box[3:])
+    live = [c for c in cells if k_lo is not None and k_hi is not None and np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
+    pieces: list[Piece] = []
+    groups: list[tuple[m3d.Manifold, list[Cell]]]
+    if kernel is None or not live:
+        groups = []
+    elif kernel.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
+        assert k_lo is not None and k_hi is not None
+        size = max(4, int(round(np.sqrt(len(live)))))
+        groups = []
+        for g in _groups(live, size):
+            pts = np.vstack([_clipped_vertices(c, k_lo, k_hi) for c in g])
+            centre = pts.mean(axis=0)
+            # a little larger than the group's cells, so its faces never graze a cell face
+            hull = _hull(centre + (pts - centre) * (1 + 1e-3))
+            part = kernel ^ hull
+            # evaluate now: a lazy part would be flattened into every cell's boolean and recomputed there
+            part.status()
+            groups.append((part, g))
+    else:
+        groups = [(kernel, live)]
+    for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
+        for piece in _assemble(islands, cell, solid, band):
+            if piece.volume > TOL.dust_volume * abs(solid.volume):
+                pieces.append(piece)
+    if progress is not None:
+        progress(1.0)
+    return pieces
 
 
-def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
-    """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
+def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -> dict[int, tuple[Cell, list[_Raw]]]:
+    """Every island of part ∩ cell, for every group and cell, read back as arrays.
+
+    One kernel call per cell: batching cells into one call (moving copies of the
+    part apart) was 4-6× slower, manifold3d's transforms and compose cost more
+    than its per-call overhead (~0.25 ms for a small part).
+    """
+    out: dict[int, tuple[Cell, list[_Raw]]] = {}
+    for part, cells in groups:
+        for cell in cells:
+            raw = part ^ _hull(cell.vertices)
+            if raw.status() != m3d.Error.NoError:
+                raise EngineError(f"boolean failed for cell {cell.index}: {raw.status().name}")
+            if not raw.is_empty():
+                out[cell.index] = (cell, [_island(i.to_mesh64(normal_idx=0), solid) for i in raw.decompose()])
+    return out
+
+
+def _island(mesh: m3d.Mesh64, solid: Solid) -> _Raw:
+    """One island of a kernel result as arrays."""
+    props = np.asarray(mesh.vert_properties, dtype=np.float64)
+    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    if props.shape[1] < NPROP:  # only cut faces: no exterior properties
+        props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
+    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
+    run_id = np.repeat(np.asarray(mesh.run_original_id, dtype=np.int64), np.diff(run_index))
+    return _Raw(props, faces, _materials(run_id, solid.run_material), run_id == solid.fan_id, np.asarray(mesh.face_id))
+
+
+class _BandFailed(Exception):
+    """The band shortcut cannot be trusted for this input; cut the whole mesh instead."""
+
+
+@dataclass
+class _Raw:
+    """One island of (band + fans) ∩ cell as arrays."""
+
+    props: F64
+    faces: I64
+    material: I64  # per face: material index, or INTERIOR for cut faces and fans
+    fan: npt.NDArray[np.bool_]  # per face: a fan triangle (face_id is then its loop)
+    face_id: I64  # per face
+
+
+def _read_raw(island: m3d.Manifold, run_material: dict[int, int]) -> _Raw:
     mesh = island.to_mesh64(normal_idx=0)
     props = np.asarray(mesh.vert_properties, dtype=np.float64)
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
-    if len(faces) == 0:
-        return None
-    if props.shape[1] < NPROP:  # a piece made only of cut faces has no exterior properties
+    if props.shape[1] < NPROP:  # an island made only of cut faces has no exterior properties
         props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
     run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
     run_ids = np.asarray(mesh.run_original_id, dtype=np.int64)
-    face_material = np.full(len(faces), INTERIOR, dtype=np.int64)
-    for r, oid in enumerate(run_ids):
-        m = run_material.get(int(oid))
-        if m is not None:
-            face_material[run_index[r] : run_index[r + 1]] = m
-    positions = props[:, :3]
+    run_id = np.repeat(run_ids, np.diff(run_index)) if len(run_ids) else np.zeros(0, dtype=np.int64)
+    return _Raw(
+        props, faces, _materials(run_id, run_material), np.zeros(len(faces), dtype=bool), np.asarray(mesh.face_id)
+    )
+
+
+def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list[Piece]:
+    """Pieces from the kernel's islands: fans swapped back for their patches, islands a patch joins merged."""
+    if not islands:
+        return []
+    if not any(r.fan.any() for r in islands):
+        return [_piece(cell.index, r.props, r.faces, r.material, [cell]) for r in islands]
+    fan = [r.fan for r in islands]
+    fan_patch = [band.loop_patch[r.face_id[r.fan]] for r in islands]
+    patches = [np.unique(fp) for fp in fan_patch]
+    # every fan comes out whole (it lies inside the cell); if the kernel changed one (a
+    # degenerate input it simplified), putting the patch back would not close the piece
+    found = np.bincount(np.concatenate(fan_patch), minlength=len(band.patch_fans))
+    touched = np.flatnonzero(found)
+    if np.any(found[touched] != band.patch_fans[touched]):
+        raise _BandFailed(f"cell {cell.index}: the kernel changed a fan")
+    # islands that share a patch are one piece (e.g. the two ends of a branch through the cell)
+    parent = list(range(len(islands)))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    owner: dict[int, int] = {}
+    for i, ps in enumerate(patches):
+        for p in ps:
+            j = owner.setdefault(int(p), i)
+            parent[find(i)] = find(j)
+    members: dict[int, list[int]] = {}
+    for i in range(len(islands)):
+        members.setdefault(find(i), []).append(i)
+    out = []
+    for group in members.values():
+        parts_props = [islands[i].props for i in group]
+        parts_faces = []
+        parts_mat = []
+        offset = 0
+        for i in group:
+            r = islands[i]
+            keep = ~fan[i]
+            parts_faces.append(r.faces[keep] + offset)
+            parts_mat.append(r.material[keep])
+            offset += len(r.props)
+        group_patches = np.unique(np.concatenate([patches[i] for i in group]))
+        if len(group_patches):
+            pf = np.concatenate([band.patch_faces[int(p)] for p in group_patches])
+            verts, local = np.unique(solid.surface.faces[pf], return_inverse=True)
+            parts_props.append(_surface_props(solid.surface, verts))
+            parts_faces.append(local.reshape(-1, 3) + offset)
+            parts_mat.append(solid.surface.face_material[pf])
+        props = np.vstack(parts_props)
+        faces = np.vstack(parts_faces)
+        out.append(_piece(cell.index, props, faces, np.concatenate(parts_mat), [cell]))
+    return out
+
+
+def _surface_props(s: Surface, verts: I64) -> F64:
+    return np.hstack([s.positions[s.weld[verts]], s.normals[verts], s.uvs[verts], s.colors[verts]])
+
+
+def _materials(run_id: I64, run_material: dict[int, int]) -> I64:
+    """Material of each face from its run's original id; ids of no input run are cut faces."""
+    ids = np.fromiter(run_material.keys(), dtype=np.int64, count=len(run_material))
+    mats = np.fromiter(run_material.values(), dtype=np.int64, count=len(run_material))
+    order = np.argsort(ids)
+    ids, mats = ids[order], mats[order]
+    at = np.clip(np.searchsorted(ids, run_id), 0, max(len(ids) - 1, 0))
+    if len(ids) == 0:
+        return np.full(len(run_id), INTERIOR, dtype=np.int64)
+    return np.where(ids[at] == run_id, mats[at], INTERIOR)
+
+
+def _piece(index: int, props: F64, faces: I64, face_material: I64, cells: list[Cell]) -> Piece:
+    positions = np.ascontiguousarray(props[:, :3])
     face_neighbour = np.full(len(faces), -3, dtype=np.int64)
     face_normal = np.zeros((len(faces), 3))
     cut_faces = np.flatnonzero(face_material == INTERIOR)
-    if len(cut_faces):
+    if len(cut_faces) and cells:
         normals = np.vstack([c.normals for c in cells])
         offsets = np.concatenate([c.offsets for c in cells])
         neighbours = np.concatenate([c.neighbours for c in cells])
-        centroid = positions[faces[cut_faces]].mean(axis=1)
-        # a cut face lies on a plane of its cell and faces outwards along its normal
         tri = positions[faces[cut_faces]]
+        centroid = tri.mean(axis=1)
+        # a cut face lies on a plane of its cell and faces outwards along its normal
         geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         dist = np.abs(centroid @ normals.T - offsets[None, :]) + np.where(geo @ normals.T > 0, 0.0, np.inf)
         best = np.argmin(dist, axis=1)
@@ -201,5 +401,13 @@ def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material
         face_material=face_material,
         face_neighbour=face_neighbour,
         face_normal=face_normal,
-        volume=float(island.volume()),
+        volume=volume(positions, faces),
     )
+
+
+def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
+    """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
+    raw = _read_raw(island, run_material)
+    if len(raw.faces) == 0:
+        return None
+    return _piece(index, raw.props, raw.faces, raw.material, cells)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from .model import F64
 
@@ -16,6 +17,12 @@ def cross(a: F64, b: F64) -> F64:
     out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
     out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     return out
+
+
+def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
+    """Signed volume enclosed by a closed triangle mesh."""
+    t = positions[faces]
+    return float(np.einsum("ij,ij->", t[:, 0], cross(t[:, 1], t[:, 2]))) / 6.0
 
 
 def triangle_areas(tri: F64) -> F64:
@@ -67,3 +74,53 @@ def mass_properties(tri: F64, density: float = 1.0) -> MassProperties:
     ixz = -(zx - vol * c[2] * c[0])
     inertia = density * np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     return MassProperties(vol, c + shift, inertia)
+
+
+def mass_properties_many(tris: list[F64], density: float = 1.0) -> list[MassProperties]:
+    """``mass_properties`` of many closed meshes at once (one pass over all their triangles)."""
+    if not tris:
+        return []
+    counts = np.array([len(t) for t in tris])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    allt = np.concatenate(tris)
+    flat = allt.reshape(len(allt), 9)
+    lo = np.minimum.reduceat(np.minimum(np.minimum(flat[:, 0:3], flat[:, 3:6]), flat[:, 6:9]), starts)
+    hi = np.maximum.reduceat(np.maximum(np.maximum(flat[:, 0:3], flat[:, 3:6]), flat[:, 6:9]), starts)
+    shift = 0.5 * (lo + hi)
+    t = allt - np.repeat(shift, counts, axis=0)[:, None, :]
+    v0, v1, v2 = t[:, 0], t[:, 1], t[:, 2]
+    d = cross(v1 - v0, v2 - v0)
+    s0 = v0 + v1
+    f1 = s0 + v2
+    t1 = v0 * v0
+    t2 = t1 + v1 * s0
+    f2 = t2 + v2 * f1
+    f3 = v0 * t1 + v1 * t2 + v2 * f2
+    g0 = f2 + v0 * (f1 + v0)
+    g1 = f2 + v1 * (f1 + v1)
+    g2 = f2 + v2 * (f1 + v2)
+    terms = np.empty((len(t), 10))
+    terms[:, 0] = d[:, 0] * f1[:, 0] / 6.0
+    terms[:, 1:4] = d * f2 / 24.0
+    terms[:, 4:7] = d * f3 / 60.0
+    terms[:, 7] = d[:, 0] * (v0[:, 1] * g0[:, 0] + v1[:, 1] * g1[:, 0] + v2[:, 1] * g2[:, 0]) / 120.0
+    terms[:, 8] = d[:, 1] * (v0[:, 2] * g0[:, 1] + v1[:, 2] * g1[:, 1] + v2[:, 2] * g2[:, 1]) / 120.0
+    terms[:, 9] = d[:, 2] * (v0[:, 0] * g0[:, 2] + v1[:, 0] * g1[:, 2] + v2[:, 0] * g2[:, 2]) / 120.0
+    sums = np.add.reduceat(terms, starts, axis=0)
+    out = []
+    for k in range(len(tris)):
+        vol, first, second = float(sums[k, 0]), sums[k, 1:4], sums[k, 4:7]
+        xy, yz, zx = sums[k, 7:10]
+        if vol == 0:
+            out.append(MassProperties(0.0, shift[k].copy(), np.zeros((3, 3))))
+            continue
+        c = first / vol
+        ixx = second[1] + second[2] - vol * (c[1] ** 2 + c[2] ** 2)
+        iyy = second[0] + second[2] - vol * (c[2] ** 2 + c[0] ** 2)
+        izz = second[0] + second[1] - vol * (c[0] ** 2 + c[1] ** 2)
+        ixy = -(xy - vol * c[0] * c[1])
+        iyz = -(yz - vol * c[1] * c[2])
+        ixz = -(zx - vol * c[2] * c[0])
+        inertia = density * np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+        out.append(MassProperties(vol, c + shift[k], inertia))
+    return out

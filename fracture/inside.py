@@ -13,9 +13,15 @@ from .model import F64, I64
 
 
 class InsideTest:
-    """Reusable parity test for one closed mesh."""
+    """Reusable parity test for one closed mesh; the grid is built on the first query."""
 
     def __init__(self, positions: F64, faces: I64) -> None:
+        self._mesh: tuple[F64, I64] | None = (positions, faces)
+
+    def _build(self) -> None:
+        assert self._mesh is not None
+        positions, faces = self._mesh
+        self._mesh = None
         tri = positions[faces]
         self.tri = tri
         lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
@@ -38,6 +44,8 @@ class InsideTest:
         self.starts = np.searchsorted(key[order], np.arange(g * g + 1))
 
     def __call__(self, points: F64) -> np.ndarray:
+        if self._mesh is not None:
+            self._build()
         points = np.asarray(points, dtype=np.float64)
         out = np.zeros(len(points), dtype=bool)
         xy = points[:, :2]

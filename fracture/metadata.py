@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cut import INTERIOR, Piece
-from .geometry import mass_properties, triangle_areas
+from .geometry import mass_properties, mass_properties_many, triangle_areas
 from .model import F64
 
 
@@ -29,6 +29,33 @@ class PieceInfo:
 
 def face_areas(positions: F64, faces: np.ndarray) -> F64:
     return triangle_areas(positions[faces])
+
+
+def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceInfo]:
+    """``piece_info`` of every piece, with the mass properties computed in one pass."""
+    tris = [p.positions[p.faces] for p in pieces]
+    props = mass_properties_many(tris, density)
+    out = []
+    for k, (piece, tri, mp) in enumerate(zip(pieces, tris, props, strict=True)):
+        areas = triangle_areas(tri)
+        interior = piece.face_material == INTERIOR
+        lo, hi = piece.positions.min(axis=0), piece.positions.max(axis=0)
+        out.append(
+            PieceInfo(
+                id=k,
+                cell=piece.cell,
+                site=[float(x) for x in sites[piece.cell]],
+                volume=piece.volume,
+                mass=piece.volume * density,
+                centroid=mp.centroid.tolist(),
+                bounds=[lo.tolist(), hi.tolist()],
+                inertia=mp.inertia.tolist(),
+                surface_area=float(areas[~interior].sum()),
+                interior_area=float(areas[interior].sum()),
+                triangles=len(piece.faces),
+            )
+        )
+    return out
 
 
 def piece_info(index: int, piece: Piece, site: F64, density: float) -> PieceInfo:

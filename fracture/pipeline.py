@@ -21,7 +21,7 @@ from .errors import TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .io import load
-from .metadata import PieceInfo, contact_graph, piece_info
+from .metadata import PieceInfo, contact_graph, piece_infos
 from .model import Asset, Primitive, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
@@ -115,7 +115,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     hi = np.maximum(solid.hi, sites.max(axis=0)) + pad
     cells = voronoi_cells(sites, lo, hi, options.gap)
     progress("cut", 0.0)
-    pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f))
+    pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f), gap=options.gap)
     progress("interior", 0.0)  # cut faces are tagged by cut(); their attributes are made at export
     progress("cleanup", 0.0)
     notes: list[str] = []
@@ -132,7 +132,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
         if kept:
             notes.append(f"simplify: {kept} pieces kept unsimplified to stay closed")
     progress("metadata", 0.0)
-    infos = [piece_info(k, p, sites[p.cell], options.density) for k, p in enumerate(pieces)]
+    infos = piece_infos(pieces, sites, options.density)
     for (a, b), area in sorted(contact_graph(pieces).items()):
         infos[a].neighbours.append({"id": b, "area": area})
         infos[b].neighbours.append({"id": a, "area": area})

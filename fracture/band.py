@@ -1,0 +1,187 @@
+"""Band: which triangles need cutting at all.
+
+A triangle whose three corners lie strictly inside one convex cell lies wholly
+inside it, so the cut leaves it as it is. Such "pure" triangles form patches;
+only the band of the other triangles, near the cell faces, meets a cut plane.
+
+The geometry kernel still needs a closed solid, so every patch is replaced by a
+fan from the centre of each of its boundary loops. The fan lies in the convex
+hull of the loop, which lies strictly inside the patch's convex cell: it never
+meets a cell face and does not change which points of any cell face are inside
+the solid. So ``(band + fans) ∩ cell`` has exactly the cut faces and clipped
+band triangles of ``mesh ∩ cell``, and the fans come out untouched; putting the
+patches back in place of their fans gives the exact piece. The booleans then
+see the band (a few per cent of a large mesh) instead of the whole mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .cells import Cell
+from .model import F64, I64, Surface
+
+#: a patch is worth replacing only when it saves the kernel this many triangles
+_MIN_PURE_FRACTION = 0.15
+
+
+@dataclass
+class Band:
+    """The triangles that need cutting, and the patches that do not.
+
+    band_faces   : (b,) int64 indices into ``surface.faces`` of triangles to cut
+    fan_faces    : (f, 3) int64 fan triangles; index >= n_vertices means loop centre (index - n_vertices)
+    fan_loop     : (f,) int64 the loop each fan triangle closes
+    loop_centres : (l, 3) float64
+    loop_patch   : (l,) int64 the patch each loop bounds
+    patch_faces  : list of int64 arrays, the surface faces of each patch
+    patch_cell   : (p,) int64 position in ``cells`` of each patch's cell
+    patch_fans   : (p,) int64 number of fan triangles that close each patch
+    """
+
+    band_faces: I64
+    fan_faces: I64
+    fan_loop: I64
+    loop_centres: F64
+    loop_patch: I64
+    patch_faces: list[I64]
+    patch_cell: I64
+    n_vertices: int
+    patch_fans: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def trivial(self) -> bool:
+        return len(self.patch_faces) == 0
+
+
+def no_band(surface: Surface) -> Band:
+    """Every triangle is cut (the plain boolean per cell)."""
+    empty = np.zeros(0, dtype=np.int64)
+    return Band(
+        band_faces=np.arange(len(surface.faces), dtype=np.int64),
+        fan_faces=np.zeros((0, 3), dtype=np.int64),
+        fan_loop=empty,
+        loop_centres=np.zeros((0, 3)),
+        loop_patch=empty,
+        patch_faces=[],
+        patch_cell=empty,
+        n_vertices=len(surface.positions),
+    )
+
+
+def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
+    """Split the surface into the band and the patches of triangles inside one cell.
+
+    ``margin``: a corner counts as inside a cell only this far (world units)
+    from each of its planes, so fans stay clear of every cell face.
+    """
+    positions = surface.positions
+    n = len(positions)
+    welded = surface.weld[surface.faces]
+    m = len(welded)
+    if m == 0 or len(cells) < 2:
+        return no_band(surface)
+    reps = np.flatnonzero(surface.weld == np.arange(n))  # faces index only these after welding
+    label = _vertex_cells(positions, reps, cells, margin)
+    corner = label[welded]
+    pure = (corner[:, 0] >= 0) & (corner[:, 0] == corner[:, 1]) & (corner[:, 1] == corner[:, 2])
+    # a triangle with a repeated corner pairs its own edges: leave it to the kernel
+    pure &= (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
+    if pure.sum() < _MIN_PURE_FRACTION * m:
+        return no_band(surface)
+
+    # half-edges and their twins (a validated surface is closed: every edge has exactly two faces)
+    start = welded.reshape(-1)
+    end = welded[:, [1, 2, 0]].reshape(-1)
+    face_of = np.repeat(np.arange(m, dtype=np.int64), 3)
+    key = np.minimum(start, end) * n + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    twin = np.full(3 * m, -1, dtype=np.int64)
+    first = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))  # ks is sorted: runs of equal keys
+    count = np.diff(np.append(first, len(ks)))
+    # an edge with exactly two half-edges pairs them; anything else (degenerate, odd) stays in the band
+    two = first[count == 2]
+    twin[order[two]] = order[two + 1]
+    twin[order[two + 1]] = order[two]
+    pure[face_of[twin < 0]] = False
+
+    # patches must meet their band along simple loops: drop pure faces around pinch vertices
+    while True:
+        twin_face = face_of[np.maximum(twin, 0)]
+        boundary = pure[face_of] & ~pure[twin_face]
+        outgoing = np.bincount(start[boundary], minlength=n)
+        pinch = outgoing > 1
+        if not pinch.any():
+            break
+        pure[pinch[welded].any(axis=1)] = False
+    if pure.sum() < _MIN_PURE_FRACTION * m:
+        return no_band(surface)
+
+    # patches: connected pure faces (twins of pure faces are pure only within the same cell)
+    inner = pure[face_of] & pure[twin_face] & (face_of < twin_face)
+    graph = coo_matrix((np.ones(int(inner.sum())), (face_of[inner], twin_face[inner])), shape=(m, m))
+    _, comp = connected_components(graph, directed=False)
+    # a patch without boundary is a whole body inside one cell: the kernel takes it as it is
+    # (it drops degenerate sheets that are closed only by index)
+    bounded = np.zeros(m, dtype=bool)
+    bounded[comp[face_of[boundary]]] = True
+    pure &= bounded[comp]
+    boundary &= pure[face_of]
+    pure_faces = np.flatnonzero(pure)
+    patch_of_comp, patch_of_face = np.unique(comp[pure_faces], return_inverse=True)
+    n_patch = len(patch_of_comp)
+    by_patch = np.argsort(patch_of_face, kind="stable")
+    cuts = np.searchsorted(patch_of_face[by_patch], np.arange(n_patch + 1))
+    patch_faces = [pure_faces[by_patch[cuts[p] : cuts[p + 1]]] for p in range(n_patch)]
+    patch_cell = corner[pure_faces[by_patch[cuts[:-1]]], 0]
+    face_patch = np.full(m, -1, dtype=np.int64)
+    face_patch[pure_faces] = patch_of_face
+
+    # loops: the boundary half-edges of the patches; no pinches, so each vertex starts one
+    b_start, b_end = start[boundary], end[boundary]
+    nodes, local = np.unique(np.concatenate([b_start, b_end]), return_inverse=True)
+    a, b = local[: len(b_start)], local[len(b_start) :]
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(nodes), len(nodes)))
+    n_loops, loop_of_node = connected_components(g, directed=False)
+    loop_of_edge = loop_of_node[a]
+    count = np.bincount(loop_of_node, minlength=n_loops).astype(np.float64)
+    centres = np.stack(
+        [np.bincount(loop_of_node, weights=positions[nodes, k], minlength=n_loops) / count for k in range(3)], axis=1
+    )
+    loop_patch = np.zeros(n_loops, dtype=np.int64)
+    loop_patch[loop_of_edge] = face_patch[face_of[boundary]]
+    fan = np.stack([b_start, b_end, n + loop_of_edge], axis=1)
+    return Band(
+        band_faces=np.flatnonzero(~pure),
+        fan_faces=fan,
+        fan_loop=loop_of_edge,
+        loop_centres=centres,
+        loop_patch=loop_patch,
+        patch_faces=patch_faces,
+        patch_cell=patch_cell.astype(np.int64),
+        n_vertices=n,
+        patch_fans=np.bincount(loop_patch[loop_of_edge], minlength=n_patch),
+    )
+
+
+def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -> I64:
+    """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1."""
+    label = np.full(len(positions), -1, dtype=np.int64)
+    sites = np.array([c.site for c in cells])
+    near = np.asarray(cKDTree(sites).query(positions[used])[1], dtype=np.int64)
+    order = np.argsort(near, kind="stable")
+    cuts = np.searchsorted(near[order], np.arange(len(cells) + 1))
+    for k, cell in enumerate(cells):
+        sel = used[order[cuts[k] : cuts[k + 1]]]
+        if len(sel) == 0:
+            continue
+        # nearest site is only the candidate: the cell's own planes decide (gaps shrink cells)
+        depth = (positions[sel] @ cell.normals.T - cell.offsets).max(axis=1)
+        label[sel[depth < -margin]] = k
+    return label
