@@ -1,8 +1,8 @@
 """The embedded backend: SQLite job store, blob directory and a process pool in this process.
 
-State changes come from two sides — requests on the event loop and the pool's dispatcher
-thread — and are serialised by one lock; subscribers (SSE, ``Prefer: wait``) are woken on
-the event loop.
+State changes come from two sides — requests (in the routes' worker threads, ``blocking_io``)
+and the pool's dispatcher thread — and are serialised by one lock; subscribers (SSE,
+``Prefer: wait``) live on the event loop and are woken there.
 """
 
 from __future__ import annotations
@@ -35,6 +35,12 @@ MAX_ATTEMPTS_ACROSS_RESTARTS = 3
 
 
 class LocalBackend:
+    #: the routes call ``get``/``submit``/``cancel``/``readiness`` (and scrape the gauges) in a
+    #: worker thread (``service.jobs.backend.call``): they do SQLite and file I/O (the upload's
+    #: rename and directory fsync). Safe from any thread: the store serialises its one connection
+    #: with a lock, the cache its accounting, and ``submit`` checks and inserts under ``_lock``
+    blocking_io = True
+
     def __init__(self, settings: Settings, metrics: Metrics) -> None:
         self.settings = settings
         self.metrics = metrics
@@ -109,7 +115,7 @@ class LocalBackend:
             "cache_corruptions": self.blobs.corruptions,
         }
 
-    # -- requests (event loop) ----------------------------------------------------------
+    # -- requests (a worker thread each; subscribe and wait on the event loop) -----------
 
     def get(self, job_id: str) -> Job | None:
         # no backend lock: a read must not wait for a submission that is storing its upload

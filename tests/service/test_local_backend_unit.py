@@ -1,0 +1,74 @@
+"""The embedded backend without a server: its log order, and its calls from worker threads."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from service.config import load_settings
+from service.jobs.backend import Submission, Upload, call
+from service.jobs.local import LocalBackend
+from service.jobs.pool import Task
+from service.metrics import Metrics
+
+
+def test_job_queued_is_logged_before_the_pool_can_start_it(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
+
+    # the pool's dispatcher at its fastest: it starts the job the moment it is handed over
+    def submit_and_start(task: Task) -> None:
+        backend.on_started(task.job_id)
+
+    backend.pool.submit = submit_and_start  # type: ignore[method-assign]
+    data = b"not a mesh; never read"
+    upload = backend.blobs.new_temp()
+    upload.write(data)
+    upload.close()
+    sha = hashlib.sha256(data).hexdigest()
+    job_id = "b" * 64
+    with caplog.at_level(logging.INFO, logger="fracture.jobs"):
+        backend.submit(Upload(Path(upload.name), sha, len(data), "glb"), job_id, {"pieces": 2})
+    states = [r.getMessage() for r in caplog.records if r.getMessage().startswith("job ")]
+    assert states == ["job queued", "job running"]
+    backend.store.close()
+
+
+def test_concurrent_submissions_in_threads_share_one_job(tmp_path: Path) -> None:
+    """The routes run the embedded backend in worker threads; the same job still runs once."""
+    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())
+    assert backend.blocking_io
+    handed: list[str] = []
+    threads: set[int] = set()
+
+    def slow_submit(task: Task) -> None:
+        time.sleep(0.05)  # a slow hand-over widens any window between the check and the insert
+        handed.append(task.job_id)
+
+    backend.pool.submit = slow_submit  # type: ignore[method-assign]
+    data = b"the same upload, twenty times"
+    sha = hashlib.sha256(data).hexdigest()
+
+    def upload() -> Upload:
+        f = backend.blobs.new_temp()
+        f.write(data)
+        f.close()
+        return Upload(Path(f.name), sha, len(data), "glb")
+
+    def submit(up: Upload) -> Submission:
+        threads.add(threading.get_ident())
+        return backend.submit(up, "c" * 64, {"pieces": 2})
+
+    async def twenty() -> list[Submission]:
+        return await asyncio.gather(*(call(backend, submit, upload()) for _ in range(20)))
+
+    outcomes = sorted(s.outcome for s in asyncio.run(twenty()))
+    assert outcomes == ["computed"] + ["deduplicated"] * 19
+    assert handed == ["c" * 64]
+    assert threading.get_ident() not in threads  # off the event loop's thread
+    backend.store.close()
