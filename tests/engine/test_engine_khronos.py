@@ -23,9 +23,11 @@ SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 co
 #: repaired multi-body assets whose closed bodies overlap (pairwise intersections 30 %, 0.03 % and
 #: 0.6 % of the volume): repair replaces them by their exact union, so the input is one solid that
 #: does not intersect itself and the pieces sum to the union's volume
-OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf"}
+OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf", "BrainStem.glb"}
 #: overlapping bodies that are still cut as they are
-SELF_CROSSING = {"ToyCar/ToyCar.gltf"}
+#: (BrainStem's 376 closed bodies overlap by 15 % of their volume: it passed before only because
+#: the sweep compared the pieces with the self-intersecting input's double-counted volume)
+SELF_CROSSING = {"ToyCar/ToyCar.gltf", "BrainStem.glb"}
 #: united, but the cut leaves collapsed faces along the union's seams
 SLIVER_PIECES = {"WaterBottle/WaterBottle.gltf"}
 #: what the sweep expects to be rejected, and with what
@@ -46,9 +48,9 @@ def _param(name: str) -> object:
         marks.append(
             pytest.mark.xfail(
                 strict=True,
-                reason="engine limit: repair's hole fills of the car body cross its own surface, so the body "
-                "is one self-intersecting solid; the union of the bodies is then not clean (edges where "
-                "bodies touch) and they are cut as they are: piece volumes miss the input by ~2e-5 relative",
+                reason="engine limit: repair's hole fills of a main body cross its own surface (a self-intersecting "
+                "solid, kept with a note); ToyCar's union is then not clean and the bodies are cut as they are, "
+                "BrainStem's union leaves slivers: volumes miss by ~1e-5..2e-5 relative, some pieces not closed",
             )
         )
     if name in SLIVER_PIECES:
