@@ -14,6 +14,8 @@ from ..model import Asset, Image, Material, Primitive
 def load_with_trimesh(data: bytes, fmt: str) -> Asset:
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=fmt, process=False, maintain_order=True)
+    except MemoryError:
+        raise  # not the file's fault: the service reports it as out-of-memory
     except Exception as exc:  # trimesh raises anything from ValueError to IndexError on bad files
         raise UnreadableFileError(f"{fmt.upper()} file could not be parsed: {type(exc).__name__}: {exc}") from None
     geoms: list[trimesh.Trimesh]

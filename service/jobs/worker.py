@@ -186,8 +186,9 @@ def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str,
         summary = summarize(json.loads(manifest_bytes), len(zip_bytes))
         return ("done", job_id, {"artifacts": artifacts, "summary": summary, "stages": progress.finish()})
     except FractureError as exc:
-        # the OBJ/STL/PLY loader reports any parser exception as unreadable-file, MemoryError too:
-        # that is not a property of the input (and must not be cached as one)
+        # an input error raised while handling a MemoryError (a loader that wraps every parser
+        # exception; the OBJ/STL/PLY one did before it let MemoryError through) is not a property
+        # of the input, and must not be cached as one
         error = out_of_memory() if isinstance(exc.__context__, MemoryError) else exc.to_dict()
     except MemoryError:
         error = out_of_memory()
