@@ -26,7 +26,6 @@ from .errors import EngineError, MeshError
 from .geometry import cross, volume
 from .model import F64, I64, U32, Surface
 from .tolerances import TOL
-from .validate import signed_volume
 
 INTERIOR = -2  # face_material of a triangle made by the cut
 NPROP = 12  # x y z | nx ny nz | u v | r g b a
@@ -95,7 +94,7 @@ def build_solid(surface: Surface) -> Solid:
         order=order,
         run_material={int(i): m for i, m in zip(ids, run_materials, strict=True)},
         fan_id=int(first_id + len(run_materials)),
-        volume=signed_volume(positions, surface.welded_faces()),
+        volume=volume(positions, surface.faces),
         lo=positions.min(axis=0),
         hi=positions.max(axis=0),
     )
@@ -184,6 +183,25 @@ def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
     return _groups([cells[i] for i in order[:half]], size) + _groups([cells[i] for i in order[half:]], size)
 
 
+def _split(part: m3d.Manifold, cells: list[Cell], corners: dict[int, F64]) -> list[tuple[m3d.Manifold, list[Cell]]]:
+    """Groups of about √K neighbouring cells, each with the part of the mesh near it.
+
+    A group's part is the mesh ∩ the hull of its cells (a little larger, so its
+    faces never graze a cell face); each cell's exact boolean then sees only that.
+    One level only: halving recursively was slower, each split cuts a cap across
+    the whole mesh and the caps cost more than the smaller parts save.
+    """
+    out = []
+    for group in _groups(cells, max(4, int(round(np.sqrt(len(cells)))))):
+        pts = np.vstack([corners[c.index] for c in group])
+        centre = pts.mean(axis=0)
+        sub = part ^ _hull(centre + (pts - centre) * (1 + 1e-3))
+        # evaluate now: a lazy part would be flattened into every cell's boolean and recomputed there
+        sub.status()
+        out.append((sub, group))
+    return out
+
+
 def cut(
     solid: Solid,
     cells: list[Cell],
@@ -221,17 +239,8 @@ def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[f
         groups = []
     elif kernel.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
         assert k_lo is not None and k_hi is not None
-        size = max(4, int(round(np.sqrt(len(live)))))
-        groups = []
-        for g in _groups(live, size):
-            pts = np.vstack([_clipped_vertices(c, k_lo, k_hi) for c in g])
-            centre = pts.mean(axis=0)
-            # a little larger than the group's cells, so its faces never graze a cell face
-            hull = _hull(centre + (pts - centre) * (1 + 1e-3))
-            part = kernel ^ hull
-            # evaluate now: a lazy part would be flattened into every cell's boolean and recomputed there
-            part.status()
-            groups.append((part, g))
+        corners = {c.index: _clipped_vertices(c, k_lo, k_hi) for c in live}
+        groups = _split(kernel, live, corners)
     else:
         groups = [(kernel, live)]
     for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
@@ -348,14 +357,24 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
         group_patches = np.unique(np.concatenate([patches[i] for i in group]))
         if len(group_patches):
             pf = np.concatenate([band.patch_faces[int(p)] for p in group_patches])
-            verts, local = np.unique(solid.surface.faces[pf], return_inverse=True)
+            verts, local = _compact(solid.surface.faces[pf], len(solid.surface.positions))
             parts_props.append(_surface_props(solid.surface, verts))
-            parts_faces.append(local.reshape(-1, 3) + offset)
+            parts_faces.append(local + offset)
             parts_mat.append(solid.surface.face_material[pf])
         props = np.vstack(parts_props)
         faces = np.vstack(parts_faces)
         out.append(_piece(cell.index, props, faces, np.concatenate(parts_mat), [cell]))
     return out
+
+
+def _compact(faces: I64, n: int) -> tuple[I64, I64]:
+    """The vertices ``faces`` use and the faces re-indexed onto them (a mark array: no sort)."""
+    used = np.zeros(n, dtype=bool)
+    used[faces] = True
+    verts = np.flatnonzero(used)
+    remap = np.empty(n, dtype=np.int64)
+    remap[verts] = np.arange(len(verts))
+    return verts, remap[faces]
 
 
 def _surface_props(s: Surface, verts: I64) -> F64:

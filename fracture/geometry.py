@@ -21,8 +21,10 @@ def cross(a: F64, b: F64) -> F64:
 
 def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
     """Signed volume enclosed by a closed triangle mesh."""
-    t = positions[faces]
-    return float(np.einsum("ij,ij->", t[:, 0], cross(t[:, 1], t[:, 2]))) / 6.0
+    x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers
+    a, b, c = faces.T
+    det = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c]) + z[a] * (x[b] * y[c] - y[b] * x[c])
+    return float(det.sum()) / 6.0
 
 
 def triangle_areas(tri: F64) -> F64:
@@ -76,20 +78,26 @@ def mass_properties(tri: F64, density: float = 1.0) -> MassProperties:
     return MassProperties(vol, c + shift, inertia)
 
 
-def mass_properties_many(tris: list[F64], density: float = 1.0) -> list[MassProperties]:
-    """``mass_properties`` of many closed meshes at once (one pass over all their triangles)."""
-    if not tris:
-        return []
-    counts = np.array([len(t) for t in tris])
+def mass_properties_many(
+    positions: list[F64], faces: list[npt.NDArray[np.int64]], density: float = 1.0
+) -> tuple[list[MassProperties], F64]:
+    """``mass_properties`` of many closed meshes at once (one pass over all their triangles).
+
+    Also returns the area of every triangle, all meshes concatenated.
+    """
+    if not positions:
+        return [], np.zeros(0)
+    counts = np.array([len(f) for f in faces])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    allt = np.concatenate(tris)
-    flat = allt.reshape(len(allt), 9)
-    lo = np.minimum.reduceat(np.minimum(np.minimum(flat[:, 0:3], flat[:, 3:6]), flat[:, 6:9]), starts)
-    hi = np.maximum.reduceat(np.maximum(np.maximum(flat[:, 0:3], flat[:, 3:6]), flat[:, 6:9]), starts)
-    shift = 0.5 * (lo + hi)
-    t = allt - np.repeat(shift, counts, axis=0)[:, None, :]
-    v0, v1, v2 = t[:, 0], t[:, 1], t[:, 2]
-    d = cross(v1 - v0, v2 - v0)
+    shift = np.array([0.5 * (p.min(axis=0) + p.max(axis=0)) for p in positions])
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in positions])[:-1]])
+    # coordinates as contiguous rows (axis, triangle): the sums below are memory-bound
+    pts = np.concatenate([p - c for p, c in zip(positions, shift, strict=True)]).T.copy()
+    tri = np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])
+    v0, v1, v2 = pts[:, tri[:, 0]], pts[:, tri[:, 1]], pts[:, tri[:, 2]]
+    e1, e2 = v1 - v0, v2 - v0
+    d = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]])
+    areas = 0.5 * np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     s0 = v0 + v1
     f1 = s0 + v2
     t1 = v0 * v0
@@ -99,16 +107,16 @@ def mass_properties_many(tris: list[F64], density: float = 1.0) -> list[MassProp
     g0 = f2 + v0 * (f1 + v0)
     g1 = f2 + v1 * (f1 + v1)
     g2 = f2 + v2 * (f1 + v2)
-    terms = np.empty((len(t), 10))
-    terms[:, 0] = d[:, 0] * f1[:, 0] / 6.0
-    terms[:, 1:4] = d * f2 / 24.0
-    terms[:, 4:7] = d * f3 / 60.0
-    terms[:, 7] = d[:, 0] * (v0[:, 1] * g0[:, 0] + v1[:, 1] * g1[:, 0] + v2[:, 1] * g2[:, 0]) / 120.0
-    terms[:, 8] = d[:, 1] * (v0[:, 2] * g0[:, 1] + v1[:, 2] * g1[:, 1] + v2[:, 2] * g2[:, 1]) / 120.0
-    terms[:, 9] = d[:, 2] * (v0[:, 0] * g0[:, 2] + v1[:, 0] * g1[:, 2] + v2[:, 0] * g2[:, 2]) / 120.0
-    sums = np.add.reduceat(terms, starts, axis=0)
+    terms = np.empty((10, len(tri)))
+    terms[0] = d[0] * f1[0] / 6.0
+    terms[1:4] = d * f2 / 24.0
+    terms[4:7] = d * f3 / 60.0
+    terms[7] = d[0] * (v0[1] * g0[0] + v1[1] * g1[0] + v2[1] * g2[0]) / 120.0
+    terms[8] = d[1] * (v0[2] * g0[1] + v1[2] * g1[1] + v2[2] * g2[1]) / 120.0
+    terms[9] = d[2] * (v0[0] * g0[2] + v1[0] * g1[2] + v2[0] * g2[2]) / 120.0
+    sums = np.add.reduceat(terms, starts, axis=1).T
     out = []
-    for k in range(len(tris)):
+    for k in range(len(positions)):
         vol, first, second = float(sums[k, 0]), sums[k, 1:4], sums[k, 4:7]
         xy, yz, zx = sums[k, 7:10]
         if vol == 0:
@@ -123,4 +131,4 @@ def mass_properties_many(tris: list[F64], density: float = 1.0) -> list[MassProp
         ixz = -(zx - vol * c[2] * c[0])
         inertia = density * np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
         out.append(MassProperties(vol, c + shift[k], inertia))
-    return out
+    return out, areas

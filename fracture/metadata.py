@@ -33,12 +33,14 @@ def face_areas(positions: F64, faces: np.ndarray) -> F64:
 
 def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceInfo]:
     """``piece_info`` of every piece, with the mass properties computed in one pass."""
-    tris = [p.positions[p.faces] for p in pieces]
-    props = mass_properties_many(tris, density)
+    props, areas = mass_properties_many([p.positions for p in pieces], [p.faces for p in pieces], density)
+    counts = np.array([len(p.faces) for p in pieces], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    interior_all = np.concatenate([p.face_material == INTERIOR for p in pieces]) if pieces else np.zeros(0, bool)
+    inner = np.add.reduceat(np.where(interior_all, areas, 0.0), starts) if pieces else np.zeros(0)
+    whole = np.add.reduceat(areas, starts) if pieces else np.zeros(0)
     out = []
-    for k, (piece, tri, mp) in enumerate(zip(pieces, tris, props, strict=True)):
-        areas = triangle_areas(tri)
-        interior = piece.face_material == INTERIOR
+    for k, (piece, mp) in enumerate(zip(pieces, props, strict=True)):
         lo, hi = piece.positions.min(axis=0), piece.positions.max(axis=0)
         out.append(
             PieceInfo(
@@ -50,8 +52,8 @@ def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceIn
                 centroid=mp.centroid.tolist(),
                 bounds=[lo.tolist(), hi.tolist()],
                 inertia=mp.inertia.tolist(),
-                surface_area=float(areas[~interior].sum()),
-                interior_area=float(areas[interior].sum()),
+                surface_area=float(whole[k] - inner[k]),
+                interior_area=float(inner[k]),
                 triangles=len(piece.faces),
             )
         )
