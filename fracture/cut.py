@@ -5,9 +5,11 @@ and are interpolated where a cut crosses a triangle. Each material is its own
 run with a reserved original id, so every output triangle says whether it is
 exterior (and of which material) or was made by the cut.
 
-For large meshes with many cells the mesh is first cut by the convex hull of
-each group of neighbouring cells, so each exact per-cell boolean only sees the
-part of the mesh near its cell; pieces are identical, the work is not.
+The kernel only sees the band of triangles near the cell faces (``band.py``):
+patches of triangles inside one cell are replaced by fans and put back after
+the cut. For large bands with many cells the band is first cut by the convex
+hull of each group of about √K neighbouring cells, so each cell's exact boolean
+only sees the mesh near it. Pieces are identical either way; the work is not.
 """
 
 from __future__ import annotations
@@ -276,9 +278,8 @@ def _island(mesh: m3d.Mesh64, solid: Solid) -> _Raw:
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
     if props.shape[1] < NPROP:  # only cut faces: no exterior properties
         props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
-    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
-    run_id = np.repeat(np.asarray(mesh.run_original_id, dtype=np.int64), np.diff(run_index))
-    return _Raw(props, faces, _materials(run_id, solid.run_material), run_id == solid.fan_id, np.asarray(mesh.face_id))
+    material, fan = _run_faces(mesh, solid.run_material, solid.fan_id)
+    return _Raw(props, faces, material, fan, np.asarray(mesh.face_id))
 
 
 class _BandFailed(Exception):
@@ -379,6 +380,15 @@ def _compact(faces: I64, n: int) -> tuple[I64, I64]:
 
 def _surface_props(s: Surface, verts: I64) -> F64:
     return np.hstack([s.positions[s.weld[verts]], s.normals[verts], s.uvs[verts], s.colors[verts]])
+
+
+def _run_faces(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> tuple[I64, npt.NDArray[np.bool_]]:
+    """Per face: its material (INTERIOR for cut faces) and whether it is a fan, from the mesh's runs."""
+    index = np.asarray(mesh.run_index, dtype=np.int64)
+    counts = (index[1:] - index[:-1]) // 3
+    ids = [int(i) for i in mesh.run_original_id]
+    material = np.repeat(np.array([run_material.get(i, INTERIOR) for i in ids], dtype=np.int64), counts)
+    return material, np.repeat(np.array([i == fan_id for i in ids], dtype=bool), counts)
 
 
 def _materials(run_id: I64, run_material: dict[int, int]) -> I64:

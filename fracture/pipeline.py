@@ -27,7 +27,7 @@ from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
 from .sites import make_sites
 from .tolerances import TOL
-from .validate import Limits, check, to_surface, topology
+from .validate import Limits, check, to_surface, topology, unite_bodies
 
 Source = str | Path | bytes | Asset | trimesh.Trimesh
 Progress = Callable[[str, float], None]
@@ -97,8 +97,13 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
     if repair:
         topo = topology(surface.positions, surface.welded_faces())
         if not (topo.closed and topo.misoriented_edges == 0 and topo.volume > 0):
-            surface = repair_surface(surface)
-    check(surface, limits)
+            surface = repair_surface(surface)  # unites overlapping bodies too
+            check(surface, limits)
+            return surface
+    topo = check(surface, limits)
+    if topo.bodies > 1:
+        # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
+        surface = unite_bodies(surface)
     return surface
 
 

@@ -256,6 +256,9 @@ def unite_bodies(surface: Surface) -> Surface:
     cuts = np.searchsorted(labels[order], np.arange(n_bodies + 1))
     bodies = [order[cuts[b] : cuts[b + 1]] for b in range(n_bodies)]
     pos = surface.positions[surface.weld]
+    if any(signed_volume(pos, welded[f]) < 0 for f in bodies):
+        # an inward-facing body is a cavity (a hollow ball): uniting would fill it in
+        return surface
     boxes = np.array([[pos[welded[f]].min(axis=(0, 1)), pos[welded[f]].max(axis=(0, 1))] for f in bodies])
     lo, hi = boxes[:, 0], boxes[:, 1]
     touch = np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]), axis=2)
