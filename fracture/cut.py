@@ -23,7 +23,7 @@ import numpy.typing as npt
 from scipy.spatial import HalfspaceIntersection, QhullError
 
 from .band import Band, find_band, no_band
-from .cells import Cell
+from .cells import BOX_FACE, Cell
 from .errors import EngineError, MeshError
 from .geometry import cross, volume
 from .model import F64, I64, U32, Surface
@@ -246,9 +246,9 @@ def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[f
     else:
         groups = [(kernel, live)]
     for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
-        for piece in _assemble(islands, cell, solid, band):
-            if piece.volume > TOL.dust_volume * abs(solid.volume):
-                pieces.append(piece)
+        pieces.extend(_assemble(islands, cell, solid, band))
+    _tag_and_measure(pieces, {c.index: c for c in cells})
+    pieces = [p for p in pieces if p.volume > TOL.dust_volume * abs(solid.volume)]
     if progress is not None:
         progress(1.0)
     return pieces
@@ -316,7 +316,7 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
     if not islands:
         return []
     if not any(r.fan.any() for r in islands):
-        return [_piece(cell.index, r.props, r.faces, r.material, [cell]) for r in islands]
+        return [_bare_piece(cell.index, r.props, r.faces, r.material) for r in islands]
     fan = [r.fan for r in islands]
     fan_patch = [band.loop_patch[r.face_id[r.fan]] for r in islands]
     patches = [np.unique(fp) for fp in fan_patch]
@@ -364,7 +364,7 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
             parts_mat.append(solid.surface.face_material[pf])
         props = np.vstack(parts_props)
         faces = np.vstack(parts_faces)
-        out.append(_piece(cell.index, props, faces, np.concatenate(parts_mat), [cell]))
+        out.append(_bare_piece(cell.index, props, faces, np.concatenate(parts_mat)))
     return out
 
 
@@ -401,6 +401,74 @@ def _materials(run_id: I64, run_material: dict[int, int]) -> I64:
     if len(ids) == 0:
         return np.full(len(run_id), INTERIOR, dtype=np.int64)
     return np.where(ids[at] == run_id, mats[at], INTERIOR)
+
+
+def _bare_piece(index: int, props: F64, faces: I64, face_material: I64) -> Piece:
+    """A piece whose cut faces are not yet matched to their planes and whose volume is not yet known."""
+    return Piece(
+        cell=index,
+        positions=np.ascontiguousarray(props[:, :3]),
+        faces=faces,
+        normals=props[:, 3:6],
+        uvs=props[:, 6:8],
+        colors=props[:, 8:12],
+        face_material=face_material,
+        face_neighbour=np.full(len(faces), -3, dtype=np.int64),
+        face_normal=np.zeros((len(faces), 3)),
+        volume=0.0,
+    )
+
+
+def _tag_and_measure(pieces: list[Piece], cells: dict[int, Cell]) -> None:
+    """Match every cut face to its cell plane and measure every volume, for all pieces in one pass.
+
+    Per piece this was ~15 small numpy calls: most of a small piece's Python cost.
+    """
+    if not pieces:
+        return
+    order = sorted(cells)
+    slot = {index: k for k, index in enumerate(order)}
+    width = max(len(cells[index].offsets) for index in order)
+    normals = np.zeros((len(order), width, 3))
+    offsets = np.full((len(order), width), np.inf)  # padding planes are never nearest
+    neighbours = np.full((len(order), width), BOX_FACE, dtype=np.int64)
+    for k, index in enumerate(order):
+        cell = cells[index]
+        m = len(cell.offsets)
+        normals[k, :m], offsets[k, :m], neighbours[k, :m] = cell.normals, cell.offsets, cell.neighbours
+    counts = np.array([len(p.faces) for p in pieces])
+    base = np.concatenate([[0], np.cumsum([len(p.positions) for p in pieces])[:-1]])
+    x, y, z = np.concatenate([p.positions for p in pieces]).T.copy()
+    faces = np.concatenate([p.faces + b for p, b in zip(pieces, base, strict=True)])
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    det = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c]) + z[a] * (x[b] * y[c] - y[b] * x[c])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    volumes = np.add.reduceat(det, starts) / 6.0
+    material = np.concatenate([p.face_material for p in pieces])
+    cut_faces = np.flatnonzero(material == INTERIOR)
+    if len(cut_faces):
+        owner = np.repeat(np.array([slot[p.cell] for p in pieces]), counts)[cut_faces]
+        fa, fb, fc = a[cut_faces], b[cut_faces], c[cut_faces]
+        pa = np.stack([x[fa], y[fa], z[fa]], axis=1)
+        pb = np.stack([x[fb], y[fb], z[fb]], axis=1)
+        pc = np.stack([x[fc], y[fc], z[fc]], axis=1)
+        centroid = (pa + pb + pc) / 3.0
+        geo = cross(pb - pa, pc - pa)
+        n = normals[owner]  # (f, width, 3)
+        # a cut face lies on a plane of its cell and faces outwards along its normal
+        dist = np.abs(np.einsum("fj,fpj->fp", centroid, n) - offsets[owner])
+        dist[np.einsum("fj,fpj->fp", geo, n) <= 0] = np.inf
+        best = np.argmin(dist, axis=1)
+        all_neighbour = np.full(len(faces), -3, dtype=np.int64)
+        all_normal = np.zeros((len(faces), 3))
+        all_neighbour[cut_faces] = neighbours[owner, best]
+        all_normal[cut_faces] = n[np.arange(len(cut_faces)), best]
+    for k, p in enumerate(pieces):
+        p.volume = float(volumes[k])
+        if len(cut_faces):
+            span = slice(starts[k], starts[k] + counts[k])
+            p.face_neighbour = all_neighbour[span]
+            p.face_normal = all_normal[span]
 
 
 def _piece(index: int, props: F64, faces: I64, face_material: I64, cells: list[Cell]) -> Piece:

@@ -91,20 +91,29 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     by_cell: dict[int, list[int]] = {}
     for k, p in enumerate(pieces):
         by_cell.setdefault(p.cell, []).append(k)
-    # area each piece shows towards each neighbouring cell
-    toward: list[dict[int, tuple[F64, np.ndarray]]] = []
-    for p in pieces:
-        idx = np.flatnonzero((p.face_material == INTERIOR) & (p.face_neighbour >= 0))
-        groups: dict[int, tuple[F64, np.ndarray]] = {}
-        areas = face_areas(p.positions, p.faces[idx])
-        nb = p.face_neighbour[idx]
-        order = np.argsort(nb, kind="stable")
-        uniq, start = np.unique(nb[order], return_index=True)
-        bounds = np.append(start, len(order))
-        for g, j in enumerate(uniq):
+    # area each piece shows towards each neighbouring cell, for all pieces in one pass
+    toward: list[dict[int, tuple[F64, np.ndarray]]] = [{} for _ in pieces]
+    if pieces:
+        counts = np.array([len(p.faces) for p in pieces])
+        face_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        vert_start = np.concatenate([[0], np.cumsum([len(p.positions) for p in pieces])[:-1]])
+        material = np.concatenate([p.face_material for p in pieces])
+        neighbour = np.concatenate([p.face_neighbour for p in pieces])
+        chosen = np.flatnonzero((material == INTERIOR) & (neighbour >= 0))
+        owner = np.repeat(np.arange(len(pieces)), counts)[chosen]
+        positions = np.concatenate([p.positions for p in pieces])
+        faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])[chosen]
+        areas = triangle_areas(positions[faces])
+        nb = neighbour[chosen]
+        order = np.lexsort((nb, owner))
+        key_o, key_n = owner[order], nb[order]
+        cuts = np.flatnonzero((key_o[1:] != key_o[:-1]) | (key_n[1:] != key_n[:-1])) + 1
+        bounds = np.concatenate([[0], cuts, [len(order)]])
+        local = chosen - face_start[owner]
+        for g in range(len(bounds) - 1):
             sel = order[bounds[g] : bounds[g + 1]]
-            groups[int(j)] = (areas[sel], idx[sel])
-        toward.append(groups)
+            if len(sel):
+                toward[int(key_o[bounds[g]])][int(key_n[bounds[g]])] = (areas[sel], local[sel])
     measured: dict[tuple[int, int], float] = {}
     for a, p in enumerate(pieces):
         for j, (areas, sel) in toward[a].items():
