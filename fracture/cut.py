@@ -26,6 +26,7 @@ from .band import Band, find_band, no_band
 from .cells import BOX_FACE, Cell
 from .errors import EngineError, MeshError
 from .geometry import cross, volume
+from .inside import InsideTest
 from .model import F64, I64, U32, Surface
 from .tolerances import TOL
 
@@ -216,19 +217,21 @@ def cut(
     s = solid.surface
     band = find_band(s, cells, TOL.on_plane * extent) if use_band else no_band(s)
     try:
-        pieces = _cut_band(solid, band, cells, progress)
+        pieces = _cut_band(solid, band, cells, progress, shortcuts=use_band)
     except _BandFailed:
         return cut(solid, cells, extent, progress, gap, use_band=False)
-    if not band.trivial and gap == 0:
+    if use_band and gap == 0:
         total = sum(p.volume for p in pieces)
-        # the fans are exact by construction; this only guards against the unforeseen
+        # the fans and whole cells are exact by construction; this only guards against the unforeseen
         if abs(total - solid.volume) > 1e-7 * abs(solid.volume):
             return cut(solid, cells, extent, progress, gap, use_band=False)
     pieces.sort(key=lambda p: (p.cell, -p.volume))
     return pieces
 
 
-def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None) -> list[Piece]:
+def _cut_band(
+    solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None, shortcuts: bool = True
+) -> list[Piece]:
     kernel = kernel_solid(solid, band) if len(band.band_faces) else None
     k_lo = k_hi = None
     if kernel is not None and not kernel.is_empty():
@@ -236,6 +239,10 @@ def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[f
         k_lo, k_hi = np.array(box[:3]), np.array(box[3:])
     live = [c for c in cells if k_lo is not None and k_hi is not None and np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
     pieces: list[Piece] = []
+    if live and shortcuts:
+        with_patch = {cells[int(k)].index for k in band.patch_cell}
+        whole, live = _cells_off_the_surface(solid, band, live, with_patch)
+        pieces.extend(_cell_piece(c) for c in whole)
     groups: list[tuple[m3d.Manifold, list[Cell]]]
     if kernel is None or not live:
         groups = []
@@ -252,6 +259,50 @@ def _cut_band(solid: Solid, band: Band, cells: list[Cell], progress: Callable[[f
     if progress is not None:
         progress(1.0)
     return pieces
+
+
+def _cells_off_the_surface(
+    solid: Solid, band: Band, cells: list[Cell], with_patch: set[int]
+) -> tuple[list[Cell], list[Cell]]:
+    """(cells wholly inside the solid, cells that still need a boolean).
+
+    A cell whose box meets no box of a kernel triangle (band or fan) and that
+    holds no patch does not meet the surface: it is wholly inside or wholly
+    outside, as its site is. Its piece is the cell itself, no kernel call.
+    The site's side is read by ray parity along two axes; if they disagree
+    (a ray grazing an edge) the cell just gets its boolean.
+    """
+    s = solid.surface
+    n = len(s.positions)
+    verts = np.vstack([s.positions[s.weld], band.loop_centres]) if len(band.loop_centres) else s.positions[s.weld]
+    faces = np.vstack([s.faces[band.band_faces], band.fan_faces]) if len(band.fan_faces) else s.faces[band.band_faces]
+    welded = np.where(faces < n, s.weld[np.minimum(faces, n - 1)], faces)
+    tri = verts[welded]
+    t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
+    free = []
+    for k, c in enumerate(cells):
+        if c.index in with_patch:
+            continue
+        lo, hi = c.lo, c.hi
+        if not np.any(np.all(t_hi >= lo, axis=1) & np.all(t_lo <= hi, axis=1)):
+            free.append(k)
+    if not free:
+        return [], cells
+    sites = np.array([cells[k].site for k in free])
+    along_z = InsideTest(verts, welded)(sites)
+    along_x = InsideTest(verts[:, [1, 2, 0]], welded)(sites[:, [1, 2, 0]])
+    inside = [cells[k] for k, a, b in zip(free, along_z, along_x, strict=True) if a and b]
+    decided = {cells[k].index for k, a, b in zip(free, along_z, along_x, strict=True) if a == b}
+    return inside, [c for c in cells if c.index not in decided]
+
+
+def _cell_piece(cell: Cell) -> Piece:
+    """A cell wholly inside the solid, as a piece: every face is a crack face."""
+    mesh = _hull(cell.vertices).to_mesh64()
+    positions = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    props = np.hstack([positions, np.zeros((len(positions), NPROP - 3))])
+    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    return _bare_piece(cell.index, props, faces, np.full(len(faces), INTERIOR, dtype=np.int64))
 
 
 def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -> dict[int, tuple[Cell, list[_Raw]]]:
