@@ -83,10 +83,24 @@ def test_413_comes_before_the_body_is_read(server: Server) -> None:
             b"POST /v1/fractures HTTP/1.1\r\nHost: x\r\nContent-Type: model/gltf-binary\r\n"
             b"Content-Length: 1073741824\r\n\r\nglTF" + bytes(1020)
         )
-        reply = sock.recv(65536)
+        reply = b""
+        # headers and body may come in separate packets: read until the announced body is here
+        while b"\r\n\r\n" not in reply or len(reply.split(b"\r\n\r\n", 1)[1]) < _content_length(reply):
+            chunk = sock.recv(65536)
+            if not chunk:
+                break
+            reply += chunk
     assert reply.startswith(b"HTTP/1.1 413"), reply[:200]
     assert b"/problems/payload-too-large" in reply
     assert server.healthy()
+
+
+def _content_length(reply: bytes) -> int:
+    head = reply.split(b"\r\n\r\n", 1)[0].lower()
+    for line in head.split(b"\r\n"):
+        if line.startswith(b"content-length:"):
+            return int(line.split(b":", 1)[1])
+    return 0
 
 
 def test_wrong_content_type_is_415(client: httpx.Client) -> None:

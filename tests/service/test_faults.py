@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -82,23 +83,31 @@ def test_sigterm_drains_lets_the_running_job_finish_and_exits_0(make_server: Cal
     srv.process.send_signal(signal.SIGTERM)
     # draining: the process is still finishing the job, and takes no new submission
     refused = False
+    accepted: set[str] = set()  # uvicorn serves for up to ~0.1 s after the signal, before it stops listening
     deadline = time.monotonic() + 30
     while srv.process.poll() is None and time.monotonic() < deadline and not refused:
         try:
-            httpx.post(f"{srv.url}/v1/fractures", content=box_glb(), headers={"Content-Type": GLB}, timeout=2)
+            r = httpx.post(f"{srv.url}/v1/fractures", content=box_glb(), headers={"Content-Type": GLB}, timeout=2)
+            if r.status_code == 202:
+                accepted.add(r.json()["id"])
         except httpx.TransportError:
             refused = True
         time.sleep(0.05)
     assert refused, "a submission was accepted after SIGTERM"
     assert srv.process.wait(90) == 0
-    log = srv.log()
-    assert '"msg":"backend stopping","running":1' in log
-    assert '"msg":"backend stopped","running":0,"queued":1' in log
+    events = {e["msg"]: e for e in _json_lines(srv.log()) if e.get("msg", "").startswith("backend st")}
+    assert events["backend stopping"]["running"] == 1
+    # nothing is left running; the small job is still queued, unless the heavy one finished before
+    # the drain began and the small one ran in its place
+    assert events["backend stopped"]["running"] == 0
+    assert events["backend stopped"]["queued"] <= 1 + len(accepted)
     again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
     c2 = again.client()
     finished = c2.get(f"/v1/fractures/{running}").json()
     assert finished["status"] == "succeeded" and finished["result"]["pieces"] == HEAVY["pieces"]
     assert wait_job(c2, queued)["status"] == "succeeded"
+    for job_id in accepted:
+        assert wait_job(c2, job_id)["status"] == "succeeded"
 
 
 def test_sigterm_past_the_grace_period_stops_the_job_and_it_reruns_at_start(
@@ -186,3 +195,13 @@ def _alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def _json_lines(text: str) -> list[dict[str, object]]:
+    out = []
+    for line in text.splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
