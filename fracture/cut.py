@@ -26,7 +26,6 @@ from .band import Band, find_band, no_band
 from .cells import BOX_FACE, Cell
 from .errors import EngineError, MeshError
 from .geometry import cross, volume
-from .inside import InsideTest
 from .model import F64, I64, U32, Surface
 from .tolerances import TOL
 
@@ -279,21 +278,40 @@ def _cells_off_the_surface(
     welded = np.where(faces < n, s.weld[np.minimum(faces, n - 1)], faces)
     tri = verts[welded]
     t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
-    free = []
-    for k, c in enumerate(cells):
-        if c.index in with_patch:
-            continue
-        lo, hi = c.lo, c.hi
-        if not np.any(np.all(t_hi >= lo, axis=1) & np.all(t_lo <= hi, axis=1)):
-            free.append(k)
+    candidates = [k for k, c in enumerate(cells) if c.index not in with_patch]
+    free: list[int] = []
+    for start in range(0, len(candidates), 16):  # boxes of 16 cells against all triangle boxes at once
+        block = candidates[start : start + 16]
+        lo = np.array([cells[k].lo for k in block])[:, None, :]
+        hi = np.array([cells[k].hi for k in block])[:, None, :]
+        meets = np.all((t_hi[None] >= lo) & (t_lo[None] <= hi), axis=2).any(axis=1)
+        free.extend(k for k, m in zip(block, meets, strict=True) if not m)
     if not free:
         return [], cells
     sites = np.array([cells[k].site for k in free])
-    along_z = InsideTest(verts, welded)(sites)
-    along_x = InsideTest(verts[:, [1, 2, 0]], welded)(sites[:, [1, 2, 0]])
+    along_z = _parity(tri, sites, 2)
+    along_x = _parity(tri, sites, 0)
     inside = [cells[k] for k, a, b in zip(free, along_z, along_x, strict=True) if a and b]
     decided = {cells[k].index for k, a, b in zip(free, along_z, along_x, strict=True) if a == b}
     return inside, [c for c in cells if c.index not in decided]
+
+
+def _parity(tri: F64, points: F64, axis: int) -> npt.NDArray[np.bool_]:
+    """Whether each point is inside the closed triangles ``tri`` (m, 3, 3): parity of a ray along +axis."""
+    u, v = [(1, 2), (2, 0), (0, 1)][axis]
+    out = np.zeros(len(points), dtype=bool)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    d = (b[:, v] - c[:, v]) * (a[:, u] - c[:, u]) + (c[:, u] - b[:, u]) * (a[:, v] - c[:, v])
+    ok = d != 0
+    for k, p in enumerate(points):
+        with np.errstate(divide="ignore", invalid="ignore"):  # flat triangles (d == 0) never count
+            w0 = ((b[:, v] - c[:, v]) * (p[u] - c[:, u]) + (c[:, u] - b[:, u]) * (p[v] - c[:, v])) / d
+            w1 = ((c[:, v] - a[:, v]) * (p[u] - c[:, u]) + (a[:, u] - c[:, u]) * (p[v] - c[:, v])) / d
+            w2 = 1.0 - w0 - w1
+            hit = ok & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+            depth = w0 * a[:, axis] + w1 * b[:, axis] + w2 * c[:, axis]
+        out[k] = int(np.count_nonzero(hit & (depth > p[axis]))) % 2 == 1
+    return out
 
 
 def _cell_piece(cell: Cell) -> Piece:
