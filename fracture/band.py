@@ -174,7 +174,7 @@ def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -
     """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1."""
     label = np.full(len(positions), -1, dtype=np.int64)
     sites = np.array([c.site for c in cells])
-    near = np.asarray(cKDTree(sites).query(positions[used])[1], dtype=np.int64)
+    near = np.asarray(cKDTree(sites).query(positions[used], workers=-1)[1], dtype=np.int64)
     order = np.argsort(near, kind="stable")
     cuts = np.searchsorted(near[order], np.arange(len(cells) + 1))
     for k, cell in enumerate(cells):

@@ -186,15 +186,17 @@ def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
 
 
 def _split(part: m3d.Manifold, cells: list[Cell], corners: dict[int, F64]) -> list[tuple[m3d.Manifold, list[Cell]]]:
-    """Groups of about √K neighbouring cells, each with the part of the mesh near it.
+    """Groups of at most 2√K neighbouring cells, each with the part of the mesh near it.
 
     A group's part is the mesh ∩ the hull of its cells (a little larger, so its
     faces never graze a cell face); each cell's exact boolean then sees only that.
     One level only: halving recursively was slower, each split cuts a cap across
-    the whole mesh and the caps cost more than the smaller parts save.
+    the whole mesh and the caps cost more than the smaller parts save; and groups
+    of 2√K beat √K (328k triangles, 100 cells: 1.34 s against 1.45 s), since a
+    cell's boolean costs about the same on a part twice the size.
     """
     out = []
-    for group in _groups(cells, max(4, int(round(np.sqrt(len(cells)))))):
+    for group in _groups(cells, max(4, int(round(2.0 * np.sqrt(len(cells)))))):
         pts = np.vstack([corners[c.index] for c in group])
         centre = pts.mean(axis=0)
         sub = part ^ _hull(centre + (pts - centre) * (1 + 1e-3))
