@@ -165,8 +165,9 @@ def _worker_footprint_mib() -> int:
 
 
 def test_a_job_over_the_worker_memory_limit_fails_and_the_pool_recovers(make_server: Callable[..., Server]) -> None:
-    # room for what a worker maps at start and a small job, not for a 330k-triangle mesh
-    limit = max(MIN_WORKER_MEMORY_MB, _worker_footprint_mib() + 128)
+    # room for what a worker maps at start and a small job, not for a 330k-triangle mesh in 100 pieces
+    # (~340 MB above the start footprint; 4 pieces came within 128 MiB once the engine got leaner)
+    limit = max(MIN_WORKER_MEMORY_MB, _worker_footprint_mib() + 64)
     srv = make_server(
         FRACTURE_WORKERS="1",
         FRACTURE_WORKER_MAX_MEMORY_MB=str(limit),
@@ -175,7 +176,7 @@ def test_a_job_over_the_worker_memory_limit_fails_and_the_pool_recovers(make_ser
     )
     c = srv.client()
     assert submit(c, box_glb(), {"pieces": 3, "seed": 7}, wait=60).json()["status"] == "succeeded"
-    job = submit(c, sphere_glb(7), {"pieces": 4}, wait=120).json()
+    job = submit(c, sphere_glb(7), {"pieces": 100}, wait=120).json()
     assert job["status"] == "failed", job
     error = job["error"]
     assert error["memory_limit_mb"] == limit and "FRACTURE_WORKER_MAX_MEMORY_MB" in error["detail"]
@@ -186,7 +187,7 @@ def test_a_job_over_the_worker_memory_limit_fails_and_the_pool_recovers(make_ser
     assert submit(c, box_glb(), {"pieces": 3, "seed": 8}, wait=60).json()["status"] == "succeeded"
     assert metric(c, "fracture_worker_restarts_total", reason=error["code"]) == 1
     # not a property of the input: submitted again (to a server with room), it runs again
-    assert submit(c, sphere_glb(7), {"pieces": 4}).status_code == 202
+    assert submit(c, sphere_glb(7), {"pieces": 100}).status_code == 202
 
 
 def _alive(pid: int) -> bool:
