@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import httpx
 from service_util import Server, box_glb, submit, unique_seed
@@ -63,8 +64,15 @@ def test_static_files_revalidate_and_hide_the_tooling(client: httpx.Client) -> N
 def test_one_json_log_line_per_request_with_its_ids(client: httpx.Client, server: Server) -> None:
     job = submit(client, box_glb(), {"pieces": 2, "seed": unique_seed()}, wait=30).json()
     client.get(f"/v1/fractures/{job['id']}", headers={"X-Request-ID": "log-check-1"})
-    lines = [json.loads(line) for line in server.log().splitlines() if line.startswith("{")]
-    request = [e for e in lines if e.get("request_id") == "log-check-1" and e["msg"] == "request"]
+    # the access line is written once the response has gone out, and the log reaches the file a
+    # moment later: wait for it (a loaded machine took longer than the GET's return)
+    deadline = time.monotonic() + 10
+    while True:
+        lines = [json.loads(line) for line in server.log().splitlines() if line.startswith("{")]
+        request = [e for e in lines if e.get("request_id") == "log-check-1" and e["msg"] == "request"]
+        if request or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert len(request) == 1
     assert request[0]["job_id"] == job["id"] and request[0]["status"] == 200 and request[0]["ms"] >= 0
     states = [e["msg"] for e in lines if e.get("job_id") == job["id"] and e["msg"].startswith("job ")]
