@@ -35,7 +35,7 @@ class Band:
     """The triangles that need cutting, and the patches that do not.
 
     band_faces   : (b,) int64 indices into ``surface.faces`` of triangles to cut
-    fan_faces    : (f, 3) int64 fan triangles; index >= n_vertices means loop centre (index - n_vertices)
+    fan_faces    : (f, 3) int64 fan triangles; an index n + l (n surface vertices) is loop centre l
     fan_loop     : (f,) int64 the loop each fan triangle closes
     loop_centres : (l, 3) float64
     loop_patch   : (l,) int64 the patch each loop bounds
@@ -51,7 +51,6 @@ class Band:
     loop_patch: I64
     patch_faces: list[I64]
     patch_cell: I64
-    n_vertices: int
     patch_fans: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
@@ -70,7 +69,6 @@ def no_band(surface: Surface) -> Band:
         loop_patch=empty,
         patch_faces=[],
         patch_cell=empty,
-        n_vertices=len(surface.positions),
     )
 
 
@@ -165,7 +163,6 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
         loop_patch=loop_patch,
         patch_faces=patch_faces,
         patch_cell=patch_cell.astype(np.int64),
-        n_vertices=n,
         patch_fans=np.bincount(loop_patch[loop_of_edge], minlength=n_patch),
     )
 

@@ -94,19 +94,32 @@ def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
         if gap > 0:
             inner = neighbours != BOX_FACE
             offsets = offsets - np.where(inner, gap / 2, 0.0)
-            verts = _halfspace_vertices(normals, offsets, sites[i], gap)
+            verts = _halfspace_vertices(normals, offsets, sites[i])
             if verts is None:
                 continue  # the gap swallowed the whole cell
         cells.append(Cell(i, sites[i], verts, normals, offsets, neighbours))
     return cells
 
 
-def _halfspace_vertices(normals: F64, offsets: F64, site: F64, gap: float) -> F64 | None:
-    inside = offsets - normals @ site
-    if np.any(inside <= 1e-12):
-        return None  # the site itself is within gap / 2 of a face: nothing left
+def clipped_vertices(cell: Cell, lo: F64, hi: F64) -> F64:
+    """Corners of the cell ∩ the box [lo, hi] (padded by 1e-3): cells reach far past the mesh."""
+    if np.all(cell.lo >= lo) and np.all(cell.hi <= hi):
+        return cell.vertices
+    pad = 1e-3 * float(np.max(hi - lo))
+    eye = np.eye(3)
+    normals = np.vstack([cell.normals, eye, -eye])
+    offsets = np.concatenate([cell.offsets, hi + pad, -(lo - pad)])
+    verts = _halfspace_vertices(normals, offsets, np.clip(cell.site, lo, hi))
+    # no interior point at hand: keep the whole cell (correct, only slower)
+    return cell.vertices if verts is None else verts
+
+
+def _halfspace_vertices(normals: F64, offsets: F64, inner: F64) -> F64 | None:
+    """Corners of {x : normals · x <= offsets}, or None when ``inner`` is not strictly inside."""
+    if np.any(offsets - normals @ inner <= 1e-12):
+        return None  # e.g. the site within gap / 2 of a face: nothing left
     try:
-        hs = HalfspaceIntersection(np.hstack([normals, -offsets[:, None]]), site)
+        hs = HalfspaceIntersection(np.hstack([normals, -offsets[:, None]]), inner)
     except QhullError:
         return None
     return np.asarray(hs.intersections, dtype=np.float64)

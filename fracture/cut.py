@@ -20,10 +20,9 @@ from dataclasses import dataclass
 import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import HalfspaceIntersection, QhullError
 
 from .band import Band, find_band, no_band
-from .cells import BOX_FACE, Cell
+from .cells import BOX_FACE, Cell, clipped_vertices
 from .errors import EngineError, MeshError
 from .geometry import cross, volume
 from .model import F64, I64, U32, Surface
@@ -149,31 +148,6 @@ def _hull(points: F64) -> m3d.Manifold:
     return m3d.Manifold.hull_points(np.ascontiguousarray(points, dtype=np.float64))
 
 
-def _clipped_vertices(cell: Cell, lo: F64, hi: F64) -> F64:
-    """Corners of the cell ∩ the box [lo, hi] (cells reach far past the mesh: see cells.py)."""
-    if np.all(cell.lo >= lo) and np.all(cell.hi <= hi):
-        return cell.vertices
-    pad = 1e-3 * float(np.max(hi - lo))
-    box = np.array(
-        [
-            [1, 0, 0, -hi[0] - pad],
-            [-1, 0, 0, lo[0] - pad],
-            [0, 1, 0, -hi[1] - pad],
-            [0, -1, 0, lo[1] - pad],
-            [0, 0, 1, -hi[2] - pad],
-            [0, 0, -1, lo[2] - pad],
-        ]
-    )
-    inner = np.clip(cell.site, lo, hi)
-    planes = np.vstack([np.hstack([cell.normals, -cell.offsets[:, None]]), box])
-    if np.any(planes[:, :3] @ inner + planes[:, 3] >= 0):
-        return cell.vertices  # no interior point at hand: keep the whole cell (correct, only slower)
-    try:
-        return np.asarray(HalfspaceIntersection(planes, inner).intersections, dtype=np.float64)
-    except QhullError:
-        return cell.vertices
-
-
 def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
     """Split cells into spatially compact groups by recursive median cuts of their sites."""
     if len(cells) <= size:
@@ -249,13 +223,14 @@ def _cut_band(
         groups = []
     elif kernel.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
         assert k_lo is not None and k_hi is not None
-        corners = {c.index: _clipped_vertices(c, k_lo, k_hi) for c in live}
+        corners = {c.index: clipped_vertices(c, k_lo, k_hi) for c in live}
         groups = _split(kernel, live, corners)
     else:
         groups = [(kernel, live)]
     for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
         pieces.extend(_assemble(islands, cell, solid, band))
-    _tag_and_measure(pieces, {c.index: c for c in cells})
+    by_index = {c.index: c for c in cells}
+    _tag_and_measure(pieces, [[by_index[p.cell]] for p in pieces])
     pieces = [p for p in pieces if p.volume > TOL.dust_volume * abs(solid.volume)]
     if progress is not None:
         progress(1.0)
@@ -374,12 +349,8 @@ def _read_raw(island: m3d.Manifold, run_material: dict[int, int]) -> _Raw:
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
     if props.shape[1] < NPROP:  # an island made only of cut faces has no exterior properties
         props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
-    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
-    run_ids = np.asarray(mesh.run_original_id, dtype=np.int64)
-    run_id = np.repeat(run_ids, np.diff(run_index)) if len(run_ids) else np.zeros(0, dtype=np.int64)
-    return _Raw(
-        props, faces, _materials(run_id, run_material), np.zeros(len(faces), dtype=bool), np.asarray(mesh.face_id)
-    )
+    material, _ = _run_faces(mesh, run_material, fan_id=-1)
+    return _Raw(props, faces, material, np.zeros(len(faces), dtype=bool), np.asarray(mesh.face_id))
 
 
 def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list[Piece]:
@@ -462,18 +433,6 @@ def _run_faces(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> t
     return material, np.repeat(np.array([i == fan_id for i in ids], dtype=bool), counts)
 
 
-def _materials(run_id: I64, run_material: dict[int, int]) -> I64:
-    """Material of each face from its run's original id; ids of no input run are cut faces."""
-    ids = np.fromiter(run_material.keys(), dtype=np.int64, count=len(run_material))
-    mats = np.fromiter(run_material.values(), dtype=np.int64, count=len(run_material))
-    order = np.argsort(ids)
-    ids, mats = ids[order], mats[order]
-    at = np.clip(np.searchsorted(ids, run_id), 0, max(len(ids) - 1, 0))
-    if len(ids) == 0:
-        return np.full(len(run_id), INTERIOR, dtype=np.int64)
-    return np.where(ids[at] == run_id, mats[at], INTERIOR)
-
-
 def _bare_piece(index: int, props: F64, faces: I64, face_material: I64) -> Piece:
     """A piece whose cut faces are not yet matched to their planes and whose volume is not yet known."""
     return Piece(
@@ -490,23 +449,33 @@ def _bare_piece(index: int, props: F64, faces: I64, face_material: I64) -> Piece
     )
 
 
-def _tag_and_measure(pieces: list[Piece], cells: dict[int, Cell]) -> None:
-    """Match every cut face to its cell plane and measure every volume, for all pieces in one pass.
+def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
+    """Match every cut face to a plane of its piece's cells and measure every volume, in one pass.
 
-    Per piece this was ~15 small numpy calls: most of a small piece's Python cost.
+    ``cells_of[k]``: the cells whose planes piece k's cut faces lie on (its own cell, or all the
+    cells of a merged piece). Per piece this was ~15 small numpy calls: most of a small piece's
+    Python cost.
     """
     if not pieces:
         return
-    order = sorted(cells)
-    slot = {index: k for k, index in enumerate(order)}
-    width = max(len(cells[index].offsets) for index in order)
-    normals = np.zeros((len(order), width, 3))
-    offsets = np.full((len(order), width), np.inf)  # padding planes are never nearest
-    neighbours = np.full((len(order), width), BOX_FACE, dtype=np.int64)
-    for k, index in enumerate(order):
-        cell = cells[index]
-        m = len(cell.offsets)
-        normals[k, :m], offsets[k, :m], neighbours[k, :m] = cell.normals, cell.offsets, cell.neighbours
+    planes = [
+        (
+            np.vstack([c.normals for c in cs]),
+            np.concatenate([c.offsets for c in cs]),
+            np.concatenate([c.neighbours for c in cs]),
+        )
+        if cs
+        else None
+        for cs in cells_of
+    ]
+    width = max([len(pl[1]) for pl in planes if pl is not None], default=1)
+    normals = np.zeros((len(pieces), width, 3))
+    offsets = np.full((len(pieces), width), np.inf)  # padding planes are never nearest
+    neighbours = np.full((len(pieces), width), BOX_FACE, dtype=np.int64)
+    for k, pl in enumerate(planes):
+        if pl is not None:
+            m = len(pl[1])
+            normals[k, :m], offsets[k, :m], neighbours[k, :m] = pl
     counts = np.array([len(p.faces) for p in pieces])
     base = np.concatenate([[0], np.cumsum([len(p.positions) for p in pieces])[:-1]])
     x, y, z = np.concatenate([p.positions for p in pieces]).T.copy()
@@ -518,7 +487,7 @@ def _tag_and_measure(pieces: list[Piece], cells: dict[int, Cell]) -> None:
     material = np.concatenate([p.face_material for p in pieces])
     cut_faces = np.flatnonzero(material == INTERIOR)
     if len(cut_faces):
-        owner = np.repeat(np.array([slot[p.cell] for p in pieces]), counts)[cut_faces]
+        owner = np.repeat(np.arange(len(pieces)), counts)[cut_faces]
         fa, fb, fc = a[cut_faces], b[cut_faces], c[cut_faces]
         pa = np.stack([x[fa], y[fa], z[fa]], axis=1)
         pb = np.stack([x[fb], y[fb], z[fb]], axis=1)
@@ -542,40 +511,11 @@ def _tag_and_measure(pieces: list[Piece], cells: dict[int, Cell]) -> None:
             p.face_normal = all_normal[span]
 
 
-def _piece(index: int, props: F64, faces: I64, face_material: I64, cells: list[Cell]) -> Piece:
-    positions = np.ascontiguousarray(props[:, :3])
-    face_neighbour = np.full(len(faces), -3, dtype=np.int64)
-    face_normal = np.zeros((len(faces), 3))
-    cut_faces = np.flatnonzero(face_material == INTERIOR)
-    if len(cut_faces) and cells:
-        normals = np.vstack([c.normals for c in cells])
-        offsets = np.concatenate([c.offsets for c in cells])
-        neighbours = np.concatenate([c.neighbours for c in cells])
-        tri = positions[faces[cut_faces]]
-        centroid = tri.mean(axis=1)
-        # a cut face lies on a plane of its cell and faces outwards along its normal
-        geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        dist = np.abs(centroid @ normals.T - offsets[None, :]) + np.where(geo @ normals.T > 0, 0.0, np.inf)
-        best = np.argmin(dist, axis=1)
-        face_neighbour[cut_faces] = neighbours[best]
-        face_normal[cut_faces] = normals[best]
-    return Piece(
-        cell=index,
-        positions=positions,
-        faces=faces,
-        normals=props[:, 3:6],
-        uvs=props[:, 6:8],
-        colors=props[:, 8:12],
-        face_material=face_material,
-        face_neighbour=face_neighbour,
-        face_normal=face_normal,
-        volume=volume(positions, faces),
-    )
-
-
 def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
     """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
     raw = _read_raw(island, run_material)
     if len(raw.faces) == 0:
         return None
-    return _piece(index, raw.props, raw.faces, raw.material, cells)
+    piece = _bare_piece(index, raw.props, raw.faces, raw.material)
+    _tag_and_measure([piece], [cells])
+    return piece

@@ -40,44 +40,6 @@ class MassProperties:
     inertia: F64  # (3, 3) about the centroid, scaled by density
 
 
-def mass_properties(tri: F64, density: float = 1.0) -> MassProperties:
-    """Volume, centroid and inertia tensor of a closed triangle mesh (m, 3, 3).
-
-    Eberly's polyhedral mass properties (divergence theorem), evaluated around
-    the bounding-box centre for precision.
-    """
-    shift = 0.5 * (tri.reshape(-1, 3).min(axis=0) + tri.reshape(-1, 3).max(axis=0))
-    t = tri - shift
-    v0, v1, v2 = t[:, 0], t[:, 1], t[:, 2]
-    d = cross(v1 - v0, v2 - v0)
-    s0 = v0 + v1
-    f1 = s0 + v2
-    t1 = v0 * v0
-    t2 = t1 + v1 * s0
-    f2 = t2 + v2 * f1
-    f3 = v0 * t1 + v1 * t2 + v2 * f2
-    g0 = f2 + v0 * (f1 + v0)
-    g1 = f2 + v1 * (f1 + v1)
-    g2 = f2 + v2 * (f1 + v2)
-    vol = float((d[:, 0] * f1[:, 0]).sum()) / 6.0
-    first = (d * f2).sum(axis=0) / 24.0
-    second = (d * f3).sum(axis=0) / 60.0
-    xy = float((d[:, 0] * (v0[:, 1] * g0[:, 0] + v1[:, 1] * g1[:, 0] + v2[:, 1] * g2[:, 0])).sum()) / 120.0
-    yz = float((d[:, 1] * (v0[:, 2] * g0[:, 1] + v1[:, 2] * g1[:, 1] + v2[:, 2] * g2[:, 1])).sum()) / 120.0
-    zx = float((d[:, 2] * (v0[:, 0] * g0[:, 2] + v1[:, 0] * g1[:, 2] + v2[:, 0] * g2[:, 2])).sum()) / 120.0
-    if vol == 0:
-        return MassProperties(0.0, shift.copy(), np.zeros((3, 3)))
-    c = first / vol
-    ixx = second[1] + second[2] - vol * (c[1] ** 2 + c[2] ** 2)
-    iyy = second[0] + second[2] - vol * (c[2] ** 2 + c[0] ** 2)
-    izz = second[0] + second[1] - vol * (c[0] ** 2 + c[1] ** 2)
-    ixy = -(xy - vol * c[0] * c[1])
-    iyz = -(yz - vol * c[1] * c[2])
-    ixz = -(zx - vol * c[2] * c[0])
-    inertia = density * np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-    return MassProperties(vol, c + shift, inertia)
-
-
 _BLOCK = 1 << 14
 
 
@@ -107,7 +69,10 @@ def _mass_terms(pts: F64, tri: npt.NDArray[np.int64], terms: F64, areas: F64) ->
 def mass_properties_many(
     positions: list[F64], faces: list[npt.NDArray[np.int64]], density: float = 1.0
 ) -> tuple[list[MassProperties], F64]:
-    """``mass_properties`` of many closed meshes at once (one pass over all their triangles).
+    """Volume, centroid and inertia (about the centroid) of many closed meshes, in one pass.
+
+    Eberly's polyhedral mass properties (divergence theorem), each mesh around its
+    bounding-box centre for precision.
 
     Also returns the area of every triangle, all meshes concatenated.
     """

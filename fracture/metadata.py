@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cut import INTERIOR, Piece
-from .geometry import mass_properties, mass_properties_many, triangle_areas
+from .geometry import mass_properties_many, triangle_areas
 from .model import F64
 
 
@@ -27,12 +27,8 @@ class PieceInfo:
     neighbours: list[dict[str, float | int]] = field(default_factory=list)
 
 
-def face_areas(positions: F64, faces: np.ndarray) -> F64:
-    return triangle_areas(positions[faces])
-
-
 def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceInfo]:
-    """``piece_info`` of every piece, with the mass properties computed in one pass."""
+    """What the manifest says about every piece; mass properties for all pieces in one pass."""
     props, areas = mass_properties_many([p.positions for p in pieces], [p.faces for p in pieces], density)
     counts = np.array([len(p.faces) for p in pieces], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
@@ -58,26 +54,6 @@ def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceIn
             )
         )
     return out
-
-
-def piece_info(index: int, piece: Piece, site: F64, density: float) -> PieceInfo:
-    tri = piece.positions[piece.faces]
-    props = mass_properties(tri, density)
-    areas = triangle_areas(tri)
-    interior = piece.face_material == INTERIOR
-    return PieceInfo(
-        id=index,
-        cell=piece.cell,
-        site=[float(x) for x in site],
-        volume=piece.volume,
-        mass=piece.volume * density,
-        centroid=[float(x) for x in props.centroid],
-        bounds=[[float(x) for x in piece.positions.min(axis=0)], [float(x) for x in piece.positions.max(axis=0)]],
-        inertia=[[float(x) for x in row] for row in props.inertia],
-        surface_area=float(areas[~interior].sum()),
-        interior_area=float(areas[interior].sum()),
-        triangles=len(piece.faces),
-    )
 
 
 def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:

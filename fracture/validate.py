@@ -24,6 +24,7 @@ from .errors import (
     TooLargeError,
     ZeroVolumeError,
 )
+from .geometry import volume
 from .model import F64, I64, Asset, Surface
 from .tolerances import TOL
 
@@ -137,11 +138,6 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
 
 
-def signed_volume(positions: F64, faces: I64) -> float:
-    t = positions[faces]
-    return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
-
-
 def topology(positions: F64, welded_faces: I64) -> Topology:
     """Count open, non-manifold and mis-oriented edges, holes and bodies."""
     f = welded_faces
@@ -179,7 +175,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         nonmanifold_edges=nonmanifold,
         misoriented_edges=misoriented,
         bodies=bodies,
-        volume=signed_volume(positions, f),
+        volume=volume(positions, f),
     )
 
 
@@ -256,7 +252,7 @@ def unite_bodies(surface: Surface) -> Surface:
     cuts = np.searchsorted(labels[order], np.arange(n_bodies + 1))
     bodies = [order[cuts[b] : cuts[b + 1]] for b in range(n_bodies)]
     pos = surface.positions[surface.weld]
-    if any(signed_volume(pos, welded[f]) < 0 for f in bodies):
+    if any(volume(pos, welded[f]) < 0 for f in bodies):
         # an inward-facing body is a cavity (a hollow ball): uniting would fill it in
         return surface
     boxes = np.array([[pos[welded[f]].min(axis=(0, 1)), pos[welded[f]].max(axis=(0, 1))] for f in bodies])
