@@ -5,13 +5,15 @@ from __future__ import annotations
 import fast_simplification
 import manifold3d as m3d
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .band import no_band
 from .cells import Cell
 from .cut import INTERIOR, Piece, Solid, kernel_solid, read_piece
 from .errors import EngineError
-from .geometry import cross
+from .geometry import cross, volume
 from .metadata import contact_graph
 from .model import F64, I64
 from .validate import topology, weld_by_position
@@ -287,3 +289,96 @@ def simplify(piece: Piece, ratio: float) -> tuple[Piece, bool]:
         ),
         True,
     )
+
+
+#: corners of a piece closer than this × its extent are one corner: a GLB stores positions as float32
+#: about the piece's centroid, whose resolution (2^-23 of that magnitude) would weld them in the file
+SLIVER_EDGE = 2.0**-21
+
+
+def collapse_slivers(pieces: list[Piece]) -> int:
+    """Collapse the edges too short to survive float32, in place; returns how many faces went.
+
+    A cut through a sliver (the seams of a union of overlapping bodies, a cut that grazes a
+    vertex) leaves edges of ~1e-9 of a piece's size. Written as float32 their ends weld,
+    and the faces on them fold onto their neighbours: the piece in the file is no longer
+    closed. Here such edges are collapsed first (their ends moved onto one of them) and the
+    faces that collapse with them dropped, while the rest stays closed and consistently
+    wound; otherwise the piece is left as it was. Pieces without short edges (nearly all)
+    cost one vectorised pass over all pieces.
+    """
+    if not pieces:
+        return 0
+    counts = np.array([len(p.faces) for p in pieces])
+    n_verts = np.array([len(p.positions) for p in pieces])
+    vert_start = np.concatenate([[0], np.cumsum(n_verts)[:-1]])
+    positions = np.concatenate([p.positions for p in pieces])
+    faces = np.concatenate([p.faces + s for p, s in zip(pieces, vert_start, strict=True)])
+    extent = (np.maximum.reduceat(positions, vert_start) - np.minimum.reduceat(positions, vert_start)).max(axis=1)
+    x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers than positions[faces]
+    a, b, c = faces.T
+
+    def length2(i: I64, j: I64) -> F64:
+        return np.asarray((x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 + (z[i] - z[j]) ** 2)
+
+    shortest = np.minimum(np.minimum(length2(a, b), length2(b, c)), length2(c, a))
+    limit = (SLIVER_EDGE * extent) ** 2
+    owner = np.repeat(np.arange(len(pieces)), counts)
+    dropped = 0
+    for k in np.unique(owner[shortest < limit[owner]]):
+        dropped += _collapse_short_edges(pieces[int(k)], SLIVER_EDGE * float(extent[k]))
+    return dropped
+
+
+def _length2(d: F64) -> F64:
+    return np.einsum("ij,ij->i", d, d)
+
+
+def _collapse_short_edges(piece: Piece, radius: float) -> int:
+    """Merge the ends of every edge shorter than ``radius``; drop the faces that collapse."""
+    upos, cls = np.unique(piece.positions, axis=0, return_inverse=True)
+    cls = cls.reshape(-1)
+    f = cls[piece.faces]
+    label = np.arange(len(upos))
+    for _ in range(8):  # a collapse moves corners: an edge next to it may become short
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e = e[e[:, 0] != e[:, 1]]
+        short = e[_length2(upos[e[:, 0]] - upos[e[:, 1]]) < radius * radius]
+        if len(short) == 0:
+            break
+        g = coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(len(upos), len(upos)))
+        _, comp = connected_components(g, directed=False)
+        rep = np.full(comp.max() + 1, len(upos), dtype=np.int64)
+        np.minimum.at(rep, comp, np.arange(len(upos)))
+        step = rep[comp]
+        label = step[label]
+        upos = upos[step]
+        f = step[f]
+    keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
+    if keep.all():
+        return 0
+    if not _closed_and_oriented(f[keep]):
+        return 0
+    faces = piece.faces[keep]
+    positions = upos[label][cls]
+    vol = volume(positions, faces)
+    if not vol > 0:
+        return 0
+    piece.positions = np.ascontiguousarray(positions)
+    piece.faces = faces
+    piece.face_material = piece.face_material[keep]
+    piece.face_neighbour = piece.face_neighbour[keep]
+    piece.face_normal = piece.face_normal[keep]
+    piece.volume = vol
+    return int((~keep).sum())
+
+
+def _closed_and_oriented(f: I64) -> bool:
+    """Every edge of the (welded) faces is used exactly twice, once in each direction."""
+    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.sort(d, axis=1)
+    uniq, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    if not (counts == 2).all():
+        return False
+    forward = np.bincount(inv.reshape(-1), weights=(d[:, 0] < d[:, 1]).astype(np.float64), minlength=len(uniq))
+    return bool((forward == 1).all())

@@ -15,7 +15,7 @@ import trimesh
 
 from . import __version__
 from .cells import Cell, voronoi_cells
-from .cleanup import merge_small, simplify
+from .cleanup import collapse_slivers, merge_small, simplify
 from .cut import Piece, Solid, build_solid, cut
 from .errors import TooLargeError
 from .export import build_outputs, zip_files
@@ -136,6 +136,10 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
             kept += not ok
         if kept:
             notes.append(f"simplify: {kept} pieces kept unsimplified to stay closed")
+    # edges too short for float32 (slivers of a union's seams, cuts grazing a vertex) would weld in the GLBs
+    slivers = collapse_slivers(pieces)
+    if slivers:
+        notes.append(f"dropped {slivers} sliver faces narrower than float32 resolves; the pieces stay closed")
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)
     for (a, b), area in sorted(contact_graph(pieces).items()):

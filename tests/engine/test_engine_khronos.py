@@ -22,14 +22,14 @@ def _assets() -> list[str]:
 SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 cores
 #: repaired multi-body assets whose closed bodies overlap (pairwise intersections 30 %, 0.03 % and
 #: 0.6 % of the volume): repair replaces them by their exact union, so the input is one solid that
-#: does not intersect itself and the pieces sum to the union's volume
+#: does not intersect itself and the pieces sum to the union's volume. The union's seams are slivers
+#: (WaterBottle's edges down to ~1e-9 of the extent): the cut through them leaves faces whose corners
+#: float32 welds, which the engine collapses before export (``cleanup.collapse_slivers``)
 OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf", "BrainStem.glb"}
 #: overlapping bodies that are still cut as they are
 #: (BrainStem's 376 closed bodies overlap by 15 % of their volume: it passed before only because
 #: the sweep compared the pieces with the self-intersecting input's double-counted volume)
 SELF_CROSSING = {"ToyCar/ToyCar.gltf", "BrainStem.glb"}
-#: united, but the cut leaves collapsed faces along the union's seams
-SLIVER_PIECES = {"WaterBottle/WaterBottle.gltf"}
 #: what the sweep expects to be rejected, and with what
 REJECTED = {
     "BoxAnimated.glb": "NotClosedError",
@@ -51,15 +51,6 @@ def _param(name: str) -> object:
                 reason="engine limit: repair's hole fills of a main body cross its own surface (a self-intersecting "
                 "solid, kept with a note); ToyCar's union is then not clean and the bodies are cut as they are, "
                 "BrainStem's union leaves slivers: volumes miss by ~1e-5..2e-5 relative, some pieces not closed",
-            )
-        )
-    if name in SLIVER_PIECES:
-        marks.append(
-            pytest.mark.xfail(
-                strict=True,
-                reason="engine bug: volumes now sum exactly (union of the bodies), but the union's seams are "
-                "thin slivers and the cut through them leaves faces whose corners weld onto each other "
-                "(2-4 per piece, more in float32): pieces are not closed-manifold by position",
             )
         )
     return pytest.param(name, marks=marks, id=name)
