@@ -167,11 +167,16 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
     )
 
 
+_THREADED_QUERY_MIN = 50_000
+
+
 def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -> I64:
     """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1."""
     label = np.full(len(positions), -1, dtype=np.int64)
     sites = np.array([c.site for c in cells])
-    near = np.asarray(cKDTree(sites).query(positions[used], workers=-1)[1], dtype=np.int64)
+    # threads only pay off for many queries: starting them costs ~1.5 ms, more than a small mesh's query
+    workers = -1 if len(used) >= _THREADED_QUERY_MIN else 1
+    near = np.asarray(cKDTree(sites).query(positions[used], workers=workers)[1], dtype=np.int64)
     order = np.argsort(near, kind="stable")
     cuts = np.searchsorted(near[order], np.arange(len(cells) + 1))
     for k, cell in enumerate(cells):

@@ -361,13 +361,14 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
         return [_bare_piece(cell.index, r.props, r.faces, r.material) for r in islands]
     fan = [r.fan for r in islands]
     fan_patch = [band.loop_patch[r.face_id[r.fan]] for r in islands]
-    patches = [np.unique(fp) for fp in fan_patch]
+    n_patch = len(band.patch_fans)
     # every fan comes out whole (it lies inside the cell); if the kernel changed one (a
     # degenerate input it simplified), putting the patch back would not close the piece
-    found = np.bincount(np.concatenate(fan_patch), minlength=len(band.patch_fans))
-    touched = np.flatnonzero(found)
-    if np.any(found[touched] != band.patch_fans[touched]):
+    per_island = [np.bincount(fp, minlength=n_patch) for fp in fan_patch]
+    found = np.sum(per_island, axis=0) if len(per_island) > 1 else per_island[0]
+    if np.any((found != 0) & (found != band.patch_fans)):
         raise _BandFailed(f"cell {cell.index}: the kernel changed a fan")
+    patches = [np.flatnonzero(c) for c in per_island]
     # islands that share a patch are one piece (e.g. the two ends of a branch through the cell)
     parent = list(range(len(islands)))
 
@@ -397,7 +398,7 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
             parts_faces.append(r.faces[keep] + offset)
             parts_mat.append(r.material[keep])
             offset += len(r.props)
-        group_patches = np.unique(np.concatenate([patches[i] for i in group]))
+        group_patches = patches[group[0]] if len(group) == 1 else np.unique(np.concatenate([patches[i] for i in group]))
         if len(group_patches):
             pf = np.concatenate([band.patch_faces[int(p)] for p in group_patches])
             verts, local = _compact(solid.surface.faces[pf], len(solid.surface.positions))

@@ -35,9 +35,13 @@ def triangle_areas(tri: F64) -> F64:
 
 @dataclass
 class MassProperties:
-    volume: float
-    centroid: F64  # (3,)
-    inertia: F64  # (3, 3) about the centroid, scaled by density
+    """Mass properties of many closed meshes, one row each."""
+
+    volume: F64  # (k,)
+    centroid: F64  # (k, 3)
+    inertia: F64  # (k, 3, 3) about the centroid, scaled by density
+    lo: F64  # (k, 3) bounding box
+    hi: F64  # (k, 3)
 
 
 _BLOCK = 1 << 14
@@ -68,44 +72,50 @@ def _mass_terms(pts: F64, tri: npt.NDArray[np.int64], terms: F64, areas: F64) ->
 
 def mass_properties_many(
     positions: list[F64], faces: list[npt.NDArray[np.int64]], density: float = 1.0
-) -> tuple[list[MassProperties], F64]:
-    """Volume, centroid and inertia (about the centroid) of many closed meshes, in one pass.
+) -> tuple[MassProperties, F64]:
+    """Volume, centroid, inertia (about the centroid) and bounds of many closed meshes, in one pass.
 
     Eberly's polyhedral mass properties (divergence theorem), each mesh around its
-    bounding-box centre for precision.
+    bounding-box centre for precision. Every mesh needs at least one vertex.
 
     Also returns the area of every triangle, all meshes concatenated.
     """
-    if not positions:
-        return [], np.zeros(0)
+    k = len(positions)
+    if not k:
+        z = np.zeros((0, 3))
+        return MassProperties(np.zeros(0), z, np.zeros((0, 3, 3)), z, z), np.zeros(0)
     counts = np.array([len(f) for f in faces])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    shift = np.array([0.5 * (p.min(axis=0) + p.max(axis=0)) for p in positions])
-    offsets = np.concatenate([[0], np.cumsum([len(p) for p in positions])[:-1]])
+    n_verts = np.array([len(p) for p in positions])
+    offsets = np.concatenate([[0], np.cumsum(n_verts)[:-1]])
+    every = np.concatenate(positions)
+    lo = np.minimum.reduceat(every, offsets, axis=0)
+    hi = np.maximum.reduceat(every, offsets, axis=0)
+    shift = 0.5 * (lo + hi)
     # coordinates as contiguous rows (axis, triangle): the sums below are memory-bound
-    pts = np.concatenate([p - c for p, c in zip(positions, shift, strict=True)]).T.copy()
+    pts = (every - np.repeat(shift, n_verts, axis=0)).T.copy()
     tri = np.concatenate([f + o for f, o in zip(faces, offsets, strict=True)])
     terms = np.empty((10, len(tri)))
     areas = np.empty(len(tri))
     # in blocks that stay in cache: the arithmetic is memory-bound (2.5× faster than whole arrays)
-    for lo in range(0, len(tri), _BLOCK):
-        hi = min(lo + _BLOCK, len(tri))
-        _mass_terms(pts, tri[lo:hi], terms[:, lo:hi], areas[lo:hi])
-    sums = np.add.reduceat(terms, starts, axis=1).T
-    out = []
-    for k in range(len(positions)):
-        vol, first, second = float(sums[k, 0]), sums[k, 1:4], sums[k, 4:7]
-        xy, yz, zx = sums[k, 7:10]
-        if vol == 0:
-            out.append(MassProperties(0.0, shift[k].copy(), np.zeros((3, 3))))
-            continue
-        c = first / vol
-        ixx = second[1] + second[2] - vol * (c[1] ** 2 + c[2] ** 2)
-        iyy = second[0] + second[2] - vol * (c[2] ** 2 + c[0] ** 2)
-        izz = second[0] + second[1] - vol * (c[0] ** 2 + c[1] ** 2)
-        ixy = -(xy - vol * c[0] * c[1])
-        iyz = -(yz - vol * c[1] * c[2])
-        ixz = -(zx - vol * c[2] * c[0])
-        inertia = density * np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
-        out.append(MassProperties(vol, c + shift[k], inertia))
-    return out, areas
+    for first in range(0, len(tri), _BLOCK):
+        last = min(first + _BLOCK, len(tri))
+        _mass_terms(pts, tri[first:last], terms[:, first:last], areas[first:last])
+    sums = np.add.reduceat(terms, np.minimum(starts, max(len(tri) - 1, 0)), axis=1) if len(tri) else np.zeros((10, k))
+    sums[:, counts == 0] = 0.0  # reduceat repeats a neighbour's term for an empty mesh
+    vol = sums[0]
+    empty = vol == 0
+    safe = np.where(empty, 1.0, vol)
+    c = np.where(empty[:, None], 0.0, (sums[1:4] / safe).T)  # (k, 3) about the box centre
+    sq = sums[4:7].T  # ∫x², ∫y², ∫z²
+    xy, yz, zx = sums[7], sums[8], sums[9]
+    inertia = np.empty((k, 3, 3))
+    inertia[:, 0, 0] = sq[:, 1] + sq[:, 2] - vol * (c[:, 1] ** 2 + c[:, 2] ** 2)
+    inertia[:, 1, 1] = sq[:, 0] + sq[:, 2] - vol * (c[:, 2] ** 2 + c[:, 0] ** 2)
+    inertia[:, 2, 2] = sq[:, 0] + sq[:, 1] - vol * (c[:, 0] ** 2 + c[:, 1] ** 2)
+    inertia[:, 0, 1] = inertia[:, 1, 0] = -(xy - vol * c[:, 0] * c[:, 1])
+    inertia[:, 1, 2] = inertia[:, 2, 1] = -(yz - vol * c[:, 1] * c[:, 2])
+    inertia[:, 0, 2] = inertia[:, 2, 0] = -(zx - vol * c[:, 2] * c[:, 0])
+    inertia *= density
+    inertia[empty] = 0.0
+    return MassProperties(np.where(empty, 0.0, vol), c + shift, inertia, lo, hi), areas
