@@ -12,7 +12,7 @@ import pytest
 from engine_checks import check_closed_pieces, check_neighbours, check_pieces_disjoint, check_volume_sum
 from engine_util import FAST_OUTPUT, generated_reference, run
 
-SITES: dict[str, list[tuple[float, float, float]]] = {
+SITES: dict[str, list[tuple[float, ...]]] = {
     # bisector planes x, y, z = 0 cross every edge of the cube at its middle
     "lattice-2": list(itertools.product([-0.5, 0.5], repeat=3)),
     # planes at x, y, z = ±1/3: 27 cells, a corner cell holds a cube vertex
