@@ -114,6 +114,31 @@ def naive(vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray) -> int:
     return total
 
 
+def kernel_floor(surface, sites: np.ndarray) -> float:  # type: ignore[no-untyped-def]
+    """Seconds for the kernel calls the cut cannot avoid: one hull and one boolean per cell, on the band.
+
+    The same band and fans our cut gives the kernel, without the grouping, the reading back and
+    everything else; what is left of our time above this is Python.
+    """
+    import manifold3d as m3d
+
+    from fracture.band import find_band
+    from fracture.cells import voronoi_cells
+    from fracture.cut import build_solid, kernel_solid
+    from fracture.tolerances import TOL
+
+    solid = build_solid(surface)
+    extent = float(np.ptp(surface.positions, axis=0).max())
+    pad = TOL.box_pad * extent
+    cells = voronoi_cells(sites, np.minimum(solid.lo, sites.min(0)) - pad, np.maximum(solid.hi, sites.max(0)) + pad)
+    kernel = kernel_solid(solid, find_band(surface, cells, TOL.on_plane * extent))
+    kernel.status()
+    t = time.perf_counter()
+    for cell in cells:
+        (kernel ^ m3d.Manifold.hull_points(np.ascontiguousarray(cell.vertices))).status()
+    return time.perf_counter() - t
+
+
 def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
     from fracture.options import parse_options
     from fracture.pipeline import compute, load_asset, validate_surface
@@ -137,6 +162,7 @@ def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
         t = time.perf_counter()
         naive(np.asarray(mesh.vertices), np.asarray(mesh.faces), sites)
         base.append(time.perf_counter() - t)
+    floor = [kernel_floor(surface, sites) for _ in range(reps)]
     vol = sum(i.volume for i in result.infos)
     return {
         "case": name,
@@ -145,6 +171,7 @@ def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
         "pieces": len(result.pieces),
         "ours_ms": 1000 * statistics.median(ours),
         "naive_ms": 1000 * statistics.median(base),
+        "floor_ms": 1000 * statistics.median(floor),
         "volume_rel_err": abs(vol - result.solid.volume) / result.solid.volume,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -162,7 +189,7 @@ def main() -> None:
         return
     print(
         f"{'case':<16}{'tris':>8}{'K':>5}{'pieces':>7}{'ours ms':>10}{'naive ms':>10}{'naive/ours':>11}"
-        f"{'thesis/ours':>12}{'blender/ours':>13}{'vol err':>10}{'peak MB':>9}"
+        f"{'floor ms':>9}{'thesis/ours':>12}{'blender/ours':>13}{'vol err':>10}{'peak MB':>9}"
     )
     for name, _, _ in CASES:
         if a.quick and name == "sphere300k":
@@ -177,7 +204,8 @@ def main() -> None:
         blender = f"{1000 * BLENDER_S[name] / ours:.1f}x" if name in BLENDER_S else "-"
         print(
             f"{name:<16}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}"
-            f"{float(r['naive_ms']):>10.1f}{float(r['naive_ms']) / ours:>10.2f}x{thesis:>12}{blender:>13}"
+            f"{float(r['naive_ms']):>10.1f}{float(r['naive_ms']) / ours:>10.2f}x{float(r['floor_ms']):>9.1f}"
+            f"{thesis:>12}{blender:>13}"
             f"{float(r['volume_rel_err']):>10.1e}{float(r['peak_rss_mb']):>9.0f}",
             flush=True,
         )
