@@ -17,6 +17,7 @@ from .metrics import Metrics
 from .middleware import RequestContext
 from .problems import Problem, install_handlers, problem_responses
 from .routes import fractures, health, patterns, web
+from .schemas import document_payloads
 
 DESCRIPTION = """Voronoi fracture of glTF/GLB (and OBJ/STL/PLY) meshes into closed pieces.
 
@@ -76,8 +77,8 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
 
 
 def _document_problems(app: FastAPI) -> None:
-    """Add the Problem schema to the OpenAPI components, and declare FastAPI's own validation
-    errors (422) as the problems they are answered with."""
+    """Add the Problem, options and manifest schemas to the OpenAPI components, and declare
+    FastAPI's own validation errors (422) as the problems they are answered with."""
     build = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -85,6 +86,7 @@ def _document_problems(app: FastAPI) -> None:
             schema = build()
             schemas = schema.setdefault("components", {}).setdefault("schemas", {})
             schemas["Problem"] = Problem.model_json_schema()
+            document_payloads(schemas)
             for ops in schema["paths"].values():
                 for op in ops.values():
                     response = op.get("responses", {}).get("422", {})

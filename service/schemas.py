@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field
 
+from fracture.options import FractureOptions
+
 from .jobs.model import Job
 from .problems import problem_dict
+
+#: where the OpenAPI document keeps the schemas below and those they refer to
+REF_TEMPLATE = "#/components/schemas/{model}"
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+BoundsOut = Annotated[list[Vec3], Field(min_length=2, max_length=2, description="[[min x, y, z], [max x, y, z]]")]
 
 
 class JobInputOut(BaseModel):
@@ -41,11 +49,90 @@ class JobResource(BaseModel):
     created_at: str
     started_at: str | None
     finished_at: str | None
-    options: dict[str, Any] = Field(description="the canonical options the job runs with")
+    options: dict[str, Any] = Field(description="the canonical options the job runs with (all defaults filled in)")
     input: JobInputOut
     error: dict[str, Any] | None = Field(description="a problem object (see the Problem schema)")
     result: JobResultOut | None
     links: JobLinks
+
+
+class Neighbour(BaseModel):
+    """A piece touching this one across a crack, with the shared contact area."""
+
+    id: int
+    area: float
+
+
+class ManifestPiece(BaseModel):
+    id: int
+    file: str = Field(description="the piece's GLB in the zip", examples=["pieces/piece_0000.glb"])
+    cell: int = Field(description="the Voronoi cell it came from (several islands may share one)")
+    site: Vec3
+    volume: float
+    mass: float = Field(description="volume × density")
+    centroid: Vec3
+    offset: Vec3 = Field(description="where to place the piece's GLB (its origin is the centroid)")
+    bounds: BoundsOut
+    inertia: list[Vec3] = Field(min_length=3, max_length=3, description="3×3 tensor about the centroid")
+    surface_area: float
+    interior_area: float
+    triangles: int
+    neighbours: list[Neighbour]
+
+
+class ManifestEngine(BaseModel):
+    name: str
+    version: str
+
+
+class ManifestInput(BaseModel):
+    format: str
+    triangles: int
+    vertices: int
+    volume: float
+    bounds: BoundsOut
+    materials: int
+    has_uvs: bool
+    has_colors: bool
+
+
+class ManifestTotals(BaseModel):
+    pieces: int
+    volume: float
+    volume_relative_error: float
+    triangles: int
+
+
+class ManifestFiles(BaseModel):
+    scene: str | None
+    preview: str | None
+
+
+class Manifest(BaseModel):
+    """``manifest.json`` of a result (what ``fracture.pipeline.manifest_of`` writes)."""
+
+    engine: ManifestEngine
+    options: FractureOptions
+    input: ManifestInput
+    notes: list[str]
+    totals: ManifestTotals
+    files: ManifestFiles
+    pieces: list[ManifestPiece]
+
+
+def document_payloads(schemas: dict[str, Any]) -> None:
+    """Put the options and manifest schemas into the OpenAPI ``components.schemas`` and type
+    ``JobResource.options`` with them; the options schema is the engine's own model, so the
+    document cannot drift from what the service accepts (``JobResource`` keeps a plain dict
+    so that serving a job never re-validates its stored options)."""
+    manifest = Manifest.model_json_schema(ref_template=REF_TEMPLATE)
+    schemas.update(manifest.pop("$defs"))
+    schemas["Manifest"] = manifest
+    options = schemas["JobResource"]["properties"]["options"]
+    schemas["JobResource"]["properties"]["options"] = {
+        "$ref": REF_TEMPLATE.format(model="FractureOptions"),
+        "description": options.get("description", ""),
+    }
 
 
 class PatternOut(BaseModel):

@@ -99,9 +99,11 @@ class BaseClient:
 
     @property
     def user_agent(self) -> str:
+        """``fracture-client/<version> httpx/<version> python/<version>``."""
         return f"fracture-client/{__version__} httpx/{httpx.__version__} python/{platform.python_version()}"
 
     def default_headers(self) -> dict[str, str]:
+        """Headers sent with every request: User-Agent, Accept, the API key, ``default_headers``."""
         headers = {"User-Agent": self.user_agent, "Accept": "application/json, application/problem+json"}
         if self.api_key:
             headers["Authorization"] = f"Bearer {self.api_key}"
@@ -164,6 +166,7 @@ class BaseClient:
 
     @staticmethod
     def parse_json(response: httpx.Response) -> Any:
+        """The body as JSON, or :class:`APIResponseValidationError`."""
         try:
             return response.json()
         except (ValueError, UnicodeDecodeError) as exc:
@@ -201,6 +204,7 @@ class SyncAPIClient(BaseClient):
 
     @property
     def http_client(self) -> httpx.Client:
+        """The underlying ``httpx.Client`` (for event hooks, proxies…)."""
         return self._http
 
     def close(self) -> None:
@@ -217,6 +221,7 @@ class SyncAPIClient(BaseClient):
         self.close()
 
     def sleep(self, seconds: float) -> None:
+        """How the client waits between retries and polls (replaceable in tests)."""
         time.sleep(seconds)
 
     def request(self, options: RequestOptions) -> httpx.Response:
@@ -264,6 +269,7 @@ class SyncAPIClient(BaseClient):
             return
 
     def get_json(self, url: str, **kwargs: Any) -> Any:
+        """``GET url`` with retries, parsed as JSON."""
         return self.parse_json(self.request(RequestOptions("GET", url, **kwargs)))
 
 
@@ -296,6 +302,7 @@ class AsyncAPIClient(BaseClient):
 
     @property
     def http_client(self) -> httpx.AsyncClient:
+        """The underlying ``httpx.AsyncClient``."""
         return self._http
 
     async def close(self) -> None:
@@ -312,6 +319,7 @@ class AsyncAPIClient(BaseClient):
         await self.close()  # type: ignore[attr-defined]
 
     async def sleep(self, seconds: float) -> None:
+        """How the client waits between retries and polls (replaceable in tests)."""
         await asyncio.sleep(seconds)
 
     async def request(self, options: RequestOptions) -> httpx.Response:
@@ -359,6 +367,7 @@ class AsyncAPIClient(BaseClient):
             return
 
     async def get_json(self, url: str, **kwargs: Any) -> Any:
+        """``GET url`` with retries, parsed as JSON."""
         return self.parse_json(await self.request(RequestOptions("GET", url, **kwargs)))
 
 

@@ -7,6 +7,7 @@ Both take the same arguments and have the same methods; the endpoint logic that 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -120,12 +121,18 @@ class _Endpoints:
         if not isinstance(data, Mapping):
             raise APIResponseValidationError("expected a job resource (JSON object)", response=response)
         try:
-            return JobState.from_dict(data)
+            state = JobState.from_dict(data)
         except (TypeError, ValueError) as exc:
             raise APIResponseValidationError(f"malformed job resource: {exc}", response=response) from exc
+        request_id = response.headers.get("x-request-id") if response is not None else None
+        if state.error is not None and request_id and not state.error.get("request_id"):
+            # the job's error was made by a worker, outside any request: the errors raised for it
+            # carry the id of the request that reported it (the one to look up in the logs)
+            state = dataclasses.replace(state, error={**state.error, "request_id": request_id})
+        return state
 
     @classmethod
-    def _states_from_event(cls, sse: ServerSentEvent) -> JobState | None:
+    def _states_from_event(cls, sse: ServerSentEvent, response: httpx.Response | None = None) -> JobState | None:
         if sse.event not in ("progress", "done", "message", "status") or not sse.data.strip():
             return None
         try:
@@ -136,7 +143,7 @@ class _Endpoints:
             data = data["job"]
         if not isinstance(data, Mapping) or "id" not in data or "status" not in data:
             return None
-        return cls._state(data)
+        return cls._state(data, response)
 
     @staticmethod
     def _events_request(job_id: str, read_timeout: float) -> RequestOptions:
@@ -280,7 +287,12 @@ class FractureClient(SyncAPIClient, _Endpoints):
         return Job(self, self._state(self.parse_json(response), response), cached=response.status_code == 200)
 
     def retrieve(self, job_id: str) -> Job:
-        """The job with this id (``GET /v1/fractures/{id}``)."""
+        """The job with this id (``GET /v1/fractures/{id}``), e.g. one submitted by another
+        process: the id is the content hash, so it is all a later run needs.
+
+        >>> client.retrieve(job_id).wait(timeout=60).status         # doctest: +SKIP
+        'succeeded'
+        """
         return Job(self, self._get_state(job_id))
 
     def cancel(self, job_id: str) -> Job:
@@ -422,7 +434,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
             self._check_event_stream(response)
             try:
                 for sse in iter_sse(response):
-                    state = self._states_from_event(sse)
+                    state = self._states_from_event(sse, response)
                     if state is not None:
                         yield state
             except httpx.ReadTimeout:
@@ -514,23 +526,28 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
         return AsyncJob(self, self._state(self.parse_json(response), response), cached=response.status_code == 200)
 
     async def retrieve(self, job_id: str) -> AsyncJob:
+        """The job with this id; see :meth:`FractureClient.retrieve`."""
         return AsyncJob(self, await self._get_state(job_id))
 
     async def cancel(self, job_id: str) -> AsyncJob:
+        """Cancel a queued or running job; see :meth:`FractureClient.cancel`."""
         return AsyncJob(self, await self._cancel_state(job_id))
 
     async def manifest(self, job_id: str) -> Manifest:
+        """The typed manifest of a finished job; see :meth:`FractureClient.manifest`."""
         data = await self.get_json(_job_path(job_id, "/manifest"))
         if not isinstance(data, Mapping):
             raise APIResponseValidationError("manifest is not a JSON object")
         return Manifest.from_dict(data)
 
     async def preview_png(self, job_id: str) -> bytes:
+        """The exploded-view preview image of a finished job."""
         return (await self.request(RequestOptions("GET", _job_path(job_id, "/preview.png")))).content
 
     async def result(
         self, job_id: str, path: str | os.PathLike[str] | None = None, *, timeout: float | None = None
     ) -> FractureResult:
+        """Wait for the job, download its zip and open it; see :meth:`FractureClient.result`."""
         return await (await self.retrieve(job_id)).result(path, timeout=timeout)
 
     async def download(self, job_id: str, path: str | os.PathLike[str]) -> Path:
@@ -609,12 +626,14 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
         return await job.result(path)
 
     async def patterns(self) -> list[dict[str, Any]]:
+        """The built-in fracture patterns (for ``PatternSites(name=…)``)."""
         data = await self.get_json(f"{C.API_PREFIX}/patterns")
         if isinstance(data, Mapping):
             data = data.get("patterns", data.get("items", []))
         return [dict(p) for p in data] if isinstance(data, list) else []
 
     async def health(self) -> bool:
+        """True when ``/healthz`` answers 2xx (no retries)."""
         try:
             await self.request(RequestOptions("GET", "/healthz", max_retries=0))
         except (APIConnectionError, APIStatusError):
@@ -636,7 +655,7 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
             self._check_event_stream(response)
             try:
                 async for sse in aiter_sse(response):
-                    state = self._states_from_event(sse)
+                    state = self._states_from_event(sse, response)
                     if state is not None:
                         yield state
             except httpx.ReadTimeout:

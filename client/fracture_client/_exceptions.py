@@ -16,10 +16,11 @@ wait``) or failed the job later.
         │   └── DownloadIntegrityError  the bytes do not match the ETag (sha256); retried
         ├── APIResponseValidationError  a response that is not what the contract says
         ├── JobFailedError              the job failed on the service's side (job-timeout,
-        │   │                           worker-crashed, out-of-memory, engine-error); .reason, .job
+        │   │                           worker-crashed, out-of-memory, engine-error); .reason,
+        │   │                           .status_code, .job
         │   └── JobCancelledError       the job was cancelled
         └── APIStatusError              an HTTP error status; .status_code, .problem, .request_id
-            ├── BadRequestError             400
+            ├── BadRequestError             400, 422 invalid-request, 405 method-not-allowed
             ├── AuthenticationError         401 unauthorized
             ├── NotFoundError               404 not-found
             ├── NotReadyError               409 not-ready (result of an unfinished job)
@@ -36,9 +37,10 @@ wait``) or failed the job later.
             │   ├── MeshNotManifoldError    .nonmanifold_edges
             │   ├── MeshInsideOutError
             │   ├── ZeroVolumeError
-            │   └── NonFiniteCoordinatesError .count
+            │   ├── NonFiniteCoordinatesError .count
+            │   └── MeshSelfIntersectingError repair's hole fills would cross the surface
             ├── InvalidOptionsError         422 invalid-options; .errors = [{field, message}]
-            ├── UnprocessableEntityError    422 anything else
+            ├── UnprocessableEntityError    422 invalid-input, or a code this SDK does not know
             ├── RateLimitError              429; .retry_after
             │   └── QueueFullError          429/503 queue-full; .retry_after
             └── InternalServerError         5xx
@@ -87,6 +89,7 @@ __all__ = [
     "MeshInsideOutError",
     "MeshNotClosedError",
     "MeshNotManifoldError",
+    "MeshSelfIntersectingError",
     "MissingDependencyError",
     "NoMeshError",
     "NonFiniteCoordinatesError",
@@ -190,8 +193,17 @@ class JobFailedError(FractureAPIError):
     """The job failed for a reason that is not the input's fault.
 
     ``reason`` is the problem's detail (e.g. "job exceeded 300 s"), ``code`` one of
-    ``job-timeout``, ``worker-crashed``, ``out-of-memory``, ``engine-error``, ``job`` the job as
-    last seen. Submitting the same job again runs it again (the service does not keep these).
+    ``job-timeout``, ``worker-crashed``, ``out-of-memory``, ``engine-error``, ``status_code`` the
+    problem's status (500; 409 for a cancelled job), ``request_id`` the id of the request that
+    reported the failure, ``job`` the job as last seen. Submitting the same job again runs it
+    again (the service does not keep these).
+
+    Example::
+
+        try:
+            client.fracture("huge.glb", pieces=500)
+        except JobFailedError as exc:
+            print(exc.code, exc.reason)   # job-timeout  the job exceeded 300 s
     """
 
     def __init__(
@@ -199,9 +211,11 @@ class JobFailedError(FractureAPIError):
     ) -> None:
         super().__init__(message, problem=problem)
         self.job = job
+        self.status_code: int | None = _int_or_none(self.problem.get("status"))
 
     @property
     def reason(self) -> str:
+        """Why the job failed, in the service's words."""
         return self.detail or _str_or_none(self.problem.get("title")) or self.message
 
 
@@ -258,7 +272,8 @@ class APIStatusError(FractureAPIError):
 
 
 class BadRequestError(APIStatusError):
-    """400: the request itself is malformed (not the mesh, not the options)."""
+    """400, 422 ``invalid-request``, 405 ``method-not-allowed``: the request itself is malformed
+    (not the mesh, not the options), e.g. a multipart body without ``mesh``."""
 
 
 class AuthenticationError(APIStatusError):
@@ -365,7 +380,8 @@ class InvalidOptionsError(APIStatusError):
 
 
 class UnprocessableEntityError(APIStatusError):
-    """422 with a code this SDK version does not know."""
+    """422 ``invalid-input`` (the engine's generic input error), or a code this SDK version does
+    not know."""
 
 
 class RateLimitError(APIStatusError):
@@ -398,6 +414,11 @@ class ServiceUnavailableError(InternalServerError):
         return None
 
 
+class MeshSelfIntersectingError(InvalidMeshError):
+    """422 ``mesh-self-intersecting``: with ``repair``, the hole fills would cross the mesh's own
+    surface, so there is no exact solid to cut."""
+
+
 #: problem code -> class; codes not listed fall back to the status (``_BY_STATUS``)
 _BY_CODE: dict[str, type[APIStatusError]] = {
     "invalid-options": InvalidOptionsError,
@@ -412,14 +433,21 @@ _BY_CODE: dict[str, type[APIStatusError]] = {
     "mesh-inside-out": MeshInsideOutError,
     "zero-volume": ZeroVolumeError,
     "non-finite-coordinates": NonFiniteCoordinatesError,
+    "mesh-self-intersecting": MeshSelfIntersectingError,
     "invalid-mesh": InvalidMeshError,
     "queue-full": QueueFullError,
     "service-unavailable": ServiceUnavailableError,
+    "invalid-input": UnprocessableEntityError,
+    "invalid-request": BadRequestError,
+    "method-not-allowed": BadRequestError,
     "not-found": NotFoundError,
     "not-ready": NotReadyError,
     "unauthorized": AuthenticationError,
     "internal-error": InternalServerError,
     "engine-error": InternalServerError,
+    "fracture-error": InternalServerError,
+    "job-timeout": InternalServerError,
+    "worker-crashed": InternalServerError,
     "out-of-memory": InternalServerError,
 }
 

@@ -20,6 +20,7 @@ from ._exceptions import (
     APIConnectionError,
     APIStatusError,
     InternalServerError,
+    NotReadyError,
     RateLimitError,
     WaitTimeoutError,
     error_from_job_problem,
@@ -52,6 +53,7 @@ class _JobBase:
 
     @property
     def id(self) -> str:
+        """The job id: sha256 of the upload, the canonical options and the engine version."""
         return self.state.id
 
     @property
@@ -71,10 +73,12 @@ class _JobBase:
 
     @property
     def done(self) -> bool:
+        """True once the job succeeded, failed or was cancelled."""
         return self.state.done
 
     @property
     def succeeded(self) -> bool:
+        """True when the job finished with a result."""
         return self.state.status == "succeeded"
 
     @property
@@ -89,10 +93,12 @@ class _JobBase:
 
     @property
     def input(self) -> InputInfo | None:
+        """What was uploaded: file name, size, format."""
         return self.state.input
 
     @property
     def result_summary(self) -> ResultSummary | None:
+        """Pieces, zip size and ETag of a finished job (None before)."""
         return self.state.result
 
     def to_dict(self) -> dict[str, Any]:
@@ -112,6 +118,14 @@ class _JobBase:
     def _raise_for_failure(self) -> None:
         if self.state.status in ("failed", "cancelled"):
             raise error_from_job_problem(dict(self.state.error or {}), self)  # type: ignore[arg-type]
+
+
+#: a finished job whose stored result went missing is run again; result() waits that many times
+_RESULT_ATTEMPTS = 3
+
+
+def _being_recomputed(exc: NotReadyError) -> bool:
+    return exc.problem.get("job_status") in ("queued", "running")
 
 
 def _events_unavailable(exc: APIStatusError) -> bool:
@@ -248,12 +262,26 @@ class Job(_JobBase):
         """Wait if needed, download the zip and open it.
 
         With ``path`` the zip is streamed to that file (kept); otherwise to a temporary file
-        that stays in memory while small and is removed on ``result.close()``.
+        that stays in memory while small and is removed on ``result.close()``. When the service
+        finds its stored result gone or damaged it runs the job again (409 ``not-ready``); this
+        waits for that run too, within ``timeout``.
+
+        >>> with job.result("build/rock.zip") as result:          # doctest: +SKIP
+        ...     print(len(result.pieces), result.path)
+        12 build/rock.zip
         """
-        if not self.done:
-            self.wait(timeout)
-        self._raise_for_failure()
-        return self._client._open_result(self.id, self.state, path)
+        deadline = _Deadline(timeout)
+        for attempt in range(_RESULT_ATTEMPTS):
+            if not self.done:
+                self.wait(deadline.remaining())
+            self._raise_for_failure()
+            try:
+                return self._client._open_result(self.id, self.state, path)
+            except NotReadyError as exc:
+                if not _being_recomputed(exc) or attempt == _RESULT_ATTEMPTS - 1:
+                    raise
+                self.refresh()
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def download(self, path: str | os.PathLike[str]) -> os.PathLike[str]:
         """Stream the result zip to ``path``; returns the path."""
@@ -276,10 +304,12 @@ class AsyncJob(_JobBase):
         self._client = client
 
     async def refresh(self) -> AsyncJob:
+        """Fetch the job resource again."""
         self._update(await self._client._get_state(self.id))
         return self
 
     async def cancel(self) -> AsyncJob:
+        """Cancel the job if it is queued or running (no-op when it already finished)."""
         self._update(await self._client._cancel_state(self.id))
         return self
 
@@ -354,11 +384,20 @@ class AsyncJob(_JobBase):
         self, path: str | os.PathLike[str] | None = None, *, timeout: float | None = None
     ) -> FractureResult:
         """Wait if needed, download the zip and open it; see :meth:`Job.result`."""
-        if not self.done:
-            await self.wait(timeout)
-        self._raise_for_failure()
-        return await self._client._open_result(self.id, self.state, path)
+        deadline = _Deadline(timeout)
+        for attempt in range(_RESULT_ATTEMPTS):
+            if not self.done:
+                await self.wait(deadline.remaining())
+            self._raise_for_failure()
+            try:
+                return await self._client._open_result(self.id, self.state, path)
+            except NotReadyError as exc:
+                if not _being_recomputed(exc) or attempt == _RESULT_ATTEMPTS - 1:
+                    raise
+                await self.refresh()
+        raise AssertionError("unreachable")  # pragma: no cover
 
     async def download(self, path: str | os.PathLike[str]) -> os.PathLike[str]:
+        """Stream the result zip to ``path``; returns the path."""
         self._raise_for_failure()
         return await self._client.download(self.id, path)

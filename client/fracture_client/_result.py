@@ -66,6 +66,7 @@ class FractureResult:
     # ---- lifecycle
 
     def close(self) -> None:
+        """Close the zip; a temporary download is deleted."""
         self._zip.close()
         if self._fileobj is not None and self._cleanup:
             self._fileobj.close()
@@ -88,6 +89,7 @@ class FractureResult:
 
     @property
     def job_id(self) -> str | None:
+        """The id of the job this result belongs to (when known)."""
         return self.job.id if self.job is not None else None
 
     @property
@@ -121,6 +123,7 @@ class FractureResult:
 
     @property
     def pieces(self) -> tuple[Piece, ...]:
+        """``manifest.pieces``."""
         return self.manifest.pieces
 
     def __len__(self) -> int:

@@ -49,7 +49,12 @@ SUBMIT_BODY: dict[str, Any] = {
                     "required": ["mesh"],
                     "properties": {
                         "mesh": {"type": "string", "format": "binary"},
-                        "options": {"type": "string", "description": "fracture options as a JSON object"},
+                        "options": {
+                            "type": "string",
+                            "description": "fracture options as a JSON object",
+                            "contentMediaType": "application/json",
+                            "contentSchema": {"$ref": "#/components/schemas/FractureOptions"},
+                        },
                     },
                 }
             },
@@ -269,7 +274,10 @@ async def get_result(job_id: str, request: Request, backend: BackendDep, metrics
     summary="manifest.json of the result",
     responses={
         **_binary_response("application/json", "the manifest"),
-        200: {"description": "the manifest", "content": {"application/json": {"schema": {"type": "object"}}}},
+        200: {
+            "description": "the manifest",
+            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Manifest"}}},
+        },
     },
 )
 async def get_manifest(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:

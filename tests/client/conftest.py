@@ -180,3 +180,22 @@ def khronos_duck() -> Path:
     if not path.exists():
         pytest.skip(f"{path} missing (Khronos sample assets not installed)")
     return path
+
+
+@pytest.fixture(scope="session")
+def bad_meshes() -> dict[str, bytes]:
+    """Real files with one defect each, by file name (the engine's counts in the comments)."""
+    trimesh = pytest.importorskip("trimesh")
+    np = pytest.importorskip("numpy")
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    nan = box.vertices.copy()
+    nan[0, 0] = np.nan  # 4 vertex positions once the STL's corners are unwelded
+    shared = trimesh.util.concatenate([box, box.copy().apply_translation([1.0, 1.0, 0.0])])  # 1 edge
+    points = trimesh.PointCloud(np.random.default_rng(0).random((10, 3)))
+    inside_out = trimesh.Trimesh(box.vertices, box.faces[:, ::-1], process=False)
+    return {
+        "inside_out.glb": bytes(inside_out.export(file_type="glb")),
+        "nan.stl": bytes(trimesh.Trimesh(nan, box.faces, process=False).export(file_type="stl")),
+        "shared_edge.stl": bytes(shared.export(file_type="stl")),
+        "points.ply": bytes(points.export(file_type="ply")),
+    }

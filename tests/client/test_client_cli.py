@@ -42,7 +42,8 @@ def box_file(tmp_path: Path, box_glb: bytes) -> Path:
 
 def test_submit_wait_download_status(service: Any, box_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "out" / "box.zip"
-    proc = run(service, "submit", str(box_file), "--pieces", "4", "--seed", "21", "--density", "3", "-o", str(out))
+    proc = run(service, "submit", str(box_file), "--pieces", "4", "--seed", "21", "--density", "3", "--wait",
+               "-o", str(out))  # fmt: skip
     assert out.is_file() and "manifest.json" in zipfile.ZipFile(out).namelist()
     job_id = proc.stdout.split()[0]
     assert len(job_id) == 64 and "succeeded" in proc.stdout
@@ -54,6 +55,8 @@ def test_submit_wait_download_status(service: Any, box_file: Path, tmp_path: Pat
     assert again.read_bytes() == out.read_bytes()
     manifest = json.loads(run(service, "manifest", job_id).stdout)
     assert len(manifest["pieces"]) >= 4
+    # cancelling a finished job changes nothing
+    assert json.loads(run(service, "cancel", job_id, "--json").stdout)["status"] == "succeeded"
 
 
 def test_submit_json_without_wait_then_wait(service: Any, box_file: Path, tmp_path: Path) -> None:

@@ -1,21 +1,30 @@
-"""The SDK's dataclasses must match the service's schemas: these tests fail when they drift.
+"""The SDK's dataclasses must match ``openapi/openapi.json``: these tests fail when they drift.
 
-- job resource models against ``openapi/openapi.json`` (the committed artifact);
-- option models against the ``FractureOptions`` schema: from openapi.json when the service
-  publishes it there, else from the engine's pydantic model (the source both are built from);
-- manifest models against a manifest the engine really writes (openapi.json has no manifest
-  schema): every field the engine writes must have a typed home, and every typed field must
-  still be written.
+Every model names the schema it mirrors (``__schema__``). For each one, field by field:
+
+- the same field names as the schema's properties;
+- required fields: the option models require exactly what the schema requires; the response
+  models (read leniently) never require what the service may leave out;
+- the JSON kinds: every kind the schema allows (integer, number, string, boolean, array,
+  object, null) is one the SDK's annotation can hold, and the SDK allows no other kind beyond
+  ``None`` (an unset option) and the conveniences listed in ``SDK_ONLY``; a ``$ref`` is held
+  by the SDK model that names that schema; arrays are compared down to their items; literal
+  ``mode`` values are equal.
+
+The manifest schema in openapi.json is in turn checked against a manifest the engine really
+writes, and the options schema against the engine's parser, so SDK, document and engine agree.
 """
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import json
+import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union
 
 import fracture_client as fc
 import pytest
@@ -24,7 +33,7 @@ from fracture_client import _models
 REPO = Path(__file__).resolve().parents[2]
 OPENAPI = REPO / "openapi" / "openapi.json"
 
-OPTION_MODELS = [
+OPTION_MODELS: list[type] = [
     fc.FractureOptions,
     fc.UniformSites,
     fc.ImpactSites,
@@ -34,7 +43,25 @@ OPTION_MODELS = [
     fc.SimplifyOptions,
     fc.OutputOptions,
 ]
-JOB_MODELS = [fc.JobState, fc.InputInfo, fc.ResultSummary]
+RESPONSE_MODELS: list[type] = [
+    fc.JobState,
+    fc.InputInfo,
+    fc.ResultSummary,
+    fc.Manifest,
+    fc.Piece,
+    fc.Neighbour,
+    fc.EngineInfo,
+    fc.ManifestInput,
+    fc.Totals,
+]
+#: kinds the SDK accepts beyond the schema's, on purpose: ``simplify=0.5`` is sent as {"ratio": 0.5}
+SDK_ONLY: dict[str, set[str]] = {"FractureOptions.simplify": {"number"}}
+#: schemas the SDK holds as a plain name -> value mapping (links and file names are looked up
+#: by name); their properties are checked against the mapping's value type instead
+MAPPING_STANDINS = {"JobState.links": "JobLinks", "Manifest.files": "ManifestFiles"}
+
+
+# ---------------------------------------------------------------- the SDK side
 
 
 def sdk_fields(cls: type) -> set[str]:
@@ -49,29 +76,190 @@ def sdk_required(cls: type) -> set[str]:
     }
 
 
+def hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls, globalns=vars(_models))
+
+
+def alternatives(tp: Any) -> list[Any]:
+    if typing.get_origin(tp) in (Union, types.UnionType):
+        return [a for arg in typing.get_args(tp) for a in alternatives(arg)]
+    return [tp]
+
+
+def sdk_kind(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if tp is type(None):
+        return "null"
+    if tp is Any:
+        return "any"
+    if origin is Literal:
+        return json_kind(typing.get_args(tp)[0])
+    if tp in (bool, int, float, str):
+        return {bool: "boolean", int: "integer", float: "number", str: "string"}[tp]
+    if origin in (list, tuple, collections.abc.Sequence):
+        return "array"
+    if tp in (dict, Mapping) or origin in (dict, collections.abc.Mapping):
+        return "object"
+    if tp is _models.Bounds:
+        return "array"  # parsed from [[min], [max]]
+    if dataclasses.is_dataclass(tp):
+        return "object"
+    raise AssertionError(f"no JSON kind for the SDK type {tp!r}")
+
+
+def element(tp: Any) -> Any:
+    args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+    return args[0] if args else Any
+
+
+def json_kind(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    return "array" if isinstance(value, list) else "object"
+
+
+# ---------------------------------------------------------------- the schema side
+
+
+class Schemas:
+    def __init__(self, components: dict[str, Any]) -> None:
+        self.components = components
+
+    def resolve(self, alt: dict[str, Any]) -> tuple[str | None, dict[str, Any]]:
+        ref = alt.get("$ref")
+        if ref is None:
+            return None, alt
+        name = ref.rsplit("/", 1)[1]
+        return name, self.components[name]
+
+    def alternatives(self, prop: dict[str, Any]) -> list[dict[str, Any]]:
+        for key in ("anyOf", "oneOf"):
+            if key in prop:
+                return [a for sub in prop[key] for a in self.alternatives(sub)]
+        return [prop]
+
+    def kind(self, alt: dict[str, Any]) -> str:
+        _, target = self.resolve(alt)
+        if "const" in target:
+            return json_kind(target["const"])
+        if "enum" in target:
+            return json_kind(target["enum"][0])
+        if "type" in target:
+            return str(target["type"])
+        return "object" if "properties" in target else "any"
+
+
+def check_field(schemas: Schemas, sdk_tp: Any, prop: dict[str, Any], where: str) -> list[str]:
+    """Why ``sdk_tp`` cannot hold what ``prop`` allows (or allows more), or []."""
+    sdk_alts = alternatives(sdk_tp)
+    kinds: dict[str, list[Any]] = {}
+    for alt in sdk_alts:
+        kinds.setdefault(sdk_kind(alt), []).append(alt)
+    if "any" in kinds:
+        return []
+    problems: list[str] = []
+    schema_kinds: set[str] = set()
+    for alt in schemas.alternatives(prop):
+        kind = schemas.kind(alt)
+        schema_kinds.add(kind)
+        if kind == "any":
+            continue
+        held = kinds.get(kind) or (kinds.get("number") if kind == "integer" else None)
+        if not held:
+            problems.append(f"{where}: the schema allows {kind} ({alt}), the SDK's {sdk_tp} does not")
+            continue
+        name, target = schemas.resolve(alt)
+        if name is not None and kind == "object":
+            models = [t for t in held if getattr(t, "__schema__", None) == name]
+            if models:
+                continue
+            if MAPPING_STANDINS.get(where) == name:
+                mapping = next(t for t in held if sdk_kind(t) == "object")
+                value_tp = typing.get_args(mapping)[1] if typing.get_args(mapping) else Any
+                for key, sub in target.get("properties", {}).items():
+                    problems += check_field(schemas, value_tp, sub, f"{where}[{key!r}]")
+                continue
+            problems.append(f"{where}: the schema refers to {name}, no SDK model with __schema__ = {name!r}")
+        if kind == "array" and "items" in target:
+            for arr in held:
+                if arr is not _models.Bounds:
+                    problems += check_field(schemas, element(arr), target["items"], f"{where}[]")
+        literals = [t for t in held if typing.get_origin(t) is Literal]
+        if literals and ("const" in target or "enum" in target):
+            allowed = set(target.get("enum", [target.get("const")]))
+            values = {v for t in literals for v in typing.get_args(t)}
+            if values != allowed:
+                problems.append(f"{where}: SDK literal {sorted(values)} != schema {sorted(allowed)}")
+    covered = schema_kinds | ({"number"} if "integer" in schema_kinds else set())
+    for kind in set(kinds) - covered - {"null"} - SDK_ONLY.get(where, set()):
+        problems.append(f"{where}: the SDK allows {kind}, the schema does not ({prop})")
+    return problems
+
+
+# ---------------------------------------------------------------- fixtures
+
+
 @pytest.fixture(scope="module")
 def openapi() -> dict[str, Any]:
-    if not OPENAPI.exists():
-        pytest.skip("openapi/openapi.json is not committed yet")
+    assert OPENAPI.is_file(), "openapi/openapi.json is missing: run `make openapi`"
     return dict(json.loads(OPENAPI.read_text()))
 
 
 @pytest.fixture(scope="module")
-def option_schemas(openapi: dict[str, Any]) -> dict[str, Any]:
-    components = openapi.get("components", {}).get("schemas", {})
-    if "FractureOptions" in components:
-        return dict(components)
-    engine_options = pytest.importorskip("fracture.options")
-    schema = engine_options.FractureOptions.model_json_schema()
-    defs = dict(schema.pop("$defs", {}))
-    defs["FractureOptions"] = schema
-    return defs
+def schemas(openapi: dict[str, Any]) -> Schemas:
+    return Schemas(openapi["components"]["schemas"])
 
 
-@pytest.mark.parametrize("cls", JOB_MODELS, ids=lambda c: c.__name__)
-def test_job_models_match_openapi(openapi: dict[str, Any], cls: type) -> None:
-    schema = openapi["components"]["schemas"][cls.__schema__]  # type: ignore[attr-defined]
-    assert sdk_fields(cls) == set(schema["properties"]), f"{cls.__name__} drifted from {cls.__schema__}"  # type: ignore[attr-defined]
+# ---------------------------------------------------------------- the tests
+
+
+@pytest.mark.parametrize("cls", OPTION_MODELS + RESPONSE_MODELS, ids=lambda c: c.__name__)
+def test_model_matches_its_schema_field_by_field(schemas: Schemas, cls: type) -> None:
+    name = cls.__schema__  # type: ignore[attr-defined]
+    assert name in schemas.components, f"{cls.__name__}: openapi.json has no schema {name!r}"
+    schema = schemas.components[name]
+    props: dict[str, Any] = schema.get("properties", {})
+    assert sdk_fields(cls) == set(props), f"{cls.__name__}: SDK {sorted(sdk_fields(cls))} != {name} {sorted(props)}"
+    required = set(schema.get("required", []))
+    if cls in OPTION_MODELS:
+        assert sdk_required(cls) == required - {"mode"}, f"{cls.__name__}: required fields drifted"
+    else:
+        assert sdk_required(cls) <= required, f"{cls.__name__}: the SDK requires fields the service may omit"
+    types_ = hints(cls)
+    problems = [p for f, prop in props.items() for p in check_field(schemas, types_[f], prop, f"{cls.__name__}.{f}")]
+    assert problems == []
+
+
+def test_the_checker_catches_drift(schemas: Schemas) -> None:
+    """The field check is not vacuous: a changed type, a lost null, a wrong $ref all fail."""
+    number = {"type": "number"}
+    assert check_field(schemas, float | None, number, "x") == []
+    assert check_field(schemas, int | None, number, "x")  # the service may send 0.5
+    assert check_field(schemas, str, {"anyOf": [{"type": "string"}, {"type": "null"}]}, "x")  # null
+    assert check_field(schemas, float, {"type": "string"}, "x")
+    assert check_field(schemas, tuple[str, ...], {"type": "array", "items": number}, "x")
+    assert check_field(schemas, fc.Piece, {"$ref": "#/components/schemas/ManifestEngine"}, "x")
+    assert check_field(schemas, Literal["impact"], {"const": "uniform", "type": "string"}, "x")
+
+
+def test_the_schemas_are_referenced_where_the_data_is(openapi: dict[str, Any]) -> None:
+    """Options and manifest schemas are not loose components: the API's payloads use them."""
+    ref = "#/components/schemas/"
+    schemas = openapi["components"]["schemas"]
+    assert schemas["JobResource"]["properties"]["options"]["$ref"] == ref + "FractureOptions"
+    assert schemas["Manifest"]["properties"]["options"]["$ref"] == ref + "FractureOptions"
+    manifest = openapi["paths"]["/v1/fractures/{job_id}/manifest"]["get"]["responses"]["200"]
+    assert manifest["content"]["application/json"]["schema"] == {"$ref": ref + "Manifest"}
+    form = openapi["paths"]["/v1/fractures"]["post"]["requestBody"]["content"]["multipart/form-data"]
+    assert form["schema"]["properties"]["options"]["contentSchema"] == {"$ref": ref + "FractureOptions"}
 
 
 def test_job_status_and_links_match_openapi(openapi: dict[str, Any]) -> None:
@@ -90,21 +278,12 @@ def test_problem_schema_fields_are_read_by_the_errors(openapi: dict[str, Any]) -
     assert err.request_id == "v-request_id" and err.status_code == 422
 
 
-@pytest.mark.parametrize("cls", OPTION_MODELS, ids=lambda c: c.__name__)
-def test_option_models_match_the_options_schema(option_schemas: dict[str, Any], cls: type) -> None:
-    schema = option_schemas[cls.__schema__]  # type: ignore[attr-defined]
-    props = set(schema.get("properties", {}))
-    assert sdk_fields(cls) == props, f"{cls.__name__}: SDK {sorted(sdk_fields(cls))} != schema {sorted(props)}"
-    required = set(schema.get("required", [])) - {"mode"}
-    assert sdk_required(cls) == required, f"{cls.__name__}: required fields drifted"
-
-
-def test_site_modes_match(option_schemas: dict[str, Any]) -> None:
-    modes = set()
-    for name in ("UniformSites", "ImpactSites", "ExplicitSites", "PatternSites"):
-        mode = option_schemas[name]["properties"]["mode"]
-        modes |= set(mode.get("enum", [mode.get("const")]))
+def test_site_modes_match(schemas: Schemas) -> None:
+    sites = schemas.components["FractureOptions"]["properties"]["sites"]
+    modes = set(sites["discriminator"]["mapping"])
     assert modes == set(_models._SITE_CLASSES)
+    for mode, target in sites["discriminator"]["mapping"].items():
+        assert _models._SITE_CLASSES[mode].__schema__ == target.rsplit("/", 1)[1]
 
 
 def test_options_round_trip_through_the_engine() -> None:
@@ -120,6 +299,51 @@ def test_options_round_trip_through_the_engine() -> None:
     parsed = engine_options.parse_options(opts.to_dict())  # the engine accepts what the SDK sends
     canonical = json.loads(parsed.canonical_json())
     assert fc.FractureOptions.from_dict(canonical).to_dict() == canonical  # and the SDK reads it all back
+
+
+def schema_violations(schemas: Schemas, value: Any, prop: dict[str, Any], where: str) -> list[str]:
+    """A small validator for what these schemas use: $ref, anyOf/oneOf, type, const, properties
+    (every key of an object must be a declared property), required, items and lengths."""
+    alts = schemas.alternatives(prop)
+    if len(alts) > 1:
+        tries = [schema_violations(schemas, value, a, where) for a in alts]
+        return [] if any(t == [] for t in tries) else min(tries, key=len)
+    _, target = schemas.resolve(alts[0])
+    if "const" in target and value != target["const"]:
+        return [f"{where}: {value!r} != {target['const']!r}"]
+    kind = target.get("type")
+    actual = json_kind(value)
+    if kind and not (actual == kind or (kind == "number" and actual == "integer")):
+        return [f"{where}: {actual}, the schema says {kind}"]
+    out: list[str] = []
+    if isinstance(value, dict) and "properties" in target:
+        out += [f"{where}.{k}: not in the schema" for k in value if k not in target["properties"]]
+        out += [f"{where}.{k}: required, missing" for k in target.get("required", []) if k not in value]
+        for k, v in value.items():
+            if k in target["properties"]:
+                out += schema_violations(schemas, v, target["properties"][k], f"{where}.{k}")
+    if isinstance(value, list):
+        if len(value) < target.get("minItems", 0) or len(value) > target.get("maxItems", len(value)):
+            out.append(f"{where}: {len(value)} items")
+        for i, v in enumerate(value):
+            if "items" in target:
+                out += schema_violations(schemas, v, target["items"], f"{where}[{i}]")
+    return out
+
+
+def test_the_engine_writes_the_manifest_openapi_describes(schemas: Schemas, box_glb: bytes) -> None:
+    fracture = pytest.importorskip("fracture")
+    result = fracture.fracture(box_glb, {"pieces": 3, "seed": 1, "sites": {"mode": "impact", "point": [0, 0, 0],
+                                                                          "radius": 0.3}})  # fmt: skip
+    raw = json.loads(json.dumps(result.manifest))
+    assert raw["pieces"] and raw["pieces"][0]["neighbours"]
+    assert schema_violations(schemas, raw, {"$ref": "#/components/schemas/Manifest"}, "manifest") == []
+    # every property the schema declares is written (the schema describes no field of the past)
+    for name, obj in (("Manifest", raw), ("ManifestPiece", raw["pieces"][0]), ("ManifestInput", raw["input"])):
+        assert set(schemas.components[name]["properties"]) == set(obj), name
+    # and the validator is not vacuous
+    broken = dict(raw, totals={**raw["totals"], "pieces": "3"}, surprise=1)
+    assert len(schema_violations(schemas, broken, {"$ref": "#/components/schemas/Manifest"}, "m")) == 2
 
 
 def _no_extra(obj: Any, path: str = "manifest") -> list[str]:
@@ -138,15 +362,9 @@ def _no_extra(obj: Any, path: str = "manifest") -> list[str]:
     return out
 
 
-def test_manifest_models_match_what_the_engine_writes(box_glb: bytes) -> None:
+def test_the_sdk_reads_every_field_the_engine_writes(box_glb: bytes) -> None:
     fracture = pytest.importorskip("fracture")
     result = fracture.fracture(box_glb, {"pieces": 3, "seed": 1})
-    raw = json.loads(json.dumps(result.manifest))
-    manifest = fc.Manifest.from_dict(raw)
+    manifest = fc.Manifest.from_dict(json.loads(json.dumps(result.manifest)))
     assert _no_extra(manifest) == [], "the engine writes manifest fields the SDK has no model field for"
-    # and every SDK field is still written by the engine
-    assert sdk_fields(fc.Manifest) <= set(raw)
-    assert sdk_fields(fc.Piece) <= set(raw["pieces"][0])
-    assert sdk_fields(fc.Neighbour) <= set(raw["pieces"][0]["neighbours"][0])
-    for name, cls in (("input", _models.ManifestInput), ("totals", _models.Totals), ("engine", _models.EngineInfo)):
-        assert sdk_fields(cls) <= set(raw[name]), f"manifest.{name}"
+    assert len(manifest.pieces) >= 3 and manifest.options is not None and manifest.options.pieces == 3

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import signal
 import threading
 import time
@@ -9,7 +10,7 @@ from typing import Any
 
 import fracture_client as fc
 import pytest
-from fracture_client import FractureClient
+from fracture_client import AsyncFractureClient, FractureClient
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -69,15 +70,35 @@ def test_full_queue_is_retried_until_accepted(service_factory: Any, sphere_glb: 
         err = info.value
         assert err.status_code in (429, 503) and err.retry_after is not None and err.retry_after > 0
         assert isinstance(err, fc.RateLimitError) and err.request_id
-        # with retries (backoff + Retry-After) the same submit gets in once the queue drains
+        # with retries the same submit gets in once the queue drains, after at least one Retry-After
         t0 = time.monotonic()
         third = patient.submit(slow, pieces=100, seed=3)
-        assert time.monotonic() - t0 > 0.5
-        for job in (running, queued, third):
-            job.cancel()
+        assert time.monotonic() - t0 >= err.retry_after
+        # fill the queue again, then the async client retries the same way
+        ids = [running.id, queued.id, third.id]
+        for seed in range(10, 20):
+            try:
+                ids.append(eager.submit(slow, pieces=100, seed=seed).id)
+            except fc.QueueFullError:
+                break
+        else:
+            pytest.fail("the queue never filled up")
+
+        async def submit_async() -> tuple[str, float]:
+            async with AsyncFractureClient(svc.url, max_retries=12) as client:
+                t0 = time.monotonic()
+                job = await client.submit(slow, pieces=100, seed=4)
+                return job.id, time.monotonic() - t0
+
+        fourth_id, took = asyncio.run(submit_async())
+        assert took >= err.retry_after and eager.retrieve(fourth_id).status in ("queued", "running", "succeeded")
+        for job_id in [*ids, fourth_id]:
+            eager.cancel(job_id)
 
 
 def test_wait_survives_a_service_restart(service_factory: Any, sphere_glb: Any) -> None:
+    """A sync and an async client wait on the same job while the service is killed and started
+    again; both ride it out (connection errors, then the job rerun) and see it succeed."""
     svc = service_factory()
     with FractureClient(svc.url) as client:
         job = client.submit(sphere_glb(6), pieces=100, seed=4)
@@ -87,19 +108,57 @@ def test_wait_survives_a_service_restart(service_factory: Any, sphere_glb: Any) 
         def waiter() -> None:
             try:
                 job.wait(timeout=240, on_progress=lambda j: seen.append(j.status))
-                outcome["status"] = job.status
+                outcome["sync"] = job.status
             except BaseException as exc:  # noqa: BLE001 - reported below
-                outcome["error"] = exc
+                outcome["sync"] = exc
 
-        thread = threading.Thread(target=waiter)
-        thread.start()
+        def async_waiter() -> None:
+            async def run() -> str:
+                async with AsyncFractureClient(svc.url) as aclient:
+                    ajob = await aclient.retrieve(job.id)
+                    await ajob.wait(timeout=240)
+                    return ajob.status
+
+            try:
+                outcome["async"] = asyncio.run(run())
+            except BaseException as exc:  # noqa: BLE001 - reported below
+                outcome["async"] = exc
+
+        threads = [threading.Thread(target=waiter), threading.Thread(target=async_waiter)]
+        for thread in threads:
+            thread.start()
         deadline = time.monotonic() + 60
-        while "running" not in seen and time.monotonic() < deadline and thread.is_alive():
+        while "running" not in seen and time.monotonic() < deadline and threads[0].is_alive():
             time.sleep(0.05)
         assert "running" in seen, f"job never ran: {outcome}"
+        time.sleep(0.3)  # both waiters are following the job now
         svc.restart(signal.SIGKILL)  # the harshest stop: no time for the running job
-        thread.join(timeout=240)
-        assert not thread.is_alive()
-        assert outcome.get("status") == "succeeded", f"{outcome} (service log:\n{svc.log()})"
+        for thread in threads:
+            thread.join(timeout=240)
+            assert not thread.is_alive()
+        assert outcome == {"sync": "succeeded", "async": "succeeded"}, f"{outcome} (service log:\n{svc.log()})"
         with job.result() as result:
             assert result.manifest.pieces
+
+
+def test_a_job_over_its_time_limit_raises_job_failed_with_the_reason(service_factory: Any, sphere_glb: Any) -> None:
+    svc = service_factory(job_timeout_s="0.3")
+    slow = sphere_glb(6)
+    with FractureClient(svc.url) as client, pytest.raises(fc.JobFailedError) as info:
+        client.fracture(slow, pieces=100, seed=1, timeout=120)
+    err = info.value
+    assert type(err) is fc.JobFailedError and err.code == "job-timeout" and err.status_code == 500
+    assert err.reason and "0.3" in err.reason and err.request_id
+    assert err.job is not None and err.job.status == "failed" and err.problem["type"] == "/problems/job-timeout"
+
+    async def run() -> fc.JobFailedError:
+        async with AsyncFractureClient(svc.url) as aclient:
+            job = await aclient.submit(slow, pieces=100, seed=2)
+            try:
+                await job.wait(timeout=120)
+            except fc.JobFailedError as exc:
+                return exc
+        raise AssertionError("the job did not fail")
+
+    aerr = asyncio.run(run())
+    assert type(aerr) is fc.JobFailedError and aerr.code == "job-timeout" and aerr.reason == err.reason

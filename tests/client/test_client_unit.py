@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 from typing import Any
 
 import fracture_client as fc
 import httpx
 import pytest
 from fracture_client import _constants as C
-from fracture_client._exceptions import JOB_FAILURE_CODES, error_class_for, error_from_job_problem
+from fracture_client._exceptions import _BY_CODE, JOB_FAILURE_CODES, error_class_for, error_from_job_problem
 from fracture_client._streaming import SSEDecoder
 
 JOB_ID = "a" * 64
@@ -332,3 +333,76 @@ def test_progress_bar_redraws_on_a_terminal_and_prints_lines_otherwise() -> None
     plain = io.StringIO()
     ProgressBar(plain)(job)
     assert plain.getvalue() == f"{JOB_ID[:12]} cut 50%\n"
+
+
+def _contract_codes() -> set[str]:
+    """The codes of the table in docs/contract.md (the service's documented problem types)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "contract.md").read_text()
+    return set(re.findall(r"^\| ([a-z]+(?:-[a-z]+)*) \| ", text, flags=re.MULTILINE)) - {"code"}
+
+
+def test_every_problem_type_of_the_service_has_its_class() -> None:
+    """Each code the service can answer (its STATUS_BY_CODE table, and the contract's) is raised
+    as a class of its own, never the bare APIStatusError fallback; job-only codes fail the job."""
+    problems = pytest.importorskip("service.problems")
+    codes = set(problems.STATUS_BY_CODE)
+    documented = _contract_codes()
+    assert {"mesh-not-closed", "queue-full", "job-timeout"} <= documented  # the table was read
+    assert documented <= codes, f"docs/contract.md lists codes the service lacks: {sorted(documented - codes)}"
+    errors = pytest.importorskip("fracture.errors")
+    engine_codes, todo = set(), [errors.FractureError]
+    while todo:
+        cls_ = todo.pop()
+        engine_codes.add(cls_.code)
+        todo += cls_.__subclasses__()
+    unmapped = {c for c in engine_codes if c not in _BY_CODE and c not in JOB_FAILURE_CODES}
+    assert not unmapped, f"engine error codes the SDK does not know: {sorted(unmapped)}"
+    job = fc.Job(None, fc.JobState.from_dict(job_json("failed")))  # type: ignore[arg-type]
+    for code in sorted(codes):
+        status = problems.STATUS_BY_CODE[code][0]
+        body = problems.problem_dict(code, f"{code}!")
+        if code in JOB_FAILURE_CODES:
+            err = error_from_job_problem(body, job)
+            assert type(err) is (fc.JobCancelledError if code == "cancelled" else fc.JobFailedError), code
+            assert err.status_code == status and err.reason == f"{code}!"
+        if code != "cancelled":
+            cls = error_class_for(code, status)
+            assert cls is not fc.APIStatusError and code in _BY_CODE, f"{code}: no class of its own"
+            assert issubclass(cls, fc.InternalServerError | fc.RateLimitError) == (status >= 500), code
+        if status < 500 and code != "cancelled":
+            # an input error reported as the job's error raises the same class as the response would
+            assert type(error_from_job_problem(body, job)) is error_class_for(code, status), code
+
+
+def test_public_api_has_docstrings_with_examples() -> None:
+    import inspect
+
+    public = [getattr(fc, name) for name in fc.__all__]
+    missing = [o.__name__ for o in public if (inspect.isclass(o) or inspect.isfunction(o)) and not inspect.getdoc(o)]
+    assert missing == [], f"no docstring: {missing}"
+    for cls in (fc.FractureClient, fc.AsyncFractureClient, fc.Job, fc.AsyncJob, fc.FractureResult):
+        for name, member in inspect.getmembers(cls):
+            if name.startswith("_") or not (inspect.isfunction(member) or isinstance(member, property)):
+                continue
+            assert inspect.getdoc(member), f"{cls.__name__}.{name} has no docstring"
+    with_examples = [
+        fc,
+        fc.FractureClient,
+        fc.AsyncFractureClient,
+        fc.FractureClient.submit,
+        fc.FractureClient.fracture,
+        fc.Job,
+        fc.Job.result,
+        fc.AsyncJob,
+        fc.FractureResult,
+        fc.FractureOptions,
+        fc.ImpactSites,
+        fc.Manifest,
+        fc.JobFailedError,
+        fc._exceptions,
+    ]
+    for obj in with_examples:
+        doc = inspect.getdoc(obj) or ""
+        assert "Example::" in doc or ">>>" in doc, f"{getattr(obj, '__name__', obj)}: no example"
