@@ -18,7 +18,8 @@ that says what is wrong, and a ``details`` dict with the counts behind it.
     │       ├── NotClosedError     open boundary edges (holes)
     │       ├── NonManifoldError   edges shared by more than two faces
     │       ├── InsideOutError     negative volume (inverted winding)
-    │       └── ZeroVolumeError    flat or empty solid
+    │       ├── ZeroVolumeError    flat or empty solid
+    │       └── SelfIntersectingError repair's hole fills would cross the mesh's own surface
     └── EngineError                our fault: a geometry kernel failure
 """
 
@@ -91,6 +92,12 @@ class InsideOutError(MeshError):
 
 class ZeroVolumeError(MeshError):
     code = "zero-volume"
+
+
+class SelfIntersectingError(MeshError):
+    """Repair closed the holes, but the fills cross the mesh's own surface: no exact solid to cut."""
+
+    code = "mesh-self-intersecting"
 
 
 class EngineError(FractureError):

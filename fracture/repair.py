@@ -7,10 +7,10 @@ along by mapping every repaired face back onto the original seam-split vertices.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 import trimesh
-from scipy.spatial import cKDTree
 
-from .errors import NotClosedError, ZeroVolumeError
+from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross
 from .model import F64, I64, Surface
 from .validate import face_bodies, topology, unite_bodies
@@ -72,14 +72,16 @@ def repair(surface: Surface) -> Surface:
     crossing_volume: list[float] = []
     kept_volume = 0.0
     filled = np.zeros(len(faces), dtype=bool)
+    fill_loop = np.full(len(faces), -1, dtype=np.int64)  # the hole a fill triangle closes
     if loops:
         filled[len(faces) - len(added) :] = True
+        fill_loop[len(faces) - len(added) :] = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
     for body in range(labels.max() + 1 if len(labels) else 0):
         idx = np.flatnonzero(labels == body)
         t = topology(positions, welded_new[idx])
         if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
             dropped += 1
-        elif filled[idx].any() and _crosses(positions, welded_new[idx[filled[idx]]], welded_new[idx]):
+        elif filled[idx].any() and _crossings(positions, welded_new[idx[filled[idx]]], welded_new[idx])[0]:
             crossing.append(idx)
             crossing_volume.append(t.volume)
         else:
@@ -87,16 +89,13 @@ def repair(surface: Surface) -> Surface:
             kept_volume += t.volume
     # A hole fill through the body's own surface makes a self-intersecting solid, which cannot be
     # cut exactly: such bodies are left out while they are a small part of the whole (leaves, flaps);
-    # a main body is kept and cut as it is, with a note.
+    # otherwise the input is rejected, saying which holes cross and how often.
     crossed = 0
-    if crossing and sum(crossing_volume) <= _SELF_CROSSING_SHARE * (kept_volume + sum(crossing_volume)):
+    share = sum(crossing_volume) / (kept_volume + sum(crossing_volume)) if crossing else 0.0
+    if crossing and share <= _SELF_CROSSING_SHARE:
         crossed = len(crossing)
     elif crossing:
-        kept.extend(crossing)
-        notes.append(
-            f"repair: the filled holes of {len(crossing)} bodies cross their own surface; "
-            "piece volumes there are not exact"
-        )
+        raise _self_crossing_error(positions, welded_new, filled, fill_loop, crossing, len(loops), share)
     if not kept:
         t = topology(positions, welded_new)
         if t.closed and t.misoriented_edges == 0:  # closed now, but flat: say so, not "not closed"
@@ -185,41 +184,73 @@ def _dominant(material: I64) -> int:
     return int(values[np.argmax(counts)])
 
 
-def _crosses(positions: F64, fill: I64, body: I64) -> bool:
-    """Whether any ``fill`` triangle crosses a triangle of ``body`` it shares no corner with.
+def _self_crossing_error(
+    positions: F64,
+    welded: I64,
+    filled: npt.NDArray[np.bool_],
+    fill_loop: I64,
+    crossing: list[I64],
+    n_holes: int,
+    share: float,
+) -> SelfIntersectingError:
+    """The rejection of bodies whose filled holes cross their own surface, with every crossing counted."""
+    pairs = 0
+    holes: set[int] = set()
+    for idx in crossing:
+        fill = idx[filled[idx]]
+        n, hit = _crossings(positions, welded[fill], welded[idx], first_only=False)
+        pairs += n
+        holes.update(int(h) for h in np.unique(fill_loop[fill[hit]]))
+    bodies = len(crossing)
+    return SelfIntersectingError(
+        f"repair could not make a solid: {len(holes)} of {n_holes} filled hole{'s' if n_holes != 1 else ''} "
+        f"cross{'es' if len(holes) == 1 else ''} the mesh's own surface ({pairs} intersecting triangle "
+        f"pair{'s' if pairs != 1 else ''}, in {bodies} bod{'y' if bodies == 1 else 'ies'} "
+        f"holding {share:.0%} of the volume): the surface passes through those holes, so closing them "
+        "flat makes a solid that intersects itself; close them in the source asset",
+        crossing_holes=len(holes),
+        filled_holes=n_holes,
+        intersecting_pairs=pairs,
+        bodies=bodies,
+        volume_share=share,
+    )
 
+
+def _crossings(positions: F64, fill: I64, body: I64, first_only: bool = True) -> tuple[int, npt.NDArray[np.bool_]]:
+    """(pairs, hit): how many ``fill`` triangles cross a triangle of ``body`` they share no corner with.
+
+    ``pairs`` counts the crossing (fill, body) pairs and ``hit`` marks the fill
+    triangles in one; with ``first_only`` it stops at the first block of pairs
+    that holds a crossing (``pairs`` > 0 then says only that there is one).
     Triangles are welded vertex indices into ``positions``. Two triangles cross
     when an edge of one passes through the other (touching or coplanar
     contact does not count).
     """
-    centre = positions[body].mean(axis=1)
-    reach = np.linalg.norm(positions[body] - centre[:, None], axis=2).max(axis=1)
-    fill_centre = positions[fill].mean(axis=1)
-    fill_reach = np.linalg.norm(positions[fill] - fill_centre[:, None], axis=2).max(axis=1)
-    # candidate pairs: centres within both reaches; the few largest body triangles are paired with every fill
-    cap = float(np.quantile(reach, 0.99))
-    small = np.flatnonzero(reach <= cap)
-    near = cKDTree(centre[small]).query_ball_point(fill_centre, fill_reach + cap)
-    i = np.repeat(np.arange(len(fill)), [len(n) for n in near])
-    j = small[np.concatenate([np.asarray(n, dtype=np.int64) for n in near])] if len(i) else np.zeros(0, dtype=np.int64)
-    big = np.flatnonzero(reach > cap)
-    if len(big):
-        gap = np.linalg.norm(fill_centre[:, None] - centre[big][None, :], axis=2)
-        bi, bj = np.nonzero(gap <= fill_reach[:, None] + reach[big][None, :])
-        i, j = np.concatenate([i, bi]), np.concatenate([j, big[bj]])
-    for s in range(0, len(i), 1 << 17):
-        ci, cj = i[s : s + (1 << 17)], j[s : s + (1 << 17)]
+    hit = np.zeros(len(fill), dtype=bool)
+    pairs = 0
+    f_tri, b_tri = positions[fill], positions[body]
+    f_lo, f_hi, b_lo, b_hi = f_tri.min(axis=1), f_tri.max(axis=1), b_tri.min(axis=1), b_tri.max(axis=1)
+    # candidate pairs: overlapping boxes, a block of fill triangles against every body triangle at once
+    # (a fan's long thin triangles reach far: spheres around their centres found 10-100× more pairs)
+    step = max(1, (1 << 22) // max(len(body), 1))
+    for s in range(0, len(fill), step):
+        blo, bhi = f_lo[s : s + step, None, :], f_hi[s : s + step, None, :]
+        overlap = np.all((blo <= b_hi[None]) & (b_lo[None] <= bhi), axis=2)
+        ci, cj = np.nonzero(overlap)
+        ci = ci + s
+        # that share no corner, and whose planes each separate the other triangle's corners
         shared = (fill[ci][:, :, None] == body[cj][:, None, :]).any(axis=(1, 2))
         ci, cj = ci[~shared], cj[~shared]
-        a, b = positions[fill[ci]], positions[body[cj]]
-        # only pairs whose boxes overlap and whose planes each separate the other triangle's corners
-        keep = np.all((a.min(axis=1) <= b.max(axis=1)) & (b.min(axis=1) <= a.max(axis=1)), axis=1)
-        a, b = a[keep], b[keep]
+        a, b = f_tri[ci], b_tri[cj]
         keep = _straddles(a, b) & _straddles(b, a)
-        a, b = a[keep], b[keep]
-        if len(a) and (_edges_through(a, b).any() or _edges_through(b, a).any()):
-            return True
-    return False
+        a, b, ci = a[keep], b[keep], ci[keep]
+        if len(a):
+            through = _edges_through(a, b) | _edges_through(b, a)
+            pairs += int(through.sum())
+            hit[ci[through]] = True
+            if first_only and pairs:
+                break
+    return pairs, hit
 
 
 def _straddles(tri: F64, other: F64) -> np.ndarray:

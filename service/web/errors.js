@@ -71,6 +71,14 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
       out.title = 'The mesh has no volume';
       out.message = 'The mesh encloses no volume: it is flat or empty. Fracture needs a closed solid.';
       break;
+    case 'mesh-self-intersecting': {
+      out.target = 'file';
+      const holes = d.crossing_holes ?? null;
+      out.title = 'Repair could not make a solid';
+      out.message = `Repair could not close the mesh: ${holes != null ? `${plural(num(holes), 'hole')} ${holes === 1 ? 'has' : 'have'}` : 'some holes have'} part of the mesh passing through ${holes === 1 ? 'it' : 'them'}, so filling ${holes === 1 ? 'it' : 'them'} would make the mesh intersect itself. Close ${holes === 1 ? 'that hole' : 'those holes'} in your modelling tool.`;
+      out.covered = holes != null;
+      break;
+    }
     case 'non-finite-coordinates':
       out.target = 'file';
       out.title = 'Invalid coordinates';

@@ -396,6 +396,30 @@ class TestMesh:
         return volume(self.positions, self.faces)
 
 
+def cup_with_post(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """An open cup (2 × 2 × 1, no top) whose bottom has a hollow post rising through the rim (to 1.5).
+
+    One body, consistently wound, one hole (the rim, 4 edges). Any flat fill of the rim crosses
+    the post's walls: with repair the closed surface would intersect itself.
+    """
+    outer = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0)]
+    inner = [(0.7, 0.75), (1.15, 0.75), (1.15, 1.3), (0.7, 1.3)]  # off-centre: no grazing contacts
+    v = np.array(
+        [(x, y, 0.0) for x, y in outer]
+        + [(x, y, 1.0) for x, y in outer]
+        + [(x, y, 0.0) for x, y in inner]
+        + [(x, y, 1.5) for x, y in inner]
+    )
+    o, t, i, p = 0, 4, 8, 12
+    quads = []
+    for k in range(4):
+        n = (k + 1) % 4
+        quads += [(o + k, o + n, t + n, t + k), (o + n, o + k, i + k, i + n), (i + n, i + k, p + k, p + n)]
+    quads.append((p + 3, p + 2, p + 1, p))
+    faces = np.array([tri for a, b, c, d in quads for tri in ((a, b, c), (a, c, d))])
+    return v * scale, faces
+
+
 def uv_sphere(radius: float = 1.0, n_u: int = 32, n_v: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A latitude/longitude sphere with a UV seam at u = 0/1 and one pole vertex per column."""
     pos, uv = [], []

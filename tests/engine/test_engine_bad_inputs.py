@@ -8,7 +8,16 @@ import json
 import numpy as np
 import pytest
 from engine_checks import check_closed_pieces
-from engine_util import FAST_OUTPUT, generated, glb_from_parts, glb_parts, khronos, make_glb, unzip_result
+from engine_util import (
+    FAST_OUTPUT,
+    cup_with_post,
+    generated,
+    glb_from_parts,
+    glb_parts,
+    khronos,
+    make_glb,
+    unzip_result,
+)
 
 import fracture
 from fracture import errors as E
@@ -223,6 +232,36 @@ def test_inside_out() -> None:
     # repair turns it the right way out
     result = fracture.fracture(data, {"pieces": 3, "repair": True, "output": FAST_OUTPUT})
     assert abs(result.manifest["totals"]["volume"] - 8.0) < 1e-8
+
+
+def test_repair_rejects_a_fill_that_crosses_the_mesh() -> None:
+    v, f = cup_with_post()
+    data = make_glb(v, f)
+    fails(data, E.NotClosedError, "4 boundary edges", "1 hole")
+    exc = fails(
+        data, E.SelfIntersectingError, "repair could not make a solid", "1 of 1 filled hole crosses", repair=True
+    )
+    assert exc.code == "mesh-self-intersecting"
+    d = exc.details
+    assert (d["crossing_holes"], d["filled_holes"], d["bodies"]) == (1, 1, 1)
+    assert d["volume_share"] == 1.0
+    # the 4 fill triangles against the post's 8 wall triangles: each wall pokes through the fill once or twice
+    assert 4 <= d["intersecting_pairs"] <= 32
+    assert f"{d['intersecting_pairs']} intersecting triangle pairs" in exc.message
+
+
+def test_repair_leaves_out_a_small_body_whose_fill_crosses_it() -> None:
+    """A body under 1 % of the volume whose fill would cross it is dropped (noted); the rest is exact."""
+    v, f = cup_with_post(scale=0.1)
+    box = cube()
+    positions = np.vstack([v, box.positions * 2.0 + [4.0, 0.0, 0.0]])
+    faces = np.vstack([f, box.faces + len(v)])
+    result = fracture.fracture(make_glb(positions, faces), {"pieces": 4, "repair": True, "output": FAST_OUTPUT})
+    assert any("whose filled holes would cross their own surface" in n for n in result.manifest["notes"])
+    volume = result.manifest["input"]["volume"]
+    assert abs(volume - box.volume * 8.0) < 1e-6
+    assert abs(result.manifest["totals"]["volume"] - volume) <= 1e-9 * volume
+    check_closed_pieces(unzip_result(result.zip_bytes()))
 
 
 def test_inconsistent_winding() -> None:

@@ -1,5 +1,6 @@
 """Sweep over every Khronos sample asset: with repair on, each either fractures into closed
-pieces that conserve volume, or is rejected with an ``InputError`` that says why."""
+pieces that conserve volume, or is rejected with an ``InputError`` that says why (no xfails: the
+README's outcome table lists the rejected ones)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from engine_checks import check_closed_pieces, check_pieces_disjoint
 from engine_util import FAST_OUTPUT, KHRONOS, unzip_result, volume
 
 import fracture
-from fracture.errors import InputError
+from fracture.errors import InputError, SelfIntersectingError
 
 
 def _assets() -> list[str]:
@@ -20,20 +21,23 @@ def _assets() -> list[str]:
 
 
 SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 cores
-#: repaired multi-body assets whose closed bodies overlap (pairwise intersections 30 %, 0.03 % and
-#: 0.6 % of the volume): repair replaces them by their exact union, so the input is one solid that
-#: does not intersect itself and the pieces sum to the union's volume. The union's seams are slivers
+#: repaired multi-body assets whose closed bodies overlap (WaterBottle's overlap is 42 % of its
+#: union's volume): repair replaces them by their exact union, so the input is one solid that does not
+#: intersect itself and the pieces sum to the union's volume. The union's seams are slivers
 #: (WaterBottle's edges down to ~1e-9 of the extent): the cut through them leaves faces whose corners
 #: float32 welds, which the engine collapses before export (``cleanup.collapse_slivers``)
-OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "ToyCar/ToyCar.gltf", "BrainStem.glb"}
-#: overlapping bodies that are still cut as they are
-#: (BrainStem's 376 closed bodies overlap by 15 % of their volume: it passed before only because
-#: the sweep compared the pieces with the self-intersecting input's double-counted volume)
-SELF_CROSSING = {"ToyCar/ToyCar.gltf", "BrainStem.glb"}
-#: what the sweep expects to be rejected, and with what
+OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb"}
+#: what the sweep expects to be rejected, and with what. ToyCar and BrainStem: their own surface passes
+#: through some holes, so repair's fills cross it (ToyCar: 8 of 65 filled holes, 1118 intersecting
+#: triangle pairs, in bodies holding 99 % of the volume; BrainStem: 3 of 320, 9 pairs, 2 %, over the
+#: 1 % under which such bodies are left out; a triangulation in each rim's best-fit plane crosses too).
+#: The self-intersecting solid could not be cut exactly (volumes missed by 1e-5..2e-5 relative, some
+#: pieces not closed), so repair rejects it with the counts.
 REJECTED = {
     "BoxAnimated.glb": "NotClosedError",
+    "BrainStem.glb": "SelfIntersectingError",
     "MeshPrimitiveModes.gltf": "ZeroVolumeError",
+    "ToyCar/ToyCar.gltf": "SelfIntersectingError",
     "Triangle.gltf": "ZeroVolumeError",
     "TriangleWithoutIndices.gltf": "ZeroVolumeError",
     "TwoSidedPlane/TwoSidedPlane.gltf": "ZeroVolumeError",
@@ -44,15 +48,6 @@ def _param(name: str) -> object:
     marks = []
     if name in SLOW:
         marks.append(pytest.mark.slow)
-    if name in SELF_CROSSING:
-        marks.append(
-            pytest.mark.xfail(
-                strict=True,
-                reason="engine limit: repair's hole fills of a main body cross its own surface (a self-intersecting "
-                "solid, kept with a note); ToyCar's union is then not clean and the bodies are cut as they are, "
-                "BrainStem's union leaves slivers: volumes miss by ~1e-5..2e-5 relative, some pieces not closed",
-            )
-        )
     return pytest.param(name, marks=marks, id=name)
 
 
@@ -71,6 +66,10 @@ def test_khronos_asset_fractures_or_is_rejected(name: str) -> None:
         assert exc.code != InputError.code
         assert name in REJECTED, f"{name} rejected: {type(exc).__name__}: {exc.message}"
         assert type(exc).__name__ == REJECTED[name], exc.message
+        if isinstance(exc, SelfIntersectingError):
+            d = exc.details
+            assert 0 < d["crossing_holes"] <= d["filled_holes"] and d["intersecting_pairs"] > 0, d
+            assert f"{d['intersecting_pairs']} intersecting triangle pair" in exc.message
         return
     assert name not in REJECTED, f"{name} used to be rejected with {REJECTED[name]}"
     unz = unzip_result(result.zip_bytes())

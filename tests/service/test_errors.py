@@ -32,6 +32,19 @@ def test_bad_mesh_gives_its_problem(name: str, client: httpx.Client, server: Ser
     assert server.healthy()
 
 
+def test_repair_that_would_make_a_self_intersecting_solid_is_a_422(client: httpx.Client) -> None:
+    from engine_util import cup_with_post, make_glb
+
+    data = make_glb(*cup_with_post())
+    body = assert_problem(
+        submit(client, data, {"pieces": 3, "repair": True, "seed": unique_seed()}, wait=30),
+        422,
+        "mesh-self-intersecting",
+    )
+    assert body["crossing_holes"] == 1 and body["filled_holes"] == 1 and body["intersecting_pairs"] > 0
+    assert "cross the mesh's own surface" in body["detail"] or "crosses the mesh's own surface" in body["detail"]
+
+
 def test_without_wait_a_bad_mesh_is_a_failed_job(client: httpx.Client) -> None:
     data, _, code = BAD["open"]
     r = client.post("/v1/fractures", content=data, headers={"Content-Type": GLB}, params={"seed": unique_seed()})
