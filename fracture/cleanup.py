@@ -336,7 +336,11 @@ def _length2(d: F64) -> F64:
 
 def _collapse_short_edges(piece: Piece, radius: float) -> int:
     """Merge the ends of every edge shorter than ``radius``; drop the faces that collapse."""
-    upos, cls = np.unique(piece.positions, axis=0, return_inverse=True)
+    # weld by exact position: rows as one opaque value each sort as a 1-D array (np.unique(axis=0)
+    # is several times slower); the copies of a vertex the kernel split by attributes are bit-equal
+    rows = np.ascontiguousarray(piece.positions + 0.0)  # + 0.0 turns -0.0 into 0.0
+    _, first, cls = np.unique(rows.view(np.dtype((np.void, 24))).reshape(-1), return_index=True, return_inverse=True)
+    upos = rows[first]
     cls = cls.reshape(-1)
     f = cls[piece.faces]
     label = np.arange(len(upos))
@@ -376,8 +380,9 @@ def _collapse_short_edges(piece: Piece, radius: float) -> int:
 def _closed_and_oriented(f: I64) -> bool:
     """Every edge of the (welded) faces is used exactly twice, once in each direction."""
     d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    key = np.sort(d, axis=1)
-    uniq, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    n = int(f.max()) + 1 if len(f) else 1
+    key = np.minimum(d[:, 0], d[:, 1]) * n + np.maximum(d[:, 0], d[:, 1])  # one int per edge: a 1-D sort
+    uniq, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
     if not (counts == 2).all():
         return False
     forward = np.bincount(inv.reshape(-1), weights=(d[:, 0] < d[:, 1]).astype(np.float64), minlength=len(uniq))
