@@ -112,7 +112,11 @@ def weld_by_position(positions: F64) -> I64:
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     radius = TOL.weld * scale
     # Exact duplicates first (cheap), then near-duplicates through a k-d tree.
-    _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
+    # each row as one opaque 24-byte value: a 1-D sort, several times faster than np.unique(axis=0)
+    # (+ 0.0 makes -0.0 and 0.0 the same bytes; positions are checked finite before this)
+    rows = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
+    as_bytes = rows.view(np.dtype((np.void, 24))).reshape(-1)
+    _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
     uniq = positions[first]
     pairs = cKDTree(uniq).query_pairs(radius, output_type="ndarray")
@@ -138,21 +142,34 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
 
 
+def _edge_runs(key: I64) -> tuple[I64, I64, I64]:
+    """Sort order of the edge keys, the run (distinct edge) of each sorted key, and each run's start."""
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    new_run = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
+    return order, np.cumsum(new_run) - 1, np.flatnonzero(new_run)
+
+
 def topology(positions: F64, welded_faces: I64) -> Topology:
     """Count open, non-manifold and mis-oriented edges, holes and bodies."""
     f = welded_faces
     m = len(f)
+    n = max(len(positions), int(f.max()) + 1 if m else 0, 1)
     directed = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
     keep = directed[:, 0] != directed[:, 1]  # degenerate (collapsed) edges do not count
     directed = directed[keep]
-    key_sorted = np.sort(directed, axis=1)
-    uniq, inverse, counts = np.unique(key_sorted, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    boundary = uniq[counts == 1]
+    lo, hi = np.minimum(directed[:, 0], directed[:, 1]), np.maximum(directed[:, 0], directed[:, 1])
+    # one int64 per undirected edge: sorting it is far cheaper than sorting (lo, hi) rows
+    order, run_sorted, starts = _edge_runs(lo * n + hi)
+    counts = np.diff(np.append(starts, len(order)))
+    inverse = np.empty(len(order), dtype=np.int64)
+    inverse[order] = run_sorted
+    first_of_run = order[starts]
+    boundary = np.stack([lo[first_of_run], hi[first_of_run]], axis=1)[counts == 1]
     nonmanifold = int((counts > 2).sum())
     # A closed, consistently wound edge is used once in each direction.
     forward = (directed[:, 0] < directed[:, 1]).astype(np.int64)
-    fwd_count = np.bincount(inverse, weights=forward, minlength=len(uniq))
+    fwd_count = np.bincount(inverse, weights=forward, minlength=len(starts))
     misoriented = int(((counts == 2) & (fwd_count != 1)).sum())
     holes = 0
     if len(boundary):
@@ -163,9 +180,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     bodies = 0
     if m:
         face_of_edge = np.repeat(np.arange(m), 3)[keep]
-        order = np.argsort(inverse, kind="stable")
-        inv_sorted = inverse[order]
-        same = inv_sorted[1:] == inv_sorted[:-1]
+        same = run_sorted[1:] == run_sorted[:-1]
         a, b = face_of_edge[order][:-1][same], face_of_edge[order][1:][same]
         g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
         bodies = int(connected_components(g, directed=False)[0])
@@ -219,12 +234,11 @@ def face_bodies(welded_faces: I64) -> I64:
     m = len(f)
     if m == 0:
         return np.zeros(0, dtype=np.int64)
-    edges = np.sort(np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-    _, inv = np.unique(edges, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    edges = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
+    n = int(f.max()) + 1
+    order, run_sorted, _ = _edge_runs(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]))
     face = np.repeat(np.arange(m), 3)
-    order = np.argsort(inv, kind="stable")
-    same = inv[order][1:] == inv[order][:-1]
+    same = run_sorted[1:] == run_sorted[:-1]
     a, b = face[order][:-1][same], face[order][1:][same]
     g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
     return connected_components(g, directed=False)[1].astype(np.int64)
