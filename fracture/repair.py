@@ -6,6 +6,7 @@ along by mapping every repaired face back onto the original seam-split vertices.
 
 from __future__ import annotations
 
+import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
 import trimesh
@@ -15,8 +16,10 @@ from .geometry import cross
 from .model import F64, I64, Surface
 from .validate import face_bodies, topology, unite_bodies
 
-#: bodies whose hole fills cross their own surface are left out while their volume is at most this share
-_SELF_CROSSING_SHARE = 0.01
+#: bodies whose hole fills cross their own surface are left out (with a note) while their volume is at
+#: most this share of the whole, like bodies that cannot be closed at all; above it the input is
+#: rejected. DamagedHelmet's six such bodies hold 2 % of it, BrainStem's two 2 %, ToyCar's four 99 %.
+_SELF_CROSSING_SHARE = 0.05
 
 
 def repair(surface: Surface) -> Surface:
@@ -76,19 +79,37 @@ def repair(surface: Surface) -> Surface:
     if loops:
         filled[len(faces) - len(added) :] = True
         fill_loop[len(faces) - len(added) :] = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
+    flat_fills: list[I64] = []  # fills in the rim's plane that replace fans that crossed their body
+    refilled = 0
     for body in range(labels.max() + 1 if len(labels) else 0):
         idx = np.flatnonzero(labels == body)
         t = topology(positions, welded_new[idx])
         if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
             dropped += 1
         elif filled[idx].any() and _crossings(positions, welded_new[idx[filled[idx]]], welded_new[idx])[0]:
-            crossing.append(idx)
-            crossing_volume.append(t.volume)
+            flat = _refill_flat(positions, welded_new, idx, filled, fill_loop, loops)
+            if flat is None:
+                crossing.append(idx)
+                crossing_volume.append(t.volume)
+            else:
+                rest, tris, n_holes = flat
+                kept.append(rest)
+                flat_fills.append(tris)
+                refilled += n_holes
+                kept_volume += t.volume
         else:
             kept.append(idx)
             kept_volume += t.volume
+    if flat_fills:
+        # the fill triangles use welded (representative) vertices, as the fans do
+        extra = np.vstack(flat_fills)
+        kept.append(len(faces) + np.arange(len(extra)))
+        faces = np.vstack([faces, extra])
+        material = np.concatenate([material, np.full(len(extra), _dominant(material))])
+        notes.append(f"repair: {refilled} filled holes whose fan crossed the surface were filled in their rim's plane")
     # A hole fill through the body's own surface makes a self-intersecting solid, which cannot be
-    # cut exactly: such bodies are left out while they are a small part of the whole (leaves, flaps);
+    # cut exactly. A fan that crosses is first replaced by a fill in the rim's plane (_refill_flat);
+    # bodies that still cross are left out while they are a small part of the whole (leaves, flaps);
     # otherwise the input is rejected, saying which holes cross and how often.
     crossed = 0
     share = sum(crossing_volume) / (kept_volume + sum(crossing_volume)) if crossing else 0.0
@@ -184,6 +205,136 @@ def _dominant(material: I64) -> int:
     return int(values[np.argmax(counts)])
 
 
+def _refill_flat(
+    positions: F64, welded: I64, idx: I64, filled: npt.NDArray[np.bool_], fill_loop: I64, loops: list[I64]
+) -> tuple[I64, I64, int] | None:
+    """The body ``idx`` with the fans that cross it replaced by fills in each rim's best-fit plane.
+
+    Returns (the body's faces that stay, the new fill triangles, how many holes were refilled),
+    or None when a rim is not a simple polygon in its plane or the new fills cross the body too.
+    A fan from the rim's centroid folds over itself where the rim is not star-shaped around it
+    (a long, bent opening); a triangulation of the rim's projection does not.
+    """
+    fill = idx[filled[idx]]
+    _, hit = _crossings(positions, welded[fill], welded[idx], first_only=False)
+    bad = np.unique(fill_loop[fill[hit]])
+    f = welded[idx]
+    edges = {(int(a), int(b)) for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist()}
+    tris = [_flat_fill(positions, loops[int(k)], edges) for k in bad]
+    if any(t is None for t in tris):
+        return None
+    new = np.vstack([t for t in tris if t is not None])
+    rest = idx[~np.isin(fill_loop[idx], bad)]
+    body = np.vstack([welded[rest], new])
+    t = topology(positions, body)
+    if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
+        return None
+    still_filled = rest[filled[rest]]
+    if _crossings(positions, np.vstack([welded[still_filled], new]), body)[0]:
+        return None
+    return rest, new, len(bad)
+
+
+def _flat_fill(positions: F64, loop: I64, edges: set[tuple[int, int]]) -> I64 | None:
+    """Triangles closing ``loop`` in a plane of its rim, wound like its fan, or None.
+
+    The rim is projected onto the plane across its area vector (Newell), else onto its best-fit
+    plane; a projection that is not a simple polygon is not used. A chord the triangulation
+    draws along an edge the body already has (``edges``, sorted vertex pairs) is flipped away.
+    """
+    pts = positions[loop]
+    centred = pts - pts.mean(axis=0)
+    area = np.sum(cross(pts, np.roll(pts, -1, axis=0)), axis=0)
+    frames = [np.linalg.svd(centred, full_matrices=False)[2][:2]]
+    if np.linalg.norm(area) > 0:
+        n = area / np.linalg.norm(area)
+        t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        frames.insert(0, np.stack([t1, np.cross(n, t1)]))
+    ring = loop[::-1]  # the fill runs along each rim edge against the face it closes, as the fan does
+    index = {int(v): k for k, v in enumerate(ring)}
+    taken = {(min(index[a], index[b]), max(index[a], index[b])) for a, b in edges if a in index and b in index}
+    for frame in frames:
+        q = np.ascontiguousarray((centred @ frame.T)[::-1])
+        if np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]) < 0:
+            q[:, 1] = -q[:, 1]  # counter-clockwise for the triangulator, keeping the order of the ring
+        if not _simple(q):
+            continue
+        tri = np.asarray(m3d.triangulate([q]), dtype=np.int64).reshape(-1, 3)
+        if len(tri) != len(loop) - 2:
+            continue
+        flipped = _flip_off(tri, q, taken)
+        if flipped is not None:
+            return ring[flipped]
+    return None
+
+
+def _flip_off(tri: I64, q: F64, taken: set[tuple[int, int]]) -> I64 | None:
+    """``tri`` with every inner edge found in ``taken`` flipped to the quad's other diagonal, or None."""
+    n = len(q)
+    tri = tri.copy()
+    for _ in range(4 * n):
+        owner: dict[tuple[int, int], int] = {}
+        bad = None
+        for f, (a, b, c) in enumerate(tri.tolist()):
+            for u, v in ((a, b), (b, c), (c, a)):
+                if (v - u) % n in (1, n - 1):
+                    continue  # a rim edge
+                key = (min(u, v), max(u, v))
+                if key in taken and key in owner:
+                    bad = (owner[key], f, key)
+                owner[key] = f
+        if bad is None:
+            return tri
+        f1, f2, (u, v) = bad
+        a = int(next(x for x in tri[f1] if x not in (u, v)))
+        b = int(next(x for x in tri[f2] if x not in (u, v)))
+        if (min(a, b), max(a, b)) in taken:
+            return None
+        # f1 = (a, p, r) runs along the chord p → r, f2 = (r, p, b) back: the quad is a, p, b, r
+        t1 = [int(x) for x in tri[f1]]
+        i = t1.index(a)
+        p_, r_ = t1[(i + 1) % 3], t1[(i + 2) % 3]
+        new1, new2 = np.array([a, p_, b]), np.array([a, b, r_])
+        for t in (new1, new2):
+            o = (q[t[1], 0] - q[t[0], 0]) * (q[t[2], 1] - q[t[0], 1]) - (q[t[1], 1] - q[t[0], 1]) * (
+                q[t[2], 0] - q[t[0], 0]
+            )
+            if not o > 0:
+                return None  # the quad is not convex: its other diagonal leaves it
+        tri[f1], tri[f2] = new1, new2
+    return None
+
+
+def _simple(q: F64) -> bool:
+    """Whether the closed polygon ``q`` (n, 2) has no two non-adjacent edges that meet."""
+    n = len(q)
+    a, b = q, np.roll(q, -1, axis=0)
+    i, j = np.triu_indices(n, k=2)
+    keep = (j - i) % n != n - 1  # the last edge is adjacent to the first
+    i, j = i[keep], j[keep]
+
+    def side(p: F64, r: F64, s: F64) -> F64:
+        return np.asarray((r[:, 0] - p[:, 0]) * (s[:, 1] - p[:, 1]) - (r[:, 1] - p[:, 1]) * (s[:, 0] - p[:, 0]))
+
+    for s in range(0, len(i), 1 << 18):
+        ci, cj = i[s : s + (1 << 18)], j[s : s + (1 << 18)]
+        d1, d2 = side(a[ci], b[ci], a[cj]), side(a[ci], b[ci], b[cj])
+        d3, d4 = side(a[cj], b[cj], a[ci]), side(a[cj], b[cj], b[ci])
+        # meeting includes touching: a rim that touches itself in projection is not filled this way
+        collinear = (d1 == 0) & (d2 == 0)
+        meet = (d1 * d2 <= 0) & (d3 * d4 <= 0) & ~collinear
+        if collinear.any():  # on one line: they meet where their spans along it overlap
+            e = b[ci] - a[ci]
+            t0 = np.einsum("ij,ij->i", a[cj] - a[ci], e)
+            t1 = np.einsum("ij,ij->i", b[cj] - a[ci], e)
+            span = np.einsum("ij,ij->i", e, e)
+            meet |= collinear & (np.maximum(t0, t1) >= 0) & (np.minimum(t0, t1) <= span)
+        if np.any(meet):
+            return False
+    return True
+
+
 def _self_crossing_error(
     positions: F64,
     welded: I64,
@@ -206,8 +357,8 @@ def _self_crossing_error(
         f"repair could not make a solid: {len(holes)} of {n_holes} filled hole{'s' if n_holes != 1 else ''} "
         f"cross{'es' if len(holes) == 1 else ''} the mesh's own surface ({pairs} intersecting triangle "
         f"pair{'s' if pairs != 1 else ''}, in {bodies} bod{'y' if bodies == 1 else 'ies'} "
-        f"holding {share:.0%} of the volume): the surface passes through those holes, so closing them "
-        "flat makes a solid that intersects itself; close them in the source asset",
+        f"holding {share:.0%} of the volume) and no flat fill avoids it: the solid would intersect "
+        "itself; close those holes in the source asset",
         crossing_holes=len(holes),
         filled_holes=n_holes,
         intersecting_pairs=pairs,

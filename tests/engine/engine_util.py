@@ -420,6 +420,25 @@ def cup_with_post(scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     return v * scale, faces
 
 
+def c_cup_with_post() -> tuple[np.ndarray, np.ndarray]:
+    """A C-shaped block (3 × 3 × 1 less a 2 × 1 notch) on a plate, its top open, a post rising in the notch.
+
+    One body, one hole (the C's rim, a simple but not star-shaped polygon at z = 1). A fan from the
+    rim's centroid (which lies in the notch, inside the post) folds over the notch and crosses the
+    post; a fill in the rim's plane covers only the C and crosses nothing. Closed, its volume is 12.
+    """
+    import manifold3d as m3d
+
+    c = [(0, 0), (3, 0), (3, 1), (1, 1), (1, 2), (3, 2), (3, 3), (0, 3)]
+    block = m3d.CrossSection([np.array(c, dtype=np.float64)]).extrude(1.0)
+    plate = m3d.Manifold.cube([3.0, 3.0, 0.5]).translate([0.0, 0.0, -0.5])
+    post = m3d.Manifold.cube([0.5, 0.5, 2.5]).translate([1.5, 1.25, -0.5])
+    mesh = (block + plate + post).to_mesh()
+    v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    f = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    return v, f[~np.all(v[f][:, :, 2] == 1.0, axis=1)]
+
+
 def uv_sphere(radius: float = 1.0, n_u: int = 32, n_v: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A latitude/longitude sphere with a UV seam at u = 0/1 and one pole vertex per column."""
     pos, uv = [], []

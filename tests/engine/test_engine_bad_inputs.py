@@ -7,9 +7,10 @@ import json
 
 import numpy as np
 import pytest
-from engine_checks import check_closed_pieces
+from engine_checks import check_closed_pieces, check_pieces_disjoint
 from engine_util import (
     FAST_OUTPUT,
+    c_cup_with_post,
     cup_with_post,
     generated,
     glb_from_parts,
@@ -239,7 +240,12 @@ def test_repair_rejects_a_fill_that_crosses_the_mesh() -> None:
     data = make_glb(v, f)
     fails(data, E.NotClosedError, "4 boundary edges", "1 hole")
     exc = fails(
-        data, E.SelfIntersectingError, "repair could not make a solid", "1 of 1 filled hole crosses", repair=True
+        data,
+        E.SelfIntersectingError,
+        "repair could not make a solid",
+        "1 of 1 filled hole crosses",
+        "no flat fill avoids it",
+        repair=True,
     )
     assert exc.code == "mesh-self-intersecting"
     d = exc.details
@@ -251,7 +257,7 @@ def test_repair_rejects_a_fill_that_crosses_the_mesh() -> None:
 
 
 def test_repair_leaves_out_a_small_body_whose_fill_crosses_it() -> None:
-    """A body under 1 % of the volume whose fill would cross it is dropped (noted); the rest is exact."""
+    """A body of at most 5 % of the volume whose fill would cross it is dropped (noted); the rest is exact."""
     v, f = cup_with_post(scale=0.1)
     box = cube()
     positions = np.vstack([v, box.positions * 2.0 + [4.0, 0.0, 0.0]])
@@ -262,6 +268,17 @@ def test_repair_leaves_out_a_small_body_whose_fill_crosses_it() -> None:
     assert abs(volume - box.volume * 8.0) < 1e-6
     assert abs(result.manifest["totals"]["volume"] - volume) <= 1e-9 * volume
     check_closed_pieces(unzip_result(result.zip_bytes()))
+
+
+def test_repair_fills_a_rim_in_its_plane_when_the_fan_would_cross() -> None:
+    v, f = c_cup_with_post()
+    result = fracture.fracture(make_glb(v, f), {"pieces": 5, "seed": 2, "repair": True, "output": FAST_OUTPUT})
+    assert any("filled in their rim's plane" in n for n in result.manifest["notes"]), result.manifest["notes"]
+    assert abs(result.manifest["input"]["volume"] - 12.0) < 1e-9
+    assert abs(result.manifest["totals"]["volume"] - 12.0) < 1e-9
+    unz = unzip_result(result.zip_bytes())
+    check_closed_pieces(unz)
+    assert check_pieces_disjoint(unz, np.random.default_rng(0), count=500) > 0
 
 
 def test_inconsistent_winding() -> None:

@@ -22,20 +22,23 @@ def _assets() -> list[str]:
 
 SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 cores
 #: repaired multi-body assets whose closed bodies overlap (WaterBottle's overlap is 42 % of its
-#: union's volume): repair replaces them by their exact union, so the input is one solid that does not
-#: intersect itself and the pieces sum to the union's volume. The union's seams are slivers
-#: (WaterBottle's edges down to ~1e-9 of the extent): the cut through them leaves faces whose corners
-#: float32 welds, which the engine collapses before export (``cleanup.collapse_slivers``)
-OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb"}
-#: what the sweep expects to be rejected, and with what. ToyCar and BrainStem: their own surface passes
-#: through some holes, so repair's fills cross it (ToyCar: 8 of 65 filled holes, 1118 intersecting
-#: triangle pairs, in bodies holding 99 % of the volume; BrainStem: 3 of 320, 9 pairs, 2 %, over the
-#: 1 % under which such bodies are left out; a triangulation in each rim's best-fit plane crosses too).
-#: The self-intersecting solid could not be cut exactly (volumes missed by 1e-5..2e-5 relative, some
-#: pieces not closed), so repair rejects it with the counts.
+#: union's volume, BrainStem's 15 %): repair replaces them by their exact union, so the input is one
+#: solid that does not intersect itself and the pieces sum to the union's volume. The union's seams
+#: are slivers (WaterBottle's edges down to ~1e-9 of the extent): the cut through them leaves faces
+#: whose corners float32 welds, which the engine collapses before export (``cleanup.collapse_slivers``).
+#: DamagedHelmet and BrainStem also have holes whose fan from the rim's centroid crosses their own
+#: surface: repair fills those in the rim's plane where that crosses nothing (4 of DamagedHelmet's)
+#: and leaves out the bodies that still cross (DamagedHelmet 6 holding 2 % of the volume, BrainStem 2
+#: holding 2 %; at most 5 % may go). Before, both were cut as self-intersecting solids: DamagedHelmet's
+#: union failed and its bodies were cut overlapping, BrainStem's volumes missed by 1.4e-5.
+OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "BrainStem.glb", "DamagedHelmet.glb"}
+#: what the sweep expects to be rejected, and with what. ToyCar: its own surface passes through some
+#: holes of its main bodies, so repair's fills cross it (8 of 65 filled holes, 1118 intersecting
+#: triangle pairs, in bodies holding 99 % of the volume; no fill in the rim's plane avoids it). The
+#: self-intersecting solid could not be cut exactly (volumes missed by 2e-5 relative, some pieces not
+#: closed), so repair rejects it with the counts.
 REJECTED = {
     "BoxAnimated.glb": "NotClosedError",
-    "BrainStem.glb": "SelfIntersectingError",
     "MeshPrimitiveModes.gltf": "ZeroVolumeError",
     "ToyCar/ToyCar.gltf": "SelfIntersectingError",
     "Triangle.gltf": "ZeroVolumeError",
