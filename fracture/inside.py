@@ -11,9 +11,15 @@ import numpy as np
 
 from .model import F64, I64
 
+#: on a large mesh, queries of at most this many points skip the grid: they sweep the triangles
+#: against the points sorted by x instead (400 points on a 328k-triangle mesh: 0.32 s with the grid
+#: built for them, 0.13 s; on small meshes the grid is the faster one)
+_SWEEP_MAX_POINTS = 4096
+_SWEEP_MIN_TRIANGLES = 50_000
+
 
 class InsideTest:
-    """Reusable parity test for one closed mesh; the grid is built on the first query."""
+    """Reusable parity test for one closed mesh; the grid is built on the first large query."""
 
     def __init__(self, positions: F64, faces: I64) -> None:
         self._mesh: tuple[F64, I64] | None = (positions, faces)
@@ -44,9 +50,11 @@ class InsideTest:
         self.starts = np.searchsorted(key[order], np.arange(g * g + 1))
 
     def __call__(self, points: F64) -> np.ndarray:
+        points = np.asarray(points, dtype=np.float64)
+        if self._mesh is not None and len(points) <= _SWEEP_MAX_POINTS and len(self._mesh[1]) >= _SWEEP_MIN_TRIANGLES:
+            return self._sweep(points)
         if self._mesh is not None:
             self._build()
-        points = np.asarray(points, dtype=np.float64)
         out = np.zeros(len(points), dtype=bool)
         xy = points[:, :2]
         ok = np.all((xy >= self.lo) & (xy <= self.hi), axis=1)
@@ -59,17 +67,39 @@ class InsideTest:
         n = b - a
         pt = np.repeat(idx, n)
         cand = self.sorted_tri[np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))]
-        t = self.tri[cand]
-        p = points[pt]
-        # barycentric coordinates of p.xy in the projected triangle
-        v0, v1, v2 = t[:, 0, :2], t[:, 1, :2], t[:, 2, :2]
-        d = (v1[:, 1] - v2[:, 1]) * (v0[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (v0[:, 1] - v2[:, 1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w0 = ((v1[:, 1] - v2[:, 1]) * (p[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (p[:, 1] - v2[:, 1])) / d
-            w1 = ((v2[:, 1] - v0[:, 1]) * (p[:, 0] - v2[:, 0]) + (v0[:, 0] - v2[:, 0]) * (p[:, 1] - v2[:, 1])) / d
-            w2 = 1 - w0 - w1
-            hit = (d != 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
-            z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
-            hit &= z > p[:, 2]
-        crossings = np.bincount(pt[hit], minlength=len(points))
-        return (crossings % 2) == 1
+        return _parity(self.tri[cand], points, pt)
+
+    def _sweep(self, points: F64) -> np.ndarray:
+        """The same parity, for a few points: each triangle meets the points in its x-range."""
+        assert self._mesh is not None
+        positions, faces = self._mesh
+        if len(points) == 0 or len(faces) == 0:
+            return np.zeros(len(points), dtype=bool)
+        x = positions[:, 0][faces]
+        by_x = np.argsort(points[:, 0], kind="stable")
+        xs = points[by_x, 0]
+        first = np.searchsorted(xs, x.min(axis=1), side="left")
+        n = np.searchsorted(xs, x.max(axis=1), side="right") - first
+        tri_id = np.repeat(np.arange(len(faces)), n)
+        pt = by_x[np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+        y = positions[:, 1][faces[tri_id]]
+        near = (y.min(axis=1) <= points[pt, 1]) & (points[pt, 1] <= y.max(axis=1))
+        tri_id, pt = tri_id[near], pt[near]
+        return _parity(positions[faces[tri_id]], points, pt)
+
+
+def _parity(t: F64, points: F64, pt: I64) -> np.ndarray:
+    """Whether each point has an odd number of crossings: triangle t[i] (k, 3, 3) above point pt[i]."""
+    p = points[pt]
+    # barycentric coordinates of p.xy in the projected triangle
+    v0, v1, v2 = t[:, 0, :2], t[:, 1, :2], t[:, 2, :2]
+    d = (v1[:, 1] - v2[:, 1]) * (v0[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (v0[:, 1] - v2[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w0 = ((v1[:, 1] - v2[:, 1]) * (p[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (p[:, 1] - v2[:, 1])) / d
+        w1 = ((v2[:, 1] - v0[:, 1]) * (p[:, 0] - v2[:, 0]) + (v0[:, 0] - v2[:, 0]) * (p[:, 1] - v2[:, 1])) / d
+        w2 = 1 - w0 - w1
+        hit = (d != 0) & (w0 >= 0) & (w1 >= 0) & (w2 >= 0)
+        z = w0 * t[:, 0, 2] + w1 * t[:, 1, 2] + w2 * t[:, 2, 2]
+        hit &= z > p[:, 2]
+    crossings = np.bincount(pt[hit], minlength=len(points))
+    return (crossings % 2) == 1

@@ -158,3 +158,20 @@ def test_same_seed_same_sites(mode: str) -> None:
     c = sites_of(src, pieces=12, seed=43, sites=spec)
     assert np.array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+def test_inside_test_gives_the_same_answer_with_and_without_its_grid() -> None:
+    """A few points on a large mesh skip the grid (a sweep over x instead): same parity, point by point."""
+    import trimesh
+
+    from fracture.inside import InsideTest
+
+    sphere = trimesh.creation.icosphere(subdivisions=6)  # 82k triangles: large enough for the sweep
+    v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    pts = np.random.default_rng(5).uniform(-1.2, 1.2, (3000, 3))
+    swept = InsideTest(v, f)(pts)
+    gridded = InsideTest(v, f)
+    gridded(np.zeros((5000, 3)))  # a large query builds the grid; later queries use it
+    assert np.array_equal(swept, gridded(pts))
+    radius = np.linalg.norm(pts, axis=1)
+    assert np.all(swept[radius < 0.99]) and not np.any(swept[radius > 1.0])
