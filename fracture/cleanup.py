@@ -291,9 +291,11 @@ def simplify(piece: Piece, ratio: float) -> tuple[Piece, bool]:
     )
 
 
-#: corners of a piece closer than this × its extent are one corner: a GLB stores positions as float32
-#: about the piece's centroid, whose resolution (2^-23 of that magnitude) would weld them in the file
-SLIVER_EDGE = 2.0**-21
+#: corners of a piece closer than this × its extent are one corner. A GLB stores positions as float32
+#: about the piece's centroid (inside its box, so each coordinate is at most the extent D): rounding
+#: moves each by at most 2^-24 D, so corners that differ by more than 2^-23 D along some axis stay
+#: apart, as do corners over 2^-22 D apart (their largest axis difference is over 2^-22 D / √3)
+SLIVER_EDGE = 2.0**-22
 
 
 def collapse_slivers(pieces: list[Piece]) -> int:
