@@ -247,8 +247,9 @@ class Topology:
         env = {**self.env("worker", name), **(extra_env or {})}
         return self._spawn(name, self.role_argv("worker", extra_args), env)
 
-    def start_api(self, name: str, port: int) -> subprocess.Popen[bytes]:
-        proc = self._spawn(name, self.role_argv("api"), self.env("api", name, port))
+    def start_api(self, name: str, port: int, extra_env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+        """``extra_env`` overrides variables for this replica only."""
+        proc = self._spawn(name, self.role_argv("api"), {**self.env("api", name, port), **(extra_env or {})})
         _wait(lambda: _ready(port), 60, f"API {name} on port {port}")
         return proc
 

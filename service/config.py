@@ -41,7 +41,7 @@ class Settings(BaseSettings):
 
     data_dir: Path = Field(default=Path("data"), description="job store, cache and uploads live here")
     workers: int = Field(default_factory=_default_workers, ge=1, le=256)
-    queue_max: int = Field(default=100, ge=1, description="queued (not yet running) jobs before 503")
+    queue_max: int = Field(default=100, ge=1, description="queued (not yet running) jobs before 429 queue-full")
     job_timeout_s: float = Field(default=300.0, gt=0, description="wall time one job may take")
     max_upload_bytes: int = Field(default=100 * 1024 * 1024, ge=1024)
     cache_max_bytes: int = Field(default=5 * 1024**3, ge=1024 * 1024)

@@ -41,7 +41,7 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
     "non-finite-coordinates": (422, "Mesh has non-finite coordinates"),
     "engine-error": (500, "Engine error"),
     "fracture-error": (500, "Engine error"),
-    "queue-full": (503, "Queue full"),
+    "queue-full": (429, "Queue full"),  # "slow down", not "this instance is down" (that is 503)
     "service-unavailable": (503, "Service unavailable"),
     "not-found": (404, "Not found"),
     "not-ready": (409, "Result not ready"),
@@ -56,8 +56,11 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
 }
 
 #: job error codes caused by the input: a resubmission gives the same answer, so it is not rerun
+#: (``queue-full`` is a 4xx about the service's load, never a job's error)
 INPUT_ERROR_CODES = frozenset(
-    code for code, (status, _) in STATUS_BY_CODE.items() if 400 <= status < 500 and code != "cancelled"
+    code
+    for code, (status, _) in STATUS_BY_CODE.items()
+    if 400 <= status < 500 and code not in ("cancelled", "queue-full")
 )
 
 

@@ -42,7 +42,7 @@ wait``) or failed the job later.
             ├── InvalidOptionsError         422 invalid-options; .errors = [{field, message}]
             ├── UnprocessableEntityError    422 invalid-input, or a code this SDK does not know
             ├── RateLimitError              429; .retry_after
-            │   └── QueueFullError          429/503 queue-full; .retry_after
+            │   └── QueueFullError          429 queue-full (503 from older services); .retry_after
             └── InternalServerError         5xx
                 └── ServiceUnavailableError 503 service-unavailable; .retry_after
 
@@ -397,7 +397,9 @@ class RateLimitError(APIStatusError):
 
 
 class QueueFullError(RateLimitError):
-    """429/503 ``queue-full``: the service's job queue is full; try again after ``retry_after``."""
+    """429 ``queue-full`` (503 from services before 429): the service's job queue is full; try
+    again after ``retry_after``. Raised once ``max_retries`` retries (each after the server's
+    ``Retry-After``) have all been refused too."""
 
 
 class InternalServerError(APIStatusError):

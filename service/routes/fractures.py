@@ -146,7 +146,7 @@ async def _get_job(backend: BackendDep, job_id: str) -> Job:
     status_code=202,
     response_model=None,
     summary="Submit a mesh to fracture",
-    responses={**JOB_RESPONSES, **problem_responses(401, 413, 415, 422, 503)},
+    responses={**JOB_RESPONSES, **problem_responses(401, 413, 415, 422, 429, 503)},
     openapi_extra=SUBMIT_BODY,
 )
 async def submit(

@@ -71,18 +71,36 @@ def test_backoff_is_exponential_capped_and_jittered() -> None:
     assert fc.FractureClient.retry_delay(0, r) <= C.INITIAL_RETRY_DELAY
 
 
-def test_gives_up_after_max_retries_and_raises_typed() -> None:
+@pytest.mark.parametrize("status", [429, 503])  # 503: services before queue-full became 429
+def test_gives_up_after_max_retries_and_raises_typed(status: int) -> None:
+    calls = 0
+
     def handler(request: httpx.Request) -> httpx.Response:
-        r = problem("queue-full", 503)
+        nonlocal calls
+        calls += 1
+        r = problem("queue-full", status)
         r.headers["Retry-After"] = "1"
         return r
 
     client, sleeps = make_client(handler, max_retries=2)
     with pytest.raises(fc.QueueFullError) as info:
         client.retrieve(JOB_ID)
-    assert len(sleeps) == 2
-    assert info.value.status_code == 503 and info.value.retry_after == 1.0
+    assert calls == 3 and len(sleeps) == 2 and all(1.0 <= s <= 1.25 for s in sleeps)
+    assert info.value.status_code == status and info.value.retry_after == 1.0
     assert info.value.request_id == "req-1" and isinstance(info.value, fc.RateLimitError)
+
+
+def test_a_bare_429_is_retried_then_raises_rate_limit_error() -> None:
+    """A 429 without a problem code (a gateway's): the same retries, then RateLimitError."""
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(429, headers={"Retry-After": "2"}, text="slow down")
+
+    client, sleeps = make_client(handler, max_retries=1)
+    with pytest.raises(fc.RateLimitError) as info:
+        client.retrieve(JOB_ID)
+    assert type(info.value) is fc.RateLimitError and info.value.retry_after == 2.0
+    assert len(sleeps) == 1 and 2.0 <= sleeps[0] <= 2.5
 
 
 def test_connection_errors_are_retried_then_raised() -> None:
@@ -137,7 +155,8 @@ def test_client_errors_are_not_retried() -> None:
         ("mesh-inside-out", 422, fc.MeshInsideOutError),
         ("zero-volume", 422, fc.ZeroVolumeError),
         ("non-finite-coordinates", 422, fc.NonFiniteCoordinatesError),
-        ("queue-full", 503, fc.QueueFullError),
+        ("queue-full", 429, fc.QueueFullError),
+        ("queue-full", 503, fc.QueueFullError),  # services before queue-full became 429
         ("service-unavailable", 503, fc.ServiceUnavailableError),
         ("not-found", 404, fc.NotFoundError),
         ("not-ready", 409, fc.NotReadyError),
@@ -370,7 +389,10 @@ def test_every_problem_type_of_the_service_has_its_class() -> None:
         if code != "cancelled":
             cls = error_class_for(code, status)
             assert cls is not fc.APIStatusError and code in _BY_CODE, f"{code}: no class of its own"
-            assert issubclass(cls, fc.InternalServerError | fc.RateLimitError) == (status >= 500), code
+            # the retried kinds (5xx, 429 queue-full) and only those
+            retried = status >= 500 or status == 429
+            assert issubclass(cls, fc.InternalServerError | fc.RateLimitError) == retried, code
+            assert (status in C.RETRYABLE_STATUSES) == retried, code
         if status < 500 and code != "cancelled":
             # an input error reported as the job's error raises the same class as the response would
             assert type(error_from_job_problem(body, job)) is error_class_for(code, status), code

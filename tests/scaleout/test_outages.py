@@ -1,4 +1,5 @@
-"""Scale-out under trouble: the store stopped or frozen, Celery's hard time limit, and metrics.
+"""Scale-out under trouble: the store stopped or frozen, a full queue, Celery's hard time limit,
+and metrics.
 
 Same real topology as test_scaleout.py (Redis, SeaweedFS, two Celery workers, two API replicas).
 The Redis outage is tested there (test_redis_outage_503_then_every_accepted_job_finishes).
@@ -16,7 +17,7 @@ import time
 import httpx
 import pytest
 
-from .conftest import expected_zip_sha, metric, sphere, submit, wait_done
+from .conftest import expected_zip_sha, free_port, metric, sphere, submit, wait_done
 
 pytestmark = [pytest.mark.scaleout, pytest.mark.timeout(300)]
 
@@ -98,6 +99,40 @@ def test_store_outage_503_then_every_accepted_job_finishes(topology, apis: list[
         time.sleep(0.5)
     assert hashlib.sha256(z.content).hexdigest() == expected_zip_sha(sphere(4), options[-1])
     assert submit(b, sphere(2), {"pieces": 4, "seed": 998}).status_code == 202
+
+
+def test_a_full_queue_answers_429_with_retry_after(topology, apis: list[httpx.Client]) -> None:
+    """The broker's queue (its Redis list) at FRACTURE_QUEUE_MAX: 429 ``queue-full`` with
+    ``Retry-After``, as in the embedded backend, not 503 (that is ``service-unavailable``). The
+    workers are stopped so that nothing leaves the queue; a third replica has a queue of 1."""
+    a, b = apis
+    regular = [n for n in ("worker1", "worker2") if n in topology.procs]
+    for name in regular:
+        topology.stop(name, signal.SIGTERM, timeout=60)
+    port = free_port()
+    topology.start_api("api-queue1", port, extra_env={"FRACTURE_QUEUE_MAX": "1"})
+    small = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
+    try:
+        queued = submit(small, sphere(2), {"pieces": 4, "seed": 500})
+        assert queued.status_code == 202, queued.text
+        full = submit(small, sphere(2), {"pieces": 4, "seed": 501})
+        assert full.status_code == 429, full.text
+        assert full.headers["content-type"].startswith("application/problem+json")
+        body = full.json()
+        assert body["code"] == "queue-full" and body["type"] == "/problems/queue-full" and body["status"] == 429
+        assert int(full.headers["retry-after"]) > 0 and "queue" in body["detail"]
+        # the same job again joins the queued one instead of being refused
+        assert submit(small, sphere(2), {"pieces": 4, "seed": 500}).status_code == 202
+        # a replica with the default limit takes it: the queue is shared, the limit is per replica
+        other = submit(b, sphere(2), {"pieces": 4, "seed": 501})
+        assert other.status_code == 202, other.text
+    finally:
+        small.close()
+        topology.stop("api-queue1")
+        for name in regular:
+            topology.start_worker(name)
+    for job_id in (queued.json()["id"], other.json()["id"]):
+        assert wait_done(a, job_id, timeout=120)["status"] == "succeeded"
 
 
 def _running_pid(topology, worker: str, job_id: str, timeout: float = 60) -> int:

@@ -176,7 +176,8 @@ def test_job_errors_are_json_ready(client: httpx.Client) -> None:
     assert r.json()["count"] == 1
 
 
-def test_a_full_queue_answers_503_with_retry_after(make_server: Callable[..., Server]) -> None:
+def test_a_full_queue_answers_429_with_retry_after(make_server: Callable[..., Server]) -> None:
+    """429 ("slow down"), not 503 ("this instance is down", kept for service-unavailable)."""
     from service_util import sphere_glb
 
     srv = make_server(FRACTURE_WORKERS="1", FRACTURE_QUEUE_MAX="1")
@@ -186,7 +187,8 @@ def test_a_full_queue_answers_503_with_retry_after(make_server: Callable[..., Se
     queued = submit(c, box_glb(), {"pieces": 2, "seed": 2})
     assert queued.status_code == 202
     full = submit(c, box_glb(), {"pieces": 2, "seed": 3})
-    body = assert_problem(full, 503, "queue-full")
+    body = assert_problem(full, 429, "queue-full")
+    assert body["title"] == "Queue full"
     assert int(full.headers["retry-after"]) > 0 and "queue" in body["detail"]
     # the same job again is not a new one: it joins the queued job instead of being refused
     assert submit(c, box_glb(), {"pieces": 2, "seed": 2}).status_code == 202

@@ -35,6 +35,15 @@ def test_every_error_response_is_a_problem() -> None:
     assert seen > 20
 
 
+def test_submit_declares_429_for_a_full_queue_and_503_for_unavailable() -> None:
+    from service.problems import STATUS_BY_CODE
+
+    assert STATUS_BY_CODE["queue-full"][0] == 429 and STATUS_BY_CODE["service-unavailable"][0] == 503
+    responses = json.loads(OPENAPI.read_text())["paths"]["/v1/fractures"]["post"]["responses"]
+    assert responses["429"]["description"] == "Queue full"
+    assert responses["503"]["description"] == "Service unavailable"
+
+
 def test_server_serves_the_same_document(client: httpx.Client) -> None:
     assert client.get("/openapi.json").json() == json.loads(OPENAPI.read_text())
 

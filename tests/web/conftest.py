@@ -178,7 +178,7 @@ class PausedWorker:
 
     A stuck worker stands in for a long job, so the tests do not race the engine's speed (a big
     sphere in many pieces takes seconds today, less after the next speed-up). The jobs, the queue,
-    the 503 and the cancel are the service's own.
+    the 429 (a full queue) and the cancel are the service's own.
     """
 
     def __init__(self, service: Service) -> None:

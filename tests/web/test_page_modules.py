@@ -72,7 +72,9 @@ def test_problem_messages() -> None:
                 {"field": "simplify.ratio", "message": "too big"},
             ],
         },
-        "queue": {"code": "queue-full", "status": 503},
+        # the service's real body (429 + Retry-After); 503 is what services before it sent
+        "queue": {"code": "queue-full", "status": 429, "detail": "the queue is full (1 jobs waiting); retry later"},
+        "queue_503": {"code": "queue-full", "status": 503, "detail": "the queue is full (1 jobs waiting); retry later"},
         "bare_401": {"status": 401},
         "bare_429": {"status": 429},
         "unknown": {"status": 500, "title": "Internal Server Error", "detail": "boom"},
@@ -114,7 +116,7 @@ def test_problem_messages() -> None:
         "import { describeProblem, fieldKey } from './errors.js';\n"
         f"const cases = {json.dumps(cases)};\n"
         "const out = {};\n"
-        "for (const [k, p] of Object.entries(cases)) out[k] = describeProblem(p, { status: p.status, retryAfter: k === 'queue' ? 12 : null, mode: 'impact' });\n"  # noqa: E501
+        "for (const [k, p] of Object.entries(cases)) out[k] = describeProblem(p, { status: p.status, retryAfter: k.startsWith('queue') ? 12 : null, mode: 'impact' });\n"  # noqa: E501
         "out.pattern_point = fieldKey('sites.pattern.point.1', 'pattern');\n"
         "console.log(JSON.stringify(out));\n"
     )
@@ -127,12 +129,14 @@ def test_problem_messages() -> None:
     assert out["options"]["target"] == "options"
     assert [f["field"] for f in out["options"]["fields"]] == ["sites.radius", "simplify"]
     assert out["queue"]["target"] == "submit" and "12 seconds" in out["queue"]["message"]
+    assert out["queue"]["title"] == "The server is busy" and "queue is full" in out["queue"]["message"]
+    assert out["queue_503"] == out["queue"]
     assert out["bare_401"]["target"] == "auth"
     assert out["bare_429"]["target"] == "submit"
     assert out["unknown"]["message"] == "boom"
     assert out["pattern_point"] == "sites.pattern-point"
     # No "Server: …" line that says the message again (the old "Server: invalid options …").
-    for key in ("closed", "options", "options_detail", "top_field", "too_large_detail", "draco", "queue"):
+    for key in ("closed", "options", "options_detail", "top_field", "too_large_detail", "draco", "queue", "queue_503"):
         assert out[key]["detail"] == "", (key, out[key])
     assert out["top_field"]["fields"] == [
         {"field": "sites.point", "path": "sites.point", "message": "the impact sphere does not reach inside the mesh"}

@@ -427,7 +427,7 @@ def test_full_queue_says_when_to_retry(
     assert queued.status_code == 202 and queued.json()["status"] == "queued", queued.text
     open_page(page, busy_service.url)
     upload(page, duck)
-    response = submit_for_problem(page, 503, "queue-full")
+    response = submit_for_problem(page, 429, "queue-full")  # the service's own 429, not a fake
     retry = int(response.headers["retry-after"])
     assert retry > 0
     box = page.locator("#submit-error")
@@ -443,9 +443,11 @@ def test_full_queue_says_when_to_retry(
     expect(box).to_contain_text("try again now")
 
 
-def test_rate_limited_429_counts_down(page: Any, service_url: str, duck: Path) -> None:
-    """Faked: the service answers a full queue with 503 (tested above) and has no rate limit, so
-    only a proxy or gateway in front of it sends 429 + Retry-After. The page treats both alike."""
+def test_a_gateways_bare_429_counts_down(page: Any, service_url: str, duck: Path) -> None:
+    """Faked: a 429 with no problem code, as a proxy or gateway in front of the service sends.
+    The service's own 429 (a full queue, with its ``queue-full`` code) is real in the test above;
+    the service cannot send a 429 without the code, so this one stays a ``page.route`` fake. The
+    page treats it as a full queue: the same message and countdown."""
 
     def handle(route: Any) -> None:
         if route.request.method != "POST":
