@@ -159,12 +159,14 @@ def test_time_limits_fail_the_job_as_timeout(topology, apis: list[httpx.Client])
     topology.start_worker("worker-limits", extra_env=limits)
     try:
         before = metric(a, "fracture_jobs_finished_total", 'code="job-timeout"')
-        soft_id = submit(a, sphere(6), {"pieces": 200, "seed": 15}).json()["id"]
+        # ~6 s on an idle 2-core machine (sphere(6) × 200 took 1.7 s once the engine got faster)
+        heavy = sphere(7)
+        soft_id = submit(a, heavy, {"pieces": 500, "seed": 15}).json()["id"]
         soft = wait_done(b, soft_id, timeout=120)
         assert soft["status"] == "failed" and soft["error"]["code"] == "job-timeout", soft
         assert "Hard time limit" not in topology.log("worker-limits")
 
-        hard_id = submit(a, sphere(6), {"pieces": 200, "seed": 16}).json()["id"]
+        hard_id = submit(a, heavy, {"pieces": 500, "seed": 16}).json()["id"]
         os.kill(_running_pid(topology, "worker-limits", hard_id), signal.SIGSTOP)
         hard = wait_done(b, hard_id, timeout=120)
         assert hard["status"] == "failed", hard
