@@ -140,19 +140,71 @@ def preview(pieces: list[Piece], infos: list[PieceInfo], surface: Surface, optio
     extent = float(np.ptp(np.array([b for i in infos for b in i.bounds]), axis=0).max())
     parts = []
     offsets = []
-    base = np.array([m.base_color_factor[:3] for m in surface.materials] + [(0.75, 0.75, 0.72)])
+    textures = _PreviewTextures(surface)
     for piece, info in zip(pieces, infos, strict=True):
         tri = piece.positions[piece.faces]
-        mat = piece.face_material
-        rgb = np.where(
-            (mat == INTERIOR)[:, None],
-            np.asarray(options.interior.color[:3])[None, :],
-            base[np.where(mat >= 0, mat, len(base) - 1)],
-        )
-        parts.append((tri, rgb, mat))
+        parts.append((tri, _face_colours(piece, surface, options, textures), piece.face_material))
         d = np.asarray(info.centroid) - centre
         offsets.append(d * 0.35 + 0.02 * extent * d / max(float(np.linalg.norm(d)), 1e-12))
     return render_exploded(parts, offsets)
+
+
+#: base colour textures are sampled for the preview at most this size (a preview pixel spans many texels)
+_PREVIEW_TEXTURE = 256
+
+
+class _PreviewTextures:
+    """Base colour textures, decoded once each and small, as RGB floats in 0..1 (or None if unreadable)."""
+
+    def __init__(self, surface: Surface) -> None:
+        self._images = surface.images
+        self._decoded: dict[int, F64 | None] = {}
+
+    def get(self, index: int) -> F64 | None:
+        if index not in self._decoded:
+            self._decoded[index] = self._decode(index)
+        return self._decoded[index]
+
+    def _decode(self, index: int) -> F64 | None:
+        from PIL import Image as PILImage
+
+        if not 0 <= index < len(self._images):
+            return None
+        try:
+            encoded = PILImage.open(io.BytesIO(self._images[index].data))
+            encoded.draft("RGB", (_PREVIEW_TEXTURE, _PREVIEW_TEXTURE))  # JPEG decodes at a fraction of its size
+            rgb = encoded.convert("RGB")
+            rgb.thumbnail((_PREVIEW_TEXTURE, _PREVIEW_TEXTURE))
+        except (OSError, ValueError, SyntaxError):  # what Pillow raises on an image it cannot read
+            return None
+        return np.asarray(rgb, dtype=np.float64) / 255.0
+
+
+def _face_colours(piece: Piece, surface: Surface, options: FractureOptions, textures: _PreviewTextures) -> F64:
+    """Per face: the interior colour, or the material's base colour × its texture at the face's
+    centre UV × the vertex colours (textures repeat, as glTF's default sampler does)."""
+    mat = piece.face_material
+    rgb = np.empty((len(mat), 3))
+    rgb[mat == INTERIOR] = np.asarray(options.interior.color[:3])
+    default = np.array([0.75, 0.75, 0.72])
+    for m in np.unique(mat[mat != INTERIOR]).tolist():
+        sel = np.flatnonzero(mat == m)
+        material = surface.materials[m] if 0 <= m < len(surface.materials) else None
+        colour = np.broadcast_to(
+            default if material is None else np.asarray(material.base_color_factor[:3]), (len(sel), 3)
+        )
+        texture = material.textures.get("baseColorTexture") if material is not None else None
+        image = textures.get(texture[0]) if texture is not None and surface.has_uvs else None
+        if image is not None:
+            uv = piece.uvs[piece.faces[sel]].mean(axis=1)
+            h, w = image.shape[:2]
+            col = (np.floor(np.mod(uv[:, 0], 1.0) * w).astype(np.int64)).clip(0, w - 1)
+            row = (np.floor(np.mod(uv[:, 1], 1.0) * h).astype(np.int64)).clip(0, h - 1)
+            colour = colour * image[row, col]
+        if surface.has_colors:
+            colour = colour * piece.colors[piece.faces[sel]].mean(axis=1)[:, :3]
+        rgb[sel] = colour
+    return rgb
 
 
 def zip_files(files: dict[str, bytes]) -> bytes:

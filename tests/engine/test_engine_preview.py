@@ -68,3 +68,18 @@ def test_a_dense_sphere_has_no_holes() -> None:
     disk = (yy - cy) ** 2 + (xx - cx) ** 2 < (0.95 * radius) ** 2
     assert disk.sum() > 10_000
     assert int(background[disk].sum()) == 0, "background pixels inside the sphere's outline"
+
+
+def test_the_preview_shows_the_base_colour_texture() -> None:
+    """A box with a plain green texture (and a white base colour) shows green where it is not cut."""
+    import fracture
+
+    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    uv = np.random.default_rng(0).uniform(0, 1, (len(box.vertices), 2))
+    box.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (8, 8), (20, 200, 30)))
+    glb = box.export(file_type="glb")
+    result = fracture.fracture(glb, {"pieces": 6, "seed": 2, "output": {"scene": False}})
+    img = np.asarray(Image.open(io.BytesIO(result.files["preview.png"])).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    green = (g > 2 * r) & (g > 2 * b)
+    assert green.sum() > 2000, int(green.sum())
