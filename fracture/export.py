@@ -151,6 +151,8 @@ def preview(pieces: list[Piece], infos: list[PieceInfo], surface: Surface, optio
 
 #: base colour textures are sampled for the preview at most this size (a preview pixel spans many texels)
 _PREVIEW_TEXTURE = 256
+#: textures larger than this (after a JPEG's reduced decode) are not sampled: the base colour is used
+_PREVIEW_TEXTURE_MAX_PIXELS = 4096 * 4096
 
 
 class _PreviewTextures:
@@ -173,9 +175,11 @@ class _PreviewTextures:
         try:
             encoded = PILImage.open(io.BytesIO(self._images[index].data))
             encoded.draft("RGB", (_PREVIEW_TEXTURE, _PREVIEW_TEXTURE))  # JPEG decodes at a fraction of its size
+            if encoded.size[0] * encoded.size[1] > _PREVIEW_TEXTURE_MAX_PIXELS:
+                return None  # a huge PNG would be decoded whole: not worth a preview's colours
             rgb = encoded.convert("RGB")
             rgb.thumbnail((_PREVIEW_TEXTURE, _PREVIEW_TEXTURE))
-        except (OSError, ValueError, SyntaxError):  # what Pillow raises on an image it cannot read
+        except (OSError, ValueError, SyntaxError, PILImage.DecompressionBombError):  # an image Pillow cannot read
             return None
         return np.asarray(rgb, dtype=np.float64) / 255.0
 
