@@ -24,6 +24,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .cells import Cell
+from .geometry import edge_key, edge_runs
 from .model import F64, I64, Surface
 
 #: a patch is worth replacing only when it saves the kernel this many triangles
@@ -97,12 +98,9 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
     start = welded.reshape(-1)
     end = welded[:, [1, 2, 0]].reshape(-1)
     face_of = np.repeat(np.arange(m, dtype=np.int64), 3)
-    key = np.minimum(start, end) * n + np.maximum(start, end)
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+    order, _, first = edge_runs(edge_key(start, end, n))
+    count = np.diff(np.append(first, len(order)))
     twin = np.full(3 * m, -1, dtype=np.int64)
-    first = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))  # ks is sorted: runs of equal keys
-    count = np.diff(np.append(first, len(ks)))
     # an edge with exactly two half-edges pairs them; anything else (degenerate, odd) stays in the band
     two = first[count == 2]
     twin[order[two]] = order[two + 1]

@@ -13,10 +13,11 @@ from .band import no_band
 from .cells import Cell
 from .cut import INTERIOR, Piece, Solid, kernel_solid, read_piece
 from .errors import EngineError
-from .geometry import cross, volume
+from .geometry import cross
+from .interior import tangent_frame
 from .metadata import contact_graph
 from .model import F64, I64
-from .validate import topology, weld_by_position
+from .validate import same_position, topology, weld_by_position
 
 
 def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, threshold: float) -> list[Piece]:
@@ -106,11 +107,10 @@ def _cell_solid(cell: Cell) -> m3d.Manifold:
         on = np.flatnonzero(np.abs(v @ n - off) <= tol)
         if len(on) < 3:
             continue
-        centre = v[on].mean(axis=0)
-        t1 = cross(n[None, :], np.array([[1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]]))[0]
-        t1 /= np.linalg.norm(t1)
-        t2 = cross(n[None, :], t1[None, :])[0]
-        ring = on[np.argsort(np.arctan2((v[on] - centre) @ t2, (v[on] - centre) @ t1), kind="stable")]
+        rel = v[on] - v[on].mean(axis=0)
+        t1, t2 = tangent_frame(n[None, :])
+        # (t1, -t2) turns counter-clockwise about n: the ring runs the way the face is wound
+        ring = on[np.argsort(np.arctan2(-(rel @ t2[0]), rel @ t1[0]), kind="stable")]
         # a fan from the face's lexicographically smallest corner: the same from either side
         first = min(range(len(ring)), key=lambda i: tuple(v[ring[i]]))
         ring = np.roll(ring, -first)
@@ -338,12 +338,9 @@ def _length2(d: F64) -> F64:
 
 def _collapse_short_edges(piece: Piece, radius: float) -> int:
     """Merge the ends of every edge shorter than ``radius``; drop the faces that collapse."""
-    # weld by exact position: rows as one opaque value each sort as a 1-D array (np.unique(axis=0)
-    # is several times slower); the copies of a vertex the kernel split by attributes are bit-equal
-    rows = np.ascontiguousarray(piece.positions + 0.0)  # + 0.0 turns -0.0 into 0.0
-    _, first, cls = np.unique(rows.view(np.dtype((np.void, 24))).reshape(-1), return_index=True, return_inverse=True)
-    upos = rows[first]
-    cls = cls.reshape(-1)
+    # weld by exact position: the copies of a vertex the kernel split by attributes are bit-equal
+    first, cls = same_position(piece.positions)
+    upos = piece.positions[first] + 0.0
     f = cls[piece.faces]
     label = np.arange(len(upos))
     for _ in range(8):  # a collapse moves corners: an edge next to it may become short
@@ -363,29 +360,13 @@ def _collapse_short_edges(piece: Piece, radius: float) -> int:
     keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])
     if keep.all():
         return 0
-    if not _closed_and_oriented(f[keep]):
+    t = topology(upos, f[keep])
+    if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
         return 0
-    faces = piece.faces[keep]
-    positions = upos[label][cls]
-    vol = volume(positions, faces)
-    if not vol > 0:
-        return 0
-    piece.positions = np.ascontiguousarray(positions)
-    piece.faces = faces
+    piece.positions = np.ascontiguousarray(upos[label][cls])
+    piece.faces = piece.faces[keep]
     piece.face_material = piece.face_material[keep]
     piece.face_neighbour = piece.face_neighbour[keep]
     piece.face_normal = piece.face_normal[keep]
-    piece.volume = vol
+    piece.volume = t.volume
     return int((~keep).sum())
-
-
-def _closed_and_oriented(f: I64) -> bool:
-    """Every edge of the (welded) faces is used exactly twice, once in each direction."""
-    d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    n = int(f.max()) + 1 if len(f) else 1
-    key = np.minimum(d[:, 0], d[:, 1]) * n + np.maximum(d[:, 0], d[:, 1])  # one int per edge: a 1-D sort
-    uniq, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-    if not (counts == 2).all():
-        return False
-    forward = np.bincount(inv.reshape(-1), weights=(d[:, 0] < d[:, 1]).astype(np.float64), minlength=len(uniq))
-    return bool((forward == 1).all())

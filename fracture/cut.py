@@ -314,18 +314,26 @@ def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -
             if raw.status() != m3d.Error.NoError:
                 raise EngineError(f"boolean failed for cell {cell.index}: {raw.status().name}")
             if not raw.is_empty():
-                out[cell.index] = (cell, [_island(i.to_mesh64(normal_idx=0), solid) for i in raw.decompose()])
+                meshes = [i.to_mesh64(normal_idx=0) for i in raw.decompose()]
+                out[cell.index] = (cell, [_island(m, solid.run_material, solid.fan_id) for m in meshes])
     return out
 
 
-def _island(mesh: m3d.Mesh64, solid: Solid) -> _Raw:
-    """One island of a kernel result as arrays."""
+def _island(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> _Raw:
+    """One island of a kernel result as arrays (``fan_id`` -1: the kernel had no fans)."""
+    props, faces = mesh_arrays(mesh)
+    material, fan = _run_faces(mesh, run_material, fan_id)
+    return _Raw(props, faces, material, fan, np.asarray(mesh.face_id))
+
+
+def mesh_arrays(mesh: m3d.Mesh64) -> tuple[F64, I64]:
+    """(properties (n, NPROP), faces (m, 3)) of a kernel mesh; a mesh made only of faces that had no
+    properties (cut faces) gets zeros for them."""
     props = np.asarray(mesh.vert_properties, dtype=np.float64)
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
-    if props.shape[1] < NPROP:  # only cut faces: no exterior properties
+    if props.shape[1] < NPROP:
         props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
-    material, fan = _run_faces(mesh, solid.run_material, solid.fan_id)
-    return _Raw(props, faces, material, fan, np.asarray(mesh.face_id))
+    return props, faces
 
 
 class _BandFailed(Exception):
@@ -341,16 +349,6 @@ class _Raw:
     material: I64  # per face: material index, or INTERIOR for cut faces and fans
     fan: npt.NDArray[np.bool_]  # per face: a fan triangle (face_id is then its loop)
     face_id: I64  # per face
-
-
-def _read_raw(island: m3d.Manifold, run_material: dict[int, int]) -> _Raw:
-    mesh = island.to_mesh64(normal_idx=0)
-    props = np.asarray(mesh.vert_properties, dtype=np.float64)
-    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
-    if props.shape[1] < NPROP:  # an island made only of cut faces has no exterior properties
-        props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
-    material, _ = _run_faces(mesh, run_material, fan_id=-1)
-    return _Raw(props, faces, material, np.zeros(len(faces), dtype=bool), np.asarray(mesh.face_id))
 
 
 def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list[Piece]:
@@ -514,7 +512,7 @@ def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
 
 def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
     """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
-    raw = _read_raw(island, run_material)
+    raw = _island(island.to_mesh64(normal_idx=0), run_material, fan_id=-1)
     if len(raw.faces) == 0:
         return None
     piece = _bare_piece(index, raw.props, raw.faces, raw.material)

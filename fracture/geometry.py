@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .model import F64
+from .model import F64, I64
 
 
 def cross(a: F64, b: F64) -> F64:
@@ -25,6 +25,19 @@ def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
     a, b, c = faces.T
     det = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c]) + z[a] * (x[b] * y[c] - y[b] * x[c])
     return float(det.sum()) / 6.0
+
+
+def edge_key(a: I64, b: I64, n: int) -> I64:
+    """One int64 per undirected edge (a, b) of vertices below ``n``: sorting it is far cheaper than rows."""
+    return np.minimum(a, b) * n + np.maximum(a, b)
+
+
+def edge_runs(key: I64) -> tuple[I64, I64, I64]:
+    """Sort order of the edge keys, the run (distinct edge) of each sorted key, and each run's start."""
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    new_run = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
+    return order, np.cumsum(new_run) - 1, np.flatnonzero(new_run)
 
 
 def triangle_areas(tri: F64) -> F64:

@@ -13,6 +13,7 @@ import trimesh
 
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross
+from .interior import tangent_frame
 from .model import F64, I64, Surface
 from .validate import face_bodies, topology, unite_bodies
 
@@ -86,8 +87,8 @@ def repair(surface: Surface) -> Surface:
         t = topology(positions, welded_new[idx])
         if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
             dropped += 1
-        elif filled[idx].any() and _crossings(positions, welded_new[idx[filled[idx]]], welded_new[idx])[0]:
-            flat = _refill_flat(positions, welded_new, idx, filled, fill_loop, loops)
+        elif filled[idx].any() and (crossed_fills := _fills_crossing(positions, welded_new, idx, filled)).any():
+            flat = _refill_flat(positions, welded_new, idx, filled, fill_loop, loops, crossed_fills)
             if flat is None:
                 crossing.append(idx)
                 crossing_volume.append(t.volume)
@@ -205,18 +206,29 @@ def _dominant(material: I64) -> int:
     return int(values[np.argmax(counts)])
 
 
+def _fills_crossing(positions: F64, welded: I64, idx: I64, filled: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Which fill triangles of the body ``idx`` cross its own surface (all of them: the refill needs each)."""
+    return _crossings(positions, welded[idx[filled[idx]]], welded[idx], first_only=False)[1]
+
+
 def _refill_flat(
-    positions: F64, welded: I64, idx: I64, filled: npt.NDArray[np.bool_], fill_loop: I64, loops: list[I64]
+    positions: F64,
+    welded: I64,
+    idx: I64,
+    filled: npt.NDArray[np.bool_],
+    fill_loop: I64,
+    loops: list[I64],
+    hit: npt.NDArray[np.bool_],
 ) -> tuple[I64, I64, int] | None:
     """The body ``idx`` with the fans that cross it replaced by fills in each rim's best-fit plane.
 
+    ``hit`` marks the body's fill triangles that cross it (``_crossings``).
     Returns (the body's faces that stay, the new fill triangles, how many holes were refilled),
     or None when a rim is not a simple polygon in its plane or the new fills cross the body too.
     A fan from the rim's centroid folds over itself where the rim is not star-shaped around it
     (a long, bent opening); a triangulation of the rim's projection does not.
     """
     fill = idx[filled[idx]]
-    _, hit = _crossings(positions, welded[fill], welded[idx], first_only=False)
     bad = np.unique(fill_loop[fill[hit]])
     f = welded[idx]
     edges = {(int(a), int(b)) for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist()}
@@ -247,10 +259,8 @@ def _flat_fill(positions: F64, loop: I64, edges: set[tuple[int, int]]) -> I64 | 
     area = np.sum(cross(pts, np.roll(pts, -1, axis=0)), axis=0)
     frames = [np.linalg.svd(centred, full_matrices=False)[2][:2]]
     if np.linalg.norm(area) > 0:
-        n = area / np.linalg.norm(area)
-        t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        t1 /= np.linalg.norm(t1)
-        frames.insert(0, np.stack([t1, np.cross(n, t1)]))
+        t1, t2 = tangent_frame((area / np.linalg.norm(area))[None, :])
+        frames.insert(0, np.stack([t1[0], t2[0]]))
     ring = loop[::-1]  # the fill runs along each rim edge against the face it closes, as the fan does
     index = {int(v): k for k, v in enumerate(ring)}
     taken = {(min(index[a], index[b]), max(index[a], index[b])) for a, b in edges if a in index and b in index}

@@ -14,6 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from .cut import mesh_arrays
 from .errors import (
     EngineError,
     InsideOutError,
@@ -24,7 +25,7 @@ from .errors import (
     TooLargeError,
     ZeroVolumeError,
 )
-from .geometry import volume
+from .geometry import edge_key, edge_runs, volume
 from .model import F64, I64, Asset, Surface
 from .tolerances import TOL
 
@@ -104,6 +105,18 @@ def to_surface(asset: Asset) -> Surface:
     )
 
 
+def same_position(positions: F64) -> tuple[I64, I64]:
+    """(first, inverse): the first vertex of each class of bit-equal positions, and each vertex's class.
+
+    Each row is one opaque 24-byte value: a 1-D sort, several times faster than
+    ``np.unique(axis=0)`` (+ 0.0 makes -0.0 and 0.0 the same bytes; positions must be finite).
+    """
+    rows = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
+    as_bytes = rows.view(np.dtype((np.void, 24))).reshape(-1)
+    _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
+    return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
+
+
 def weld_by_position(positions: F64) -> I64:
     """For each vertex, the lowest index of the vertices at (almost) the same position."""
     n = len(positions)
@@ -112,12 +125,7 @@ def weld_by_position(positions: F64) -> I64:
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     radius = TOL.weld * scale
     # Exact duplicates first (cheap), then near-duplicates through a k-d tree.
-    # each row as one opaque 24-byte value: a 1-D sort, several times faster than np.unique(axis=0)
-    # (+ 0.0 makes -0.0 and 0.0 the same bytes; positions are checked finite before this)
-    rows = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
-    as_bytes = rows.view(np.dtype((np.void, 24))).reshape(-1)
-    _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    first, inverse = same_position(positions)
     uniq = positions[first]
     pairs = cKDTree(uniq).query_pairs(radius, output_type="ndarray")
     if len(pairs):
@@ -142,14 +150,6 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
 
 
-def _edge_runs(key: I64) -> tuple[I64, I64, I64]:
-    """Sort order of the edge keys, the run (distinct edge) of each sorted key, and each run's start."""
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    new_run = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
-    return order, np.cumsum(new_run) - 1, np.flatnonzero(new_run)
-
-
 def topology(positions: F64, welded_faces: I64) -> Topology:
     """Count open, non-manifold and mis-oriented edges, holes and bodies."""
     f = welded_faces
@@ -159,8 +159,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     keep = directed[:, 0] != directed[:, 1]  # degenerate (collapsed) edges do not count
     directed = directed[keep]
     lo, hi = np.minimum(directed[:, 0], directed[:, 1]), np.maximum(directed[:, 0], directed[:, 1])
-    # one int64 per undirected edge: sorting it is far cheaper than sorting (lo, hi) rows
-    order, run_sorted, starts = _edge_runs(lo * n + hi)
+    order, run_sorted, starts = edge_runs(edge_key(lo, hi, n))
     counts = np.diff(np.append(starts, len(order)))
     inverse = np.empty(len(order), dtype=np.int64)
     inverse[order] = run_sorted
@@ -236,15 +235,12 @@ def face_bodies(welded_faces: I64) -> I64:
         return np.zeros(0, dtype=np.int64)
     edges = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
     n = int(f.max()) + 1
-    order, run_sorted, _ = _edge_runs(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]))
+    order, run_sorted, _ = edge_runs(edge_key(edges[:, 0], edges[:, 1], n))
     face = np.repeat(np.arange(m), 3)
     same = run_sorted[1:] == run_sorted[:-1]
     a, b = face[order][:-1][same], face[order][1:][same]
     g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
     return connected_components(g, directed=False)[1].astype(np.int64)
-
-
-_NPROP = 12  # x y z | nx ny nz | u v | r g b a
 
 
 def unite_bodies(surface: Surface) -> Surface:
@@ -347,10 +343,7 @@ def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) 
 
 def _read_surface(union: m3d.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
     mesh = union.to_mesh64(normal_idx=0)
-    props = np.asarray(mesh.vert_properties, dtype=np.float64)
-    if props.shape[1] < _NPROP:
-        props = np.hstack([props, np.zeros((len(props), _NPROP - props.shape[1]))])
-    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    props, faces = mesh_arrays(mesh)
     run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
     run_ids = np.asarray(mesh.run_original_id, dtype=np.int64)
     face_material = np.repeat([run_material.get(int(i), -1) for i in run_ids], np.diff(run_index)).astype(np.int64)

@@ -50,28 +50,18 @@ WEED_ARGS = [
     "-master.electionTimeout=2s",
 ]
 #: environment variables each role gets, in compose and here (values differ: hosts, ports, paths)
+_SHARED_ENV = (
+    "FRACTURE_BROKER_URL",
+    "FRACTURE_STORE_URL",
+    "FRACTURE_S3_ENDPOINT_URL",
+    "AWS_ACCESS_KEY_ID",
+    "AWS_SECRET_ACCESS_KEY",
+    "FRACTURE_DATA_DIR",
+    "FRACTURE_LOG_LEVEL",
+)
 ROLE_ENV: dict[str, tuple[str, ...]] = {
-    "api": (
-        "FRACTURE_BROKER_URL",
-        "FRACTURE_STORE_URL",
-        "FRACTURE_S3_ENDPOINT_URL",
-        "AWS_ACCESS_KEY_ID",
-        "AWS_SECRET_ACCESS_KEY",
-        "FRACTURE_DATA_DIR",
-        "FRACTURE_LOG_LEVEL",
-        "FRACTURE_HOST",
-        "FRACTURE_PORT",
-    ),
-    "worker": (
-        "FRACTURE_BROKER_URL",
-        "FRACTURE_STORE_URL",
-        "FRACTURE_S3_ENDPOINT_URL",
-        "AWS_ACCESS_KEY_ID",
-        "AWS_SECRET_ACCESS_KEY",
-        "FRACTURE_DATA_DIR",
-        "FRACTURE_LOG_LEVEL",
-        "FRACTURE_WORKERS",
-    ),
+    "api": (*_SHARED_ENV, "FRACTURE_HOST", "FRACTURE_PORT"),
+    "worker": (*_SHARED_ENV, "FRACTURE_WORKERS"),
 }
 #: only here: several workers on one host need distinct Celery node names
 LOCAL_ONLY_ENV = ("FRACTURE_WORKER_NAME",)

@@ -45,6 +45,13 @@ class JobError:
     details: dict[str, Any] = field(default_factory=dict)
 
 
+def timeout_error(timeout_s: float) -> JobError:
+    """A job stopped at its time limit, in the same words in both backends."""
+    return JobError(
+        "job-timeout", f"the job ran past its time limit of {timeout_s:g} s and was stopped", {"timeout_s": timeout_s}
+    )
+
+
 @dataclass(frozen=True)
 class JobResult:
     """Summary of a finished job; ``blobs`` maps artifact name → sha256 in the blob store."""

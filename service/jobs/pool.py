@@ -22,6 +22,7 @@ from multiprocessing.process import BaseProcess
 from typing import Any, Protocol
 
 from ..logs import event
+from .model import timeout_error
 from .worker import worker_main
 
 log = logging.getLogger("fracture.pool")
@@ -260,8 +261,8 @@ class WorkerPool:
                 self._slots[index] = self._spawn()
         if job_id is not None and not cancelled and not self._stopping:
             if reason == "job-timeout":
-                message = f"the job ran past its time limit of {self.timeout_s:g} s and was stopped"
-                details: dict[str, Any] = {"timeout_s": self.timeout_s}
+                stopped = timeout_error(self.timeout_s)
+                message, details = stopped.message, dict(stopped.details)
             else:
                 message = "the worker running this job died"
                 details = {"exitcode": exitcode}

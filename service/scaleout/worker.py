@@ -30,8 +30,8 @@ import redis
 from celery import Celery, signals
 from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
-from ..config import load_settings
-from ..jobs.model import ARTIFACTS, JobError, JobResult
+from ..config import Settings, load_settings
+from ..jobs.model import ARTIFACTS, JobError, JobResult, timeout_error
 from ..jobs.worker import limit_memory, run_task
 from ..logs import configure, event
 from ..problems import ServiceUnavailable
@@ -118,15 +118,6 @@ def _patiently(what: str, fn: Callable[[], T]) -> T:
             event(log, f"{what}: waiting for the backend", logging.WARNING, error=str(exc))
             time.sleep(delay)
             delay = min(delay * 2, 5.0)
-
-
-def timeout_error(rt_settings_timeout_s: float) -> JobError:
-    """The embedded pool's words for a job stopped at its time limit (service/jobs/pool.py)."""
-    return JobError(
-        "job-timeout",
-        f"the job ran past its time limit of {rt_settings_timeout_s:g} s and was stopped",
-        {"timeout_s": rt_settings_timeout_s},
-    )
 
 
 def run_job(rt: Runtime, job_id: str, delivery: str | None = None) -> str:
@@ -286,6 +277,13 @@ app = _make_app()
 _parent_state: JobState | None = None
 
 
+def _redis(settings: Settings, so: ScaleoutSettings) -> redis.Redis:
+    """A plain client for the worker's main process, which has no runtime (no store, no Celery app)."""
+    return redis.Redis.from_url(
+        settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
+    )
+
+
 @signals.task_failure.connect
 def _hard_time_limit(
     sender: Any = None,
@@ -305,10 +303,7 @@ def _hard_time_limit(
     settings = load_settings()
     if _parent_state is None:
         so = ScaleoutSettings()
-        client = redis.Redis.from_url(
-            settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
-        )
-        _parent_state = JobState(client, so.redis_prefix, so.lease_s)
+        _parent_state = JobState(_redis(settings, so), so.redis_prefix, so.lease_s)
     job_id = str(args[0])
     error = timeout_error(settings.job_timeout_s)
     state = _parent_state
@@ -350,9 +345,7 @@ class _Presence(threading.Thread):
     def run(self) -> None:
         so = ScaleoutSettings()
         settings = load_settings()
-        client = redis.Redis.from_url(
-            settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
-        )
+        client = _redis(settings, so)
         key = so.redis_prefix.rstrip(":") + ":workers"
         while True:
             try:

@@ -40,6 +40,23 @@ SHARED_ENV = {
 GLB = "model/gltf-binary"
 
 
+def spawned_children(parent: int) -> list[int]:
+    """Pids of ``parent``'s children started by multiprocessing's spawn (a service's workers)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent and b"spawn_main" in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -114,19 +131,7 @@ class Server:
 
     def worker_pids(self) -> list[int]:
         """The server's worker processes (children running multiprocessing's spawn)."""
-        pids = []
-        for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit():
-                continue
-            try:
-                stat = (entry / "stat").read_text()
-                cmdline = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == self.pid and b"spawn_main" in cmdline:
-                pids.append(int(entry.name))
-        return pids
+        return spawned_children(self.pid)
 
     def healthy(self) -> bool:
         return httpx.get(f"{self.url}/readyz", timeout=10).status_code == 200

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +22,10 @@ from typing import Any
 import httpx
 import pytest
 from web_util import API_KEY, LIMITED_TRIANGLES, LIMITED_UPLOAD_BYTES
+
+# the service suite's process helpers (it puts tests/engine on the path the same way)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+from service_util import free_port, spawned_children  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path(os.environ.get("FRACTURE_CHROMIUM", "/usr/bin/chromium"))
@@ -61,17 +64,11 @@ def artifacts() -> Path:
     return path
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Service:
     """``python -m service serve`` (the ``fracture serve`` command) as a subprocess."""
 
     def __init__(self, data_dir: Path, env: dict[str, str] | None = None) -> None:
-        self.port = _free_port()
+        self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data_dir = data_dir
         self.log_path = data_dir / "service.log"
@@ -111,18 +108,7 @@ class Service:
 
     def worker_pids(self) -> list[int]:
         """The service's worker processes: its children started by multiprocessing's spawn."""
-        pids = []
-        for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit():
-                continue
-            try:
-                stat = (entry / "stat").read_text()
-                cmdline = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == self.proc.pid and b"spawn_main" in cmdline:
-                pids.append(int(entry.name))
-        return pids
+        return spawned_children(self.proc.pid)
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -222,8 +208,8 @@ class PausedWorker:
             os.kill(self.pid, signal.SIGCONT)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            pids = self.service.worker_pids()
-            if pids and self.client.get("/readyz").status_code == 200:
+            # one worker again: a killed one may still be listed while it exits
+            if len(self.service.worker_pids()) == 1 and self.client.get("/readyz").status_code == 200:
                 break
             time.sleep(0.2)
         self.client.close()
