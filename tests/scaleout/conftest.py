@@ -107,6 +107,22 @@ def expected_zip_sha(mesh: bytes, options: dict[str, Any]) -> str:
     return hashlib.sha256(result.zip_bytes()).hexdigest()
 
 
+def wait_idle(client: httpx.Client, timeout: float = 120) -> None:
+    """Until no job is queued or running anywhere and the broker's queue is empty: a test that
+    counts what is in the queue must not see a job an earlier test left behind."""
+    deadline = time.monotonic() + timeout
+    while True:
+        busy = {
+            "queued": metric(client, "fracture_jobs{", 'status="queued"'),
+            "running": metric(client, "fracture_jobs{", 'status="running"'),
+            "in the broker's queue": metric(client, "fracture_queue_depth"),
+        }
+        if not any(busy.values()):
+            return
+        assert time.monotonic() < deadline, f"the topology did not go idle: {busy}"
+        time.sleep(0.2)
+
+
 def metric(client: httpx.Client, name: str, labels: str = "") -> float:
     total = 0.0
     for line in client.get("/metrics").text.splitlines():

@@ -17,7 +17,7 @@ import time
 import httpx
 import pytest
 
-from .conftest import expected_zip_sha, free_port, metric, sphere, submit, wait_done
+from .conftest import expected_zip_sha, free_port, metric, sphere, submit, wait_done, wait_idle
 
 pytestmark = [pytest.mark.scaleout, pytest.mark.timeout(300)]
 
@@ -98,7 +98,9 @@ def test_store_outage_503_then_every_accepted_job_finishes(topology, apis: list[
         assert z.status_code == 503 and time.monotonic() < deadline, z.text  # volumes still re-registering
         time.sleep(0.5)
     assert hashlib.sha256(z.content).hexdigest() == expected_zip_sha(sphere(4), options[-1])
-    assert submit(b, sphere(2), {"pieces": 4, "seed": 998}).status_code == 202
+    after = submit(b, sphere(2), {"pieces": 4, "seed": 998})
+    assert after.status_code == 202, after.text
+    assert wait_done(a, after.json()["id"])["status"] == "succeeded"
 
 
 def test_a_full_queue_answers_429_with_retry_after(topology, apis: list[httpx.Client]) -> None:
@@ -106,6 +108,7 @@ def test_a_full_queue_answers_429_with_retry_after(topology, apis: list[httpx.Cl
     ``Retry-After``, as in the embedded backend, not 503 (that is ``service-unavailable``). The
     workers are stopped so that nothing leaves the queue; a third replica has a queue of 1."""
     a, b = apis
+    wait_idle(a)  # a job left by an earlier test would take the queue's one place
     regular = [n for n in ("worker1", "worker2") if n in topology.procs]
     for name in regular:
         topology.stop(name, signal.SIGTERM, timeout=60)
