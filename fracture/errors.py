@@ -14,7 +14,7 @@ that says what is wrong, and a ``details`` dict with the counts behind it.
     │   ├── NoMeshError            a valid file with no triangles in it
     │   ├── TooLargeError          over the triangle limit
     │   └── MeshError              triangles, but not a closed solid
-    │       ├── NonFiniteError     NaN / Inf coordinates
+    │       ├── NonFiniteError     NaN / Inf coordinates, or beyond ±1e15
     │       ├── NotClosedError     open boundary edges (holes)
     │       ├── NonManifoldError   edges shared by more than two faces
     │       ├── InsideOutError     negative volume (inverted winding)

@@ -82,7 +82,7 @@ def load_asset(source: Source, limits: Limits) -> Asset:
             source_format="trimesh",
         )
     else:
-        asset = load(source)
+        asset = load(source, max_triangles=limits.max_triangles)
     if asset.triangle_count > limits.max_triangles:
         raise TooLargeError(
             f"mesh has {asset.triangle_count} triangles; the limit is {limits.max_triangles}",

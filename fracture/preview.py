@@ -108,7 +108,8 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
         z = zx[t] * fx[inside] + zy[t] * fy[inside] + z0[t]
         order = np.lexsort((-z, pix))  # the nearest fragment of each pixel first
         pix, z, t = pix[order], z[order], t[order]
-        first = np.concatenate([[True], pix[1:] != pix[:-1]])
+        first = np.ones(len(pix), dtype=bool)  # (no fragment at all when every centre is missed)
+        first[1:] = pix[1:] != pix[:-1]
         pix, z, t = pix[first], z[first], t[first]
         nearer = z > zbuf[pix]
         ids[pix[nearer]] = t[nearer]

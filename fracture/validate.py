@@ -64,6 +64,11 @@ class Topology:
         }
 
 
+#: |coordinate| past which a position is refused: cubes of extents (volumes) and squared distances
+#: stay far inside float64 (1e45, 1e30), and float32 export far inside its range
+MAX_COORDINATE = 1e15
+
+
 def to_surface(asset: Asset) -> Surface:
     """Concatenate the primitives into one attribute layout and weld by position."""
     prims = asset.primitives
@@ -83,6 +88,14 @@ def to_surface(asset: Asset) -> Surface:
     bad = ~np.isfinite(positions).all(axis=1)
     if bad.any():
         raise NonFiniteError(f"{int(bad.sum())} vertex positions are NaN or infinite", count=int(bad.sum()))
+    huge = (np.abs(positions) > MAX_COORDINATE).any(axis=1)
+    if huge.any():
+        raise NonFiniteError(
+            f"{int(huge.sum())} vertex positions lie beyond ±{MAX_COORDINATE:.0e} (the largest is "
+            f"{float(np.abs(positions).max()):.3g}): volumes and distances would overflow; rescale the asset",
+            count=int(huge.sum()),
+            limit=MAX_COORDINATE,
+        )
     weld = weld_by_position(positions)
     if has_normals:
         normals = np.concatenate([p.normals for p in prims if p.normals is not None])

@@ -54,8 +54,11 @@ def sniff_format(data: bytes) -> str | None:
 _OBJ_KEYWORDS = {"#", "v", "vt", "vn", "vp", "f", "o", "g", "s", "l", "p", "mtllib", "usemtl", "usemap"}
 
 
-def load(source: str | Path | bytes, *, name: str | None = None) -> Asset:
-    """Load an asset from a path or from bytes; ``name`` is only used in messages."""
+def load(source: str | Path | bytes, *, name: str | None = None, max_triangles: int | None = None) -> Asset:
+    """Load an asset from a path or from bytes; ``name`` is only used in messages.
+
+    ``max_triangles``: a glTF whose node instances hold more triangles raises
+    ``TooLargeError`` while it is read, before they are all in memory."""
     resolve = None
     if isinstance(source, str | Path):
         path = Path(source)
@@ -82,16 +85,16 @@ def load(source: str | Path | bytes, *, name: str | None = None) -> Asset:
             name=name,
         )
     if fmt in ("glb", "gltf"):
-        asset = load_gltf(data, resolve, is_glb=fmt == "glb")
+        asset = load_gltf(data, resolve, is_glb=fmt == "glb", max_triangles=max_triangles)
     elif fmt == "zip":
-        asset = _load_zip(data)
+        asset = _load_zip(data, max_triangles)
     else:
         asset = load_with_trimesh(data, fmt)
     asset.source_format = fmt
     return asset
 
 
-def _load_zip(data: bytes) -> Asset:
+def _load_zip(data: bytes, max_triangles: int | None = None) -> Asset:
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         infos = [i for i in archive.infolist() if not i.is_dir()]
@@ -117,7 +120,7 @@ def _load_zip(data: bytes) -> Asset:
         return archive.read(info)
 
     try:
-        return load_gltf(archive.read(names[main]), resolve)
+        return load_gltf(archive.read(names[main]), resolve, max_triangles=max_triangles)
     except (zipfile.BadZipFile, OSError, EOFError) as exc:  # a damaged member
         raise UnreadableFileError(f"zip archive is damaged: {exc}") from None
 

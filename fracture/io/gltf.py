@@ -9,14 +9,15 @@ the accessor when a file lies about its sizes.
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import struct
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..errors import NoMeshError, UnreadableFileError, UnsupportedFeatureError
+from ..errors import NoMeshError, TooLargeError, UnreadableFileError, UnsupportedFeatureError
 from ..model import F64, Asset, Image, Material, Primitive
 
 GLB_MAGIC = b"glTF"
@@ -31,8 +32,25 @@ _UNSUPPORTED_EXTENSIONS = {
     "EXT_meshopt_compression": "meshopt-compressed buffers",
 }
 _TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+_SAMPLER_KEYS = ("magFilter", "minFilter", "wrapS", "wrapT")
+_INSTANCE_ATTRIBUTES = ("TRANSLATION", "ROTATION", "SCALE")
+#: values an accessor without a bufferView may declare: it is all zeros (or sparse), so its
+#: bytes do not bound it, and a few bytes of JSON could otherwise ask for gigabytes
+_MAX_UNBACKED_VALUES = 1 << 25
 
 Resolver = Callable[[str], bytes]
+
+
+class _Layout(NamedTuple):
+    acc: dict[str, Any]
+    ctype: int
+    dtype: np.dtype[Any]
+    width: int
+    n: int  # elements
+    elem: int  # bytes per element
+    data: bytes  # the buffer ("" without a bufferView)
+    start: int  # the first element's byte in ``data``
+    stride: int
 
 
 def split_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
@@ -78,8 +96,14 @@ def _parse_json(raw: bytes) -> dict[str, Any]:
     return doc
 
 
-def load_gltf(data: bytes, resolve: Resolver | None = None, *, is_glb: bool | None = None) -> Asset:
-    """Read a GLB or .gltf document. ``resolve`` maps a relative URI to its bytes."""
+def load_gltf(
+    data: bytes, resolve: Resolver | None = None, *, is_glb: bool | None = None, max_triangles: int | None = None
+) -> Asset:
+    """Read a GLB or .gltf document. ``resolve`` maps a relative URI to its bytes.
+
+    ``max_triangles`` stops the reading as soon as the node instances hold more
+    triangles: a small file can instance one mesh a million times.
+    """
     if is_glb is None:
         is_glb = data[:4] == GLB_MAGIC
     if is_glb:
@@ -87,7 +111,7 @@ def load_gltf(data: bytes, resolve: Resolver | None = None, *, is_glb: bool | No
     else:
         doc, binary = _parse_json(data), b""
     try:
-        return _Reader(doc, binary, resolve).read()
+        return _Reader(doc, binary, resolve, max_triangles).read()
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         # A structurally broken document: name what we tripped over, never a traceback.
         raise UnreadableFileError(f"glTF document is inconsistent: {type(exc).__name__}: {exc}") from None
@@ -114,12 +138,29 @@ def trs_matrix(t: Any = (0, 0, 0), r: Any = (0, 0, 0, 1), s: Any = (1, 1, 1)) ->
 
 
 class _Reader:
-    def __init__(self, doc: dict[str, Any], binary: bytes, resolve: Resolver | None) -> None:
+    def __init__(
+        self, doc: dict[str, Any], binary: bytes, resolve: Resolver | None, max_triangles: int | None = None
+    ) -> None:
         self.doc = doc
         self.glb_binary = binary
         self.resolve = resolve
+        self.max_triangles = max_triangles
         self._buffers: dict[int, bytes] = {}
         self.notes: list[str] = []
+
+    def entry(self, kind: str, ref: Any, what: str) -> dict[str, Any]:
+        """``doc[kind][ref]``, or an error naming the reference that points nowhere.
+
+        Python would take a negative index from the end, silently reading the wrong item."""
+        items = self.doc.get(kind, [])
+        index = _index(ref, what)
+        count = len(items) if isinstance(items, list) else 0
+        if not 0 <= index < count:
+            raise UnreadableFileError(f"{what} refers to {kind}[{index}], but the file has {count} {kind}")
+        item = items[index]
+        if not isinstance(item, dict):
+            raise UnreadableFileError(f"{kind}[{index}] is not a JSON object")
+        return item
 
     # -- buffers and accessors -------------------------------------------------------------
     def _uri_bytes(self, uri: str, what: str) -> bytes:
@@ -140,12 +181,12 @@ class _Reader:
 
     def buffer(self, index: int) -> bytes:
         if index not in self._buffers:
-            spec = self.doc["buffers"][index]
+            spec = self.entry("buffers", index, f"buffer {index}")
             if "uri" in spec:
                 data = self._uri_bytes(spec["uri"], f"buffer {index}")
             else:
                 data = self.glb_binary
-            declared = int(spec.get("byteLength", len(data)))
+            declared = _index(spec.get("byteLength", len(data)), f"buffer {index}'s byteLength")
             if declared > len(data):
                 raise UnreadableFileError(
                     f"buffer {index} declares {declared} bytes but holds {len(data)}",
@@ -158,60 +199,75 @@ class _Reader:
 
     def view_bytes(self, index: int) -> tuple[bytes, int, int, int]:
         """(buffer, start, length, stride) of a bufferView, bounds-checked."""
-        view = self.doc["bufferViews"][index]
-        data = self.buffer(int(view["buffer"]))
-        start = int(view.get("byteOffset", 0))
-        length = int(view["byteLength"])
+        view = self.entry("bufferViews", index, f"bufferView {index}")
+        data = self.buffer(_index(view.get("buffer"), f"bufferView {index}'s buffer"))
+        start = _index(view.get("byteOffset", 0), f"bufferView {index}'s byteOffset")
+        length = _index(view.get("byteLength"), f"bufferView {index}'s byteLength")
         if start < 0 or length < 0 or start + length > len(data):
             raise UnreadableFileError(
                 f"bufferView {index} spans bytes {start}..{start + length} of a {len(data)}-byte buffer",
                 buffer_view=index,
             )
-        return data, start, length, int(view.get("byteStride", 0))
+        return data, start, length, _index(view.get("byteStride", 0), f"bufferView {index}'s byteStride")
+
+    def layout(self, index: int) -> _Layout:
+        """Where accessor ``index``'s elements lie, checked against the bytes behind them (nothing is
+        converted yet: the triangle count is taken from here before any mesh is read)."""
+        acc = self.entry("accessors", index, f"accessor {index}")
+        ctype = acc.get("componentType")
+        if ctype not in _COMPONENT:
+            raise UnreadableFileError(f"accessor {index} has unknown componentType {ctype!r}")
+        dtype = np.dtype(_COMPONENT[ctype]).newbyteorder("<")
+        if acc.get("type") not in _WIDTH:
+            raise UnreadableFileError(f"accessor {index} has unknown type {acc.get('type')!r}")
+        width = _WIDTH[acc["type"]]
+        count = _index(acc.get("count"), f"accessor {index}'s count")
+        elem = dtype.itemsize * width
+        if "bufferView" not in acc:
+            if count * width > _MAX_UNBACKED_VALUES:
+                raise UnreadableFileError(
+                    f"accessor {index} declares {count} elements with no bufferView behind them "
+                    f"(at most {_MAX_UNBACKED_VALUES // width} are read)",
+                    accessor=index,
+                )
+            return _Layout(acc, ctype, dtype, width, count, elem, b"", 0, 0)
+        data, start, length, stride = self.view_bytes(_index(acc["bufferView"], f"accessor {index}'s bufferView"))
+        stride = stride or elem
+        offset = _index(acc.get("byteOffset", 0), f"accessor {index}'s byteOffset")
+        span = stride * (count - 1) + elem if count else 0
+        need = offset + span
+        if need > length:
+            raise UnreadableFileError(
+                f"accessor {index} declares {count} elements ({need} bytes) but its bufferView holds {length} bytes",
+                accessor=index,
+                declared_bytes=need,
+                available_bytes=length,
+            )
+        return _Layout(acc, ctype, dtype, width, count, elem, data, start + offset, stride)
 
     def accessor(self, index: int) -> F64:
         """An accessor as float64 ``(count, width)`` (normalized integers dequantized)."""
-        acc = self.doc["accessors"][index]
-        ctype = int(acc["componentType"])
-        if ctype not in _COMPONENT:
-            raise UnreadableFileError(f"accessor {index} has unknown componentType {ctype}")
-        dtype = np.dtype(_COMPONENT[ctype]).newbyteorder("<")
-        width = _WIDTH[acc["type"]]
-        count = int(acc["count"])
-        if count < 0:
-            raise UnreadableFileError(f"accessor {index} has a negative count")
-        elem = dtype.itemsize * width
+        lay = self.layout(index)
+        acc, ctype, width, count, elem, stride = lay.acc, lay.ctype, lay.width, lay.n, lay.elem, lay.stride
         if "bufferView" in acc:
-            data, start, length, stride = self.view_bytes(int(acc["bufferView"]))
-            stride = stride or elem
-            offset = int(acc.get("byteOffset", 0))
             span = stride * (count - 1) + elem if count else 0
-            need = offset + span
-            if offset < 0 or need > length:
-                raise UnreadableFileError(
-                    f"accessor {index} declares {count} elements ({need} bytes) "
-                    f"but its bufferView holds {length} bytes",
-                    accessor=index,
-                    declared_bytes=need,
-                    available_bytes=length,
-                )
-            raw = np.frombuffer(data, dtype=np.uint8, count=span, offset=start + offset) if count else b""
+            raw = np.frombuffer(lay.data, dtype=np.uint8, count=span, offset=lay.start) if count else b""
             if count and stride == elem:
-                out = np.frombuffer(raw, dtype=dtype, count=count * width).reshape(count, width)
+                out = np.frombuffer(raw, dtype=lay.dtype, count=count * width).reshape(count, width)
             elif count:
                 rows = np.lib.stride_tricks.as_strided(
                     np.frombuffer(raw, dtype=np.uint8), shape=(count, elem), strides=(stride, 1)
                 )
-                out = np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+                out = np.ascontiguousarray(rows).view(lay.dtype).reshape(count, width)
             else:
-                out = np.zeros((0, width), dtype=dtype)
+                out = np.zeros((0, width), dtype=lay.dtype)
             values = out.astype(np.float64)
         else:
             values = np.zeros((count, width), dtype=np.float64)
         if "sparse" in acc:
             sp = acc["sparse"]
-            n = int(sp["count"])
-            idx = self._raw_view(sp["indices"], int(sp["indices"]["componentType"]), 1, n).astype(np.int64)
+            n = _index(sp.get("count"), f"accessor {index}'s sparse count")
+            idx = self._raw_view(sp["indices"], sp["indices"].get("componentType"), 1, n).astype(np.int64)
             val = self._raw_view(sp["values"], ctype, width, n).astype(np.float64)
             if n and (idx.min() < 0 or idx.max() >= count):
                 raise UnreadableFileError(f"accessor {index}: sparse index out of range")
@@ -222,9 +278,11 @@ class _Reader:
         return values
 
     def _raw_view(self, spec: dict[str, Any], ctype: int, width: int, count: int) -> F64:
+        if ctype not in _COMPONENT:
+            raise UnreadableFileError(f"a sparse accessor has unknown componentType {ctype!r}")
         dtype = np.dtype(_COMPONENT[ctype]).newbyteorder("<")
-        data, start, length, _ = self.view_bytes(int(spec["bufferView"]))
-        offset = int(spec.get("byteOffset", 0))
+        data, start, length, _ = self.view_bytes(_index(spec.get("bufferView"), "a sparse accessor's bufferView"))
+        offset = _index(spec.get("byteOffset", 0), "a sparse accessor's byteOffset")
         need = offset + count * width * dtype.itemsize
         if need > length:
             raise UnreadableFileError("sparse accessor data runs past its bufferView")
@@ -248,21 +306,51 @@ class _Reader:
             )
         images = self.read_images()
         materials = self.read_materials()
+        placed = list(self.walk())
+        if self.max_triangles is not None:
+            # counted from the JSON first: a small file can instance one mesh a million times
+            total = sum(self.instance_count(node) * self.mesh_triangles(mesh) for _, node, mesh, _ in placed)
+            if total > self.max_triangles:
+                raise TooLargeError(
+                    f"mesh has {total} triangles (counting every node instance); the limit is {self.max_triangles}",
+                    triangles=total,
+                    limit=self.max_triangles,
+                )
         primitives: list[Primitive] = []
         instances = 0
-        scene_index = doc.get("scene", 0)
-        scenes = doc.get("scenes")
-        if scenes:
-            roots = scenes[scene_index].get("nodes", [])
+        for _, node, mesh, world in placed:
+            for m in self.instance_matrices(node, world):
+                before = len(primitives)
+                primitives.extend(self.read_mesh(mesh, m))
+                instances += len(primitives) > before
+        if not primitives:
+            raise NoMeshError(
+                "the file holds no triangle geometry" + (f" ({'; '.join(self.notes)})" if self.notes else "")
+            )
+        return Asset(primitives, materials, images, "gltf", self.notes, instances)
+
+    def walk(self) -> Iterator[tuple[int, dict[str, Any], int, F64]]:
+        """(node index, node, mesh index, world matrix) of every node with a mesh in the default scene."""
+        doc = self.doc
+        if doc.get("scenes"):
+            roots = self.entry("scenes", doc.get("scene", 0), "the default scene").get("nodes", [])
         else:
-            children = {c for n in doc.get("nodes", []) for c in n.get("children", [])}
-            roots = [i for i in range(len(doc.get("nodes", []))) if i not in children]
-        stack: list[tuple[int, F64, int]] = [(int(r), np.eye(4), 0) for r in reversed(roots)]
+            nodes = doc.get("nodes", [])
+            children = {c for n in nodes if isinstance(n, dict) for c in n.get("children", [])}
+            roots = [i for i in range(len(nodes)) if i not in children]
+        stack: list[tuple[int, F64, int]] = [(_index(r, "a scene root"), np.eye(4), 0) for r in reversed(roots)]
+        visited: set[int] = set()
         while stack:
             node_index, parent, depth = stack.pop()
+            if node_index in visited:
+                # glTF nodes form disjoint trees; a shared child could make the walk exponential
+                raise UnreadableFileError(
+                    f"node {node_index} is reached twice (a child of two parents, or a cycle); glTF nodes form trees"
+                )
+            visited.add(node_index)
             if depth > 256:
-                raise UnreadableFileError("node hierarchy is deeper than 256 levels (a cycle?)")
-            node = doc["nodes"][node_index]
+                raise UnreadableFileError("node hierarchy is deeper than 256 levels")
+            node = self.entry("nodes", node_index, f"node {node_index}")
             if "matrix" in node:
                 local = np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
             else:
@@ -273,24 +361,36 @@ class _Reader:
                 )
             world = parent @ local
             if "mesh" in node:
-                for m in self.instance_matrices(node, world):
-                    before = len(primitives)
-                    primitives.extend(self.read_mesh(int(node["mesh"]), m))
-                    instances += len(primitives) > before
+                yield node_index, node, _index(node["mesh"], f"node {node_index}'s mesh"), world
             for child in reversed(node.get("children", [])):
-                stack.append((int(child), world, depth + 1))
-        if not primitives:
-            raise NoMeshError(
-                "the file holds no triangle geometry" + (f" ({'; '.join(self.notes)})" if self.notes else "")
-            )
-        return Asset(primitives, materials, images, "gltf", self.notes, instances)
+                stack.append((_index(child, f"a child of node {node_index}"), world, depth + 1))
+
+    def instance_count(self, node: dict[str, Any]) -> int:
+        """How many times ``instance_matrices`` places the node's mesh, from the JSON alone."""
+        attrs = node.get("extensions", {}).get("EXT_mesh_gpu_instancing", {}).get("attributes", {})
+        counts = [self.layout(_index(v, f"instancing {k}")).n for k, v in attrs.items() if k in _INSTANCE_ATTRIBUTES]
+        return min(counts) if counts else 1
+
+    def mesh_triangles(self, mesh_index: int) -> int:
+        """The triangles ``read_mesh`` would produce, from the accessors' declared counts."""
+        total = 0
+        for p_index, prim in enumerate(self.entry("meshes", mesh_index, f"mesh {mesh_index}").get("primitives", [])):
+            attrs = prim.get("attributes", {}) if isinstance(prim, dict) else {}
+            mode = prim.get("mode", 4) if isinstance(prim, dict) else None
+            if mode not in (4, 5, 6) or "POSITION" not in attrs:
+                continue
+            where = f"mesh {mesh_index} primitive {p_index}"
+            ref = prim["indices"] if "indices" in prim else attrs["POSITION"]
+            n = self.layout(_index(ref, where)).n
+            total += n // 3 if mode == 4 else max(n - 2, 0)
+        return total
 
     def instance_matrices(self, node: dict[str, Any], world: F64) -> list[F64]:
         ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
         if not ext:
             return [world]
         attrs = ext.get("attributes", {})
-        arrays = {k: self.accessor(int(v)) for k, v in attrs.items() if k in ("TRANSLATION", "ROTATION", "SCALE")}
+        arrays = {k: self.accessor(_index(v, f"instancing {k}")) for k, v in attrs.items() if k in _INSTANCE_ATTRIBUTES}
         if not arrays:
             return [world]
         count = min(len(a) for a in arrays.values())
@@ -304,8 +404,10 @@ class _Reader:
         linear = matrix[:3, :3]
         normal_matrix = np.linalg.inv(linear).T if abs(np.linalg.det(linear)) > 1e-300 else linear
         flip = np.linalg.det(linear) < 0
-        for p_index, prim in enumerate(self.doc["meshes"][mesh_index]["primitives"]):
+        for p_index, prim in enumerate(self.entry("meshes", mesh_index, f"mesh {mesh_index}").get("primitives", [])):
             where = f"mesh {mesh_index} primitive {p_index}"
+            if not isinstance(prim, dict):
+                raise UnreadableFileError(f"{where} is not a JSON object")
             if "KHR_draco_mesh_compression" in prim.get("extensions", {}):
                 raise UnsupportedFeatureError(
                     f"{where} is Draco-compressed (KHR_draco_mesh_compression), which the engine "
@@ -321,10 +423,12 @@ class _Reader:
             if "POSITION" not in attrs:
                 self.notes.append(f"{where} skipped: no POSITION")
                 continue
-            pos = self.accessor(int(attrs["POSITION"]))[:, :3]
+            pos = self.accessor(_index(attrs["POSITION"], f"{where}'s POSITION"))
+            if pos.shape[1] != 3:
+                raise UnreadableFileError(f"{where}: POSITION has {pos.shape[1]} components per vertex, not 3")
             n = len(pos)
             if "indices" in prim:
-                idx = self.accessor(int(prim["indices"]))[:, 0].astype(np.int64)
+                idx = self.accessor(_index(prim["indices"], f"{where}'s indices"))[:, 0].astype(np.int64)
                 if len(idx) and (idx.min() < 0 or idx.max() >= n):
                     raise UnreadableFileError(f"{where}: an index points past its {n} vertices")
             else:
@@ -335,74 +439,154 @@ class _Reader:
                 continue
             world_pos = pos @ linear.T + matrix[:3, 3]
             normals = uvs = colors = None
-            if "NORMAL" in attrs:
-                nrm = self.accessor(int(attrs["NORMAL"]))[:n, :3] @ normal_matrix.T
+            if (nrm := self.attribute(attrs, "NORMAL", 3, n, where)) is not None:
+                nrm = nrm[:, :3] @ normal_matrix.T
                 length = np.linalg.norm(nrm, axis=1, keepdims=True)
                 normals = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0)
-            if "TEXCOORD_0" in attrs:
-                uvs = self.accessor(int(attrs["TEXCOORD_0"]))[:n, :2]
-            if "COLOR_0" in attrs:
-                col = self.accessor(int(attrs["COLOR_0"]))[:n]
+            if (uv := self.attribute(attrs, "TEXCOORD_0", 2, n, where)) is not None:
+                uvs = uv[:, :2]
+            if (col := self.attribute(attrs, "COLOR_0", 3, n, where)) is not None:
                 colors = np.hstack([col[:, :3], col[:, 3:4] if col.shape[1] == 4 else np.ones((len(col), 1))])
             if flip:
                 faces = faces[:, ::-1].copy()
-            material = prim.get("material")
-            out.append(Primitive(world_pos, faces, normals, uvs, colors, None if material is None else int(material)))
+            out.append(Primitive(world_pos, faces, normals, uvs, colors, self.material_of(prim, where)))
         return out
+
+    def attribute(self, attrs: dict[str, Any], name: str, width: int, n: int, where: str) -> F64 | None:
+        """An optional vertex attribute, or None with a note when the file's is unusable: the
+        geometry can still be cut without it (normals are then computed, UVs and colours left out)."""
+        if name not in attrs:
+            return None
+        try:
+            values = self.accessor(_index(attrs[name], f"{where}'s {name}"))
+        except UnreadableFileError as exc:
+            self.notes.append(f"{where}: {name} dropped: {exc.message}")
+            return None
+        if len(values) < n or values.shape[1] < width:
+            self.notes.append(
+                f"{where}: {name} dropped: {len(values)} values of {values.shape[1]} components for {n} vertices"
+            )
+            return None
+        values = values[:n]
+        if not np.isfinite(values).all():
+            self.notes.append(f"{where}: {name} dropped: it holds NaN or infinite values")
+            return None
+        return values
+
+    def material_of(self, prim: dict[str, Any], where: str) -> int | None:
+        ref = prim.get("material")
+        if ref is None:
+            return None
+        try:
+            self.entry("materials", ref, f"{where}'s material")
+        except UnreadableFileError as exc:
+            self.notes.append(f"{exc.message}: the default material is used")
+            return None
+        return int(ref)
 
     def read_images(self) -> list[Image]:
         images: list[Image] = []
         for i, spec in enumerate(self.doc.get("images", [])):
+            if not isinstance(spec, dict):
+                self.notes.append(f"image {i} dropped: it is not a JSON object")
+                spec = {}
             try:
                 if "bufferView" in spec:
-                    data, start, length, _ = self.view_bytes(int(spec["bufferView"]))
+                    data, start, length, _ = self.view_bytes(_index(spec["bufferView"], f"image {i}'s bufferView"))
                     blob = bytes(data[start : start + length])
                 else:
                     blob = self._uri_bytes(str(spec.get("uri", "")), f"image {i}")
             except UnreadableFileError as exc:
                 self.notes.append(f"image {i} dropped: {exc.message}")
                 blob = b""
-            mime = spec.get("mimeType") or _sniff_mime(blob)
+            mime = spec.get("mimeType")
+            if not isinstance(mime, str) or not mime:
+                mime = _sniff_mime(blob)
             images.append(Image(blob, mime, str(spec.get("name", ""))))
         return images
 
     def read_materials(self) -> list[Material]:
-        textures = self.doc.get("textures", [])
-        samplers = self.doc.get("samplers", [])
+        """The materials. A broken one never fails the job: it changes how pieces look, not their
+        geometry, so what cannot be read falls back to glTF's default, with a note."""
 
-        def tex(ref: dict[str, Any] | None) -> tuple[int, dict[str, Any] | None] | None:
-            if not ref or "index" not in ref:
+        def tex(ref: Any, where: str) -> tuple[int, dict[str, Any] | None] | None:
+            if not isinstance(ref, dict) or "index" not in ref:
                 return None
-            t = textures[int(ref["index"])]
-            source = t.get("source")
-            if source is None:
+            try:
+                t = self.entry("textures", ref["index"], where)
+                if t.get("source") is None:
+                    return None
+                source = _index(t["source"], f"{where}'s image")
+                sampler = None
+                if "sampler" in t:
+                    found = self.entry("samplers", t["sampler"], f"{where}'s sampler")
+                    sampler = {k: v for k, v in found.items() if k in _SAMPLER_KEYS and _is_int(v)}
+            except UnreadableFileError as exc:
+                self.notes.append(f"{exc.message}: that texture is left out")
                 return None
-            sampler = samplers[int(t["sampler"])] if "sampler" in t else None
-            return int(source), sampler
+            return source, sampler
 
         out: list[Material] = []
-        for spec in self.doc.get("materials", []):
+        for i, spec in enumerate(self.doc.get("materials", [])):
+            where = f"material {i}"
+            if not isinstance(spec, dict):
+                self.notes.append(f"{where} is not a JSON object: the default material is used")
+                spec = {}
             pbr = spec.get("pbrMetallicRoughness", {})
+            if not isinstance(pbr, dict):
+                self.notes.append(f"{where}'s pbrMetallicRoughness is not a JSON object: its defaults are used")
+                pbr = {}
+            factor = functools.partial(self.factor, where=where)
+            cutoff = factor(spec, "alphaCutoff", (0.5,))[0] if "alphaCutoff" in spec else None
             mat = Material(
                 name=str(spec.get("name", "")),
-                base_color_factor=tuple(float(x) for x in pbr.get("baseColorFactor", (1, 1, 1, 1))),  # type: ignore[arg-type]
-                metallic_factor=float(pbr.get("metallicFactor", 1.0)),
-                roughness_factor=float(pbr.get("roughnessFactor", 1.0)),
-                emissive_factor=tuple(float(x) for x in spec.get("emissiveFactor", (0, 0, 0))),  # type: ignore[arg-type]
+                base_color_factor=factor(pbr, "baseColorFactor", (1.0, 1.0, 1.0, 1.0)),  # type: ignore[arg-type]
+                metallic_factor=factor(pbr, "metallicFactor", (1.0,))[0],
+                roughness_factor=factor(pbr, "roughnessFactor", (1.0,))[0],
+                emissive_factor=factor(spec, "emissiveFactor", (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
                 alpha_mode=str(spec.get("alphaMode", "OPAQUE")),
-                alpha_cutoff=float(spec["alphaCutoff"]) if "alphaCutoff" in spec else None,
+                alpha_cutoff=cutoff,
                 double_sided=bool(spec.get("doubleSided", False)),
             )
+            if mat.alpha_mode not in ("OPAQUE", "MASK", "BLEND"):
+                self.notes.append(f"{where}'s alphaMode is {mat.alpha_mode!r}: OPAQUE is used")
+                mat.alpha_mode = "OPAQUE"
             for slot, ref in (
                 ("baseColorTexture", pbr.get("baseColorTexture")),
                 ("metallicRoughnessTexture", pbr.get("metallicRoughnessTexture")),
                 *((s, spec.get(s)) for s in _TEXTURE_SLOTS),
             ):
-                found = tex(ref)
+                found = tex(ref, f"{where}'s {slot}")
                 if found is not None:
                     mat.textures[slot] = found
             out.append(mat)
         return out
+
+    def factor(self, holder: dict[str, Any], key: str, default: tuple[float, ...], where: str) -> tuple[float, ...]:
+        """A material's number or vector of numbers, or its default (with a note) when it is not one."""
+        value = holder.get(key, default)
+        values = value if isinstance(value, list | tuple) else [value]
+        if len(values) != len(default) or not all(_is_number(x) and np.isfinite(x) for x in values):
+            self.notes.append(f"{where}'s {key} is {value!r}, not {len(default)} finite numbers: {default} is used")
+            return default
+        return tuple(float(x) for x in values)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _index(value: Any, what: str) -> int:
+    """A JSON value used as an index or a count: a whole number ≥ 0, else an error naming ``what``."""
+    if _is_int(value) and value >= 0:
+        return int(value)
+    if isinstance(value, float) and value.is_integer() and value >= 0:
+        return int(value)
+    raise UnreadableFileError(f"{what} is {value!r}, not a whole number ≥ 0")
 
 
 def _triangulate(idx: np.ndarray, mode: int) -> np.ndarray:

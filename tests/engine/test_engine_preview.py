@@ -83,3 +83,18 @@ def test_the_preview_shows_the_base_colour_texture() -> None:
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     green = (g > 2 * r) & (g > 2 * b)
     assert green.sum() > 2000, int(green.sum())
+
+
+def test_small_triangles_between_pixel_centres_draw_nothing() -> None:
+    """Triangles that cover no pixel centre leave the image as it was (there are no fragments to
+    sort: this raised an IndexError before, on a fuzzed Duck whose pieces came out as slivers)."""
+    from fracture.preview import _rasterise
+
+    pixels = np.full((8, 8, 3), 7, dtype=np.uint8)
+    # boxes holding the centres (0.5, 0.5) and (3.5, 2.5); the triangles pass beside them
+    tri = np.array([[[0.0, 0.0], [0.9, 0.0], [0.0, 0.9]], [[3.0, 2.0], [3.95, 2.0], [3.0, 2.95]]])
+    _rasterise(tri, np.zeros((2, 3)), np.full((2, 3), 200, dtype=np.uint8), pixels)
+    assert (pixels == 7).all()
+    tri[1] = [[1.2, 1.2], [2.8, 1.2], [1.2, 2.8]]  # covers the centre (1.5, 1.5): drawn
+    _rasterise(tri, np.zeros((2, 3)), np.full((2, 3), 200, dtype=np.uint8), pixels)
+    assert (pixels[1, 1] == 200).all() and (pixels == 200).all(axis=2).sum() >= 1
