@@ -95,6 +95,8 @@ class Surface:
     colors        : (n, 4) float64 (ones where the input had none)
     face_material : (m,) int64 index into ``materials`` (-1 = default material)
     weld          : (n,) int64, the representative vertex of each vertex's position class
+    origin        : (3,) float64 world position that ``positions`` are relative to (zero unless
+                    the mesh lies far from the world origin; see ``validate.local_origin``)
     """
 
     positions: F64
@@ -110,6 +112,7 @@ class Surface:
     materials: list[Material]
     images: list[Image]
     notes: list[str] = field(default_factory=list)
+    origin: F64 = field(default_factory=lambda: np.zeros(3))
 
     @property
     def triangle_count(self) -> int:

@@ -113,7 +113,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     progress("sites", 0.0)
     extent = float(np.ptp(surface.positions, axis=0).max())
     inside = InsideTest(surface.positions, surface.welded_faces())
-    sites = make_sites(options, inside, solid.lo, solid.hi)
+    sites = make_sites(options, inside, solid.lo, solid.hi, surface.origin)
     progress("cells", 0.0)
     pad = TOL.box_pad * extent
     lo = np.minimum(solid.lo, sites.min(axis=0)) - pad
@@ -153,6 +153,12 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
 def manifest_of(result: Fracture, options: FractureOptions, source_format: str) -> dict[str, Any]:
     s = result.surface
     total = float(sum(i.volume for i in result.infos))
+
+    def world(point: Any) -> list[float]:
+        """The engine works about ``s.origin``; the manifest is in world units."""
+        shifted = np.asarray(point, dtype=np.float64) + s.origin if s.origin.any() else point
+        return [float(x) for x in shifted]
+
     return {
         "engine": {"name": "fracture", "version": __version__},
         "options": options.model_dump(mode="json"),
@@ -161,7 +167,7 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
             "triangles": s.triangle_count,
             "vertices": int(len(np.unique(s.weld))),
             "volume": result.solid.volume,
-            "bounds": [[float(x) for x in result.solid.lo], [float(x) for x in result.solid.hi]],
+            "bounds": [world(result.solid.lo), world(result.solid.hi)],
             "materials": len(s.materials),
             "has_uvs": s.has_uvs,
             "has_colors": s.has_colors,
@@ -182,12 +188,12 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
                 "id": i.id,
                 "file": f"pieces/piece_{i.id:04d}.glb",
                 "cell": i.cell,
-                "site": i.site,
+                "site": world(i.site),
                 "volume": i.volume,
                 "mass": i.mass,
-                "centroid": i.centroid,
-                "offset": i.centroid,
-                "bounds": i.bounds,
+                "centroid": world(i.centroid),
+                "offset": world(i.centroid),
+                "bounds": [world(i.bounds[0]), world(i.bounds[1])],
                 "inertia": i.inertia,
                 "surface_area": i.surface_area,
                 "interior_area": i.interior_area,
@@ -235,7 +241,7 @@ def inspect(source: Source, limits: Limits | None = None) -> dict[str, Any]:
         check(surface, limits)
     except (MeshError, TooLargeError) as exc:
         problem = exc.to_dict()
-    lo, hi = surface.positions.min(axis=0), surface.positions.max(axis=0)
+    lo, hi = surface.positions.min(axis=0) + surface.origin, surface.positions.max(axis=0) + surface.origin
     return {
         "format": asset.source_format,
         "primitives": len(asset.primitives),

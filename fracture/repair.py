@@ -148,6 +148,7 @@ def repair(surface: Surface) -> Surface:
         has_colors=surface.has_colors,
         materials=surface.materials,
         images=surface.images,
+        origin=surface.origin,
         notes=notes,
     )
     # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid

@@ -53,15 +53,17 @@ def sample_ball_inside(
     return np.concatenate(kept)[:count]
 
 
-def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64) -> F64:
-    """The (K, 3) site positions for ``options.sites``."""
+def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64, origin: F64 | None = None) -> F64:
+    """The (K, 3) site positions for ``options.sites``, relative to ``origin`` (the surface's: the
+    options give points in world units)."""
     spec = options.sites
+    shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     rng = np.random.default_rng(options.seed)
     if isinstance(spec, UniformSites):
         pts = sample_inside(inside, lo, hi, options.pieces, rng)
     elif isinstance(spec, ImpactSites):
         near = int(round(options.pieces * spec.concentration))
-        center = np.asarray(spec.point, dtype=np.float64)
+        center = np.asarray(spec.point, dtype=np.float64) - shift
         ball = sample_ball_inside(inside, center, spec.radius, near, rng) if near else np.zeros((0, 3))
         if ball is None:
             raise OptionsError(
@@ -72,7 +74,7 @@ def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64) -
         far = sample_inside(inside, lo, hi, options.pieces - near, rng) if options.pieces > near else np.zeros((0, 3))
         pts = np.vstack([ball, far])
     elif isinstance(spec, ExplicitSites):
-        pts = np.asarray(spec.points, dtype=np.float64)
+        pts = np.asarray(spec.points, dtype=np.float64) - shift
     elif isinstance(spec, PatternSites):
         pattern = PATTERNS.get(spec.name)
         if pattern is None:
@@ -80,7 +82,7 @@ def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64) -
                 f"sites.name: unknown pattern {spec.name!r}; built-in patterns: {', '.join(sorted(PATTERNS))}",
                 field="sites.name",
             )
-        pts = place(pattern.points, spec.point, spec.scale, spec.rotation)
+        pts = place(pattern.points, spec.point, spec.scale, spec.rotation) - shift
     else:  # pragma: no cover - the options union is closed
         raise OptionsError(f"unknown site mode {spec!r}")
     _, first = np.unique(pts, axis=0, return_index=True)

@@ -96,6 +96,8 @@ def to_surface(asset: Asset) -> Surface:
             count=int(huge.sum()),
             limit=MAX_COORDINATE,
         )
+    origin = local_origin(positions)
+    positions = positions - origin
     weld = weld_by_position(positions)
     if has_normals:
         normals = np.concatenate([p.normals for p in prims if p.normals is not None])
@@ -115,7 +117,22 @@ def to_surface(asset: Asset) -> Surface:
         materials=asset.materials,
         images=asset.images,
         notes=list(asset.notes),
+        origin=origin,
     )
+
+
+def local_origin(positions: F64) -> F64:
+    """Where the engine puts its origin: the box centre of a mesh that lies farther from the world
+    origin than its own size, else the world origin (so most assets' numbers stay as they are).
+
+    Signed volumes sum products of coordinates, and the kernel's and Qhull's precision is
+    relative to the coordinates' size: a unit sphere 1e6 from the origin came out with pieces
+    141 times its volume, and a box at 1e9 as one piece of 4e-5 of it."""
+    lo, hi = positions.min(axis=0), positions.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    if float(np.abs(centre).max()) <= float((hi - lo).max()):
+        return np.zeros(3)
+    return centre
 
 
 def same_position(positions: F64) -> tuple[I64, I64]:
@@ -382,4 +399,5 @@ def _read_surface(union: m3d.Manifold, like: Surface, run_material: dict[int, in
         materials=like.materials,
         images=like.images,
         notes=list(like.notes),
+        origin=like.origin,
     )

@@ -34,6 +34,15 @@ def load_with_trimesh(data: bytes, fmt: str) -> Asset:
             positions=np.asarray(g.vertices, dtype=np.float64),
             faces=np.asarray(g.faces, dtype=np.int64),
         )
+        # trimesh (process=False) passes both through as the file has them
+        if prim.positions.ndim != 2 or prim.positions.shape[1] != 3:
+            raise UnreadableFileError(f"{fmt.upper()} vertices do not have 3 coordinates each")
+        n = len(prim.positions)
+        if prim.faces.min() < 0 or prim.faces.max() >= n:
+            bad = int(prim.faces.min() if prim.faces.min() < 0 else prim.faces.max())
+            raise UnreadableFileError(
+                f"{fmt.upper()} face refers to vertex {bad}, but the file has {n} vertices", vertex=bad, vertices=n
+            )
         if "vertex_normals" in g._cache or fmt == "obj" and g.vertex_normals is not None:
             prim.normals = np.asarray(g.vertex_normals, dtype=np.float64)
         visual = g.visual
