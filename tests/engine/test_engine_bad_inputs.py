@@ -299,6 +299,24 @@ def test_broken_other_formats(data: bytes) -> None:
     assert info.value.message
 
 
+@pytest.mark.parametrize("index", [999, -5])
+def test_a_ply_face_past_its_vertices_names_the_vertex(index: int) -> None:
+    """trimesh (process=False) passes the indices through: this was an IndexError in validation."""
+    import trimesh
+
+    text = trimesh.creation.icosphere(1).export(file_type="ply", encoding="ascii").decode()
+    head, _, body = text.partition("end_header\n")
+    lines = body.splitlines()
+    lines[42] = f"3 0 1 {index}"  # the 42 vertices come first, then the faces
+    exc = fails((head + "end_header\n" + "\n".join(lines) + "\n").encode(), E.UnreadableFileError, f"vertex {index}")
+    assert exc.details == {"vertex": index, "vertices": 42}
+
+
+def test_obj_vertices_without_three_coordinates() -> None:
+    obj = b"v 0 0\nv 1 0\nv 0 1\nv 1 1\nf 1 2 3\nf 2 4 3\nf 1 3 2\nf 2 3 4\n"
+    fails(obj, E.UnreadableFileError, "3 coordinates")
+
+
 def test_inspect_reports_open_mesh_without_raising() -> None:
     m = cube()
     report = fracture.inspect(make_glb(m.positions, m.faces[:-2]))
