@@ -10,6 +10,7 @@ import io
 import posixpath
 import urllib.parse
 import zipfile
+import zlib
 from pathlib import Path
 
 from ..errors import UnreadableFileError, UnsupportedFormatError
@@ -107,7 +108,7 @@ def _load_zip(data: bytes, max_triangles: int | None = None) -> Asset:
     if not scenes:
         others = sorted(n for n in names if n.lower().endswith((".obj", ".stl", ".ply")))
         if others:
-            return load_with_trimesh(archive.read(names[others[0]]), others[0].rsplit(".", 1)[1].lower())
+            return load_with_trimesh(_member(archive, names[others[0]]), others[0].rsplit(".", 1)[1].lower())
         raise UnsupportedFormatError("zip archive holds no .gltf or .glb file")
     main = scenes[0]
     folder = posixpath.dirname(main)
@@ -117,12 +118,20 @@ def _load_zip(data: bytes, max_triangles: int | None = None) -> Asset:
         info = names.get(key)
         if info is None:
             raise UnreadableFileError(f"file referenced by the glTF is not in the zip: {uri}")
-        return archive.read(info)
+        return _member(archive, info)
 
+    return load_gltf(_member(archive, names[main]), resolve, max_triangles=max_triangles)
+
+
+def _member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:
+    """A member's bytes; a damaged one (bad CRC, a broken deflate stream) is the file's fault, and
+    so is one we cannot open (encrypted: zipfile raises RuntimeError; an unknown compression)."""
     try:
-        return load_gltf(archive.read(names[main]), resolve, max_triangles=max_triangles)
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:  # a damaged member
-        raise UnreadableFileError(f"zip archive is damaged: {exc}") from None
+        return archive.read(info)
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
+        raise UnreadableFileError(f"zip archive is damaged: {info.filename}: {exc}") from None
+    except (RuntimeError, NotImplementedError) as exc:
+        raise UnreadableFileError(f"zip member {info.filename} cannot be read: {exc}") from None
 
 
 __all__ = ["FORMATS", "load", "sniff_format"]

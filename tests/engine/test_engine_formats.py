@@ -61,6 +61,27 @@ def test_zip_with_gltf_bin_and_textures() -> None:
     assert any(n.startswith("pieces/texture_") for n in fracture.fracture(buf.getvalue(), {"pieces": 2}).files)
 
 
+@pytest.mark.parametrize("member", [".gltf", ".bin"])
+def test_zip_with_a_broken_deflate_stream_names_the_member(member: str) -> None:
+    """A reserved block type as the first deflate bits: zlib.error, which escaped as a crash."""
+    doc, binary = glb_parts(generated("cube").glb)
+    doc["buffers"] = [{"byteLength": len(binary), "uri": "cube.bin"}]
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("cube.gltf", json.dumps(doc))
+        zf.writestr("cube.bin", binary)
+    data = bytearray(buf.getvalue())
+    info = zipfile.ZipFile(io.BytesIO(bytes(data))).getinfo(f"cube{member}")
+    name_len, extra_len = (
+        int.from_bytes(data[info.header_offset + 26 : info.header_offset + 28], "little"),
+        int.from_bytes(data[info.header_offset + 28 : info.header_offset + 30], "little"),
+    )
+    data[info.header_offset + 30 + name_len + extra_len] = 0xFF  # BTYPE = 11, reserved
+    with pytest.raises(fracture.errors.UnreadableFileError) as exc:
+        fracture.fracture(bytes(data), {"pieces": 2})
+    assert f"cube{member}" in exc.value.message and "damaged" in exc.value.message
+
+
 def test_node_transform_applied() -> None:
     doc, binary = glb_parts(generated("cube").glb)
     doc["nodes"][0]["scale"] = [2.0, 1.0, 0.5]
