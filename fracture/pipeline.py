@@ -27,7 +27,7 @@ from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
 from .sites import make_sites
 from .tolerances import TOL
-from .validate import Limits, check, to_surface, topology, unite_bodies
+from .validate import Limits, check, drop_flat_bodies, to_surface, topology, unite_bodies
 
 Source = str | Path | bytes | Asset | trimesh.Trimesh
 Progress = Callable[[str, float], None]
@@ -102,6 +102,7 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
             return surface
     topo = check(surface, limits)
     if topo.bodies > 1:
+        surface = drop_flat_bodies(surface)
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)
     return surface

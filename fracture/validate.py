@@ -6,7 +6,7 @@ vertices welded by position; the attributes stay per original vertex.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import manifold3d as m3d
 import numpy as np
@@ -273,6 +273,37 @@ def face_bodies(welded_faces: I64) -> I64:
     return connected_components(g, directed=False)[1].astype(np.int64)
 
 
+def drop_flat_bodies(surface: Surface) -> Surface:
+    """Leave out the closed bodies that enclose no volume (a node scaled to zero, a flat lid),
+    with a note: they add nothing to the solid, and the kernel refuses them as a whole."""
+    welded = surface.welded_faces()
+    labels = face_bodies(welded)
+    n_bodies = int(labels.max()) + 1
+    if n_bodies < 2:
+        return surface
+    pos = surface.positions[surface.weld]
+    body_volume = np.zeros(n_bodies)
+    for b, faces in enumerate(_split(labels, n_bodies)):
+        body_volume[b] = volume(pos, welded[faces])
+    extent = float(np.ptp(surface.positions, axis=0).max())
+    flat = np.abs(body_volume) <= TOL.zero_volume * extent**3
+    if not flat.any() or flat.all():
+        return surface  # none, or all of it: check() names a flat input as such
+    keep = ~flat[labels]
+    notes = [
+        *surface.notes,
+        f"left out {int(flat.sum())} closed bod{'y' if flat.sum() == 1 else 'ies'} enclosing no volume",
+    ]
+    return replace(surface, faces=surface.faces[keep], face_material=surface.face_material[keep], notes=notes)
+
+
+def _split(labels: I64, n: int) -> list[I64]:
+    """The face indices of each label 0..n-1."""
+    order = np.argsort(labels, kind="stable")
+    cuts = np.searchsorted(labels[order], np.arange(n + 1))
+    return [order[cuts[b] : cuts[b + 1]] for b in range(n)]
+
+
 def unite_bodies(surface: Surface) -> Surface:
     """The surface with its closed bodies replaced by their exact union where any of them overlap.
 
@@ -288,9 +319,7 @@ def unite_bodies(surface: Surface) -> Surface:
     n_bodies = int(labels.max()) + 1 if len(labels) else 0
     if n_bodies < 2:
         return surface
-    order = np.argsort(labels, kind="stable")
-    cuts = np.searchsorted(labels[order], np.arange(n_bodies + 1))
-    bodies = [order[cuts[b] : cuts[b + 1]] for b in range(n_bodies)]
+    bodies = _split(labels, n_bodies)
     pos = surface.positions[surface.weld]
     if any(volume(pos, welded[f]) < 0 for f in bodies):
         # an inward-facing body is a cavity (a hollow ball): uniting would fill it in

@@ -323,3 +323,18 @@ def test_inspect_reports_open_mesh_without_raising() -> None:
     assert report["fracturable"] is False
     assert report["problem"]["code"] == "mesh-not-closed"
     assert report["topology"]["boundary_edges"] == 4
+
+
+@pytest.mark.parametrize("repair", [False, True])
+def test_a_closed_body_enclosing_no_volume_is_left_out(repair: bool) -> None:
+    """A second instance scaled to a point: the kernel refuses such a body (EngineError,
+    "NonFiniteVertex", before); the rest is cut and a note says what was left out."""
+    doc, binary = glb_parts(cube().glb)
+    doc["nodes"] = [{"children": [1, 2]}, {"mesh": 0}, {"mesh": 0, "scale": [0, 0, 0], "translation": [0.5, 0.5, 0.5]}]
+    doc["scenes"] = [{"nodes": [0]}]
+    options = {"pieces": 4, "seed": 2, "repair": repair, "output": FAST_OUTPUT}
+    result = fracture.fracture(glb_from_parts(doc, binary), options)
+    m = result.manifest
+    assert any("left out 1 closed body enclosing no volume" in n for n in m["notes"]), m["notes"]
+    assert abs(m["totals"]["volume"] - 8.0) < 1e-9
+    check_closed_pieces(unzip_result(result.zip_bytes()))
