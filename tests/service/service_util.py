@@ -184,8 +184,18 @@ def bad_inputs() -> dict[str, tuple[bytes, int, str]]:
             "extensionsRequired": ["KHR_draco_mesh_compression"],
         },
     )
+    cyclic_doc, _ = glb_parts(good)
+    cyclic_doc["nodes"][0]["children"] = [0]
+    far_doc, _ = glb_parts(good)
+    far_doc["nodes"][0]["matrix"] = [1e200, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
+    many_doc, _ = glb_parts(good)
+    many_doc["nodes"] = [{"children": list(range(1, 10_001))}] + [{"mesh": 0}] * 10_000
+    many_doc["scenes"] = [{"nodes": [0]}]
     rng = np.random.default_rng(7)
     return {
+        "node-cycle": (glb_from_parts(cyclic_doc, binary), 422, "unreadable-file"),
+        "coordinates-too-large": (glb_from_parts(far_doc, binary), 422, "non-finite-coordinates"),
+        "instanced-too-many-triangles": (glb_from_parts(many_doc, binary), 413, "too-large"),
         "truncated": (good[:-40], 422, "unreadable-file"),
         "random-bytes": (rng.bytes(2048), 415, "unsupported-format"),
         "empty": (b"", 415, "unsupported-format"),
