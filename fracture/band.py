@@ -24,7 +24,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .cells import Cell
-from .geometry import edge_key, edge_runs
+from .geometry import edge_key, edge_runs, stable_order
 from .model import F64, I64, Surface
 
 #: a patch is worth replacing only when it saves the kernel this many triangles
@@ -175,8 +175,8 @@ def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -
     # threads only pay off for many queries: starting them costs ~1.5 ms, more than a small mesh's query
     workers = -1 if len(used) >= _THREADED_QUERY_MIN else 1
     near = np.asarray(cKDTree(sites).query(positions[used], workers=workers)[1], dtype=np.int64)
-    order = np.argsort(near, kind="stable")
-    cuts = np.searchsorted(near[order], np.arange(len(cells) + 1))
+    order, sorted_near = stable_order(near)
+    cuts = np.searchsorted(sorted_near, np.arange(len(cells) + 1))
     for k, cell in enumerate(cells):
         sel = used[order[cuts[k] : cuts[k + 1]]]
         if len(sel) == 0:

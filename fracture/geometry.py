@@ -32,10 +32,29 @@ def edge_key(a: I64, b: I64, n: int) -> I64:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
+def stable_order(key: npt.NDArray[np.integer]) -> tuple[I64, npt.NDArray[np.integer]]:
+    """``(order, key[order])`` with ``order = np.argsort(key, kind="stable")``, faster.
+
+    Each key is packed with its index into one int64, so all are distinct and any sort gives the
+    stable order: numpy's SIMD quicksort then does it (a million edge keys: 7 ms, against 100 ms
+    for its stable argsort). Keys too wide to pack fall back to the stable argsort.
+    """
+    n = len(key)
+    if n == 0 or key.dtype.kind not in "iu":
+        order = np.argsort(key, kind="stable")
+        return order, key[order]
+    lo, hi = int(key.min()), int(key.max())
+    if (hi - lo + 1) * n >= 2**63:
+        order = np.argsort(key, kind="stable")
+        return order, key[order]
+    packed = np.sort((key.astype(np.int64) - lo) * n + np.arange(n, dtype=np.int64))
+    runs = packed // n
+    return packed - runs * n, (runs + lo).astype(key.dtype, copy=False)
+
+
 def edge_runs(key: I64) -> tuple[I64, I64, I64]:
     """Sort order of the edge keys, the run (distinct edge) of each sorted key, and each run's start."""
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+    order, ks = stable_order(key)
     new_run = np.concatenate([[True], ks[1:] != ks[:-1]]) if len(ks) else np.zeros(0, dtype=bool)
     return order, np.cumsum(new_run) - 1, np.flatnonzero(new_run)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import stable_order
 from .model import F64, I64
 
 #: on a large mesh, queries of at most this many points skip the grid: they sweep the triangles
@@ -45,9 +46,9 @@ class InsideTest:
         cx = c0[tri_id, 0] + k % nx[tri_id]
         cy = c0[tri_id, 1] + k // nx[tri_id]
         key = cx * g + cy
-        order = np.argsort(key, kind="stable")
+        order, sorted_key = stable_order(key)
         self.sorted_tri = tri_id[order]
-        self.starts = np.searchsorted(key[order], np.arange(g * g + 1))
+        self.starts = np.searchsorted(sorted_key, np.arange(g * g + 1))
 
     def __call__(self, points: F64) -> np.ndarray:
         points = np.asarray(points, dtype=np.float64)

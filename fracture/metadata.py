@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cut import INTERIOR, Piece
-from .geometry import cross, mass_properties_many, triangle_areas
+from .geometry import cross, mass_properties_many, stable_order, triangle_areas
 from .model import F64
 
 
@@ -85,8 +85,7 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     areas = triangle_areas(positions[faces])
     # groups: the cut faces of piece a towards cell j, with their summed area
     key = owner * n_cells + neighbour[chosen]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
+    order, ks = stable_order(key)
     bounds = np.concatenate([[0], np.flatnonzero(ks[1:] != ks[:-1]) + 1, [len(ks)]]) if len(ks) else np.zeros(1, int)
     g_key = ks[bounds[:-1]]
     g_piece, g_cell = g_key // n_cells, g_key % n_cells
