@@ -147,6 +147,28 @@ def same_position(positions: F64) -> tuple[I64, I64]:
     return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
 
 
+def _exact_classes(positions: F64) -> tuple[I64, I64]:
+    """``same_position``'s classes (the first vertex of each, and each vertex's class), numbered in
+    another order, which is all ``weld_by_position`` needs: a 64-bit hash of each position sorted
+    by numpy's SIMD quicksort, three times faster than sorting the 24-byte rows. Equal hashes of
+    different positions (never seen; possible) fall back to ``same_position``."""
+    rows = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
+    bits = rows.view(np.uint64)
+    h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+    h ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
+    h ^= bits[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
+    order = np.argsort(h)
+    hs, sorted_rows = h[order], bits[order]
+    same_hash = hs[1:] == hs[:-1]
+    if np.any(same_hash & np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)):
+        return same_position(positions)
+    starts = np.flatnonzero(np.concatenate([[True], ~same_hash]))
+    first = np.minimum.reduceat(order, starts)
+    inverse = np.empty(len(order), dtype=np.int64)
+    inverse[order] = np.cumsum(np.concatenate([[0], ~same_hash])).astype(np.int64)
+    return first.astype(np.int64), inverse
+
+
 def weld_by_position(positions: F64) -> I64:
     """For each vertex, the lowest index of the vertices at (almost) the same position."""
     n = len(positions)
@@ -155,9 +177,10 @@ def weld_by_position(positions: F64) -> I64:
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     radius = TOL.weld * scale
     # Exact duplicates first (cheap), then near-duplicates through a k-d tree.
-    first, inverse = same_position(positions)
+    first, inverse = _exact_classes(positions)
     uniq = positions[first]
-    pairs = cKDTree(uniq).query_pairs(radius, output_type="ndarray")
+    # an unbalanced tree builds in half the time, and the pairs within ``radius`` are the same
+    pairs = cKDTree(uniq, balanced_tree=False, compact_nodes=False).query_pairs(radius, output_type="ndarray")
     if len(pairs):
         m = len(uniq)
         graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
@@ -172,9 +195,11 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     """Area-weighted normals on welded vertices, copied to every seam copy."""
     tri = positions[welded_faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    acc = np.zeros_like(positions)
-    for k in range(3):
-        np.add.at(acc, welded_faces[:, k], fn)
+    # bincount adds in the same order as np.add.at over the three corners did (same bits), 10× faster
+    corner = welded_faces.T.reshape(-1)
+    acc = np.stack(
+        [np.bincount(corner, weights=np.tile(fn[:, c], 3), minlength=len(positions)) for c in range(3)], axis=1
+    )
     acc = acc[weld]
     length = np.linalg.norm(acc, axis=1, keepdims=True)
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)

@@ -1,4 +1,5 @@
-"""``geometry.stable_order``: the stable argsort, through a packed-key SIMD sort where it fits."""
+"""Faster sorts and classes that must give what the slower ones gave: ``geometry.stable_order``,
+the weld's hashed exact classes, and vertex normals summed by bincount."""
 
 from __future__ import annotations
 
@@ -31,3 +32,39 @@ def test_many_equal_keys_keep_their_order() -> None:
     order, ks = stable_order(key)
     assert np.array_equal(order, np.argsort(key, kind="stable"))
     assert np.all(np.diff(order[ks == 5]) > 0)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.integers(1, 500), st.integers(0, 2**32 - 1))
+def test_exact_classes_are_same_positions_classes(n: int, seed: int) -> None:
+    """The hashed classes group exactly the bit-equal positions (-0.0 with 0.0), each with its
+    lowest vertex, as the 24-byte row sort does."""
+    from fracture.validate import _exact_classes, same_position
+
+    rng = np.random.default_rng(seed)
+    base = rng.choice([-1.0, -0.0, 0.0, 0.5, 1e-300, 3.0], size=(max(1, n // 3), 3))
+    pos = base[rng.integers(0, len(base), n)]
+    first, cls = _exact_classes(pos)
+    ref_first, ref_cls = same_position(pos)
+    assert np.array_equal(first[cls], ref_first[ref_cls])
+    assert len(first) == len(ref_first)
+
+
+def test_vertex_normals_add_in_the_order_add_at_did() -> None:
+    """Bit for bit: the normals of inputs without them go into every piece file."""
+    import trimesh
+
+    from fracture.validate import vertex_normals, weld_by_position
+
+    mesh = trimesh.creation.torus(1.0, 0.3)
+    pos = np.asarray(mesh.vertices) * np.random.default_rng(2).uniform(0.5, 2.0, 3)
+    weld = weld_by_position(pos)
+    faces = weld[np.asarray(mesh.faces)]
+    tri = pos[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    acc = np.zeros_like(pos)
+    for k in range(3):
+        np.add.at(acc, faces[:, k], fn)
+    acc = acc[weld]
+    want = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    assert np.array_equal(vertex_normals(pos, faces, weld), want)
