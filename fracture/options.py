@@ -115,22 +115,26 @@ class FractureOptions(_Strict):
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
 
 
+def _read_json(text: str | bytes) -> Any:
+    try:
+        return json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as exc:
+        raise OptionsError(f"options are not valid JSON: {exc.msg} at position {exc.pos}") from None
+    except (ValueError, RecursionError) as exc:  # a number over 4300 digits, nesting past the stack
+        raise OptionsError(f"options are not valid JSON: {exc}") from None
+
+
 def parse_options(data: FractureOptions | dict[str, Any] | str | bytes | None) -> FractureOptions:
     """Validate options from a dict or JSON text; errors name the offending field."""
     if isinstance(data, FractureOptions):
         return data
     if data is None:
         return FractureOptions()
+    raw = _read_json(data) if isinstance(data, str | bytes) else data
+    if not isinstance(raw, dict):
+        raise OptionsError("options must be a JSON object", field=None)
     try:
-        if isinstance(data, str | bytes):
-            raw = json.loads(data) if data.strip() else {}
-        else:
-            raw = data
-        if not isinstance(raw, dict):
-            raise OptionsError("options must be a JSON object", field=None)
         return FractureOptions.model_validate(raw)
-    except json.JSONDecodeError as exc:
-        raise OptionsError(f"options are not valid JSON: {exc.msg} at position {exc.pos}") from None
     except ValidationError as exc:
         errors = [
             {"field": ".".join(str(p) for p in e["loc"]) or "(root)", "message": e["msg"]}

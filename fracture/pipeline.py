@@ -17,7 +17,7 @@ from . import __version__
 from .cells import Cell, voronoi_cells
 from .cleanup import collapse_slivers, merge_small, simplify
 from .cut import Piece, Solid, build_solid, cut
-from .errors import TooLargeError
+from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .io import load
@@ -122,6 +122,12 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
     cells = voronoi_cells(sites, lo, hi, options.gap)
     progress("cut", 0.0)
     pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f), gap=options.gap)
+    if not pieces and options.gap > 0:
+        raise OptionsError(
+            f"gap: {options.gap:g} leaves no piece, it is wider than the cells (the mesh is {extent:.3g} across, "
+            f"cut into {len(sites)} cells); use a smaller gap",
+            field="gap",
+        )
     progress("interior", 0.0)  # cut faces are tagged by cut(); their attributes are made at export
     progress("cleanup", 0.0)
     notes: list[str] = []

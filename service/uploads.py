@@ -279,11 +279,12 @@ def options_from(query: Mapping[str, str], received: Received) -> dict[str, Any]
         if text and text.strip():
             try:
                 base = json.loads(text)
-            except json.JSONDecodeError as exc:
+            except (ValueError, RecursionError) as exc:  # JSONDecodeError, or a number over 4300 digits
                 from fracture.errors import OptionsError
 
+                where = f"{exc.msg} at position {exc.pos}" if isinstance(exc, json.JSONDecodeError) else str(exc)
                 raise OptionsError(
-                    f"options are not valid JSON: {exc.msg} at position {exc.pos}",
+                    f"options are not valid JSON: {where}",
                     errors=[{"field": "options", "message": "not valid JSON"}],
                 ) from None
             if not isinstance(base, dict):
@@ -298,7 +299,7 @@ def options_from(query: Mapping[str, str], received: Received) -> dict[str, Any]
     for name, raw in flat.items():
         try:
             value: Any = json.loads(raw)
-        except json.JSONDecodeError:
+        except (ValueError, RecursionError):  # not JSON (a bare word), or beyond what json reads
             value = raw
         target = merged
         *parents, leaf = name.split(".")

@@ -89,7 +89,8 @@ def split_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
 def _parse_json(raw: bytes) -> dict[str, Any]:
     try:
         doc = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError: also an integer over 4300 digits; RecursionError: arrays nested past the stack
         raise UnreadableFileError(f"glTF JSON is not valid: {exc}") from None
     if not isinstance(doc, dict):
         raise UnreadableFileError("glTF JSON must be an object")

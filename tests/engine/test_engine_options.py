@@ -120,6 +120,40 @@ def test_gap_separates_pieces() -> None:
         assert np.all(c > b_lo) and np.all(c < b_hi)
 
 
+@pytest.mark.parametrize("gap", [1e308, 10.0])
+def test_a_gap_wider_than_the_cells_is_an_options_error(gap: float) -> None:
+    """It swallowed every cell: the job "succeeded" with no pieces at all."""
+    ref = reference("cube")
+    with pytest.raises(fracture.errors.OptionsError) as info:
+        fracture.fracture(ref.source, {"pieces": 4, "seed": 1, "gap": gap, "output": FAST_OUTPUT})
+    assert info.value.details["field"] == "gap" and "leaves no piece" in info.value.message
+
+
+@pytest.mark.parametrize(
+    ("sites", "words"),
+    [
+        ({"mode": "explicit", "points": [[1e300, 0, 0], [0.1, 0.1, 0.1]]}, ("sites.points[0]", "1e+300")),
+        ({"mode": "explicit", "points": [[0.1, 0.1, 0.1], [0, -5e4, 0]]}, ("sites.points[1]", "5e+04")),
+        ({"mode": "pattern", "name": "chunks", "scale": 1e7}, ("sites.point, sites.scale",)),
+    ],
+)
+def test_sites_far_from_the_mesh_are_an_options_error(sites: dict, words: tuple[str, ...]) -> None:
+    """At 1e300 Qhull overflowed and the job failed as a 500 engine error."""
+    ref = reference("cube")
+    with pytest.raises(fracture.errors.OptionsError) as info:
+        fracture.fracture(ref.source, {"sites": sites, "output": FAST_OUTPUT})
+    for w in words:
+        assert w in info.value.message, info.value.message
+
+
+def test_sites_outside_the_mesh_but_near_it_still_cut() -> None:
+    ref = reference("cube")
+    points = [[0.1, 0.2, 0.3], [30.0, 0.0, 0.0], [-0.4, -0.3, 0.2]]  # 30: 15 mesh sizes away
+    _, unz = run(ref.source, sites={"mode": "explicit", "points": points}, output=FAST_OUTPUT)
+    check_closed_pieces(unz)
+    assert abs(unz.manifest["totals"]["volume"] - ref.volume) < 1e-9 * ref.volume
+
+
 def _impact(**extra: object) -> dict:
     return {
         "pieces": 24,

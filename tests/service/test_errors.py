@@ -75,6 +75,23 @@ def test_options_that_are_not_json(client: httpx.Client) -> None:
     assert_problem(r, 422, "invalid-options")
 
 
+def test_json_that_json_cannot_read_is_a_422_not_a_500(client: httpx.Client, server: Server) -> None:
+    """An integer over 4300 digits raises ValueError and deep nesting RecursionError, neither a
+    JSONDecodeError: both went through as 500s, in the options field, a flat query parameter
+    and the glTF document."""
+    huge = "9" * 5000
+    deep = "[" * 100_000 + "]" * 100_000
+    for options in ('{"pieces": ' + huge + "}", deep):
+        r = client.post("/v1/fractures", files={"mesh": ("a.glb", box_glb())}, data={"options": options})
+        assert_problem(r, 422, "invalid-options")
+    r = client.post("/v1/fractures", content=box_glb(), headers={"Content-Type": GLB}, params={"pieces": huge})
+    body = assert_problem(r, 422, "invalid-options")
+    assert any(e["field"] == "pieces" for e in body["errors"]), body
+    gltf = ('{"asset": {"version": "2.0"}, "scene": ' + huge + "}").encode()
+    assert_problem(submit(client, gltf, {"pieces": 3}, wait=30), 422, "unreadable-file")
+    assert server.healthy()
+
+
 def test_oversized_bodies_get_413(client: httpx.Client, server: Server) -> None:
     big = b"glTF" + b"\0" * (5 * 1024 * 1024)
     assert_problem(client.post("/v1/fractures", content=big, headers={"Content-Type": GLB}), 413, "payload-too-large")
