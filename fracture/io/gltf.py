@@ -102,8 +102,9 @@ def load_gltf(
 ) -> Asset:
     """Read a GLB or .gltf document. ``resolve`` maps a relative URI to its bytes.
 
-    ``max_triangles`` stops the reading as soon as the node instances hold more
-    triangles: a small file can instance one mesh a million times.
+    ``max_triangles``: the triangles of every node and GPU instance are counted from the
+    JSON first, and more raise ``TooLargeError`` before any mesh is read (a small file can
+    instance one mesh a million times).
     """
     if is_glb is None:
         is_glb = data[:4] == GLB_MAGIC
