@@ -293,10 +293,7 @@ def _parity(tri: F64, points: F64, axis: int) -> npt.NDArray[np.bool_]:
 
 def _cell_piece(cell: Cell) -> Piece:
     """A cell wholly inside the solid, as a piece: every face is a crack face."""
-    mesh = _hull(cell.vertices).to_mesh64()
-    positions = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-    props = np.hstack([positions, np.zeros((len(positions), NPROP - 3))])
-    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    props, faces = mesh_arrays(_hull(cell.vertices).to_mesh64())
     return _bare_piece(cell.index, props, faces, np.full(len(faces), INTERIOR, dtype=np.int64))
 
 
@@ -322,7 +319,7 @@ def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -
 def _island(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> _Raw:
     """One island of a kernel result as arrays (``fan_id`` -1: the kernel had no fans)."""
     props, faces = mesh_arrays(mesh)
-    material, fan = _run_faces(mesh, run_material, fan_id)
+    material, fan = run_faces(mesh, run_material, fan_id)
     return _Raw(props, faces, material, fan, np.asarray(mesh.face_id))
 
 
@@ -423,12 +420,15 @@ def _surface_props(s: Surface, verts: I64) -> F64:
     return np.hstack([s.positions[s.weld[verts]], s.normals[verts], s.uvs[verts], s.colors[verts]])
 
 
-def _run_faces(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> tuple[I64, npt.NDArray[np.bool_]]:
-    """Per face: its material (INTERIOR for cut faces) and whether it is a fan, from the mesh's runs."""
+def run_faces(
+    mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int | None = None, unknown: int = INTERIOR
+) -> tuple[I64, npt.NDArray[np.bool_]]:
+    """Per face: its material (``unknown``, INTERIOR by default, for faces of no input run: cut
+    faces) and whether it is a fan, from the mesh's runs."""
     index = np.asarray(mesh.run_index, dtype=np.int64)
     counts = (index[1:] - index[:-1]) // 3
     ids = [int(i) for i in mesh.run_original_id]
-    material = np.repeat(np.array([run_material.get(i, INTERIOR) for i in ids], dtype=np.int64), counts)
+    material = np.repeat(np.array([run_material.get(i, unknown) for i in ids], dtype=np.int64), counts)
     return material, np.repeat(np.array([i == fan_id for i in ids], dtype=bool), counts)
 
 

@@ -112,7 +112,7 @@ def build_outputs(
         node = NodeSpec(
             name=f"piece_{info.id:04d}",
             parts=parts,
-            translation=tuple(np.asarray(info.centroid) + surface.origin if surface.origin.any() else info.centroid),  # type: ignore[arg-type]
+            translation=tuple(surface.world(info.centroid)),  # type: ignore[arg-type]
             extras={"piece": info.id, "volume": info.volume, "mass": info.mass},
         )
         own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)

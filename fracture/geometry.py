@@ -52,6 +52,11 @@ def stable_order(key: npt.NDArray[np.integer]) -> tuple[I64, npt.NDArray[np.inte
     return packed - runs * n, (runs + lo).astype(key.dtype, copy=False)
 
 
+def ragged_arange(counts: I64) -> I64:
+    """``concatenate([arange(c) for c in counts])`` without the Python loop."""
+    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
 def edge_runs(key: I64) -> tuple[I64, I64, I64]:
     """Sort order of the edge keys, the run (distinct edge) of each sorted key, and each run's start."""
     order, ks = stable_order(key)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import stable_order
+from .geometry import ragged_arange, stable_order
 from .model import F64, I64
 
 #: on a large mesh, queries of at most this many points skip the grid: they sweep the triangles
@@ -42,7 +42,7 @@ class InsideTest:
         nx, ny = c1[:, 0] - c0[:, 0] + 1, c1[:, 1] - c0[:, 1] + 1
         count = nx * ny
         tri_id = np.repeat(np.arange(len(faces)), count)
-        k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        k = ragged_arange(count)
         cx = c0[tri_id, 0] + k % nx[tri_id]
         cy = c0[tri_id, 1] + k // nx[tri_id]
         key = cx * g + cy
@@ -67,7 +67,7 @@ class InsideTest:
         a, b = self.starts[key], self.starts[key + 1]
         n = b - a
         pt = np.repeat(idx, n)
-        cand = self.sorted_tri[np.repeat(a, n) + (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n))]
+        cand = self.sorted_tri[np.repeat(a, n) + ragged_arange(n)]
         return _parity(self.tri[cand], points, pt)
 
     def _sweep(self, points: F64) -> np.ndarray:
@@ -82,7 +82,7 @@ class InsideTest:
         first = np.searchsorted(xs, x.min(axis=1), side="left")
         n = np.searchsorted(xs, x.max(axis=1), side="right") - first
         tri_id = np.repeat(np.arange(len(faces)), n)
-        pt = by_x[np.repeat(first, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+        pt = by_x[np.repeat(first, n) + ragged_arange(n)]
         y = positions[:, 1][faces[tri_id]]
         near = (y.min(axis=1) <= points[pt, 1]) & (points[pt, 1] <= y.max(axis=1))
         tri_id, pt = tri_id[near], pt[near]

@@ -142,8 +142,8 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     # both sides measured the contact: the area is their mean (one side alone counts as it is)
     fwd = ma * n_pieces + mb
     rev = mb * n_pieces + ma
-    by_key = np.argsort(fwd, kind="stable")
-    at = np.minimum(np.searchsorted(fwd[by_key], rev), len(fwd) - 1) if len(fwd) else np.zeros(0, int)
+    by_key, fwd_sorted = stable_order(fwd)
+    at = np.minimum(np.searchsorted(fwd_sorted, rev), len(fwd) - 1) if len(fwd) else np.zeros(0, int)
     mirrored = by_key[at] if len(fwd) else at
     has_mirror = fwd[mirrored] == rev if len(fwd) else np.zeros(0, bool)
     other = np.where(has_mirror, marea[mirrored], marea)

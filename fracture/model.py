@@ -118,6 +118,12 @@ class Surface:
     def triangle_count(self) -> int:
         return len(self.faces)
 
+    def world(self, point: Any) -> list[float]:
+        """An engine point (about ``origin``) in world units; the very same floats when the
+        origin is zero, as it is for most meshes (``-0.0 + 0.0`` would print as ``0.0``)."""
+        shifted = np.asarray(point, dtype=np.float64) + self.origin if self.origin.any() else point
+        return [float(x) for x in shifted]
+
     def welded_faces(self) -> I64:
         """Faces re-indexed onto position-welded vertices."""
         return self.weld[self.faces]

@@ -115,13 +115,22 @@ class FractureOptions(_Strict):
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
 
 
-def _read_json(text: str | bytes) -> Any:
+def options_object(text: str | bytes) -> dict[str, Any]:
+    """Options JSON text as a dict, or the ``OptionsError`` that says why it is not one (the
+    service reads its ``options`` field and query parameter through this too)."""
     try:
-        return json.loads(text) if text.strip() else {}
+        value = json.loads(text) if text.strip() else {}
     except json.JSONDecodeError as exc:
-        raise OptionsError(f"options are not valid JSON: {exc.msg} at position {exc.pos}") from None
+        why = f"{exc.msg} at position {exc.pos}"
     except (ValueError, RecursionError) as exc:  # a number over 4300 digits, nesting past the stack
-        raise OptionsError(f"options are not valid JSON: {exc}") from None
+        why = str(exc)
+    else:
+        if isinstance(value, dict):
+            return value
+        raise OptionsError(
+            "options must be a JSON object", errors=[{"field": "options", "message": "must be a JSON object"}]
+        )
+    raise OptionsError(f"options are not valid JSON: {why}", errors=[{"field": "options", "message": "not valid JSON"}])
 
 
 def parse_options(data: FractureOptions | dict[str, Any] | str | bytes | None) -> FractureOptions:
@@ -130,7 +139,7 @@ def parse_options(data: FractureOptions | dict[str, Any] | str | bytes | None) -
         return data
     if data is None:
         return FractureOptions()
-    raw = _read_json(data) if isinstance(data, str | bytes) else data
+    raw = options_object(data) if isinstance(data, str | bytes) else data
     if not isinstance(raw, dict):
         raise OptionsError("options must be a JSON object", field=None)
     try:

@@ -27,7 +27,7 @@ from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
 from .sites import make_sites
 from .tolerances import TOL
-from .validate import Limits, check, drop_flat_bodies, to_surface, topology, unite_bodies
+from .validate import Limits, check, to_surface, topology, unite_bodies
 
 Source = str | Path | bytes | Asset | trimesh.Trimesh
 Progress = Callable[[str, float], None]
@@ -102,7 +102,6 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
             return surface
     topo = check(surface, limits)
     if topo.bodies > 1:
-        surface = drop_flat_bodies(surface)
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)
     return surface
@@ -160,11 +159,7 @@ def compute(surface: Surface, options: FractureOptions, progress: Progress = _no
 def manifest_of(result: Fracture, options: FractureOptions, source_format: str) -> dict[str, Any]:
     s = result.surface
     total = float(sum(i.volume for i in result.infos))
-
-    def world(point: Any) -> list[float]:
-        """The engine works about ``s.origin``; the manifest is in world units."""
-        shifted = np.asarray(point, dtype=np.float64) + s.origin if s.origin.any() else point
-        return [float(x) for x in shifted]
+    world = s.world  # the engine works about ``s.origin``; the manifest is in world units
 
     return {
         "engine": {"name": "fracture", "version": __version__},
@@ -248,7 +243,7 @@ def inspect(source: Source, limits: Limits | None = None) -> dict[str, Any]:
         check(surface, limits)
     except (MeshError, TooLargeError) as exc:
         problem = exc.to_dict()
-    lo, hi = surface.positions.min(axis=0) + surface.origin, surface.positions.max(axis=0) + surface.origin
+    lo, hi = surface.world(surface.positions.min(axis=0)), surface.world(surface.positions.max(axis=0))
     return {
         "format": asset.source_format,
         "primitives": len(asset.primitives),
@@ -261,7 +256,7 @@ def inspect(source: Source, limits: Limits | None = None) -> dict[str, Any]:
         "has_normals": surface.has_normals,
         "has_uvs": surface.has_uvs,
         "has_colors": surface.has_colors,
-        "bounds": [lo.tolist(), hi.tolist()],
+        "bounds": [lo, hi],
         "topology": topo.as_dict(),
         "fracturable": problem is None,
         "problem": problem,

@@ -7,6 +7,7 @@ import io
 import numpy as np
 from PIL import Image, ImageDraw
 
+from .geometry import ragged_arange
 from .model import F64
 
 #: triangles whose screen box holds more pixels than this are filled by Pillow
@@ -95,7 +96,7 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     small = np.flatnonzero((count > 0) & (count <= _BIG_PIXELS) & (area != 0))
     if len(small):
         t = np.repeat(small, count[small])
-        local = np.arange(len(t)) - np.repeat(np.cumsum(count[small]) - count[small], count[small])
+        local = ragged_arange(count[small])
         px = x0[t] + local % nx[t]
         py = y0[t] + local // nx[t]
         fx, fy = px + 0.5, py + 0.5

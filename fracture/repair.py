@@ -15,7 +15,7 @@ from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross
 from .interior import tangent_frame
 from .model import F64, I64, Surface
-from .validate import drop_flat_bodies, face_bodies, topology, unite_bodies
+from .validate import face_bodies, topology, unite_bodies
 
 #: bodies whose hole fills cross their own surface are left out (with a note) while their volume is at
 #: most this share of the whole, like bodies that cannot be closed at all; above it the input is
@@ -152,7 +152,7 @@ def repair(surface: Surface) -> Surface:
         notes=notes,
     )
     # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid
-    return unite_bodies(drop_flat_bodies(repaired))
+    return unite_bodies(repaired)
 
 
 def _follow_permutation(faces: I64, weld: I64, new_welded: I64) -> I64:

@@ -86,8 +86,7 @@ def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64, o
     else:  # pragma: no cover - the options union is closed
         raise OptionsError(f"unknown site mode {spec!r}")
     if not isinstance(spec, UniformSites):
-        field = {ExplicitSites: "sites.points", ImpactSites: "sites.point"}.get(type(spec), "sites.scale")
-        _check_reach(pts, lo, hi, field)
+        _check_reach(pts, lo, hi, *_REACH_FIELD[type(spec)])
     _, first = np.unique(pts, axis=0, return_index=True)
     if len(first) != len(pts):
         if isinstance(spec, ExplicitSites):
@@ -101,19 +100,23 @@ def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64, o
 MAX_SITE_DISTANCE = 1000.0
 
 
-def _check_reach(pts: F64, lo: F64, hi: F64, field: str) -> None:
+#: the option field to blame for a far site, and how the message names site ``k``
+_REACH_FIELD = {
+    ExplicitSites: ("sites.points", "sites.points[{k}]"),
+    ImpactSites: ("sites.point", "sites.point"),
+    PatternSites: ("sites.scale", "the pattern's site {k} (sites.point, sites.scale)"),
+}
+
+
+def _check_reach(pts: F64, lo: F64, hi: F64, field: str, name: str) -> None:
     extent = float(np.max(hi - lo)) or 1.0
     # the largest per-axis distance outside the box: a Euclidean norm would overflow at 1e300
     away = np.maximum(np.maximum(lo - pts, pts - hi), 0.0).max(axis=1)
     far = np.flatnonzero(away > MAX_SITE_DISTANCE * extent)
     if len(far):
         k = int(far[0])
-        names = {
-            "sites.points": f"sites.points[{k}]",
-            "sites.scale": f"the pattern's site {k} (sites.point, sites.scale)",
-        }
         raise OptionsError(
-            f"{names.get(field, field)} lies {float(away[k]):.3g} from the mesh, which is {extent:.3g} across: "
+            f"{name.format(k=k)} lies {float(away[k]):.3g} from the mesh, which is {extent:.3g} across: "
             f"sites must be within {MAX_SITE_DISTANCE:g} times the mesh's size of it",
             field=field,
         )

@@ -14,7 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .cut import mesh_arrays
+from .cut import mesh_arrays, run_faces
 from .errors import (
     EngineError,
     InsideOutError,
@@ -298,30 +298,6 @@ def face_bodies(welded_faces: I64) -> I64:
     return connected_components(g, directed=False)[1].astype(np.int64)
 
 
-def drop_flat_bodies(surface: Surface) -> Surface:
-    """Leave out the closed bodies that enclose no volume (a node scaled to zero, a flat lid),
-    with a note: they add nothing to the solid, and the kernel refuses them as a whole."""
-    welded = surface.welded_faces()
-    labels = face_bodies(welded)
-    n_bodies = int(labels.max()) + 1
-    if n_bodies < 2:
-        return surface
-    pos = surface.positions[surface.weld]
-    body_volume = np.zeros(n_bodies)
-    for b, faces in enumerate(_split(labels, n_bodies)):
-        body_volume[b] = volume(pos, welded[faces])
-    extent = float(np.ptp(surface.positions, axis=0).max())
-    flat = np.abs(body_volume) <= TOL.zero_volume * extent**3
-    if not flat.any() or flat.all():
-        return surface  # none, or all of it: check() names a flat input as such
-    keep = ~flat[labels]
-    notes = [
-        *surface.notes,
-        f"left out {int(flat.sum())} closed bod{'y' if flat.sum() == 1 else 'ies'} enclosing no volume",
-    ]
-    return replace(surface, faces=surface.faces[keep], face_material=surface.face_material[keep], notes=notes)
-
-
 def _split(labels: I64, n: int) -> list[I64]:
     """The face indices of each label 0..n-1."""
     order = np.argsort(labels, kind="stable")
@@ -337,16 +313,33 @@ def unite_bodies(surface: Surface) -> Surface:
     union (manifold3d, with normals, UVs, colours and materials carried as
     vertex properties and runs) is one solid; bodies that only touch or lie
     apart are left exactly as they are. Materials and images are shared, not
-    copied. Expects closed, consistently wound bodies of positive volume.
+    copied. Bodies that enclose no volume are left out first (noted). Expects closed,
+    consistently wound bodies.
     """
     welded = surface.welded_faces()
     labels = face_bodies(welded)
     n_bodies = int(labels.max()) + 1 if len(labels) else 0
     if n_bodies < 2:
         return surface
-    bodies = _split(labels, n_bodies)
     pos = surface.positions[surface.weld]
-    if any(volume(pos, welded[f]) < 0 for f in bodies):
+    body_volume = np.array([volume(pos, welded[f]) for f in _split(labels, n_bodies)])
+    extent = float(np.ptp(surface.positions, axis=0).max())
+    flat = np.abs(body_volume) <= TOL.zero_volume * extent**3
+    if flat.any() and not flat.all():  # all of it flat: check() names a flat input as such
+        # a body enclosing no volume (a node scaled to zero, a flat lid) adds nothing, and the
+        # kernel refuses it as a whole: leave it out, with a note
+        keep = ~flat[labels]
+        n_flat = int(flat.sum())
+        note = f"left out {n_flat} closed bod{'y' if n_flat == 1 else 'ies'} enclosing no volume"
+        surface = replace(
+            surface, faces=surface.faces[keep], face_material=surface.face_material[keep], notes=[*surface.notes, note]
+        )
+        welded, labels, body_volume = welded[keep], np.cumsum(~flat)[labels[keep]] - 1, body_volume[~flat]
+        n_bodies = len(body_volume)
+        if n_bodies < 2:
+            return surface
+    bodies = _split(labels, n_bodies)
+    if np.any(body_volume < 0):
         # an inward-facing body is a cavity (a hollow ball): uniting would fill it in
         return surface
     boxes = np.array([[pos[welded[f]].min(axis=(0, 1)), pos[welded[f]].max(axis=(0, 1))] for f in bodies])
@@ -428,9 +421,7 @@ def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) 
 def _read_surface(union: m3d.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
     mesh = union.to_mesh64(normal_idx=0)
     props, faces = mesh_arrays(mesh)
-    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
-    run_ids = np.asarray(mesh.run_original_id, dtype=np.int64)
-    face_material = np.repeat([run_material.get(int(i), -1) for i in run_ids], np.diff(run_index)).astype(np.int64)
+    face_material, _ = run_faces(mesh, run_material, unknown=-1)
     positions = np.ascontiguousarray(props[:, :3])
     merge_from = np.asarray(mesh.merge_from_vert, dtype=np.int64)
     merge_to = np.asarray(mesh.merge_to_vert, dtype=np.int64)

@@ -16,7 +16,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from fracture.errors import FractureError
+from fracture.errors import FractureError, InputError
 
 from .logs import request_id_var
 
@@ -55,13 +55,14 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
     "internal-error": (500, "Internal server error"),
 }
 
-#: job error codes caused by the input: a resubmission gives the same answer, so it is not rerun
-#: (``queue-full`` is a 4xx about the service's load, never a job's error)
-INPUT_ERROR_CODES = frozenset(
-    code
-    for code, (status, _) in STATUS_BY_CODE.items()
-    if 400 <= status < 500 and code not in ("cancelled", "queue-full")
-)
+
+def _codes(cls: type[FractureError]) -> set[str]:
+    return {cls.code}.union(*(_codes(sub) for sub in cls.__subclasses__()))
+
+
+#: job error codes caused by the input (the engine's InputError family): a resubmission gives
+#: the same answer, so it is not rerun
+INPUT_ERROR_CODES = frozenset(_codes(InputError))
 
 
 class Problem(BaseModel):

@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field
 from fracture.options import FractureOptions
 
 from .jobs.model import Job
+from .logs import request_id_var
 from .problems import problem_dict
 
 #: where the OpenAPI document keeps the schemas below and those they refer to
@@ -161,7 +162,12 @@ def job_resource(job: Job) -> dict[str, Any]:
     base = f"/v1/fractures/{job.id}"
     error = None
     if job.error is not None:
-        error = problem_dict(job.error.code, job.error.message, job.error.details)
+        # a Problem like every other: the worker made it outside any request, so it carries the id of
+        # the request that reports it (the one to look up in the logs)
+        error = {
+            **problem_dict(job.error.code, job.error.message, job.error.details),
+            "request_id": request_id_var.get(),
+        }
     result = None
     if job.result is not None and job.status == "succeeded":
         r = job.result

@@ -22,6 +22,7 @@ from fastapi import Request
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from fracture.io import sniff_format
+from fracture.options import options_object
 
 from .jobs.cache import BlobStore
 from .problems import InvalidRequest, PayloadTooLarge, ServiceError, UnsupportedFormat
@@ -277,24 +278,7 @@ def options_from(query: Mapping[str, str], received: Received) -> dict[str, Any]
     merged: dict[str, Any] = {}
     for text in (received.options_text, query.get("options")):
         if text and text.strip():
-            try:
-                base = json.loads(text)
-            except (ValueError, RecursionError) as exc:  # JSONDecodeError, or a number over 4300 digits
-                from fracture.errors import OptionsError
-
-                where = f"{exc.msg} at position {exc.pos}" if isinstance(exc, json.JSONDecodeError) else str(exc)
-                raise OptionsError(
-                    f"options are not valid JSON: {where}",
-                    errors=[{"field": "options", "message": "not valid JSON"}],
-                ) from None
-            if not isinstance(base, dict):
-                from fracture.errors import OptionsError
-
-                raise OptionsError(
-                    "options must be a JSON object",
-                    errors=[{"field": "options", "message": "must be a JSON object"}],
-                )
-            merged.update(base)
+            merged.update(options_object(text))
     flat = {**received.fields, **{k: v for k, v in query.items() if k != "options"}}
     for name, raw in flat.items():
         try:

@@ -7,7 +7,6 @@ Both take the same arguments and have the same methods; the endpoint logic that 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import json
 import os
@@ -121,18 +120,12 @@ class _Endpoints:
         if not isinstance(data, Mapping):
             raise APIResponseValidationError("expected a job resource (JSON object)", response=response)
         try:
-            state = JobState.from_dict(data)
+            return JobState.from_dict(data)
         except (TypeError, ValueError) as exc:
             raise APIResponseValidationError(f"malformed job resource: {exc}", response=response) from exc
-        request_id = response.headers.get("x-request-id") if response is not None else None
-        if state.error is not None and request_id and not state.error.get("request_id"):
-            # the job's error was made by a worker, outside any request: the errors raised for it
-            # carry the id of the request that reported it (the one to look up in the logs)
-            state = dataclasses.replace(state, error={**state.error, "request_id": request_id})
-        return state
 
     @classmethod
-    def _states_from_event(cls, sse: ServerSentEvent, response: httpx.Response | None = None) -> JobState | None:
+    def _states_from_event(cls, sse: ServerSentEvent) -> JobState | None:
         if sse.event not in ("progress", "done", "message", "status") or not sse.data.strip():
             return None
         try:
@@ -143,7 +136,7 @@ class _Endpoints:
             data = data["job"]
         if not isinstance(data, Mapping) or "id" not in data or "status" not in data:
             return None
-        return cls._state(data, response)
+        return cls._state(data)
 
     @staticmethod
     def _events_request(job_id: str, read_timeout: float) -> RequestOptions:
@@ -434,7 +427,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
             self._check_event_stream(response)
             try:
                 for sse in iter_sse(response):
-                    state = self._states_from_event(sse, response)
+                    state = self._states_from_event(sse)
                     if state is not None:
                         yield state
             except httpx.ReadTimeout:
@@ -655,7 +648,7 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
             self._check_event_stream(response)
             try:
                 async for sse in aiter_sse(response):
-                    state = self._states_from_event(sse, response)
+                    state = self._states_from_event(sse)
                     if state is not None:
                         yield state
             except httpx.ReadTimeout:

@@ -205,7 +205,7 @@ class _Reader:
         data = self.buffer(_index(view.get("buffer"), f"bufferView {index}'s buffer"))
         start = _index(view.get("byteOffset", 0), f"bufferView {index}'s byteOffset")
         length = _index(view.get("byteLength"), f"bufferView {index}'s byteLength")
-        if start < 0 or length < 0 or start + length > len(data):
+        if start + length > len(data):
             raise UnreadableFileError(
                 f"bufferView {index} spans bytes {start}..{start + length} of a {len(data)}-byte buffer",
                 buffer_view=index,
@@ -311,7 +311,8 @@ class _Reader:
         placed = list(self.walk())
         if self.max_triangles is not None:
             # counted from the JSON first: a small file can instance one mesh a million times
-            total = sum(self.instance_count(node) * self.mesh_triangles(mesh) for _, node, mesh, _ in placed)
+            per_mesh = functools.cache(self.mesh_triangles)  # 10,000 nodes may place one mesh
+            total = sum(self.instance_count(node) * per_mesh(mesh) for _, node, mesh, _ in placed)
             if total > self.max_triangles:
                 raise TooLargeError(
                     f"mesh has {total} triangles (counting every node instance); the limit is {self.max_triangles}",

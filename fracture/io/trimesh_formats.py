@@ -37,9 +37,9 @@ def load_with_trimesh(data: bytes, fmt: str) -> Asset:
         # trimesh (process=False) passes both through as the file has them
         if prim.positions.ndim != 2 or prim.positions.shape[1] != 3:
             raise UnreadableFileError(f"{fmt.upper()} vertices do not have 3 coordinates each")
-        n = len(prim.positions)
-        if prim.faces.min() < 0 or prim.faces.max() >= n:
-            bad = int(prim.faces.min() if prim.faces.min() < 0 else prim.faces.max())
+        n, lowest, highest = len(prim.positions), int(prim.faces.min()), int(prim.faces.max())
+        if lowest < 0 or highest >= n:
+            bad = lowest if lowest < 0 else highest
             raise UnreadableFileError(
                 f"{fmt.upper()} face refers to vertex {bad}, but the file has {n} vertices", vertex=bad, vertices=n
             )

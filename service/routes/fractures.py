@@ -27,7 +27,7 @@ from ..problems import (
     problem_dict,
     problem_responses,
 )
-from ..schemas import JobResource, job_resource
+from ..schemas import REF_TEMPLATE, JobResource, job_resource
 from ..uploads import RAW_TYPES, options_from, receive
 
 router = APIRouter(prefix="/v1/fractures", tags=["fractures"], dependencies=[Depends(require_api_key)])
@@ -53,7 +53,7 @@ SUBMIT_BODY: dict[str, Any] = {
                             "type": "string",
                             "description": "fracture options as a JSON object",
                             "contentMediaType": "application/json",
-                            "contentSchema": {"$ref": "#/components/schemas/FractureOptions"},
+                            "contentSchema": {"$ref": REF_TEMPLATE.format(model="FractureOptions")},
                         },
                     },
                 }
@@ -276,7 +276,7 @@ async def get_result(job_id: str, request: Request, backend: BackendDep, metrics
         **_binary_response("application/json", "the manifest"),
         200: {
             "description": "the manifest",
-            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Manifest"}}},
+            "content": {"application/json": {"schema": {"$ref": REF_TEMPLATE.format(model="Manifest")}}},
         },
     },
 )

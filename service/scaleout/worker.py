@@ -30,14 +30,14 @@ import redis
 from celery import Celery, signals
 from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
-from ..config import Settings, load_settings
+from ..config import load_settings
 from ..jobs.model import ARTIFACTS, JobError, JobResult, timeout_error
 from ..jobs.worker import limit_memory, run_task
 from ..logs import configure, event
 from ..problems import ServiceUnavailable
 from . import stats
 from .celery_app import TASK_NAME, make_celery, visibility_timeout_s
-from .runtime import Runtime, build_runtime
+from .runtime import Runtime, build_runtime, redis_client
 from .settings import ScaleoutSettings
 from .state import JobState, new_token
 
@@ -277,13 +277,6 @@ app = _make_app()
 _parent_state: JobState | None = None
 
 
-def _redis(settings: Settings, so: ScaleoutSettings) -> redis.Redis:
-    """A plain client for the worker's main process, which has no runtime (no store, no Celery app)."""
-    return redis.Redis.from_url(
-        settings.broker_url or "", socket_timeout=so.redis_timeout_s, socket_connect_timeout=so.redis_timeout_s
-    )
-
-
 @signals.task_failure.connect
 def _hard_time_limit(
     sender: Any = None,
@@ -303,7 +296,7 @@ def _hard_time_limit(
     settings = load_settings()
     if _parent_state is None:
         so = ScaleoutSettings()
-        _parent_state = JobState(_redis(settings, so), so.redis_prefix, so.lease_s)
+        _parent_state = JobState(redis_client(settings, so), so.redis_prefix, so.lease_s)
     job_id = str(args[0])
     error = timeout_error(settings.job_timeout_s)
     state = _parent_state
@@ -345,7 +338,7 @@ class _Presence(threading.Thread):
     def run(self) -> None:
         so = ScaleoutSettings()
         settings = load_settings()
-        client = _redis(settings, so)
+        client = redis_client(settings, so)
         key = so.redis_prefix.rstrip(":") + ":workers"
         while True:
             try:

@@ -112,10 +112,11 @@ def wait_idle(client: httpx.Client, timeout: float = 120) -> None:
     counts what is in the queue must not see a job an earlier test left behind."""
     deadline = time.monotonic() + timeout
     while True:
+        text = client.get("/metrics").text
         busy = {
-            "queued": metric(client, "fracture_jobs{", 'status="queued"'),
-            "running": metric(client, "fracture_jobs{", 'status="running"'),
-            "in the broker's queue": metric(client, "fracture_queue_depth"),
+            "queued": metric_in(text, "fracture_jobs{", 'status="queued"'),
+            "running": metric_in(text, "fracture_jobs{", 'status="running"'),
+            "in the broker's queue": metric_in(text, "fracture_queue_depth"),
         }
         if not any(busy.values()):
             return
@@ -124,8 +125,13 @@ def wait_idle(client: httpx.Client, timeout: float = 120) -> None:
 
 
 def metric(client: httpx.Client, name: str, labels: str = "") -> float:
+    return metric_in(client.get("/metrics").text, name, labels)
+
+
+def metric_in(text: str, name: str, labels: str = "") -> float:
+    """The sum of the samples of ``name`` (with ``labels``) in a Prometheus exposition."""
     total = 0.0
-    for line in client.get("/metrics").text.splitlines():
+    for line in text.splitlines():
         if line.startswith(name) and (not labels or labels in line) and not line.startswith("#"):
             total += float(line.rsplit(" ", 1)[1])
     return total
