@@ -55,7 +55,10 @@ class LocalBackend:
         self.pool.restarts = lambda reason: metrics.worker_restarts.labels(reason).inc()
         self._lock = threading.RLock()
         self._live: dict[str, Job] = {}
-        self._subscribers: dict[str, set[asyncio.Queue[Job]]] = {}
+        self._subscribers: dict[str, set[asyncio.Queue[tuple[Job, int]]]] = {}
+        # the last state published for each unfinished job, with its number in the order of publishing
+        self._latest: dict[str, tuple[Job, int]] = {}
+        self._published = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self._accepting = False
         metrics.add_gauges(self.gauges)
@@ -68,19 +71,20 @@ class LocalBackend:
         self.work_dir.mkdir(parents=True)
         self.pool.start()
         recovered = 0
-        for job in self.store.unfinished():
-            if self.blobs.get(job.input.sha256) is None:
-                self._finish(job, "failed", error=JobError("engine-error", "the job's input was lost"))
-                continue
-            if job.status == "running" and job.attempts >= MAX_ATTEMPTS_ACROSS_RESTARTS:
-                # it was running each time the service died: do not let it take the service down again
-                message = f"the service stopped {job.attempts} times while running this job"
-                self._finish(job, "failed", error=JobError("worker-crashed", message, {"attempts": job.attempts}))
-                continue
-            job = job.evolve(status="queued", progress=0.0, stage=None, started_at=None)
-            self.store.save(job)
-            self._enqueue(job)
-            recovered += 1
+        with self._lock:  # _finish publishes, which wants the lock
+            for job in self.store.unfinished():
+                if self.blobs.get(job.input.sha256) is None:
+                    self._finish(job, "failed", error=JobError("engine-error", "the job's input was lost"))
+                    continue
+                if job.status == "running" and job.attempts >= MAX_ATTEMPTS_ACROSS_RESTARTS:
+                    # it was running each time the service died: do not let it take the service down again
+                    message = f"the service stopped {job.attempts} times while running this job"
+                    self._finish(job, "failed", error=JobError("worker-crashed", message, {"attempts": job.attempts}))
+                    continue
+                job = job.evolve(status="queued", progress=0.0, stage=None, started_at=None)
+                self.store.save(job)
+                self._enqueue(job)
+                recovered += 1
         self._accepting = True
         event(log, "backend started", workers=self.settings.workers, recovered=recovered)
 
@@ -154,7 +158,7 @@ class LocalBackend:
             # before the hand-over: once the pool has it, "job running" may be logged at any moment
             event(log, "job queued", job_id=job_id, rerun=existing is not None)
             self._enqueue(job)
-        self._publish(job)
+            self._publish(job)
         return Submission(job, "computed")
 
     def _known_outcome(self, job: Job | None) -> str | None:
@@ -204,23 +208,27 @@ class LocalBackend:
             self.store.save(job, requeue=True)
             event(log, "job queued", job_id=job.id, rerun=True, reason="result missing or corrupted")
             self._enqueue(job)
-        self._publish(job)
+            self._publish(job)
 
     async def subscribe(self, job_id: str, idle_s: float | None = None) -> AsyncIterator[Job | None]:
-        queue: asyncio.Queue[Job] = asyncio.Queue()
+        queue: asyncio.Queue[tuple[Job, int]] = asyncio.Queue()
         self._subscribers.setdefault(job_id, set()).add(queue)
         try:
-            job = self.get(job_id)
+            # Updates published before this read may still be on their way to the queue: the
+            # sequence number of the state read tells them apart, so progress never goes back.
+            job, seq = self._latest.get(job_id) or (self.get(job_id), -1)
             if job is None:
                 return
             yield job
             while not job.terminal:
                 try:
-                    job = await asyncio.wait_for(queue.get(), idle_s)
+                    update, update_seq = await asyncio.wait_for(queue.get(), idle_s)
                 except asyncio.TimeoutError:
                     yield None
                     continue
-                yield job
+                if update_seq > seq and update != job:
+                    job, seq = update, update_seq
+                    yield job
         finally:
             subs = self._subscribers.get(job_id)
             if subs is not None:
@@ -251,9 +259,9 @@ class LocalBackend:
             job = job.evolve(status="running", started_at=utc_now(), attempts=job.attempts + 1)
             self.store.save(job)
             self._live[job_id] = job
+            self._publish(job)
         self.metrics.jobs_started.inc()
         event(log, "job running", job_id=job_id, attempt=job.attempts)
-        self._publish(job)
 
     def on_progress(self, job_id: str, payload: dict[str, Any]) -> None:
         with self._lock:
@@ -266,7 +274,7 @@ class LocalBackend:
             self._live[job_id] = job
             if changed:
                 self.store.save(job)
-        self._publish(job)
+            self._publish(job)
 
     def on_done(self, job_id: str, payload: dict[str, Any]) -> None:
         with self._lock:
@@ -334,12 +342,19 @@ class LocalBackend:
         self.pool.submit(Task(job.id, payload))
 
     def _publish(self, job: Job) -> None:
+        """Called under ``_lock`` with the change it announces, so the numbers follow the changes."""
+        self._published += 1
+        seq = self._published
+        if job.terminal:
+            self._latest.pop(job.id, None)  # a subscriber reads a finished job from the store
+        else:
+            self._latest[job.id] = (job, seq)
         loop = self._loop
         if loop is None or loop.is_closed():
             return
         with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
-            loop.call_soon_threadsafe(self._fan_out, job)
+            loop.call_soon_threadsafe(self._fan_out, job, seq)
 
-    def _fan_out(self, job: Job) -> None:
+    def _fan_out(self, job: Job, seq: int) -> None:
         for queue in self._subscribers.get(job.id, ()):
-            queue.put_nowait(job)
+            queue.put_nowait((job, seq))

@@ -72,3 +72,41 @@ def test_concurrent_submissions_in_threads_share_one_job(tmp_path: Path) -> None
     assert handed == ["c" * 64]
     assert threading.get_ident() not in threads  # off the event loop's thread
     backend.store.close()
+
+
+def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> None:
+    """Progress published before a subscriber's first read is still in the loop's queue when it reads.
+
+    CI caught the events stream sending 0.44, then 0.22, 0.33, 0.44: the first event was the
+    current state and the next ones were the updates queued before it.
+    """
+    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
+    backend.pool.submit = lambda task: None  # type: ignore[method-assign]
+    data = b"not a mesh; never read"
+    upload = backend.blobs.new_temp()
+    upload.write(data)
+    upload.close()
+    job_id = "d" * 64
+    backend.submit(Upload(Path(upload.name), hashlib.sha256(data).hexdigest(), len(data), "glb"), job_id, {})
+
+    async def late_subscriber() -> list[float]:
+        backend._loop = asyncio.get_running_loop()
+        backend.on_started(job_id)
+        for step in (0.2, 0.4, 0.6):  # each one's fan-out waits in the loop's queue
+            backend.on_progress(job_id, {"stage": f"at {step}", "progress": step})
+        seen: list[float] = []
+        heartbeats = 0
+        stream = backend.subscribe(job_id, idle_s=0.05)
+        async for job in stream:
+            if job is None:  # quiet: the queued fan-outs have all run
+                heartbeats += 1
+                if heartbeats == 2:
+                    break
+                backend.on_progress(job_id, {"stage": "later", "progress": 0.8})  # this one is new
+                continue
+            seen.append(job.progress)
+        await stream.aclose()
+        return seen
+
+    assert asyncio.run(late_subscriber()) == [0.6, 0.8]
+    backend.store.close()
