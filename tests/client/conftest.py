@@ -21,6 +21,10 @@ import httpx
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
+# the service suite's process helpers
+sys.path.insert(0, str(REPO / "tests" / "service"))
+from service_util import spawned_children  # noqa: E402
+
 KHRONOS = Path(os.environ.get("FRACTURE_KHRONOS_DIR", "/work/shared/assets/khronos"))
 START_TIMEOUT = 60.0
 
@@ -92,6 +96,10 @@ class ServiceProcess:
     def restart(self, sig: int = signal.SIGTERM) -> None:
         self.stop(sig)
         self.start()
+
+    def worker_pids(self) -> list[int]:
+        assert self.proc is not None
+        return spawned_children(self.proc.pid)
 
     def log(self) -> str:
         try:

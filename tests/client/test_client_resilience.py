@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import signal
 import threading
 import time
@@ -68,71 +70,101 @@ def _submits(statuses: list[tuple[str, int]]) -> list[int]:
     return [status for what, status in statuses if what == "POST /v1/fractures"]
 
 
-def test_full_queue_is_retried_until_accepted(service_factory: Any, sphere_glb: Any) -> None:
+def test_full_queue_is_retried_until_accepted(service_factory: Any, box_glb: bytes) -> None:
     """The real service answers a full queue with 429 + Retry-After (recorded on the SDK's own
     connection, so a service answering 503 again fails here); the SDK retries it, honouring
-    Retry-After, and without retries raises QueueFullError."""
+    Retry-After, and without retries raises QueueFullError.
+
+    The one worker is stopped (SIGSTOP) while the queue must stay full, and woken by the first
+    429 a retrying client sees: a stuck worker stands in for a long job, so nothing here races
+    the engine's speed.
+    """
     svc = service_factory(queue_max=1, workers=1)
-    slow = sphere_glb(6)  # ~1.5 MB, 80k triangles: a few seconds per job on one worker
     eager_seen: list[tuple[str, int]] = []
     patient_seen: list[tuple[str, int]] = []
-    with (
-        _recording(eager_seen) as eager_http,
-        _recording(patient_seen) as patient_http,
-        FractureClient(svc.url, max_retries=0, http_client=eager_http) as eager,
-        FractureClient(svc.url, max_retries=12, http_client=patient_http) as patient,
-    ):
-        running = eager.submit(slow, pieces=100, seed=1)
+    seeds = iter(range(1, 100))
+    worker: list[int] = []
+
+    def pause() -> None:
+        (pid,) = svc.worker_pids()
+        worker[:] = [pid]
+        os.kill(pid, signal.SIGSTOP)
+
+    def resume() -> None:
+        for pid in worker:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+        worker.clear()
+
+    def fill(client: FractureClient) -> list[str]:
+        """Stop the worker and fill the queue: one job running on it, one waiting."""
+        pause()
+        running = client.submit(box_glb, pieces=2, seed=next(seeds))
         deadline = time.monotonic() + 30
         while running.refresh().status == "queued" and time.monotonic() < deadline:
             time.sleep(0.05)
-        queued = eager.submit(slow, pieces=100, seed=2)
+        assert running.status == "running"
+        queued = client.submit(box_glb, pieces=2, seed=next(seeds))
         assert queued.status == "queued"
-        # no retries (max_retries=0): one request, the typed error, with the server's Retry-After
-        eager_seen.clear()
-        with pytest.raises(fc.QueueFullError) as info:
-            eager.submit(slow, pieces=100, seed=3)
-        err = info.value
-        assert _submits(eager_seen) == [429], eager_seen
-        assert type(err) is fc.QueueFullError and isinstance(err, fc.RateLimitError)
-        assert err.status_code == 429 and err.code == "queue-full" and err.problem["type"] == "/problems/queue-full"
-        assert err.retry_after is not None and err.retry_after > 0 and err.request_id
-        # with retries the same submit gets in once the queue drains, after at least one Retry-After
-        t0 = time.monotonic()
-        third = patient.submit(slow, pieces=100, seed=3)
-        assert time.monotonic() - t0 >= err.retry_after
-        answers = _submits(patient_seen)
-        assert answers[0] == 429 and answers[-1] == 202 and set(answers[:-1]) == {429}, patient_seen
-        # fill the queue again, then the async client retries the same way
-        ids = [running.id, queued.id, third.id]
-        for seed in range(10, 20):
-            try:
-                ids.append(eager.submit(slow, pieces=100, seed=seed).id)
-            except fc.QueueFullError as full:
-                assert full.status_code == 429
-                break
-        else:
-            pytest.fail("the queue never filled up")
+        return [running.id, queued.id]
 
-        async_seen: list[int] = []
+    def wake_on_429(status: int) -> None:
+        if status == 429:
+            resume()
 
-        async def note(response: httpx.Response) -> None:
-            if response.request.method == "POST":
-                async_seen.append(response.status_code)
+    patient_http = _recording(patient_seen)
+    patient_http.event_hooks["response"].append(lambda response: wake_on_429(response.status_code))
+    with (
+        _recording(eager_seen) as eager_http,
+        patient_http,
+        FractureClient(svc.url, max_retries=0, http_client=eager_http) as eager,
+        FractureClient(svc.url, max_retries=12, http_client=patient_http) as patient,
+    ):
+        try:
+            eager.fracture(box_glb, pieces=2, seed=next(seeds), timeout=120).close()  # the worker is up
+            ids = fill(eager)
+            # no retries (max_retries=0): one request, the typed error, with the server's Retry-After
+            eager_seen.clear()
+            with pytest.raises(fc.QueueFullError) as info:
+                eager.submit(box_glb, pieces=2, seed=99)
+            err = info.value
+            assert _submits(eager_seen) == [429], eager_seen
+            assert type(err) is fc.QueueFullError and isinstance(err, fc.RateLimitError)
+            assert err.status_code == 429 and err.code == "queue-full" and err.problem["type"] == "/problems/queue-full"
+            assert err.retry_after is not None and err.retry_after > 0 and err.request_id
+            # with retries the same submit gets in once the queue drains, after at least one Retry-After
+            t0 = time.monotonic()
+            third = patient.submit(box_glb, pieces=2, seed=99)
+            assert time.monotonic() - t0 >= err.retry_after
+            answers = _submits(patient_seen)
+            assert answers[0] == 429 and answers[-1] == 202 and set(answers[:-1]) == {429}, patient_seen
+            third.wait(timeout=120)
+            # fill the queue again, then the async client retries the same way
+            ids += [third.id, *fill(eager)]
 
-        async def submit_async() -> tuple[str, float]:
-            async with (
-                httpx.AsyncClient(event_hooks={"response": [note]}, timeout=60, follow_redirects=True) as http,
-                AsyncFractureClient(svc.url, max_retries=12, http_client=http) as client,
-            ):
-                t0 = time.monotonic()
-                job = await client.submit(slow, pieces=100, seed=4)
-                return job.id, time.monotonic() - t0
+            async_seen: list[int] = []
 
-        fourth_id, took = asyncio.run(submit_async())
-        assert async_seen[0] == 429 and async_seen[-1] == 202 and set(async_seen[:-1]) == {429}, async_seen
-        assert took >= err.retry_after and eager.retrieve(fourth_id).status in ("queued", "running", "succeeded")
-        for job_id in [*ids, fourth_id]:
+            async def note(response: httpx.Response) -> None:
+                if response.request.method == "POST":
+                    async_seen.append(response.status_code)
+                    wake_on_429(response.status_code)
+
+            async def submit_async() -> tuple[str, float]:
+                async with (
+                    httpx.AsyncClient(event_hooks={"response": [note]}, timeout=60, follow_redirects=True) as http,
+                    AsyncFractureClient(svc.url, max_retries=12, http_client=http) as client,
+                ):
+                    t0 = time.monotonic()
+                    job = await client.submit(box_glb, pieces=2, seed=98)
+                    return job.id, time.monotonic() - t0
+
+            fourth_id, took = asyncio.run(submit_async())
+            assert async_seen[0] == 429 and async_seen[-1] == 202 and set(async_seen[:-1]) == {429}, async_seen
+            assert took >= err.retry_after and eager.retrieve(fourth_id).status in ("queued", "running", "succeeded")
+            ids.append(fourth_id)
+        finally:
+            resume()
+        for job_id in ids:
             eager.cancel(job_id)
 
 

@@ -26,7 +26,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 from scaleout_local import Topology, find_tool, free_port  # noqa: E402
 
 TEST_ENV = {
-    "FRACTURE_LEASE_S": "3",
+    "FRACTURE_LEASE_S": "6",  # a heartbeat every 2 s; a stall of 6 s under load is needed to requeue a live job
     "FRACTURE_REAPER_INTERVAL_S": "1",
     "FRACTURE_JOB_TIMEOUT_S": "120",
     "FRACTURE_QUEUE_MAX": "100",

@@ -52,7 +52,8 @@ def test_a_hanging_store_does_not_block_the_replica(topology, apis: list[httpx.C
             started = time.monotonic()
             assert a.get("/healthz", timeout=5).status_code == 200
             assert a.get(f"/v1/fractures/{known_id}", timeout=5).json()["status"] == "succeeded"
-            assert time.monotonic() - started < 1.0, "the replica stalled while the store hung"
+            # a stall behind the frozen store would last its 30 s read timeout; 3 s leaves room for load
+            assert time.monotonic() - started < 3.0, "the replica stalled while the store hung"
             time.sleep(0.2)
         assert slow.is_alive()
     finally:

@@ -16,16 +16,31 @@ from service_util import GLB, REPO, Server, box_glb, metric, sphere_glb, submit,
 
 from service.config import MIN_WORKER_MEMORY_MB
 
-HEAVY = {"pieces": 150}  # a few seconds on sphere_glb(5)
+HEAVY = {"pieces": 150}  # a second or more on sphere_glb(5)
+
+
+def stopped_worker(srv: Server) -> int:
+    """Stop a one-worker server's worker with SIGSTOP, once it has run a job; its pid.
+
+    A job handed to it stays ``running`` until SIGCONT (or SIGKILL, which the pool uses for
+    timeouts, cancels and the end of the grace period): a stuck worker stands in for a long job,
+    so these tests do not race the engine's speed or the machine's load. The warm-up job shows
+    the worker has told the pool it is ready (stopped before that, it would never get a job).
+    """
+    with srv.client() as c:
+        warm = submit(c, box_glb(), {"pieces": 2, "seed": time.monotonic_ns() % 2**62}, wait=60).json()
+    assert warm["status"] == "succeeded", warm
+    (pid,) = srv.worker_pids()
+    os.kill(pid, signal.SIGSTOP)
+    return pid
 
 
 def test_a_worker_killed_mid_job_fails_only_that_job(make_server: Callable[..., Server]) -> None:
     srv = make_server(FRACTURE_WORKERS="1")
     c = srv.client()
-    job_id = submit(c, sphere_glb(5), {**HEAVY, "seed": 1}).json()["id"]
+    pid = stopped_worker(srv)
+    job_id = submit(c, sphere_glb(2), {"pieces": 4, "seed": 1}).json()["id"]
     wait_job(c, job_id, until=("running",))
-    (pid,) = srv.worker_pids()
-    time.sleep(0.3)
     os.kill(pid, signal.SIGKILL)
     failed = wait_job(c, job_id)
     assert failed["status"] == "failed" and failed["error"]["code"] == "worker-crashed"
@@ -37,18 +52,21 @@ def test_a_worker_killed_mid_job_fails_only_that_job(make_server: Callable[..., 
     (new_pid,) = srv.worker_pids()
     assert new_pid != pid
     # a crashed job is not a property of its input: submitting it again runs it again
-    again = submit(c, sphere_glb(5), {**HEAVY, "seed": 1})
+    again = submit(c, sphere_glb(2), {"pieces": 4, "seed": 1})
     assert again.status_code == 202 and again.json()["id"] == job_id
-    c.delete(f"/v1/fractures/{job_id}")
+    assert wait_job(c, job_id)["status"] == "succeeded"
 
 
 def test_a_job_over_its_time_limit_fails_with_timeout(make_server: Callable[..., Server]) -> None:
-    srv = make_server(FRACTURE_WORKERS="1", FRACTURE_JOB_TIMEOUT_S="0.5")
+    srv = make_server(FRACTURE_WORKERS="1", FRACTURE_JOB_TIMEOUT_S="2")
     c = srv.client()
-    r = submit(c, sphere_glb(5), {**HEAVY, "seed": 2}, wait=30)
+    stopped_worker(srv)
+    started = time.monotonic()
+    r = submit(c, box_glb(), {"pieces": 3, "seed": 2}, wait=30)
     job = r.json()
     assert r.status_code == 200 and job["status"] == "failed"
-    assert job["error"]["code"] == "job-timeout" and job["error"]["timeout_s"] == 0.5
+    assert job["error"]["code"] == "job-timeout" and job["error"]["timeout_s"] == 2
+    assert time.monotonic() - started >= 2
     assert submit(c, box_glb(), {"pieces": 2}, wait=30).json()["status"] == "succeeded"
     assert metric(c, "fracture_worker_restarts_total", reason="job-timeout") == 1
 
@@ -75,7 +93,8 @@ def test_queued_jobs_finish_after_the_server_is_killed_and_restarted(
 def test_sigterm_drains_lets_the_running_job_finish_and_exits_0(make_server: Callable[..., Server]) -> None:
     srv = make_server(FRACTURE_WORKERS="1", FRACTURE_SHUTDOWN_GRACE_S="60")
     c = srv.client()
-    running = submit(c, sphere_glb(5), {**HEAVY, "seed": 4}).json()["id"]
+    worker = stopped_worker(srv)
+    running = submit(c, sphere_glb(2), {"pieces": 5, "seed": 4}).json()["id"]
     queued = submit(c, box_glb(), {"pieces": 3, "seed": 99}).json()["id"]
     wait_job(c, running, until=("running",))
     c.close()
@@ -93,18 +112,18 @@ def test_sigterm_drains_lets_the_running_job_finish_and_exits_0(make_server: Cal
         except httpx.TransportError:
             refused = True
         time.sleep(0.05)
+    os.kill(worker, signal.SIGCONT)  # the running job may finish now
     assert refused, "a submission was accepted after SIGTERM"
     assert srv.process.wait(90) == 0
     events = {e["msg"]: e for e in _json_lines(srv.log()) if e.get("msg", "").startswith("backend st")}
     assert events["backend stopping"]["running"] == 1
-    # nothing is left running; the small job is still queued, unless the heavy one finished before
-    # the drain began and the small one ran in its place
+    # nothing is left running; the small job is still queued, and any accepted in uvicorn's last moments
     assert events["backend stopped"]["running"] == 0
-    assert events["backend stopped"]["queued"] <= 1 + len(accepted)
+    assert events["backend stopped"]["queued"] == 1 + len(accepted)
     again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
     c2 = again.client()
     finished = c2.get(f"/v1/fractures/{running}").json()
-    assert finished["status"] == "succeeded" and finished["result"]["pieces"] == HEAVY["pieces"]
+    assert finished["status"] == "succeeded" and finished["result"]["pieces"] == 5
     assert wait_job(c2, queued)["status"] == "succeeded"
     for job_id in accepted:
         assert wait_job(c2, job_id)["status"] == "succeeded"
@@ -115,7 +134,8 @@ def test_sigterm_past_the_grace_period_stops_the_job_and_it_reruns_at_start(
 ) -> None:
     srv = make_server(FRACTURE_WORKERS="1", FRACTURE_SHUTDOWN_GRACE_S="0.2")
     c = srv.client()
-    running = submit(c, sphere_glb(5), {**HEAVY, "seed": 5}).json()["id"]
+    stopped_worker(srv)  # stays stopped: the grace period ends with the job still running
+    running = submit(c, sphere_glb(2), {"pieces": 5, "seed": 5}).json()["id"]
     wait_job(c, running, until=("running",))
     started = time.monotonic()
     assert srv.stop(signal.SIGTERM, timeout=60) == 0
@@ -123,13 +143,14 @@ def test_sigterm_past_the_grace_period_stops_the_job_and_it_reruns_at_start(
     assert '"msg":"backend stopped","running":1,"queued":0' in srv.log()
     again = make_server(srv.data_dir, FRACTURE_WORKERS="1")
     job = wait_job(again.client(), running, timeout=120)
-    assert job["status"] == "succeeded" and job["result"]["pieces"] == HEAVY["pieces"]
+    assert job["status"] == "succeeded" and job["result"]["pieces"] == 5
 
 
 def test_cancel_a_queued_job_and_a_running_one(make_server: Callable[..., Server]) -> None:
     srv = make_server(FRACTURE_WORKERS="1")
     c = srv.client()
-    running = submit(c, sphere_glb(5), {**HEAVY, "seed": 6}).json()["id"]
+    stopped_worker(srv)  # cancelling the running job kills it (SIGKILL), stopped or not
+    running = submit(c, sphere_glb(2), {"pieces": 4, "seed": 6}).json()["id"]
     queued = submit(c, box_glb(), {"pieces": 3, "seed": 6}).json()["id"]
     wait_job(c, running, until=("running",))
     # queued: dropped from the queue, never started
@@ -143,7 +164,8 @@ def test_cancel_a_queued_job_and_a_running_one(make_server: Callable[..., Server
     assert c.get(f"/v1/fractures/{running}/result").status_code == 409
     assert submit(c, box_glb(), {"pieces": 2, "seed": 6}, wait=60).json()["status"] == "succeeded"
     assert metric(c, "fracture_worker_restarts_total", reason="cancelled") == 1
-    assert metric(c, "fracture_jobs_started_total") == 2  # the heavy job and the last one, not the cancelled one
+    # the warm-up, the running job and the last one, not the cancelled one
+    assert metric(c, "fracture_jobs_started_total") == 3
     assert srv.worker_pids() != [pid]
     assert c.get(f"/v1/fractures/{queued}").json()["status"] == "cancelled"
     # the store is SQLite in WAL mode

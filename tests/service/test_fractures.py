@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+from collections.abc import Callable
 
 import httpx
 import numpy as np
@@ -109,32 +112,45 @@ def test_result_download_is_an_immutable_attachment_named_by_the_job_id(client: 
     assert manifest.status_code == 200 and "content-disposition" not in manifest.headers
 
 
-def test_events_stream_progress_then_done(client: httpx.Client) -> None:
-    r = submit(client, sphere_glb(3), {"pieces": 24, "seed": unique_seed()})
-    job_id = r.json()["id"]
-    events: list[tuple[str, dict[str, object]]] = []
-    with client.stream("GET", f"/v1/fractures/{job_id}/events") as stream:
-        assert stream.headers["content-type"].startswith("text/event-stream")
-        kind = None
-        for line in stream.iter_lines():
-            if line.startswith("event: "):
-                kind = line[7:]
-            elif line.startswith("data: "):
-                assert kind is not None
-                events.append((kind, json.loads(line[6:])))
-                if kind == "done":
-                    break
+def test_events_stream_progress_then_done(make_server: Callable[..., Server]) -> None:
+    """Subscribed before the job starts, the stream reports every engine stage, in order.
+
+    The one worker is stopped (SIGSTOP) until the stream's first event has arrived, so the
+    early stages cannot pass before the subscription however slow the machine is.
+    """
+    server = make_server(FRACTURE_WORKERS="1")
+    client = server.client()
+    (worker,) = server.worker_pids()
+    os.kill(worker, signal.SIGSTOP)
+    try:
+        r = submit(client, sphere_glb(3), {"pieces": 24, "seed": unique_seed()})
+        job_id = r.json()["id"]
+        events: list[tuple[str, dict[str, object]]] = []
+        with client.stream("GET", f"/v1/fractures/{job_id}/events") as stream:
+            assert stream.headers["content-type"].startswith("text/event-stream")
+            kind = None
+            for line in stream.iter_lines():
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    assert kind is not None
+                    events.append((kind, json.loads(line[6:])))
+                    os.kill(worker, signal.SIGCONT)  # subscribed: let the job run
+                    if kind == "done":
+                        break
+    finally:
+        os.kill(worker, signal.SIGCONT)
     kinds = [k for k, _ in events]
     assert kinds[-1] == "done" and kinds.count("done") == 1 and "progress" in kinds
+    assert events[0][1]["status"] in ("queued", "running") and events[0][1]["stage"] is None, events[0]
     progress = [float(e["progress"]) for k, e in events if k == "progress"]  # type: ignore[arg-type]
     assert progress == sorted(progress) and events[-1][1]["status"] == "succeeded"
-    # each engine stage is reported, in the engine's order
+    # each engine stage is reported, once, in the engine's order
     from fracture import STAGES
 
     stages = [e["stage"] for k, e in events if k == "progress" and e["status"] == "running" and e["stage"]]
     seen = [st for i, st in enumerate(stages) if i == 0 or st != stages[i - 1]]
-    assert seen == [st for st in STAGES if st in seen] and len(seen) == len(set(seen)), seen
-    assert {"cut", "interior", "export"} <= set(seen), seen  # the first stages may pass before we subscribe
+    assert seen == list(STAGES), seen
 
 
 def test_cancel_a_running_job_and_the_pool_recovers(client: httpx.Client, server: Server) -> None:

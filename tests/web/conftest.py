@@ -200,6 +200,14 @@ class PausedWorker:
     def status(self, job_id: str) -> str:
         return str(self.client.get(f"/v1/fractures/{job_id}").json()["status"])
 
+    def until_running(self, job_id: str, timeout: float = 10.0) -> str:
+        """The job's status once it is ``running`` (or the timeout passed): the pool's dispatcher
+        thread hands a job to the worker a moment after the 202."""
+        deadline = time.monotonic() + timeout
+        while (status := self.status(job_id)) == "queued" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return status
+
     def release(self) -> None:
         """Cancel what the test left behind, wake the worker (cancelling a running job kills it)."""
         for job_id in self.jobs:

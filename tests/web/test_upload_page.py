@@ -422,7 +422,7 @@ def test_full_queue_says_when_to_retry(
 ) -> None:
     running = paused_worker.submit()
     assert running.status_code == 202, running.text
-    assert paused_worker.status(running.json()["id"]) == "running"  # sent to the (stopped) worker
+    assert paused_worker.until_running(running.json()["id"]) == "running"  # sent to the (stopped) worker
     queued = paused_worker.submit()
     assert queued.status_code == 202 and queued.json()["status"] == "queued", queued.text
     open_page(page, busy_service.url)
@@ -477,7 +477,7 @@ def test_cancel_a_job(
     """Cancel a job waiting in the real queue (behind a job on the stopped worker) or running on it."""
     if where == "queued":
         blocker = paused_worker.submit()
-        assert paused_worker.status(blocker.json()["id"]) == "running"
+        assert paused_worker.until_running(blocker.json()["id"]) == "running"
     open_page(page, busy_service.url)
     upload(page, duck)
     page.get_by_label("Seed", exact=True).fill(str(time.monotonic_ns() % 10**9))  # a new job
