@@ -115,26 +115,29 @@ def naive(vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray) -> int:
 
 
 def kernel_floor(surface, sites: np.ndarray) -> float:  # type: ignore[no-untyped-def]
-    """Seconds for the kernel calls the cut cannot avoid: one hull and one boolean per cell, on the band.
+    """Seconds for the kernel calls the cut cannot avoid: one hull and one boolean per cell that needs one.
 
-    The same band and fans our cut gives the kernel, without the grouping, the reading back and
-    everything else; what is left of our time above this is Python.
+    The same band and fans our cut gives the kernel, and the same cells: those the cut decides
+    without the kernel (clear of it, or wholly inside) are left out, as the cut leaves them out.
+    No grouping, no reading back, nothing else; what is left of our time above this is Python.
     """
     import manifold3d as m3d
 
     from fracture.band import find_band
     from fracture.cells import voronoi_cells
-    from fracture.cut import build_solid, kernel_solid
+    from fracture.cut import build_solid, cells_for_the_kernel, kernel_solid
     from fracture.tolerances import TOL
 
     solid = build_solid(surface)
     extent = float(np.ptp(surface.positions, axis=0).max())
     pad = TOL.box_pad * extent
     cells = voronoi_cells(sites, np.minimum(solid.lo, sites.min(0)) - pad, np.maximum(solid.hi, sites.max(0)) + pad)
-    kernel = kernel_solid(solid, find_band(surface, cells, TOL.on_plane * extent))
+    band = find_band(surface, cells, TOL.on_plane * extent)
+    kernel = kernel_solid(solid, band)
     kernel.status()
+    _, live, _ = cells_for_the_kernel(solid, band, cells, kernel)
     t = time.perf_counter()
-    for cell in cells:
+    for cell in live:
         (kernel ^ m3d.Manifold.hull_points(np.ascontiguousarray(cell.vertices))).status()
     return time.perf_counter() - t
 

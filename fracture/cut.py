@@ -208,16 +208,9 @@ def _cut_band(
     solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None, shortcuts: bool = True
 ) -> list[Piece]:
     kernel = kernel_solid(solid, band) if len(band.band_faces) else None
-    k_lo = k_hi = None
-    if kernel is not None and not kernel.is_empty():
-        box = kernel.bounding_box()
-        k_lo, k_hi = np.array(box[:3]), np.array(box[3:])
-    live = [c for c in cells if k_lo is not None and k_hi is not None and np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
-    pieces: list[Piece] = []
-    if live and shortcuts:
-        with_patch = {cells[int(k)].index for k in band.patch_cell}
-        whole, live = _cells_off_the_surface(solid, band, live, with_patch)
-        pieces.extend(_cell_piece(c) for c in whole)
+    whole, live, kernel_box = cells_for_the_kernel(solid, band, cells, kernel, shortcuts)
+    pieces = [_cell_piece(c) for c in whole]
+    k_lo, k_hi = kernel_box
     groups: list[tuple[m3d.Manifold, list[Cell]]]
     if kernel is None or not live:
         groups = []
@@ -235,6 +228,27 @@ def _cut_band(
     if progress is not None:
         progress(1.0)
     return pieces
+
+
+def cells_for_the_kernel(
+    solid: Solid, band: Band, cells: list[Cell], kernel: m3d.Manifold | None, shortcuts: bool = True
+) -> tuple[list[Cell], list[Cell], tuple[F64 | None, F64 | None]]:
+    """(cells wholly inside, cells that need a boolean with the kernel, the kernel's box).
+
+    A cell clear of the kernel's box gives no piece from the kernel; with ``shortcuts``, a live
+    cell that meets no kernel triangle is decided by its site instead of a boolean. The
+    benchmark's kernel floor times the booleans of exactly these cells.
+    """
+    if kernel is None or kernel.is_empty():
+        return [], [], (None, None)
+    box = kernel.bounding_box()
+    k_lo, k_hi = np.array(box[:3]), np.array(box[3:])
+    live = [c for c in cells if np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
+    whole: list[Cell] = []
+    if live and shortcuts:
+        with_patch = {cells[int(k)].index for k in band.patch_cell}
+        whole, live = _cells_off_the_surface(solid, band, live, with_patch)
+    return whole, live, (k_lo, k_hi)
 
 
 def _cells_off_the_surface(
