@@ -9,10 +9,12 @@ from __future__ import annotations
 import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
+import scipy.sparse as sp
 import trimesh
+from scipy.sparse import csgraph
 
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
-from .geometry import cross
+from .geometry import cross, edge_key, edge_runs
 from .interior import tangent_frame
 from .model import F64, I64, Surface
 from .validate import face_bodies, topology, unite_bodies
@@ -39,8 +41,7 @@ def repair(surface: Surface) -> Surface:
     faces = surface.faces[keep]
     material = surface.face_material[keep]
 
-    mesh = trimesh.Trimesh(surface.positions, welded[keep], process=False, validate=False)
-    trimesh.repair.fix_winding(mesh)
+    mesh = trimesh.Trimesh(surface.positions, fix_winding(welded[keep]), process=False, validate=False)
     trimesh.repair.fix_inversion(mesh, multibody=True)
     faces = _follow_permutation(faces, surface.weld, np.asarray(mesh.faces, dtype=np.int64))
     positions, normals, uvs, colors, weld = (
@@ -153,6 +154,56 @@ def repair(surface: Surface) -> Surface:
     )
     # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid
     return unite_bodies(repaired)
+
+
+def fix_winding(welded: I64) -> I64:
+    """``welded`` with faces reversed so that every edge two faces share runs opposite ways in them.
+
+    trimesh.repair.fix_winding's rule, without its per-face Python walk (7 s for BrainStem's 61k
+    triangles, against milliseconds here): faces joined by edges that exactly two faces use form
+    components; in each, the face with the lowest index keeps its order and the others follow it
+    across a spanning tree (a breadth-first one from a root joined to every component's lowest
+    face). A shared edge that runs the same way in both faces says one of them must turn. Where no
+    order is consistent (a Möbius strip) some edges stay misoriented, as with trimesh, and the
+    body is later left out as one that could not be closed. Which way each body ends up facing
+    is settled afterwards from the sign of its volume.
+    """
+    n = len(welded)
+    if n == 0:
+        return welded
+    directed = welded[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    order, run, starts = edge_runs(edge_key(directed[:, 0], directed[:, 1], int(welded.max()) + 1))
+    size = np.diff(np.append(starts, len(order)))
+    pair = starts[size == 2]
+    e0, e1 = order[pair], order[pair + 1]
+    a, b = e0 // 3, e1 // 3
+    same = directed[e0, 0] == directed[e1, 0]  # the shared edge runs the same way in both faces
+    if not same.any():
+        return welded
+    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
+    _, labels = csgraph.connected_components(graph, directed=False)
+    _, roots = np.unique(labels, return_index=True)
+    # one breadth-first search from an extra node n joined to every component's root
+    joined = sp.coo_matrix(
+        (np.ones(len(a) + len(roots)), (np.concatenate([a, np.full(len(roots), n)]), np.concatenate([b, roots]))),
+        shape=(n + 1, n + 1),
+    ).tocsr()
+    _, parent = csgraph.breadth_first_order(joined, n, directed=False, return_predecessors=True)
+    # the turn across each face's tree edge, then XOR up the tree by pointer jumping
+    turn = np.zeros(n + 1, dtype=bool)
+    down = parent[b] == a
+    turn[b[down]] = same[down]
+    up = parent[a] == b
+    turn[a[up]] = same[up]
+    parent[n] = n
+    parent[roots] = n
+    while (parent[:n] != n).any():
+        turn[:n] ^= turn[parent[:n]]
+        parent[:n] = parent[parent[:n]]
+    flip = turn[:n]
+    out = welded.copy()
+    out[flip] = welded[flip][:, ::-1]
+    return out
 
 
 def _follow_permutation(faces: I64, weld: I64, new_welded: I64) -> I64:
