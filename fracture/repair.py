@@ -17,6 +17,7 @@ from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross, edge_key, edge_runs
 from .interior import tangent_frame
 from .model import F64, I64, Surface
+from .tolerances import TOL
 from .validate import face_bodies, topology, unite_bodies
 
 #: bodies whose hole fills cross their own surface are left out (with a note) while their volume is at
@@ -83,9 +84,23 @@ def repair(surface: Surface) -> Surface:
         fill_loop[len(faces) - len(added) :] = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
     flat_fills: list[I64] = []  # fills in the rim's plane that replace fans that crossed their body
     refilled = 0
-    for body in range(labels.max() + 1 if len(labels) else 0):
-        idx = np.flatnonzero(labels == body)
-        t = topology(positions, welded_new[idx])
+    bodies = [np.flatnonzero(labels == body) for body in range(labels.max() + 1 if len(labels) else 0)]
+    shapes = [topology(positions, welded_new[idx]) for idx in bodies]
+    solid = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3
+    if not any(t.closed and t.misoriented_edges == 0 and t.volume > solid for t in shapes):
+        # An open body faces whichever way its lowest face did (fix_winding): once its holes are
+        # filled, a negative volume says it faces in. Where no body with a volume came out right,
+        # turn those round rather than reject the input. (Turning them where others are kept too
+        # would keep bodies that used to be left out, some for the worse: VC's box around the
+        # whole city, fills that cross DamagedHelmet.)
+        for k, (idx, t) in enumerate(zip(bodies, shapes, strict=True)):
+            if t.closed and t.misoriented_edges == 0 and t.volume < -solid and filled[idx].any():
+                faces[idx] = faces[idx, ::-1]
+                welded_new[idx] = welded_new[idx, ::-1]
+                for hole in np.unique(fill_loop[idx[filled[idx]]]):
+                    loops[int(hole)] = loops[int(hole)][::-1]
+                shapes[k] = topology(positions, welded_new[idx])
+    for idx, t in zip(bodies, shapes, strict=True):
         if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
             dropped += 1
         elif filled[idx].any() and (crossed_fills := _fills_crossing(positions, welded_new, idx, filled)).any():

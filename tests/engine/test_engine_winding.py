@@ -111,3 +111,20 @@ def test_consistent_faces_are_returned_unchanged() -> None:
     verts, faces = _bodies(3, 7)
     assert np.array_equal(fix_winding(faces), faces)
     assert fix_winding(np.zeros((0, 3), dtype=np.int64)).shape == (0, 3)
+
+
+def test_an_open_inside_out_body_is_repaired_facing_out() -> None:
+    """A sphere with holes, all its faces facing in: no winding to fix, so only the volume of the
+    filled body can say it faces in. It used to be left out, and the input refused as flat."""
+    import fracture
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    holes = np.zeros(len(sphere.faces), dtype=bool)
+    holes[[0, 57, 133, 201]] = True
+    inside_out = sphere.faces[~holes][:, ::-1]
+    data = trimesh.Trimesh(sphere.vertices, inside_out, process=False).export(file_type="glb")
+    result = fracture.fracture(data, fracture.parse_options({"pieces": 6, "seed": 2, "repair": True}))
+    totals = result.manifest["totals"]
+    assert totals["pieces"] == 6
+    assert abs(totals["volume"] - sphere.volume) < 0.02 * sphere.volume  # the holes' fans flatten it a little
+    assert any("filled 4 holes" in note for note in result.manifest["notes"])
