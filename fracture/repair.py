@@ -86,7 +86,7 @@ def repair(surface: Surface) -> Surface:
     refilled = 0
     bodies = [np.flatnonzero(labels == body) for body in range(labels.max() + 1 if len(labels) else 0)]
     shapes = [topology(positions, welded_new[idx]) for idx in bodies]
-    solid = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3
+    solid = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3 if len(positions) else 0.0
     if not any(t.closed and t.misoriented_edges == 0 and t.volume > solid for t in shapes):
         # An open body faces whichever way its lowest face did (fix_winding): once its holes are
         # filled, a negative volume says it faces in. Where no body with a volume came out right,

@@ -56,8 +56,11 @@ class LocalBackend:
         self._lock = threading.RLock()
         self._live: dict[str, Job] = {}
         self._subscribers: dict[str, set[asyncio.Queue[tuple[Job, int]]]] = {}
-        # the last state published for each unfinished job, with its number in the order of publishing
+        # the last state published for each job, with its number in the order of publishing; a
+        # finished job's entry goes once its fan-out has run, so no older update is still queued
+        # for the loop when a subscriber finds no entry and reads the store
         self._latest: dict[str, tuple[Job, int]] = {}
+        self._latest_lock = threading.Lock()  # _publish (a thread) and _fan_out (the loop) both change it
         self._published = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self._accepting = False
@@ -345,16 +348,20 @@ class LocalBackend:
         """Called under ``_lock`` with the change it announces, so the numbers follow the changes."""
         self._published += 1
         seq = self._published
-        if job.terminal:
-            self._latest.pop(job.id, None)  # a subscriber reads a finished job from the store
-        else:
+        with self._latest_lock:
             self._latest[job.id] = (job, seq)
         loop = self._loop
-        if loop is None or loop.is_closed():
-            return
-        with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
-            loop.call_soon_threadsafe(self._fan_out, job, seq)
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
+                loop.call_soon_threadsafe(self._fan_out, job, seq)
+                return
+        self._fan_out(job, seq, deliver=False)  # no loop: nothing can be queued for it
 
-    def _fan_out(self, job: Job, seq: int) -> None:
-        for queue in self._subscribers.get(job.id, ()):
-            queue.put_nowait((job, seq))
+    def _fan_out(self, job: Job, seq: int, deliver: bool = True) -> None:
+        if deliver:
+            for queue in self._subscribers.get(job.id, ()):
+                queue.put_nowait((job, seq))
+        if job.terminal:
+            with self._latest_lock:
+                if self._latest.get(job.id, (job, -1))[1] == seq:  # not a rerun published since
+                    del self._latest[job.id]

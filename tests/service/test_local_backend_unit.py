@@ -110,3 +110,36 @@ def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> N
 
     assert asyncio.run(late_subscriber()) == [0.6, 0.8]
     backend.store.close()
+
+
+def test_a_subscriber_between_a_rerun_and_its_announcement_gets_no_stale_run(tmp_path: Path) -> None:
+    """A failed job submitted again is stored as queued a moment before that is published. A
+    subscriber arriving in that moment, while the first run's updates still wait for the loop,
+    used to read 'queued' from the store and then replay the old run: running, failed."""
+    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
+    backend.pool.submit = lambda task: None  # type: ignore[method-assign]
+    data = b"not a mesh; never read"
+    upload = backend.blobs.new_temp()
+    upload.write(data)
+    upload.close()
+    job_id = "e" * 64
+    backend.submit(Upload(Path(upload.name), hashlib.sha256(data).hexdigest(), len(data), "glb"), job_id, {})
+
+    async def subscriber_in_the_gap() -> list[str]:
+        backend._loop = asyncio.get_running_loop()
+        backend.on_started(job_id)
+        backend.on_failed(job_id, {"code": "job-timeout", "message": "too slow"})  # fan-outs still queued
+        failed = backend.get(job_id)
+        assert failed is not None and failed.status == "failed"
+        backend.store.save(failed.evolve(status="queued", error=None), requeue=True)  # the rerun, not yet published
+        seen: list[str] = []
+        async for job in backend.subscribe(job_id, idle_s=0.05):
+            if job is None:
+                break
+            seen.append(job.status)
+        return seen
+
+    # the last state published, and nothing older after it
+    assert asyncio.run(subscriber_in_the_gap()) == ["failed"]
+    assert backend._latest == {}  # the finished job's entry went with its fan-out
+    backend.store.close()
