@@ -9,16 +9,16 @@ from __future__ import annotations
 import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
 import trimesh
-from scipy.sparse import csgraph
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross, edge_key, edge_runs
 from .interior import tangent_frame
 from .model import F64, I64, Surface
 from .tolerances import TOL
-from .validate import face_bodies, topology, unite_bodies
+from .validate import face_bodies, label_groups, topology, unite_bodies
 
 #: bodies whose hole fills cross their own surface are left out (with a note) while their volume is at
 #: most this share of the whole, like bodies that cannot be closed at all; above it the input is
@@ -84,17 +84,17 @@ def repair(surface: Surface) -> Surface:
         fill_loop[len(faces) - len(added) :] = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
     flat_fills: list[I64] = []  # fills in the rim's plane that replace fans that crossed their body
     refilled = 0
-    bodies = [np.flatnonzero(labels == body) for body in range(labels.max() + 1 if len(labels) else 0)]
+    bodies = label_groups(labels, int(labels.max()) + 1 if len(labels) else 0)
     shapes = [topology(positions, welded_new[idx]) for idx in bodies]
-    solid = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3 if len(positions) else 0.0
-    if not any(t.closed and t.misoriented_edges == 0 and t.volume > solid for t in shapes):
+    no_volume = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3 if len(positions) else 0.0
+    if not any(t.closed and t.misoriented_edges == 0 and t.volume > no_volume for t in shapes):
         # An open body faces whichever way its lowest face did (fix_winding): once its holes are
         # filled, a negative volume says it faces in. Where no body with a volume came out right,
         # turn those round rather than reject the input. (Turning them where others are kept too
         # would keep bodies that used to be left out, some for the worse: VC's box around the
         # whole city, fills that cross DamagedHelmet.)
         for k, (idx, t) in enumerate(zip(bodies, shapes, strict=True)):
-            if t.closed and t.misoriented_edges == 0 and t.volume < -solid and filled[idx].any():
+            if t.closed and t.misoriented_edges == 0 and t.volume < -no_volume and filled[idx].any():
                 faces[idx] = faces[idx, ::-1]
                 welded_new[idx] = welded_new[idx, ::-1]
                 for hole in np.unique(fill_loop[idx[filled[idx]]]):
@@ -187,7 +187,7 @@ def fix_winding(welded: I64) -> I64:
     if n == 0:
         return welded
     directed = welded[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    order, run, starts = edge_runs(edge_key(directed[:, 0], directed[:, 1], int(welded.max()) + 1))
+    order, _, starts = edge_runs(edge_key(directed[:, 0], directed[:, 1], int(welded.max()) + 1))
     size = np.diff(np.append(starts, len(order)))
     pair = starts[size == 2]
     e0, e1 = order[pair], order[pair + 1]
@@ -195,23 +195,19 @@ def fix_winding(welded: I64) -> I64:
     same = directed[e0, 0] == directed[e1, 0]  # the shared edge runs the same way in both faces
     if not same.any():
         return welded
-    graph = sp.coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
-    _, labels = csgraph.connected_components(graph, directed=False)
+    _, labels = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
     _, roots = np.unique(labels, return_index=True)
     # one breadth-first search from an extra node n joined to every component's root
-    joined = sp.coo_matrix(
-        (np.ones(len(a) + len(roots)), (np.concatenate([a, np.full(len(roots), n)]), np.concatenate([b, roots]))),
-        shape=(n + 1, n + 1),
-    ).tocsr()
-    _, parent = csgraph.breadth_first_order(joined, n, directed=False, return_predecessors=True)
+    tails, heads = np.concatenate([a, np.full(len(roots), n)]), np.concatenate([b, roots])
+    joined = coo_matrix((np.ones(len(tails)), (tails, heads)), shape=(n + 1, n + 1)).tocsr()
+    _, parent = breadth_first_order(joined, n, directed=False, return_predecessors=True)
     # the turn across each face's tree edge, then XOR up the tree by pointer jumping
     turn = np.zeros(n + 1, dtype=bool)
     down = parent[b] == a
     turn[b[down]] = same[down]
     up = parent[a] == b
     turn[a[up]] = same[up]
-    parent[n] = n
-    parent[roots] = n
+    parent[n] = n  # the roots' parent already
     while (parent[:n] != n).any():
         turn[:n] ^= turn[parent[:n]]
         parent[:n] = parent[parent[:n]]

@@ -298,7 +298,7 @@ def face_bodies(welded_faces: I64) -> I64:
     return connected_components(g, directed=False)[1].astype(np.int64)
 
 
-def _split(labels: I64, n: int) -> list[I64]:
+def label_groups(labels: I64, n: int) -> list[I64]:
     """The face indices of each label 0..n-1."""
     order = np.argsort(labels, kind="stable")
     cuts = np.searchsorted(labels[order], np.arange(n + 1))
@@ -322,7 +322,7 @@ def unite_bodies(surface: Surface) -> Surface:
     if n_bodies < 2:
         return surface
     pos = surface.positions[surface.weld]
-    body_volume = np.array([volume(pos, welded[f]) for f in _split(labels, n_bodies)])
+    body_volume = np.array([volume(pos, welded[f]) for f in label_groups(labels, n_bodies)])
     extent = float(np.ptp(surface.positions, axis=0).max())
     flat = np.abs(body_volume) <= TOL.zero_volume * extent**3
     if flat.any() and not flat.all():  # all of it flat: check() names a flat input as such
@@ -338,7 +338,7 @@ def unite_bodies(surface: Surface) -> Surface:
         n_bodies = len(body_volume)
         if n_bodies < 2:
             return surface
-    bodies = _split(labels, n_bodies)
+    bodies = label_groups(labels, n_bodies)
     if np.any(body_volume < 0):
         # an inward-facing body is a cavity (a hollow ball): uniting would fill it in
         return surface

@@ -355,12 +355,14 @@ class LocalBackend:
             with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
                 loop.call_soon_threadsafe(self._fan_out, job, seq)
                 return
-        self._fan_out(job, seq, deliver=False)  # no loop: nothing can be queued for it
+        self._forget_finished(job, seq)  # no loop: nothing can be queued for it
 
-    def _fan_out(self, job: Job, seq: int, deliver: bool = True) -> None:
-        if deliver:
-            for queue in self._subscribers.get(job.id, ()):
-                queue.put_nowait((job, seq))
+    def _fan_out(self, job: Job, seq: int) -> None:
+        for queue in self._subscribers.get(job.id, ()):
+            queue.put_nowait((job, seq))
+        self._forget_finished(job, seq)
+
+    def _forget_finished(self, job: Job, seq: int) -> None:
         if job.terminal:
             with self._latest_lock:
                 if self._latest.get(job.id, (job, -1))[1] == seq:  # not a rerun published since

@@ -74,20 +74,26 @@ def test_concurrent_submissions_in_threads_share_one_job(tmp_path: Path) -> None
     backend.store.close()
 
 
+def _backend_with_a_queued_job(tmp_path: Path, job_id: str) -> LocalBackend:
+    """A backend that is not started (no workers, its pool takes jobs and drops them), holding one queued job."""
+    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())
+    backend.pool.submit = lambda task: None  # type: ignore[method-assign]
+    data = b"not a mesh; never read"
+    upload = backend.blobs.new_temp()
+    upload.write(data)
+    upload.close()
+    backend.submit(Upload(Path(upload.name), hashlib.sha256(data).hexdigest(), len(data), "glb"), job_id, {})
+    return backend
+
+
 def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> None:
     """Progress published before a subscriber's first read is still in the loop's queue when it reads.
 
     CI caught the events stream sending 0.44, then 0.22, 0.33, 0.44: the first event was the
     current state and the next ones were the updates queued before it.
     """
-    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
-    backend.pool.submit = lambda task: None  # type: ignore[method-assign]
-    data = b"not a mesh; never read"
-    upload = backend.blobs.new_temp()
-    upload.write(data)
-    upload.close()
     job_id = "d" * 64
-    backend.submit(Upload(Path(upload.name), hashlib.sha256(data).hexdigest(), len(data), "glb"), job_id, {})
+    backend = _backend_with_a_queued_job(tmp_path, job_id)
 
     async def late_subscriber() -> list[float]:
         backend._loop = asyncio.get_running_loop()
@@ -116,14 +122,8 @@ def test_a_subscriber_between_a_rerun_and_its_announcement_gets_no_stale_run(tmp
     """A failed job submitted again is stored as queued a moment before that is published. A
     subscriber arriving in that moment, while the first run's updates still wait for the loop,
     used to read 'queued' from the store and then replay the old run: running, failed."""
-    backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
-    backend.pool.submit = lambda task: None  # type: ignore[method-assign]
-    data = b"not a mesh; never read"
-    upload = backend.blobs.new_temp()
-    upload.write(data)
-    upload.close()
     job_id = "e" * 64
-    backend.submit(Upload(Path(upload.name), hashlib.sha256(data).hexdigest(), len(data), "glb"), job_id, {})
+    backend = _backend_with_a_queued_job(tmp_path, job_id)
 
     async def subscriber_in_the_gap() -> list[str]:
         backend._loop = asyncio.get_running_loop()
