@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import fast_simplification
-import manifold3d as m3d
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from . import kernel
 from .band import no_band
 from .cells import Cell
-from .cut import INTERIOR, Piece, Solid, kernel_solid, read_piece
+from .cut import kernel_solid, read_piece
 from .errors import EngineError
 from .geometry import cross
 from .interior import tangent_frame
 from .metadata import contact_graph
-from .model import F64, I64
+from .model import F64, I64, INTERIOR, Piece, Solid
 from .validate import same_position, topology, weld_by_position
 
 
@@ -45,15 +45,15 @@ def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, thres
     orig_point = [_inside_point(p) for p in pieces]
     held: list[list[int]] = [[k] for k in range(len(pieces))]
     raw_neighbour = [p.face_neighbour for p in pieces]
-    kernel: m3d.Manifold | None = None
-    hulls: dict[int, m3d.Manifold] = {}
+    whole: kernel.Manifold | None = None
+    hulls: dict[int, kernel.Manifold] = {}
     while True:
         target = _merge_target(pieces, threshold)
         if target is None:
             return pieces
         k, into = target
-        if kernel is None:
-            kernel = kernel_solid(solid, no_band(solid.surface))
+        if whole is None:
+            whole = kernel_solid(solid, no_band(solid.surface))
         merging = {k, into}
         while True:
             origs = sorted(o for i in merging for o in held[i])
@@ -61,10 +61,8 @@ def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, thres
             for c in region_cells:
                 if c not in hulls:
                     hulls[c] = _cell_solid(cells[c])
-            region = m3d.Manifold.batch_boolean([hulls[c] for c in region_cells], m3d.OpType.Add)
-            part = kernel ^ region
-            if part.status() != m3d.Error.NoError:
-                raise EngineError(f"merging a small piece: the boolean failed: {part.status().name}")
+            region = kernel.union([hulls[c] for c in region_cells], "merging a small piece: the union of its cells")
+            part = kernel.checked(whole ^ region, "merging a small piece: the boolean")
             islands = part.decompose()
             # every island of mesh ∩ region is a union of original pieces of the region's cells
             near = [o for o in range(len(orig_cell)) if orig_cell[o] in region_cells]
@@ -80,7 +78,7 @@ def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, thres
         got = sum(float(islands[i].volume()) for i in kept)
         if abs(got - expected) > 1e-9 * abs(solid.volume):
             raise EngineError(f"merging a small piece changed the volume from {expected!r} to {got!r}")
-        union = islands[kept[0]] if len(kept) == 1 else m3d.Manifold.compose([islands[i] for i in kept])
+        union = kernel.compose([islands[i] for i in kept])
         merged = read_piece(union, pieces[into].cell, [cells[c] for c in region_cells], solid.run_material)
         if merged is None:
             raise EngineError("merging a small piece gave an empty solid")
@@ -92,7 +90,7 @@ def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, thres
         _alias_neighbours(pieces, held, orig_cell, raw_neighbour)
 
 
-def _cell_solid(cell: Cell) -> m3d.Manifold:
+def _cell_solid(cell: Cell) -> kernel.Manifold:
     """A convex cell as a manifold whose face triangulation depends only on the face.
 
     Two cells sharing a face then carry the very same triangles on it, so their
@@ -116,15 +114,11 @@ def _cell_solid(cell: Cell) -> m3d.Manifold:
         ring = np.roll(ring, -first)
         tris.append(np.stack([np.full(len(ring) - 2, ring[0]), ring[1:-1], ring[2:]], axis=1))
     if tris:
-        mesh = m3d.Mesh64(
-            vert_properties=np.ascontiguousarray(v, dtype=np.float64),
-            tri_verts=np.ascontiguousarray(np.vstack(tris), dtype=np.uint64),
-        )
-        solid = m3d.Manifold(mesh)
-        if solid.status() == m3d.Error.NoError and solid.volume() > 0:
+        solid = kernel.try_solid(v, np.vstack(tris))
+        if solid is not None:
             return solid
     # degenerate corners (e.g. a gap's half-space intersection): the hull is still the cell
-    return m3d.Manifold.hull_points(np.ascontiguousarray(v, dtype=np.float64))
+    return kernel.hull(v)
 
 
 def _merge_target(pieces: list[Piece], threshold: float) -> tuple[int, int] | None:
@@ -200,17 +194,16 @@ def _ray_hits(origin: F64, direction: F64, tri: F64) -> F64:
     return np.where(hit, t, np.inf)
 
 
-def _owners(islands: list[m3d.Manifold], points: F64) -> list[int]:
+def _owners(islands: list[kernel.Manifold], points: F64) -> list[int]:
     """Index of the island each point lies in (winding number > 1/2), or -1."""
     owner = np.full(len(points), -1, dtype=np.int64)
     for i, island in enumerate(islands):
-        lo, hi = np.split(np.asarray(island.bounding_box(), dtype=np.float64), 2)
+        lo, hi = kernel.bounding_box(island)
         sel = np.flatnonzero((owner < 0) & np.all((points >= lo) & (points <= hi), axis=1))
         if len(sel) == 0:
             continue
-        mesh = island.to_mesh64()
-        pos = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-        tri = pos[np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)]
+        pos, faces = kernel.positions_and_faces(island)
+        tri = pos[faces]
         w = _winding_numbers(tri, points[sel])
         owner[sel[w > 0.5]] = i
     return [int(x) for x in owner]

@@ -17,66 +17,19 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
 
+from . import kernel
 from .band import Band, find_band, no_band
 from .cells import BOX_FACE, Cell, clipped_vertices
-from .errors import EngineError, MeshError
 from .geometry import cross, volume
-from .model import F64, I64, U32, Surface
+from .kernel import Manifold, mesh_arrays, run_faces
+from .model import F64, I64, INTERIOR, Piece, Solid, Surface
 from .tolerances import TOL
 
-INTERIOR = -2  # face_material of a triangle made by the cut
-NPROP = 12  # x y z | nx ny nz | u v | r g b a
 _GROUPING_MIN_TRIANGLES = 20_000
 _GROUPING_MIN_CELLS = 24
-
-
-@dataclass
-class Piece:
-    """One island of mesh ∩ cell.
-
-    positions      : (n, 3) float64
-    faces          : (m, 3) int64
-    normals        : (n, 3) float64
-    uvs            : (n, 2) float64
-    colors         : (n, 4) float64
-    face_material  : (m,) int64, material index, -1 default material, INTERIOR for cut faces
-    face_neighbour : (m,) int64, for cut faces the site across the plane (cells.BOX_FACE if none)
-    face_normal    : (m, 3) float64, for cut faces the outward normal of their cell plane
-    """
-
-    cell: int
-    positions: F64
-    faces: I64
-    normals: F64
-    uvs: F64
-    colors: F64
-    face_material: I64
-    face_neighbour: I64
-    face_normal: F64
-    volume: float
-
-
-@dataclass
-class Solid:
-    """The input's runs (one reserved original id per material) and its measures.
-
-    The manifold3d solid of the whole mesh is built only when needed: the cut
-    usually gives the kernel just the band (see ``band.py``).
-    """
-
-    surface: Surface
-    run_ids: U32  # original id of each run of ``order``
-    run_starts: I64  # run boundaries in ``order``
-    order: I64  # surface faces sorted by material
-    run_material: dict[int, int]  # original id -> material index
-    fan_id: int  # original id of fan triangles
-    volume: float
-    lo: F64
-    hi: F64
 
 
 def build_solid(surface: Surface) -> Solid:
@@ -85,7 +38,7 @@ def build_solid(surface: Surface) -> Solid:
     change = np.flatnonzero(np.diff(materials)) + 1
     starts = np.concatenate([[0], change, [len(order)]]).astype(np.int64)
     run_materials = [int(materials[s]) for s in starts[:-1]]
-    first_id = m3d.Manifold.reserve_ids(len(run_materials) + 1)
+    first_id = kernel.reserve_ids(len(run_materials) + 1)
     ids = np.arange(first_id, first_id + len(run_materials), dtype=np.uint32)
     positions = surface.positions[surface.weld]
     return Solid(
@@ -101,8 +54,8 @@ def build_solid(surface: Surface) -> Solid:
     )
 
 
-def kernel_solid(solid: Solid, band: Band) -> m3d.Manifold:
-    """The band's triangles (with their attributes) closed by the fans, as a manifold3d solid."""
+def kernel_solid(solid: Solid, band: Band) -> Manifold:
+    """The band's triangles (with their attributes) closed by the fans, as a kernel solid."""
     s = solid.surface
     n = len(s.positions)
     keep = np.zeros(len(s.faces), dtype=bool)
@@ -128,24 +81,17 @@ def kernel_solid(solid: Solid, band: Band) -> m3d.Manifold:
     c = band.loop_centres
     centres = np.hstack([c, np.zeros((len(c), 5)), np.ones((len(c), 4))])
     merge_from = used[s.weld[used] != used]
-    mesh = m3d.Mesh64(
-        vert_properties=np.ascontiguousarray(np.vstack([props, centres]), dtype=np.float64),
-        tri_verts=np.ascontiguousarray(remap[tri], dtype=np.uint64),
-        merge_from_vert=np.ascontiguousarray(remap[merge_from], dtype=np.uint64),
-        merge_to_vert=np.ascontiguousarray(remap[s.weld[merge_from]], dtype=np.uint64),
-        run_index=np.ascontiguousarray(np.asarray(run_index) * 3, dtype=np.uint64),
-        run_original_id=np.ascontiguousarray(run_ids, dtype=np.uint32),
-        face_id=np.ascontiguousarray(face_id),
+    return kernel.solid(
+        np.vstack([props, centres]),
+        remap[tri],
+        what="the mesh",
+        merge_from=remap[merge_from],
+        merge_to=remap[s.weld[merge_from]],
+        run_index=run_index,
+        run_ids=run_ids,
+        face_id=face_id,
+        input_error=True,
     )
-    manifold = m3d.Manifold(mesh)
-    status = manifold.status()
-    if status != m3d.Error.NoError:
-        raise MeshError(f"the geometry kernel rejects the mesh: {status.name}", kernel_status=status.name)
-    return manifold
-
-
-def _hull(points: F64) -> m3d.Manifold:
-    return m3d.Manifold.hull_points(np.ascontiguousarray(points, dtype=np.float64))
 
 
 def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
@@ -159,7 +105,7 @@ def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
     return _groups([cells[i] for i in order[:half]], size) + _groups([cells[i] for i in order[half:]], size)
 
 
-def _split(part: m3d.Manifold, cells: list[Cell], corners: dict[int, F64]) -> list[tuple[m3d.Manifold, list[Cell]]]:
+def _split(part: Manifold, cells: list[Cell], corners: dict[int, F64]) -> list[tuple[Manifold, list[Cell]]]:
     """Groups of at most 2√K neighbouring cells, each with the part of the mesh near it.
 
     A group's part is the mesh ∩ the hull of its cells (a little larger, so its
@@ -173,9 +119,8 @@ def _split(part: m3d.Manifold, cells: list[Cell], corners: dict[int, F64]) -> li
     for group in _groups(cells, max(4, int(round(2.0 * np.sqrt(len(cells)))))):
         pts = np.vstack([corners[c.index] for c in group])
         centre = pts.mean(axis=0)
-        sub = part ^ _hull(centre + (pts - centre) * (1 + 1e-3))
-        # evaluate now: a lazy part would be flattened into every cell's boolean and recomputed there
-        sub.status()
+        # evaluated now: a lazy part would be flattened into every cell's boolean and recomputed there
+        sub = kernel.checked(part ^ kernel.hull(centre + (pts - centre) * (1 + 1e-3)), "cutting the band into groups")
         out.append((sub, group))
     return out
 
@@ -207,19 +152,19 @@ def cut(
 def _cut_band(
     solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None, shortcuts: bool = True
 ) -> list[Piece]:
-    kernel = kernel_solid(solid, band) if len(band.band_faces) else None
-    whole, live, kernel_box = cells_for_the_kernel(solid, band, cells, kernel, shortcuts)
+    band_solid = kernel_solid(solid, band) if len(band.band_faces) else None
+    whole, live, kernel_box = cells_for_the_kernel(solid, band, cells, band_solid, shortcuts)
     pieces = [_cell_piece(c) for c in whole]
     k_lo, k_hi = kernel_box
-    groups: list[tuple[m3d.Manifold, list[Cell]]]
-    if kernel is None or not live:
+    groups: list[tuple[Manifold, list[Cell]]]
+    if band_solid is None or not live:
         groups = []
-    elif kernel.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
+    elif band_solid.num_tri() >= _GROUPING_MIN_TRIANGLES and len(live) >= _GROUPING_MIN_CELLS:
         assert k_lo is not None and k_hi is not None
         corners = {c.index: clipped_vertices(c, k_lo, k_hi) for c in live}
-        groups = _split(kernel, live, corners)
+        groups = _split(band_solid, live, corners)
     else:
-        groups = [(kernel, live)]
+        groups = [(band_solid, live)]
     for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
         pieces.extend(_assemble(islands, cell, solid, band))
     by_index = {c.index: c for c in cells}
@@ -231,7 +176,7 @@ def _cut_band(
 
 
 def cells_for_the_kernel(
-    solid: Solid, band: Band, cells: list[Cell], kernel: m3d.Manifold | None, shortcuts: bool = True
+    solid: Solid, band: Band, cells: list[Cell], band_solid: Manifold | None, shortcuts: bool = True
 ) -> tuple[list[Cell], list[Cell], tuple[F64 | None, F64 | None]]:
     """(cells wholly inside, cells that need a boolean with the kernel, the kernel's box).
 
@@ -239,10 +184,9 @@ def cells_for_the_kernel(
     cell that meets no kernel triangle is decided by its site instead of a boolean. The
     benchmark's kernel floor times the booleans of exactly these cells.
     """
-    if kernel is None or kernel.is_empty():
+    if band_solid is None or band_solid.is_empty():
         return [], [], (None, None)
-    box = kernel.bounding_box()
-    k_lo, k_hi = np.array(box[:3]), np.array(box[3:])
+    k_lo, k_hi = kernel.bounding_box(band_solid)
     live = [c for c in cells if np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
     whole: list[Cell] = []
     if live and shortcuts:
@@ -307,11 +251,11 @@ def _parity(tri: F64, points: F64, axis: int) -> npt.NDArray[np.bool_]:
 
 def _cell_piece(cell: Cell) -> Piece:
     """A cell wholly inside the solid, as a piece: every face is a crack face."""
-    props, faces = mesh_arrays(_hull(cell.vertices).to_mesh64())
+    props, faces = mesh_arrays(kernel.hull(cell.vertices).to_mesh64())
     return _bare_piece(cell.index, props, faces, np.full(len(faces), INTERIOR, dtype=np.int64))
 
 
-def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -> dict[int, tuple[Cell, list[_Raw]]]:
+def _cell_islands(groups: list[tuple[Manifold, list[Cell]]], solid: Solid) -> dict[int, tuple[Cell, list[_Raw]]]:
     """Every island of part ∩ cell, for every group and cell, read back as arrays.
 
     One kernel call per cell: batching cells into one call (moving copies of the
@@ -321,30 +265,18 @@ def _cell_islands(groups: list[tuple[m3d.Manifold, list[Cell]]], solid: Solid) -
     out: dict[int, tuple[Cell, list[_Raw]]] = {}
     for part, cells in groups:
         for cell in cells:
-            raw = part ^ _hull(cell.vertices)
-            if raw.status() != m3d.Error.NoError:
-                raise EngineError(f"boolean failed for cell {cell.index}: {raw.status().name}")
+            raw = kernel.checked(part ^ kernel.hull(cell.vertices), f"the boolean of cell {cell.index}")
             if not raw.is_empty():
-                meshes = [i.to_mesh64(normal_idx=0) for i in raw.decompose()]
+                meshes = [kernel.read(i) for i in raw.decompose()]
                 out[cell.index] = (cell, [_island(m, solid.run_material, solid.fan_id) for m in meshes])
     return out
 
 
-def _island(mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int) -> _Raw:
+def _island(mesh: kernel.Mesh, run_material: dict[int, int], fan_id: int) -> _Raw:
     """One island of a kernel result as arrays (``fan_id`` -1: the kernel had no fans)."""
     props, faces = mesh_arrays(mesh)
     material, fan = run_faces(mesh, run_material, fan_id)
     return _Raw(props, faces, material, fan, np.asarray(mesh.face_id))
-
-
-def mesh_arrays(mesh: m3d.Mesh64) -> tuple[F64, I64]:
-    """(properties (n, NPROP), faces (m, 3)) of a kernel mesh; a mesh made only of faces that had no
-    properties (cut faces) gets zeros for them."""
-    props = np.asarray(mesh.vert_properties, dtype=np.float64)
-    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
-    if props.shape[1] < NPROP:
-        props = np.hstack([props, np.zeros((len(props), NPROP - props.shape[1]))])
-    return props, faces
 
 
 class _BandFailed(Exception):
@@ -434,18 +366,6 @@ def _surface_props(s: Surface, verts: I64) -> F64:
     return np.hstack([s.positions[s.weld[verts]], s.normals[verts], s.uvs[verts], s.colors[verts]])
 
 
-def run_faces(
-    mesh: m3d.Mesh64, run_material: dict[int, int], fan_id: int | None = None, unknown: int = INTERIOR
-) -> tuple[I64, npt.NDArray[np.bool_]]:
-    """Per face: its material (``unknown``, INTERIOR by default, for faces of no input run: cut
-    faces) and whether it is a fan, from the mesh's runs."""
-    index = np.asarray(mesh.run_index, dtype=np.int64)
-    counts = (index[1:] - index[:-1]) // 3
-    ids = [int(i) for i in mesh.run_original_id]
-    material = np.repeat(np.array([run_material.get(i, unknown) for i in ids], dtype=np.int64), counts)
-    return material, np.repeat(np.array([i == fan_id for i in ids], dtype=bool), counts)
-
-
 def _bare_piece(index: int, props: F64, faces: I64, face_material: I64) -> Piece:
     """A piece whose cut faces are not yet matched to their planes and whose volume is not yet known."""
     return Piece(
@@ -524,9 +444,9 @@ def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
             p.face_normal = all_normal[span]
 
 
-def read_piece(island: m3d.Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
+def read_piece(island: Manifold, index: int, cells: list[Cell], run_material: dict[int, int]) -> Piece | None:
     """A manifold read back into arrays; cut faces are matched to the nearest plane of ``cells``."""
-    raw = _island(island.to_mesh64(normal_idx=0), run_material, fan_id=-1)
+    raw = _island(kernel.read(island), run_material, fan_id=-1)
     if len(raw.faces) == 0:
         return None
     piece = _bare_piece(index, raw.props, raw.faces, raw.material)

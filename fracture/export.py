@@ -9,11 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from .cut import INTERIOR, Piece
 from .interior import interior_corners
 from .io.glb import GlbBuilder, MeshPart, NodeSpec, material_json
 from .metadata import PieceInfo
-from .model import F64, Material, Surface
+from .model import F64, INTERIOR, Material, Piece, Surface
 from .options import FractureOptions
 from .preview import render_exploded
 

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cut import INTERIOR, Piece
 from .geometry import cross
-from .model import F64
+from .model import F64, INTERIOR, Piece
 
 
 def tangent_frame(n: F64) -> tuple[F64, F64]:

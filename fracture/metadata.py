@@ -6,9 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cut import INTERIOR, Piece
 from .geometry import cross, mass_properties_many, stable_order, triangle_areas
-from .model import F64
+from .model import F64, INTERIOR, Piece
 
 
 @dataclass

@@ -17,6 +17,8 @@ F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
 U32 = npt.NDArray[np.uint32]
 
+INTERIOR = -2  # face_material of a triangle made by the cut
+
 
 @dataclass
 class Image:
@@ -127,3 +129,48 @@ class Surface:
     def welded_faces(self) -> I64:
         """Faces re-indexed onto position-welded vertices."""
         return self.weld[self.faces]
+
+
+@dataclass
+class Piece:
+    """One island of mesh ∩ cell.
+
+    positions      : (n, 3) float64
+    faces          : (m, 3) int64
+    normals        : (n, 3) float64
+    uvs            : (n, 2) float64
+    colors         : (n, 4) float64
+    face_material  : (m,) int64, material index, -1 default material, INTERIOR for cut faces
+    face_neighbour : (m,) int64, for cut faces the site across the plane (cells.BOX_FACE if none)
+    face_normal    : (m, 3) float64, for cut faces the outward normal of their cell plane
+    """
+
+    cell: int
+    positions: F64
+    faces: I64
+    normals: F64
+    uvs: F64
+    colors: F64
+    face_material: I64
+    face_neighbour: I64
+    face_normal: F64
+    volume: float
+
+
+@dataclass
+class Solid:
+    """The input's runs (one reserved original id per material) and its measures.
+
+    The kernel's solid of the whole mesh is built only when needed: the cut
+    usually gives the kernel just the band (see ``band.py``).
+    """
+
+    surface: Surface
+    run_ids: U32  # original id of each run of ``order``
+    run_starts: I64  # run boundaries in ``order``
+    order: I64  # surface faces sorted by material
+    run_material: dict[int, int]  # original id -> material index
+    fan_id: int  # original id of fan triangles
+    volume: float
+    lo: F64
+    hi: F64

@@ -16,13 +16,13 @@ import trimesh
 from . import __version__
 from .cells import Cell, voronoi_cells
 from .cleanup import collapse_slivers, merge_small, simplify
-from .cut import Piece, Solid, build_solid, cut
+from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .io import load
 from .metadata import PieceInfo, contact_graph, piece_infos
-from .model import Asset, Primitive, Surface
+from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
 from .sites import make_sites

@@ -6,13 +6,13 @@ along by mapping every repaired face back onto the original seam-split vertices.
 
 from __future__ import annotations
 
-import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
 import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
+from . import kernel
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross, edge_key, edge_runs
 from .interior import tangent_frame
@@ -333,7 +333,7 @@ def _flat_fill(positions: F64, loop: I64, edges: set[tuple[int, int]]) -> I64 | 
             q[:, 1] = -q[:, 1]  # counter-clockwise for the triangulator, keeping the order of the ring
         if not _simple(q):
             continue
-        tri = np.asarray(m3d.triangulate([q]), dtype=np.int64).reshape(-1, 3)
+        tri = kernel.triangulate([q]).reshape(-1, 3)
         if len(tri) != len(loop) - 2:
             continue
         flipped = _flip_off(tri, q, taken)

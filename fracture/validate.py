@@ -8,15 +8,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import manifold3d as m3d
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .cut import mesh_arrays, run_faces
+from . import kernel
 from .errors import (
-    EngineError,
     InsideOutError,
     NoMeshError,
     NonFiniteError,
@@ -26,6 +24,7 @@ from .errors import (
     ZeroVolumeError,
 )
 from .geometry import edge_key, edge_runs, volume
+from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Asset, Surface
 from .tolerances import TOL
 
@@ -349,13 +348,11 @@ def unite_bodies(surface: Surface) -> Surface:
     if not touch.any():
         return surface
     materials = np.unique(surface.face_material)
-    first_id = m3d.Manifold.reserve_ids(len(materials))
+    first_id = kernel.reserve_ids(len(materials))
     run_material = {first_id + k: int(m) for k, m in enumerate(materials)}
     solids = [_body_manifold(surface, f, materials, first_id) for f in bodies]
     volumes = [s.volume() for s in solids]
-    union = m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)
-    if union.status() != m3d.Error.NoError:
-        raise EngineError(f"uniting the bodies failed: {union.status().name}")
+    union = kernel.union(solids, "uniting the bodies")
     total = float(sum(volumes))
     if abs(total - union.volume()) <= 1e-12 * total:
         return surface  # they touch at most: nothing counts twice
@@ -387,7 +384,7 @@ def _clean(surface: Surface) -> bool:
     return t.closed and t.misoriented_edges == 0 and t.volume > 0
 
 
-def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) -> m3d.Manifold:
+def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) -> kernel.Manifold:
     """One closed body as a manifold: attributes as properties, one run (and original id) per material."""
     faces = faces[np.argsort(surface.face_material[faces], kind="stable")]
     mat = surface.face_material[faces]
@@ -404,22 +401,19 @@ def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) 
     change = np.flatnonzero(np.diff(mat)) + 1
     starts = np.concatenate([[0], change, [len(mat)]])
     ids = [first_id + int(np.searchsorted(materials, mat[s])) for s in starts[:-1]]
-    mesh = m3d.Mesh64(
-        vert_properties=np.ascontiguousarray(props, dtype=np.float64),
-        tri_verts=np.ascontiguousarray(local.reshape(-1, 3), dtype=np.uint64),
-        merge_from_vert=np.ascontiguousarray(merge_from, dtype=np.uint64),
-        merge_to_vert=np.ascontiguousarray(target[merge_from], dtype=np.uint64),
-        run_index=np.ascontiguousarray(starts * 3, dtype=np.uint64),
-        run_original_id=np.asarray(ids, dtype=np.uint32),
+    return kernel.solid(
+        props,
+        local.reshape(-1, 3),
+        what="a closed body",
+        merge_from=merge_from,
+        merge_to=target[merge_from],
+        run_index=starts,
+        run_ids=ids,
     )
-    solid = m3d.Manifold(mesh)
-    if solid.status() != m3d.Error.NoError:
-        raise EngineError(f"a closed body is not a manifold for the kernel: {solid.status().name}")
-    return solid
 
 
-def _read_surface(union: m3d.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
-    mesh = union.to_mesh64(normal_idx=0)
+def _read_surface(union: kernel.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
+    mesh = kernel.read(union)
     props, faces = mesh_arrays(mesh)
     face_material, _ = run_faces(mesh, run_material, unknown=-1)
     positions = np.ascontiguousarray(props[:, :3])

@@ -10,8 +10,9 @@ from hypothesis import strategies as st
 
 from fracture.band import find_band
 from fracture.cells import voronoi_cells
-from fracture.cut import INTERIOR, build_solid, cut
+from fracture.cut import build_solid, cut
 from fracture.inside import InsideTest
+from fracture.model import INTERIOR
 from fracture.pipeline import load_asset, validate_surface
 from fracture.sites import sample_inside
 from fracture.validate import Limits

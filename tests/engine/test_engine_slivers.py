@@ -10,7 +10,7 @@ from engine_checks import check_closed_pieces
 from engine_util import run
 
 from fracture.cleanup import SLIVER_EDGE, collapse_slivers
-from fracture.cut import Piece
+from fracture.model import Piece
 
 pytestmark = pytest.mark.timeout(60)
 
