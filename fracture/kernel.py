@@ -16,12 +16,12 @@ from collections.abc import Sequence
 import manifold3d as m3d
 import numpy as np
 import numpy.typing as npt
+from manifold3d import Manifold as Manifold
+from manifold3d import Mesh64 as Mesh
 
 from .errors import EngineError, MeshError
 from .model import F64, I64, INTERIOR
 
-Manifold = m3d.Manifold
-Mesh = m3d.Mesh64
 NPROP = 12  # x y z | nx ny nz | u v | r g b a
 
 
