@@ -25,7 +25,7 @@ from .metadata import PieceInfo, contact_graph, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
-from .sites import make_sites
+from .sites import SavedPatterns, make_sites
 from .tolerances import TOL
 from .validate import Limits, check, to_surface, topology, unite_bodies
 
@@ -107,13 +107,15 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
     return surface
 
 
-def compute(surface: Surface, options: FractureOptions, progress: Progress = _noop) -> Fracture:
+def compute(
+    surface: Surface, options: FractureOptions, progress: Progress = _noop, saved: SavedPatterns | None = None
+) -> Fracture:
     """Sites → cells → cut → clean-up → metadata on a validated surface."""
     solid = build_solid(surface)
     progress("sites", 0.0)
     extent = float(np.ptp(surface.positions, axis=0).max())
     inside = InsideTest(surface.positions, surface.welded_faces())
-    sites = make_sites(options, inside, solid.lo, solid.hi, surface.origin)
+    sites = make_sites(options, inside, solid.lo, solid.hi, surface.origin, saved)
     progress("cells", 0.0)
     pad = TOL.box_pad * extent
     lo = np.minimum(solid.lo, sites.min(axis=0)) - pad
@@ -213,8 +215,12 @@ def fracture(
     *,
     progress: Progress | None = None,
     limits: Limits | None = None,
+    patterns: SavedPatterns | None = None,
 ) -> FractureResult:
-    """Fracture ``source`` (a path, bytes, an ``Asset`` or a trimesh) into closed pieces."""
+    """Fracture ``source`` (a path, bytes, an ``Asset`` or a trimesh) into closed pieces.
+
+    ``patterns``: saved patterns (by id, see ``SavedPattern.id``) that ``sites.name`` may name, by
+    id or display name; the caller keeps them (the service in its job store)."""
     report = progress or _noop
     opts = parse_options(options)
     limits = limits or Limits()
@@ -222,7 +228,7 @@ def fracture(
     asset = load_asset(source, limits)
     report("validate", 0.0)
     surface = validate_surface(asset, opts.repair, limits)
-    result = compute(surface, opts, report)
+    result = compute(surface, opts, report, patterns)
     manifest = manifest_of(result, opts, asset.source_format)
     report("export", 0.0)
     files = build_outputs(surface, result.pieces, result.infos, opts, manifest)

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from .errors import OptionsError
 from .inside import InsideTest
 from .model import F64
-from .options import ExplicitSites, FractureOptions, ImpactSites, PatternSites, UniformSites
+from .options import ExplicitSites, FractureOptions, ImpactSites, PatternSites, SavedPattern, UniformSites
 from .patterns import PATTERNS
+
+#: saved patterns a job may use, by id (and by display name, where it has one)
+SavedPatterns = Mapping[str, SavedPattern]
 
 _MAX_DRAWS = 200
 
@@ -53,9 +58,26 @@ def sample_ball_inside(
     return np.concatenate(kept)[:count]
 
 
-def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64, origin: F64 | None = None) -> F64:
+def saved_pattern(name: str, saved: SavedPatterns | None) -> SavedPattern | None:
+    """The saved pattern ``name`` stands for (an id, or a display name), or None."""
+    if not saved:
+        return None
+    if name in saved:
+        return saved[name]
+    named = [p for p in saved.values() if p.name == name]
+    return named[0] if named else None
+
+
+def make_sites(
+    options: FractureOptions,
+    inside: InsideTest,
+    lo: F64,
+    hi: F64,
+    origin: F64 | None = None,
+    saved: SavedPatterns | None = None,
+) -> F64:
     """The (K, 3) site positions for ``options.sites``, relative to ``origin`` (the surface's: the
-    options give points in world units)."""
+    options give points in world units); ``saved``: the saved patterns the job may use."""
     spec = options.sites
     shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     rng = np.random.default_rng(options.seed)
@@ -77,12 +99,15 @@ def make_sites(options: FractureOptions, inside: InsideTest, lo: F64, hi: F64, o
         pts = np.asarray(spec.points, dtype=np.float64) - shift
     elif isinstance(spec, PatternSites):
         pattern = PATTERNS.get(spec.name)
-        if pattern is None:
+        own = saved_pattern(spec.name, saved) if pattern is None else None
+        if pattern is None and own is None:
             raise OptionsError(
-                f"sites.name: unknown pattern {spec.name!r}; built-in patterns: {', '.join(sorted(PATTERNS))}",
+                f"sites.name: unknown pattern {spec.name!r}; built-in patterns: {', '.join(sorted(PATTERNS))}"
+                + (f"; saved: {', '.join(sorted(saved))}" if saved else ""),
                 field="sites.name",
             )
-        pts = place(pattern.points, spec.point, spec.scale, spec.rotation) - shift
+        points = pattern.points if pattern is not None else np.asarray(own.sites, dtype=np.float64)  # type: ignore[union-attr]
+        pts = place(points, spec.point, spec.scale, spec.rotation) - shift
     else:  # pragma: no cover - the options union is closed
         raise OptionsError(f"unknown site mode {spec!r}")
     if not isinstance(spec, UniformSites):

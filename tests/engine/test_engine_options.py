@@ -217,12 +217,20 @@ def test_simplify_keeps_pieces_closed_and_reduces_triangles() -> None:
 
 def test_density_scales_mass_and_inertia() -> None:
     ref = reference("cube")
-    _, one = run(ref.source, pieces=5, seed=1, output=FAST_OUTPUT)
+    _, one = run(ref.source, pieces=5, seed=1, density=1.0, output=FAST_OUTPUT)
     _, three = run(ref.source, pieces=5, seed=1, density=3.0, output=FAST_OUTPUT)
     for p, q in zip(one.manifest["pieces"], three.manifest["pieces"], strict=True):
         assert q["volume"] == p["volume"]
         assert abs(q["mass"] - 3 * p["mass"]) <= 1e-12 * q["mass"]
         assert np.allclose(q["inertia"], 3 * np.asarray(p["inertia"]), rtol=1e-9, atol=1e-15)
+
+
+def test_density_defaults_to_water_in_kg_per_cubic_metre() -> None:
+    ref = reference("cube")
+    _, result = run(ref.source, pieces=5, seed=1, output=FAST_OUTPUT)
+    assert result.manifest["options"]["density"] == 1000.0
+    for p in result.manifest["pieces"]:
+        assert abs(p["mass"] - 1000.0 * p["volume"]) <= 1e-12 * p["mass"]
 
 
 def test_interior_material_name_and_colour() -> None:
