@@ -38,7 +38,9 @@ def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Su
         )
     interior = piece.face_material == INTERIOR
     if interior.any():
-        normals, uvs = interior_corners(piece, options.interior.uv_scale)
+        normals, uvs = piece.interior_normals, piece.interior_uvs
+        if normals is None or uvs is None:  # pieces that did not go through the interior stage
+            normals, uvs = interior_corners(piece, options.interior.uv_scale)
         corners = piece.faces[interior].reshape(-1)
         pos = piece.positions[corners] - origin
         key = np.hstack([pos, normals.reshape(-1, 3)])

@@ -155,6 +155,9 @@ class Piece:
     face_neighbour: I64
     face_normal: F64
     volume: float
+    #: per corner of each cut face, in face order (``interior`` stage): normals (k, 3, 3), UVs (k, 3, 2)
+    interior_normals: F64 | None = None
+    interior_uvs: F64 | None = None
 
 
 @dataclass

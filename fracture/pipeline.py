@@ -1,6 +1,9 @@
 """The engine's pipeline, stage by stage, as SPEC.md lists it.
 
-load → validate → sites → cells → cut → interior → cleanup → metadata → export
+load → validate → sites → cells → cut → cleanup → interior → metadata → collision → export
+
+Each stage is announced to ``progress`` as it starts, so a progress bar shows what runs. The
+interior attributes come after the clean-up: merging and simplifying change the cut faces.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
+from .interior import interior_corners
 from .io import load
 from .metadata import PieceInfo, contact_graph, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
@@ -32,7 +36,7 @@ from .validate import Limits, check, to_surface, topology, unite_bodies
 Source = str | Path | bytes | Asset | trimesh.Trimesh
 Progress = Callable[[str, float], None]
 
-STAGES = ("load", "validate", "sites", "cells", "cut", "interior", "cleanup", "metadata", "export")
+STAGES = ("load", "validate", "sites", "cells", "cut", "cleanup", "interior", "metadata", "collision", "export")
 
 
 @dataclass
@@ -129,8 +133,26 @@ def compute(
             f"cut into {len(sites)} cells); use a smaller gap",
             field="gap",
         )
-    progress("interior", 0.0)  # cut faces are tagged by cut(); their attributes are made at export
     progress("cleanup", 0.0)
+    pieces, notes = clean_up(pieces, cells, solid, options)
+    progress("interior", 0.0)
+    for piece in pieces:
+        piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale)
+    progress("metadata", 0.0)
+    infos = piece_infos(pieces, sites, options.density)
+    for (a, b), area in sorted(contact_graph(pieces).items()):
+        infos[a].neighbours.append({"id": b, "area": area})
+        infos[b].neighbours.append({"id": a, "area": area})
+    for info in infos:
+        info.neighbours.sort(key=lambda n: n["id"])
+    progress("collision", 0.0)
+    return Fracture(surface, solid, sites, cells, pieces, infos, notes)
+
+
+def clean_up(
+    pieces: list[Piece], cells: list[Cell], solid: Solid, options: FractureOptions
+) -> tuple[list[Piece], list[str]]:
+    """Small islands merged into neighbours, optional simplification, float32 slivers collapsed."""
     notes: list[str] = []
     if options.min_piece_volume > 0:
         before = len(pieces)
@@ -148,14 +170,7 @@ def compute(
     slivers = collapse_slivers(pieces)
     if slivers:
         notes.append(f"dropped {slivers} sliver faces narrower than float32 resolves; the pieces stay closed")
-    progress("metadata", 0.0)
-    infos = piece_infos(pieces, sites, options.density)
-    for (a, b), area in sorted(contact_graph(pieces).items()):
-        infos[a].neighbours.append({"id": b, "area": area})
-        infos[b].neighbours.append({"id": a, "area": area})
-    for info in infos:
-        info.neighbours.sort(key=lambda n: n["id"])
-    return Fracture(surface, solid, sites, cells, pieces, infos, notes)
+    return pieces, notes
 
 
 def manifest_of(result: Fracture, options: FractureOptions, source_format: str) -> dict[str, Any]:
