@@ -34,7 +34,9 @@ common = settings(
 
 def check_all(name: str, seed: int, pieces: int) -> None:
     ref = reference(name)
-    result, unz = run(ref.source, pieces=pieces, seed=seed, output=FAST_OUTPUT)
+    # the cut's own invariants: with the default min_piece_volume a speck merges into a neighbour and
+    # its piece then spans two cells (the merge is held to its invariants in test_engine_options)
+    result, unz = run(ref.source, pieces=pieces, seed=seed, output=FAST_OUTPUT, min_piece_volume=0)
     rng = np.random.default_rng(seed)
     check_closed_pieces(unz)
     check_volume_sum(unz, ref)
