@@ -36,8 +36,8 @@ def merge_small(pieces: list[Piece], cells: dict[int, Cell], solid: Solid, thres
     cells that touches the merged piece through the removed crack), that piece
     is merged too. A small piece that touches nothing (a separate body) stays.
     """
-    if threshold <= 0:
-        return pieces
+    if threshold <= 0 or all(p.volume >= threshold for p in pieces):
+        return pieces  # the usual case: nothing to merge, and no inside points to find
     pieces = list(pieces)
     # the original pieces (islands of mesh ∩ one cell) by index; a current piece holds a set of them
     orig_cell = [p.cell for p in pieces]
