@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
 
-.PHONY: venv serve test lint bench openapi web-vendor node-tools clean
+.PHONY: venv serve test lint bench openapi web-vendor web-check node-tools clean
 
 $(STAMP): pyproject.toml client/pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,20 +17,26 @@ $(STAMP): pyproject.toml client/pyproject.toml
 
 venv: $(STAMP)
 
+# The page's three.js is committed (service/web/vendor/, pinned by its package-lock.json): nothing
+# to do before serving or testing. web-vendor rewrites it from npm after a version change;
+# web-check (CI) fails unless it is exactly what the lock pins. Both need node + npm.
 web-vendor:
-	@if [ -f service/web/install.sh ]; then bash service/web/install.sh; fi
+	bash service/web/install.sh
+
+web-check:
+	bash service/web/install.sh --check
 
 node-tools:
 	@test -d tests/tools/node_modules/gltf-validator || (cd tests/tools && npm ci --no-audit --no-fund --silent)
 
-serve: venv web-vendor
+serve: venv
 	$(VENV)/bin/fracture serve --host $(HOST) --port $(PORT)
 
 lint: venv
 	$(VENV)/bin/ruff check fracture service client tests bench scripts docker/healthcheck.py
 	$(VENV)/bin/mypy fracture service client/fracture_client scripts docker/healthcheck.py
 
-test: venv web-vendor node-tools
+test: venv node-tools
 	$(VENV)/bin/pytest -q -p no:cacheprovider $(PYTEST_ARGS)
 
 bench: venv
@@ -40,4 +46,4 @@ openapi: venv
 	$(PY) -m service.openapi
 
 clean:
-	rm -rf $(VENV) tests/tools/node_modules service/web/node_modules service/web/vendor
+	rm -rf $(VENV) tests/tools/node_modules service/web/node_modules

@@ -98,8 +98,8 @@ def mount_static(app: FastAPI) -> None:
     if not (WEB_DIR / "vendor" / "three.module.js").is_file():
         event(
             log,
-            "page vendor files missing: the page cannot load three.js; run `make web-vendor` "
-            "(before building a wheel, which ships service/web/vendor/)",
+            "page vendor files missing: the page works without its 3D view; service/web/vendor/ is "
+            "committed and packaged, so this install is incomplete (reinstall, or bash service/web/install.sh)",
             logging.WARNING,
             path=str(WEB_DIR / "vendor"),
         )

@@ -1,13 +1,11 @@
 // The upload page: pick a mesh, preview and check it, set options, submit, follow the job, show
 // the pieces. State lives in `state` (also window.fracture, for debugging and the browser tests).
 
-import { Quaternion, Vector3 } from 'three';
-import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+// Nothing here imports three.js: the 3D part (view3d.js) is loaded on its own, so that the page
+// still uploads and fractures when it cannot be (state.three stays null, and the page says why).
+
 import * as api from './api.js';
 import { describeProblem, formatBytes } from './errors.js';
-import { loadFile } from './loaders.js';
-import { analyseObject } from './meshcheck.js';
-import { Viewer, webglAvailable } from './viewer.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -33,6 +31,7 @@ const state = {
   file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
   sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
   abort: null, retryTimer: null, progressLog: [], pendingAuthRetry: null, objectUrls: [],
+  three: null, threeError: null,
 };
 window.fracture = state;
 
@@ -212,12 +211,20 @@ async function selectFile(file) {
   $('submit').disabled = false;
   document.body.dataset.preview = 'loading';
   setState('ready');
+  const three = await state.threeReady;
+  if (state.file !== file) return;
+  if (!three) {
+    $('info-triangles').textContent = '–';
+    $('info-closed').textContent = 'checked on submit';
+    document.body.dataset.preview = 'unavailable';
+    return;
+  }
   try {
-    const { object, format } = await loadFile(file);
+    const { object, format } = await three.loadFile(file);
     if (state.file !== file) return;
     state.format = format;
     state.viewer?.showSource(object);
-    const a = analyseObject(object);
+    const a = three.analyseObject(object);
     state.viewer?.setOpenEdges(a.openEdgeSegments);
     state.analysis = { triangles: a.triangles, closed: a.closed, holes: a.holes, boundaryEdges: a.boundaryEdges, nonManifoldEdges: a.nonManifoldEdges };
     $('info-triangles').textContent = a.triangles.toLocaleString('en-US');
@@ -232,8 +239,7 @@ async function selectFile(file) {
       closed.textContent = `No: ${a.nonManifoldEdges} non-manifold edges. Turn on repair.`;
       closed.className = 'warn';
     }
-    const size = a.box.getSize(new Vector3());
-    const extent = Math.max(size.x, size.y, size.z) || 1;
+    const extent = Math.max(a.box.max.x - a.box.min.x, a.box.max.y - a.box.min.y, a.box.max.z - a.box.min.z) || 1;
     $('radius').value = round6(extent * 0.2);
     $('pattern-scale').value = round6(extent * 0.5);
     $('viewer-empty').hidden = !!state.viewer;
@@ -314,8 +320,8 @@ function collectOptions() {
     const point = readPoint('ppoint', 'sites.pattern-point', errors, 'Click the model to place the pattern, or type x, y and z.');
     const scale = readNumber('pattern-scale', 'sites.scale', errors, { min: 0, minExclusive: true });
     const deg = readNumber('pattern-rotation', 'sites.rotation', errors, {});
-    const q = new Quaternion().setFromAxisAngle(new Vector3(0, 1, 0), ((deg || 0) * Math.PI) / 180);
-    opts.sites = { mode: 'pattern', name, point, scale, rotation: [q.x, q.y, q.z, q.w].map(round6) };
+    const half = ((deg || 0) * Math.PI) / 360; // a turn about y: the quaternion (0, sin ½θ, 0, cos ½θ)
+    opts.sites = { mode: 'pattern', name, point, scale, rotation: [0, Math.sin(half), 0, Math.cos(half)].map(round6) };
   }
   opts.gap = readNumber('gap', 'gap', errors, { min: 0 });
   opts.min_piece_volume = readNumber('min-volume', 'min_piece_volume', errors, { min: 0, max: 0.999999 });
@@ -641,9 +647,10 @@ async function showResult(job) {
       $('preview-caption').textContent = 'Exploded preview rendered by the server';
     }).catch((err) => { $('preview-caption').textContent = `No preview image (${err.message}).`; }));
   }
-  if (state.viewer) {
+  if (!state.viewer) document.body.dataset.scene = 'unavailable';
+  else {
     tasks.push(api.getArrayBuffer(api.jobLink(job, 'scene'))
-      .then((buf) => new GLTFLoader().parseAsync(buf, ''))
+      .then((buf) => new state.three.GLTFLoader().parseAsync(buf, ''))
       .then((gltf) => {
         const interior = opts.interior || {};
         const found = state.viewer.showPieces(gltf.scene, pieces, {
@@ -666,12 +673,25 @@ async function showResult(job) {
 
 // ---------------------------------------------------------------- wiring
 
-function init() {
-  setState('empty');
-  document.body.dataset.preview = 'none';
-  if (webglAvailable()) {
+/** The 3D part (three.js): the module, or null when it cannot be loaded (the page says why). */
+async function load3d() {
+  let three;
+  try {
+    three = await import('./view3d.js');
+  } catch (err) {
+    state.threeError = String(err?.message || err);
+    document.body.dataset.three = 'missing';
+    $('view').hidden = true;
+    $('viewer-empty').textContent = 'No 3D view: the page’s three.js modules (/static/vendor/) could not be loaded. '
+      + 'You can still upload and fracture; the server checks the file.';
+    $('viewer-hint').textContent = 'The 3D view is off because three.js could not be loaded.';
+    return null;
+  }
+  state.three = three;
+  document.body.dataset.three = 'loaded';
+  if (three.webglAvailable()) {
     try {
-      state.viewer = new Viewer($('view'), { onPick, onHoverPiece: (i) => highlightPiece(i) });
+      state.viewer = new three.Viewer($('view'), { onPick, onHoverPiece: (i) => highlightPiece(i) });
     } catch (err) {
       console.error(err);
     }
@@ -680,6 +700,14 @@ function init() {
     $('view').hidden = true;
     $('viewer-empty').textContent = 'This browser cannot show 3D (WebGL is off). You can still upload and fracture.';
   }
+  applyMode();
+  return three;
+}
+
+function init() {
+  setState('empty');
+  document.body.dataset.preview = 'none';
+  state.threeReady = load3d();
 
   const input = $('file');
   input.addEventListener('change', () => selectFile(input.files[0]));
@@ -705,7 +733,7 @@ function init() {
     $(id).addEventListener('input', updateMarkers);
   }
   $('point-centre').addEventListener('click', () => {
-    const c = state.viewer?.centre() || new Vector3();
+    const c = state.viewer?.centre() || { x: 0, y: 0, z: 0 };
     ['x', 'y', 'z'].forEach((k) => { $(`point-${k}`).value = round5(c[k]); });
     updateMarkers();
   });

@@ -1,8 +1,7 @@
 """Browser tests of the upload page: the real service on a free local port, Debian's Chromium
 driven by Playwright (its own browser download does not work here).
 
-Skipped, with the reason, when Chromium, Playwright or the vendored three.js
-(``bash service/web/install.sh``) is missing. ``FRACTURE_TEST_BASE_URL`` points the tests at a
+Skipped, with the reason, when Chromium or Playwright is missing. ``FRACTURE_TEST_BASE_URL`` points the tests at a
 service that is already running instead of starting one. Screenshots go to
 ``$FRACTURE_TEST_ARTIFACTS/web`` (default ``artifacts/web`` in the repository root).
 """
@@ -48,7 +47,7 @@ def _requirements() -> str | None:
     if not CHROMIUM.exists():
         return f"{CHROMIUM} is missing (apt-get install -y chromium)"
     if not (VENDOR / "three.module.js").is_file():
-        return "service/web/vendor is missing (bash service/web/install.sh)"
+        return "service/web/vendor is missing: it is committed, so this checkout is incomplete"
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:

@@ -1,5 +1,6 @@
 """The page's modules without a browser: syntax (node --check), local-only references, and the
-pure parts (problem messages, closedness check) run under Node against the installed three.js."""
+pure parts (problem messages, closedness check) run under Node against the committed three.js
+(``service/web/vendor/``, resolved as the page's import map does)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,28 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 WEB = Path(__file__).resolve().parents[2] / "service" / "web"
 MODULES = sorted(WEB.glob("*.js"))
 NODE = shutil.which("node")
+#: what a module imports: ``import ... 'x'``, ``export ... from 'x'`` and ``import('x')``
+IMPORTS = re.compile(
+    r"""^\s*(?:import\b[^'"]*|export\b[^'"]*\bfrom\s*)['"]([^'"]+)['"]|\bimport\(\s*['"]([^'"]+)['"]\s*\)""", re.M
+)
+#: a Node resolve hook doing what index.html's import map does for the browser
+IMPORT_MAP_HOOK = """
+export async function resolve(spec, context, next) {
+  const vendor = process.env.FRACTURE_VENDOR_URL;
+  if (spec === 'three') return { url: new URL('three.module.js', vendor).href, shortCircuit: true };
+  if (spec.startsWith('three/addons/')) {
+    return { url: new URL(`addons/${spec.slice(13)}`, vendor).href, shortCircuit: true };
+  }
+  return next(spec, context);
+}
+"""
 
 
 def test_index_references_only_local_files() -> None:
@@ -29,24 +46,62 @@ def test_index_references_only_local_files() -> None:
 
 
 def test_modules_import_only_the_import_map_and_local_files() -> None:
+    seen = set()
     for path in MODULES:
-        for spec in re.findall(r"^\s*import\b[^'\"]*['\"]([^'\"]+)['\"]", path.read_text(), re.M):
+        for static, dynamic in IMPORTS.findall(path.read_text()):
+            spec = static or dynamic
+            seen.add(spec)
             if spec.startswith("./"):
                 assert (WEB / spec).is_file(), f"{path.name}: {spec}"
             else:
                 assert spec == "three" or spec.startswith("three/addons/"), f"{path.name}: {spec}"
-                if spec.startswith("three/addons/") and (WEB / "vendor").is_dir():
+                if spec.startswith("three/addons/"):
                     target = WEB / "vendor" / "addons" / spec.removeprefix("three/addons/")
                     assert target.is_file(), f"{path.name} imports {spec}, which install.sh does not vendor"
+    assert {"three", "./view3d.js", "./api.js"} <= seen, seen
 
 
-def _node(script: str) -> str:
+def test_app_loads_three_only_through_view3d() -> None:
+    """app.js and what it imports statically need no three.js: the page works without its 3D view."""
+    static: set[str] = set()
+    todo = ["app.js"]
+    while todo:
+        name = todo.pop()
+        for spec, dynamic in IMPORTS.findall((WEB / name).read_text()):
+            if dynamic or not spec:
+                continue
+            assert not spec.startswith("three"), f"{name} imports {spec} statically"
+            if spec.removeprefix("./") not in static:
+                static.add(spec.removeprefix("./"))
+                todo.append(spec.removeprefix("./"))
+    assert "view3d.js" not in static and "viewer.js" not in static, static
+    assert "./view3d.js" in [d for _, d in IMPORTS.findall((WEB / "app.js").read_text())]
+
+
+@pytest.fixture(scope="module")
+def node_import_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A module that registers IMPORT_MAP_HOOK, for ``node --import``."""
+    folder = tmp_path_factory.mktemp("node-hooks")
+    (folder / "hooks.mjs").write_text(IMPORT_MAP_HOOK)
+    register = folder / "register.mjs"
+    register.write_text(
+        "import { register } from 'node:module';\n"
+        f"register({json.dumps((folder / 'hooks.mjs').as_uri())});\n"
+    )
+    return register
+
+
+def _node(script: str, register: Path) -> str:
     if NODE is None:
         pytest.skip("node is not installed")
-    if not (WEB / "node_modules" / "three").is_dir():
-        pytest.skip("service/web/node_modules is missing (bash service/web/install.sh)")
+    env: dict[str, Any] = {"PATH": str(Path(NODE).parent), "FRACTURE_VENDOR_URL": (WEB / "vendor").as_uri() + "/"}
     out = subprocess.run(
-        [NODE, "--input-type=module", "-e", script], cwd=WEB, capture_output=True, text=True, timeout=60
+        [NODE, "--import", register.as_uri(), "--input-type=module", "-e", script],
+        cwd=WEB,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
     )
     assert out.returncode == 0, out.stderr
     return out.stdout
@@ -60,7 +115,7 @@ def test_module_syntax(path: Path) -> None:
     assert out.returncode == 0, out.stderr
 
 
-def test_problem_messages() -> None:
+def test_problem_messages(node_import_map: Path) -> None:
     cases = {
         "closed": {"code": "mesh-not-closed", "detail": "mesh is not closed", "holes": 3, "boundary_edges": 412},
         "type_only": {"type": "/problems/mesh-not-closed", "details": {"holes": 1, "boundary_edges": 3}},
@@ -120,7 +175,7 @@ def test_problem_messages() -> None:
         "out.pattern_point = fieldKey('sites.pattern.point.1', 'pattern');\n"
         "console.log(JSON.stringify(out));\n"
     )
-    out = json.loads(_node(script))
+    out = json.loads(_node(script, node_import_map))
     assert out["closed"]["target"] == "file" and out["closed"]["action"] == "repair"
     assert "3 holes" in out["closed"]["message"] and "412 open edges" in out["closed"]["message"]
     assert "Repair" in out["closed"]["message"]
@@ -163,7 +218,7 @@ GENERIC_CODES = {
 }
 
 
-def test_every_problem_code_has_its_own_message() -> None:
+def test_every_problem_code_has_its_own_message(node_import_map: Path) -> None:
     """Each code the service can answer (service/problems.py) gets the page's own message."""
     from service.problems import STATUS_BY_CODE
 
@@ -178,7 +233,7 @@ def test_every_problem_code_has_its_own_message() -> None:
         "for (const [k, p] of Object.entries(cases)) out[k] = describeProblem(p, { status: p.status });\n"
         "console.log(JSON.stringify(out));\n"
     )
-    out = json.loads(_node(script))
+    out = json.loads(_node(script, node_import_map))
     generic = {code for code, d in out.items() if d["message"] == "server detail"}
     assert generic == GENERIC_CODES, "codes without a message of their own in service/web/errors.js"
     for code, d in out.items():
@@ -187,7 +242,7 @@ def test_every_problem_code_has_its_own_message() -> None:
             assert d["title"] != "SERVER TITLE", (code, d)
 
 
-def test_closedness_check() -> None:
+def test_closedness_check(node_import_map: Path) -> None:
     script = """
 import { BoxGeometry, BufferGeometry, Float32BufferAttribute, Group, Mesh } from 'three';
 import { analyseObject } from './meshcheck.js';
@@ -203,7 +258,7 @@ for (const [k, o] of Object.entries({ box: box(), open, two, strip })) {
 }
 console.log(JSON.stringify(r));
 """
-    r = json.loads(_node(script))
+    r = json.loads(_node(script, node_import_map))
     assert r["box"] == {
         "triangles": 12,
         "vertices": 8,

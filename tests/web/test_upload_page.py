@@ -687,8 +687,29 @@ def test_orbit_and_zoom_in_the_view(page: Any, service_url: str, duck: Path) -> 
     assert closer < page.evaluate(distance) < before
 
 
-def test_missing_vendor_files_are_reported(page: Any, service_url: str) -> None:
+def test_without_three_js_the_page_still_fractures(
+    page: Any, service_url: str, tmp_path: Path, artifacts: Path
+) -> None:
+    """The page's fallback when its third-party modules are missing: no 3D view, a line that says
+    why, and the upload, the fracture and the result table still work."""
     page.route("**/static/vendor/**", lambda route: route.fulfill(status=404, body="not found"))
     page.goto(service_url + "/")
-    expect(page.locator("#boot-error")).to_be_visible()
-    expect(page.locator("#boot-error")).to_contain_text("install.sh")
+    expect(page.locator("body")).to_have_attribute("data-three", "missing")
+    expect(page.locator("#boot-error")).to_be_hidden()
+    expect(page.locator("#view")).to_be_hidden()
+    expect(page.locator("#viewer-empty")).to_be_visible()
+    expect(page.locator("#viewer-empty")).to_contain_text("three.js modules")
+    expect(page.locator("#viewer-empty")).to_contain_text("You can still upload and fracture")
+    page.set_input_files("#file", str(sphere_glb(tmp_path / "sphere.glb", 2)))
+    expect(page.locator("body")).to_have_attribute("data-preview", "unavailable")
+    expect(page.locator("#info-closed")).to_have_text("checked on submit")
+    page.get_by_label("Pieces", exact=True).fill("3")
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    assert request_options(posted.value.request)["pieces"] == 3
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("body")).to_have_attribute("data-scene", "unavailable")
+    expect(page.locator("#pieces-table tbody tr")).to_have_count(3)
+    expect(page.get_by_role("link", name="Download zip")).to_be_visible()
+    expect(page.locator("#viewer-empty")).to_contain_text("three.js modules")
+    page.screenshot(path=str(artifacts / "no-three-result.png"), full_page=True)
