@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 
@@ -68,13 +69,18 @@ def main(argv: list[str] | None = None) -> int:
     if args and args[0] == "serve":
         return serve(args[1:])
     if not args or args[0] in ("-h", "--help"):
-        print(
-            "usage: fracture {serve,run,info} ...\n\n"
-            f"  serve   {SERVE_HELP}\n"
-            "  run     fracture a mesh into a zip of pieces\n"
-            "  info    what a mesh file holds and what is wrong with it\n\n"
-            "`fracture VERB --help` for a verb's options."
-        )
+        try:
+            print(
+                "usage: fracture {serve,run,info} ...\n\n"
+                f"  serve   {SERVE_HELP}\n"
+                "  run     fracture a mesh into a zip of pieces\n"
+                "  info    what a mesh file holds and what is wrong with it\n\n"
+                "`fracture VERB --help` for a verb's options.",
+                flush=True,
+            )
+        except BrokenPipeError:  # `fracture --help | head -0`: end quietly, as fracture.cli does
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 141
         return 0 if args else 2
     from fracture.cli import main as engine_main
 
