@@ -92,7 +92,9 @@ def make_env(tmp: Path, wheel: Path) -> tuple[Path, dict[str, str]]:
     (site / "suite_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     env = {"PATH": str(venv / "bin"), "HOME": str(tmp), "LANG": "C.UTF-8"}
     assert shutil.which("node", path=env["PATH"]) is None
-    where = run(python, "-c", "import fracture, service; print(service.__file__); print(fracture.__file__)", env=env)
+    where = run(
+        python, "-c", "import fracture, service; print(service.__file__); print(fracture.__file__)", cwd=tmp, env=env
+    )
     for line in where.split():
         assert Path(line).is_relative_to(venv), f"imported from outside the new environment: {line}"
     return venv, env
