@@ -1,54 +1,61 @@
-"""Engine benchmark: our fracture vs a naive one-boolean-per-cell baseline, in the same run.
+"""Engine benchmark: whole jobs against the naive script and Blender, every ratio from one run.
 
-Usage: python bench/bench_engine.py [--reps N] [--quick]
+    .venv/bin/python bench/bench_engine.py [--reps N] [--quick] [--no-process] [--no-blender]
 
-Both sides start from the same validated mesh and the same sites and end with
-every piece as arrays; ours also computes the metadata (mass properties,
-contact graph). Each case runs in a fresh subprocess so its peak RSS is its own.
-Also printed: the thesis's C++ figures (18 ms cube ×10, ~74 ms 1k tree ×10) and
-Blender Cell Fracture's fracture-call times from ../shared/peers/results/table.md
-(measured on this machine kind; the ratio is against those published medians).
+1. **In process** (each case in a fresh subprocess, so its peak RSS is its own): a whole job from
+   the GLB's bytes to the zip's bytes, ours (`fracture.fracture(...).zip_bytes()`) against the naive
+   script (`bench/naive_job.py`: trimesh load, one manifold3d boolean per Voronoi cell, trimesh GLB
+   writes, a deflated zip), on the same sites. Two columns of ours: ``job`` is what the naive script
+   also does (pieces and manifest; scene and preview off), ``full`` is the defaults (scene.glb,
+   preview.png, collision hulls). Also the kernel floor: the booleans our kernel path would make
+   (band + fans, the cells that need one), which bounds any design that keeps one boolean per cell.
+   Stages of ``full`` at the largest case: where the time goes.
+2. **Whole processes** (what a user waits for): ``fracture run`` with its defaults, ``python
+   bench/naive_job.py``, and Blender 3.4's Cell Fracture add-on (``blender -b``, import, fracture,
+   export; the peer scripts in ../shared/peers/, skipped when missing or with --no-blender), all on
+   the same seed points, medians, in the same run.
+
+Medians of interleaved repetitions; the machine is shared and noisy, so compare the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+PEERS = REPO.parent / "shared" / "peers"
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(HERE))
 
 CASES = [
     # name, mesh, pieces
     ("cube", "cube", 10),
     ("tree1k", "tree", 10),
     ("sphere20k", "ico5", 100),
-    ("sphere300k", "ico7", 100),
+    ("sphere320k", "ico7", 100),
     ("torus", "torus", 50),
-    # the Blender peer's grid
-    ("peer-cube-100", "cube", 100),
-    ("peer-ico3-100", "ico3", 100),
-    ("peer-ico5-50", "ico5", 50),
-    ("peer-torus-100", "torus", 100),
-    ("peer-tree-100", "tree", 100),
+    ("cube-100", "cube", 100),
+    ("ico3-100", "ico3", 100),
+    ("sphere20k-50", "ico5", 50),
+    ("torus-100", "torus", 100),
+    ("tree-100", "tree", 100),
 ]
-THESIS_MS = {"cube": 18.0, "tree1k": 74.0}
-# Blender 3.4 Cell Fracture, fracture call only, median of 3 (../shared/peers/results/table.md)
-BLENDER_S = {
-    "cube": 0.035,
-    "tree1k": 0.315,
-    "sphere20k": 9.694,
-    "torus": 2.844,
-    "peer-cube-100": 0.397,
-    "peer-ico3-100": 0.553,
-    "peer-ico5-50": 6.748,
-    "peer-torus-100": 4.227,
-    "peer-tree-100": 0.911,
-}
+#: whole-process rows: (case, with Blender)
+PROCESS_CASES = [("cube", True), ("sphere20k", True), ("sphere320k", False)]
+JOB_OUTPUT = {"scene": False, "preview": False}
 
 
 def make_mesh(kind: str):  # type: ignore[no-untyped-def]
@@ -78,140 +85,216 @@ def make_mesh(kind: str):  # type: ignore[no-untyped-def]
     return trimesh.Trimesh(np.asarray(mg.vert_properties)[:, :3], np.asarray(mg.tri_verts), process=True)
 
 
-def naive(vertices: np.ndarray, faces: np.ndarray, sites: np.ndarray) -> int:
-    """One full manifold3d boolean per Voronoi cell (scipy HalfspaceIntersection cells)."""
-    import manifold3d as m3d
-    from scipy.spatial import Delaunay, HalfspaceIntersection
+def glb_of(kind: str) -> bytes:
+    return bytes(make_mesh(kind).export(file_type="glb"))
 
-    mesh = m3d.Manifold(
-        m3d.Mesh(
-            vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-            tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
-        )
+
+def sites_for(glb: bytes, pieces: int, seed: int = 1) -> np.ndarray:
+    """The same sites for every side: the peers' own sampler where it exists, else ours."""
+    if (PEERS / "peer_common.py").exists():
+        sys.path.insert(0, str(PEERS))
+        import peer_common
+
+        with tempfile.NamedTemporaryFile(suffix=".glb") as fh:
+            fh.write(glb)
+            fh.flush()
+            v, f = peer_common.load_glb_triangles(fh.name)
+        return np.asarray(peer_common.sample_seed_points(v, f, pieces, seed), dtype=np.float64)
+    import fracture
+    from fracture.inside import InsideTest
+    from fracture.sites import sample_inside
+
+    surface = fracture.pipeline.validate_surface(
+        fracture.pipeline.load_asset(glb, fracture.Limits()), False, fracture.Limits()
     )
-    lo, hi = vertices.min(axis=0) - 0.05, vertices.max(axis=0) + 0.05
-    box = np.array(
-        [
-            [1, 0, 0, -hi[0]],
-            [-1, 0, 0, lo[0]],
-            [0, 1, 0, -hi[1]],
-            [0, -1, 0, lo[1]],
-            [0, 0, 1, -hi[2]],
-            [0, 0, -1, lo[2]],
-        ],
-        dtype=np.float64,
-    )
-    tri = Delaunay(sites)
-    indptr, nbrs = tri.vertex_neighbor_vertices
-    total = 0
-    for i in range(len(sites)):
-        nb = nbrs[indptr[i] : indptr[i + 1]]
-        n = sites[nb] - sites[i]
-        off = -np.einsum("ij,ij->i", n, 0.5 * (sites[nb] + sites[i]))
-        hs = np.vstack([np.hstack([n, off[:, None]]), box])
-        cell = m3d.Manifold.hull_points(HalfspaceIntersection(hs, sites[i]).intersections)
-        total += len(np.asarray((mesh ^ cell).to_mesh().tri_verts))
-    return total
+    inside = InsideTest(surface.positions, surface.welded_faces())
+    lo, hi = surface.positions.min(0), surface.positions.max(0)
+    return sample_inside(inside, lo, hi, pieces, np.random.default_rng(seed)) + surface.origin
 
 
-def kernel_floor(surface, sites: np.ndarray) -> float:  # type: ignore[no-untyped-def]
-    """Seconds for the kernel calls the cut cannot avoid: one hull and one boolean per cell that needs one.
-
-    The same band and fans our cut gives the kernel, and the same cells: those the cut decides
-    without the kernel (clear of it, or wholly inside) are left out, as the cut leaves them out.
-    No grouping, no reading back, nothing else; what is left of our time above this is Python.
-    """
-    import manifold3d as m3d
-
+def kernel_floor(glb: bytes, sites: np.ndarray) -> float:
+    """Seconds of the booleans a one-boolean-per-cell design cannot avoid (band + fans, live cells)."""
+    import fracture
+    from fracture import kernel
     from fracture.band import find_band
     from fracture.cells import voronoi_cells
     from fracture.cut import build_solid, cells_for_the_kernel, kernel_solid
     from fracture.tolerances import TOL
 
+    limits = fracture.Limits()
+    surface = fracture.pipeline.validate_surface(fracture.pipeline.load_asset(glb, limits), False, limits)
+    local = sites - surface.origin
     solid = build_solid(surface)
     extent = float(np.ptp(surface.positions, axis=0).max())
     pad = TOL.box_pad * extent
-    cells = voronoi_cells(sites, np.minimum(solid.lo, sites.min(0)) - pad, np.maximum(solid.hi, sites.max(0)) + pad)
+    cells = voronoi_cells(local, np.minimum(solid.lo, local.min(0)) - pad, np.maximum(solid.hi, local.max(0)) + pad)
     band = find_band(surface, cells, TOL.on_plane * extent)
-    kernel = kernel_solid(solid, band)
-    kernel.status()
-    _, live, _ = cells_for_the_kernel(solid, band, cells, kernel)
+    band_solid = kernel_solid(solid, band)
+    band_solid.status()
+    _, live, _ = cells_for_the_kernel(solid, band, cells, band_solid)
     t = time.perf_counter()
     for cell in live:
-        (kernel ^ m3d.Manifold.hull_points(np.ascontiguousarray(cell.vertices))).status()
+        (band_solid ^ kernel.hull(cell.vertices)).status()
     return time.perf_counter() - t
 
 
 def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
-    from fracture.options import parse_options
-    from fracture.pipeline import compute, load_asset, validate_surface
-    from fracture.validate import Limits
+    import naive_job
 
-    mesh = make_mesh(kind)
-    surface = validate_surface(load_asset(mesh, Limits()), False, Limits())
-    # identical sites for both sides: sample once with our uniform sampler
-    from fracture.inside import InsideTest
-    from fracture.sites import sample_inside
+    import fracture
 
-    inside = InsideTest(surface.positions, surface.welded_faces())
-    sites = sample_inside(inside, surface.positions.min(0), surface.positions.max(0), pieces, np.random.default_rng(1))
-    opts = parse_options({"sites": {"mode": "explicit", "points": sites.tolist()}})
-    compute(surface, opts)  # warm-up (imports, first-call costs)
-    ours, base = [], []
+    glb = glb_of(kind)
+    sites = sites_for(glb, pieces)
+    explicit = {"mode": "explicit", "points": sites.tolist()}
+    job_opts = {"sites": explicit, "output": JOB_OUTPUT}
+    full_opts = {"sites": explicit}
+    # warm-up: imports and first-call costs are not part of a job in a long-lived worker
+    fracture.fracture(glb, job_opts).zip_bytes()
+    naive_job.job(glb, sites)
+    ours, full, base = [], [], []
+    result = None
     for _ in range(reps):
         t = time.perf_counter()
-        result = compute(surface, opts)
+        result = fracture.fracture(glb, job_opts)
+        result.zip_bytes()
         ours.append(time.perf_counter() - t)
         t = time.perf_counter()
-        naive(np.asarray(mesh.vertices), np.asarray(mesh.faces), sites)
+        naive_job.job(glb, sites)
         base.append(time.perf_counter() - t)
-    floor = [kernel_floor(surface, sites) for _ in range(reps)]
-    vol = sum(i.volume for i in result.infos)
+        t = time.perf_counter()
+        fracture.fracture(glb, full_opts).zip_bytes()
+        full.append(time.perf_counter() - t)
+    floor = [kernel_floor(glb, sites) for _ in range(max(1, reps // 2))]
+    assert result is not None
+    totals = result.manifest["totals"]
+    stages: dict[str, float] = {}
+    marks: list[tuple[str, float]] = []
+    t0 = time.perf_counter()
+    staged = fracture.fracture(glb, full_opts, progress=lambda s, f: marks.append((s, time.perf_counter())))
+    t1 = time.perf_counter()
+    staged.zip_bytes()
+    marks.append(("zip", t1))
+    for (stage, a), (_, b) in zip(marks, marks[1:], strict=False):
+        stages[stage] = stages.get(stage, 0.0) + (b - a)
+    stages["zip"] = time.perf_counter() - t1
     return {
         "case": name,
-        "triangles": int(len(mesh.faces)),
+        "triangles": int(result.manifest["input"]["triangles"]),
         "pieces_requested": pieces,
-        "pieces": len(result.pieces),
+        "pieces": int(totals["pieces"]),
         "ours_ms": 1000 * statistics.median(ours),
+        "full_ms": 1000 * statistics.median(full),
         "naive_ms": 1000 * statistics.median(base),
         "floor_ms": 1000 * statistics.median(floor),
-        "volume_rel_err": abs(vol - result.solid.volume) / result.solid.volume,
+        "volume_rel_err": abs(float(totals["volume_relative_error"])),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "stages_ms": {k: round(1000 * v, 1) for k, v in stages.items()},
+        "stages_total_ms": round(1000 * (time.perf_counter() - t0), 1),
     }
+
+
+def in_process(reps: int, quick: bool) -> list[dict[str, object]]:
+    print("In process: a whole job, GLB bytes to zip bytes (medians)")
+    print(
+        f"{'case':<14}{'tris':>8}{'K':>5}{'pieces':>7}{'ours job':>10}{'naive':>9}{'naive/ours':>11}"
+        f"{'ours full':>10}{'naive/full':>11}{'floor':>8}{'vol err':>9}{'peak MB':>8}"
+    )
+    rows = []
+    for name, _, _ in CASES:
+        if quick and name == "sphere320k":
+            continue
+        n = max(1, reps // 2) if name == "sphere320k" else reps
+        out = subprocess.run(
+            [sys.executable, __file__, "--case", name, "--reps", str(n)], capture_output=True, text=True, check=True
+        )
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(r)
+        ours, full, naive = float(r["ours_ms"]), float(r["full_ms"]), float(r["naive_ms"])
+        print(
+            f"{name:<14}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}{naive:>9.1f}"
+            f"{naive / ours:>10.2f}x{full:>10.1f}{naive / full:>10.2f}x{float(r['floor_ms']):>8.1f}"
+            f"{float(r['volume_rel_err']):>9.1e}{float(r['peak_rss_mb']):>8.0f}",
+            flush=True,
+        )
+    big = rows[-1] if quick else next(r for r in rows if r["case"] == "sphere320k")
+    total = float(big["stages_total_ms"])
+    parts = ", ".join(f"{k} {v:.0f} ({100 * v / total:.0f} %)" for k, v in big["stages_ms"].items())  # type: ignore[union-attr]
+    print(f"stages of the full job at {big['case']} ({total:.0f} ms): {parts}")
+    return rows
+
+
+def _timed(cmd: list[str], cwd: Path) -> tuple[float, int]:
+    """Wall seconds and peak RSS (MB) of a whole child process."""
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd[:3])} failed:\n{proc.stderr[-2000:]}")
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return wall, int(peak)
+
+
+def whole_processes(reps: int, blender: bool, quick: bool) -> None:
+    print("\nWhole processes: what a user waits for (medians of wall time)")
+    have_blender = blender and shutil.which("blender") is not None and (PEERS / "run_blender_peer.sh").exists()
+    fracture_cmd = str(Path(sys.executable).parent / "fracture")
+    print(f"{'case':<14}{'fracture run':>13}{'naive':>8}{'naive/ours':>11}{'blender':>9}{'blender/ours':>13}")
+    for name, with_blender in PROCESS_CASES:
+        if quick and name == "sphere320k":
+            continue
+        _, kind, pieces = next(c for c in CASES if c[0] == name)
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            glb = glb_of(kind)
+            (work / "in.glb").write_bytes(glb)
+            sites = sites_for(glb, pieces)
+            (work / "sites.json").write_text(json.dumps(sites.tolist()))
+            options = json.dumps({"sites": {"mode": "explicit", "points": sites.tolist()}})
+            ours_cmd = [fracture_cmd, "run", "in.glb", "--options", options, "-o", "ours.zip"]
+            naive_cmd = [sys.executable, str(HERE / "naive_job.py"), "in.glb", "sites.json", "naive.zip"]
+            blender_cmd = ["bash", str(PEERS / "run_blender_peer.sh"), "in.glb", str(pieces), "1", str(work / "bl")]
+            ours, naive, blend = [], [], []
+            n = max(1, reps // 2) if name == "sphere320k" else reps
+            for _ in range(n):
+                ours.append(_timed(ours_cmd, work)[0])
+                naive.append(_timed(naive_cmd, work)[0])
+                if have_blender and with_blender:
+                    blend.append(_timed(blender_cmd, work)[0])
+            o, nv = statistics.median(ours), statistics.median(naive)
+            b = (
+                f"{statistics.median(blend):>8.2f}s{statistics.median(blend) / o:>12.1f}x"
+                if blend
+                else f"{'-':>9}{'-':>13}"
+            )
+            print(f"{name:<14}{o:>12.2f}s{nv:>7.2f}s{nv / o:>10.2f}x{b}", flush=True)
+
+
+def import_time() -> None:
+    probe = "import time; t = time.perf_counter(); import fracture; print(time.perf_counter() - t)"
+    times = [
+        float(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout)
+        for _ in range(5)
+    ]
+    print(f"\nimport fracture: {statistics.median(times):.3f} s (median of 5 fresh processes)")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--case", help=argparse.SUPPRESS)
-    ap.add_argument("--quick", action="store_true", help="skip the 300k-triangle case")
+    ap.add_argument("--quick", action="store_true", help="skip the 320k-triangle case")
+    ap.add_argument("--no-process", action="store_true", help="skip the whole-process rows")
+    ap.add_argument("--no-blender", action="store_true", help="skip Blender in the whole-process rows")
     a = ap.parse_args()
     if a.case:
         name, kind, pieces = next(c for c in CASES if c[0] == a.case)
         print(json.dumps(run_case(name, kind, pieces, a.reps)))
         return
-    print(
-        f"{'case':<16}{'tris':>8}{'K':>5}{'pieces':>7}{'ours ms':>10}{'naive ms':>10}{'naive/ours':>11}"
-        f"{'floor ms':>9}{'thesis/ours':>12}{'blender/ours':>13}{'vol err':>10}{'peak MB':>9}"
-    )
-    for name, _, _ in CASES:
-        if a.quick and name == "sphere300k":
-            continue
-        reps = max(1, a.reps // 2) if name == "sphere300k" else a.reps
-        out = subprocess.run(
-            [sys.executable, __file__, "--case", name, "--reps", str(reps)], capture_output=True, text=True, check=True
-        )
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        ours = float(r["ours_ms"])
-        thesis = f"{THESIS_MS[name] / ours:.1f}x" if name in THESIS_MS else "-"
-        blender = f"{1000 * BLENDER_S[name] / ours:.1f}x" if name in BLENDER_S else "-"
-        print(
-            f"{name:<16}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}"
-            f"{float(r['naive_ms']):>10.1f}{float(r['naive_ms']) / ours:>10.2f}x{float(r['floor_ms']):>9.1f}"
-            f"{thesis:>12}{blender:>13}"
-            f"{float(r['volume_rel_err']):>10.1e}{float(r['peak_rss_mb']):>9.0f}",
-            flush=True,
-        )
+    os.environ.setdefault("PYTHONHASHSEED", "0")
+    in_process(a.reps, a.quick)
+    import_time()
+    if not a.no_process:
+        whole_processes(max(1, a.reps // 2), not a.no_blender, a.quick)
 
 
 if __name__ == "__main__":
