@@ -6,6 +6,7 @@
 
 import * as api from './api.js';
 import { describeProblem, formatBytes } from './errors.js';
+import { BUILTIN, applyBounds, bounds, checkNumber, loadOptionsDescription } from './options.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -31,7 +32,7 @@ const state = {
   file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
   sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
   abort: null, retryTimer: null, progressLog: [], pendingAuthRetry: null, objectUrls: [],
-  three: null, threeError: null,
+  three: null, threeError: null, desc: null, bounds: {},
 };
 window.fracture = state;
 
@@ -258,20 +259,75 @@ async function selectFile(file) {
 
 // ---------------------------------------------------------------- options
 
-function readNumber(id, field, errors, { integer = false, min, max, minExclusive = false, required = true } = {}) {
+/**
+ * The hand-made inputs that stand for one option each: input id → [model, property, error field].
+ * Their bounds, defaults and the piece limit come from the service (GET /v1/options).
+ */
+const CORE_INPUTS = {
+  pieces: ['FractureOptions', 'pieces', 'pieces'],
+  seed: ['FractureOptions', 'seed', 'seed'],
+  gap: ['FractureOptions', 'gap', 'gap'],
+  'min-volume': ['FractureOptions', 'min_piece_volume', 'min_piece_volume'],
+  density: ['FractureOptions', 'density', 'density'],
+  simplify: ['SimplifyOptions', 'ratio', 'simplify'],
+  radius: ['ImpactSites', 'radius', 'sites.radius'],
+  'pattern-scale': ['PatternSites', 'scale', 'sites.scale'],
+};
+/** The same inputs' bounds where the service gives no schema (the engine model's, as BUILTIN). */
+const BUILTIN_BOUNDS = {
+  pieces: { integer: true, min: 2, max: BUILTIN.limits.max_pieces }, seed: { integer: true, min: 0 }, gap: { min: 0 },
+  'min-volume': { min: 0, max: 1, maxExclusive: true }, density: { min: 0, minExclusive: true },
+  simplify: { min: 0, minExclusive: true, max: 1 }, radius: { min: 0, minExclusive: true },
+  'pattern-scale': { min: 0, minExclusive: true },
+};
+
+/** The inputs' values from the defaults: those a person has not typed in yet. */
+function applyDefaults(defaults) {
+  const set = (id, v) => { const i = $(id); if (!i.dataset.edited && v != null) i.value = String(v); };
+  set('pieces', defaults.pieces);
+  set('seed', defaults.seed);
+  set('gap', defaults.gap);
+  set('min-volume', defaults.min_piece_volume);
+  set('density', defaults.density);
+  set('simplify', defaults.simplify?.ratio ?? 1);
+  if (!$('repair').dataset.edited) $('repair').checked = !!defaults.repair;
+}
+
+/** Bounds, defaults and limits from the service's description of its options (or BUILTIN). */
+function applyDescription(desc) {
+  state.desc = desc;
+  const { schema, limits } = desc;
+  for (const [id, [model, key]] of Object.entries(CORE_INPUTS)) {
+    const b = schema?.prop(model, key) ? bounds(schema.prop(model, key)) : { ...BUILTIN_BOUNDS[id] };
+    if (id === 'pieces' && limits.max_pieces != null) b.max = b.max != null ? Math.min(b.max, limits.max_pieces) : limits.max_pieces;
+    state.bounds[id] = b;
+    applyBounds($(id), b);
+  }
+  applyDefaults(desc.defaults);
+  const pb = state.bounds.pieces;
+  $('pieces-help').textContent = `${pb.min ?? 2} to ${pb.max}${desc.source === 'service' ? ' on this server' : ''}.`;
+  $('options-note').textContent = desc.note;
+  $('options-note').hidden = !desc.note;
+  document.body.dataset.options = desc.source;
+}
+
+async function loadDescription() {
+  try {
+    applyDescription(await loadOptionsDescription());
+  } catch (err) { // 401: the key prompt, then again
+    if (err instanceof api.ApiError) showProblem(err.problem, { status: err.status, retry: loadDescription });
+  }
+}
+
+function readNumber(id, field, errors, { required = true } = {}) {
   const raw = $(id).value.trim();
   if (raw === '') {
     if (required) errors.push({ field, message: 'Enter a number.' });
     return undefined;
   }
   const v = Number(raw);
-  if (!Number.isFinite(v)) { errors.push({ field, message: 'Enter a number.' }); return undefined; }
-  if (integer && !Number.isInteger(v)) { errors.push({ field, message: 'Enter a whole number.' }); return undefined; }
-  if (min != null && (minExclusive ? v <= min : v < min)) {
-    errors.push({ field, message: `Must be ${minExclusive ? 'greater than' : 'at least'} ${min}.` });
-    return undefined;
-  }
-  if (max != null && v > max) { errors.push({ field, message: `Must be at most ${max}.` }); return undefined; }
+  const problem = checkNumber(v, state.bounds[id] || BUILTIN_BOUNDS[id] || {});
+  if (problem) { errors.push({ field, message: problem }); return undefined; }
   return v;
 }
 
@@ -292,13 +348,13 @@ function parsePoints(text) {
 function collectOptions() {
   const errors = [];
   const opts = {};
-  opts.pieces = readNumber('pieces', 'pieces', errors, { integer: true, min: 2, max: 1000 });
-  opts.seed = readNumber('seed', 'seed', errors, { integer: true, min: 0 });
+  opts.pieces = readNumber('pieces', 'pieces', errors);
+  opts.seed = readNumber('seed', 'seed', errors);
   const m = mode();
   if (m === 'uniform') opts.sites = { mode: 'uniform' };
   if (m === 'impact') {
     const point = readPoint('point', 'sites.point', errors, 'Click the model to place the impact point, or type x, y and z.');
-    const radius = readNumber('radius', 'sites.radius', errors, { min: 0, minExclusive: true });
+    const radius = readNumber('radius', 'sites.radius', errors);
     opts.sites = { mode: 'impact', point, radius };
   }
   if (m === 'explicit') {
@@ -307,8 +363,11 @@ function collectOptions() {
       errors.push({ field: 'sites.points', message: 'Each line needs three numbers: x y z.' });
     } else if (points.length < 2) {
       errors.push({ field: 'sites.points', message: 'Give at least two points (click the model to add them).' });
-    } else if (points.length > 1000) {
-      errors.push({ field: 'sites.points', message: 'At most 1000 points.' });
+    } else if (points.length > state.bounds.pieces.max) {
+      errors.push({
+        field: 'sites.points',
+        message: `At most ${state.bounds.pieces.max} points${state.desc?.source === 'service' ? ' on this server' : ''} (one piece each); this is ${points.length}.`,
+      });
     } else {
       opts.pieces = points.length;
     }
@@ -318,16 +377,16 @@ function collectOptions() {
     const name = $('pattern').value;
     if (!name) errors.push({ field: 'sites.name', message: 'Choose a pattern.' });
     const point = readPoint('ppoint', 'sites.pattern-point', errors, 'Click the model to place the pattern, or type x, y and z.');
-    const scale = readNumber('pattern-scale', 'sites.scale', errors, { min: 0, minExclusive: true });
-    const deg = readNumber('pattern-rotation', 'sites.rotation', errors, {});
+    const scale = readNumber('pattern-scale', 'sites.scale', errors);
+    const deg = readNumber('pattern-rotation', 'sites.rotation', errors);
     const half = ((deg || 0) * Math.PI) / 360; // a turn about y: the quaternion (0, sin ½θ, 0, cos ½θ)
     opts.sites = { mode: 'pattern', name, point, scale, rotation: [0, Math.sin(half), 0, Math.cos(half)].map(round6) };
   }
-  opts.gap = readNumber('gap', 'gap', errors, { min: 0 });
-  opts.min_piece_volume = readNumber('min-volume', 'min_piece_volume', errors, { min: 0, max: 0.999999 });
-  const ratio = readNumber('simplify', 'simplify', errors, { min: 0, max: 1, minExclusive: true });
+  opts.gap = readNumber('gap', 'gap', errors);
+  opts.min_piece_volume = readNumber('min-volume', 'min_piece_volume', errors);
+  const ratio = readNumber('simplify', 'simplify', errors);
   opts.simplify = ratio === undefined || ratio >= 1 ? null : { ratio };
-  opts.density = readNumber('density', 'density', errors, { min: 0, minExclusive: true });
+  opts.density = readNumber('density', 'density', errors);
   opts.repair = $('repair').checked;
   return { options: opts, errors };
 }
@@ -708,6 +767,10 @@ function init() {
   setState('empty');
   document.body.dataset.preview = 'none';
   state.threeReady = load3d();
+  applyDescription({ schema: null, defaults: BUILTIN.defaults, limits: BUILTIN.limits, source: 'loading', note: '' });
+  for (const input of document.querySelectorAll('#options-form input')) {
+    input.addEventListener('input', () => { input.dataset.edited = '1'; });
+  }
 
   const input = $('file');
   input.addEventListener('change', () => selectFile(input.files[0]));
@@ -781,6 +844,7 @@ function init() {
   });
 
   applyMode();
+  state.descReady = loadDescription();
   loadPatterns();
 }
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import httpx
 import pytest
-from web_util import API_KEY, LIMITED_TRIANGLES, LIMITED_UPLOAD_BYTES
+from web_util import API_KEY, LIMITED_PIECES, LIMITED_TRIANGLES, LIMITED_UPLOAD_BYTES
 
 # the service suite's process helpers (it puts tests/engine on the path the same way)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
@@ -141,10 +141,15 @@ def keyed_service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]
 
 @pytest.fixture(scope="session")
 def limited_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    """A service with tiny limits, so that real uploads are too large (by bytes or by triangles)."""
+    """A service with tiny limits, so that real uploads are too large (by bytes or by triangles)
+    and the page's piece limit is the service's, not the engine's."""
     service = Service(
         tmp_path_factory.mktemp("web-service-limited"),
-        {"FRACTURE_MAX_UPLOAD_BYTES": str(LIMITED_UPLOAD_BYTES), "FRACTURE_MAX_TRIANGLES": str(LIMITED_TRIANGLES)},
+        {
+            "FRACTURE_MAX_UPLOAD_BYTES": str(LIMITED_UPLOAD_BYTES),
+            "FRACTURE_MAX_TRIANGLES": str(LIMITED_TRIANGLES),
+            "FRACTURE_MAX_PIECES": str(LIMITED_PIECES),
+        },
     )
     yield service
     service.stop()

@@ -85,8 +85,7 @@ def node_import_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (folder / "hooks.mjs").write_text(IMPORT_MAP_HOOK)
     register = folder / "register.mjs"
     register.write_text(
-        "import { register } from 'node:module';\n"
-        f"register({json.dumps((folder / 'hooks.mjs').as_uri())});\n"
+        f"import {{ register }} from 'node:module';\nregister({json.dumps((folder / 'hooks.mjs').as_uri())});\n"
     )
     return register
 
@@ -273,3 +272,36 @@ console.log(JSON.stringify(r));
     assert r["open"]["openEdgeSegments"] == 3 * 2 * 3
     assert r["two"]["closed"] is True and r["two"]["triangles"] == 24 and r["two"]["vertices"] == 16
     assert r["strip"]["holes"] == 1 and r["strip"]["boundaryEdges"] == 4
+
+
+def test_builtin_fallback_is_the_engines(node_import_map: Path) -> None:
+    """options.js's BUILTIN (used when a service has no GET /v1/options) is the engine's model."""
+    from fracture import options as engine
+
+    script = (
+        "import { BUILTIN, OptionSchema, bounds, checkNumber } from './options.js';\n"
+        f"const schema = new OptionSchema({json.dumps(engine.FractureOptions.model_json_schema())});\n"
+        "const b = (m, k) => bounds(schema.prop(m, k));\n"
+        "console.log(JSON.stringify({ builtin: BUILTIN,\n"
+        "  pieces: b('FractureOptions', 'pieces'), density: b('FractureOptions', 'density'),\n"
+        "  volume: b('FractureOptions', 'min_piece_volume'), rays: b('RadialParams', 'rays'),\n"
+        "  size: b('BrickParams', 'size'), noise: schema.refOf('FractureOptions', 'noise'),\n"
+        "  nullable: schema.prop('FractureOptions', 'noise').nullable,\n"
+        "  checks: [checkNumber(1, b('FractureOptions', 'min_piece_volume')),\n"
+        "           checkNumber(2.5, b('FractureOptions', 'pieces')),\n"
+        "           checkNumber(1001, b('FractureOptions', 'pieces')),\n"
+        "           checkNumber(16, b('FractureOptions', 'pieces'))] }));\n"
+    )
+    out = json.loads(_node(script, node_import_map))
+    defaults = engine.FractureOptions().model_dump(mode="json")
+    builtin = out["builtin"]
+    assert builtin["defaults"] == {k: defaults[k] for k in builtin["defaults"]}
+    assert builtin["limits"]["max_pieces"] == engine.MAX_PIECES
+    assert builtin["limits"]["max_levels"] == engine.MAX_LEVELS
+    assert out["pieces"] == {"integer": True, "min": 2, "max": engine.MAX_PIECES}
+    assert out["density"] == {"integer": False, "min": 0, "minExclusive": True}
+    assert out["volume"] == {"integer": False, "min": 0, "max": 1, "maxExclusive": True}
+    assert out["rays"]["integer"] is True and out["rays"]["min"] == 3
+    assert out["size"] == {"integer": False}  # an array's bounds are its items'
+    assert out["noise"] == "NoiseOptions" and out["nullable"] is True
+    assert out["checks"] == ["Must be less than 1.", "Enter a whole number.", "Must be at most 1000.", ""]

@@ -266,13 +266,19 @@ def test_random_bytes_show_a_file_error(
 
 
 def test_invalid_option_is_shown_next_to_its_field(page: Any, service_url: str, duck: Path) -> None:
+    """An option only the engine can judge (a gap wider than the cells: the job fails with
+    invalid-options naming ``gap``) is shown at its field, inside the folded advanced options."""
     open_page(page, service_url)
     upload(page, duck)
-    page.get_by_label("Pieces", exact=True).fill("900")  # allowed by the form, over the server's limit
+    page.get_by_text("Advanced options").click()
+    page.get_by_label("Gap", exact=True).fill("1000")
+    page.get_by_text("Advanced options").click()  # folded again: the error must open it
+    page.get_by_label("Pieces", exact=True).fill("4")
     page.get_by_role("button", name="Fracture").click()
-    expect(page.locator("#pieces-error")).to_be_visible()
-    expect(page.locator("#pieces-error")).to_contain_text("pieces")
-    expect(page.get_by_label("Pieces", exact=True)).to_have_attribute("aria-invalid", "true")
+    expect(page.locator("#gap-error")).to_be_visible(timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("#gap-error")).to_contain_text("leaves no piece")
+    expect(page.get_by_label("Gap", exact=True)).to_have_attribute("aria-invalid", "true")
+    expect(page.locator("#advanced")).to_have_attribute("open", "")
     expect(page.locator("#submit-error")).to_have_attribute("data-code", "invalid-options")
 
 
@@ -391,20 +397,16 @@ def test_draco_file_is_unsupported(page: Any, service_url: str, tmp_path: Path, 
     page.screenshot(path=str(artifacts / "problem-draco.png"), full_page=True)
 
 
-@pytest.mark.parametrize("mode", ["impact", "explicit"])
-def test_server_rejects_a_site_option(page: Any, service_url: str, duck: Path, artifacts: Path, mode: str) -> None:
-    """Site options that pass the form's checks but not the service's, shown at their field."""
+def test_server_rejects_a_site_option(page: Any, service_url: str, duck: Path, artifacts: Path) -> None:
+    """A site option that passes the form's checks but not the engine's, shown at its field."""
+    mode = "impact"
     open_page(page, service_url)
     upload(page, duck)
-    page.get_by_role("radio", name=mode.title()).check()
-    if mode == "impact":  # a point far off the model: the impact sphere misses it
-        for c in "xyz":
-            page.locator(f"#point-{c}").fill("100")
-        page.locator("#radius").fill("0.01")
-        where, field, text = "#point-error", "#point-x", "does not reach"
-    else:  # more points than the server's piece limit (500 by default; the form allows 1000)
-        page.locator("#points").fill("\n".join(f"{i * 0.001:.3f} 0.5 0" for i in range(600)))
-        where, field, text = "#points-error", "#points", "500 pieces on this server"
+    page.get_by_role("radio", name="Impact").check()
+    for c in "xyz":  # a point far off the model: the impact sphere misses it
+        page.locator(f"#point-{c}").fill("100")
+    page.locator("#radius").fill("0.01")
+    where, field, text = "#point-error", "#point-x", "does not reach"
     page.get_by_role("button", name="Fracture").click()
     expect(page.locator(where)).to_be_visible(timeout=60_000)
     expect(page.locator(where)).to_contain_text(text)

@@ -15,9 +15,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 ASSETS = Path(os.environ.get("FRACTURE_ASSETS_DIR", ROOT.parent / "shared" / "assets"))
 API_KEY = "web-test-key-0123456789abcdef"
-#: limits of the ``limited_service`` fixture: 100 KiB uploads, 1,000 triangles
+#: limits of the ``limited_service`` fixture: 100 KiB uploads, 1,000 triangles, 40 pieces
 LIMITED_UPLOAD_BYTES = 100 * 1024
 LIMITED_TRIANGLES = 1000
+LIMITED_PIECES = 40
 
 # The page's 3D view background (viewer.js BACKGROUND), to tell a drawn canvas from an empty one.
 VIEW_BACKGROUND = (0x1B, 0x1F, 0x27)
