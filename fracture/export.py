@@ -130,7 +130,8 @@ def build_outputs(
         files["scene.glb"] = GlbBuilder(mats, surface.images, embed_images=True).build(nodes)
     if options.output.preview:
         files["preview.png"] = preview(pieces, infos, surface, options)
-    files["manifest.json"] = (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode("utf-8")
+    # one line: json's C encoder does not indent, and its Python one took 20 ms for 100 pieces
+    files["manifest.json"] = (json.dumps(manifest, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8")
     return files
 
 
@@ -212,6 +213,12 @@ def _face_colours(piece: Piece, surface: Surface, options: FractureOptions, text
     return rgb
 
 
+#: entries stored as they are: images are compressed already, and GLBs (float32 positions, normals,
+#: UVs) deflate only to ~74 % of their size at ~15 % of a whole job's time (320k triangles into 100
+#: pieces: 17.0 MB stored against 12.5 MB at any zlib level from 1 to 6, 0.5-0.7 s to deflate)
+_STORED = (".glb", ".png", ".jpg", ".jpeg", ".webp", ".ktx2", ".bin")
+
+
 def zip_files(files: dict[str, bytes]) -> bytes:
     """A zip with sorted entries, fixed timestamps and permissions: same files, same bytes."""
     buf = io.BytesIO()
@@ -220,7 +227,7 @@ def zip_files(files: dict[str, bytes]) -> bytes:
             info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
             info.external_attr = 0o644 << 16
             info.create_system = 3
-            already = name.endswith((".png", ".jpg", ".webp"))
-            info.compress_type = zipfile.ZIP_STORED if already else zipfile.ZIP_DEFLATED
-            zf.writestr(info, files[name], compresslevel=6 if not already else None)
+            stored = name.endswith(_STORED)
+            info.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
+            zf.writestr(info, files[name], compresslevel=None if stored else 6)
     return buf.getvalue()

@@ -5,13 +5,11 @@ from __future__ import annotations
 import io
 
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image
 
 from .geometry import ragged_arange
 from .model import F64
 
-#: triangles whose screen box holds more pixels than this are filled by Pillow
-_BIG_PIXELS = 24
 BACKGROUND = (236, 238, 242)
 
 
@@ -33,86 +31,87 @@ def render_exploded(
         ry = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
         rx = np.array([[1, 0, 0], [0, np.cos(pitch), -np.sin(pitch)], [0, np.sin(pitch), np.cos(pitch)]])
         view = rx @ ry
-        p = tris.reshape(-1, 3) @ view.T
-        lo, hi = p.min(axis=0), p.max(axis=0)
+        # contiguous columns, corner by corner: numpy's reductions and products over the axes of
+        # (n, 3) arrays are several times slower than over whole columns (and a matrix product
+        # wakes BLAS threads that spin on a busy machine)
+        wx, wy, wz = (np.ascontiguousarray(tris[:, :, k]).reshape(-1) for k in range(3))
+        x, y, z = (view[k, 0] * wx + view[k, 1] * wy + view[k, 2] * wz for k in range(3))
+        lo = np.array([x.min(), y.min(), z.min()])
+        hi = np.array([x.max(), y.max(), z.max()])
         scale = 0.9 * min(size[0] / max(hi[0] - lo[0], 1e-12), size[1] / max(hi[1] - lo[1], 1e-12))
         centre = (lo + hi) / 2
-        xy: np.ndarray = np.empty((len(p), 2))
-        xy[:, 0] = (p[:, 0] - centre[0]) * scale + size[0] / 2
-        xy[:, 1] = size[1] / 2 - (p[:, 1] - centre[1]) * scale
-        v = p.reshape(-1, 3, 3)
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        length = np.linalg.norm(n, axis=1)
-        facing = (n[:, 2] > 0) & (length > 0)
-        n = n / np.maximum(length, 1e-300)[:, None]
-        light = np.array([0.3, 0.5, 0.81])
-        shade = 0.35 + 0.65 * np.clip(n @ light, 0, 1)
-        colour = np.clip(rgb * shade[:, None] * 255, 0, 255).astype(np.uint8)
-        _rasterise(xy.reshape(-1, 3, 2)[facing], v[facing, :, 2], colour[facing], pixels)
+        sx = ((x - centre[0]) * scale + size[0] / 2).reshape(-1, 3)
+        sy = (size[1] / 2 - (y - centre[1]) * scale).reshape(-1, 3)
+        x, y, z = x.reshape(-1, 3), y.reshape(-1, 3), z.reshape(-1, 3)
+        e1 = [c[:, 1] - c[:, 0] for c in (x, y, z)]
+        e2 = [c[:, 2] - c[:, 0] for c in (x, y, z)]
+        nx = e1[1] * e2[2] - e1[2] * e2[1]
+        ny = e1[2] * e2[0] - e1[0] * e2[2]
+        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        facing = np.flatnonzero((nz > 0) & (length > 0))
+        light = (0.3, 0.5, 0.81)
+        lit = (nx[facing] * light[0] + ny[facing] * light[1] + nz[facing] * light[2]) / length[facing]
+        shade = 0.35 + 0.65 * np.clip(lit, 0, 1)
+        colour = np.clip(rgb[facing] * shade[:, None] * 255, 0, 255).astype(np.uint8)
+        xy = np.stack([sx[facing], sy[facing]], axis=2)
+        _rasterise(xy, z[facing], colour, pixels)
     buf = io.BytesIO()
-    Image.fromarray(pixels, "RGB").save(buf, format="PNG", optimize=False)
+    # a fast zlib level: the preview is a few hundred KB either way, level 6 took 13 ms
+    Image.fromarray(pixels, "RGB").save(buf, format="PNG", optimize=False, compress_level=1)
     return buf.getvalue()
 
 
 def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> None:
-    """Fill ``pixels`` (h, w, 3) with the nearest triangle at each pixel (a z-buffer).
+    """Fill ``pixels`` (h, w, 3) with the nearest triangle at each pixel centre (a z-buffer).
 
     xy (m, 3, 2) screen corners, depth (m, 3) larger is nearer, colour (m, 3) uint8.
-    Triangles larger than a few pixels are filled by Pillow (in C) into an image of triangle
-    ids, far ones first (among themselves a painter's algorithm, by mean depth); the small
-    ones, which a big mesh has by the hundred thousand and which cost Pillow ~5 µs each from
-    Python, are sampled at pixel centres with numpy and depth-tested per pixel against
-    everything. So every triangle is drawn and none has to be thinned out (Pillow alone took
-    0.8 s for 150k triangles, left holes, and needed the rest dropped).
+    Every triangle, large or a fraction of a pixel, becomes the spans of pixel centres it covers
+    on each row it crosses (the three edge functions bound x on a row), so all of it is numpy
+    over the triangles at once; the nearest fragment of each pixel wins, through a z-buffer of
+    maxima. (Pillow's polygons, one Python call each, took 0.16 s
+    for the 13k large cut faces of a 320k-triangle sphere in 100 pieces.)
     """
     h, w = pixels.shape[:2]
     ax, ay, bx, by, cx, cy = (np.ascontiguousarray(xy[:, i, j]) for i in range(3) for j in range(2))
-    x0 = np.clip(np.ceil(np.minimum(np.minimum(ax, bx), cx) - 0.5), 0, w).astype(np.int64)
-    x1 = np.clip(np.floor(np.maximum(np.maximum(ax, bx), cx) - 0.5), -1, w - 1).astype(np.int64)
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    keep = np.flatnonzero(area != 0)
+    ax, ay, bx, by, cx, cy, area = ax[keep], ay[keep], bx[keep], by[keep], cx[keep], cy[keep], area[keep]
+    # rows whose centre (y + 0.5) lies in the triangle's y-range
     y0 = np.clip(np.ceil(np.minimum(np.minimum(ay, by), cy) - 0.5), 0, h).astype(np.int64)
     y1 = np.clip(np.floor(np.maximum(np.maximum(ay, by), cy) - 0.5), -1, h - 1).astype(np.int64)
-    nx, ny = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
-    count = nx * ny
+    rows = np.maximum(y1 - y0 + 1, 0)
+    t = np.repeat(np.arange(len(keep)), rows)
+    yc = (y0[t] + ragged_arange(rows)).astype(np.float64) + 0.5
+    # on a row, edge (p -> q) keeps the side where s * ((qx - px) * (yc - py) - (qy - py) * (x - px)) >= 0
+    sign = np.sign(area)[t]
+    lo = np.full(len(t), -np.inf)
+    hi = np.full(len(t), np.inf)
+    for px, py, qx, qy in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
+        slope = -(qy - py)[t] * sign  # coefficient of x
+        rest = ((qx - px)[t] * (yc - py[t]) + (qy - py)[t] * px[t]) * sign
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = -rest / slope
+        lo = np.where(slope > 0, np.maximum(lo, bound), lo)
+        hi = np.where(slope < 0, np.minimum(hi, bound), hi)
+        hi = np.where((slope == 0) & (rest < 0), -np.inf, hi)  # a flat edge the row lies outside of
+    x0 = np.clip(np.ceil(lo - 0.5), 0, w).astype(np.int64)
+    x1 = np.clip(np.floor(hi - 0.5), -1, w - 1).astype(np.int64)
+    span = np.maximum(x1 - x0 + 1, 0)
+    frag = np.repeat(np.arange(len(t)), span)
+    px_ = x0[frag] + ragged_arange(span)
+    tri = t[frag]
     # depth as a plane over the screen, per triangle: z(x, y) = zx * x + zy * y + z0
-    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-    safe = np.where(area == 0, 1.0, area)
-    da, db, dc = depth[:, 0], depth[:, 1], depth[:, 2]
-    zx = ((db - da) * (cy - ay) - (dc - da) * (by - ay)) / safe
-    zy = ((dc - da) * (bx - ax) - (db - da) * (cx - ax)) / safe
+    da, db, dc = (depth[keep, i] for i in range(3))
+    zx = ((db - da) * (cy - ay) - (dc - da) * (by - ay)) / area
+    zy = ((dc - da) * (bx - ax) - (db - da) * (cx - ax)) / area
     z0 = da - zx * ax - zy * ay
-    ids = np.full(h * w, -1, dtype=np.int64)
+    z = zx[tri] * (px_ + 0.5) + zy[tri] * yc[frag] + z0[tri]
+    pix = (yc[frag] - 0.5).astype(np.int64) * w + px_
+    if len(pix) == 0:
+        return
+    # the nearest fragment of each pixel wins (ties: the one drawn last, the same in every process)
     zbuf = np.full(h * w, -np.inf)
-    big = np.flatnonzero((count > _BIG_PIXELS) & (area != 0))
-    if len(big):
-        canvas = Image.new("I", (w, h), -1)
-        draw = ImageDraw.Draw(canvas)
-        far_first = big[np.argsort(depth[big].mean(axis=1), kind="stable")]
-        for k, pts in zip(far_first.tolist(), xy[far_first].tolist(), strict=True):
-            draw.polygon([(p[0], p[1]) for p in pts], fill=k, outline=k)
-        ids = np.asarray(canvas, dtype=np.int64).reshape(-1).copy()
-        hit = np.flatnonzero(ids >= 0)
-        t = ids[hit]
-        zbuf[hit] = zx[t] * (hit % w + 0.5) + zy[t] * (hit // w + 0.5) + z0[t]
-    small = np.flatnonzero((count > 0) & (count <= _BIG_PIXELS) & (area != 0))
-    if len(small):
-        t = np.repeat(small, count[small])
-        local = ragged_arange(count[small])
-        px = x0[t] + local % nx[t]
-        py = y0[t] + local // nx[t]
-        fx, fy = px + 0.5, py + 0.5
-        # edge functions, signed like the triangle's area: all >= 0 inside
-        sg = np.sign(area[t])
-        inside = ((bx[t] - ax[t]) * (fy - ay[t]) - (by[t] - ay[t]) * (fx - ax[t])) * sg >= 0
-        inside &= ((cx[t] - bx[t]) * (fy - by[t]) - (cy[t] - by[t]) * (fx - bx[t])) * sg >= 0
-        inside &= ((ax[t] - cx[t]) * (fy - cy[t]) - (ay[t] - cy[t]) * (fx - cx[t])) * sg >= 0
-        t, pix = t[inside], (py * w + px)[inside]
-        z = zx[t] * fx[inside] + zy[t] * fy[inside] + z0[t]
-        order = np.lexsort((-z, pix))  # the nearest fragment of each pixel first
-        pix, z, t = pix[order], z[order], t[order]
-        first = np.ones(len(pix), dtype=bool)  # (no fragment at all when every centre is missed)
-        first[1:] = pix[1:] != pix[:-1]
-        pix, z, t = pix[first], z[first], t[first]
-        nearer = z > zbuf[pix]
-        ids[pix[nearer]] = t[nearer]
-    drawn = np.flatnonzero(ids >= 0)
-    pixels.reshape(-1, 3)[drawn] = colour[ids[drawn]]
+    np.maximum.at(zbuf, pix, z)
+    won = np.flatnonzero(z >= zbuf[pix])
+    pixels.reshape(-1, 3)[pix[won]] = colour[keep[tri[won]]]
