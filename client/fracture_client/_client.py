@@ -11,9 +11,9 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import AsyncGenerator, Generator, Mapping
+from collections.abc import AsyncGenerator, Generator, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import httpx
 
@@ -29,26 +29,40 @@ from ._files import FileInput, to_upload
 from ._jobs import AsyncJob, AsyncProgressCallback, Job, ProgressCallback
 from ._models import (
     FractureOptions,
-    InteriorOptions,
     JobState,
     Manifest,
-    OutputOptions,
-    SimplifyOptions,
-    SiteOptions,
+    NoiseOptions,
+    OptionFields,
+    PatternInfo,
+    SavedPattern,
+    ServiceOptions,
+    StoredPattern,
     merge_options,
+    with_option_fields,
 )
 from ._result import FractureResult
 from ._streaming import ServerSentEvent, aiter_sse, iter_sse
 
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
+
 __all__ = ["AsyncFractureClient", "FractureClient"]
 
 _FRACTURES = f"{C.API_PREFIX}/fractures"
+_PATTERNS = f"{C.API_PREFIX}/patterns"
+_OPTIONS = f"{C.API_PREFIX}/options"
 
 
 def _job_path(job_id: str, suffix: str = "") -> str:
     if not job_id or "/" in job_id or job_id in (".", ".."):
         raise ValueError(f"not a job id: {job_id!r}")
     return f"{_FRACTURES}/{job_id}{suffix}"
+
+
+def _pattern_path(pattern_id: str) -> str:
+    if not pattern_id or "/" in pattern_id or pattern_id in (".", ".."):
+        raise ValueError(f"not a pattern id: {pattern_id!r}")
+    return f"{_PATTERNS}/{pattern_id}"
 
 
 def _etag_of_file(path: Path) -> str | None:
@@ -156,6 +170,42 @@ class _Endpoints:
         return RequestOptions("GET", _job_path(job_id, "/result"), headers=headers)
 
     @staticmethod
+    def _save_pattern_request(
+        sites: SavedPattern | Sequence[Sequence[float]],
+        name: str | None,
+        description: str,
+        noise: NoiseOptions | Mapping[str, Any] | None,
+    ) -> RequestOptions:
+        if isinstance(sites, SavedPattern):
+            pattern = sites
+        else:
+            pattern = SavedPattern(sites=sites, name=name, description=description or None, noise=noise)
+        # retried like any request: the pattern's id is its content hash, so a second save is a no-op
+        return RequestOptions("POST", _PATTERNS, json=pattern.to_dict())
+
+    @staticmethod
+    def _pattern_list(data: Any, response: httpx.Response | None = None) -> list[PatternInfo]:
+        items = data.get("patterns", data.get("items")) if isinstance(data, Mapping) else data
+        if not isinstance(items, list):
+            raise APIResponseValidationError("expected a list of patterns", response=response)
+        return [PatternInfo.from_dict(p) for p in items if isinstance(p, Mapping)]
+
+    @staticmethod
+    def _stored_pattern(data: Any, response: httpx.Response | None = None) -> StoredPattern:
+        if not isinstance(data, Mapping):
+            raise APIResponseValidationError("expected a saved pattern (JSON object)", response=response)
+        try:
+            return StoredPattern.from_dict(data)
+        except (TypeError, ValueError) as exc:
+            raise APIResponseValidationError(f"malformed saved pattern: {exc}", response=response) from exc
+
+    @staticmethod
+    def _options_info(data: Any, response: httpx.Response | None = None) -> ServiceOptions:
+        if not isinstance(data, Mapping):
+            raise APIResponseValidationError("expected the options description (JSON object)", response=response)
+        return ServiceOptions.from_dict(data)
+
+    @staticmethod
     def _check_event_stream(response: httpx.Response) -> None:
         ctype = response.headers.get("content-type", "")
         if "text/event-stream" not in ctype:
@@ -164,32 +214,6 @@ class _Endpoints:
                 response=response,
                 status_code=406,
             )
-
-
-def _submit_overrides(
-    pieces: int | None,
-    seed: int | None,
-    sites: SiteOptions | Mapping[str, Any] | None,
-    interior: InteriorOptions | Mapping[str, Any] | None,
-    gap: float | None,
-    min_piece_volume: float | None,
-    simplify: SimplifyOptions | Mapping[str, Any] | float | None,
-    density: float | None,
-    repair: bool | None,
-    output: OutputOptions | Mapping[str, Any] | None,
-) -> dict[str, Any]:
-    return {
-        "pieces": pieces,
-        "seed": seed,
-        "sites": sites,
-        "interior": interior,
-        "gap": gap,
-        "min_piece_volume": min_piece_volume,
-        "simplify": simplify,
-        "density": density,
-        "repair": repair,
-        "output": output,
-    }
 
 
 class FractureClient(SyncAPIClient, _Endpoints):
@@ -235,29 +259,23 @@ class FractureClient(SyncAPIClient, _Endpoints):
 
     # ---- jobs
 
+    @with_option_fields
     def submit(
         self,
         file: FileInput,
         *,
-        pieces: int | None = None,
-        seed: int | None = None,
-        sites: SiteOptions | Mapping[str, Any] | None = None,
-        interior: InteriorOptions | Mapping[str, Any] | None = None,
-        gap: float | None = None,
-        min_piece_volume: float | None = None,
-        simplify: SimplifyOptions | Mapping[str, Any] | float | None = None,
-        density: float | None = None,
-        repair: bool | None = None,
-        output: OutputOptions | Mapping[str, Any] | None = None,
         options: FractureOptions | Mapping[str, Any] | None = None,
         filename: str | None = None,
         wait: float | None = None,
         timeout: float | httpx.Timeout | None = None,
+        **option_fields: Unpack[OptionFields],
     ) -> Job:
         """Upload a mesh and start (or find) its fracture job.
 
         ``file`` is a path, bytes or a binary file object (glTF/GLB, a zip of a ``.gltf``, OBJ,
-        STL, PLY). Keyword options override those in ``options``. ``wait`` asks the service to
+        STL, PLY). The option keywords are the fields of :class:`FractureOptions` (``pieces``,
+        ``seed``, ``sites``, ``collision``, ``levels``, ``noise``…; unset: the service's default)
+        and override those in ``options``. ``wait`` asks the service to
         hold the response up to that many seconds (``Prefer: wait``), so that small jobs come
         back finished and bad input raises at once. ``job.cached`` is True when the service
         answered 200: it already had the result (or, with ``wait``, finished within it).
@@ -267,14 +285,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
         'queued'
         """
         request = self._submit_request(
-            file,
-            filename=filename,
-            options=options,
-            overrides=_submit_overrides(
-                pieces, seed, sites, interior, gap, min_piece_volume, simplify, density, repair, output
-            ),
-            wait=wait,
-            timeout=timeout,
+            file, filename=filename, options=options, overrides=option_fields, wait=wait, timeout=timeout
         )
         response = self.request(request)
         return Job(self, self._state(self.parse_json(response), response), cached=response.status_code == 200)
@@ -350,6 +361,7 @@ class FractureClient(SyncAPIClient, _Endpoints):
                 self.sleep(self.retry_delay(attempt))
                 attempt += 1
 
+    @with_option_fields
     def fracture(
         self,
         file: FileInput,
@@ -357,50 +369,63 @@ class FractureClient(SyncAPIClient, _Endpoints):
         path: str | os.PathLike[str] | None = None,
         timeout: float | None = None,
         on_progress: ProgressCallback | None = None,
-        pieces: int | None = None,
-        seed: int | None = None,
-        sites: SiteOptions | Mapping[str, Any] | None = None,
-        interior: InteriorOptions | Mapping[str, Any] | None = None,
-        gap: float | None = None,
-        min_piece_volume: float | None = None,
-        simplify: SimplifyOptions | Mapping[str, Any] | float | None = None,
-        density: float | None = None,
-        repair: bool | None = None,
-        output: OutputOptions | Mapping[str, Any] | None = None,
         options: FractureOptions | Mapping[str, Any] | None = None,
         filename: str | None = None,
+        **option_fields: Unpack[OptionFields],
     ) -> FractureResult:
-        """Submit, wait and download in one call; ``path`` keeps the zip there.
+        """Submit, wait and download in one call; ``path`` keeps the zip there. The option
+        keywords are those of :meth:`submit`.
 
         >>> with client.fracture("duck.glb", pieces=8) as result:   # doctest: +SKIP
         ...     result.save("build/duck")
         """
-        job = self.submit(
-            file,
-            pieces=pieces,
-            seed=seed,
-            sites=sites,
-            interior=interior,
-            gap=gap,
-            min_piece_volume=min_piece_volume,
-            simplify=simplify,
-            density=density,
-            repair=repair,
-            output=output,
-            options=options,
-            filename=filename,
-        )
+        job = self.submit(file, options=options, filename=filename, **option_fields)
         job.wait(timeout, on_progress=on_progress)
         return job.result(path)
 
     # ---- service
 
-    def patterns(self) -> list[dict[str, Any]]:
-        """The built-in fracture patterns (for ``PatternSites(name=…)``)."""
-        data = self.get_json(f"{C.API_PREFIX}/patterns")
-        if isinstance(data, Mapping):
-            data = data.get("patterns", data.get("items", []))
-        return [dict(p) for p in data] if isinstance(data, list) else []
+    def patterns(self) -> list[PatternInfo]:
+        """The fracture patterns this service has, built-in and saved (``GET /v1/patterns``).
+
+        >>> [p.name for p in client.patterns() if p.kind == "builtin"]   # doctest: +SKIP
+        ['brick', 'chunks', 'clustered', 'radial', 'shatter', 'slabs', 'slice', 'splinter']
+        """
+        response = self.request(RequestOptions("GET", _PATTERNS))
+        return self._pattern_list(self.parse_json(response), response)
+
+    def pattern(self, pattern_id: str) -> StoredPattern:
+        """A saved pattern with its sites (``GET /v1/patterns/{id}``)."""
+        response = self.request(RequestOptions("GET", _pattern_path(pattern_id)))
+        return self._stored_pattern(self.parse_json(response), response)
+
+    def save_pattern(
+        self,
+        sites: SavedPattern | Sequence[Sequence[float]],
+        name: str | None = None,
+        description: str = "",
+        noise: NoiseOptions | Mapping[str, Any] | None = None,
+    ) -> StoredPattern:
+        """Save a fracture pattern of your own (``POST /v1/patterns``) and use it in any job by id
+        or ``name``, like a built-in one.
+
+        ``sites`` are in the pattern's unit frame (about ±1; a job places them by point, scale and
+        rotation), or a whole :class:`SavedPattern`. ``noise`` is used by jobs that give none.
+        Saving the same sites and noise again gives the same id (and updates name and
+        description).
+
+        >>> wall = client.save_pattern([(x / 4, y / 4, 0) for x in range(-3, 4) for y in range(-3, 4)],
+        ...                            name="wall-grid")                              # doctest: +SKIP
+        >>> client.fracture("wall.glb", sites=wall.place(scale=2.0))                  # doctest: +SKIP
+        """
+        response = self.request(self._save_pattern_request(sites, name, description, noise))
+        return self._stored_pattern(self.parse_json(response), response)
+
+    def options_info(self) -> ServiceOptions:
+        """The options this service takes: their JSON schema, defaults and the service's limits
+        (``GET /v1/options``)."""
+        response = self.request(RequestOptions("GET", _OPTIONS))
+        return self._options_info(self.parse_json(response), response)
 
     def health(self) -> bool:
         """True when ``/healthz`` answers 2xx (no retries)."""
@@ -485,35 +510,20 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
             http_client=http_client,
         )
 
+    @with_option_fields
     async def submit(
         self,
         file: FileInput,
         *,
-        pieces: int | None = None,
-        seed: int | None = None,
-        sites: SiteOptions | Mapping[str, Any] | None = None,
-        interior: InteriorOptions | Mapping[str, Any] | None = None,
-        gap: float | None = None,
-        min_piece_volume: float | None = None,
-        simplify: SimplifyOptions | Mapping[str, Any] | float | None = None,
-        density: float | None = None,
-        repair: bool | None = None,
-        output: OutputOptions | Mapping[str, Any] | None = None,
         options: FractureOptions | Mapping[str, Any] | None = None,
         filename: str | None = None,
         wait: float | None = None,
         timeout: float | httpx.Timeout | None = None,
+        **option_fields: Unpack[OptionFields],
     ) -> AsyncJob:
         """Upload a mesh and start (or find) its job; see :meth:`FractureClient.submit`."""
         request = self._submit_request(
-            file,
-            filename=filename,
-            options=options,
-            overrides=_submit_overrides(
-                pieces, seed, sites, interior, gap, min_piece_volume, simplify, density, repair, output
-            ),
-            wait=wait,
-            timeout=timeout,
+            file, filename=filename, options=options, overrides=option_fields, wait=wait, timeout=timeout
         )
         response = await self.request(request)
         return AsyncJob(self, self._state(self.parse_json(response), response), cached=response.status_code == 200)
@@ -579,6 +589,7 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
                 await self.sleep(self.retry_delay(attempt))
                 attempt += 1
 
+    @with_option_fields
     async def fracture(
         self,
         file: FileInput,
@@ -586,44 +597,41 @@ class AsyncFractureClient(AsyncAPIClient, _Endpoints):
         path: str | os.PathLike[str] | None = None,
         timeout: float | None = None,
         on_progress: AsyncProgressCallback | None = None,
-        pieces: int | None = None,
-        seed: int | None = None,
-        sites: SiteOptions | Mapping[str, Any] | None = None,
-        interior: InteriorOptions | Mapping[str, Any] | None = None,
-        gap: float | None = None,
-        min_piece_volume: float | None = None,
-        simplify: SimplifyOptions | Mapping[str, Any] | float | None = None,
-        density: float | None = None,
-        repair: bool | None = None,
-        output: OutputOptions | Mapping[str, Any] | None = None,
         options: FractureOptions | Mapping[str, Any] | None = None,
         filename: str | None = None,
+        **option_fields: Unpack[OptionFields],
     ) -> FractureResult:
         """Submit, wait and download in one call; see :meth:`FractureClient.fracture`."""
-        job = await self.submit(
-            file,
-            pieces=pieces,
-            seed=seed,
-            sites=sites,
-            interior=interior,
-            gap=gap,
-            min_piece_volume=min_piece_volume,
-            simplify=simplify,
-            density=density,
-            repair=repair,
-            output=output,
-            options=options,
-            filename=filename,
-        )
+        job = await self.submit(file, options=options, filename=filename, **option_fields)
         await job.wait(timeout, on_progress=on_progress)
         return await job.result(path)
 
-    async def patterns(self) -> list[dict[str, Any]]:
-        """The built-in fracture patterns (for ``PatternSites(name=…)``)."""
-        data = await self.get_json(f"{C.API_PREFIX}/patterns")
-        if isinstance(data, Mapping):
-            data = data.get("patterns", data.get("items", []))
-        return [dict(p) for p in data] if isinstance(data, list) else []
+    async def patterns(self) -> list[PatternInfo]:
+        """The fracture patterns, built-in and saved; see :meth:`FractureClient.patterns`."""
+        response = await self.request(RequestOptions("GET", _PATTERNS))
+        return self._pattern_list(self.parse_json(response), response)
+
+    async def pattern(self, pattern_id: str) -> StoredPattern:
+        """A saved pattern with its sites; see :meth:`FractureClient.pattern`."""
+        response = await self.request(RequestOptions("GET", _pattern_path(pattern_id)))
+        return self._stored_pattern(self.parse_json(response), response)
+
+    async def save_pattern(
+        self,
+        sites: SavedPattern | Sequence[Sequence[float]],
+        name: str | None = None,
+        description: str = "",
+        noise: NoiseOptions | Mapping[str, Any] | None = None,
+    ) -> StoredPattern:
+        """Save a fracture pattern of your own; see :meth:`FractureClient.save_pattern`."""
+        response = await self.request(self._save_pattern_request(sites, name, description, noise))
+        return self._stored_pattern(self.parse_json(response), response)
+
+    async def options_info(self) -> ServiceOptions:
+        """The options this service takes, their defaults and limits; see
+        :meth:`FractureClient.options_info`."""
+        response = await self.request(RequestOptions("GET", _OPTIONS))
+        return self._options_info(self.parse_json(response), response)
 
     async def health(self) -> bool:
         """True when ``/healthz`` answers 2xx (no retries)."""

@@ -262,6 +262,40 @@ def test_manifest_parses_engine_shape() -> None:
     assert m.piece(1).neighbours[0].id == 0 and m.pieces[0].inertia is not None
 
 
+def test_manifest_parses_the_round_2_additions_typed() -> None:
+    """units, levels (level/parent/children), collision hulls, principal moments and axes, and the
+    bonds' normal and centroid are typed fields; a manifest without them (above) still parses."""
+    bond = {"id": 1, "area": 0.5, "normal": [1, 0, 0], "centroid": [0.5, 0.0, 0.0]}
+    raw = {
+        "units": {"length": "m", "mass": "kg"},
+        "pieces": [
+            {"id": 0, "level": 1, "parent": None, "children": [1, 2], "neighbours": []},
+            {
+                "id": 1,
+                "level": 2,
+                "parent": 0,
+                "children": [],
+                "collision": {"hulls": [{"vertices": 12, "volume": 0.26}], "convexity": 0.96},
+                "principal_moments": [1, 2, 3],
+                "principal_axes": [0, 0, 0, 1],
+                "neighbours": [dict(bond, id=2)],
+            },
+            {"id": 2, "level": 2, "parent": 0, "children": [], "neighbours": [dict(bond, id=1, normal=[-1, 0, 0])]},
+        ],
+    }
+    m = fc.Manifest.from_dict(raw)
+    assert m.units == fc.Units(length="m", mass="kg") and m.extra == {}
+    assert [p.id for p in m.level(2)] == [1, 2] and [p.id for p in m.children(0)] == [1, 2]
+    piece = m.piece(1)
+    assert piece.parent == 0 and piece.level == 2 and piece.extra == {}
+    assert piece.collision is not None and piece.collision.hulls[0].vertices == 12
+    assert piece.collision.convexity == 0.96 and piece.principal_axes == (0.0, 0.0, 0.0, 1.0)
+    assert piece.neighbours[0].normal == (1.0, 0.0, 0.0) and piece.neighbours[0].centroid == (0.5, 0.0, 0.0)
+    old = fc.Manifest.from_dict({"pieces": [{"id": 0, "neighbours": [{"id": 1, "area": 1.0}]}]})
+    assert old.units is None and old.pieces[0].level is None and old.pieces[0].children == ()
+    assert old.pieces[0].neighbours[0].normal is None and [p.id for p in old.level(1)] == [0]
+
+
 def test_settings_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("FRACTURE_URL", "http://example.invalid:9/")
     monkeypatch.setenv("FRACTURE_API_KEY", "k" * 20)
