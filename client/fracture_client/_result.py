@@ -15,6 +15,7 @@ from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any
 
 from ._exceptions import APIResponseValidationError, MissingDependencyError
+from ._glb import embed_resources
 from ._models import JobState, Manifest, Piece
 
 if TYPE_CHECKING:
@@ -35,6 +36,7 @@ class FractureResult:
         result = job.result()
         print(len(result.manifest.pieces), "pieces, total mass", result.manifest.total_mass)
         glb = result.piece_glb(0)              # bytes of pieces/piece_0000.glb
+        alone = result.piece_glb(0, self_contained=True)   # its textures embedded
         result.save("build/rock")              # manifest.json, scene.glb, pieces/…
         meshes = result.pieces_as_trimesh()    # needs fracture-client[trimesh]
 
@@ -136,13 +138,38 @@ class FractureResult:
             return piece.file
         return f"pieces/piece_{piece.id:04d}.glb"
 
-    def piece_glb(self, index: int) -> bytes:
+    def piece_glb(self, index: int, *, self_contained: bool = False) -> bytes:
         """GLB bytes of piece number ``index`` (origin at its centroid; place it at ``offset``).
 
-        Textures are referenced by URI relative to ``pieces/``; :meth:`save` writes them next
-        to the pieces.
+        Which is which:
+
+        - a result made with ``output.textures="shared"`` (the default): the piece GLBs reference
+          their textures as files beside them (``pieces/texture_0000.png``, stored once for all
+          pieces). ``piece_glb(i)`` gives those bytes as they are, useful next to the texture
+          files :meth:`save` writes; ``piece_glb(i, self_contained=True)`` embeds the textures
+          (a GLB that loads on its own, e.g. to upload or to hand to an engine alone);
+        - a result made with ``output.textures="embedded"``: every piece GLB carries its
+          textures already; ``self_contained`` changes nothing.
+
+        ``scene.glb`` always embeds its textures.
+
+        >>> glb = result.piece_glb(0, self_contained=True)          # doctest: +SKIP
         """
-        return self._zip.read(self.piece_name(index))
+        name = self.piece_name(index)
+        data = self._zip.read(name)
+        if not self_contained:
+            return data
+        folder = PurePosixPath(name).parent
+        return embed_resources(data, lambda uri: self._read_beside(folder, uri))
+
+    def _read_beside(self, folder: PurePosixPath, uri: str) -> bytes:
+        rel = PurePosixPath(uri)
+        if rel.is_absolute() or ".." in rel.parts:
+            raise APIResponseValidationError(f"a piece references a file outside the result: {uri!r}")
+        try:
+            return self._zip.read(str(folder / rel))
+        except KeyError as exc:
+            raise APIResponseValidationError(f"a piece references {uri!r}, which the result zip lacks") from exc
 
     def scene_glb(self) -> bytes | None:
         """All pieces in place in one GLB, or None when the job was run without it."""
