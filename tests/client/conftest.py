@@ -41,6 +41,10 @@ def _serve_command(port: int) -> list[str]:
     return [*base, "serve", "--host", "127.0.0.1", "--port", str(port), "--workers", "1"]
 
 
+class PortTaken(RuntimeError):
+    """The port was taken between choosing it and the service binding it."""
+
+
 class ServiceProcess:
     """One service process; ``url`` is where it listens."""
 
@@ -65,6 +69,17 @@ class ServiceProcess:
         return env
 
     def start(self) -> ServiceProcess:
+        # a free port can be taken by another process before the service binds it (other suites
+        # run beside this one): a new port then, a few times
+        for _ in range(3):
+            try:
+                return self._start()
+            except PortTaken:
+                self.port = _free_port()
+                self.url = f"http://127.0.0.1:{self.port}"
+        return self._start()
+
+    def _start(self) -> ServiceProcess:
         log = open(self.log_path, "ab")  # noqa: SIM115 - owned by the process for its lifetime
         self.proc = subprocess.Popen(
             _serve_command(self.port), cwd=REPO, env=self.env(), stdout=log, stderr=subprocess.STDOUT
@@ -73,6 +88,8 @@ class ServiceProcess:
         deadline = time.monotonic() + START_TIMEOUT
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
+                if "address already in use" in self.log()[-600:]:
+                    raise PortTaken(self.port)
                 raise RuntimeError(f"service exited with {self.proc.returncode}:\n{self.log()}")
             try:
                 if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:

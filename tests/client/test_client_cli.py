@@ -103,3 +103,62 @@ def test_unreachable_service_exits_4(tmp_path: Path) -> None:
 
     proc = run(Dead(), "status", "0" * 64, "--max-retries", "0", ok=False)
     assert proc.returncode == 4 and "connection" in proc.stderr.lower()
+
+
+def test_a_closed_stdout_ends_quietly(service: Any, box_file: Path) -> None:
+    """``fracture-client status ID --json | head``: stdout is a real pipe whose reader went away
+    before the output came; no BrokenPipeError traceback, the status of a process ended by SIGPIPE."""
+    job_id = run(service, "submit", str(box_file), "--pieces", "4", "--seed", "23", "--wait").stdout.split()[0]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FRACTURE_")}
+    env["FRACTURE_URL"] = service.url
+    for args in (["status", job_id, "--json"], ["manifest", job_id], ["patterns"], ["--help"]):
+        read_end, write_end = os.pipe()
+        os.close(read_end)
+        try:
+            proc = subprocess.run([*_cli(), *args], stdout=write_end, stderr=subprocess.PIPE, text=True, env=env,
+                                  timeout=120)  # fmt: skip
+        finally:
+            os.close(write_end)
+        # argparse itself swallows the error of writing --help, and ends with 0
+        assert proc.stderr == "" and proc.returncode in ((0, 141) if args == ["--help"] else (141,)), (args, proc)
+
+
+def test_round_2_option_flags_reach_the_job(service: Any, box_file: Path) -> None:
+    proc = run(service, "--json", "submit", str(box_file), "--pieces", "3", "--seed", "24", "--density", "500",
+               "--collision-mode", "none", "--no-output-preview", "--noise-amplitude", "0.02")  # fmt: skip
+    options = json.loads(proc.stdout)["options"]
+    assert options["density"] == 500 and options["collision"]["mode"] == "none"
+    assert options["output"]["preview"] is False and options["noise"]["amplitude"] == 0.02
+    assert options["min_piece_volume"] == 1e-6  # not given: the service's default
+
+
+def test_patterns_lists_the_built_in_ones(service: Any) -> None:
+    listed = json.loads(run(service, "patterns", "--json").stdout)
+    names = {p["name"] for p in listed}
+    assert {"shatter", "splinter"} <= names and all(p["sites"] > 0 for p in listed)
+    plain = run(service, "patterns").stdout
+    assert "shatter" in plain and "sites" in plain
+
+
+def test_save_a_pattern_and_use_it_by_name(service: Any, box_file: Path, tmp_path: Path) -> None:
+    pattern = tmp_path / "quarters.json"
+    sites = [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    pattern.write_text(json.dumps({"sites": sites, "description": "eight octants"}))
+    saved = run(service, "save-pattern", str(pattern), "--name", "octants", "--json", ok=False)
+    if saved.returncode != 0 and ("405" in saved.stderr or "404" in saved.stderr):
+        pytest.skip("the service has no POST /v1/patterns yet")
+    assert saved.returncode == 0, saved.stderr
+    stored = json.loads(saved.stdout)
+    assert len(stored["id"]) == 64 and stored["name"] == "octants" and len(stored["sites"]) == 8
+    again = run(service, "save-pattern", "--sites", json.dumps(sites), "--name", "octants").stdout
+    assert again.split()[0] == stored["id"]  # the same content is the same pattern
+    assert json.loads(run(service, "pattern", stored["id"]).stdout)["sites"] == stored["sites"]
+    assert any(p.get("id") == stored["id"] for p in json.loads(run(service, "patterns", "--json").stdout))
+    job = json.loads(run(service, "--json", "submit", str(box_file), "--pattern", "octants", "--pattern-scale",
+                         "0.5", "--wait").stdout)  # fmt: skip
+    assert job["status"] == "succeeded" and job["options"]["sites"]["name"] == stored["id"]
+    assert job["result"]["pieces"] == 8
+    # --pattern-file saves and uses in one go: the same content, the same id, the same job
+    again = json.loads(run(service, "--json", "submit", str(box_file), "--pattern-file", f"@{pattern}",
+                           "--pattern-scale", "0.5", "--wait").stdout)  # fmt: skip
+    assert again["id"] == job["id"]
