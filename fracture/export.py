@@ -14,6 +14,7 @@ from .io.glb import GlbBuilder, MeshPart, NodeSpec, material_json
 from .metadata import PieceInfo
 from .model import F64, INTERIOR, Material, Piece, Surface
 from .options import FractureOptions
+from .physics import Body, Joint, write_glb
 from .preview import render_exploded
 
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -102,12 +103,16 @@ def build_outputs(
     materials = _materials(surface, options)
     n_mat = len(surface.materials)
     texture_names = [f"texture_{i:04d}.{img.extension}" for i, img in enumerate(surface.images)]
+    # embedded: each piece GLB carries its own images, and the zip needs no shared copies
+    embed = options.output.textures == "embedded"
     used_images = {img for m in surface.materials for img, _ in m.textures.values()}
     for i in sorted(used_images):
-        if i < len(surface.images) and surface.images[i].data:
+        if not embed and i < len(surface.images) and surface.images[i].data:
             files[f"pieces/{texture_names[i]}"] = surface.images[i].data
+    mode = options.output.physics
     scene_nodes: list[NodeSpec] = []
-    for piece, info in zip(pieces, infos, strict=True):
+    bodies: list[Body | None] = [_body(info) for info in infos]
+    for piece, info, body in zip(pieces, infos, bodies, strict=True):
         origin = np.asarray(info.centroid)
         parts = _parts(piece, n_mat, options, surface, origin)
         node = NodeSpec(
@@ -118,21 +123,51 @@ def build_outputs(
         )
         own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)
         builder = GlbBuilder(
-            _compact([own.parts], materials), surface.images, embed_images=False, image_uris=texture_names
+            _compact([own.parts], materials), surface.images, embed_images=embed, image_uris=texture_names
         )
-        files[f"pieces/piece_{info.id:04d}.glb"] = builder.build([own], scene_name=node.name)
+        files[f"pieces/piece_{info.id:04d}.glb"] = write_glb(builder, [own], [body], mode, scene_name=node.name)
         scene_nodes.append(node)
     if options.output.scene:
         nodes = [
             NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras) for nd in scene_nodes
         ]
         mats = _compact([nd.parts for nd in nodes], materials)
-        files["scene.glb"] = GlbBuilder(mats, surface.images, embed_images=True).build(nodes)
+        joints = _joints(infos, surface) if options.output.joints else None
+        files["scene.glb"] = write_glb(GlbBuilder(mats, surface.images, embed_images=True), nodes, bodies, mode, joints)
     if options.output.preview:
         files["preview.png"] = preview(pieces, infos, surface, options)
     # one line: json's C encoder does not indent, and its Python one took 20 ms for 100 pieces
     files["manifest.json"] = (json.dumps(manifest, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8")
     return files
+
+
+def _body(info: PieceInfo) -> Body:
+    """A piece's physics in its node's space (origin at its centroid): mass, inertia, hulls."""
+    origin = np.asarray(info.centroid)
+    hulls = [(h.positions - origin, h.faces) for h in info.collider.hulls] if info.collider is not None else []
+    return Body(info.mass, info.principal, hulls)
+
+
+def _joints(infos: list[PieceInfo], surface: Surface) -> list[Joint]:
+    """Every bond once (from its lower id), as a fixed joint at its centroid."""
+    out = []
+    for info in infos:
+        for other, bond in info.bonds:
+            if other < info.id:
+                continue
+            at = np.asarray(bond.centroid)
+            at_a, at_b = at - np.asarray(info.centroid), at - np.asarray(infos[other].centroid)
+            out.append(
+                Joint(
+                    info.id,
+                    other,
+                    f"bond_{info.id:04d}_{other:04d}",
+                    (float(at_a[0]), float(at_a[1]), float(at_a[2])),
+                    (float(at_b[0]), float(at_b[1]), float(at_b[2])),
+                    tuple(surface.world(bond.centroid)),  # type: ignore[arg-type]
+                )
+            )
+    return out
 
 
 def preview(pieces: list[Piece], infos: list[PieceInfo], surface: Surface, options: FractureOptions) -> bytes:

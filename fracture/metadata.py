@@ -1,13 +1,20 @@
-"""Per-piece metadata: mass properties, areas and the contact (support) graph."""
+"""Per-piece metadata: mass properties and their principal axes, areas, the contact (support) graph
+with each bond's area, normal and centroid, and what the manifest says about them."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from .collision import Collider
 from .geometry import cross, mass_properties_many, stable_order, triangle_areas
-from .model import F64, INTERIOR, Piece
+from .model import F64, I64, INTERIOR, Piece
+from .options import FractureOptions
+from .physics import Principal, principal
+from .tolerances import TOL
 
 
 @dataclass
@@ -23,7 +30,30 @@ class PieceInfo:
     surface_area: float
     interior_area: float
     triangles: int
-    neighbours: list[dict[str, float | int]] = field(default_factory=list)
+    #: the manifest's entries, world coordinates ({"id", "area", "normal", "centroid"})
+    neighbours: list[dict[str, Any]] = field(default_factory=list)
+    principal: Principal = Principal((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+    collider: Collider | None = None
+    #: (neighbour id, the bond seen from this piece) in engine coordinates, for the GLBs' joints
+    bonds: list[tuple[int, Bond]] = field(default_factory=list)
+
+    def physics(self) -> dict[str, Any]:
+        """The manifest's physics fields of this piece (beside its mass and inertia tensor)."""
+        return {
+            "principal_moments": list(self.principal.moments),
+            "principal_axes": list(self.principal.orientation),
+            "collision": self.collider.summary() if self.collider is not None else None,
+        }
+
+
+def manifest_physics(options: FractureOptions) -> dict[str, Any]:
+    """The manifest's top-level physics fields: units, the density used, the colliders' tolerance."""
+    return {
+        "units": {"length": "m", "mass": "kg"},
+        "density": options.density,
+        # each piece vertex lies at most this × the piece's largest extent outside its collider(s)
+        "collision": {"tolerance": TOL.collider} if options.collision.mode != "none" else None,
+    }
 
 
 def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceInfo]:
@@ -54,9 +84,26 @@ def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceIn
                 surface_area=outer[k],
                 interior_area=inner_area[k],
                 triangles=len(piece.faces),
+                principal=principal(props.inertia[k]),
             )
         )
     return out
+
+
+@dataclass(frozen=True)
+class Bond:
+    """The contact of two touching pieces ``a < b``, as Blast's bonds have it."""
+
+    area: float
+    #: unit, area-weighted mean of both sides' crack-face normals, pointing from ``a`` to ``b``
+    normal: tuple[float, float, float]
+    #: the contact's area centroid; where that falls off a non-convex contact, the point of the
+    #: contact nearest to it (so that it always lies on both pieces' crack faces)
+    centroid: tuple[float, float, float]
+
+    def reversed(self) -> Bond:
+        """The same bond seen from ``b``."""
+        return Bond(self.area, (-self.normal[0], -self.normal[1], -self.normal[2]), self.centroid)
 
 
 def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
@@ -67,8 +114,82 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     with several islands each face is assigned to the island whose faces contain
     its centroid. The area is the mean of both sides' measurements.
     """
-    if not pieces:
+    contacts = _contacts(pieces)
+    return {key: float(contacts.area[k]) for key, k in contacts.index.items()}
+
+
+def bonds(pieces: list[Piece], extent: float = 1.0) -> dict[tuple[int, int], Bond]:
+    """Every touching pair's bond (area as ``contact_graph``, normal, centroid), in key order.
+
+    ``extent``: the mesh's size; a centroid farther than ``TOL.on_plane × extent`` from the contact's
+    faces is moved onto them."""
+    c = _contacts(pieces)
+    if not c.index:
         return {}
+    pair_area = np.bincount(c.face_pair, weights=c.face_area, minlength=len(c.area))
+    centroid = _sums(c.face_pair, c.face_area[:, None] * c.face_centre, len(c.area))
+    centroid /= np.maximum(pair_area, 1e-300)[:, None]
+    # from lo to hi: lo's faces point that way, hi's the other
+    sign = np.where(c.face_owner == c.lo[c.face_pair], 1.0, -1.0)
+    normal = _sums(c.face_pair, sign[:, None] * c.face_doubled, len(c.area))
+    normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+    # a non-convex contact (a plane through a concave mesh) can have its centroid off its faces
+    near = _closest_on_triangles(centroid[c.face_pair], c.face_triangles)
+    dist = np.linalg.norm(near - centroid[c.face_pair], axis=1)
+    order = np.lexsort((dist, c.face_pair))
+    first = order[np.concatenate([[True], c.face_pair[order][1:] != c.face_pair[order][:-1]])]
+    off = dist[first] > TOL.on_plane * extent
+    centroid[c.face_pair[first[off]]] = near[first[off]]
+    area, n_list, c_list = c.area.tolist(), normal.tolist(), centroid.tolist()
+    return {
+        key: Bond(area[k], (n_list[k][0], n_list[k][1], n_list[k][2]), (c_list[k][0], c_list[k][1], c_list[k][2]))
+        for key, k in c.index.items()
+    }
+
+
+def _sums(label: I64, values: F64, n: int) -> F64:
+    """Row sums of ``values`` (k, 3) by ``label`` (k,) into (n, 3)."""
+    return np.stack([np.bincount(label, weights=values[:, j], minlength=n) for j in range(3)], axis=1)
+
+
+def attach_bonds(
+    infos: list[PieceInfo], pieces: list[Piece], extent: float, world: Callable[[Any], list[float]]
+) -> None:
+    """Fill every piece's ``bonds`` and ``neighbours`` (by id) with its bonds, seen from that piece;
+    ``world`` turns an engine point into world coordinates for the manifest."""
+    for (a, b), bond in bonds(pieces, extent).items():
+        infos[a].bonds.append((b, bond))
+        infos[b].bonds.append((a, bond.reversed()))
+    for info in infos:
+        info.bonds.sort(key=lambda entry: entry[0])
+        info.neighbours = [
+            {"id": other, "area": bond.area, "normal": list(bond.normal), "centroid": world(bond.centroid)}
+            for other, bond in info.bonds
+        ]
+
+
+@dataclass
+class _Contacts:
+    """Touching pairs and the cut faces that make each contact."""
+
+    lo: I64  # (p,) the pairs, lo < hi, in key order
+    hi: I64
+    area: F64  # (p,) mean of both sides' areas
+    index: dict[tuple[int, int], int]  # (lo, hi) -> pair, in key order
+    face_pair: I64  # (f,) every face counted in a contact: its pair
+    face_owner: I64  # (f,) the piece it belongs to
+    face_area: F64  # (f,)
+    face_doubled: F64  # (f, 3) its cross product: twice its area times its unit normal
+    face_centre: F64  # (f, 3)
+    face_triangles: F64  # (f, 3, 3)
+
+
+def _contacts(pieces: list[Piece]) -> _Contacts:
+    """Every touching pair (see ``contact_graph``), with the faces that make its contact."""
+    ints, floats, vectors = np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3))
+    none = _Contacts(ints, ints, floats, {}, ints, ints, floats, vectors, vectors, np.zeros((0, 3, 3)))
+    if not pieces:
+        return none
     n_pieces = len(pieces)
     cell = np.array([p.cell for p in pieces], dtype=np.int64)
     n_cells = int(cell.max()) + 1
@@ -81,7 +202,8 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     owner = np.repeat(np.arange(n_pieces), counts)[chosen]
     positions = np.concatenate([p.positions for p in pieces])
     faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])[chosen]
-    areas = triangle_areas(positions[faces])
+    triangles = positions[faces]
+    areas = triangle_areas(triangles)
     # groups: the cut faces of piece a towards cell j, with their summed area
     key = owner * n_cells + neighbour[chosen]
     order, ks = stable_order(key)
@@ -89,6 +211,8 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     g_key = ks[bounds[:-1]]
     g_piece, g_cell = g_key // n_cells, g_key % n_cells
     g_area = np.add.reduceat(areas[order], bounds[:-1]) if len(ks) else np.zeros(0)
+    # every face's partner piece across its crack (-1: none found)
+    partner = np.full(len(chosen), -1, dtype=np.int64)
 
     # across from group (a, j): the pieces b of cell j with a group towards a's cell
     def has(b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -102,6 +226,8 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     single = per_cell[g_cell] == 1
     b_single = only[g_cell]
     ok = single & has(b_single, cell[g_piece])
+    group_of = np.repeat(np.arange(len(g_key)), np.diff(bounds))
+    partner[order] = np.where(ok[group_of], b_single[group_of], -1)
     pair_a, pair_b, pair_area = [g_piece[ok]], [b_single[ok]], [g_area[ok]]
     # several islands of cell j face the crack: each face goes to the island that contains it
     by_cell: dict[int, list[int]] = {}
@@ -113,9 +239,11 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
         candidates = [b for b in by_cell.get(j, []) if has(np.array([b]), cell[a : a + 1])[0]]
         if not candidates:
             continue
-        sel = local[order[bounds[g] : bounds[g + 1]]]
-        face_area = areas[order[bounds[g] : bounds[g + 1]]]
+        members = order[bounds[g] : bounds[g + 1]]
+        sel = local[members]
+        face_area = areas[members]
         if len(candidates) == 1:
+            partner[members] = candidates[0]
             pair_a.append(np.array([a]))
             pair_b.append(np.array([candidates[0]]))
             pair_area.append(np.array([face_area.sum()]))
@@ -129,6 +257,7 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
             q_sel = local[order[bounds[gb] : bounds[gb + 1]]]
             inside = _points_in_triangles(centroids, q.positions[q.faces[q_sel]])
             found[(found < 0) & inside] = b
+        partner[members] = found
         for b in candidates:
             area = float(face_area[found == b].sum())
             if area > 0:
@@ -138,21 +267,82 @@ def contact_graph(pieces: list[Piece]) -> dict[tuple[int, int], float]:
     ma = np.concatenate(pair_a).astype(np.int64)
     mb = np.concatenate(pair_b).astype(np.int64)
     marea = np.concatenate(pair_area).astype(np.float64)
+    if not len(ma):
+        return none
     # both sides measured the contact: the area is their mean (one side alone counts as it is)
     fwd = ma * n_pieces + mb
     rev = mb * n_pieces + ma
     by_key, fwd_sorted = stable_order(fwd)
-    at = np.minimum(np.searchsorted(fwd_sorted, rev), len(fwd) - 1) if len(fwd) else np.zeros(0, int)
-    mirrored = by_key[at] if len(fwd) else at
-    has_mirror = fwd[mirrored] == rev if len(fwd) else np.zeros(0, bool)
+    at = np.minimum(np.searchsorted(fwd_sorted, rev), len(fwd) - 1)
+    mirrored = by_key[at]
+    has_mirror = fwd[mirrored] == rev
     other = np.where(has_mirror, marea[mirrored], marea)
     keep = (ma < mb) | ~has_mirror
     lo, hi = np.minimum(ma, mb)[keep], np.maximum(ma, mb)[keep]
     mean = 0.5 * (marea[keep] + other[keep])
-    graph: dict[tuple[int, int], float] = {}
+    index: dict[tuple[int, int], int] = {}
+    rows: list[int] = []
     for k in np.lexsort((hi, lo)).tolist():
-        graph.setdefault((int(lo[k]), int(hi[k])), float(mean[k]))
-    return graph
+        pair = (int(lo[k]), int(hi[k]))
+        if pair not in index:
+            index[pair] = len(rows)
+            rows.append(k)
+    pick = np.array(rows, dtype=np.int64)
+    pair_lo, pair_hi = lo[pick], hi[pick]
+    counted = np.flatnonzero(partner >= 0)
+    f_lo, f_hi = np.minimum(owner[counted], partner[counted]), np.maximum(owner[counted], partner[counted])
+    pair_key = pair_lo * n_pieces + pair_hi
+    at = np.minimum(np.searchsorted(pair_key, f_lo * n_pieces + f_hi), len(pair_key) - 1)
+    known = pair_key[at] == f_lo * n_pieces + f_hi
+    counted, at = counted[known], at[known]
+    tri = triangles[counted]
+    return _Contacts(
+        pair_lo,
+        pair_hi,
+        mean[pick],
+        index,
+        at,
+        owner[counted],
+        areas[counted],
+        cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+        tri.mean(axis=1),
+        tri,
+    )
+
+
+def _closest_on_triangles(points: F64, tri: F64) -> F64:
+    """The point of each triangle (n, 3, 3) nearest to its point (n, 3) (Ericson's regions, vectorised)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac, ap = b - a, c - a, points - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = points - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = points - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom
+        out = a + ab * v[:, None] + ac * w[:, None]  # inside the face
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    on_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    out = np.where(on_bc[:, None], b + (c - b) * t_bc[:, None], out)
+    on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    out = np.where(on_ac[:, None], a + ac * t_ac[:, None], out)
+    on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    out = np.where(on_ab[:, None], a + ab * t_ab[:, None], out)
+    out = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, out)
+    out = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, out)
+    out = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, out)
+    # degenerate triangles (no area): their nearest corner
+    bad = ~np.isfinite(out).all(axis=1)
+    if bad.any():
+        corners = tri[bad]
+        nearest = np.argmin(np.linalg.norm(corners - points[bad, None], axis=2), axis=1)
+        out[bad] = corners[np.arange(len(corners)), nearest]
+    return out
 
 
 def _points_in_triangles(points: F64, tri: F64) -> np.ndarray:

@@ -19,13 +19,14 @@ import trimesh
 from . import __version__
 from .cells import Cell, voronoi_cells
 from .cleanup import collapse_slivers, merge_small, simplify
+from .collision import collision_shapes
 from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .interior import interior_corners
 from .io import load
-from .metadata import PieceInfo, contact_graph, piece_infos
+from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
@@ -112,7 +113,11 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
 
 
 def compute(
-    surface: Surface, options: FractureOptions, progress: Progress = _noop, saved: SavedPatterns | None = None
+    surface: Surface,
+    options: FractureOptions,
+    progress: Progress = _noop,
+    saved: SavedPatterns | None = None,
+    limits: Limits | None = None,
 ) -> Fracture:
     """Sites → cells → cut → clean-up → metadata on a validated surface."""
     solid = build_solid(surface)
@@ -140,13 +145,13 @@ def compute(
         piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale)
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)
-    for (a, b), area in sorted(contact_graph(pieces).items()):
-        infos[a].neighbours.append({"id": b, "area": area})
-        infos[b].neighbours.append({"id": a, "area": area})
-    for info in infos:
-        info.neighbours.sort(key=lambda n: n["id"])
+    attach_bonds(infos, pieces, extent, surface.world)
     progress("collision", 0.0)
-    return Fracture(surface, solid, sites, cells, pieces, infos, notes)
+    budget = limits.collision_seconds if limits is not None else None
+    colliders, more = collision_shapes(pieces, options.collision, seed=options.seed, budget_seconds=budget)
+    for info, collider in zip(infos, colliders, strict=False):
+        info.collider = collider
+    return Fracture(surface, solid, sites, cells, pieces, infos, notes + more)
 
 
 def clean_up(
@@ -180,6 +185,7 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
 
     return {
         "engine": {"name": "fracture", "version": __version__},
+        **manifest_physics(options),
         "options": options.model_dump(mode="json"),
         "input": {
             "format": source_format,
@@ -218,6 +224,7 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
                 "interior_area": i.interior_area,
                 "triangles": i.triangles,
                 "neighbours": i.neighbours,
+                **i.physics(),
             }
             for i in result.infos
         ],
@@ -243,7 +250,7 @@ def fracture(
     asset = load_asset(source, limits)
     report("validate", 0.0)
     surface = validate_surface(asset, opts.repair, limits)
-    result = compute(surface, opts, report, patterns)
+    result = compute(surface, opts, report, patterns, limits)
     manifest = manifest_of(result, opts, asset.source_format)
     report("export", 0.0)
     files = build_outputs(surface, result.pieces, result.infos, opts, manifest)

@@ -17,6 +17,9 @@ class Tolerances:
     dust_volume: float = 1e-12
     #: padding of the Voronoi bounding box around mesh and sites (× extent)
     box_pad: float = 0.05
+    #: a piece's vertex lies at most this far outside its collider (× the piece's largest extent),
+    #: read back from the float32 GLB; the colliders are built to hold them exactly, up to rounding
+    collider: float = 1e-5
 
 
 TOL = Tolerances()

@@ -34,6 +34,9 @@ class Limits:
     """Resource limits the caller (the service) imposes on one job."""
 
     max_triangles: int = 2_000_000
+    #: seconds a job may spend on convex decomposition (``collision.mode = "decompose"``); when they
+    #: run out the remaining pieces keep a single hull. None: no limit
+    collision_seconds: float | None = None
 
 
 @dataclass

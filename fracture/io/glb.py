@@ -1,4 +1,5 @@
-"""A small deterministic GLB writer (core glTF 2.0 only).
+"""A small deterministic GLB writer: core glTF 2.0, plus the nodes, meshes and document
+extensions that an extension's writer (``fracture.physics``) hands it as JSON.
 
 Same inputs give the same bytes: no timestamps, sorted JSON keys, fixed padding.
 """
@@ -54,6 +55,8 @@ class GlbBuilder:
         self.images = images
         self.embed_images = embed_images
         self.image_uris = image_uris or []
+        self.meshes: list[dict[str, Any]] = []
+        self.nodes: list[dict[str, Any]] = []
 
     def _view(self, data: bytes, target: int | None) -> int:
         while len(self.bin) % 4:
@@ -88,46 +91,67 @@ class GlbBuilder:
         self.accessors.append(acc)
         return len(self.accessors) - 1
 
-    def build(self, nodes: list[NodeSpec], *, scene_name: str = "pieces") -> bytes:
-        meshes: list[dict[str, Any]] = []
-        gl_nodes: list[dict[str, Any]] = []
-        used_materials: set[int] = set()
-        for spec in nodes:
-            prims = []
-            for part in spec.parts:
-                if len(part.faces) == 0:
-                    continue
-                attrs = {
-                    "POSITION": self._accessor(part.positions, "VEC3", bounds=True),
-                    "NORMAL": self._accessor(part.normals, "VEC3"),
+    def mesh(self, name: str, parts: list[MeshPart]) -> int | None:
+        """A drawn mesh of one primitive per part (parts without faces left out); None if none is left."""
+        prims = []
+        for part in parts:
+            if len(part.faces) == 0:
+                continue
+            attrs = {
+                "POSITION": self._accessor(part.positions, "VEC3", bounds=True),
+                "NORMAL": self._accessor(part.normals, "VEC3"),
+            }
+            if part.uvs is not None:
+                attrs["TEXCOORD_0"] = self._accessor(part.uvs, "VEC2")
+            if part.colors is not None:
+                attrs["COLOR_0"] = self._accessor(part.colors, "VEC4")
+            prims.append(
+                {
+                    "attributes": attrs,
+                    "indices": self._accessor(part.faces, "SCALAR", indices=True),
+                    "material": part.material,
+                    "mode": 4,
                 }
-                if part.uvs is not None:
-                    attrs["TEXCOORD_0"] = self._accessor(part.uvs, "VEC2")
-                if part.colors is not None:
-                    attrs["COLOR_0"] = self._accessor(part.colors, "VEC4")
-                prims.append(
-                    {
-                        "attributes": attrs,
-                        "indices": self._accessor(part.faces, "SCALAR", indices=True),
-                        "material": part.material,
-                        "mode": 4,
-                    }
-                )
-                used_materials.add(part.material)
-            node: dict[str, Any] = {"name": spec.name}
-            if prims:
-                meshes.append({"name": spec.name, "primitives": prims})
-                node["mesh"] = len(meshes) - 1
-            if any(spec.translation):
-                node["translation"] = [float(x) for x in spec.translation]
-            if spec.extras:
-                node["extras"] = spec.extras
-            gl_nodes.append(node)
+            )
+        if not prims:
+            return None
+        self.meshes.append({"name": name, "primitives": prims})
+        return len(self.meshes) - 1
+
+    def shape_mesh(self, name: str, positions: F64, faces: np.ndarray) -> int:
+        """A mesh of positions and triangles only (no normals, no material): a collision shape, which
+        only an extension references."""
+        prim = {
+            "attributes": {"POSITION": self._accessor(positions, "VEC3", bounds=True)},
+            "indices": self._accessor(faces, "SCALAR", indices=True),
+            "mode": 4,
+        }
+        self.meshes.append({"name": name, "primitives": [prim]})
+        return len(self.meshes) - 1
+
+    def node(self, node: dict[str, Any]) -> int:
+        """Add a node (its JSON, indices already resolved); its index."""
+        self.nodes.append(node)
+        return len(self.nodes) - 1
+
+    def finish(
+        self,
+        roots: list[int],
+        *,
+        scene_name: str = "pieces",
+        extensions: dict[str, Any] | None = None,
+        extensions_used: list[str] | None = None,
+    ) -> bytes:
+        """The GLB: one scene of ``roots``; nodes outside it exist only for extensions to name."""
         self.doc["scene"] = 0
-        self.doc["scenes"] = [{"name": scene_name, "nodes": list(range(len(gl_nodes)))}]
-        self.doc["nodes"] = gl_nodes
-        if meshes:
-            self.doc["meshes"] = meshes
+        self.doc["scenes"] = [{"name": scene_name, "nodes": list(roots)}]
+        self.doc["nodes"] = self.nodes
+        if self.meshes:
+            self.doc["meshes"] = self.meshes
+        if extensions:
+            self.doc["extensions"] = extensions
+        if extensions_used:
+            self.doc["extensionsUsed"] = sorted(extensions_used)
         self._write_materials()
         self.doc["accessors"] = self.accessors
         self.doc["bufferViews"] = self.views
@@ -143,6 +167,21 @@ class GlbBuilder:
         if self.bin:
             out += struct.pack("<II", len(self.bin), 0x004E4942) + self.bin
         return bytes(out)
+
+    def build(self, nodes: list[NodeSpec], *, scene_name: str = "pieces") -> bytes:
+        """A GLB of plain nodes, each a root of the scene."""
+        roots = []
+        for spec in nodes:
+            node: dict[str, Any] = {"name": spec.name}
+            mesh = self.mesh(spec.name, spec.parts)
+            if mesh is not None:
+                node["mesh"] = mesh
+            if any(spec.translation):
+                node["translation"] = [float(x) for x in spec.translation]
+            if spec.extras:
+                node["extras"] = spec.extras
+            roots.append(self.node(node))
+        return self.finish(roots, scene_name=scene_name)
 
     def _write_materials(self) -> None:
         """Materials with their textures; images embedded or referenced by URI, each once."""

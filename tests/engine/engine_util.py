@@ -176,7 +176,8 @@ class GlbMesh:
 
 
 def read_glb(data: bytes, offset: np.ndarray | None = None) -> GlbMesh:
-    """Every triangle primitive of every node (node translations only: the engine writes no others)."""
+    """Every triangle primitive of every node of the default scene (node translations only: the engine
+    writes no others; its collision-shape nodes are in no scene)."""
     doc, binary = glb_parts(data)
 
     def accessor(i: int) -> np.ndarray:
@@ -192,11 +193,16 @@ def read_glb(data: bytes, offset: np.ndarray | None = None) -> GlbMesh:
 
     mats = doc.get("materials", [])
     out = GlbMesh(doc=doc)
-    for node in doc.get("nodes", []):
+    nodes = doc.get("nodes", [])
+    walk = [(i, np.zeros(3)) for i in doc["scenes"][doc.get("scene", 0)]["nodes"]] if doc.get("scenes") else []
+    while walk:
+        index, parent = walk.pop(0)
+        node = nodes[index]
+        assert set(node) <= {"name", "mesh", "translation", "extras", "extensions", "children"}, node
+        t = parent + np.asarray(node.get("translation", [0.0, 0.0, 0.0]), dtype=np.float64)
+        walk.extend((c, t) for c in node.get("children", []))
         if "mesh" not in node:
             continue
-        assert set(node) <= {"name", "mesh", "translation", "extras"}, node
-        t = np.asarray(node.get("translation", [0.0, 0.0, 0.0]), dtype=np.float64)
         if offset is not None:
             t = t + offset
         for prim in doc["meshes"][node["mesh"]]["primitives"]:

@@ -106,7 +106,8 @@ def test_scene_holds_every_piece_in_place() -> None:
     result = fracture.fracture(generated("sphere").glb, {"pieces": 6, "seed": 2})
     unz = unzip_result(result.zip_bytes())
     scene = read_glb(unz.files["scene.glb"])
-    nodes = [n for n in scene.doc["nodes"] if "mesh" in n]
+    # the scene's roots (collision-shape nodes have meshes too, but are in no scene)
+    nodes = [scene.doc["nodes"][i] for i in scene.doc["scenes"][0]["nodes"] if "mesh" in scene.doc["nodes"][i]]
     assert len(nodes) == len(unz.pieces)
     scene_pos = np.vstack([p.positions for p in scene.prims])
     piece_pos = np.vstack([p.positions for piece in unz.pieces for p in piece.prims])

@@ -1,0 +1,273 @@
+"""Rigid-body physics of the pieces: principal inertia, and the glTF physics extensions that carry it.
+
+A piece's inertia tensor (about its centroid, kg·m²) is diagonalised once: its eigenvalues are the
+principal moments and its eigenvectors, as a rotation, the inertia's orientation. Physics loaders
+take exactly that pair (``inertiaDiagonal`` + ``inertiaOrientation``), not the tensor.
+
+The glTF side follows two drafts, chosen by ``output.physics``:
+
+- ``khr``: ``KHR_physics_rigid_bodies`` (Khronos draft, the layout of its schema with
+  ``collider.geometry``). The piece's node carries ``motion``; a collider's ``geometry`` names a
+  node (``node``) whose mesh is the hull, with ``convexHull: true``. Those hull nodes are in no
+  scene, so nothing draws them (the draft allows a geometry node outside the scene hierarchy). A
+  piece with one hull carries its collider on its own node; a decomposed piece carries one child
+  node per hull (a compound collider, as the draft builds one). Bonds become fixed joints:
+  ``physicsJoints`` holds one joint whose limits fix all three linear and angular axes, and each
+  bond is a pair of attachment nodes at the bond's centroid, one child of each piece, the first
+  carrying ``joint: {connectedNode, joint}``.
+- ``omi``: ``OMI_physics_body`` + ``OMI_physics_shape`` (what Godot 4 imports). The document's
+  ``OMI_physics_shape.shapes`` lists each hull as ``{"type": "convex", "convex": {"mesh": m}}``;
+  meshes referenced only there are never drawn. The piece's node carries ``motion`` (type
+  ``dynamic``) and, for one hull, ``collider: {shape}``; a decomposed piece has one child node per
+  hull with its collider. Bonds become ``OMI_physics_joint`` nodes at the bond centroid with
+  ``nodeA``/``nodeB`` and one document-level constraint that fixes every axis.
+
+Every length is in metres (glTF's unit), masses in kg (``density`` is kg/m³).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .io.glb import GlbBuilder, NodeSpec
+from .model import F64, I64
+
+KHR = "KHR_physics_rigid_bodies"
+OMI_BODY = "OMI_physics_body"
+OMI_SHAPE = "OMI_physics_shape"
+OMI_JOINT = "OMI_physics_joint"
+
+#: moments below this share of a piece's largest moment are raised to it: the drafts read 0 as
+#: "infinitely hard to turn", and a sliver's smallest eigenvalue can round to 0 or below
+MIN_MOMENT_RATIO = 1e-9
+
+
+@dataclass(frozen=True)
+class Principal:
+    """A piece's inertia diagonalised: ``tensor = R diag(moments) Rᵀ`` with ``R`` the rotation of
+    ``orientation`` (x, y, z, w), which turns principal-axis space into the piece's node space."""
+
+    moments: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+def principal(inertia: Any) -> Principal:
+    """Principal moments (ascending) and their orientation as a unit quaternion, of a symmetric
+    3 × 3 inertia tensor. The same tensor always gives the same floats (a canonical sign for each
+    axis, a right-handed frame, ``w ≥ 0``)."""
+    tensor = np.asarray(inertia, dtype=np.float64)
+    tensor = 0.5 * (tensor + tensor.T)
+    moments, axes = np.linalg.eigh(tensor)
+    # each axis points where its largest component is positive; then the frame is made right-handed
+    for k in range(3):
+        if axes[int(np.argmax(np.abs(axes[:, k]))), k] < 0:
+            axes[:, k] = -axes[:, k]
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] = -axes[:, 2]
+    top = float(max(moments.max(), 0.0))
+    floor = top * MIN_MOMENT_RATIO if top > 0 else np.finfo(np.float64).tiny
+    moments = np.maximum(moments, floor)
+    x, y, z, w = quaternion(axes)
+    return Principal((float(moments[0]), float(moments[1]), float(moments[2])), (x, y, z, w))
+
+
+def quaternion(rotation: F64) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w), ``w ≥ 0``, of a 3 × 3 rotation matrix (Shepperd's method)."""
+    m = np.asarray(rotation, dtype=np.float64)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
+    q /= np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+def rotation(q: Any) -> F64:
+    """The 3 × 3 rotation matrix of a unit quaternion (x, y, z, w)."""
+    x, y, z, w = (float(c) for c in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def motion(mode: str, mass: float, center_of_mass: Any, inertia: Principal) -> dict[str, Any]:
+    """The ``motion`` object of a piece's node (``center_of_mass`` in the node's space, metres)."""
+    out: dict[str, Any] = {
+        "mass": float(mass),
+        "centerOfMass": [float(c) for c in center_of_mass],
+        "inertiaDiagonal": list(inertia.moments),
+        "inertiaOrientation": list(inertia.orientation),
+    }
+    if mode == "omi":
+        out["type"] = "dynamic"
+    return out
+
+
+#: the joint description of a bond: no relative motion along or about any axis
+FIXED_KHR_JOINT: dict[str, Any] = {
+    "limits": [
+        {"linearAxes": [0, 1, 2], "min": 0.0, "max": 0.0},
+        {"angularAxes": [0, 1, 2], "min": 0.0, "max": 0.0},
+    ]
+}
+FIXED_OMI_CONSTRAINT: dict[str, Any] = {
+    "linearAxes": [0, 1, 2],
+    "angularAxes": [0, 1, 2],
+    "lowerLimit": 0.0,
+    "upperLimit": 0.0,
+}
+
+
+@dataclass
+class Body:
+    """What a GLB says about one piece's physics: in its node's space (origin at its centroid)."""
+
+    mass: float
+    inertia: Principal
+    hulls: list[tuple[F64, I64]]  # each hull's positions (k, 3) and outward faces (m, 3)
+
+
+@dataclass
+class Joint:
+    """A bond as a fixed joint between the pieces at ``a`` and ``b`` (indices into the nodes written),
+    at its centroid: ``at_a``/``at_b`` in each piece's node space, ``world`` in the scene's."""
+
+    a: int
+    b: int
+    name: str
+    at_a: tuple[float, float, float]
+    at_b: tuple[float, float, float]
+    world: tuple[float, float, float]
+
+
+def write_glb(
+    builder: GlbBuilder,
+    nodes: list[NodeSpec],
+    bodies: list[Body | None],
+    mode: str,
+    joints: list[Joint] | None = None,
+    *,
+    scene_name: str = "pieces",
+) -> bytes:
+    """A GLB of the pieces' nodes (the scene's roots), each with its body as ``mode``'s extension,
+    and the bonds as joints when ``joints`` is given."""
+    writer = _Writer(builder, mode)
+    roots = []
+    for spec, body in zip(nodes, bodies, strict=True):
+        node: dict[str, Any] = {"name": spec.name}
+        mesh = builder.mesh(spec.name, spec.parts)
+        if mesh is not None:
+            node["mesh"] = mesh
+        if any(spec.translation):
+            node["translation"] = [float(x) for x in spec.translation]
+        if spec.extras:
+            node["extras"] = spec.extras
+        index = builder.node(node)
+        roots.append(index)
+        if body is not None:
+            writer.body(index, spec.name, body)
+    for joint in joints or []:
+        roots.extend(writer.joint(roots[joint.a], roots[joint.b], joint))
+    extensions, used = writer.document()
+    return builder.finish(roots, scene_name=scene_name, extensions=extensions, extensions_used=used)
+
+
+class _Writer:
+    """One GLB's physics: the extension objects it adds to nodes, and the document-level ones."""
+
+    def __init__(self, builder: GlbBuilder, mode: str) -> None:
+        self.builder = builder
+        self.mode = mode
+        self.shapes: list[dict[str, Any]] = []  # OMI_physics_shape's
+        self.joints = False
+        self.bodies = False
+
+    @property
+    def key(self) -> str:
+        return KHR if self.mode == "khr" else OMI_BODY
+
+    def body(self, index: int, name: str, body: Body) -> None:
+        if self.mode == "none":
+            return
+        self.bodies = True
+        ext: dict[str, Any] = {"motion": motion(self.mode, body.mass, (0.0, 0.0, 0.0), body.inertia)}
+        colliders = [self._collider(f"{name}_hull_{k}", *hull) for k, hull in enumerate(body.hulls)]
+        node = self.builder.nodes[index]
+        if len(colliders) == 1:
+            ext["collider"] = colliders[0]
+        elif colliders:
+            # a compound: one collider node per hull, children of the body (no transform of their own)
+            children = [
+                self.builder.node({"name": f"{name}_collider_{k}", "extensions": {self.key: {"collider": collider}}})
+                for k, collider in enumerate(colliders)
+            ]
+            node["children"] = node.get("children", []) + children
+        node.setdefault("extensions", {})[self.key] = ext
+
+    def _collider(self, name: str, positions: F64, faces: I64) -> dict[str, Any]:
+        mesh = self.builder.shape_mesh(name, positions, faces)
+        if self.mode == "khr":
+            # the geometry's node is in no scene: only this reference reaches its mesh, nothing draws it
+            return {"geometry": {"convexHull": True, "node": self.builder.node({"name": name, "mesh": mesh})}}
+        self.shapes.append({"type": "convex", "convex": {"mesh": mesh}})
+        return {"shape": len(self.shapes) - 1}
+
+    def joint(self, a: int, b: int, joint: Joint) -> list[int]:
+        """Write one bond; the new scene roots it needs (OMI's joint nodes stand on their own)."""
+        if self.mode == "none":
+            return []
+        self.joints = True
+        nodes = self.builder.nodes
+        if self.mode == "khr":
+            # two attachment frames at the centroid, one in each body; the first names the second
+            other = self.builder.node({"name": f"{joint.name}_b", "translation": list(joint.at_b)})
+            first = self.builder.node(
+                {
+                    "name": f"{joint.name}_a",
+                    "translation": list(joint.at_a),
+                    "extensions": {KHR: {"joint": {"connectedNode": other, "joint": 0}}},
+                }
+            )
+            nodes[a]["children"] = nodes[a].get("children", []) + [first]
+            nodes[b]["children"] = nodes[b].get("children", []) + [other]
+            return []
+        ext = {"constraints": [0], "nodeA": a, "nodeB": b}
+        return [
+            self.builder.node({"name": joint.name, "translation": list(joint.world), "extensions": {OMI_JOINT: ext}})
+        ]
+
+    def document(self) -> tuple[dict[str, Any], list[str]]:
+        """The document-level extension objects and the ``extensionsUsed`` names."""
+        extensions: dict[str, Any] = {}
+        used: list[str] = []
+        if self.mode == "khr" and (self.bodies or self.joints):
+            used.append(KHR)
+            if self.joints:
+                extensions[KHR] = {"physicsJoints": [FIXED_KHR_JOINT]}
+        elif self.mode == "omi" and (self.bodies or self.joints):
+            used.append(OMI_BODY)
+            if self.shapes:
+                used.append(OMI_SHAPE)
+                extensions[OMI_SHAPE] = {"shapes": self.shapes}
+            if self.joints:
+                used.append(OMI_JOINT)
+                extensions[OMI_JOINT] = {"constraints": [FIXED_OMI_CONSTRAINT]}
+        return extensions, used
