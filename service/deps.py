@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import hmac
-from typing import Annotated
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
 
 from .config import Settings
 from .jobs.backend import JobBackend
@@ -27,6 +29,17 @@ def get_backend(request: Request) -> JobBackend:
 def get_metrics(request: Request) -> Metrics:
     metrics: Metrics = request.app.state.metrics
     return metrics
+
+
+T = TypeVar("T")
+
+
+async def call(backend: object, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` for a route: in a worker thread when the backend's calls block on I/O
+    (``blocking_io = True``, as both backends' do: SQLite and files, Redis and S3), else here."""
+    if getattr(backend, "blocking_io", False):
+        return await run_in_threadpool(fn, *args)
+    return fn(*args)
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -1,9 +1,10 @@
 """The one place that turns errors into ``application/problem+json`` (RFC 9457).
 
-Engine errors (``fracture.errors.FractureError.code``) and the service's own errors share
-one table, ``STATUS_BY_CODE``; docs/contract.md lists the same codes. The problem ``type``
-is ``/problems/<code>``. Job errors (timeout, crash, cancel) use the same shape inside the
-job resource.
+Engine errors (``fracture.errors.FractureError.code``), the job layer's
+(``service.jobs.errors.JobLayerError.code``) and the routes' own (``ServiceError``) share one
+table, ``STATUS_BY_CODE``; docs/contract.md lists the same codes. The problem ``type`` is
+``/problems/<code>``. Job errors (timeout, crash, cancel) use the same shape inside the job
+resource.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from fracture.errors import FractureError, InputError
+from fracture.errors import FractureError
 
+from .jobs.errors import JobLayerError
 from .logs import request_id_var
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -54,15 +56,6 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
     "cancelled": (409, "Job cancelled"),
     "internal-error": (500, "Internal server error"),
 }
-
-
-def _codes(cls: type[FractureError]) -> set[str]:
-    return {cls.code}.union(*(_codes(sub) for sub in cls.__subclasses__()))
-
-
-#: job error codes caused by the input (the engine's InputError family): a resubmission gives
-#: the same answer, so it is not rerun
-INPUT_ERROR_CODES = frozenset(_codes(InputError))
 
 
 class Problem(BaseModel):
@@ -131,10 +124,6 @@ class InvalidOptions(ServiceError):
 
 class InvalidRequest(ServiceError):
     code = "invalid-request"
-
-
-class QueueFull(ServiceError):
-    code = "queue-full"
 
 
 class ServiceUnavailable(ServiceError):
@@ -218,7 +207,13 @@ def install_handlers(app: FastAPI) -> None:
         assert isinstance(exc, FractureError)
         return problem_response(exc.code, exc.message, exc.details)
 
+    async def job_layer_error(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, JobLayerError)
+        retry = {"Retry-After": f"{exc.retry_after_s:g}"} if exc.retry_after_s is not None else None
+        return problem_response(exc.code, exc.message, exc.details, headers=retry)
+
     app.add_exception_handler(ServiceError, service_error)
     app.add_exception_handler(RequestValidationError, validation_error)
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(FractureError, engine_error)
+    app.add_exception_handler(JobLayerError, job_layer_error)

@@ -1,15 +1,29 @@
-"""The job record every backend keeps, and the helpers that build one."""
+"""The job record every backend keeps, and its one serializer (``job_to_record`` / ``job_from_record``).
+
+How a record changes (the job policy) is ``core``; where it is kept, the backends' business.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
+
+from fracture.errors import FractureError, InputError
 
 Status = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 TERMINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
 ARTIFACTS = ("zip", "manifest", "preview", "scene")
+
+
+def _codes(cls: type[FractureError]) -> set[str]:
+    return {cls.code}.union(*(_codes(sub) for sub in cls.__subclasses__()))
+
+
+#: job error codes caused by the input (the engine's InputError family): a resubmission gives
+#: the same answer, so it is not rerun
+INPUT_ERROR_CODES = frozenset(_codes(InputError))
 
 
 def utc_now() -> str:
@@ -43,6 +57,11 @@ class JobError:
     code: str
     message: str
     details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def caused_by_input(self) -> bool:
+        """The same input and options would fail the same way: the failure is worth remembering."""
+        return self.code in INPUT_ERROR_CODES
 
 
 def timeout_error(timeout_s: float) -> JobError:
@@ -81,6 +100,9 @@ class Job:
     error: JobError | None = None
     result: JobResult | None = None
     attempts: int = 0
+    #: bumped by every change, in the same atomic step (``core``): a subscriber drops any update
+    #: that is not newer than what it has, however late the update arrives
+    revision: int = 0
 
     @property
     def terminal(self) -> bool:
@@ -88,3 +110,18 @@ class Job:
 
     def evolve(self, **changes: Any) -> Job:
         return replace(self, **changes)
+
+
+def job_to_record(job: Job) -> dict[str, Any]:
+    """The job as plain JSON-ready data (the Redis document; the SQLite columns)."""
+    return asdict(job)
+
+
+def job_from_record(record: dict[str, Any]) -> Job:
+    """The inverse of ``job_to_record``; a record written before ``revision`` existed reads as 0."""
+    data = dict(record)
+    data["input"] = JobInput(**data["input"])
+    data["error"] = JobError(**data["error"]) if data.get("error") else None
+    data["result"] = JobResult(**data["result"]) if data.get("result") else None
+    data["revision"] = int(data.get("revision") or 0)
+    return Job(**data)

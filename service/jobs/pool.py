@@ -3,7 +3,8 @@
 Each worker has its own pipe, so the dispatcher always knows which job a worker runs: a
 worker that dies (segfault, ``os._exit``, OOM kill) fails only that job, a job past its
 deadline is killed with its worker, and a cancelled running job is killed the same way. A
-killed worker is replaced at once. Events go to a ``PoolHandler`` on the dispatcher thread.
+killed worker is replaced at once. Events go to a ``PoolHandler`` on the dispatcher thread;
+the messages on the pipes are ``protocol``'s.
 """
 
 from __future__ import annotations
@@ -16,13 +17,23 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
 from typing import Any, Protocol
 
 from ..logs import event
-from .model import timeout_error
+from .model import JobError, timeout_error
+from .protocol import (
+    FractureTask,
+    ProgressReport,
+    ProtocolError,
+    TaskFailed,
+    TaskOutcome,
+    WorkerReady,
+    decode,
+    encode,
+)
 from .worker import worker_main
 
 log = logging.getLogger("fracture.pool")
@@ -32,9 +43,8 @@ RESPAWN_BACKOFF_S = 1.0
 
 class PoolHandler(Protocol):
     def on_started(self, job_id: str) -> None: ...
-    def on_progress(self, job_id: str, payload: dict[str, Any]) -> None: ...
-    def on_done(self, job_id: str, payload: dict[str, Any]) -> None: ...
-    def on_failed(self, job_id: str, error: dict[str, Any]) -> None: ...
+    def on_progress(self, report: ProgressReport) -> None: ...
+    def on_outcome(self, outcome: TaskOutcome) -> None: ...
 
 
 @dataclass
@@ -49,12 +59,6 @@ class _Slot:
     retire: str | None = None
 
 
-@dataclass
-class Task:
-    job_id: str
-    payload: dict[str, Any] = field(default_factory=dict)
-
-
 class WorkerPool:
     def __init__(self, size: int, timeout_s: float, handler: PoolHandler, memory_limit_mb: int = 0) -> None:
         self.size = size
@@ -64,7 +68,7 @@ class WorkerPool:
         self.restarts: Callable[[str], None] = lambda reason: None
         self._ctx = mp.get_context("spawn")
         self._lock = threading.Lock()
-        self._queue: deque[Task] = deque()
+        self._queue: deque[FractureTask] = deque()
         self._slots: list[_Slot] = []
         self._kill: set[str] = set()
         self._wake_r, self._wake_w = self._ctx.Pipe(duplex=False)
@@ -77,7 +81,7 @@ class WorkerPool:
     def start(self) -> None:
         self._thread.start()
 
-    def submit(self, task: Task) -> None:
+    def submit(self, task: FractureTask) -> None:
         with self._lock:
             self._queue.append(task)
         self._wake()
@@ -177,7 +181,7 @@ class WorkerPool:
                     slot.job_id = task.job_id
                     slot.deadline = time.monotonic() + self.timeout_s
                     with contextlib.suppress(OSError):  # a dead worker: its sentinel reports it
-                        slot.conn.send(task.payload)
+                        slot.conn.send(encode(task))
                     started.append(task.job_id)
         for job_id in started:
             self._emit(self.handler.on_started, job_id)
@@ -207,22 +211,21 @@ class WorkerPool:
         """Handle every message waiting on ``slot``'s pipe; False when the pipe is closed."""
         try:
             while not slot.conn.closed and slot.conn.poll():
-                kind, job_id, payload = slot.conn.recv()
-                if kind == "ready":
-                    slot.ready, slot.pid = True, payload
-                elif job_id != slot.job_id:
+                message = decode(slot.conn.recv())
+                if isinstance(message, WorkerReady):
+                    slot.ready, slot.pid = True, message.pid
+                elif isinstance(message, FractureTask) or message.job_id != slot.job_id:
                     continue  # a late message of a job this slot no longer runs
-                elif kind == "progress":
-                    self._emit(self.handler.on_progress, job_id, payload)
+                elif isinstance(message, ProgressReport):
+                    self._emit(self.handler.on_progress, message)
                 else:
                     with self._lock:
                         slot.job_id = None
-                        if isinstance(payload, dict) and payload.get("restart"):
+                        if isinstance(message, TaskFailed) and message.restart:
                             # the worker exits after this message: give it no new job
-                            slot.ready, slot.retire = False, str(payload.get("code") or "worker-crashed")
-                    method = self.handler.on_done if kind == "done" else self.handler.on_failed
-                    self._emit(method, job_id, payload)
-        except (EOFError, OSError):
+                            slot.ready, slot.retire = False, message.error.code
+                    self._emit(self.handler.on_outcome, message)
+        except (EOFError, OSError, ProtocolError):  # a worker that talks nonsense is replaced
             return False
         return True
 
@@ -261,8 +264,7 @@ class WorkerPool:
                 self._slots[index] = self._spawn()
         if job_id is not None and not cancelled and not self._stopping:
             if reason == "job-timeout":
-                stopped = timeout_error(self.timeout_s)
-                message, details = stopped.message, dict(stopped.details)
+                error = timeout_error(self.timeout_s)
             else:
                 message = "the worker running this job died"
                 details = {"exitcode": exitcode}
@@ -276,7 +278,8 @@ class WorkerPool:
                         "(FRACTURE_WORKER_MAX_MEMORY_MB)"
                     )
                     details["memory_limit_mb"] = self.memory_limit_mb
-            self._emit(self.handler.on_failed, job_id, {"code": reason, "message": message, "details": details})
+                error = JobError(reason, message, details)
+            self._emit(self.handler.on_outcome, TaskFailed(job_id, error))
 
     def _handle_kills(self) -> None:
         with self._lock:

@@ -1,10 +1,10 @@
 """The worker process: runs the engine on one job at a time, talking to the pool over a pipe.
 
-Messages to the pool, ``(kind, job_id, payload)``:
-``("ready", None, pid)`` once the engine is imported; ``("progress", id, {stage, progress})``;
-``("done", id, {artifacts, summary, stages})``; ``("failed", id, {code, message, details, stages})``.
-The pool sends a task dict, or None to stop. This module imports no web code; the engine is
-imported with it, so a worker is "ready" only once the first job would not pay for that.
+The messages are ``protocol``'s, encoded: the pool sends a ``FractureTask`` (or None to stop);
+the worker answers ``WorkerReady`` once the engine is imported, then ``ProgressReport``s and
+one ``TaskSucceeded`` or ``TaskFailed`` per task. ``run_task`` is the part the Celery worker
+runs too. This module imports no web code; the engine is imported with it, so a worker is
+"ready" only once the first job would not pay for that.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import sys
 import time
 import traceback
 import zipfile
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,21 @@ from typing import Any
 import fracture
 from fracture import STAGES
 from fracture.errors import FractureError
+from fracture.options import SavedPattern
+
+from .model import JobError
+from .protocol import (
+    Artifact,
+    FractureTask,
+    ProgressReport,
+    ResultSummary,
+    TaskFailed,
+    TaskOutcome,
+    TaskSucceeded,
+    WorkerReady,
+    decode,
+    encode,
+)
 
 PROGRESS_INTERVAL_S = 0.1
 #: this worker's address-space limit in MiB (0: none), set by ``worker_main``
@@ -67,29 +83,35 @@ def worker_main(conn: Connection, parent_pid: int, memory_limit_mb: int = 0) -> 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the service, which stops us
     _die_with_parent(parent_pid)
     limit_memory(memory_limit_mb)
-    conn.send(("ready", None, os.getpid()))
+    conn.send(encode(WorkerReady(os.getpid())))
     while True:
         try:
-            task = conn.recv()
+            message = conn.recv()
         except (EOFError, OSError):
             return
-        if task is None:
+        if message is None:
             return
+        task = decode(message)
+        assert isinstance(task, FractureTask), task
         try:
-            outcome = run_task(task, conn)
-            conn.send(outcome)
+            outcome = run_task(task, lambda report: conn.send(encode(report)))
+            conn.send(encode(outcome))
         except (BrokenPipeError, OSError):
             return
-        if outcome[2].get("restart"):
+        if isinstance(outcome, TaskFailed) and outcome.restart:
             return  # after running out of memory a fresh process is safer; the pool replaces us
 
 
-class _Progress:
-    """The engine's progress callback: overall fraction, stage timings, throttled messages."""
+#: where a running task's progress goes (a pipe to the pool, Redis)
+ProgressSink = Callable[[ProgressReport], None]
 
-    def __init__(self, job_id: str, conn: Connection | None) -> None:
+
+class _Progress:
+    """The engine's progress callback: overall fraction, stage timings, throttled reports."""
+
+    def __init__(self, job_id: str, sink: ProgressSink | None) -> None:
         self.job_id = job_id
-        self.conn = conn
+        self.sink = sink
         self.stage: str | None = None
         self.stage_started = time.monotonic()
         self.durations: dict[str, float] = {}
@@ -106,9 +128,9 @@ class _Progress:
         index = STAGES.index(stage) if stage in STAGES else len(STAGES) - 1
         fraction = min(max(float(fraction), 0.0), 1.0)
         self.overall = max(self.overall, min((index + fraction) / len(STAGES), 1.0))
-        if self.conn is not None and (changed or now - self.last_sent >= PROGRESS_INTERVAL_S):
+        if self.sink is not None and (changed or now - self.last_sent >= PROGRESS_INTERVAL_S):
             self.last_sent = now
-            self.conn.send(("progress", self.job_id, {"stage": stage, "progress": round(self.overall, 4)}))
+            self.sink(ProgressReport(self.job_id, stage, round(self.overall, 4)))
 
     def _close_stage(self, now: float) -> None:
         if self.stage is not None:
@@ -120,55 +142,65 @@ class _Progress:
         return self.durations
 
 
-def _write(out_dir: Path, name: str, data: bytes) -> dict[str, Any]:
+def _write(out_dir: Path, name: str, data: bytes) -> Artifact:
     path = out_dir / name
     with open(path, "wb") as f:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
-    return {"path": str(path), "sha256": hashlib.sha256(data).hexdigest(), "size": len(data)}
+    return Artifact(str(path), hashlib.sha256(data).hexdigest(), len(data))
 
 
-def summarize(manifest: dict[str, Any], zip_size: int) -> dict[str, Any]:
+def summarize(manifest: dict[str, Any], zip_size: int) -> ResultSummary:
     """The job resource's ``result`` summary, read from the engine's manifest."""
     totals = manifest.get("totals") or {}
     source = manifest.get("input") or {}
     volume = source.get("volume", totals.get("volume"))
-    return {
-        "pieces": int(totals.get("pieces", len(manifest.get("pieces") or ()))),
-        "bytes": zip_size,
-        "triangles": int(totals.get("triangles", 0)),
-        "volume": float(volume) if volume is not None else None,
-    }
+    return ResultSummary(
+        pieces=int(totals.get("pieces", len(manifest.get("pieces") or ()))),
+        bytes=zip_size,
+        triangles=int(totals.get("triangles", 0)),
+        volume=float(volume) if volume is not None else None,
+    )
 
 
-def out_of_memory() -> dict[str, Any]:
-    """The job error for a ``MemoryError``; ``restart`` asks the pool for a fresh worker."""
+def out_of_memory() -> JobError:
+    """The job error for a ``MemoryError`` (the worker then asks for a fresh process)."""
     if _memory_limit_mb:
         message = (
             f"the job needed more memory than a worker may use ({_memory_limit_mb} MiB, "
             "FRACTURE_WORKER_MAX_MEMORY_MB): try fewer pieces or a smaller mesh"
         )
-        details: dict[str, Any] = {"memory_limit_mb": _memory_limit_mb}
-    else:
-        message = "the job ran out of memory: try fewer pieces or a smaller mesh"
-        details = {}
-    return {"code": "out-of-memory", "message": message, "details": details, "restart": True}
+        return JobError("out-of-memory", message, {"memory_limit_mb": _memory_limit_mb})
+    return JobError("out-of-memory", "the job ran out of memory: try fewer pieces or a smaller mesh")
 
 
-def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str, str, dict[str, Any]]:
-    """Run one job: the engine on the input blob, artifacts written (fsynced) into ``out_dir``."""
-    job_id = task["job_id"]
-    progress = _Progress(job_id, conn)
+def run_task(
+    task: FractureTask,
+    report: ProgressSink | None = None,
+    passthrough: tuple[type[BaseException], ...] = (),
+) -> TaskOutcome:
+    """Run one job: the engine on the input blob, artifacts written (fsynced) into ``out_dir``.
+
+    ``passthrough``: exceptions that are the caller's to handle, not the job's failure (Celery's
+    soft time limit, raised inside the engine).
+    """
+    progress = _Progress(task.job_id, report)
+    restart = False
     try:
         # bytes, not the path: a .gltf must not resolve URIs against our disk
-        data = Path(task["input"]).read_bytes()
-        options = fracture.parse_options(task["options"])
+        data = Path(task.input_path).read_bytes()
+        options = fracture.parse_options(task.options)
+        patterns = {pid: SavedPattern.model_validate(body) for pid, body in task.patterns.items()}
         result = fracture.fracture(
-            data, options, progress=progress, limits=fracture.Limits(max_triangles=task["max_triangles"])
+            data,
+            options,
+            progress=progress,
+            limits=fracture.Limits(max_triangles=task.max_triangles),
+            patterns=patterns,
         )
         zip_bytes = result.zip_bytes()
-        out_dir = Path(task["out_dir"])
+        out_dir = Path(task.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         artifacts = {"zip": _write(out_dir, "result.zip", zip_bytes)}
         with zipfile.ZipFile(io.BytesIO(zip_bytes)) as archive:
@@ -184,16 +216,21 @@ def run_task(task: dict[str, Any], conn: Connection | None = None) -> tuple[str,
         if result.scene_glb:
             artifacts["scene"] = _write(out_dir, "scene.glb", result.scene_glb)
         summary = summarize(json.loads(manifest_bytes), len(zip_bytes))
-        return ("done", job_id, {"artifacts": artifacts, "summary": summary, "stages": progress.finish()})
+        return TaskSucceeded(task.job_id, artifacts, summary, progress.finish())
+    except passthrough:
+        raise
     except FractureError as exc:
-        # an input error raised while handling a MemoryError (a loader that wraps every parser
-        # exception; the OBJ/STL/PLY one did before it let MemoryError through) is not a property
-        # of the input, and must not be cached as one
-        error = out_of_memory() if isinstance(exc.__context__, MemoryError) else exc.to_dict()
+        # an input error raised while handling a MemoryError or a time limit (a loader that wraps
+        # every parser exception; the OBJ/STL/PLY one did before it let MemoryError through) is
+        # not a property of the input, and must not be cached as one
+        if passthrough and isinstance(exc.__context__, passthrough):
+            raise exc.__context__ from None
+        restart = isinstance(exc.__context__, MemoryError)
+        error = out_of_memory() if restart else JobError(exc.code, exc.message, dict(exc.details))
     except MemoryError:
+        restart = True
         error = out_of_memory()
     except Exception as exc:  # the engine's bug is one job's failure, not the worker's
         traceback.print_exc(file=sys.stderr)
-        error = {"code": "engine-error", "message": f"{type(exc).__name__}: {exc}", "details": {}}
-    error["stages"] = progress.finish()
-    return ("failed", job_id, error)
+        error = JobError("engine-error", f"{type(exc).__name__}: {exc}")
+    return TaskFailed(task.job_id, error, progress.finish(), restart=restart)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import re
 from collections.abc import AsyncIterator
@@ -15,18 +14,10 @@ import fracture
 from fracture.errors import OptionsError
 
 from ..config import Settings
-from ..deps import BackendDep, MetricsDep, SettingsDep, require_api_key
-from ..jobs.backend import Upload, call
+from ..deps import BackendDep, MetricsDep, SettingsDep, call, require_api_key
+from ..jobs.core import Upload
 from ..jobs.model import Job, job_id_for
-from ..problems import (
-    INPUT_ERROR_CODES,
-    JobProblem,
-    NotFound,
-    NotReady,
-    ServiceUnavailable,
-    problem_dict,
-    problem_responses,
-)
+from ..problems import JobProblem, NotFound, NotReady, ServiceUnavailable, problem_dict, problem_responses
 from ..schemas import REF_TEMPLATE, JobResource, job_resource
 from ..uploads import RAW_TYPES, options_from, receive
 
@@ -162,6 +153,8 @@ async def submit(
     try:
         options = fracture.parse_options(options_from(request.query_params, received))
         _check_limits(options, settings)
+        # saved patterns named by id: the job id covers their content
+        options = await call(backend, backend.resolve_patterns, options)
         canonical = options.canonical_json()
         job_id = job_id_for(received.hasher, canonical, fracture.ENGINE_VERSION)
         upload = Upload(received.path, received.hasher.hexdigest(), received.size, received.format, received.filename)
@@ -182,7 +175,7 @@ async def submit(
         extra["Preference-Applied"] = f"wait={wait:g}"
         if not job.terminal:
             job = await backend.wait(job.id, wait) or job
-        if job.status == "failed" and job.error is not None and job.error.code in INPUT_ERROR_CODES:
+        if job.status == "failed" and job.error is not None and job.error.caused_by_input:
             raise JobProblem(problem_dict(job.error.code, job.error.message, job.error.details))
     return _job_response(job, 200 if job.terminal else 202, extra)
 
@@ -227,16 +220,7 @@ async def _artifact(
     if job.status != "succeeded":
         retry = {"Retry-After": "1"} if not job.terminal else {}
         raise NotReady(f"the job is {job.status}; there is no result (yet)", headers=retry, job_status=job.status)
-    try:
-        blob = await asyncio.to_thread(backend.artifact, job, name)
-    except LookupError:
-        raise NotFound(f"this job has no {name} (see the job's options.output)") from None
-    if blob is None:
-        raise NotReady(
-            "the stored result was damaged or evicted; it is being recomputed",
-            headers={"Retry-After": "1"},
-            job_status="queued",
-        )
+    blob = await call(backend, backend.artifact, job, name)
     etag = f'"{blob.sha256}"'
     headers = {"ETag": etag, "Cache-Control": IMMUTABLE}
     if _etag_matches(request.headers.get("if-none-match"), etag):

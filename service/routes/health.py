@@ -9,8 +9,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 import fracture
 
 from .. import __version__
-from ..deps import BackendDep, MetricsDep
-from ..jobs.backend import call
+from ..deps import BackendDep, MetricsDep, call
 from ..problems import problem_response, problem_responses
 from ..schemas import Health, Readiness
 

@@ -1,4 +1,4 @@
-"""The connections one scale-out process holds: Redis, job state, the S3 store, Celery."""
+"""The connections one scale-out process holds: Redis, job state, the S3 store, saved patterns, Celery."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from celery import Celery
 from ..config import Settings
 from ..jobs.cache import LocalBlobStore
 from .celery_app import make_celery
+from .patterns import S3PatternStore
 from .s3store import S3BlobStore, make_s3_client
 from .settings import ScaleoutSettings, parse_store_url
 from .state import JobState
@@ -24,6 +25,7 @@ class Runtime:
     redis: redis.Redis
     state: JobState
     store: S3BlobStore
+    patterns: S3PatternStore
     celery: Celery
 
     def pinned_inputs(self) -> set[str]:
@@ -51,7 +53,8 @@ def build_runtime(settings: Settings, so: ScaleoutSettings | None = None, cache_
     state = JobState(client, so.redis_prefix, so.lease_s)
     local = LocalBlobStore(cache_dir or settings.data_dir / "store-cache", so.local_cache_max_bytes)
     s3 = make_s3_client(so.s3_endpoint_url, so.s3_region, so.redis_timeout_s + 3)
-    runtime = Runtime(settings, so, client, state, None, make_celery(settings, so))  # type: ignore[arg-type]
+    patterns = S3PatternStore(s3, bucket, prefix, client, so.redis_prefix)
+    runtime = Runtime(settings, so, client, state, None, patterns, make_celery(settings, so))  # type: ignore[arg-type]
     runtime.store = S3BlobStore(
         s3, bucket, prefix, client, so.redis_prefix, local, settings.cache_max_bytes, pinned=runtime.pinned_inputs
     )

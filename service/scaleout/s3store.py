@@ -31,14 +31,14 @@ from botocore.config import Config
 from botocore.exceptions import BotoCoreError, ClientError
 
 from ..jobs.cache import CHUNK, Blob, LocalBlobStore
+from ..jobs.errors import Unavailable
 from ..logs import event
-from ..problems import ServiceUnavailable
 from . import stats
 
 log = logging.getLogger("fracture.s3store")
 
 REACHABLE_TTL_S = 2.0
-RETRY_AFTER_S = "5"
+RETRY_AFTER_S = 5
 
 _ACCOUNT = """
 redis.call('ZADD', KEYS[1], ARGV[3], ARGV[1])
@@ -59,10 +59,8 @@ return 0
 """
 
 
-def unavailable(what: str, exc: Exception) -> ServiceUnavailable:
-    return ServiceUnavailable(
-        f"{what} is unreachable; retry later ({type(exc).__name__})", headers={"Retry-After": RETRY_AFTER_S}
-    )
+def unavailable(what: str, exc: Exception) -> Unavailable:
+    return Unavailable(f"{what} is unreachable; retry later ({type(exc).__name__})", retry_after_s=RETRY_AFTER_S)
 
 
 def _missing(exc: ClientError) -> bool:
@@ -189,7 +187,7 @@ class S3BlobStore:
         self._touch(sha256)
         return self.local.put_file(tmp, sha256)
 
-    def exists(self, sha256: str) -> bool:
+    def has(self, sha256: str) -> bool:
         """Whether the store (or this node's copy) has the blob; cheap: no download, no hashing."""
         if self.local.path_of(sha256).exists():
             return True

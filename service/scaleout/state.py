@@ -5,9 +5,9 @@ compare-and-set (``WATCH``/``MULTI``), so two replicas submitting the same conte
 one job and a stale worker cannot overwrite a newer attempt. A running job also has an owner
 token (``<p>:owner:<id>``) and a lease with a TTL (``<p>:lease:<id>``) that the worker's
 heartbeat renews: a job whose lease ran out lost its worker and is requeued by the reaper.
-Each change is published on ``<p>:ev:<id>`` for the SSE streams of every replica, and
-counted in ``<p>:stats`` in the same transaction (records by status, jobs started and
-finished: the cluster-wide metrics of ``stats``).
+Each change is one of ``service.jobs.core``'s transitions, published whole on ``<p>:ev:<id>``
+for the subscribers of every replica, and counted in ``<p>:stats`` in the same transaction
+(records by status, jobs started and finished: the cluster-wide metrics of ``stats``).
 """
 
 from __future__ import annotations
@@ -15,29 +15,24 @@ from __future__ import annotations
 import json
 import uuid
 from collections.abc import Callable
-from dataclasses import asdict
 from typing import Any
 
 import redis
 
-from ..jobs.model import Job, JobError, JobInput, JobResult, utc_now
+from ..jobs import core
+from ..jobs.model import Job, JobError, JobResult, job_from_record, job_to_record
 from .stats import stats_key
 
-#: what a compare-and-set decision returns: the new record (None: leave it), and the lease
-#: action: "take" (owner and lease are ours), "drop" (no owner, no lease) or None (untouched)
-Decision = tuple[Job | None, str | None]
+#: a compare-and-set decision: ``decide(job, owner, lease_alive)`` → the new record, or None to leave it
+Decide = Callable[[Job | None, str | None, bool], Job | None]
 
 
 def job_to_json(job: Job) -> str:
-    return json.dumps(asdict(job), separators=(",", ":"), sort_keys=True)
+    return json.dumps(job_to_record(job), separators=(",", ":"), sort_keys=True)
 
 
 def job_from_json(text: str | bytes) -> Job:
-    d: dict[str, Any] = json.loads(text)
-    d["input"] = JobInput(**d["input"])
-    d["error"] = JobError(**d["error"]) if d.get("error") else None
-    d["result"] = JobResult(**d["result"]) if d.get("result") else None
-    return Job(**d)
+    return job_from_record(json.loads(text))
 
 
 class Keys:
@@ -84,7 +79,7 @@ _CREATE = """
 if redis.call('SET', KEYS[1], ARGV[1], 'NX') then
   redis.call('SADD', KEYS[2], ARGV[2])
   redis.call('HINCRBY', KEYS[4], 'jobs:queued', 1)
-  redis.call('PUBLISH', KEYS[3], 'queued')
+  redis.call('PUBLISH', KEYS[3], ARGV[1])
   return 1
 end
 return 0
@@ -112,12 +107,11 @@ class JobState:
         )
         return bool(created)
 
-    def transact(
-        self, job_id: str, decide: Callable[[Job | None, str | None, bool], Decision], token: str | None = None
-    ) -> Job | None:
-        """Apply ``decide(job, owner, lease_alive)`` atomically; the stored job afterwards.
-
-        ``decide`` may run several times (another writer changed the job meanwhile).
+    def transact(self, job_id: str, decide: Decide, take_lease_as: str | None = None) -> tuple[Job | None, bool]:
+        """Apply ``decide(job, owner, lease_alive)`` atomically; the stored job afterwards, and
+        whether it changed. ``decide`` may run several times (another writer changed the job
+        meanwhile). A job that is not running has no owner and no lease; a running job's owner
+        and lease are ``take_lease_as``'s when given (a worker's claim), else left as they are.
         """
         k = self.keys
         with self.r.pipeline(transaction=True) as pipe:
@@ -129,28 +123,33 @@ class JobState:
                     alive = bool(pipe.exists(k.lease(job_id)))
                     job = job_from_json(raw) if raw is not None else None
                     owner = owner_raw.decode() if isinstance(owner_raw, bytes) else owner_raw
-                    new, lease_action = decide(job, owner, alive)
+                    new = decide(job, owner, alive)
                     if new is None:
                         pipe.unwatch()
-                        return job
+                        return job, False
+                    record = job_to_json(new)
                     pipe.multi()
-                    pipe.set(k.job(job_id), job_to_json(new))
-                    if lease_action == "take":
-                        assert token is not None
-                        pipe.set(k.owner(job_id), token)
-                        pipe.set(k.lease(job_id), token, px=self.lease_ms)
-                    elif lease_action == "drop":
+                    pipe.set(k.job(job_id), record)
+                    if new.status != "running":
                         pipe.delete(k.owner(job_id), k.lease(job_id))
+                    elif take_lease_as is not None:
+                        pipe.set(k.owner(job_id), take_lease_as)
+                        pipe.set(k.lease(job_id), take_lease_as, px=self.lease_ms)
                     if new.terminal:
                         pipe.srem(k.active, job_id)
                     else:
                         pipe.sadd(k.active, job_id)
                     _count_change(pipe, k.stats, job, new)
-                    pipe.publish(k.events(job_id), new.status)
+                    # the whole record: every replica's subscribers get each change, in revision order
+                    pipe.publish(k.events(job_id), record)
                     pipe.execute()
-                    return new
+                    return new, True
                 except redis.WatchError:
                     continue
+
+    def update(self, job_id: str, change: core.Change) -> tuple[Job | None, bool]:
+        """``change`` (a ``core`` transition) applied to the job, whoever owns it."""
+        return self.transact(job_id, lambda job, owner, alive: change(job) if job is not None else None)
 
     # -- worker side ---------------------------------------------------------------------
 
@@ -160,29 +159,16 @@ class JobState:
         Skipped: unknown, finished, or running under a live lease (the reaper requeues it
         if that worker dies, so acknowledging this duplicate delivery loses nothing).
         """
-        verdict = "skip"
 
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
-            nonlocal verdict
-            verdict = "skip"
-            if job is None or job.terminal or (job.status == "running" and alive):
-                return None, None
-            if job.attempts >= max_attempts:
-                verdict = "exhausted"
-                error = JobError(
-                    "worker-crashed",
-                    f"the job was started {job.attempts} times and never finished: its worker died or "
-                    "it exceeded the hard time limit",
-                    {"attempts": job.attempts},
-                )
-                return finished(job, "failed", error=error), "drop"
-            verdict = "run"
-            return job.evolve(
-                status="running", started_at=utc_now(), attempts=job.attempts + 1, progress=0.0, stage=None
-            ), "take"
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Job | None:
+            if job is None or (job.status == "running" and alive):
+                return None
+            return core.claimed(job, max_attempts)
 
-        job = self.transact(job_id, decide, token)
-        return verdict, job
+        job, changed = self.transact(job_id, decide, take_lease_as=token)
+        if not changed or job is None:
+            return "skip", job
+        return ("run" if job.status == "running" else "exhausted"), job
 
     def renew(self, job_id: str, token: str) -> bool:
         """Extend our lease; False when the job is no longer ours (cancelled, requeued, finished)."""
@@ -205,16 +191,12 @@ class JobState:
         """Record progress of our attempt; False when the job is no longer ours."""
         ours = True
 
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Job | None:
             nonlocal ours
             ours = job is not None and job.status == "running" and owner == token
-            if not ours or job is None:
-                return None, None
-            if job.stage == stage and abs(job.progress - progress) < 1e-4:
-                return None, None
-            return job.evolve(stage=stage, progress=progress), None
+            return core.progressed(job, stage, progress) if ours and job is not None else None
 
-        self.transact(job_id, decide, token)
+        self.transact(job_id, decide)
         return ours
 
     def succeed(self, job_id: str, result: JobResult) -> Job | None:
@@ -223,53 +205,17 @@ class JobState:
         Not tied to the owner: the engine is deterministic, so a late attempt's result is as
         good as the newest one's.
         """
-
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
-            if job is None or job.terminal:
-                return None, None
-            return finished(job, "succeeded", result=result), "drop"
-
-        return self.transact(job_id, decide)
+        job, _ = self.transact(job_id, lambda job, owner, alive: core.succeeded(job, result) if job else None)
+        return job
 
     def fail(self, job_id: str, token: str, error: JobError) -> Job | None:
         """Our attempt failed; ignored when the job is no longer ours."""
 
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
-            if job is None or job.terminal or owner != token:
-                return None, None
-            return finished(job, "failed", error=error), "drop"
+        def decide(job: Job | None, owner: str | None, alive: bool) -> Job | None:
+            return core.failed(job, error) if job is not None and owner == token else None
 
-        return self.transact(job_id, decide)
-
-    # -- API side ------------------------------------------------------------------------
-
-    def cancel(self, job_id: str) -> Job | None:
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
-            if job is None or job.terminal:
-                return None, None
-            return finished(job, "cancelled", error=JobError("cancelled", "the job was cancelled")), "drop"
-
-        return self.transact(job_id, decide)
-
-    def requeue(
-        self, job_id: str, expect: Callable[[Job, bool], bool], change: Callable[[Job], Job] | None = None
-    ) -> Job | None:
-        """Put the job back in the queue if ``expect(job, lease_alive)``; the requeued job or None."""
-        done: Job | None = None
-
-        def decide(job: Job | None, owner: str | None, alive: bool) -> Decision:
-            nonlocal done
-            done = None
-            if job is None or not expect(job, alive):
-                return None, None
-            base = change(job) if change else job
-            done = base.evolve(
-                status="queued", progress=0.0, stage=None, started_at=None, finished_at=None, error=None, result=None
-            )
-            return done, "drop"
-
-        self.transact(job_id, decide)
-        return done
+        job, _ = self.transact(job_id, decide)
+        return job
 
     def delete(self, job_id: str) -> None:
         k = self.keys
@@ -326,13 +272,3 @@ def _count_change(pipe: Any, key: str, old: Job | None, new: Job) -> None:
         pipe.hincrby(key, "started", 1)
     if new.terminal:
         pipe.hincrby(key, f"finished:{new.status}:{new.error.code if new.error else ''}", 1)
-
-
-def finished(job: Job, status: str, *, error: JobError | None = None, result: JobResult | None = None) -> Job:
-    return job.evolve(
-        status=status,
-        finished_at=utc_now(),
-        error=error,
-        result=result,
-        progress=1.0 if status == "succeeded" else job.progress,
-    )

@@ -1,10 +1,11 @@
 """The Celery worker side: ``celery -A service.scaleout.worker:app worker``.
 
-The task ``fracture.run(job_id)`` claims the job in Redis, fetches the input from the store,
-runs the engine through ``service.jobs.worker.run_task`` (the same code the embedded pool
-runs), uploads the artifacts and only then marks the job succeeded. While it runs, a
-heartbeat renews the job's lease; a cancelled or requeued job is noticed at the next progress
-report and abandoned.
+The task ``fracture.run(job_id)`` claims the job in Redis, fetches the input (and the saved
+patterns its options name) from the store, runs the engine through
+``service.jobs.worker.run_task`` (the same code and the same ``protocol`` the embedded pool
+uses), uploads the artifacts and only then marks the job succeeded. While it runs, a heartbeat
+renews the job's lease; a cancelled or requeued job is noticed at the next progress report and
+abandoned. This process never imports the web stack (tests/scaleout/test_worker_imports.py).
 
 Time limits: the soft limit (``FRACTURE_JOB_TIMEOUT_S``) raises inside the engine; the hard
 limit (30 s later) kills the pool process, and the worker's parent then fails the job as
@@ -24,17 +25,19 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import Any, TypeVar
 
 import redis
 from celery import Celery, signals
 from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 
 from ..config import load_settings
-from ..jobs.model import ARTIFACTS, JobError, JobResult, timeout_error
+from ..jobs.errors import Unavailable
+from ..jobs.model import JobError, JobResult, timeout_error
+from ..jobs.patterns import patterns_of
+from ..jobs.protocol import FractureTask, ProgressReport, TaskSucceeded
 from ..jobs.worker import limit_memory, run_task
 from ..logs import configure, event
-from ..problems import ServiceUnavailable
 from . import stats
 from .celery_app import TASK_NAME, make_celery, visibility_timeout_s
 from .runtime import Runtime, build_runtime, redis_client
@@ -76,7 +79,7 @@ class _Heartbeat(threading.Thread):
 
 
 class _ProgressSink:
-    """Stands in for the pool pipe ``run_task`` reports to; progress goes to Redis."""
+    """Where ``run_task`` reports progress (the embedded pool's pipe, here): to Redis."""
 
     def __init__(self, rt: Runtime, job_id: str, token: str, heartbeat: _Heartbeat) -> None:
         self.rt, self.job_id, self.token, self.heartbeat = rt, job_id, token, heartbeat
@@ -84,20 +87,16 @@ class _ProgressSink:
         self._last = 0.0
         self._stage: str | None = None
 
-    def send(self, message: tuple[str, str, dict[str, Any]]) -> None:
-        kind, _, payload = message
+    def __call__(self, report: ProgressReport) -> None:
         if self.heartbeat.lost:
             self.abandoned = True
             raise _Abandon
-        if kind != "progress":
-            return
         now = time.monotonic()
-        stage = str(payload.get("stage"))
-        if stage == self._stage and now - self._last < PROGRESS_INTERVAL_S:
+        if report.stage == self._stage and now - self._last < PROGRESS_INTERVAL_S:
             return
-        self._stage, self._last = stage, now
+        self._stage, self._last = report.stage, now
         try:
-            ours = self.rt.state.progress(self.job_id, self.token, stage, float(payload.get("progress", 0.0)))
+            ours = self.rt.state.progress(self.job_id, self.token, report.stage, report.progress)
         except redis.RedisError:
             return  # progress is best effort; the result write waits for Redis
         if not ours:
@@ -112,7 +111,7 @@ def _patiently(what: str, fn: Callable[[], T]) -> T:
     while True:
         try:
             return fn()
-        except (redis.RedisError, ServiceUnavailable) as exc:
+        except (redis.RedisError, Unavailable) as exc:
             if time.monotonic() > deadline:
                 raise
             event(log, f"{what}: waiting for the backend", logging.WARNING, error=str(exc))
@@ -150,29 +149,32 @@ def run_job(rt: Runtime, job_id: str, delivery: str | None = None) -> str:
             )
             return "failed"
         sink = _ProgressSink(rt, job_id, token, heartbeat)
-        task = {
-            "job_id": job_id,
-            "input": str(blob.path),
-            "options": job.options,
-            "out_dir": str(work / "out"),
-            "max_triangles": rt.settings.max_triangles,
-        }
+        saved = _patiently("fetch saved patterns", lambda: patterns_of(job.options, rt.patterns))
+        task = FractureTask(
+            job_id=job_id,
+            input_path=str(blob.path),
+            options=job.options,
+            out_dir=str(work / "out"),
+            max_triangles=rt.settings.max_triangles,
+            patterns={pid: pattern.model_dump(mode="json") for pid, pattern in saved.items()},
+        )
         started = time.monotonic()
         try:
-            kind, _, payload = run_task(task, cast(Any, sink))
+            # the soft time limit is raised inside the engine: the job's timeout, handled below
+            outcome = run_task(task, sink, passthrough=(SoftTimeLimitExceeded,))
         except _Abandon:
-            kind, payload = "abandoned", {}
-        if sink.abandoned or kind == "abandoned" or (kind != "done" and heartbeat.lost):
+            outcome = None
+        if sink.abandoned or outcome is None or (not isinstance(outcome, TaskSucceeded) and heartbeat.lost):
             event(log, "job abandoned: no longer ours", job_id=job_id)
             return "abandoned"
         with contextlib.suppress(redis.RedisError):  # metrics are best effort
-            stats.observe_durations(rt.redis, rt.so.redis_prefix, dict(payload.get("stages") or {}))
-        if kind == "done":
-            result = _store_result(rt, payload)
+            stats.observe_durations(rt.redis, rt.so.redis_prefix, outcome.stages)
+        if isinstance(outcome, TaskSucceeded):
+            result = _store_result(rt, outcome)
             _patiently("record result", lambda: rt.state.succeed(job_id, result))
             event(log, "job succeeded", job_id=job_id, seconds=round(time.monotonic() - started, 3))
             return "succeeded"
-        error = _job_error(rt, payload)
+        error = outcome.error
         _patiently("record failure", lambda: rt.state.fail(job_id, token, error))
         event(log, "job failed", job_id=job_id, code=error.code)
         return "failed"
@@ -189,35 +191,17 @@ def run_job(rt: Runtime, job_id: str, delivery: str | None = None) -> str:
                 rt.redis.delete(rt.state.keys.delivery(delivery))
 
 
-def _store_result(rt: Runtime, payload: dict[str, Any]) -> JobResult:
+def _store_result(rt: Runtime, outcome: TaskSucceeded) -> JobResult:
     """Upload the artifacts (in parallel: each is a round trip or several) before the job ends."""
-    items = [
-        (name, Path(info["path"]), str(info["sha256"]))
-        for name, info in payload["artifacts"].items()
-        if name in ARTIFACTS
-    ]
-    with ThreadPoolExecutor(max_workers=len(items) or 1) as pool:
+    artifacts = list(outcome.artifacts.items())
+    with ThreadPoolExecutor(max_workers=len(artifacts) or 1) as pool:
         uploads = [
-            pool.submit(_patiently, f"upload {name}", lambda p=path, s=sha: rt.store.put_file(p, s))
-            for name, path, sha in items
+            pool.submit(_patiently, f"upload {name}", lambda a=a: rt.store.put_file(Path(a.path), a.sha256))
+            for name, a in artifacts
         ]
         for future in uploads:
             future.result()
-    summary = payload["summary"]
-    return JobResult(
-        pieces=int(summary["pieces"]),
-        bytes=int(summary["bytes"]),
-        triangles=int(summary["triangles"]),
-        volume=summary.get("volume"),
-        blobs={name: sha for name, _, sha in items},
-    )
-
-
-def _job_error(rt: Runtime, payload: dict[str, Any]) -> JobError:
-    message = str(payload.get("message", ""))
-    if message.startswith("SoftTimeLimitExceeded"):  # raised inside the engine, caught by run_task
-        return timeout_error(rt.settings.job_timeout_s)
-    return JobError(str(payload.get("code", "engine-error")), message, dict(payload.get("details") or {}))
+    return outcome.job_result()
 
 
 def _work_root(rt: Runtime) -> Path:

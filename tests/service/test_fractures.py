@@ -73,7 +73,7 @@ def test_options_as_flat_query_parameters_and_dotted_names(client: httpx.Client)
     assert r.status_code == 202, r.text
     options = r.json()["options"]
     assert options["sites"]["mode"] == "impact" and options["sites"]["point"] == [0, 0, 1]
-    assert options["output"] == {"scene": True, "preview": False}
+    assert options["output"]["scene"] is True and options["output"]["preview"] is False  # the rest: defaults
     done = wait_job(client, r.json()["id"])
     assert done["status"] == "succeeded"
     missing = client.get(done["links"]["preview"])

@@ -12,9 +12,12 @@ from pathlib import Path
 import pytest
 
 from service.config import load_settings
-from service.jobs.backend import Submission, Upload, call
+from service.deps import call
+from service.jobs import core
+from service.jobs.core import Submission, Upload
 from service.jobs.local import LocalBackend
-from service.jobs.pool import Task
+from service.jobs.model import JobError
+from service.jobs.protocol import FractureTask, ProgressReport, TaskFailed
 from service.metrics import Metrics
 
 
@@ -22,7 +25,7 @@ def test_job_queued_is_logged_before_the_pool_can_start_it(tmp_path: Path, caplo
     backend = LocalBackend(load_settings(data_dir=tmp_path / "data"), Metrics())  # not started: no workers
 
     # the pool's dispatcher at its fastest: it starts the job the moment it is handed over
-    def submit_and_start(task: Task) -> None:
+    def submit_and_start(task: FractureTask) -> None:
         backend.on_started(task.job_id)
 
     backend.pool.submit = submit_and_start  # type: ignore[method-assign]
@@ -46,7 +49,7 @@ def test_concurrent_submissions_in_threads_share_one_job(tmp_path: Path) -> None
     handed: list[str] = []
     threads: set[int] = set()
 
-    def slow_submit(task: Task) -> None:
+    def slow_submit(task: FractureTask) -> None:
         time.sleep(0.05)  # a slow hand-over widens any window between the check and the insert
         handed.append(task.job_id)
 
@@ -96,10 +99,10 @@ def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> N
     backend = _backend_with_a_queued_job(tmp_path, job_id)
 
     async def late_subscriber() -> list[float]:
-        backend._loop = asyncio.get_running_loop()
+        backend.local_states.bind(asyncio.get_running_loop())
         backend.on_started(job_id)
         for step in (0.2, 0.4, 0.6):  # each one's fan-out waits in the loop's queue
-            backend.on_progress(job_id, {"stage": f"at {step}", "progress": step})
+            backend.on_progress(ProgressReport(job_id, f"at {step}", step))
         seen: list[float] = []
         heartbeats = 0
         stream = backend.subscribe(job_id, idle_s=0.05)
@@ -108,7 +111,7 @@ def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> N
                 heartbeats += 1
                 if heartbeats == 2:
                     break
-                backend.on_progress(job_id, {"stage": "later", "progress": 0.8})  # this one is new
+                backend.on_progress(ProgressReport(job_id, "later", 0.8))  # this one is new
                 continue
             seen.append(job.progress)
         await stream.aclose()
@@ -119,19 +122,19 @@ def test_a_late_subscriber_never_sees_progress_go_backwards(tmp_path: Path) -> N
 
 
 def test_a_subscriber_between_a_rerun_and_its_announcement_gets_no_stale_run(tmp_path: Path) -> None:
-    """A failed job submitted again is stored as queued a moment before that is published. A
-    subscriber arriving in that moment, while the first run's updates still wait for the loop,
-    used to read 'queued' from the store and then replay the old run: running, failed."""
+    """A failed job submitted again is stored as queued a moment before that is handed to the
+    loop. A subscriber arriving in that moment, while the first run's updates still wait for the
+    loop, once read 'queued' from the store and then replayed the old run: running, failed."""
     job_id = "e" * 64
     backend = _backend_with_a_queued_job(tmp_path, job_id)
 
     async def subscriber_in_the_gap() -> list[str]:
-        backend._loop = asyncio.get_running_loop()
+        backend.local_states.bind(asyncio.get_running_loop())
         backend.on_started(job_id)
-        backend.on_failed(job_id, {"code": "job-timeout", "message": "too slow"})  # fan-outs still queued
+        backend.on_outcome(TaskFailed(job_id, JobError("job-timeout", "too slow")))  # fan-outs still queued
         failed = backend.get(job_id)
         assert failed is not None and failed.status == "failed"
-        backend.store.save(failed.evolve(status="queued", error=None), requeue=True)  # the rerun, not yet published
+        backend.store.save(core.rerun(failed), requeue=True)  # the rerun's write, not yet announced
         seen: list[str] = []
         async for job in backend.subscribe(job_id, idle_s=0.05):
             if job is None:
@@ -139,7 +142,6 @@ def test_a_subscriber_between_a_rerun_and_its_announcement_gets_no_stale_run(tmp
             seen.append(job.status)
         return seen
 
-    # the last state published, and nothing older after it
-    assert asyncio.run(subscriber_in_the_gap()) == ["failed"]
-    assert backend._latest == {}  # the finished job's entry went with its fan-out
+    # the rerun as stored, and nothing of the old run after it
+    assert asyncio.run(subscriber_in_the_gap()) == ["queued"]
     backend.store.close()
