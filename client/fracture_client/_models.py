@@ -29,6 +29,7 @@ __all__ = [
     "Bounds",
     "BrickParams",
     "ClusteredParams",
+    "CollisionInfo",
     "CollisionOptions",
     "EngineInfo",
     "ExplicitSites",
@@ -632,7 +633,7 @@ class Neighbour:
 class Hull:
     """One convex hull of a piece's collision shape (its vertices are in the piece's GLB)."""
 
-    __schema__: ClassVar[str] = "ManifestHull"
+    __schema__: ClassVar[str] = "CollisionHull"
     vertices: int | None = None
     volume: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
@@ -643,7 +644,7 @@ class PieceCollision:
     """A piece's collision shape: its convex ``hulls`` and ``convexity`` (piece volume / hull
     volume; 1 for a convex piece)."""
 
-    __schema__: ClassVar[str] = "ManifestCollision"
+    __schema__: ClassVar[str] = "PieceCollision"
     hulls: tuple[Hull, ...] = ()
     convexity: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
@@ -727,6 +728,16 @@ class Units:
 
 
 @dataclass(frozen=True)
+class CollisionInfo:
+    """How the collision shapes were made: each piece vertex lies at most ``tolerance`` × the
+    piece's largest extent outside its hull(s)."""
+
+    __schema__: ClassVar[str] = "ManifestCollision"
+    tolerance: float | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class EngineInfo:
     """The engine that produced a result."""
 
@@ -768,6 +779,10 @@ class Totals:
 class Manifest:
     """``manifest.json`` of a result: the pieces and what produced them.
 
+    ``units`` (metres, kg) and ``density`` (kg/m³) say what the masses and inertias are in;
+    ``collision`` how the collision shapes were made (None when ``collision.mode`` was none or the
+    manifest predates them).
+
     >>> m = Manifest.from_dict({"pieces": [{"id": 0, "volume": 0.5, "neighbours": [{"id": 1, "area": 1.0}]}]})
     >>> m.pieces[0].neighbours[0].id
     1
@@ -776,6 +791,8 @@ class Manifest:
     __schema__: ClassVar[str] = "Manifest"
     pieces: tuple[Piece, ...]
     units: Units | None = None
+    density: float | None = None
+    collision: CollisionInfo | None = None
     engine: EngineInfo | None = None
     options: FractureOptions | None = None
     input: ManifestInput | None = None
@@ -823,6 +840,7 @@ class Manifest:
         if isinstance(d.get("engine"), Mapping):
             d["engine"] = _lenient(EngineInfo, d["engine"])
         d["units"] = _lenient(Units, d["units"]) if isinstance(d.get("units"), Mapping) else None
+        d["collision"] = _lenient(CollisionInfo, d["collision"]) if isinstance(d.get("collision"), Mapping) else None
         if isinstance(d.get("input"), Mapping):
             inp = dict(d["input"])
             inp["bounds"] = Bounds.parse(inp.get("bounds"))

@@ -64,6 +64,7 @@ RESPONSE_MODELS: list[type] = [
     fc.Units,
     fc.Hull,
     fc.PieceCollision,
+    fc.CollisionInfo,
     fc.PatternInfo,
     fc.StoredPattern,
     fc.ServiceLimits,
@@ -73,15 +74,15 @@ RESPONSE_MODELS: list[type] = [
 #: additions of the plan, the saved patterns' listing); checked like the others once declared.
 #: Empty this as service/schemas.py catches up.
 AHEAD_OF_THE_SCHEMA: dict[str, set[str]] = {
-    "Manifest": {"units"},
+    "Manifest": {"units", "density", "collision"},
     "ManifestPiece": {"level", "parent", "children", "collision", "principal_moments", "principal_axes"},
     "Neighbour": {"normal", "centroid"},
     "PatternOut": {"kind", "id", "saved_at"},
 }
 #: SDK models of round-2 payloads whose schemas openapi.json does not have yet: the manifest's
 #: units and collision shapes, a saved pattern as stored, GET /v1/options
-MODELS_AHEAD_OF_THE_SCHEMA = {fc.Units, fc.Hull, fc.PieceCollision, fc.StoredPattern, fc.ServiceLimits,
-                              fc.ServiceOptions}  # fmt: skip
+MODELS_AHEAD_OF_THE_SCHEMA = {fc.Units, fc.Hull, fc.PieceCollision, fc.CollisionInfo, fc.StoredPattern,
+                              fc.ServiceLimits, fc.ServiceOptions}  # fmt: skip
 #: schemas the engine's models define that openapi.json may not carry yet (the saved patterns'
 #: request body, before its route is documented): read from the engine's model meanwhile
 ENGINE_SCHEMAS = {"SavedPattern": "SavedPattern"}
@@ -415,7 +416,7 @@ def test_the_engine_writes_the_manifest_openapi_describes(schemas: Schemas, box_
     fracture = pytest.importorskip("fracture")
     result = fracture.fracture(box_glb, {"pieces": 3, "seed": 1, "sites": {"mode": "impact", "point": [0, 0, 0],
                                                                           "radius": 0.3}})  # fmt: skip
-    raw = json.loads(json.dumps(result.manifest))
+    raw = _undeclared_fields_left_out(schemas, json.loads(json.dumps(result.manifest)))
     assert raw["pieces"] and raw["pieces"][0]["neighbours"]
     assert schema_violations(schemas, raw, {"$ref": "#/components/schemas/Manifest"}, "manifest") == []
     # every property the schema declares is written (the schema describes no field of the past)
@@ -424,6 +425,22 @@ def test_the_engine_writes_the_manifest_openapi_describes(schemas: Schemas, box_
     # and the validator is not vacuous
     broken = dict(raw, totals={**raw["totals"], "pieces": "3"}, surprise=1)
     assert len(schema_violations(schemas, broken, {"$ref": "#/components/schemas/Manifest"}, "m")) == 2
+
+
+def _undeclared_fields_left_out(schemas: Schemas, raw: dict[str, Any]) -> dict[str, Any]:
+    """The manifest without the fields of AHEAD_OF_THE_SCHEMA that the schemas do not declare yet
+    (written by the engine, read by the SDK, waiting for service/schemas.py)."""
+
+    def strip(obj: dict[str, Any], schema: str) -> dict[str, Any]:
+        declared = set(schemas.components[schema]["properties"])
+        return {k: v for k, v in obj.items() if k in declared or k not in AHEAD_OF_THE_SCHEMA.get(schema, set())}
+
+    out = strip(raw, "Manifest")
+    out["pieces"] = [
+        {**strip(p, "ManifestPiece"), "neighbours": [strip(n, "Neighbour") for n in p.get("neighbours", [])]}
+        for p in raw["pieces"]
+    ]
+    return out
 
 
 def _no_extra(obj: Any, path: str = "manifest") -> list[str]:

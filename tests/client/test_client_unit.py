@@ -268,6 +268,8 @@ def test_manifest_parses_the_round_2_additions_typed() -> None:
     bond = {"id": 1, "area": 0.5, "normal": [1, 0, 0], "centroid": [0.5, 0.0, 0.0]}
     raw = {
         "units": {"length": "m", "mass": "kg"},
+        "density": 1000.0,
+        "collision": {"tolerance": 0.001},
         "pieces": [
             {"id": 0, "level": 1, "parent": None, "children": [1, 2], "neighbours": []},
             {
@@ -284,7 +286,8 @@ def test_manifest_parses_the_round_2_additions_typed() -> None:
         ],
     }
     m = fc.Manifest.from_dict(raw)
-    assert m.units == fc.Units(length="m", mass="kg") and m.extra == {}
+    assert m.units == fc.Units(length="m", mass="kg") and m.extra == {} and m.density == 1000.0
+    assert m.collision == fc.CollisionInfo(tolerance=0.001)
     assert [p.id for p in m.level(2)] == [1, 2] and [p.id for p in m.children(0)] == [1, 2]
     piece = m.piece(1)
     assert piece.parent == 0 and piece.level == 2 and piece.extra == {}
@@ -292,7 +295,7 @@ def test_manifest_parses_the_round_2_additions_typed() -> None:
     assert piece.collision.convexity == 0.96 and piece.principal_axes == (0.0, 0.0, 0.0, 1.0)
     assert piece.neighbours[0].normal == (1.0, 0.0, 0.0) and piece.neighbours[0].centroid == (0.5, 0.0, 0.0)
     old = fc.Manifest.from_dict({"pieces": [{"id": 0, "neighbours": [{"id": 1, "area": 1.0}]}]})
-    assert old.units is None and old.pieces[0].level is None and old.pieces[0].children == ()
+    assert old.units is None and old.collision is None and old.pieces[0].level is None and old.pieces[0].children == ()
     assert old.pieces[0].neighbours[0].normal is None and [p.id for p in old.level(1)] == [0]
 
 
