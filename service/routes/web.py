@@ -6,13 +6,18 @@ import html
 import logging
 import os
 from pathlib import Path
+from typing import Any
 
-from fastapi import APIRouter, FastAPI, Request
+from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+import fracture
+
+from ..deps import require_api_key
 from ..logs import event
+from ..problems import NotFound
 
 log = logging.getLogger("fracture.web")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -67,6 +72,17 @@ def _plain_docs(app: FastAPI) -> HTMLResponse:
         "<!doctype html><meta charset=utf-8><title>fracture API</title><h1>fracture API</h1>"
         '<p>The full description: <a href="/openapi.json">openapi.json</a>.</p><table>' + "".join(rows) + "</table>"
     )
+
+
+@router.get("/web/pattern-preview", dependencies=[Depends(require_api_key)])
+def pattern_preview(name: str) -> dict[str, Any]:
+    """A built-in pattern's sites in its unit frame, for the page to place on the model (as
+    ``fracture.sites.place`` does) before it submits. Saved patterns' sites come from
+    ``GET /v1/patterns/{id}``."""
+    pattern = fracture.PATTERNS.get(name)
+    if pattern is None:
+        raise NotFound(f"no built-in pattern {name!r}; built-in patterns: {', '.join(sorted(fracture.PATTERNS))}")
+    return {"name": name, "sites": pattern.points.tolist(), "planes": []}
 
 
 #: what ``service/web/`` holds besides the page's own files: never served (nor packaged)

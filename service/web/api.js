@@ -98,10 +98,31 @@ export async function getBlob(url, opts) {
   return (await request(url, opts)).blob();
 }
 
+/** Built-in and saved patterns (`GET /v1/patterns`); a saved one is used by its `id`. */
 export async function listPatterns() {
   const data = await getJson('/v1/patterns');
   const list = Array.isArray(data) ? data : (data.patterns || data.items || data.data || []);
-  return list.map((p) => (typeof p === 'string' ? { name: p } : p)).filter((p) => p && p.name);
+  return list.map((p) => (typeof p === 'string' ? { name: p } : p)).filter((p) => p && (p.name || p.id));
+}
+
+/** A saved pattern with its sites (unit frame). */
+export async function getPattern(id) {
+  return getJson(`/v1/patterns/${encodeURIComponent(id)}`);
+}
+
+/** Save a pattern (`POST /v1/patterns`, a SavedPattern): resolves to the stored pattern with its id. */
+export async function savePattern(pattern) {
+  const response = await request('/v1/patterns', {
+    method: 'POST', body: JSON.stringify(pattern), headers: { Accept: 'application/json', 'Content-Type': 'application/json' },
+  });
+  return response.json();
+}
+
+/** A built-in pattern's sites or cut planes in its unit frame, for the preview (the page's route). */
+export async function patternPreview(name, params = null, seed = 0) {
+  const q = new URLSearchParams({ name, seed: String(seed) });
+  if (params) q.set('params', JSON.stringify(params));
+  return getJson(`/web/pattern-preview?${q}`);
 }
 
 /**

@@ -7,13 +7,16 @@
 import * as api from './api.js';
 import { describeProblem, formatBytes } from './errors.js';
 import { BUILTIN, applyBounds, bounds, checkNumber, loadOptionsDescription } from './options.js';
+import { Controls } from './controls.js';
+import { place, placePlane, planeInBox, quaternionFromDegrees, toPatternFrame } from './placement.js';
 
 const $ = (id) => document.getElementById(id);
 
 const STAGES = {
   load: 'Loading the mesh', validate: 'Checking the mesh', sites: 'Placing sites',
   cells: 'Building Voronoi cells', cut: 'Cutting the pieces', interior: 'Making interior faces',
-  cleanup: 'Cleaning up', metadata: 'Computing piece metadata', export: 'Writing the files',
+  cleanup: 'Cleaning up', metadata: 'Computing piece metadata', collision: 'Making collision shapes',
+  export: 'Writing the files',
 };
 
 // Field keys (see errors.js fieldKey) → id prefix of the input and of its "-error" paragraph.
@@ -23,7 +26,7 @@ const FIELDS = {
   'sites.radius': ['radius', 'radius'], 'sites.concentration': ['radius', 'radius'],
   'sites.points': ['points', 'points'], 'sites.name': ['pattern', 'pattern'],
   'sites.pattern-point': ['ppoint-x', 'pattern-point'], 'sites.scale': ['pattern-scale', 'pattern-scale'],
-  'sites.rotation': ['pattern-rotation', 'pattern-rotation'], gap: ['gap', 'gap'],
+  'sites.rotation': ['prot-x', 'pattern-rotation'], gap: ['gap', 'gap'],
   min_piece_volume: ['min-volume', 'min-volume'], simplify: ['simplify', 'simplify'],
   density: ['density', 'density'], repair: ['repair', 'repair'],
 };
@@ -32,7 +35,8 @@ const state = {
   file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
   sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
   abort: null, retryTimer: null, progressLog: [], pendingAuthRetry: null, objectUrls: [],
-  three: null, threeError: null, desc: null, bounds: {},
+  three: null, threeError: null, desc: null, bounds: {}, controls: null, preview: null, previewCache: new Map(),
+  saving: null, saved: null,
 };
 window.fracture = state;
 
@@ -107,17 +111,31 @@ function controlName(input) {
   return (label?.textContent || input?.id || '').trim();
 }
 
+/**
+ * Where a field key's message goes: [its input, its error paragraph]. The hand-made inputs are
+ * listed in FIELDS; a generated field is found by its option path (data-field), or the nearest
+ * field above it (levels.0.sites.radius → levels.0).
+ */
+function fieldTarget(field) {
+  const [inputId, errId] = FIELDS[field] || [];
+  if (errId && $(`${errId}-error`)) return [$(inputId), $(`${errId}-error`)];
+  for (let key = field; key; key = key.includes('.') ? key.slice(0, key.lastIndexOf('.')) : '') {
+    const box = document.querySelector(`[data-field="${CSS.escape(key)}"]`);
+    const p = box?.querySelector('.field-error');
+    if (p && !box.closest('[hidden]')) return [box.querySelector('input, select, textarea'), p];
+  }
+  return [null, null];
+}
+
 /** Put each message under its field; returns the names of the fields that got one. */
 function showFieldErrors(fields) {
   let first = null;
   const names = [];
   for (const { field, message } of fields) {
-    const [inputId, errId] = FIELDS[field] || [];
-    const p = errId && $(`${errId}-error`);
+    const [input, p] = fieldTarget(field);
     if (!p) continue;
     p.textContent = p.textContent ? `${p.textContent} ${sentence(message)}` : sentence(message);
     p.hidden = false;
-    const input = $(inputId);
     input?.setAttribute('aria-invalid', 'true');
     if (p.closest('details')) p.closest('details').open = true;
     first ||= input;
@@ -163,7 +181,7 @@ function showProblem(problem, { status, retryAfter, retry } = {}) {
     case 'options': {
       const placed = showFieldErrors(info.fields);
       // Each message is at its field; the box by the button only says where to look.
-      const all = placed.length && info.fields.every((f) => FIELDS[f.field] && $(`${FIELDS[f.field][1]}-error`));
+      const all = placed.length && info.fields.every((f) => fieldTarget(f.field)[1]);
       const where = placed.map((n) => `“${n}”`).join(', ');
       renderError($('submit-error'), all
         ? { ...info, message: `The server did not accept ${placed.length === 1 ? 'an option' : 'some options'}: see ${where} above.` }
@@ -242,7 +260,11 @@ async function selectFile(file) {
     }
     const extent = Math.max(a.box.max.x - a.box.min.x, a.box.max.y - a.box.min.y, a.box.max.z - a.box.min.z) || 1;
     $('radius').value = round6(extent * 0.2);
-    $('pattern-scale').value = round6(extent * 0.5);
+    if (!$('pattern-scale').dataset.edited) $('pattern-scale').value = round6(extent * 0.5);
+    ['x', 'y', 'z'].forEach((c) => {
+      const input = $(`ppoint-${c}`);
+      if (!input.dataset.edited) input.value = round5((a.box.min[c] + a.box.max[c]) / 2);
+    });
     $('viewer-empty').hidden = !!state.viewer;
     document.body.dataset.preview = 'shown';
     applyMode();
@@ -308,6 +330,8 @@ function applyDescription(desc) {
   $('pieces-help').textContent = `${pb.min ?? 2} to ${pb.max}${desc.source === 'service' ? ' on this server' : ''}.`;
   $('options-note').textContent = desc.note;
   $('options-note').hidden = !desc.note;
+  state.controls?.setDescription(desc);
+  if (state.patterns.length) patternChanged();
   document.body.dataset.options = desc.source;
 }
 
@@ -338,6 +362,16 @@ function readPoint(prefix, field, errors, message) {
     return undefined;
   }
   return xyz.map(Number);
+}
+
+/** The pattern's rotation as a unit quaternion, from the degrees about x, y and z. */
+function readRotation(errors) {
+  const deg = ['x', 'y', 'z'].map((c) => $(`prot-${c}`).value.trim());
+  if (deg.some((v) => v !== '' && !Number.isFinite(Number(v)))) {
+    errors?.push({ field: 'sites.rotation', message: 'Enter the angles in degrees (empty: 0).' });
+    return [0, 0, 0, 1];
+  }
+  return quaternionFromDegrees(deg.map((v) => Number(v || 0))).map(round6);
 }
 
 function parsePoints(text) {
@@ -378,10 +412,12 @@ function collectOptions() {
     if (!name) errors.push({ field: 'sites.name', message: 'Choose a pattern.' });
     const point = readPoint('ppoint', 'sites.pattern-point', errors, 'Click the model to place the pattern, or type x, y and z.');
     const scale = readNumber('pattern-scale', 'sites.scale', errors);
-    const deg = readNumber('pattern-rotation', 'sites.rotation', errors);
-    const half = ((deg || 0) * Math.PI) / 360; // a turn about y: the quaternion (0, sin ½θ, 0, cos ½θ)
-    opts.sites = { mode: 'pattern', name, point, scale, rotation: [0, Math.sin(half), 0, Math.cos(half)].map(round6) };
+    const rotation = readRotation(errors);
+    opts.sites = { mode: 'pattern', name, point, scale, rotation };
+    const params = state.controls?.readParams(errors);
+    if (params) opts.sites.params = params;
   }
+  if (state.controls?.desc) Object.assign(opts, state.controls.read(errors));
   opts.gap = readNumber('gap', 'gap', errors);
   opts.min_piece_volume = readNumber('min-volume', 'min_piece_volume', errors);
   const ratio = readNumber('simplify', 'simplify', errors);
@@ -420,6 +456,7 @@ function updateMarkers() {
   else v.setImpact(null);
   const pts = m === 'explicit' ? parsePoints($('points').value).filter((p) => p.length === 3 && p.every(Number.isFinite)) : [];
   v.setPoints(pts);
+  schedulePreview();
 }
 
 function onPick(p) {
@@ -441,22 +478,184 @@ function onPick(p) {
 
 // ---------------------------------------------------------------- patterns
 
-async function loadPatterns() {
-  const select = $('pattern');
+/** The listed pattern an option value stands for (a built-in's name, a saved one's id). */
+const patternOf = (value) => state.patterns.find((p) => (p.kind === 'saved' ? p.id : p.name) === value) || null;
+const patternLabel = (p) => {
+  const title = p.kind === 'saved' ? p.name || `Saved ${String(p.id).slice(0, 10)}…` : p.title || p.name;
+  const n = p.sites ?? p.count ?? p.points?.length ?? p.pieces;
+  return [title, p.description, n != null ? `${Array.isArray(n) ? n.length : n} sites` : null].filter(Boolean).join(' · ');
+};
+
+async function loadPatterns(select = null) {
+  const box = $('pattern');
+  const keep = select ?? box.value;
   try {
     state.patterns = await api.listPatterns();
-    select.replaceChildren(...(state.patterns.length
-      ? state.patterns.map((p) => {
-        const n = p.sites ?? p.count ?? p.points?.length ?? p.pieces;
-        const label = [p.title || p.name, p.description, n != null ? `${Array.isArray(n) ? n.length : n} sites` : null].filter(Boolean).join(' · ');
-        return el('option', { value: p.name }, label);
-      })
-      : [el('option', { value: '' }, 'No patterns on this server')]));
+    const builtin = state.patterns.filter((p) => p.kind !== 'saved');
+    const saved = state.patterns.filter((p) => p.kind === 'saved');
+    const option = (p) => el('option', { value: p.kind === 'saved' ? p.id : p.name }, patternLabel(p));
+    const groups = [];
+    if (builtin.length) groups.push(saved.length ? el('optgroup', { label: 'Built-in' }, ...builtin.map(option)) : builtin.map(option));
+    if (saved.length) groups.push(el('optgroup', { label: 'Saved' }, ...saved.map(option)));
+    box.replaceChildren(...(state.patterns.length ? groups.flat() : [el('option', { value: '' }, 'No patterns on this server')]));
+    if (keep && patternOf(keep)) box.value = keep;
+    $('pattern-error').hidden = true;
   } catch (err) {
-    select.replaceChildren(el('option', { value: '' }, 'Patterns could not be loaded'));
-    if (err instanceof api.ApiError && err.status === 401) showProblem(err.problem, { status: 401, retry: loadPatterns });
-    else $('pattern-error').textContent = `Patterns could not be loaded: ${err.message}`;
+    box.replaceChildren(el('option', { value: '' }, 'Patterns could not be loaded'));
+    if (err instanceof api.ApiError && err.status === 401) showProblem(err.problem, { status: 401, retry: () => loadPatterns(select) });
+    else { $('pattern-error').textContent = `Patterns could not be loaded: ${err.message}`; $('pattern-error').hidden = false; }
   }
+  patternChanged();
+}
+
+function patternChanged() {
+  const p = patternOf($('pattern').value);
+  state.controls?.setPattern(p && p.kind !== 'saved' ? p.name : null);
+  schedulePreview();
+}
+
+/**
+ * The selected pattern's sites and cut planes in its unit frame: a saved pattern's from
+ * GET /v1/patterns/{id}, a built-in's from the page's preview route (with its params and the
+ * job's seed, since the engine makes them from both). Cached per request.
+ */
+async function unitGeometry(p, params, seed) {
+  const key = JSON.stringify([p.kind === 'saved' ? p.id : p.name, params, seed]);
+  if (!state.previewCache.has(key)) {
+    const load = p.kind === 'saved'
+      ? api.getPattern(p.id).then((r) => ({ sites: r.sites || [], planes: [] }))
+      : api.patternPreview(p.name, params, seed);
+    state.previewCache.set(key, load);
+    load.catch(() => state.previewCache.delete(key));
+  }
+  return state.previewCache.get(key);
+}
+
+let previewTimer = 0;
+function schedulePreview() {
+  clearTimeout(previewTimer);
+  previewTimer = setTimeout(updatePreview, 120);
+}
+
+/** Draw the pattern where it will cut: its sites placed as the engine places them, its planes. */
+async function updatePreview() {
+  const v = state.viewer;
+  const status = $('pattern-preview-status');
+  const p = mode() === 'pattern' ? patternOf($('pattern').value) : null;
+  if (!p) { v?.setPreview(); state.preview = null; status.textContent = ''; return; }
+  const errors = [];
+  const point = readPoint('ppoint', 'sites.pattern-point', errors, '');
+  const scale = readNumber('pattern-scale', 'sites.scale', errors);
+  const rotation = readRotation(errors);
+  const params = state.controls?.readParams(errors) ?? null;
+  const seed = Number($('seed').value) || 0;
+  if (errors.length) { status.textContent = 'Preview: waiting for a valid origin, scale and rotation.'; return; }
+  let unit;
+  try {
+    unit = await unitGeometry(p, params, seed);
+  } catch (err) {
+    v?.setPreview();
+    state.preview = null;
+    status.textContent = `No preview for this pattern (${err.message}).`;
+    return;
+  }
+  if (patternOf($('pattern').value) !== p || mode() !== 'pattern') return;
+  if (unit.params) state.controls?.fillParams(unit.params);
+  const sites = place(unit.sites || [], point, scale, rotation);
+  const box = state.viewer?.sourceBox;
+  const planes = (unit.planes || []).map((pl) => placePlane(pl, point, scale, rotation));
+  const polygons = box && !box.isEmpty()
+    ? planes.map((pl) => planeInBox(pl, { min: box.min.toArray(), max: box.max.toArray() })).filter((poly) => poly.length)
+    : [];
+  state.preview = { pattern: p.kind === 'saved' ? p.id : p.name, sites, planes, polygons: polygons.length };
+  v?.setPreview({ sites, polygons });
+  const parts = [];
+  if (sites.length) parts.push(`${sites.length} sites`);
+  if (planes.length) parts.push(`${planes.length} cut planes (${polygons.length} cross the model’s box)`);
+  status.textContent = parts.length ? `Preview: ${parts.join(', ')}, where they will cut.` : 'This pattern has nothing to preview.';
+}
+
+// ---------------------------------------------------------------- save as pattern
+
+/** Open the save box for `points` (world units), framed around `origin` (default: their centroid). */
+function openSave(points, origin, what) {
+  const limit = state.desc?.limits?.max_saved_pattern_sites;
+  $('save-done').hidden = true;
+  for (const id of ['save-name-error', 'save-description-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
+  for (const id of ['save-name', 'save-description']) $(id).removeAttribute('aria-invalid');
+  if (points.length < 2) {
+    $('save-pattern').hidden = false;
+    $('save-pattern-what').textContent = '';
+    $('save-sites-error').textContent = 'A pattern needs at least two sites.';
+    $('save-sites-error').hidden = false;
+    $('save-confirm').disabled = true;
+    return;
+  }
+  const frame = toPatternFrame(points, origin);
+  state.saving = { ...frame, points };
+  $('save-confirm').disabled = false;
+  $('save-pattern-what').textContent = `${points.length} sites ${what}, framed around ${frame.origin.map(round5).join(', ')} `
+    + `with scale ${round5(frame.scale)} (the pattern's unit frame spans about ±1).`
+    + (limit != null && points.length > limit ? ` This server keeps at most ${limit} sites per pattern.` : '');
+  $('save-pattern').hidden = false;
+  $('save-name').focus();
+}
+
+function closeSave() {
+  $('save-pattern').hidden = true;
+  state.saving = null;
+}
+
+async function confirmSave() {
+  const s = state.saving;
+  if (!s) return;
+  for (const id of ['save-name-error', 'save-description-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
+  const body = { sites: s.sites.map((p) => p.map((x) => Number(x.toPrecision(12)))) };
+  const name = $('save-name').value.trim();
+  const description = $('save-description').value.trim();
+  if (name) body.name = name;
+  if (description) body.description = description;
+  $('save-confirm').disabled = true;
+  try {
+    const saved = await api.savePattern(body);
+    state.saved = { ...saved, origin: s.origin, scale: s.scale };
+    closeSave();
+    await loadPatterns();
+    $('save-done-text').textContent = `Saved as pattern “${saved.name || saved.id}” (id ${String(saved.id).slice(0, 12)}…). `
+      + `Placed at ${s.origin.map(round5).join(', ')} with scale ${round5(s.scale)} it cuts at these same sites.`;
+    $('save-done').hidden = false;
+    $('save-use').focus();
+  } catch (err) {
+    const problem = err instanceof api.ApiError ? err.problem : { detail: String(err.message || err) };
+    if (err instanceof api.ApiError && err.status === 401) { showProblem(problem, { status: 401, retry: confirmSave }); return; }
+    const errors = Array.isArray(problem.errors) && problem.errors.length ? problem.errors : [{ field: problem.field || 'sites', message: problem.detail || problem.title }];
+    for (const e of errors) {
+      const key = String(e.field || '').split('.')[0];
+      const target = key === 'name' ? 'save-name' : key === 'description' ? 'save-description' : null;
+      const p = $(target ? `${target}-error` : 'save-sites-error');
+      p.textContent = `${p.textContent ? `${p.textContent} ` : ''}${sentence(target ? e.message : `${e.field || 'sites'}: ${e.message}`)}`;
+      p.hidden = false;
+      if (target) { $(target).setAttribute('aria-invalid', 'true'); $(target).focus(); }
+    }
+  } finally {
+    $('save-confirm').disabled = false;
+  }
+}
+
+/** Switch to the pattern just saved, placed where its sites came from. */
+function useSaved() {
+  const s = state.saved;
+  if (!s) return;
+  document.querySelector('input[name="mode"][value="pattern"]').checked = true;
+  applyMode();
+  $('pattern').value = s.id;
+  ['x', 'y', 'z'].forEach((c, i) => { $(`ppoint-${c}`).value = String(s.origin[i]); });
+  $('pattern-scale').value = String(s.scale);
+  $('pattern-scale').dataset.edited = '1';
+  for (const c of ['x', 'y', 'z']) $(`prot-${c}`).value = '0';
+  $('save-done').hidden = true;
+  patternChanged();
+  $('pattern').focus();
 }
 
 // ---------------------------------------------------------------- submit, progress, cancel
@@ -603,7 +802,7 @@ function pieceRowData(p, i, density) {
   const neighbours = (Array.isArray(raw) ? raw : Object.entries(raw).map(([k, v]) => ({ id: k, area: v })))
     .map((n) => (typeof n === 'object' ? { id: first(n, 'id', 'piece', 'index'), area: first(n, 'area', 'contact_area') } : { id: n }));
   const name = first(p, 'name') || (typeof id === 'number' ? `piece_${String(id).padStart(4, '0')}` : String(id));
-  return { id, name, volume, mass, triangles: tri, neighbours };
+  return { id, name, volume, mass, triangles: tri, neighbours, level: Number(p.level) || 1, parent: p.parent ?? null };
 }
 
 function renderTable(pieces, density) {
@@ -613,12 +812,14 @@ function renderTable(pieces, density) {
     const nb = d.neighbours;
     const nbText = nb.length ? `${nb.length}: ${nb.map((n) => n.id).join(', ')}` : 'none';
     const nbTitle = nb.map((n) => `${n.id}${n.area != null ? ` (contact ${fmt(n.area)})` : ''}`).join(', ');
+    const where = d.level > 1 ? `, level ${d.level}, part of piece ${d.parent}` : '';
     const row = el('tr', {
-      role: 'row', tabindex: '0', dataset: { index: String(i), id: String(d.id) },
-      'aria-label': `${d.name}: volume ${fmt(d.volume)}, mass ${fmt(d.mass)}, ${fmt(d.triangles)} triangles, ${nb.length} neighbours`,
+      role: 'row', tabindex: '0', dataset: { index: String(i), id: String(d.id), level: String(d.level) },
+      'aria-label': `${d.name}${where}: volume ${fmt(d.volume)}, mass ${fmt(d.mass)}, ${fmt(d.triangles)} triangles, ${nb.length} neighbours`,
     },
     // data-label: the column name, shown in each cell when rows stack at phone width (style.css).
-    el('th', { scope: 'row', role: 'rowheader', title: d.name, dataset: { label: 'Piece' } }, String(d.id)),
+    el('th', { scope: 'row', role: 'rowheader', title: d.name + where, dataset: { label: 'Piece' } }, String(d.id),
+      d.level > 1 ? el('span', { class: 'level-tag', 'aria-hidden': 'true' }, `L${d.level}`) : null),
     el('td', { class: 'num', role: 'cell', dataset: { label: 'Volume' } }, fmt(d.volume)),
     el('td', { class: 'num', role: 'cell', dataset: { label: 'Mass' } }, fmt(d.mass)),
     el('td', { class: 'num', role: 'cell', dataset: { label: 'Triangles' } }, fmt(d.triangles)),
@@ -653,7 +854,43 @@ function hideResult() {
   $('toggle-source').setAttribute('aria-pressed', 'false');
   $('toggle-source').textContent = 'Show original';
   $('explode').disabled = false;
+  $('level-controls').hidden = true;
+  $('explode-levels').replaceChildren();
+  $('show-hulls').checked = false;
+  $('show-hulls').disabled = true;
+  $('hulls-note').textContent = '';
   delete document.body.dataset.scene;
+}
+
+/** One explode slider per fracture level below the first, and the choice of level to draw. */
+function setUpLevels(levels) {
+  $('level-controls').hidden = levels < 2;
+  $('explode-levels').replaceChildren();
+  $('show-level').replaceChildren(...Array.from({ length: levels }, (_, i) => el('option', { value: String(i + 1) }, `Level ${i + 1}`)));
+  $('show-level').value = String(levels);
+  $('explode').setAttribute('aria-label', levels > 1 ? 'Explode level 1' : 'Explode');
+  for (let level = 2; level <= levels; level += 1) {
+    const id = `explode-${level}`;
+    const input = el('input', { id, type: 'range', min: '0', max: '100', step: '1', value: '0', 'aria-describedby': `${id}-value` });
+    const out = el('output', { id: `${id}-value`, for: id }, '0%');
+    input.addEventListener('input', () => {
+      out.textContent = `${input.value}%`;
+      state.viewer?.setLevelExplode(level, Number(input.value) / 100);
+    });
+    $('explode-levels').append(el('div', { class: 'slider' }, el('label', { for: id }, `Explode level ${level}`), input, out));
+  }
+}
+
+/** The collision hulls scene.glb carries: the checkbox draws them as wireframe. */
+async function setUpHulls(gltf) {
+  const n = await state.viewer.showHulls(gltf);
+  state.hullCount = n;
+  const mode = state.sentOptions?.collision?.mode;
+  $('show-hulls').disabled = !n;
+  $('hulls-note').textContent = n
+    ? `${n} collision hull${n === 1 ? '' : 's'} in scene.glb.`
+    : mode === 'none' ? 'No collision shapes: the collision option is “none”.' : 'scene.glb carries no collision shapes.';
+  if (n && $('show-hulls').checked) state.viewer.setHullsVisible(true);
 }
 
 async function showResult(job) {
@@ -716,11 +953,14 @@ async function showResult(job) {
           interiorMaterial: interior.material || 'interior', interiorColor: interior.color || undefined,
         });
         state.scenePieces = found;
+        setUpLevels(state.viewer.levels);
         state.viewer.setExplode(Number($('explode').value) / 100);
         state.viewer.setInteriorHighlight($('show-interior').checked);
         $('result-controls').hidden = false;
         $('viewer-empty').hidden = true;
-        document.body.dataset.scene = 'shown';
+        return setUpHulls(gltf)
+          .catch((err) => { $('hulls-note').textContent = `The collision shapes could not be read (${err.message}).`; })
+          .then(() => { document.body.dataset.scene = 'shown'; });
       })
       .catch((err) => {
         document.body.dataset.scene = 'unavailable';
@@ -767,6 +1007,7 @@ function init() {
   setState('empty');
   document.body.dataset.preview = 'none';
   state.threeReady = load3d();
+  state.controls = new Controls({ onChange: schedulePreview });
   applyDescription({ schema: null, defaults: BUILTIN.defaults, limits: BUILTIN.limits, source: 'loading', note: '' });
   for (const input of document.querySelectorAll('#options-form input')) {
     input.addEventListener('input', () => { input.dataset.edited = '1'; });
@@ -801,6 +1042,34 @@ function init() {
     updateMarkers();
   });
   $('points-clear').addEventListener('click', () => { $('points').value = ''; updateMarkers(); });
+  for (const id of ['pattern-scale', 'prot-x', 'prot-y', 'prot-z', 'seed']) $(id).addEventListener('input', schedulePreview);
+  $('pattern').addEventListener('change', patternChanged);
+  $('points-save').addEventListener('click', () => {
+    const pts = parsePoints($('points').value);
+    const ok = pts.filter((q) => q.length === 3 && q.every(Number.isFinite));
+    if (ok.length !== pts.length) {
+      showFieldErrors([{ field: 'sites.points', message: 'Each line needs three numbers: x y z.' }]);
+      return;
+    }
+    openSave(ok, null, 'typed or clicked here');
+  });
+  $('result-save').addEventListener('click', () => {
+    const sent = state.sentOptions?.sites || {};
+    const sites = state.pieces.filter((q) => (Number(q.level) || 1) === 1 && Array.isArray(q.site)).map((q) => q.site);
+    // one site per Voronoi cell: a cell cut into several islands lists its site once
+    const unique = sites.filter((q, i) => sites.findIndex((o) => o.every((x, k) => x === q[k])) === i);
+    const origin = sent.mode === 'impact' && Array.isArray(sent.point) ? sent.point : null;
+    openSave(unique, origin, `of this result (${sent.mode || 'uniform'} placement)`);
+  });
+  $('save-confirm').addEventListener('click', confirmSave);
+  $('save-cancel').addEventListener('click', () => { closeSave(); $('status').textContent = 'Not saved.'; });
+  $('save-use').addEventListener('click', useSaved);
+  for (const id of ['save-name', 'save-description']) {
+    // Enter saves the pattern (inside the options form it would otherwise submit a fracture)
+    $(id).addEventListener('keydown', (e) => { if (e.key === 'Enter') { e.preventDefault(); confirmSave(); } });
+  }
+  $('show-level').addEventListener('change', () => state.viewer?.showLevel(Number($('show-level').value)));
+  $('show-hulls').addEventListener('change', () => state.viewer?.setHullsVisible($('show-hulls').checked));
 
   $('options-form').addEventListener('submit', submit);
   $('cancel').addEventListener('click', cancel);

@@ -15,13 +15,24 @@ const EXTENSIONS = {
 
 const REPAIR_HINT = 'Turn on “Repair mesh” under Advanced options and submit again, or close the mesh in your modelling tool.';
 
-/** Option-field paths from the engine ("sites.impact.radius", "simplify.ratio") → field keys of the form. */
+const SITE_MODES = ['uniform', 'impact', 'explicit', 'pattern'];
+/** Options whose fields the page makes from the schema, each under its own path (noise.amplitude). */
+const NESTED = ['noise', 'collision', 'output', 'interior'];
+
+/**
+ * Option-field paths from the engine ("sites.impact.radius", "sites.pattern.params.rays",
+ * "levels.1.pieces") → field keys of the form: the page's own names for the hand-made inputs
+ * (sites.radius, sites.pattern-point), the option path itself for generated fields.
+ */
 export function fieldKey(path, mode) {
   const parts = String(path || '').split('.').filter((p) => p && p !== 'body' && p !== 'options');
-  // pydantic puts the union tag into the location: sites.impact.radius
-  if (parts[0] === 'sites' && ['uniform', 'impact', 'explicit', 'pattern'].includes(parts[1])) parts.splice(1, 1);
+  // pydantic puts the union tag into the location: sites.impact.radius, levels.0.sites.impact.radius
+  for (let i = 0; i + 1 < parts.length; i += 1) if (parts[i] === 'sites' && SITE_MODES.includes(parts[i + 1])) parts.splice(i + 1, 1);
+  if (parts[0] === 'levels' && /^\d+$/.test(parts[1] || '')) return parts.slice(0, 3).join('.');
+  if (parts[0] === 'sites' && parts[1] === 'params') return parts.slice(0, 3).filter((p) => !/^\d+$/.test(p)).join('.');
   while (parts.length && /^\d+$/.test(parts[parts.length - 1])) parts.pop();
   if (parts[0] === 'simplify') return 'simplify';
+  if (NESTED.includes(parts[0])) return parts.slice(0, 2).join('.');
   if (parts[0] === 'sites' && parts[1] === 'point' && mode === 'pattern') return 'sites.pattern-point';
   if (parts[0] === 'sites' && parts.length > 1) return `sites.${parts[1]}`;
   return parts[0] || '';
@@ -139,7 +150,9 @@ export function describeProblem(problem, { status = problem?.status, retryAfter 
         const text = String(p.detail || 'invalid');
         errors = [{ field: d.field, message: text.startsWith(prefix) ? text.slice(prefix.length) : text }];
       }
-      out.fields = errors.map((e) => ({ field: fieldKey(e.field || e.loc, mode), path: e.field || '', message: e.message || e.msg || 'invalid' }));
+      // pydantic starts a validator's own message with "Value error, ": the message is the rest
+      const text = (e) => String(e.message || e.msg || 'invalid').replace(/^Value error, /, '');
+      out.fields = errors.map((e) => ({ field: fieldKey(e.field || e.loc, mode), path: e.field || '', message: text(e) }));
       out.message = errors.length
         ? `Some options are invalid: ${errors.map((e) => `${e.field || 'options'}: ${e.message || e.msg}`).join('; ')}.`
         : `The options are invalid${p.detail ? `: ${p.detail}` : '.'}`;

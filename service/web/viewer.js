@@ -3,7 +3,7 @@
 // picked point can be sent as it is.
 
 import {
-  AmbientLight, Box3, Box3Helper, BufferGeometry, Float32BufferAttribute, LineBasicMaterial, LineSegments, Color, DirectionalLight, Group, HemisphereLight, InstancedMesh, Matrix4, Mesh,
+  AmbientLight, Box3, Box3Helper, BufferGeometry, Float32BufferAttribute, LineBasicMaterial, LineSegments, Color, DirectionalLight, DoubleSide, EdgesGeometry, Group, HemisphereLight, InstancedMesh, Matrix3, Matrix4, Mesh,
   MeshBasicMaterial, PerspectiveCamera, PropertyBinding, Raycaster, Scene, SphereGeometry,
   Sphere, SRGBColorSpace, Vector2, Vector3, WebGLRenderer,
 } from 'three';
@@ -15,6 +15,9 @@ const HIGHLIGHT_UNLIT = new Color(0.3, 0.55, 1); // tint, for materials without 
 const INTERIOR_DEFAULT = [0.8, 0.35, 0.25, 1];
 const EXPLODE_SCALE = 1.2;
 const CLICK_SLOP_PX = 5;
+const PREVIEW_SITE = 0xffb020; // a pattern's previewed sites
+const PREVIEW_PLANE = 0x5b9dff; // a pattern's previewed cut planes
+const HULL = 0x7dffb0; // collision hulls, drawn as wireframe over the pieces
 
 function disposeTree(root) {
   root?.traverse((o) => {
@@ -82,6 +85,13 @@ export class Viewer {
     this.overlay.add(this.marker, this.radiusSphere);
     this.pointMarkers = new Group();
     this.overlay.add(this.pointMarkers);
+    this.previewGroup = new Group(); // a pattern's sites and cut planes before submitting
+    this.overlay.add(this.previewGroup);
+    this.preview = { sites: 0, planes: 0 };
+    this.hulls = []; // LineSegments, one per collision hull found in scene.glb
+    this.hullsVisible = false;
+    this.levelFactors = [0, 0, 0, 0];
+    this.shownLevel = null;
     this.openEdges = new LineSegments(new BufferGeometry(), new LineBasicMaterial({ color: 0xff2d55, depthTest: false }));
     this.openEdges.renderOrder = 997;
     this.openEdges.userData.helper = true;
@@ -246,7 +256,8 @@ export class Viewer {
   _hit(e, root) {
     if (!root) return null;
     this.raycaster.setFromCamera(this._ndc(e), this.camera);
-    const hits = this.raycaster.intersectObject(root, true).filter((h) => h.object.visible && !h.object.userData.helper);
+    const shown = (o) => o.visible && !o.userData.helper && (Array.isArray(o.material) || o.material?.visible !== false);
+    const hits = this.raycaster.intersectObject(root, true).filter((h) => shown(h.object));
     return hits[0] || null;
   }
 
@@ -287,11 +298,51 @@ export class Viewer {
     if (this.source) this.source.visible = view === 'source';
     if (this.piecesRoot) this.piecesRoot.visible = view === 'pieces';
     this.pointMarkers.visible = view === 'source';
+    this.previewGroup.visible = view === 'source';
     this.openEdges.visible = view === 'source';
     if (this._impact) this.setImpact(this._impact.point, this._impact.radius);
     else { this.marker.visible = false; this.radiusSphere.visible = false; }
     this.boxHelper.visible = view === 'pieces' && this.highlighted != null;
     this.canvas.classList.toggle('picking', !!this.pickMode && view === 'source');
+    this.render();
+  }
+
+  /**
+   * A pattern's sites and cut planes before submitting, in world coordinates: `sites` as
+   * [x, y, z], `polygons` as lists of [x, y, z] (each a plane where it crosses the model's box).
+   */
+  setPreview({ sites = [], polygons = [] } = {}) {
+    for (const o of [...this.previewGroup.children]) { this.previewGroup.remove(o); o.geometry?.dispose(); o.dispose?.(); }
+    if (sites.length) {
+      this.previewSiteGeometry ||= new SphereGeometry(1, 12, 6);
+      this.previewSiteMaterial ||= new MeshBasicMaterial({ color: PREVIEW_SITE, depthTest: false });
+      const mesh = new InstancedMesh(this.previewSiteGeometry, this.previewSiteMaterial, sites.length);
+      const s = this.extent * 0.012;
+      const m = new Matrix4();
+      sites.forEach((p, i) => mesh.setMatrixAt(i, m.makeScale(s, s, s).setPosition(p[0], p[1], p[2])));
+      mesh.instanceMatrix.needsUpdate = true;
+      mesh.computeBoundingSphere();
+      mesh.renderOrder = 999;
+      mesh.userData.helper = true;
+      this.previewGroup.add(mesh);
+    }
+    if (polygons.length) {
+      const fill = [];
+      const lines = [];
+      for (const poly of polygons) {
+        for (let i = 1; i + 1 < poly.length; i += 1) fill.push(...poly[0], ...poly[i], ...poly[i + 1]);
+        poly.forEach((p, i) => lines.push(...p, ...poly[(i + 1) % poly.length]));
+      }
+      const fg = new BufferGeometry().setAttribute('position', new Float32BufferAttribute(fill, 3));
+      const planes = new Mesh(fg, new MeshBasicMaterial({
+        color: PREVIEW_PLANE, transparent: true, opacity: 0.22, side: DoubleSide, depthWrite: false,
+      }));
+      const lg = new BufferGeometry().setAttribute('position', new Float32BufferAttribute(lines, 3));
+      const outline = new LineSegments(lg, new LineBasicMaterial({ color: PREVIEW_PLANE, depthTest: false }));
+      for (const o of [planes, outline]) { o.renderOrder = 996; o.userData.helper = true; this.previewGroup.add(o); }
+    }
+    this.preview = { sites: sites.length, planes: polygons.length };
+    this.previewGroup.visible = this.view === 'source';
     this.render();
   }
 
@@ -303,11 +354,16 @@ export class Viewer {
     this.highlighted = null;
     this.boxHelper.visible = false;
     this.interiorMeshes = 0;
+    this.hulls = [];
+    this.shownLevel = null;
   }
 
   /**
    * Show the pieces of scene.glb. `manifestPieces` gives the order of the table; each is matched to
-   * a node by name (piece id / file name), else by position in the scene.
+   * a node by name (piece id / file name) anywhere in the scene, else by position among the
+   * scene's top nodes. Pieces of later fracture levels (`level` 2.., with their `parent`) may be
+   * nested under their parent's node (as scene.glb writes them) or not: each piece's "own" meshes
+   * are those under its node but not under another piece's.
    * @returns {number} how many pieces were found in the scene
    */
   showPieces(sceneRoot, manifestPieces, { interiorMaterial = 'interior', interiorColor = INTERIOR_DEFAULT } = {}) {
@@ -316,12 +372,13 @@ export class Viewer {
     this.scene.add(sceneRoot);
     sceneRoot.updateMatrixWorld(true);
 
-    // The level of the scene graph that holds one node per piece.
-    let level = sceneRoot;
-    while (level.children.length === 1 && !level.children[0].isMesh) level = level.children[0];
-    let nodes = level.children.filter((c) => { let m = false; c.traverse((o) => { m ||= o.isMesh; }); return m; });
-    if (nodes.length === 1 && nodes[0].isMesh) nodes = [level];
-    const byName = new Map(nodes.map((n) => [n.name, n]));
+    const byName = new Map();
+    sceneRoot.traverse((o) => { if (o !== sceneRoot && o.name && !byName.has(o.name)) byName.set(o.name, o); });
+    // The level of the scene graph that holds one node per piece (unnamed or unmatched scenes).
+    let top = sceneRoot;
+    while (top.children.length === 1 && !top.children[0].isMesh) top = top.children[0];
+    let topNodes = top.children.filter((c) => { let m = false; c.traverse((o) => { m ||= o.isMesh; }); return m; });
+    if (topNodes.length === 1 && topNodes[0].isMesh) topNodes = [top];
     const used = new Set();
     const order = [];
     manifestPieces.forEach((p, i) => {
@@ -334,26 +391,35 @@ export class Viewer {
       order[i] = node || null;
       if (node) used.add(node);
     });
-    const rest = nodes.filter((n) => !used.has(n));
-    for (let i = 0; i < order.length; i += 1) if (!order[i]) order[i] = rest.shift() || null;
-    for (const n of rest) order.push(n); // pieces the manifest does not list: still shown
+    const rest = topNodes.filter((n) => !used.has(n));
+    for (let i = 0; i < order.length; i += 1) if (!order[i]) { order[i] = rest.shift() || null; if (order[i]) used.add(order[i]); }
+    for (const n of rest) { order.push(n); used.add(n); } // pieces the manifest does not list: still shown
+
+    const pieceNodes = new Set(order.filter(Boolean));
+    const ownMeshes = (node) => {
+      const out = [];
+      const walk = (o) => {
+        if (o !== node && pieceNodes.has(o)) return;
+        if (o.isMesh && !o.userData.helper) out.push(o);
+        for (const c of o.children) walk(c);
+      };
+      walk(node);
+      return out;
+    };
+    const idIndex = new Map(manifestPieces.map((p, i) => [String(p.id ?? i), i]));
 
     this.piecesBox = new Box3().setFromObject(sceneRoot);
-    const centre = this.piecesBox.getCenter(new Vector3());
+    const whole = this.piecesBox.getCenter(new Vector3());
     const ic = new Color().setRGB(interiorColor[0], interiorColor[1], interiorColor[2], SRGBColorSpace);
     this.pieces = order.map((node, index) => {
       if (!node) return null;
       node.userData.pieceIndex = index;
-      const box = new Box3().setFromObject(node);
-      const pc = box.getCenter(new Vector3());
-      const worldDir = pc.clone().sub(centre);
-      // The direction in the parent's frame, so moving node.position moves it along worldDir.
-      const parent = node.parent;
-      const a = parent.worldToLocal(centre.clone());
-      const b = parent.worldToLocal(centre.clone().add(worldDir));
+      const meshes = ownMeshes(node);
+      const box = new Box3();
+      for (const m of meshes) box.expandByObject(m, true);
+      if (box.isEmpty()) box.setFromObject(node);
       const materials = [];
-      node.traverse((o) => {
-        if (!o.isMesh) return;
+      for (const o of meshes) {
         const list = Array.isArray(o.material) ? o.material : [o.material];
         const cloned = list.map((m) => {
           const c = m.clone();
@@ -367,10 +433,27 @@ export class Viewer {
         });
         o.material = Array.isArray(o.material) ? cloned : cloned[0];
         materials.push(...cloned);
-      });
-      return { node, rest: node.position.clone(), dir: b.sub(a), materials, box };
+      }
+      const p = manifestPieces[index] || {};
+      // the direction from a parent's frame to world, at rest (the parents' moves are translations)
+      const toLocal = new Matrix3().setFromMatrix4(node.parent.matrixWorld).invert();
+      return {
+        node, rest: node.position.clone(), materials, box, meshes, toLocal,
+        centre: box.getCenter(new Vector3()), level: Number(p.level) || 1,
+        parent: p.parent != null ? idIndex.get(String(p.parent)) ?? null : null,
+      };
     });
+    // the nearest piece above each piece in the scene graph: its moves are inherited
+    for (const piece of this.pieces) {
+      if (!piece) continue;
+      let o = piece.node.parent;
+      while (o && !pieceNodes.has(o)) o = o.parent;
+      piece.sceneParent = o ? o.userData.pieceIndex : null;
+    }
+    this.levels = Math.max(1, ...this.pieces.filter(Boolean).map((p) => p.level));
+    this.whole = whole;
     this._applyMaterials();
+    this.showLevel(this.levels);
     this.setExplode(this.explode);
     this.setView('pieces');
     this._scaleMarkers();
@@ -378,14 +461,121 @@ export class Viewer {
     return order.filter(Boolean).length;
   }
 
+  /** Explode the first level by `f` (0..1): each piece moves away from the whole's centre. */
   setExplode(f) {
     this.explode = f;
-    for (const p of this.pieces) {
-      if (!p) continue;
-      p.node.position.copy(p.rest).addScaledVector(p.dir, f * EXPLODE_SCALE);
-    }
+    this.setLevelExplode(1, f);
+  }
+
+  /**
+   * Explode level `level` by `f`: its pieces move away from their parent's centre (the whole's,
+   * for level 1), carrying their own children with them.
+   */
+  setLevelExplode(level, f) {
+    this.levelFactors[level - 1] = f;
+    if (level === 1) this.explode = f;
+    const moved = new Map(); // piece index -> world displacement
+    const displacement = (i) => {
+      if (moved.has(i)) return moved.get(i);
+      const p = this.pieces[i];
+      const parent = p.parent != null && this.pieces[p.parent] ? p.parent : null;
+      const from = parent != null ? this.pieces[parent].centre : this.whole;
+      const d = p.centre.clone().sub(from).multiplyScalar((this.levelFactors[p.level - 1] || 0) * EXPLODE_SCALE);
+      if (parent != null) d.add(displacement(parent));
+      moved.set(i, d);
+      return d;
+    };
+    this.pieces.forEach((p, i) => {
+      if (!p) return;
+      const d = displacement(i).clone();
+      if (p.sceneParent != null) d.sub(displacement(p.sceneParent)); // inherited through the scene graph
+      p.node.position.copy(p.rest).add(d.applyMatrix3(p.toLocal));
+    });
     this.piecesRoot?.updateMatrixWorld(true);
     this._updateBox();
+    for (const h of this.hulls) h.updateMatrixWorld(true);
+    this.render();
+  }
+
+  /** Draw the pieces of one fracture level (their own meshes), the others hidden. */
+  showLevel(level) {
+    const has = this.pieces.some((p) => p && p.level === level && p.meshes.length);
+    this.shownLevel = has ? level : this.levels;
+    for (const p of this.pieces) {
+      if (!p) continue;
+      p.hidden = p.level !== this.shownLevel;
+      for (const m of p.materials) m.visible = !p.hidden;
+    }
+    for (const h of this.hulls) h.visible = this.hullsVisible && !this.pieces[h.userData.pieceIndex]?.hidden;
+    this._updateBox();
+    this.render();
+  }
+
+  /**
+   * Wireframes of the collision hulls that scene.glb carries for its pieces: the meshes a
+   * KHR_physics_rigid_bodies collider (`collider.geometry.node`, convex hull) or an
+   * OMI_physics_body shape (`OMI_physics_shape` convex / trimesh) references. They are not drawn
+   * as meshes (a hull node in the scene is hidden); the wireframe is added under the collider's
+   * node, in whose frame the hull is given, so it follows the explode.
+   * @returns {Promise<number>} how many hulls were found
+   */
+  async showHulls(gltf) {
+    const parser = gltf.parser;
+    const json = parser?.json || {};
+    const nodes = json.nodes || [];
+    const objectOf = new Map();
+    for (const [object, ref] of parser?.associations || []) {
+      if (object?.isObject3D && ref?.nodes !== undefined && !objectOf.has(ref.nodes)) objectOf.set(ref.nodes, object);
+    }
+    const omiShapes = json.extensions?.OMI_physics_shape?.shapes || [];
+    const meshesOfNode = (g, seen = new Set()) => {
+      if (seen.has(g) || !nodes[g]) return [];
+      seen.add(g);
+      const own = nodes[g].mesh !== undefined ? [nodes[g].mesh] : [];
+      return own.concat(...(nodes[g].children || []).map((c) => meshesOfNode(c, seen)));
+    };
+    const colliders = [];
+    nodes.forEach((n, i) => {
+      const khr = n.extensions?.KHR_physics_rigid_bodies?.collider?.geometry;
+      if (khr && khr.node !== undefined) colliders.push({ node: i, meshes: meshesOfNode(khr.node), geometryNode: khr.node });
+      const omi = n.extensions?.OMI_physics_body?.collider ?? n.extensions?.OMI_physics_body?.shape;
+      const shapeIndex = typeof omi === 'number' ? omi : omi?.shape;
+      const shape = shapeIndex !== undefined ? omiShapes[shapeIndex] : null;
+      const mesh = shape?.convex?.mesh ?? shape?.trimesh?.mesh;
+      if (mesh !== undefined) colliders.push({ node: i, meshes: [mesh], geometryNode: null });
+    });
+    this.hullMaterial ||= new LineBasicMaterial({ color: HULL, depthTest: false, transparent: true, opacity: 0.9 });
+    const found = [];
+    for (const c of colliders) {
+      const owner = objectOf.get(c.node);
+      if (!owner) continue;
+      let pieceOwner = owner;
+      while (pieceOwner && pieceOwner.userData.pieceIndex === undefined) pieceOwner = pieceOwner.parent;
+      const drawn = c.geometryNode !== null && c.geometryNode !== c.node ? objectOf.get(c.geometryNode) : null;
+      if (drawn) drawn.traverse((o) => { if (o.isMesh) { o.visible = false; o.userData.helper = true; } });
+      for (const meshIndex of c.meshes) {
+        const loaded = await parser.getDependency('mesh', meshIndex);
+        const geometries = [];
+        loaded.traverse((o) => { if (o.isMesh) geometries.push(o.geometry); });
+        for (const g of geometries) {
+          const wire = new LineSegments(new EdgesGeometry(g, 1), this.hullMaterial);
+          wire.renderOrder = 995;
+          wire.userData.helper = true;
+          wire.userData.pieceIndex = pieceOwner?.userData.pieceIndex;
+          wire.visible = false;
+          owner.add(wire);
+          found.push(wire);
+        }
+      }
+    }
+    this.hulls = found;
+    this.setHullsVisible(this.hullsVisible);
+    return found.length;
+  }
+
+  setHullsVisible(on) {
+    this.hullsVisible = on;
+    for (const h of this.hulls) h.visible = on && !this.pieces[h.userData.pieceIndex]?.hidden;
     this.render();
   }
 
@@ -405,7 +595,11 @@ export class Viewer {
   _updateBox() {
     const p = this.highlighted != null ? this.pieces[this.highlighted] : null;
     this.boxHelper.visible = !!p && this.view === 'pieces';
-    if (p) this.boxHelper.box.setFromObject(p.node);
+    if (p) {
+      const box = new Box3();
+      for (const m of p.meshes) box.expandByObject(m, true);
+      this.boxHelper.box.copy(box.isEmpty() ? new Box3().setFromObject(p.node) : box);
+    }
   }
 
   _applyMaterials() {

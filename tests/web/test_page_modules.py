@@ -305,3 +305,79 @@ def test_builtin_fallback_is_the_engines(node_import_map: Path) -> None:
     assert out["size"] == {"integer": False}  # an array's bounds are its items'
     assert out["noise"] == "NoiseOptions" and out["nullable"] is True
     assert out["checks"] == ["Must be less than 1.", "Enter a whole number.", "Must be at most 1000.", ""]
+
+
+def test_placement_is_the_engines(node_import_map: Path) -> None:
+    """placement.js places sites as fracture.sites.place does, its Euler angles are three.js's,
+    and a saved pattern's unit frame gives the sites back when placed at its origin and scale."""
+    import numpy as np
+
+    from fracture.patterns import PATTERNS
+    from fracture.sites import place
+
+    rng = np.random.default_rng(5)
+    cases = []
+    for name in sorted(PATTERNS):
+        q = rng.normal(size=4)
+        cases.append(
+            {
+                "points": PATTERNS[name].points.tolist(),
+                "point": rng.normal(size=3).tolist(),
+                "scale": float(rng.uniform(0.1, 3)),
+                "rotation": (q * rng.uniform(0.5, 2)).tolist(),  # not normalised: place() normalises
+            }
+        )
+    degrees = rng.uniform(-180, 180, size=(6, 3)).tolist()
+    world = rng.normal(size=(12, 3)).tolist()
+    script = (
+        "import { Euler, Quaternion } from 'three';\n"
+        "import { place, placePlane, planeInBox, quaternionFromDegrees, toPatternFrame } from './placement.js';\n"
+        f"const cases = {json.dumps(cases)};\n"
+        f"const degrees = {json.dumps(degrees)}; const world = {json.dumps(world)};\n"
+        "const placed = cases.map((c) => place(c.points, c.point, c.scale, c.rotation));\n"
+        "const ours = degrees.map((d) => quaternionFromDegrees(d));\n"
+        "const rad = (d) => d.map((x) => (x * Math.PI) / 180);\n"
+        "const three = degrees.map((d) => new Quaternion().setFromEuler(new Euler(...rad(d), 'XYZ')).toArray());\n"
+        "const frame = toPatternFrame(world);\n"
+        "const back = place(frame.sites, frame.origin, frame.scale, [0, 0, 0, 1]);\n"
+        "const turn = quaternionFromDegrees([0, 0, 90]);\n"
+        "const plane = placePlane({ normal: [1, 0, 0], offset: 0.5 }, [1, 2, 3], 2, turn);\n"
+        "const square = planeInBox({ normal: [0, 0, 1], offset: 0.25 }, { min: [0, 0, 0], max: [1, 2, 1] });\n"
+        "console.log(JSON.stringify({ placed, ours, three, frame, back, plane, square }));\n"
+    )
+    out = json.loads(_node(script, node_import_map))
+    for case, got in zip(cases, out["placed"], strict=True):
+        want = place(np.asarray(case["points"]), case["point"], case["scale"], case["rotation"])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["ours"], out["three"], atol=1e-12)
+    np.testing.assert_allclose(out["back"], world, atol=1e-12)
+    radii = np.linalg.norm(out["frame"]["sites"], axis=1)
+    assert radii.max() == pytest.approx(1.0) and np.all(radii <= 1 + 1e-12)
+    # x = 0.5 in the pattern frame, scaled by 2 and turned 90° about z: the plane y = 2 + 1 = 3
+    np.testing.assert_allclose(out["plane"]["normal"], [0, 1, 0], atol=1e-12)
+    assert out["plane"]["offset"] == pytest.approx(3.0)
+    assert len(out["square"]) == 4 and all(p[2] == pytest.approx(0.25) for p in out["square"])
+    xs = sorted({(round(p[0], 9), round(p[1], 9)) for p in out["square"]})
+    assert xs == [(0, 0), (0, 2), (1, 0), (1, 2)]
+
+
+def test_field_keys_of_round_2_options(node_import_map: Path) -> None:
+    """The service's error locations map to the fields the page makes for them."""
+    paths = {
+        "sites.pattern.params.rays": "sites.params.rays",
+        "sites.pattern.params.size.1": "sites.params.size",
+        "levels.1.pieces": "levels.1.pieces",
+        "levels.0.sites.impact.radius": "levels.0.sites",
+        "levels": "levels",
+        "noise.amplitude": "noise.amplitude",
+        "collision.max_vertices": "collision.max_vertices",
+        "sites.impact.radius": "sites.radius",
+        "sites.explicit.points.3.1": "sites.points",
+        "simplify.ratio": "simplify",
+    }
+    script = (
+        "import { fieldKey } from './errors.js';\n"
+        f"const paths = {json.dumps(list(paths))};\n"
+        "console.log(JSON.stringify(paths.map((p) => fieldKey(p, 'impact'))));\n"
+    )
+    assert json.loads(_node(script, node_import_map)) == list(paths.values())

@@ -16,7 +16,8 @@ from web_util import (
     ASSETS,
     LIMITED_TRIANGLES,
     LIMITED_UPLOAD_BYTES,
-    canvas_stats,
+    assert_drawn,
+    assert_no_sideways_scroll,
     draco_glb,
     image_difference,
     open_box_glb,
@@ -60,22 +61,6 @@ def open_page(page: Any, url: str) -> None:
 def upload(page: Any, path: Path, *, preview: str = "shown") -> None:
     page.set_input_files("#file", str(path))
     expect(page.locator("body")).to_have_attribute("data-preview", preview)
-
-
-def assert_drawn(png: bytes, what: str) -> None:
-    coverage, corner = canvas_stats(png)
-    assert coverage > 0.02, f"{what}: the canvas is blank ({coverage:.1%} of pixels differ from the background)"
-    assert coverage < 0.98, f"{what}: the background is not visible ({coverage:.1%} differ)"
-
-
-def assert_no_sideways_scroll(page: Any, width: int) -> None:
-    """Neither the page nor any scrolling box in it (the pieces table) scrolls horizontally."""
-    assert page.evaluate("document.documentElement.scrollWidth") <= width, "the page scrolls sideways"
-    scrollers = page.evaluate("""() => [...document.querySelectorAll('body *')]
-        .filter((e) => e.offsetParent !== null && e.scrollWidth > e.clientWidth + 1
-                       && ['auto', 'scroll'].includes(getComputedStyle(e).overflowX))
-        .map((e) => `${e.id || e.className || e.tagName}: ${e.scrollWidth} > ${e.clientWidth}`)""")
-    assert scrollers == [], f"boxes that scroll sideways at {width} px: {scrollers}"
 
 
 def wait_for_result(page: Any) -> None:

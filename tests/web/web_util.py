@@ -34,6 +34,22 @@ def canvas_stats(png: bytes) -> tuple[float, tuple[int, int, int]]:
     return float(diff.mean()), corner  # type: ignore[return-value]
 
 
+def assert_drawn(png: bytes, what: str) -> None:
+    coverage, _ = canvas_stats(png)
+    assert coverage > 0.02, f"{what}: the canvas is blank ({coverage:.1%} of pixels differ from the background)"
+    assert coverage < 0.98, f"{what}: the background is not visible ({coverage:.1%} differ)"
+
+
+def assert_no_sideways_scroll(page: Any, width: int) -> None:
+    """Neither the page nor any scrolling box in it (the pieces table) scrolls horizontally."""
+    assert page.evaluate("document.documentElement.scrollWidth") <= width, "the page scrolls sideways"
+    scrollers = page.evaluate("""() => [...document.querySelectorAll('body *')]
+        .filter((e) => e.offsetParent !== null && e.scrollWidth > e.clientWidth + 1
+                       && ['auto', 'scroll'].includes(getComputedStyle(e).overflowX))
+        .map((e) => `${e.id || e.className || e.tagName}: ${e.scrollWidth} > ${e.clientWidth}`)""")
+    assert scrollers == [], f"boxes that scroll sideways at {width} px: {scrollers}"
+
+
 def image_difference(a: bytes, b: bytes) -> float:
     """Fraction of pixels that differ between two same-sized screenshots."""
     from PIL import Image

@@ -1,0 +1,224 @@
+"""The page's controls for the round-2 options (issues 12 and 14) in a real browser against the
+real service: pattern previews placed as the engine places them, fields made from the option
+schema with their errors beside them, levels, noise and collision controls, keyboard and phone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from web_util import (
+    assert_drawn,
+    assert_no_sideways_scroll,
+    image_difference,
+    request_options,
+    sphere_glb,
+)
+
+pytestmark = pytest.mark.browser
+
+JOB_TIMEOUT_MS = 240_000
+
+
+def expect(*args: Any, **kwargs: Any) -> Any:
+    from playwright.sync_api import expect as _expect
+
+    return _expect(*args, **kwargs)
+
+
+def open_with_mesh(page: Any, url: str, mesh: Path) -> None:
+    page.goto(url + "/")
+    expect(page.locator("body")).not_to_have_attribute("data-options", "loading")
+    expect(page.locator("body")).to_have_attribute("data-three", "loaded")
+    page.set_input_files("#file", str(mesh))
+    expect(page.locator("body")).to_have_attribute("data-preview", "shown")
+
+
+@pytest.fixture
+def sphere(tmp_path: Path) -> Path:
+    return sphere_glb(tmp_path / "sphere.glb", 3)
+
+
+def with_parametric_patterns(page: Any, url: str) -> None:
+    """List the parametric built-ins (brick, radial, slice, clustered) where the engine does not
+    list them yet: their params are validated by the option model already, so what the page sends
+    and the service's errors about it are real; only the list entry is added here."""
+    listed = httpx.get(f"{url}/v1/patterns").json()["patterns"]
+    names = {p.get("name") for p in listed}
+    extra = [
+        {"name": n, "description": f"{n} (parametric)", "sites": 0}
+        for n in ("brick", "radial", "slice", "clustered")
+        if n not in names
+    ]
+
+    def handle(route: Any) -> None:
+        if route.request.method != "GET":
+            route.continue_()
+            return
+        route.fulfill(status=200, content_type="application/json", body=json.dumps({"patterns": listed + extra}))
+
+    page.route("**/v1/patterns", handle)
+
+
+def test_pattern_preview_is_where_the_engine_cuts(page: Any, service_url: str, sphere: Path, artifacts: Path) -> None:
+    from fracture.patterns import PATTERNS
+    from fracture.sites import place
+
+    open_with_mesh(page, service_url, sphere)
+    page.wait_for_timeout(300)
+    before = page.locator("#view").screenshot()
+    page.get_by_role("radio", name="Pattern").check()
+    page.get_by_role("combobox", name="Pattern").select_option("shatter")
+    for axis, value in zip("xyz", ("0.1", "-0.2", "0.05"), strict=True):
+        page.locator(f"#ppoint-{axis}").fill(value)
+    page.get_by_label("Scale", exact=True).fill("0.9")
+    for axis, value in zip("xyz", ("20", "35", "-10"), strict=True):
+        page.locator(f"#prot-{axis}").fill(value)
+    status = page.locator("#pattern-preview-status")
+    n = len(PATTERNS["shatter"].points)
+    expect(status).to_contain_text(f"Preview: {n} sites")
+    page.wait_for_timeout(300)
+    shown = page.locator("#view").screenshot()
+    page.screenshot(path=str(artifacts / "pattern-preview.png"))
+    assert_drawn(shown, "pattern preview")
+    assert image_difference(before, shown) > 0.002, "the previewed sites are not drawn"
+
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    sites = request_options(posted.value.request)["sites"]
+    assert sites["mode"] == "pattern" and sites["name"] == "shatter"
+    assert sites["point"] == [0.1, -0.2, 0.05] and sites["scale"] == 0.9
+    previewed = np.array(page.evaluate("window.fracture.preview.sites"))
+    engine = place(PATTERNS["shatter"].points, sites["point"], sites["scale"], sites["rotation"])
+    np.testing.assert_allclose(previewed, engine, atol=1e-9)
+    # the engine cuts at the previewed sites: every piece's site is one of them
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    job = posted.value.json()
+    manifest = httpx.get(f"{service_url}/v1/fractures/{job['id']}/manifest").json()
+    cut = np.array([p["site"] for p in manifest["pieces"]])
+    distance = np.linalg.norm(cut[:, None, :] - previewed[None, :, :], axis=2).min(axis=1)
+    assert distance.max() < 1e-9, distance.max()
+
+
+def test_params_fields_come_from_the_schema_and_errors_sit_beside_them(
+    page: Any, service_url: str, sphere: Path, artifacts: Path
+) -> None:
+    schema = httpx.get(f"{service_url}/openapi.json").json()["components"]["schemas"]
+    with_parametric_patterns(page, service_url)
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_role("radio", name="Pattern").check()
+    for name, model in (("radial", "RadialParams"), ("brick", "BrickParams"), ("slice", "SliceParams")):
+        page.get_by_role("combobox", name="Pattern").select_option(name)
+        fields = page.locator("#pattern-params [data-field]")
+        expected = [f"sites.params.{key}" for key in schema[model]["properties"]]
+        expect(fields).to_have_count(len(expected))
+        assert [fields.nth(i).get_attribute("data-field") for i in range(len(expected))] == expected
+    rays = schema["RadialParams"]["properties"]["rays"]
+    page.get_by_role("combobox", name="Pattern").select_option("radial")
+    field = page.get_by_label("Rays", exact=True)
+    expect(field).to_have_attribute("min", str(rays["minimum"]))
+    expect(field).to_have_attribute("max", str(rays["maximum"]))
+    expect(field).to_have_value(str(rays["default"]))
+    expect(page.locator('[data-field="sites.params.rays"] .help')).to_contain_text(rays["description"][1:])
+
+    posts: list[Any] = []
+    page.on("request", lambda r: posts.append(r) if r.method == "POST" else None)
+    field.fill("2")  # under the schema's minimum: the page says so and sends nothing
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("#f-sites-params-rays-error")).to_have_text(f"Must be at least {rays['minimum']}.")
+    expect(field).to_have_attribute("aria-invalid", "true")
+    assert posts == []
+
+    # slices whose product is over the engine's piece cap: only the model's validator knows
+    page.get_by_role("combobox", name="Pattern").select_option("slice")
+    for i, v in enumerate(("64", "64", "1")):
+        page.locator("#f-sites-params-counts" + (f"-{i}" if i else "")).fill(v)
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    assert request_options(posted.value.request)["sites"]["params"]["counts"] == [64, 64, 1]
+    assert posted.value.status == 422
+    errors = posted.value.json()["errors"]
+    assert [e["field"] for e in errors] == ["sites.pattern.params.counts"], errors
+    error = page.locator('[data-field="sites.params.counts"] .field-error')
+    expect(error).to_be_visible()
+    expect(error).to_contain_text("1000 pieces in all")
+    expect(page.locator("#f-sites-params-counts")).to_have_attribute("aria-invalid", "true")
+    expect(page.locator("#submit-error")).to_contain_text("Counts")
+    page.screenshot(path=str(artifacts / "params-error.png"), full_page=True)
+
+
+def test_levels_noise_and_collision_send_their_options(
+    page: Any, service_url: str, sphere: Path, artifacts: Path
+) -> None:
+    open_with_mesh(page, service_url, sphere)
+    limits = page.evaluate("window.fracture.desc.limits")  # TEMP until GET /v1/options lands
+    add = page.get_by_role("button", name="Add a level")
+    for _ in range(limits["max_levels"]):
+        add.click()
+    expect(page.locator("#levels-list li")).to_have_count(limits["max_levels"])
+    expect(page.locator("#level-add")).to_be_disabled()
+    page.get_by_role("button", name=f"Remove level {limits['max_levels'] + 1}").click()
+    expect(page.get_by_role("button", name="Add a level")).to_be_enabled()
+    page.get_by_label("Level 2: pieces in each piece").fill("3")
+    page.get_by_label("Level 3: pieces in each piece").fill("2")
+
+    page.get_by_label("Noisy cracks").check()
+    expect(page.get_by_label("Amplitude", exact=True)).to_be_focused()
+    page.get_by_label("Amplitude", exact=True).fill("0.9")  # over the schema's maximum
+    page.get_by_label("Level 3: pieces in each piece").fill("1")  # under LevelOptions' minimum
+    page.get_by_label("Shape", exact=True).select_option("decompose")
+    expect(page.get_by_label("Max Hulls", exact=True)).to_be_visible()
+    page.get_by_label("Max Hulls", exact=True).fill("4")
+    page.get_by_label("Pieces", exact=True).fill("3")
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("#f-noise-amplitude-error")).to_have_text("Must be at most 0.5.")
+    expect(page.locator("#level-1-pieces-error")).to_have_text("Must be at least 2.")
+    expect(page.locator("#submit-error")).to_be_hidden()
+
+    page.get_by_label("Amplitude", exact=True).fill("0.05")
+    page.get_by_label("Octaves", exact=True).fill("2")
+    page.get_by_label("Level 3: pieces in each piece").fill("2")
+    page.screenshot(path=str(artifacts / "round2-controls.png"), full_page=True)
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    sent = request_options(posted.value.request)
+    assert sent["levels"] == [{"pieces": 3}, {"pieces": 2}]
+    assert sent["noise"] == {"amplitude": 0.05, "frequency": 1, "octaves": 2, "detail": 16}
+    assert sent["collision"] == {"mode": "decompose", "max_vertices": 64, "max_hulls": 4}
+    assert posted.value.status in (200, 202), posted.value.text()
+    job = posted.value.json()
+    assert job["options"]["levels"][0]["pieces"] == 3 and job["options"]["collision"]["mode"] == "decompose"
+
+
+def test_keyboard_and_phone_width_with_the_new_controls(make_page: Any, service_url: str, sphere: Path) -> None:
+    page = make_page(390, 844, device_scale_factor=2, is_mobile=True, has_touch=True)
+    with_parametric_patterns(page, service_url)
+    open_with_mesh(page, service_url, sphere)
+    page.focus("#level-add")
+    page.keyboard.press("Enter")
+    expect(page.locator("#levels-list li")).to_have_count(1)
+    # the new row comes before the button: Shift+Tab reaches its Remove button, then its input
+    page.keyboard.press("Shift+Tab")
+    page.keyboard.press("Shift+Tab")
+    assert page.evaluate("document.activeElement.id") == "level-0-pieces"
+    page.focus("#noise-on")
+    page.keyboard.press("Space")
+    expect(page.get_by_label("Amplitude", exact=True)).to_be_visible()
+    page.focus("input[name=mode]:checked")
+    for _ in range(3):
+        page.keyboard.press("ArrowRight")
+    expect(page.locator("#mode-pattern")).to_be_visible()
+    page.get_by_role("combobox", name="Pattern").select_option("brick")
+    expect(page.locator("#pattern-params [data-field]")).not_to_have_count(0)
+    # every new control has a name, and nothing scrolls sideways at 390 px
+    unnamed = page.evaluate("""() => [...document.querySelectorAll('input, select, textarea, button')]
+        .filter(e => e.offsetParent !== null)
+        .filter(e => !(e.labels && e.labels.length) && !e.getAttribute('aria-label')
+                     && !e.getAttribute('aria-labelledby') && !(e.tagName === 'BUTTON' && e.textContent.trim()))
+        .map(e => e.id || e.outerHTML.slice(0, 60))""")
+    assert unnamed == []
+    assert_no_sideways_scroll(page, 390)
