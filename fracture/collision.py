@@ -130,8 +130,8 @@ def collision_shapes(
 class PieceShape:
     """A piece as the collider builder sees it: its exact convex hull, its crack planes."""
 
-    exact: tuple[F64, I64]  # the exact convex hull: positions (n, 3), outward faces (m, 3)
-    exact_volume: float
+    points: F64  # (n, 3) its positions
+    exact: Hull  # its exact convex hull
     pins: F64  # (c, 3) unit crack-plane normals, largest contact first
     convexity: float
 
@@ -161,8 +161,8 @@ class PieceShape:
 
 
 def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
-    """Every piece's shape: its exact convex hull (the kernel's, a fraction of a millisecond each),
-    the convexity that gives, and its crack planes (grouped for all pieces in one pass)."""
+    """Every piece's shape: its exact convex hull, the convexity that gives, and its crack planes
+    (grouped for all pieces in one pass)."""
     n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
     cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
@@ -170,13 +170,45 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     area = 0.5 * np.linalg.norm(cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     normals = np.concatenate([p.face_normal[p.face_material == INTERIOR] for p in pieces])
     pins = _pins(normals, area, face_piece[cut], len(pieces))
+    exact = [convex_hull(piece.positions) for piece in pieces]
+    extra = _separating(pieces, exact)
     out = []
     for k, piece in enumerate(pieces):
-        solid = kernel.hull(piece.positions)
-        hull_volume = float(solid.volume())
-        exact = kernel.positions_and_faces(solid)
-        convexity = 1.0 if hull_volume <= 0 else min(1.0, piece.volume / hull_volume)
-        out.append(PieceShape(exact, hull_volume, pins[k], convexity))
+        convexity = 1.0 if exact[k].volume <= 0 else min(1.0, piece.volume / exact[k].volume)
+        out.append(PieceShape(piece.positions, exact[k], np.vstack([extra[k], pins[k]]), convexity))
+    return out
+
+
+def _separating(pieces: list[Piece], exact: list[Hull]) -> list[F64]:
+    """For each piece, the normals of planes between it and its siblings (islands of the same cell).
+
+    No crack plane lies between two islands of one cell, so a reduced hull could bulge into its
+    sibling. Where their hulls are disjoint, a plane between them (the best of the centroids'
+    direction and either hull's facet normals) becomes a pin of both, facing each its own way."""
+    out = [np.zeros((0, 3)) for _ in pieces]
+    by_cell: dict[int, list[int]] = {}
+    for k, piece in enumerate(pieces):
+        by_cell.setdefault(piece.cell, []).append(k)
+    for members in by_cell.values():
+        for i, a in enumerate(members):
+            for b in members[i + 1 :]:
+                pa, pb = exact[a].positions, exact[b].positions
+                pad = 0.05 * max(float(np.ptp(pa, axis=0).max()), float(np.ptp(pb, axis=0).max()))
+                if np.any(pa.min(axis=0) > pb.max(axis=0) + pad) or np.any(pb.min(axis=0) > pa.max(axis=0) + pad):
+                    continue  # far apart: no bulge reaches across
+                towards = pb.mean(axis=0) - pa.mean(axis=0)
+                candidates = np.vstack(
+                    [
+                        towards / max(float(np.linalg.norm(towards)), 1e-300),
+                        _facets(exact[a].positions, exact[a].faces)[0],
+                        -_facets(exact[b].positions, exact[b].faces)[0],
+                    ]
+                )
+                gap = (pb @ candidates.T).min(axis=0) - (pa @ candidates.T).max(axis=0)
+                best = int(np.argmax(gap))
+                if gap[best] > 0:
+                    out[a] = np.vstack([out[a], candidates[best]])
+                    out[b] = np.vstack([out[b], -candidates[best]])
     return out
 
 
@@ -213,19 +245,15 @@ def _facets(positions: F64, faces: I64) -> tuple[F64, F64]:
 def _outside(points: F64, hull_positions: F64, hull_faces: I64) -> F64:
     """How far each point lies outside a convex hull given by its faces (≤ 0: inside)."""
     unit, _ = _facets(hull_positions, hull_faces)
-    tri = hull_positions[hull_faces]
-    ok = np.linalg.norm(cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 0
-    offset = np.einsum("ij,ij->i", unit, tri[ok, 0])
+    offset = np.einsum("ij,ij->i", unit, hull_positions[hull_faces[_nondegenerate(hull_positions, hull_faces), 0]])
     return (points @ unit.T - offset).max(axis=1)
 
 
-def reduce_hull(
-    points: F64, pins: F64, max_vertices: int, exact: tuple[F64, I64] | None = None, exact_volume: float | None = None
-) -> Hull:
+def reduce_hull(points: F64, pins: F64, max_vertices: int, exact: Hull | None = None) -> Hull:
     """A convex hull of at most ``max_vertices`` vertices holding ``points`` (n, 3): their exact hull
     when it is small enough, else the intersection of supporting half-spaces along the ``pins``
     (unit normals, kept first) and along clustered normals of the exact hull's facets."""
-    plan = _plan(points, pins, max_vertices, exact, exact_volume)
+    plan = _plan(points, pins, max_vertices, exact)
     if isinstance(plan, Hull):
         return plan
     return plan.finish(_cluster_many([(plan.unit, plan.area)], [plan.free])[0])
@@ -233,7 +261,7 @@ def reduce_hull(
 
 def reduce_hulls(shapes: list[PieceShape], max_vertices: int) -> list[Hull]:
     """``reduce_hull`` for every piece, the clustering of all of them done together."""
-    plans = [_plan(s.exact[0], s.pins, max_vertices, s.exact, s.exact_volume) for s in shapes]
+    plans = [_plan(s.points, s.pins, max_vertices, s.exact) for s in shapes]
     todo = [p for p in plans if isinstance(p, _Plan)]
     centres = iter(_cluster_many([(p.unit, p.area) for p in todo], [p.free for p in todo]))
     return [p.finish(next(centres)) if isinstance(p, _Plan) else p for p in plans]
@@ -270,25 +298,22 @@ class _Plan:
         return hull
 
 
-def _plan(
-    points: F64, pins: F64, max_vertices: int, exact: tuple[F64, I64] | None, exact_volume: float | None
-) -> Hull | _Plan:
-    if exact is None or exact_volume is None:
-        solid = kernel.hull(points)
-        exact, exact_volume = kernel.positions_and_faces(solid), float(solid.volume())
-    if len(exact[0]) <= max_vertices:
-        return Hull(exact[0], exact[1], exact_volume)
+def _plan(points: F64, pins: F64, max_vertices: int, exact: Hull | None) -> Hull | _Plan:
+    exact = exact if exact is not None else convex_hull(points)
+    if len(exact.positions) <= max_vertices:
+        return exact
     planes = (max_vertices + 4) // 2
-    unit, area = _facets(*exact)
+    unit, area = _facets(exact.positions, exact.faces)
     keep = min(len(pins), planes - min(4, planes))
     kept = pins[:keep]
     if keep and len(unit):
         on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept crack plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
-    # the hull's corners have the same supports as all the points
-    return _Plan(exact[0], kept, unit, area, planes - keep, max_vertices)
+    return _Plan(points, kept, unit, area, planes - keep, max_vertices)
 
 
+#: corners of a halfspace intersection closer than this (× the extent) are one
+_MERGE = 1e-9
 #: padded facets × directions per chunk of ``_cluster_many`` (bounds its memory to tens of MB)
 _CLUSTER_CHUNK = 1 << 22
 
@@ -350,15 +375,64 @@ def _intersect(points: F64, directions: F64, centre: F64, extent: float) -> Hull
     support = (points @ directions.T).max(axis=0)
     halfspaces = np.hstack([directions, -support[:, None]])
     try:
-        corners = HalfspaceIntersection(halfspaces, centre).intersections
+        with np.errstate(divide="ignore", invalid="ignore"):  # an unbounded one divides by zero
+            corners = HalfspaceIntersection(halfspaces, centre).intersections
     except (QhullError, ValueError):
         return None
     if not np.isfinite(corners).all() or np.abs(corners - centre).max() > 100.0 * max(extent, 1e-300):
         return None
-    return _hull_of(corners)
+    # a corner where more than three planes meet comes back once per triple, a rounding apart:
+    # one copy each (moving a corner by 1e-9 of the extent leaves every point inside to that)
+    step = _MERGE * max(extent, 1e-300)
+    _, first = np.unique(np.round((corners - centre) / step), axis=0, return_index=True)
+    hull = convex_hull(corners[np.sort(first)])
+    # Qhull answers an unbounded intersection too (with corners that bound nothing): the hull must
+    # hold the points, or it is not the intersection
+    if _outside(points, hull.positions, hull.faces).max() > _FOLD * extent:
+        return None
+    return hull
 
 
-def _hull_of(corners: F64) -> Hull:
-    solid = kernel.hull(corners)
+def convex_hull(points: F64) -> Hull:
+    """The exact convex hull of ``points`` (n, 3), faces outward.
+
+    The kernel's hull first (the fastest); on these point sets (many points on each crack plane)
+    it returns a folded surface for about one piece in ten, faces turned inward across the solid,
+    so its result is checked (every corner on the inner side of every face) and Qhull (scipy)
+    builds the hull where it fails."""
+    solid = kernel.hull(points)
     positions, faces = kernel.positions_and_faces(solid)
-    return Hull(positions, faces, float(solid.volume()))
+    if len(faces) >= 4 and _convex_surface(positions, faces):
+        return Hull(positions, faces, float(solid.volume()))
+    return _qhull(points)
+
+
+#: a hull's corner farther than this (× its extent) beyond one of its faces' planes: a fold, not rounding
+_FOLD = 1e-7
+
+
+def _convex_surface(positions: F64, faces: I64) -> bool:
+    unit, _ = _facets(positions, faces)
+    offset = np.einsum("ij,ij->i", unit, positions[faces[_nondegenerate(positions, faces), 0]])
+    extent = float(np.ptp(positions, axis=0).max())
+    return bool((positions @ unit.T - offset).max() <= _FOLD * extent)
+
+
+def _nondegenerate(positions: F64, faces: I64) -> np.ndarray:
+    tri = positions[faces]
+    return np.linalg.norm(cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 0
+
+
+def _qhull(points: F64) -> Hull:
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        qhull = ConvexHull(points)
+    except QhullError:  # (nearly) flat: joggled input still gives a closed hull around it
+        qhull = ConvexHull(points, qhull_options="QJ")
+    simplices = qhull.simplices.astype(np.int64)
+    tri = points[simplices]
+    flip = np.einsum("ij,ij->i", cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), qhull.equations[:, :3]) < 0
+    simplices[flip] = simplices[flip][:, ::-1]
+    used, inverse = np.unique(simplices, return_inverse=True)
+    return Hull(points[used], inverse.reshape(-1, 3), float(qhull.volume))

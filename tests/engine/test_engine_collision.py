@@ -1,0 +1,205 @@
+"""Collision shapes, read back from the GLBs alone: each hull has at most ``max_vertices`` vertices,
+holds every vertex of its piece to the stated tolerance, is at least the piece's volume, and the
+colliders of different pieces overlap by at most 1e-3 of their volume; concave pieces are
+decomposed into at most ``max_hulls`` hulls, within a time budget; the manifest says the same."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+
+import manifold3d as m3d
+import numpy as np
+import pytest
+from engine_util import REPO, Unzipped, generated, khronos, reference, unzip_result
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from physics_util import bodies, hull_volume, outside
+from scipy.spatial import ConvexHull
+
+import fracture
+from fracture.collision import CONVEX_ENOUGH
+from fracture.tolerances import TOL
+
+NO_PREVIEW = {"preview": False}
+
+
+def check_colliders(unz: Unzipped, max_vertices: int = 64, max_hulls: int = 1) -> list[int]:
+    """Every collider invariant on one result; the number of hulls of each piece."""
+    found = bodies(unz.files["scene.glb"])
+    infos = unz.manifest["pieces"]
+    assert len(found) == len(infos) == len(unz.pieces)
+    assert unz.manifest["collision"] == {"tolerance": TOL.collider}
+    counts = []
+    for body, piece, info in zip(found, unz.pieces, infos, strict=True):
+        assert body.name == f"piece_{info['id']:04d}"
+        summary = info["collision"]
+        assert 1 <= len(body.hulls) <= max_hulls and len(summary["hulls"]) == len(body.hulls)
+        for hull, stated in zip(body.hulls, summary["hulls"], strict=True):
+            assert len(hull[0]) == stated["vertices"] <= max_vertices
+            assert abs(hull_volume(hull) - stated["volume"]) <= 1e-4 * stated["volume"]
+        # the same body in the piece's own GLB
+        (own,) = bodies(unz.files[info["file"]])
+        assert [len(h[0]) for h in own.hulls] == [len(h[0]) for h in body.hulls]
+        assert all(np.allclose(a[0], b[0]) for a, b in zip(own.hulls, body.hulls, strict=True))
+        # every vertex of the piece (read from its GLB) inside one of its hulls
+        pos, _ = piece.soup()
+        extent = float(np.ptp(pos, axis=0).max())
+        worst = np.min([outside(pos, h) for h in body.world_hulls], axis=0).max()
+        assert worst <= TOL.collider * extent, (info["id"], worst / extent)
+        assert sum(h["volume"] for h in summary["hulls"]) >= info["volume"] * (1 - 1e-9)
+        # convexity: piece volume over its exact hull's, measured here with Qhull
+        expected = info["volume"] / ConvexHull(pos).volume
+        assert 0 < summary["convexity"] <= 1.0
+        assert abs(summary["convexity"] - min(expected, 1.0)) <= 1e-4, (info["id"], summary["convexity"], expected)
+        counts.append(len(body.hulls))
+    check_no_collider_overlap(unz)
+    return counts
+
+
+def check_no_collider_overlap(unz: Unzipped, share: float = 1e-3) -> float:
+    """The colliders of two pieces overlap by at most ``share`` of the smaller one's volume; the
+    largest share seen."""
+    solids = []
+    for body in bodies(unz.files["scene.glb"]):
+        parts = [m3d.Manifold.hull_points(np.ascontiguousarray(p)) for p, _ in body.world_hulls]
+        boxes = np.array([np.concatenate([p.min(axis=0), p.max(axis=0)]) for p, _ in body.world_hulls])
+        solids.append((parts, boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0), sum(s.volume() for s in parts)))
+    worst = 0.0
+    for i, (a, alo, ahi, va) in enumerate(solids):
+        for j in range(i + 1, len(solids)):
+            b, blo, bhi, vb = solids[j]
+            if np.any(alo > bhi) or np.any(blo > ahi):
+                continue
+            common = sum((x ^ y).volume() for x in a for y in b)
+            worst = max(worst, common / min(va, vb))
+            assert common <= share * min(va, vb), (i, j, common / min(va, vb))
+    return worst
+
+
+def _run(source: object, **options: object) -> Unzipped:
+    return unzip_result(fracture.fracture(source, {"output": NO_PREVIEW, **options}).zip_bytes())
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("sphere", {"pieces": 12, "seed": 1}),
+        ("cube", {"pieces": 10, "seed": 2}),
+        ("torus", {"pieces": 12, "seed": 1}),  # concave pieces: their hull, and islands of one cell
+        ("tree", {"pieces": 8, "seed": 1}),
+        ("sphere", {"pieces": 6, "seed": 3, "gap": 0.05}),
+        ("Duck", {"pieces": 8, "seed": 4}),
+    ],
+)
+def test_hulls_hold_their_pieces(name: str, options: dict) -> None:
+    counts = check_colliders(_run(reference(name).source, **options))
+    assert set(counts) == {1}
+
+
+def test_a_smooth_piece_is_reduced_not_copied() -> None:
+    """A 20k-triangle sphere's pieces have hundreds of hull vertices: the colliders have at most 64,
+    and still hold them; the cut's own crack planes bound them (a collider is in its cell)."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    unz = _run(sphere, pieces=24, seed=5)
+    check_colliders(unz)
+    assert max(len(np.unique(piece.soup()[0], axis=0)) for piece in unz.pieces) > 64
+    # reduction costs little volume: the collider is within 3 % of the piece (a convex piece)
+    for info in unz.manifest["pieces"]:
+        assert info["collision"]["convexity"] == pytest.approx(1.0, abs=1e-6)
+        assert info["collision"]["hulls"][0]["volume"] <= 1.03 * info["volume"]
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**16),
+    pieces=st.integers(2, 9),
+    max_vertices=st.sampled_from([4, 5, 8, 12, 20, 64, 255]),
+    name=st.sampled_from(["sphere", "torus"]),
+)
+def test_hulls_for_any_vertex_budget(seed: int, pieces: int, max_vertices: int, name: str) -> None:
+    unz = _run(generated(name).glb, pieces=pieces, seed=seed, collision={"max_vertices": max_vertices})
+    found = bodies(unz.files["scene.glb"])
+    for body, piece, info in zip(found, unz.pieces, unz.manifest["pieces"], strict=True):
+        (hull,) = body.world_hulls
+        assert len(hull[0]) <= max_vertices
+        pos, _ = piece.soup()
+        assert outside(pos, hull).max() <= TOL.collider * float(np.ptp(pos, axis=0).max())
+        assert hull_volume(hull) >= info["volume"] * (1 - 1e-6)
+    if max_vertices >= 20:  # small budgets give up crack planes: their colliders may overlap
+        check_no_collider_overlap(unz)
+
+
+@pytest.mark.timeout(600)
+def test_concave_pieces_are_decomposed() -> None:
+    unz = _run(generated("torus").glb, pieces=6, seed=1, collision={"mode": "decompose", "max_hulls": 5})
+    counts = check_colliders(unz, max_hulls=5)
+    convexity = [p["collision"]["convexity"] for p in unz.manifest["pieces"]]
+    assert any(c < CONVEX_ENOUGH for c in convexity)
+    for c, n in zip(convexity, counts, strict=True):
+        assert n == 1 if c >= CONVEX_ENOUGH else n >= 1
+    assert max(counts) > 1
+    # the decomposition fits the piece better than its single hull
+    single = _run(generated("torus").glb, pieces=6, seed=1)
+    for one, many in zip(single.manifest["pieces"], unz.manifest["pieces"], strict=True):
+        if len(many["collision"]["hulls"]) > 1:
+            assert sum(h["volume"] for h in many["collision"]["hulls"]) < one["collision"]["hulls"][0]["volume"]
+
+
+@pytest.mark.timeout(600)
+def test_decomposition_is_the_same_bytes_across_processes(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "torus.glb"
+    path.write_bytes(generated("torus").glb)
+    options = {"pieces": 4, "seed": 2, "collision": {"mode": "decompose"}, "output": NO_PREVIEW}
+    script = (
+        "import hashlib, json, sys; import fracture; "
+        "print(hashlib.sha256(fracture.fracture(sys.argv[1], json.loads(sys.argv[2])).zip_bytes()).hexdigest())"
+    )
+    digests = {
+        subprocess.run(
+            [sys.executable, "-c", script, str(path), json.dumps(options)],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=300,
+            env={**os.environ, "PYTHONHASHSEED": seed, "PYTHONPATH": str(REPO)},
+        ).stdout.strip()
+        for seed in ("1", "2")
+    }
+    assert len(digests) == 1
+    assert hashlib.sha256(fracture.fracture(path, options).zip_bytes()).hexdigest() in digests
+
+
+def test_the_time_budget_keeps_single_hulls() -> None:
+    result = fracture.fracture(
+        generated("torus").glb,
+        {"pieces": 6, "seed": 1, "collision": {"mode": "decompose"}, "output": NO_PREVIEW},
+        limits=fracture.Limits(collision_seconds=0.0),
+    )
+    pieces = result.manifest["pieces"]
+    concave = sum(p["collision"]["convexity"] < CONVEX_ENOUGH for p in pieces)
+    assert concave > 0
+    assert all(len(p["collision"]["hulls"]) == 1 for p in pieces)
+    (note,) = [n for n in result.manifest["notes"] if n.startswith("collision:")]
+    assert f"after decomposing 0 of {concave} concave pieces" in note
+
+
+def test_no_collision_shapes() -> None:
+    unz = _run(generated("cube").glb, pieces=4, seed=1, collision={"mode": "none"})
+    assert unz.manifest["collision"] is None
+    assert all(p["collision"] is None for p in unz.manifest["pieces"])
+    found = bodies(unz.files["scene.glb"])
+    assert len(found) == 4 and all(not b.hulls and b.motion["mass"] > 0 for b in found)
+
+
+def test_khronos_asset_decomposed() -> None:
+    """A real asset: the Duck's concave pieces under decompose keep every invariant."""
+    unz = _run(khronos("Duck"), pieces=4, seed=2, collision={"mode": "decompose", "max_hulls": 4})
+    check_colliders(unz, max_hulls=4)
