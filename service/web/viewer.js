@@ -562,6 +562,7 @@ export class Viewer {
           wire.renderOrder = 995;
           wire.userData.helper = true;
           wire.userData.pieceIndex = pieceOwner?.userData.pieceIndex;
+          wire.userData.hullVertices = g.attributes.position.count;
           wire.visible = false;
           owner.add(wire);
           found.push(wire);

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from time import time_ns
 from typing import Any
 
 import httpx
@@ -222,3 +223,150 @@ def test_keyboard_and_phone_width_with_the_new_controls(make_page: Any, service_
         .map(e => e.id || e.outerHTML.slice(0, 60))""")
     assert unnamed == []
     assert_no_sideways_scroll(page, 390)
+
+
+EXPLICIT = [[0.3, 0.1, 0.0], [-0.3, 0.2, 0.1], [0.0, -0.4, 0.2], [0.1, 0.3, -0.4], [-0.2, -0.1, -0.3]]
+
+
+def test_save_explicit_sites_as_a_pattern_and_cut_with_it(
+    page: Any, service_url: str, sphere: Path, artifacts: Path
+) -> None:
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_role("radio", name="Explicit").check()
+    page.locator("#points").fill("\n".join(" ".join(str(x) for x in p) for p in EXPLICIT))
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as first:
+        page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    explicit = httpx.get(f"{service_url}/v1/fractures/{first.value.json()['id']}/manifest").json()
+
+    # A built-in's name is refused, at the name field.
+    page.get_by_role("button", name="Save as pattern…").click()
+    expect(page.locator("#save-pattern-what")).to_contain_text("5 sites")
+    expect(page.get_by_label("Name (optional)")).to_be_focused()
+    page.get_by_label("Name (optional)").fill("shatter")
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/patterns")) as refused:
+        page.keyboard.press("Enter")
+    assert refused.value.status == 422
+    expect(page.locator("#save-name-error")).to_contain_text("built-in")
+    expect(page.get_by_label("Name (optional)")).to_have_attribute("aria-invalid", "true")
+
+    name = f"web-five-{time_ns()}"
+    page.get_by_label("Name (optional)").fill(name)
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/patterns")) as saved:
+        page.get_by_role("button", name="Save pattern").click()
+    assert saved.value.status in (200, 201), saved.value.text()
+    body = json.loads(saved.value.request.post_data or "{}")
+    unit = np.array(body["sites"])
+    assert body["name"] == name and len(unit) == len(EXPLICIT)
+    assert np.linalg.norm(unit, axis=1).max() == pytest.approx(1.0)  # the unit frame
+    stored = saved.value.json()
+    expect(page.locator("#save-done")).to_contain_text(name)
+    listed = httpx.get(f"{service_url}/v1/patterns").json()["patterns"]
+    assert stored["id"] in [p.get("id") for p in listed]
+    expect(page.locator(f'#pattern optgroup[label="Saved"] option[value="{stored["id"]}"]')).to_have_count(1)
+
+    # Used where it came from, the saved pattern cuts at the same sites into the same pieces.
+    page.get_by_role("button", name="Use it now").click()
+    expect(page.locator("#mode-pattern")).to_be_visible()
+    expect(page.get_by_role("combobox", name="Pattern")).to_have_value(stored["id"])
+    expect(page.locator("#pattern-preview-status")).to_contain_text(f"Preview: {len(EXPLICIT)} sites")
+    np.testing.assert_allclose(page.evaluate("window.fracture.preview.sites"), EXPLICIT, atol=1e-9)
+    page.screenshot(path=str(artifacts / "saved-pattern-preview.png"))
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as again:
+        page.get_by_role("button", name="Fracture").click()
+    sites = request_options(again.value.request)["sites"]
+    assert sites["mode"] == "pattern" and sites["name"] == stored["id"]
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    patterned = httpx.get(f"{service_url}/v1/fractures/{again.value.json()['id']}/manifest").json()
+    a = sorted((tuple(np.round(p["site"], 9)), p["volume"]) for p in explicit["pieces"])
+    b = sorted((tuple(np.round(p["site"], 9)), p["volume"]) for p in patterned["pieces"])
+    assert [s for s, _ in a] == [s for s, _ in b]
+    np.testing.assert_allclose([v for _, v in a], [v for _, v in b], rtol=1e-9)
+
+
+def test_save_an_impacts_sites_from_the_result(page: Any, service_url: str, sphere: Path) -> None:
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_role("radio", name="Impact").check()
+    for axis, value in zip("xyz", ("0.5", "0.5", "0"), strict=True):
+        page.locator(f"#point-{axis}").fill(value)
+    page.get_by_label("Pieces", exact=True).fill("7")
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    manifest = page.evaluate("window.fracture.manifest")
+    sites = {tuple(p["site"]) for p in manifest["pieces"]}
+    page.get_by_role("button", name="Save these sites as a pattern…").click()
+    expect(page.locator("#save-pattern-what")).to_contain_text(f"{len(sites)} sites of this result (impact placement)")
+    expect(page.locator("#save-pattern-what")).to_contain_text("framed around 0.5, 0.5, 0")
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/patterns")) as saved:
+        page.get_by_role("button", name="Save pattern").click()
+    assert saved.value.status in (200, 201), saved.value.text()
+    stored = httpx.get(f"{service_url}/v1/patterns/{saved.value.json()['id']}").json()
+    unit = np.array(stored["sites"])
+    scale = max(np.linalg.norm(np.array(list(sites)) - [0.5, 0.5, 0], axis=1))
+    back = {tuple(np.round(p, 9)) for p in np.array([0.5, 0.5, 0]) + unit * scale}
+    assert back == {tuple(np.round(s, 9)) for s in sites}
+
+
+# each wireframe: its piece, the vertices of the hull mesh it was made from, the vertices it draws
+# (an edge between faces within 1 degree of each other is left out, so a few may not be drawn)
+WIRES = """() => window.fracture.viewer.hulls.map((h) => {
+    const p = h.geometry.attributes.position;
+    const seen = new Set();
+    for (let i = 0; i < p.count; i += 1) seen.add([p.getX(i), p.getY(i), p.getZ(i)].map((v) => v.toFixed(6)).join());
+    return [h.userData.pieceIndex, h.userData.hullVertices, seen.size];
+})"""
+
+
+@pytest.mark.parametrize("mode", ["hull", "decompose"])
+def test_collision_hulls_from_scene_glb_drawn_as_wireframe(
+    page: Any, service_url: str, tmp_path: Path, artifacts: Path, mode: str
+) -> None:
+    """The hulls the engine writes into scene.glb (KHR_physics_rigid_bodies colliders whose
+    geometry node is in no scene; a decomposed piece has one collider child per hull) are read
+    from the GLB and drawn over the pieces: as many as the manifest lists, with its vertex counts."""
+    import trimesh
+
+    mesh = tmp_path / "torus.glb"
+    mesh.write_bytes(trimesh.creation.torus(major_radius=1, minor_radius=0.3).export(file_type="glb"))
+    open_with_mesh(page, service_url, mesh)
+    page.get_by_label("Pieces", exact=True).fill("3")
+    page.get_by_label("Shape", exact=True).select_option(mode)
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("body")).to_have_attribute("data-scene", "shown")
+    manifest = page.evaluate("window.fracture.manifest")
+    hulls = [(i, h["vertices"]) for i, p in enumerate(manifest["pieces"]) for h in p["collision"]["hulls"]]
+    if mode == "decompose":
+        assert len(hulls) > len(manifest["pieces"]), "the torus's pieces were not decomposed"
+    expect(page.locator("#hulls-note")).to_have_text(f"{len(hulls)} collision hulls in scene.glb.")
+    toggle = page.get_by_label("Collision shapes")
+    expect(toggle).to_be_enabled()
+    wires = page.evaluate(WIRES)
+    assert sorted((piece, n) for piece, n, _ in wires) == sorted(hulls)
+    assert all(0.9 * n <= drawn <= n for _, n, drawn in wires), wires
+    page.get_by_label("Explode", exact=True).fill("60")
+    page.wait_for_timeout(300)
+    plain = page.locator("#view").screenshot()
+    toggle.check()
+    page.wait_for_timeout(300)
+    wired = page.locator("#view").screenshot()
+    page.screenshot(path=str(artifacts / f"hulls-{mode}.png"))
+    assert image_difference(plain, wired) > 0.005, "the hull wireframes are not drawn"
+    # nothing draws the hull meshes as solids: only the wireframe shows them
+    assert page.evaluate("window.fracture.viewer.hulls.every((h) => h.isLineSegments)")
+    toggle.uncheck()
+    page.wait_for_timeout(300)
+    assert image_difference(plain, page.locator("#view").screenshot()) < 0.002
+
+
+def test_no_collision_shapes_says_so(page: Any, service_url: str, sphere: Path) -> None:
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_label("Pieces", exact=True).fill("3")
+    page.get_by_label("Shape", exact=True).select_option("none")
+    expect(page.get_by_label("Max Vertices", exact=True)).to_be_hidden()
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    assert request_options(posted.value.request)["collision"]["mode"] == "none"
+    expect(page.locator("body")).to_have_attribute("data-scene", "shown", timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("#hulls-note")).to_have_text("No collision shapes: the collision option is “none”.")
+    expect(page.get_by_label("Collision shapes")).to_be_disabled()
