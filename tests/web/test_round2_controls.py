@@ -370,3 +370,60 @@ def test_no_collision_shapes_says_so(page: Any, service_url: str, sphere: Path) 
     expect(page.locator("body")).to_have_attribute("data-scene", "shown", timeout=JOB_TIMEOUT_MS)
     expect(page.locator("#hulls-note")).to_have_text("No collision shapes: the collision option is “none”.")
     expect(page.get_by_label("Collision shapes")).to_be_disabled()
+
+
+LEVELLED_SCENE = """async ([nested]) => {
+  const THREE = await import('three');
+  const root = new THREE.Group();
+  const box = (name, size, x) => {
+    const m = new THREE.Mesh(new THREE.BoxGeometry(size, size, size), new THREE.MeshStandardMaterial());
+    m.name = name; m.position.set(x, 0, 0); return m;
+  };
+  // two level-1 pieces at x = -1 and +1, each with two level-2 pieces beside its centre
+  const a = box('piece_0000', 1, -1), b = box('piece_0001', 1, 1);
+  const kids = [box('piece_0002', 0.4, -1.25), box('piece_0003', 0.4, -0.75), box('piece_0004', 0.4, 0.75),
+                box('piece_0005', 0.4, 1.25)];
+  root.add(a, b);
+  kids.forEach((k, i) => {
+    const parent = i < 2 ? a : b;
+    if (nested) { k.position.x -= parent.position.x; parent.add(k); } else root.add(k);
+  });
+  const manifest = [{ id: 0, level: 1, parent: null }, { id: 1, level: 1, parent: null },
+    { id: 2, level: 2, parent: 0 }, { id: 3, level: 2, parent: 0 }, { id: 4, level: 2, parent: 1 },
+    { id: 5, level: 2, parent: 1 }];
+  const v = window.fracture.viewer;
+  v.showPieces(root, manifest);
+  const x = () => v.pieces.map((p) => { p.node.updateWorldMatrix(true, false);
+    return new THREE.Vector3().setFromMatrixPosition(p.node.matrixWorld).x; });
+  const drawn = () => v.pieces.map((p) => p.materials.every((m) => m.visible));
+  const out = { levels: v.levels, shown: v.shownLevel, drawn: drawn(), rest: x() };
+  v.setLevelExplode(1, 1); out.one = x();
+  v.setLevelExplode(2, 1); out.both = x();
+  v.setLevelExplode(1, 0); out.two = x();
+  v.showLevel(1); out.drawnOne = drawn();
+  return out;
+}"""
+
+
+@pytest.mark.parametrize("nested", [True, False], ids=["nested", "flat"])
+def test_viewer_explodes_each_level(page: Any, service_url: str, nested: bool) -> None:
+    """The viewer's explode per level, on a two-level scene built in the page: level-1 pieces move
+    from the whole's centre and take their children along; level-2 pieces move from their
+    parent's centre; whether scene.glb nests children under parents (as the engine will write
+    levels) or not. The engine's levels are not there yet, so this drives the viewer directly."""
+    page.goto(service_url + "/")
+    expect(page.locator("body")).to_have_attribute("data-three", "loaded")
+    out = page.evaluate(LEVELLED_SCENE, [nested])
+    assert out["levels"] == 2 and out["shown"] == 2
+    assert out["drawn"] == [False, False, True, True, True, True]  # the deepest level is drawn
+    assert out["drawnOne"] == [True, True, False, False, False, False]
+    rest = np.array(out["rest"])
+    np.testing.assert_allclose(rest, [-1, 1, -1.25, -0.75, 0.75, 1.25], atol=1e-9)
+    scale = 1.2  # viewer.js EXPLODE_SCALE
+    # level 1 at 100 %: each level-1 piece moves by its offset from the centre, children with it
+    moved1 = np.array([-1, 1, -1, -1, 1, 1]) * scale
+    np.testing.assert_allclose(np.array(out["one"]) - rest, moved1, atol=1e-9)
+    # level 2 too: each child moves away from its parent's centre as well
+    moved2 = np.array([0, 0, -0.25, 0.25, -0.25, 0.25]) * scale
+    np.testing.assert_allclose(np.array(out["both"]) - rest, moved1 + moved2, atol=1e-9)
+    np.testing.assert_allclose(np.array(out["two"]) - rest, moved2, atol=1e-9)
