@@ -16,6 +16,11 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 ENV_PREFIX = "FRACTURE_"
 #: the smallest worker memory limit accepted (the engine's libraries map ~400 MiB at start)
 MIN_WORKER_MEMORY_MB = 512
+#: the default worker memory limit: the largest job the default limits allow (2M triangles into 500
+#: pieces; a 2M-triangle UV sphere) peaked at 2.8 GiB of address space (2.4 GiB resident) with the
+#: engine imported (0.36 GiB of it); 4 GiB leaves ~45 % for what the engine grows into (noise,
+#: levels, collision shapes) and still stops a runaway job before it takes the machine down
+DEFAULT_WORKER_MEMORY_MB = 4096
 
 
 def _default_workers() -> int:
@@ -57,7 +62,9 @@ class Settings(BaseSettings):
     shutdown_grace_s: float = Field(default=30.0, ge=0, description="SIGTERM: time running jobs get")
     wait_max_s: float = Field(default=60.0, ge=0, description="cap on `Prefer: wait=N`")
     worker_max_memory_mb: int = Field(
-        default=0, ge=0, description="address-space limit (RLIMIT_AS) of each worker process in MiB; 0: none"
+        default=DEFAULT_WORKER_MEMORY_MB,
+        ge=0,
+        description="address-space limit (RLIMIT_AS) of each worker process in MiB; 0: none",
     )
 
     @field_validator("api_keys", "cors_origins", mode="before")

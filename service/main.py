@@ -66,7 +66,7 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
         app.add_middleware(
             CORSMiddleware,
             allow_origins=settings.cors_origins,
-            allow_methods=["GET", "POST", "DELETE", "OPTIONS"],
+            allow_methods=["GET", "HEAD", "POST", "DELETE", "OPTIONS"],
             allow_headers=["Authorization", "Content-Type", "Prefer", "If-None-Match", "X-Request-ID"],
             expose_headers=["Location", "ETag", "Retry-After", "X-Request-ID", "Preference-Applied"],
             max_age=600,

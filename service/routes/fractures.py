@@ -1,7 +1,12 @@
-"""``/v1/fractures``: submit, status, results, progress events, cancel."""
+"""``/v1/fractures``: submit, status, results, progress events, cancel.
+
+Every GET of a job or an artifact has its HEAD (the same headers, no body), so a build server
+can ask whether a result exists and what its ETag is without downloading it.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from collections.abc import AsyncIterator
@@ -180,9 +185,56 @@ async def submit(
     return _job_response(job, 200 if job.terminal else 202, extra)
 
 
-@router.get("/{job_id}", response_model=JobResource, summary="The job resource", responses=problem_responses(401, 404))
-async def get_job(job_id: str, backend: BackendDep) -> JSONResponse:
-    return JSONResponse(job_resource(await _get_job(backend, job_id)))
+def _job_etag(resource: dict[str, Any]) -> str:
+    """A weak ETag of the job resource: its content, less the request id its error carries
+    (which differs per request), so an unchanged job revalidates with 304."""
+    body = resource
+    if resource.get("error"):
+        body = {**resource, "error": {k: v for k, v in resource["error"].items() if k != "request_id"}}
+    digest = hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return f'W/"{digest[:32]}"'
+
+
+async def _job_resource_response(request: Request, backend: BackendDep, job_id: str) -> Response:
+    resource = job_resource(await _get_job(backend, job_id))
+    headers = {"ETag": _job_etag(resource), "Cache-Control": "no-cache"}
+    if _etag_matches(request.headers.get("if-none-match"), headers["ETag"]):
+        return Response(status_code=304, headers=headers)
+    return JSONResponse(resource, headers=headers)
+
+
+_JOB_HEADERS = {
+    "ETag": {"schema": {"type": "string"}, "description": "weak: changes whenever the job does"},
+    "Content-Length": {"schema": {"type": "integer"}},
+}
+
+
+@router.get(
+    "/{job_id}",
+    response_model=JobResource,
+    summary="The job resource",
+    responses={
+        200: {"description": "the job", "headers": _JOB_HEADERS},
+        304: {"description": "not modified (`If-None-Match` matched the ETag)"},
+        **problem_responses(401, 404),
+    },
+)
+async def get_job(job_id: str, request: Request, backend: BackendDep) -> Response:
+    return await _job_resource_response(request, backend, job_id)
+
+
+@router.head(
+    "/{job_id}",
+    response_class=Response,
+    summary="The job resource's headers (ETag, Content-Length), no body",
+    responses={
+        200: {"description": "the job exists", "headers": _JOB_HEADERS},
+        304: {"description": "not modified (`If-None-Match` matched the ETag)"},
+        **problem_responses(401, 404),
+    },
+)
+async def head_job(job_id: str, request: Request, backend: BackendDep) -> Response:
+    return await _job_resource_response(request, backend, job_id)
 
 
 @router.delete(
@@ -200,11 +252,12 @@ async def cancel_job(job_id: str, backend: BackendDep) -> JSONResponse:
 
 
 def _etag_matches(header: str | None, etag: str) -> bool:
+    """``If-None-Match`` against ``etag``, by weak comparison (RFC 9110 13.1.2)."""
     if not header:
         return False
     if header.strip() == "*":
         return True
-    return any(tag.strip().removeprefix("W/") == etag for tag in header.split(","))
+    return any(tag.strip().removeprefix("W/") == etag.removeprefix("W/") for tag in header.split(","))
 
 
 async def _artifact(
@@ -225,17 +278,33 @@ async def _artifact(
     headers = {"ETag": etag, "Cache-Control": IMMUTABLE}
     if _etag_matches(request.headers.get("if-none-match"), etag):
         return Response(status_code=304, headers=headers)
-    metrics.bytes_served.labels(name).inc(blob.size)
+    if request.method != "HEAD":
+        metrics.bytes_served.labels(name).inc(blob.size)
     if download_name:
         headers["Content-Disposition"] = f'attachment; filename="{download_name}"'
-    if blob.path is not None:
+    if blob.path is not None:  # a HEAD gets FileResponse's headers (Content-Length from the file), no body
         return FileResponse(blob.path, media_type=media_type, headers=headers)
+    headers["Content-Length"] = str(blob.size)
     return StreamingResponse(blob.iter_bytes(), media_type=media_type, headers=headers)
+
+
+_ARTIFACT_HEADERS = {
+    "ETag": {"schema": {"type": "string"}, "description": "the file's quoted sha256"},
+    "Content-Length": {"schema": {"type": "integer"}},
+}
 
 
 def _binary_response(media_type: str, description: str) -> dict[int | str, dict[str, Any]]:
     return {
-        200: {"description": description, "content": {media_type: _binary}},
+        200: {"description": description, "content": {media_type: _binary}, "headers": _ARTIFACT_HEADERS},
+        304: {"description": "not modified (`If-None-Match` matched the ETag)"},
+        **problem_responses(401, 404, 409),
+    }
+
+
+def _head_response(what: str) -> dict[int | str, dict[str, Any]]:
+    return {
+        200: {"description": f"{what} is there: its headers, no body", "headers": _ARTIFACT_HEADERS},
         304: {"description": "not modified (`If-None-Match` matched the ETag)"},
         **problem_responses(401, 404, 409),
     }
@@ -249,6 +318,13 @@ def _binary_response(media_type: str, description: str) -> dict[int | str, dict[
 )
 async def get_result(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
     # job_id is a known job's id here (64 hex digits), so it is safe in the header
+    return await _artifact(request, backend, metrics, job_id, "zip", "application/zip", f"{job_id}.zip")
+
+
+@router.head(
+    "/{job_id}/result", response_class=Response, summary="The result zip's headers", responses=_head_response("the zip")
+)
+async def head_result(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
     return await _artifact(request, backend, metrics, job_id, "zip", "application/zip", f"{job_id}.zip")
 
 
@@ -268,6 +344,16 @@ async def get_manifest(job_id: str, request: Request, backend: BackendDep, metri
     return await _artifact(request, backend, metrics, job_id, "manifest", "application/json")
 
 
+@router.head(
+    "/{job_id}/manifest",
+    response_class=Response,
+    summary="The manifest's headers",
+    responses=_head_response("the manifest"),
+)
+async def head_manifest(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "manifest", "application/json")
+
+
 @router.get(
     "/{job_id}/preview.png",
     response_class=Response,
@@ -278,6 +364,16 @@ async def get_preview(job_id: str, request: Request, backend: BackendDep, metric
     return await _artifact(request, backend, metrics, job_id, "preview", "image/png")
 
 
+@router.head(
+    "/{job_id}/preview.png",
+    response_class=Response,
+    summary="The preview's headers",
+    responses=_head_response("the preview"),
+)
+async def head_preview(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "preview", "image/png")
+
+
 @router.get(
     "/{job_id}/scene.glb",
     response_class=Response,
@@ -285,6 +381,13 @@ async def get_preview(job_id: str, request: Request, backend: BackendDep, metric
     responses=_binary_response("model/gltf-binary", "scene.glb"),
 )
 async def get_scene(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
+    return await _artifact(request, backend, metrics, job_id, "scene", "model/gltf-binary")
+
+
+@router.head(
+    "/{job_id}/scene.glb", response_class=Response, summary="scene.glb's headers", responses=_head_response("scene.glb")
+)
+async def head_scene(job_id: str, request: Request, backend: BackendDep, metrics: MetricsDep) -> Response:
     return await _artifact(request, backend, metrics, job_id, "scene", "model/gltf-binary")
 
 

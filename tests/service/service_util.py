@@ -73,6 +73,8 @@ class Server:
     port: int = 0
     process: subprocess.Popen[bytes] | None = None
     clients: list[httpx.Client] = field(default_factory=list)
+    #: what to run instead of ``python -m service serve`` (``{port}`` is filled in)
+    command: list[str] | None = None
 
     @property
     def url(self) -> str:
@@ -88,8 +90,9 @@ class Server:
         env = {**os.environ, **self.env, "FRACTURE_DATA_DIR": str(self.data_dir), "PYTHONUNBUFFERED": "1"}
         env.pop("FRACTURE_BROKER_URL", None)
         log = open(self.log_path, "ab")  # noqa: SIM115  (the process writes it until stopped)
+        argv = [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", "{port}"]
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(self.port)],
+            [arg.replace("{port}", str(self.port)) for arg in self.command or argv],
             cwd=REPO,
             env=env,
             stdout=log,

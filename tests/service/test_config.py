@@ -113,3 +113,18 @@ def test_every_setting_is_in_the_readme_with_its_default() -> None:
         var = f"{ENV_PREFIX}{name.upper()}"
         assert var in rows, f"{var} is not in README's configuration table"
         assert rows[var], f"{var} has no default in README"
+
+
+def test_workers_have_a_memory_limit_by_default(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A runaway job fails out-of-memory instead of exhausting the machine; 0 still turns it off."""
+    from service.config import DEFAULT_WORKER_MEMORY_MB, MIN_WORKER_MEMORY_MB
+
+    monkeypatch.delenv("FRACTURE_WORKER_MAX_MEMORY_MB", raising=False)
+    assert load_settings(data_dir=str(tmp_path)).worker_max_memory_mb == DEFAULT_WORKER_MEMORY_MB
+    assert DEFAULT_WORKER_MEMORY_MB >= MIN_WORKER_MEMORY_MB
+    monkeypatch.setenv("FRACTURE_WORKER_MAX_MEMORY_MB", "0")
+    assert load_settings(data_dir=str(tmp_path)).worker_max_memory_mb == 0
+    row = next(
+        line for line in (REPO / "README.md").read_text().splitlines() if "`FRACTURE_WORKER_MAX_MEMORY_MB` |" in line
+    )
+    assert f"`{DEFAULT_WORKER_MEMORY_MB}`" in row.split("|")[2]

@@ -384,3 +384,39 @@ def test_updates_published_before_the_first_read_are_dropped(deployment: Deploym
         return seen
 
     assert asyncio.run(late_subscriber()) == [0.6, 0.8]
+
+
+def test_head_answers_what_get_would_without_the_body(deployment: Deployment) -> None:
+    c = deployment.client
+    job = submit(c, box_glb(), {"pieces": 3, "seed": unique_seed()}, wait=60).json()
+    assert job["status"] == "succeeded", job
+    for link in ("result", "manifest", "preview", "scene"):
+        url = job["links"][link]
+        got, head = c.get(url), c.head(url)
+        assert head.status_code == 200 and head.content == b"", link
+        for name in ("etag", "content-length", "content-type", "cache-control"):
+            assert head.headers[name] == got.headers[name], (link, name)
+        assert int(head.headers["content-length"]) == len(got.content)
+        again = c.head(url, headers={"If-None-Match": head.headers["etag"]})
+        assert again.status_code == 304 and again.headers["etag"] == head.headers["etag"], link
+    # the job itself: a weak ETag that holds while the job does not change
+    got, head = c.get(job["links"]["self"]), c.head(job["links"]["self"])
+    assert head.status_code == 200 and head.content == b""
+    assert head.headers["etag"] == got.headers["etag"] and head.headers["etag"].startswith('W/"')
+    assert int(head.headers["content-length"]) == len(got.content)
+    assert c.get(job["links"]["self"], headers={"If-None-Match": got.headers["etag"]}).status_code == 304
+    assert c.head(job["links"]["self"], headers={"If-None-Match": got.headers["etag"]}).status_code == 304
+    # unknown: 404; not ready yet: 409 with Retry-After, as GET says
+    missing = c.head(f"/v1/fractures/{'0' * 64}/result")
+    assert missing.status_code == 404 and missing.headers["content-type"] == "application/problem+json"
+    assert missing.content == b""
+    with deployment.held():
+        waiting = submit(c, unique_box(), {"pieces": 3, "seed": unique_seed()}).json()
+        etag = c.head(waiting["links"]["self"]).headers["etag"]
+        for link in ("result", "manifest", "preview", "scene"):
+            early = c.head(waiting["links"][link])
+            assert early.status_code == 409 and early.content == b"" and early.headers["retry-after"], link
+            assert early.headers["content-type"] == "application/problem+json"
+        c.delete(waiting["links"]["self"])
+    # a change of the job changes its ETag
+    assert c.head(waiting["links"]["self"]).headers["etag"] != etag

@@ -211,3 +211,63 @@ def test_a_full_queue_answers_429_with_retry_after(make_server: Callable[..., Se
     assert submit(c, box_glb(), {"pieces": 2, "seed": 2}).status_code == 202
     c.delete(f"/v1/fractures/{running}")
     assert wait_job(c, queued.json()["id"])["status"] == "succeeded"
+
+
+def many_nodes_gltf(nodes: int = 700_000, size: int = 14_600_000) -> bytes:
+    """A .gltf of one one-triangle mesh placed by ``nodes`` nodes, buffer embedded, padded to
+    ``size`` bytes (the file of issue 11 was 14.6 MB)."""
+    import base64
+
+    import numpy as np
+
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float32).tobytes()
+    doc = {
+        "asset": {"version": "2.0"},
+        "buffers": [
+            {
+                "byteLength": len(positions),
+                "uri": "data:application/octet-stream;base64," + base64.b64encode(positions).decode(),
+            }
+        ],
+        "bufferViews": [{"buffer": 0, "byteLength": len(positions)}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]}
+        ],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "nodes": [{"mesh": 0}] * nodes,
+        "scenes": [{"nodes": list(range(nodes))}],
+        "scene": 0,
+        "extras": {"padding": ""},
+    }
+    text = json.dumps(doc, separators=(",", ":"))
+    return text.replace('"padding":""', '"padding":"' + "x" * max(0, size - len(text)) + '"').encode()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="needs the loader's node/instance limit counted from the glTF JSON (fracture/io/gltf.py, the "
+    "hardening helper's, issue 11); until then the worker spends about a minute in `load` on this file",
+)
+def test_a_gltf_of_700000_nodes_is_refused_in_under_a_second(make_server: Callable[..., Server]) -> None:
+    import time
+
+    data = many_nodes_gltf()
+    assert len(data) == 14_600_000
+    # the default triangle limit (2M) does not catch it: 700,000 triangles in all
+    srv = make_server(FRACTURE_WORKERS="1", FRACTURE_MAX_UPLOAD_BYTES=str(32 << 20), FRACTURE_MAX_TRIANGLES="2000000")
+    c = srv.client()
+    assert submit(c, box_glb(), {"pieces": 2, "seed": 1}, wait=60).json()["status"] == "succeeded"  # worker ready
+    started = time.monotonic()
+    r = c.post("/v1/fractures", content=data, headers={"Content-Type": "model/gltf+json", "Prefer": "wait=5"})
+    elapsed = time.monotonic() - started
+    try:
+        assert r.status_code in (413, 422), r.text[:300]
+        body = assert_problem(r, r.status_code, r.json()["code"])
+        assert "node" in body["detail"], body
+        assert elapsed < 1.0, f"refused after {elapsed:.2f} s"
+    finally:
+        if r.status_code == 202 or r.headers.get("content-type", "").startswith("application/json"):
+            c.delete(f"/v1/fractures/{r.json()['id']}")  # a worker stuck in load: free it for the next test
+    # the service keeps answering, and its worker is free
+    assert srv.healthy()
+    assert submit(c, box_glb(), {"pieces": 2}, wait=60).json()["status"] == "succeeded"
