@@ -301,7 +301,9 @@ class _Plan:
 def _plan(points: F64, pins: F64, max_vertices: int, exact: Hull | None) -> Hull | _Plan:
     exact = exact if exact is not None else convex_hull(points)
     if len(exact.positions) <= max_vertices:
-        return exact
+        extent = float(np.ptp(points, axis=0).max())
+        # the collider itself: it must hold the points, whatever the fold check let through
+        return exact if _outside(points, exact.positions, exact.faces).max() <= _FOLD * extent else _qhull(points)
     planes = (max_vertices + 4) // 2
     unit, area = _facets(exact.positions, exact.faces)
     keep = min(len(pins), planes - min(4, planes))
@@ -412,10 +414,15 @@ _FOLD = 1e-7
 
 
 def _convex_surface(positions: F64, faces: I64) -> bool:
-    unit, _ = _facets(positions, faces)
-    offset = np.einsum("ij,ij->i", unit, positions[faces[_nondegenerate(positions, faces), 0]])
+    """Whether a hull's surface is convex, cheaply: the solid's mean corner lies inside every face's
+    plane, and across every edge the neighbour's far corner lies on or below it. (A fold of the
+    kernel's hull turns faces inward across the solid: the mean corner is then outside them.)"""
+    tri = positions[faces]
+    doubled = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(doubled, axis=1)
     extent = float(np.ptp(positions, axis=0).max())
-    return bool((positions @ unit.T - offset).max() <= _FOLD * extent)
+    inside = np.einsum("ij,ij->i", doubled, positions.mean(axis=0) - tri[:, 0])
+    return bool(np.all(inside <= _FOLD * extent * length))
 
 
 def _nondegenerate(positions: F64, faces: I64) -> np.ndarray:

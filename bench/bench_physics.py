@@ -1,0 +1,106 @@
+"""Physics benchmark: what collision shapes cost, as ratios measured in one run.
+
+Usage: python bench/bench_physics.py [--reps N] [--quick] [--skip-decompose]
+
+1. ``hull`` against ``none`` on the 20k-triangle sphere into 100 pieces, the whole job in process
+   (load to zip bytes, scene and preview included): runs alternate between the two so that a busy
+   machine slows both alike; the ratio is of their medians. Also against ``output.physics: none``
+   (no extension at all), and the same for ``omi`` with joints.
+2. ``decompose`` (CoACD) on the engine benchmark's meshes and on three Khronos assets: the whole job
+   against the same job with ``hull``, how many pieces were concave, how many hulls they became,
+   and the seconds per decomposed piece (what ``Limits.collision_seconds`` budgets).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from bench_engine import make_mesh  # noqa: E402
+
+import fracture  # noqa: E402
+
+KHRONOS = HERE.parent.parent / "shared" / "assets" / "khronos"
+
+
+def _job(source: Any, options: dict[str, Any]) -> float:
+    start = time.perf_counter()
+    fracture.fracture(source, options).zip_bytes()
+    return time.perf_counter() - start
+
+
+def hull_overhead(reps: int) -> None:
+    sphere = make_mesh("ico5")
+    base = {"pieces": 100, "seed": 0}
+    variants = {
+        "none": {**base, "collision": {"mode": "none"}},
+        "no physics": {**base, "collision": {"mode": "none"}, "output": {"physics": "none"}},
+        "hull": base,
+        "hull omi+joints": {**base, "output": {"physics": "omi", "joints": True}},
+    }
+    for options in variants.values():  # warm up: imports, caches
+        _job(sphere, options)
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(reps):
+        for name, options in variants.items():
+            times[name].append(_job(sphere, options))
+    median = {name: statistics.median(t) for name, t in times.items()}
+    print(f"sphere20k × 100 pieces, whole job, median of {reps} (alternating):")
+    for name, value in median.items():
+        print(f"  {name:16s} {value * 1000:8.1f} ms")
+    print(f"  hull / none              {median['hull'] / median['none']:.3f}  (target ≤ 1.15)")
+    print(f"  hull / no physics        {median['hull'] / median['no physics']:.3f}")
+    print(f"  omi+joints / none        {median['hull omi+joints'] / median['none']:.3f}")
+
+
+def decompose_costs(quick: bool) -> None:
+    cases: list[tuple[str, Any, int]] = [
+        ("cube", make_mesh("cube"), 10),
+        ("tree1k", make_mesh("tree"), 10),
+        ("torus", make_mesh("torus"), 16 if quick else 50),
+        ("sphere20k", make_mesh("ico5"), 16 if quick else 100),
+    ]
+    for name in ("Duck", "Fox", "CesiumMan"):
+        path = KHRONOS / f"{name}.glb"
+        if path.is_file():
+            cases.append((name, path, 16))
+        else:
+            print(f"  ({name}: ../shared/assets/khronos missing, skipped)")
+    print("decompose against hull, whole job (one run each):")
+    heads = ("pieces", "concave", "hulls", "hull s", "decomp s", "ratio", "s/piece")
+    print(f"  {'mesh':10s} " + " ".join(f"{h:>8s}" for h in heads))
+    for name, source, pieces in cases:
+        options = {"pieces": pieces, "seed": 0, "output": {"preview": False}}
+        hull = _job(source, options)
+        start = time.perf_counter()
+        result = fracture.fracture(source, {**options, "collision": {"mode": "decompose"}})
+        decomposed = time.perf_counter() - start
+        infos = result.manifest["pieces"]
+        concave = [p for p in infos if p["collision"]["convexity"] < 0.98]
+        hulls = sum(len(p["collision"]["hulls"]) for p in concave)
+        per = (decomposed - hull) / len(concave) if concave else 0.0
+        row = (f"{len(infos):8d}", f"{len(concave):8d}", f"{hulls:8d}", f"{hull:8.2f}", f"{decomposed:8.2f}")
+        print(f"  {name:10s} " + " ".join(row) + f" {decomposed / hull:8.1f} {per:8.2f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reps", type=int, default=7)
+    parser.add_argument("--quick", action="store_true", help="fewer pieces for the decompose cases")
+    parser.add_argument("--skip-decompose", action="store_true")
+    args = parser.parse_args()
+    hull_overhead(args.reps)
+    if not args.skip_decompose:
+        decompose_costs(args.quick)
+
+
+if __name__ == "__main__":
+    main()
