@@ -16,7 +16,7 @@ from .jobs.backend import JobBackend, make_backend
 from .metrics import Metrics
 from .middleware import RequestContext
 from .problems import Problem, install_handlers, problem_responses
-from .routes import fractures, health, patterns, web
+from .routes import fractures, health, options, patterns, web
 from .schemas import document_payloads
 
 DESCRIPTION = """Voronoi fracture of glTF/GLB (and OBJ/STL/PLY) meshes into closed pieces.
@@ -59,6 +59,7 @@ def create_app(settings: Settings, backend: JobBackend | None = None) -> FastAPI
     install_handlers(app)
     app.include_router(fractures.router)
     app.include_router(patterns.router)
+    app.include_router(options.router)
     app.include_router(health.router)
     app.include_router(web.router)
     web.mount_static(app)

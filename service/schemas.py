@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
-from fracture.options import FractureOptions
+from fracture.options import FractureOptions, NoiseOptions, SavedPattern
 
 from .jobs.model import Job
 from .logs import request_id_var
@@ -134,17 +134,58 @@ def document_payloads(schemas: dict[str, Any]) -> None:
         "$ref": REF_TEMPLATE.format(model="FractureOptions"),
         "description": options.get("description", ""),
     }
+    pattern = SavedPattern.model_json_schema(ref_template=REF_TEMPLATE)
+    schemas.update(pattern.pop("$defs", {}))
+    schemas["SavedPattern"] = pattern
+    for name in ("OptionsInfo",):  # the engine's options model, by reference, as everywhere else
+        if name in schemas:
+            schemas[name]["properties"]["defaults"] = {"$ref": REF_TEMPLATE.format(model="FractureOptions")}
 
 
 class PatternOut(BaseModel):
-    name: str
+    """A pattern as ``GET /v1/patterns`` lists it: built-in (by ``name``) or saved (by ``id``)."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"additionalProperties": True})
+
+    kind: Literal["builtin", "saved"]
+    id: str | None = Field(description="a saved pattern's id (its content hash); null for a built-in one")
+    name: str | None = Field(description="the built-in pattern's name, or the saved one's display name")
     description: str
-    sites: int
-    extent: list[float]
+    sites: int = Field(description="number of sites (a parametric pattern: with its default params)")
+    extent: list[float] = Field(description="the sites' largest |x|, |y|, |z|, pattern units")
+    saved_at: str | None = None
 
 
 class PatternList(BaseModel):
-    patterns: list[PatternOut]
+    patterns: list[PatternOut] = Field(description="the built-in patterns, then the saved ones, newest first")
+
+
+class SavedPatternOut(BaseModel):
+    """A saved pattern: what was saved, with its id. Use it as ``sites: {"mode": "pattern", "name": <id>}``."""
+
+    kind: Literal["saved"]
+    id: str = Field(description="sha256 of the pattern's sites and noise: the same pattern saved twice is one id")
+    name: str | None
+    description: str
+    sites: list[Vec3] = Field(description="the sites, pattern units (about ±1)")
+    noise: NoiseOptions | None
+    saved_at: str
+
+
+class ServiceLimits(BaseModel):
+    max_pieces: int = Field(description="pieces (sites) of one job, and of each level")
+    max_triangles: int = Field(description="triangles of an input mesh, counting every node instance")
+    max_upload_bytes: int
+    max_levels: int = Field(description="levels of fracture below the first")
+    max_saved_pattern_sites: int
+
+
+class OptionsInfo(BaseModel):
+    """What a client needs to build options: their schema, their defaults and this server's limits."""
+
+    options_schema: dict[str, Any] = Field(alias="schema", description="JSON Schema of the options (self-contained)")
+    defaults: dict[str, Any] = Field(description="the options with every default filled in")
+    limits: ServiceLimits
 
 
 class Health(BaseModel):

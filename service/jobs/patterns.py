@@ -13,9 +13,12 @@ scale-out) and are never deleted, so a queued job's pattern is there when its wo
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from typing import Any, Protocol
+
+from pydantic import ValidationError
 
 from fracture.errors import OptionsError
 from fracture.options import FractureOptions, SavedPattern, parse_options
@@ -67,6 +70,32 @@ class PatternStore(Protocol):
     def all(self) -> list[StoredPattern]:
         """Every saved pattern, the most recently saved first."""
         ...
+
+
+def read_pattern(text: bytes | str) -> SavedPattern:
+    """A ``SavedPattern`` from its JSON, or the ``OptionsError`` naming each bad field.
+
+    Read with Python's JSON reader, which takes ``NaN`` and ``Infinity``, so that such a site is
+    refused by the pattern's own check ("must be a finite number") rather than as bad JSON.
+    """
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, a number over 4300 digits, nesting
+        raise OptionsError(
+            f"the pattern is not valid JSON: {exc}", errors=[{"field": "(body)", "message": "not valid JSON"}]
+        ) from None
+    if not isinstance(data, dict):
+        message = "must be a JSON object with `sites`"
+        raise OptionsError(f"invalid pattern: {message}", errors=[{"field": "(body)", "message": message}])
+    try:
+        return SavedPattern.model_validate(data)
+    except ValidationError as exc:
+        errors = [
+            {"field": ".".join(str(p) for p in e["loc"]) or "(body)", "message": e["msg"]}
+            for e in exc.errors(include_url=False)
+        ]
+        summary = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
+        raise OptionsError(f"invalid pattern: {summary}", errors=errors) from None
 
 
 def check(pattern: SavedPattern, max_sites: int) -> None:

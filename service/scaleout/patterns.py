@@ -46,7 +46,12 @@ class S3PatternStore:
         body = pattern.model_dump_json()
         try:
             # the store first: an index entry always has its durable copy
-            self.s3.put_object(Bucket=self.bucket, Key=self.key_of(stored.id), Body=body.encode())
+            self.s3.put_object(
+                Bucket=self.bucket,
+                Key=self.key_of(stored.id),
+                Body=body.encode(),
+                Metadata={"saved-at": stored.saved_at},
+            )
         except (BotoCoreError, ClientError) as exc:
             raise unavailable("the object store", exc) from exc
         try:
@@ -92,8 +97,8 @@ class S3PatternStore:
         if pattern.id != pattern_id:  # a damaged copy: not that pattern
             event(log, "saved pattern damaged in the store", logging.WARNING, pattern_id=pattern_id)
             return None
-        saved_at = obj.get("LastModified")
-        stored = StoredPattern(pattern_id, pattern, saved_at.strftime("%Y-%m-%dT%H:%M:%S.000Z") if saved_at else "")
+        saved_at = obj.get("Metadata", {}).get("saved-at") or obj["LastModified"].strftime("%Y-%m-%dT%H:%M:%S.000Z")
+        stored = StoredPattern(pattern_id, pattern, saved_at)
         try:
             entry = json.dumps({"pattern": body, "saved_at": stored.saved_at, "seq": 0})
             self.r.hsetnx(self.index_key, pattern_id, entry)

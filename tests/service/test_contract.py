@@ -88,6 +88,19 @@ class Deployment:
     store_signal: Callable[[int], None] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def restart(self) -> None:
+        """Stop the service (the API replica in scale-out) and start it again on the same data."""
+        if "server" in self.extra:
+            server: Server = self.extra["server"]
+            server.stop()
+            server.start()
+            self.client.close()
+            self.client = httpx.Client(base_url=server.url, timeout=60)
+        else:
+            topo: Topology = self.extra["topology"]
+            topo.stop("api1")
+            topo.start_api("api1", self.extra["api_port"])
+
     def warm(self) -> None:
         """A job run to the end: the worker is ready, so a job handed to it is taken."""
         r = submit(self.client, unique_box(), {"pieces": 2, "seed": unique_seed()}, wait=60)
@@ -140,10 +153,11 @@ def deployment(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
     if request.param == "embedded":
         server = Server(root / "data", {**SHARED_ENV, **CONTRACT_ENV}, root / "server.log").start()
         client = httpx.Client(base_url=server.url, timeout=60)
+        deployment = Deployment("embedded", client, server.worker_pids, extra={"server": server})
         try:
-            yield Deployment("embedded", client, server.worker_pids, extra={"server": server})
+            yield deployment
         finally:
-            client.close()
+            deployment.client.close()
             server.stop()
         return
     import shutil
@@ -162,8 +176,9 @@ def deployment(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
         def store_signal(sig: int) -> None:
             topo.kill("s3", sig)
 
-        yield Deployment("scaleout", client, pool_processes, store_signal, extra={"topology": topo})
-        client.close()
+        deployment = Deployment("scaleout", client, pool_processes, store_signal, {"topology": topo, "api_port": port})
+        yield deployment
+        deployment.client.close()
     except BaseException:
         for name in list(topo.procs):
             print(f"--- {name} ---\n{topo.log(name)[-4000:]}")
@@ -420,3 +435,33 @@ def test_head_answers_what_get_would_without_the_body(deployment: Deployment) ->
         c.delete(waiting["links"]["self"])
     # a change of the job changes its ETag
     assert c.head(waiting["links"]["self"]).headers["etag"] != etag
+
+
+def test_a_saved_pattern_is_used_by_the_workers_and_survives_a_restart(deployment: Deployment) -> None:
+    import numpy as np
+
+    from fracture.options import SavedPattern
+
+    sites = np.random.default_rng(unique_seed()).uniform(-0.4, 0.4, size=(5, 3)).round(6).tolist()
+    body = {"sites": sites, "name": f"contract-{unique_seed()}"}
+    pattern_id = SavedPattern.model_validate(body).id
+    saved = deployment.client.post("/v1/patterns", json=body)
+    assert saved.status_code == 201 and saved.json()["id"] == pattern_id, saved.text
+    deployment.restart()
+    c = deployment.client
+    if deployment.name == "scaleout":  # Redis lost the index: the store's copy is found and indexed again
+        import redis
+
+        topo = deployment.extra["topology"]
+        redis.Redis.from_url(topo.broker_url).delete("fracture:patterns")
+    assert c.get(f"/v1/patterns/{pattern_id}").json() == saved.json()
+    assert pattern_id in [p["id"] for p in c.get("/v1/patterns").json()["patterns"]]
+    mesh, options = box_glb(), {"seed": unique_seed(), "sites": {"mode": "pattern", "name": body["name"]}}
+    job = submit(c, mesh, options, wait=60).json()
+    assert job["status"] == "succeeded" and job["options"]["sites"]["name"] == pattern_id, job
+    assert job["result"]["pieces"] == 5  # the worker had the pattern
+    import fracture
+
+    local = fracture.fracture(mesh, job["options"], patterns={pattern_id: SavedPattern.model_validate(body)})
+    zip_sha = hashlib.sha256(c.get(job["links"]["result"]).content).hexdigest()
+    assert zip_sha == hashlib.sha256(local.zip_bytes()).hexdigest()
