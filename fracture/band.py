@@ -12,6 +12,10 @@ the solid. So ``(band + fans) ∩ cell`` has exactly the cut faces and clipped
 band triangles of ``mesh ∩ cell``, and the fans come out untouched; putting the
 patches back in place of their fans gives the exact piece. The booleans then
 see the band (a few per cent of a large mesh) instead of the whole mesh.
+
+A noisy cell (``noise.py``) is not convex, but the convex cell with each plane moved in by
+the largest displacement of its face lies inside it, and that is the cell a corner must be
+strictly inside here: the argument above holds with that convex cell in place of the cell.
 """
 
 from __future__ import annotations
@@ -86,7 +90,7 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
     if m == 0 or len(cells) < 2:
         return no_band(surface)
     reps = np.flatnonzero(surface.weld == np.arange(n))  # faces index only these after welding
-    label = _vertex_cells(positions, reps, cells, margin)
+    label = vertex_cells(positions, reps, cells, margin)
     corner = label[welded]
     pure = (corner[:, 0] >= 0) & (corner[:, 0] == corner[:, 1]) & (corner[:, 1] == corner[:, 2])
     # a triangle with a repeated corner pairs its own edges: leave it to the kernel
@@ -168,7 +172,7 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
 _THREADED_QUERY_MIN = 50_000
 
 
-def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -> I64:
+def vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -> I64:
     """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1."""
     label = np.full(len(positions), -1, dtype=np.int64)
     sites = np.array([c.site for c in cells])
@@ -181,7 +185,8 @@ def _vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -
         sel = used[order[cuts[k] : cuts[k + 1]]]
         if len(sel) == 0:
             continue
-        # nearest site is only the candidate: the cell's own planes decide (gaps shrink cells)
-        depth = (positions[sel] @ cell.normals.T - cell.offsets).max(axis=1)
+        # nearest site is only the candidate: the cell's own planes decide (gaps shrink cells); a noisy
+        # cell's planes count moved in by their displacement (the convex cell so shrunk lies inside it)
+        depth = (positions[sel] @ cell.normals.T - cell.offsets + cell.displacement).max(axis=1)
         label[sel[depth < -margin]] = k
     return label

@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from . import kernel
 from .band import no_band
-from .cells import Cell
+from .cells import Cell, cell_solid
 from .cut import kernel_solid, read_piece
 from .errors import EngineError
 from .geometry import cross
@@ -98,6 +98,8 @@ def _cell_solid(cell: Cell) -> kernel.Manifold:
     shared polygon each its own way; its corners are not exactly coplanar, so
     the union keeps a zero-volume wall between the cells.)
     """
+    if cell.surface is not None:  # noisy or brick cells: their own surfaces share their faces' triangles
+        return cell_solid(cell)
     v = cell.vertices
     tol = 1e-9 * (float(np.ptp(v, axis=0).max()) or 1.0)
     tris: list[I64] = []
@@ -169,7 +171,7 @@ def _inside_point(piece: Piece) -> F64:
         direction = -geo[f] / area[f]
         t = _ray_hits(origin, direction, tri)
         t[f] = np.inf
-        t = t[t > 1e-9 * size]
+        t = t[(t > 1e-9 * size) & np.isfinite(t)]  # a ray that hits nothing else says nothing
         if len(t) and (best is None or t.min() > best[0]):
             best = (float(t.min()), origin + direction * 0.5 * float(t.min()))
     if best is None:

@@ -22,7 +22,8 @@ import numpy.typing as npt
 
 from . import kernel
 from .band import Band, find_band, no_band
-from .cells import BOX_FACE, Cell, clipped_vertices
+from .cells import BOX_FACE, Cell, cell_solid, choose_planes, clipped_vertices
+from .clip import clip_cells
 from .geometry import cross, volume
 from .kernel import Manifold, mesh_arrays, run_faces
 from .model import F64, I64, INTERIOR, Piece, Solid, Surface
@@ -94,6 +95,11 @@ def kernel_solid(solid: Solid, band: Band) -> Manifold:
     )
 
 
+def _convex(cell: Cell) -> bool:
+    """Whether the cell is its planes' intersection (noisy cells carry their own surface)."""
+    return getattr(cell, "surface", None) is None
+
+
 def _groups(cells: list[Cell], size: int) -> list[list[Cell]]:
     """Split cells into spatially compact groups by recursive median cuts of their sites."""
     if len(cells) <= size:
@@ -132,14 +138,36 @@ def cut(
     progress: Callable[[float], None] | None = None,
     gap: float = 0.0,
     use_band: bool = True,
+    inside: Callable[[F64], npt.NDArray[np.bool_]] | None = None,
+    use_clip: bool = True,
 ) -> list[Piece]:
-    """Every island of solid ∩ cell, for every cell, in cell order."""
+    """Every island of solid ∩ cell, for every cell, in cell order.
+
+    Convex cells are clipped in numpy (``clip.py``), and only the cells it leaves go to the
+    kernel; noisy (non-convex) cells and gaps take the kernel path. Whatever path, the volumes
+    must sum to the solid's, or the cut is made again the plainer way.
+    """
     s = solid.surface
-    band = find_band(s, cells, TOL.on_plane * extent) if use_band else no_band(s)
+    clip = use_clip and use_band and gap == 0 and inside is not None and all(_convex(c) for c in cells)
+    band = find_band(s, cells, TOL.on_plane * extent) if use_band and not clip else no_band(s)
     try:
-        pieces = _cut_band(solid, band, cells, progress, shortcuts=use_band)
+        if clip:
+            assert inside is not None
+            clipped = clip_cells(s, cells, TOL.on_plane * extent, inside)
+            pieces = [p for p in clipped.pieces if p.volume > TOL.dust_volume * abs(solid.volume)]
+            if clipped.rest:
+                band = find_band(s, cells, TOL.on_plane * extent)
+                pieces += _cut_band(solid, band, clipped.rest, None, band_cells=cells)
+            if progress is not None:
+                progress(1.0)
+        else:
+            pieces = _cut_band(solid, band, cells, progress, shortcuts=use_band)
     except _BandFailed:
         return cut(solid, cells, extent, progress, gap, use_band=False)
+    if clip:
+        total = sum(p.volume for p in pieces)
+        if abs(total - solid.volume) > 1e-9 * abs(solid.volume):
+            return cut(solid, cells, extent, progress, gap, use_band, inside, use_clip=False)
     if use_band and gap == 0:
         total = sum(p.volume for p in pieces)
         # the fans and whole cells are exact by construction; this only guards against the unforeseen
@@ -150,10 +178,17 @@ def cut(
 
 
 def _cut_band(
-    solid: Solid, band: Band, cells: list[Cell], progress: Callable[[float], None] | None, shortcuts: bool = True
+    solid: Solid,
+    band: Band,
+    cells: list[Cell],
+    progress: Callable[[float], None] | None,
+    shortcuts: bool = True,
+    band_cells: list[Cell] | None = None,
 ) -> list[Piece]:
+    """The pieces of ``cells`` by the kernel; ``band_cells``: the cells the band was found with
+    (all of them, when the kernel cuts only the cells the clipper left)."""
     band_solid = kernel_solid(solid, band) if len(band.band_faces) else None
-    whole, live, kernel_box = cells_for_the_kernel(solid, band, cells, band_solid, shortcuts)
+    whole, live, kernel_box = cells_for_the_kernel(solid, band, cells, band_solid, shortcuts, band_cells)
     pieces = [_cell_piece(c) for c in whole]
     k_lo, k_hi = kernel_box
     groups: list[tuple[Manifold, list[Cell]]]
@@ -176,7 +211,12 @@ def _cut_band(
 
 
 def cells_for_the_kernel(
-    solid: Solid, band: Band, cells: list[Cell], band_solid: Manifold | None, shortcuts: bool = True
+    solid: Solid,
+    band: Band,
+    cells: list[Cell],
+    band_solid: Manifold | None,
+    shortcuts: bool = True,
+    band_cells: list[Cell] | None = None,
 ) -> tuple[list[Cell], list[Cell], tuple[F64 | None, F64 | None]]:
     """(cells wholly inside, cells that need a boolean with the kernel, the kernel's box).
 
@@ -190,7 +230,8 @@ def cells_for_the_kernel(
     live = [c for c in cells if np.all(c.hi >= k_lo) and np.all(c.lo <= k_hi)]
     whole: list[Cell] = []
     if live and shortcuts:
-        with_patch = {cells[int(k)].index for k in band.patch_cell}
+        found_with = cells if band_cells is None else band_cells
+        with_patch = {found_with[int(k)].index for k in band.patch_cell}
         whole, live = _cells_off_the_surface(solid, band, live, with_patch)
     return whole, live, (k_lo, k_hi)
 
@@ -251,7 +292,7 @@ def _parity(tri: F64, points: F64, axis: int) -> npt.NDArray[np.bool_]:
 
 def _cell_piece(cell: Cell) -> Piece:
     """A cell wholly inside the solid, as a piece: every face is a crack face."""
-    props, faces = mesh_arrays(kernel.hull(cell.vertices).to_mesh64())
+    props, faces = mesh_arrays(cell_solid(cell).to_mesh64())  # a noisy cell: its own surface
     return _bare_piece(cell.index, props, faces, np.full(len(faces), INTERIOR, dtype=np.int64))
 
 
@@ -265,7 +306,7 @@ def _cell_islands(groups: list[tuple[Manifold, list[Cell]]], solid: Solid) -> di
     out: dict[int, tuple[Cell, list[_Raw]]] = {}
     for part, cells in groups:
         for cell in cells:
-            raw = kernel.checked(part ^ kernel.hull(cell.vertices), f"the boolean of cell {cell.index}")
+            raw = kernel.checked(part ^ cell_solid(cell), f"the boolean of cell {cell.index}")
             if not raw.is_empty():
                 meshes = [kernel.read(i) for i in raw.decompose()]
                 out[cell.index] = (cell, [_island(m, solid.run_material, solid.fan_id) for m in meshes])
@@ -432,6 +473,8 @@ def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
         dist = np.abs(np.einsum("fj,fpj->fp", centroid, n) - offsets[owner])
         dist[np.einsum("fj,fpj->fp", geo, n) <= 0] = np.inf
         best = np.argmin(dist, axis=1)
+        # noisy cells and planes facing several neighbours (bricks): cells.choose_planes (cracks helper)
+        best = choose_planes(best, centroid, n, offsets[owner], neighbours[owner], owner, cells_of)
         all_neighbour = np.full(len(faces), -3, dtype=np.int64)
         all_normal = np.zeros((len(faces), 3))
         all_neighbour[cut_faces] = neighbours[owner, best]

@@ -156,3 +156,38 @@ def mass_properties_many(
     inertia *= density
     inertia[empty] = 0.0
     return MassProperties(np.where(empty, 0.0, vol), c + shift, inertia, lo, hi), areas
+
+
+_HASH_MULTIPLIERS = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
+
+
+def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
+    """(first, inverse): the first row of each class of bit-equal rows and each row's class.
+
+    ``rows`` is (n, k) of 8-byte values (float64 positions, int64 ids; k ≤ 4; -0.0 and 0.0 are
+    one value). A 64-bit hash of each row sorted by numpy's SIMD quicksort, several times faster
+    than sorting the rows as bytes; equal hashes of different rows (possible, never seen) fall
+    back to that sort. Classes are numbered in hash order, not first-appearance order.
+    """
+    data = np.ascontiguousarray(rows)
+    if data.dtype.kind == "f":
+        data = data + 0.0
+    bits = data.view(np.uint64).reshape(len(data), -1)
+    n, k = bits.shape
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    h = bits[:, 0] * np.uint64(_HASH_MULTIPLIERS[0])
+    for c in range(1, k):
+        h ^= bits[:, c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))
+    order = np.argsort(h)
+    hs, sorted_rows = h[order], bits[order]
+    same_hash = hs[1:] == hs[:-1]
+    if np.any(same_hash & np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)):
+        as_bytes = bits.view(np.dtype((np.void, 8 * k))).reshape(-1)
+        _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
+        return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
+    starts = np.flatnonzero(np.concatenate([[True], ~same_hash]))
+    first = np.minimum.reduceat(order, starts)
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = np.cumsum(np.concatenate([[0], ~same_hash])).astype(np.int64)
+    return first.astype(np.int64), inverse

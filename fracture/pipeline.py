@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from . import __version__
-from .cells import Cell, voronoi_cells
+from .cells import Cell
 from .cleanup import collapse_slivers, merge_small, simplify
 from .collision import collision_shapes
 from .cut import build_solid, cut
@@ -30,7 +30,7 @@ from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
-from .sites import SavedPatterns, make_sites
+from .sites import SavedPatterns, make_cells, make_sites
 from .tolerances import TOL
 from .validate import Limits, check, to_surface, topology, unite_bodies
 
@@ -129,9 +129,10 @@ def compute(
     pad = TOL.box_pad * extent
     lo = np.minimum(solid.lo, sites.min(axis=0)) - pad
     hi = np.maximum(solid.hi, sites.max(axis=0)) + pad
-    cells = voronoi_cells(sites, lo, hi, options.gap)
+    # Voronoi, brick or slice cells, noisy where noise is on (sites.make_cells)
+    cells, cell_notes = make_cells(options, sites, lo, hi, solid, inside, saved)
     progress("cut", 0.0)
-    pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f), gap=options.gap)
+    pieces = cut(solid, cells, extent, progress=lambda f: progress("cut", f), gap=options.gap, inside=inside)
     if not pieces and options.gap > 0:
         raise OptionsError(
             f"gap: {options.gap:g} leaves no piece, it is wider than the cells (the mesh is {extent:.3g} across, "
@@ -140,9 +141,11 @@ def compute(
         )
     progress("cleanup", 0.0)
     pieces, notes = clean_up(pieces, cells, solid, options)
+    notes = cell_notes + notes
     progress("interior", 0.0)
+    smooth = any(c.noisy for c in cells)  # noisy cracks: normals follow the displaced surface
     for piece in pieces:
-        piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale)
+        piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale, smooth)
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)
     attach_bonds(infos, pieces, extent, surface.world)
