@@ -581,8 +581,8 @@ async function updatePreview() {
 function openSave(points, origin, what) {
   const limit = state.desc?.limits?.max_saved_pattern_sites;
   $('save-done').hidden = true;
-  for (const id of ['save-name-error', 'save-description-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
-  for (const id of ['save-name', 'save-description']) $(id).removeAttribute('aria-invalid');
+  for (const id of ['save-name-error', 'save-description-error', 'save-noise-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
+  for (const id of ['save-name', 'save-description', 'save-noise']) $(id).removeAttribute('aria-invalid');
   if (points.length < 2) {
     $('save-pattern').hidden = false;
     $('save-pattern-what').textContent = '';
@@ -592,7 +592,9 @@ function openSave(points, origin, what) {
     return;
   }
   const frame = toPatternFrame(points, origin);
-  state.saving = { ...frame, points };
+  const noise = state.controls?.desc ? state.controls.read([]).noise : null;
+  state.saving = { ...frame, points, noise };
+  $('save-noise-field').hidden = !noise;
   $('save-confirm').disabled = false;
   $('save-pattern-what').textContent = `${points.length} sites ${what}, framed around ${frame.origin.map(round5).join(', ')} `
     + `with scale ${round5(frame.scale)} (the pattern's unit frame spans about ±1).`
@@ -609,12 +611,13 @@ function closeSave() {
 async function confirmSave() {
   const s = state.saving;
   if (!s) return;
-  for (const id of ['save-name-error', 'save-description-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
+  for (const id of ['save-name-error', 'save-description-error', 'save-noise-error', 'save-sites-error']) { $(id).hidden = true; $(id).textContent = ''; }
   const body = { sites: s.sites.map((p) => p.map((x) => Number(x.toPrecision(12)))) };
   const name = $('save-name').value.trim();
   const description = $('save-description').value.trim();
   if (name) body.name = name;
   if (description) body.description = description;
+  if (s.noise && $('save-noise').checked) body.noise = s.noise;
   $('save-confirm').disabled = true;
   try {
     const saved = await api.savePattern(body);
@@ -631,7 +634,7 @@ async function confirmSave() {
     const errors = Array.isArray(problem.errors) && problem.errors.length ? problem.errors : [{ field: problem.field || 'sites', message: problem.detail || problem.title }];
     for (const e of errors) {
       const key = String(e.field || '').split('.')[0];
-      const target = key === 'name' ? 'save-name' : key === 'description' ? 'save-description' : null;
+      const target = { name: 'save-name', description: 'save-description', noise: 'save-noise' }[key] || null;
       const p = $(target ? `${target}-error` : 'save-sites-error');
       p.textContent = `${p.textContent ? `${p.textContent} ` : ''}${sentence(target ? e.message : `${e.field || 'sites'}: ${e.message}`)}`;
       p.hidden = false;

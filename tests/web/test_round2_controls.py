@@ -155,8 +155,9 @@ def test_params_fields_come_from_the_schema_and_errors_sit_beside_them(
 def test_levels_noise_and_collision_send_their_options(
     page: Any, service_url: str, sphere: Path, artifacts: Path
 ) -> None:
+    limits = httpx.get(f"{service_url}/v1/options").json()["limits"]
     open_with_mesh(page, service_url, sphere)
-    limits = page.evaluate("window.fracture.desc.limits")  # TEMP until GET /v1/options lands
+    expect(page.locator("body")).to_have_attribute("data-options", "service")
     add = page.get_by_role("button", name="Add a level")
     for _ in range(limits["max_levels"]):
         add.click()
@@ -167,7 +168,7 @@ def test_levels_noise_and_collision_send_their_options(
     page.get_by_label("Level 2: pieces in each piece").fill("3")
     page.get_by_label("Level 3: pieces in each piece").fill("2")
 
-    page.get_by_label("Noisy cracks").check()
+    page.get_by_label("Noisy cracks", exact=True).check()
     expect(page.get_by_label("Amplitude", exact=True)).to_be_focused()
     page.get_by_label("Amplitude", exact=True).fill("0.9")  # over the schema's maximum
     page.get_by_label("Level 3: pieces in each piece").fill("1")  # under LevelOptions' minimum
@@ -427,3 +428,26 @@ def test_viewer_explodes_each_level(page: Any, service_url: str, nested: bool) -
     moved2 = np.array([0, 0, -0.25, 0.25, -0.25, 0.25]) * scale
     np.testing.assert_allclose(np.array(out["both"]) - rest, moved1 + moved2, atol=1e-9)
     np.testing.assert_allclose(np.array(out["two"]) - rest, moved2, atol=1e-9)
+
+
+def test_a_pattern_saved_with_the_noise_on_keeps_it(page: Any, service_url: str, sphere: Path) -> None:
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_role("radio", name="Explicit").check()
+    page.locator("#points").fill("\n".join(" ".join(str(x) for x in p) for p in EXPLICIT[:3]))
+    page.get_by_label("Noisy cracks", exact=True).check()
+    page.get_by_label("Amplitude", exact=True).fill("0.04")
+    page.get_by_role("button", name="Save as pattern…").click()
+    keep = page.get_by_label("Save the noisy cracks with it")
+    expect(keep).to_be_checked()
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/patterns")) as saved:
+        page.get_by_role("button", name="Save pattern").click()
+    assert saved.value.status in (200, 201), saved.value.text()
+    stored = httpx.get(f"{service_url}/v1/patterns/{saved.value.json()['id']}").json()
+    assert stored["noise"] == {"amplitude": 0.04, "frequency": 1.0, "octaves": 3, "detail": 16}
+    # without it: another pattern (the id covers the noise)
+    page.get_by_role("button", name="Save as pattern…").click()
+    keep.uncheck()
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/patterns")) as plain:
+        page.get_by_role("button", name="Save pattern").click()
+    assert "noise" not in json.loads(plain.value.request.post_data or "{}")
+    assert plain.value.json()["id"] != saved.value.json()["id"]
