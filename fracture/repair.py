@@ -1,10 +1,27 @@
-"""Repair: fix winding and orientation, fill holes, keep the closed bodies.
+"""Repair: make an open or badly wound mesh a closed solid, step by step.
 
-Works on the position-welded topology and carries the per-corner attributes
-along by mapping every repaired face back onto the original seam-split vertices.
+    drop degenerate triangles → fix winding → fill holes → turn inside-out bodies round
+    → sort bodies (kept, not closed, filled across themselves) → refill crossing fans flat
+    → settle the bodies whose fills still cross → assemble → unite overlapping bodies
+
+Why the result can be cut exactly. Every step works on the position-welded topology and maps
+each repaired face back onto the original seam-split vertices, so attributes travel with the
+corners. After the winding fix every edge two faces share runs opposite ways in them (a body
+where no order is consistent keeps some misoriented edges and is left out below). Holes whose
+rim is a simple loop are closed by a fan from the rim's centroid: the body is then closed, and
+the sign of its volume says which way it faces. Only bodies that are closed, consistently
+wound and of positive volume are kept; each one is a closed solid unless a fill passes through
+its own surface, which would make it cross itself. Such a fan is replaced by a fill in the
+rim's plane where that crosses nothing; bodies that still cross are left out while they hold at
+most ``_SELF_CROSSING_SHARE`` of the volume, else the input is refused with the counts. What
+is left is a set of closed bodies, none crossing itself through a fill; bodies that overlap
+each other are replaced by their exact union (``validate.unite_bodies``), and whatever still
+crosses is found by the pipeline's self-crossing check afterwards.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -12,13 +29,12 @@ import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
-from . import kernel
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
 from .geometry import cross, edge_key, edge_runs
-from .interior import tangent_frame
+from .holes import boundary_loops, dominant, flat_fill
 from .model import F64, I64, Surface
 from .tolerances import TOL
-from .validate import face_bodies, label_groups, topology, unite_bodies
+from .validate import Topology, face_bodies, label_groups, topology, unite_bodies
 
 #: bodies whose hole fills cross their own surface are left out (with a note) while their volume is at
 #: most this share of the whole, like bodies that cannot be closed at all; above it the input is
@@ -26,9 +42,69 @@ from .validate import face_bodies, label_groups, topology, unite_bodies
 _SELF_CROSSING_SHARE = 0.05
 
 
+@dataclass
+class Draft:
+    """The mesh between the steps: per-vertex attributes (the input's, then one vertex at the centre
+    of each filled hole), faces on those vertices, and which hole each fill face closes.
+
+    positions, normals, uvs, colors : (n, 3|3|2|4) float64
+    weld      : (n,) int64, representative vertex of each vertex's position class
+    faces     : (m, 3) int64
+    material  : (m,) int64
+    fill_loop : (m,) int64, the hole (index into ``loops``) a fill face closes, -1 for the input's
+    loops     : the holes' rims, welded vertices in the order the faces run along them
+    """
+
+    positions: F64
+    normals: F64
+    uvs: F64
+    colors: F64
+    weld: I64
+    faces: I64
+    material: I64
+    fill_loop: I64
+    loops: list[I64]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def filled(self) -> npt.NDArray[np.bool_]:
+        return self.fill_loop >= 0
+
+    def welded(self) -> I64:
+        return self.weld[self.faces]
+
+
+@dataclass
+class Sorted:
+    """Which bodies (face indices into the draft) the repair keeps, and why the others go."""
+
+    kept: list[I64]
+    dropped: int  # not closed, misoriented or without volume
+    crossing: list[I64]  # closed, but a fill crosses their own surface
+    crossing_volume: list[float]
+    kept_volume: float
+    flat_fills: list[I64]  # fills in a rim's plane (welded vertices) replacing fans that crossed
+    refilled: int  # holes filled that way
+
+
 def repair(surface: Surface) -> Surface:
     """A copy of ``surface`` made closed and consistently wound, or ``NotClosedError``."""
     notes = list(surface.notes)
+    keep = _drop_degenerate(surface, notes)
+    faces = _fix_orientation(surface, keep)
+    draft = _fill_holes(surface, faces, surface.face_material[keep], notes)
+    bodies, shapes = _bodies(draft)
+    _turn_round(draft, bodies, shapes)
+    sort = _sort_bodies(draft, bodies, shapes)
+    _add_flat_fills(draft, sort)
+    crossed = _settle_crossing(draft, sort)
+    repaired = _assemble(surface, draft, sort, crossed)
+    # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid
+    return unite_bodies(repaired)
+
+
+def _drop_degenerate(surface: Surface, notes: list[str]) -> I64:
+    """The faces to keep: none whose welded corners coincide or span no area, each triangle once."""
     welded = surface.welded_faces()
     tri = surface.positions[welded]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -39,12 +115,21 @@ def repair(surface: Surface) -> Surface:
     keep = keep[np.sort(first)]
     if len(keep) < len(welded):
         notes.append(f"repair: dropped {len(welded) - len(keep)} degenerate or duplicate triangles")
-    faces = surface.faces[keep]
-    material = surface.face_material[keep]
+    return keep
 
-    mesh = trimesh.Trimesh(surface.positions, fix_winding(welded[keep]), process=False, validate=False)
+
+def _fix_orientation(surface: Surface, keep: I64) -> I64:
+    """The kept faces wound consistently, each body facing the way its volume says (trimesh's
+    ``fix_inversion``), on the original seam-split vertices."""
+    welded = surface.welded_faces()[keep]
+    mesh = trimesh.Trimesh(surface.positions, fix_winding(welded), process=False, validate=False)
     trimesh.repair.fix_inversion(mesh, multibody=True)
-    faces = _follow_permutation(faces, surface.weld, np.asarray(mesh.faces, dtype=np.int64))
+    return _follow_permutation(surface.faces[keep], surface.weld, np.asarray(mesh.faces, dtype=np.int64))
+
+
+def _fill_holes(surface: Surface, faces: I64, material: I64, notes: list[str]) -> Draft:
+    """Each hole closed with a fan around a new vertex at its rim's centroid; its attributes are the
+    mean of the rim's, so a filled hole looks like its rim."""
     positions, normals, uvs, colors, weld = (
         surface.positions,
         surface.normals,
@@ -52,10 +137,9 @@ def repair(surface: Surface) -> Surface:
         surface.colors,
         surface.weld,
     )
-    loops = _boundary_loops(weld[faces])
+    loops = boundary_loops(weld[faces])
+    fill_loop = np.full(len(faces), -1, dtype=np.int64)
     if loops:
-        # Close each hole with a fan around a new vertex at the loop's centroid; its
-        # attributes are the mean of the loop's, so a filled hole looks like its rim.
         start = len(positions)
         centre = np.array([positions[lp].mean(axis=0) for lp in loops])
         fan = [np.stack([np.roll(lp, -1), lp, np.full(len(lp), start + k)], axis=1) for k, lp in enumerate(loops)]
@@ -66,76 +150,104 @@ def repair(surface: Surface) -> Surface:
         weld = np.concatenate([weld, np.arange(start, start + len(loops))])
         added = np.vstack(fan)
         faces = np.vstack([faces, added])
-        material = np.concatenate([material, np.full(len(added), _dominant(material))])
+        material = np.concatenate([material, np.full(len(added), dominant(material))])
+        fill_loop = np.concatenate([fill_loop, np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])])
         notes.append(f"repair: filled {len(loops)} holes with {len(added)} triangles")
+    return Draft(positions, normals, uvs, colors, weld, faces, material, fill_loop, loops, notes)
 
-    # Keep the bodies that are now closed; a multi-body asset is fractured body by body.
-    welded_new = weld[faces]
-    labels = face_bodies(welded_new)
-    kept: list[I64] = []
-    dropped = 0
-    crossing: list[I64] = []
-    crossing_volume: list[float] = []
-    kept_volume = 0.0
-    filled = np.zeros(len(faces), dtype=bool)
-    fill_loop = np.full(len(faces), -1, dtype=np.int64)  # the hole a fill triangle closes
-    if loops:
-        filled[len(faces) - len(added) :] = True
-        fill_loop[len(faces) - len(added) :] = np.repeat(np.arange(len(loops)), [len(lp) for lp in loops])
-    flat_fills: list[I64] = []  # fills in the rim's plane that replace fans that crossed their body
-    refilled = 0
+
+def _bodies(draft: Draft) -> tuple[list[I64], list[Topology]]:
+    """The draft's bodies (face indices) and the shape of each."""
+    welded = draft.welded()
+    labels = face_bodies(welded)
     bodies = label_groups(labels, int(labels.max()) + 1 if len(labels) else 0)
-    shapes = [topology(positions, welded_new[idx]) for idx in bodies]
-    no_volume = TOL.zero_volume * float(np.ptp(positions, axis=0).max()) ** 3 if len(positions) else 0.0
-    if not any(t.closed and t.misoriented_edges == 0 and t.volume > no_volume for t in shapes):
-        # An open body faces whichever way its lowest face did (fix_winding): once its holes are
-        # filled, a negative volume says it faces in. Where no body with a volume came out right,
-        # turn those round rather than reject the input. (Turning them where others are kept too
-        # would keep bodies that used to be left out, some for the worse: VC's box around the
-        # whole city, fills that cross DamagedHelmet.)
-        for k, (idx, t) in enumerate(zip(bodies, shapes, strict=True)):
-            if t.closed and t.misoriented_edges == 0 and t.volume < -no_volume and filled[idx].any():
-                faces[idx] = faces[idx, ::-1]
-                welded_new[idx] = welded_new[idx, ::-1]
-                for hole in np.unique(fill_loop[idx[filled[idx]]]):
-                    loops[int(hole)] = loops[int(hole)][::-1]
-                shapes[k] = topology(positions, welded_new[idx])
+    return bodies, [topology(draft.positions, welded[idx]) for idx in bodies]
+
+
+def _no_volume(draft: Draft) -> float:
+    return TOL.zero_volume * float(np.ptp(draft.positions, axis=0).max()) ** 3 if len(draft.positions) else 0.0
+
+
+def _turn_round(draft: Draft, bodies: list[I64], shapes: list[Topology]) -> None:
+    """Where no body with a volume came out facing out, turn round the filled ones that face in.
+
+    An open body faces whichever way its lowest face did (fix_winding): once its holes are
+    filled, a negative volume says it faces in. Where no body with a volume came out right, turn
+    those round rather than reject the input. (Turning them where others are kept too would keep
+    bodies that used to be left out, some for the worse: VC's box around the whole city, fills
+    that cross DamagedHelmet.)"""
+    no_volume = _no_volume(draft)
+    if any(t.closed and t.misoriented_edges == 0 and t.volume > no_volume for t in shapes):
+        return
+    filled = draft.filled
+    for k, (idx, t) in enumerate(zip(bodies, shapes, strict=True)):
+        if t.closed and t.misoriented_edges == 0 and t.volume < -no_volume and filled[idx].any():
+            draft.faces[idx] = draft.faces[idx, ::-1]
+            for hole in np.unique(draft.fill_loop[idx[filled[idx]]]):
+                draft.loops[int(hole)] = draft.loops[int(hole)][::-1]
+            shapes[k] = topology(draft.positions, draft.welded()[idx])
+
+
+def _sort_bodies(draft: Draft, bodies: list[I64], shapes: list[Topology]) -> Sorted:
+    """Keep the bodies that are now closed; a fan that crosses its own body is first refilled in its
+    rim's plane (``_refill_flat``), and a body that still crosses is set aside."""
+    welded, filled = draft.welded(), draft.filled
+    sort = Sorted(kept=[], dropped=0, crossing=[], crossing_volume=[], kept_volume=0.0, flat_fills=[], refilled=0)
     for idx, t in zip(bodies, shapes, strict=True):
         if not (t.closed and t.misoriented_edges == 0 and t.volume > 0):
-            dropped += 1
-        elif filled[idx].any() and (crossed_fills := _fills_crossing(positions, welded_new, idx, filled)).any():
-            flat = _refill_flat(positions, welded_new, idx, filled, fill_loop, loops, crossed_fills)
+            sort.dropped += 1
+        elif filled[idx].any() and (crossed_fills := _fills_crossing(draft.positions, welded, idx, filled)).any():
+            flat = _refill_flat(draft.positions, welded, idx, filled, draft.fill_loop, draft.loops, crossed_fills)
             if flat is None:
-                crossing.append(idx)
-                crossing_volume.append(t.volume)
+                sort.crossing.append(idx)
+                sort.crossing_volume.append(t.volume)
             else:
                 rest, tris, n_holes = flat
-                kept.append(rest)
-                flat_fills.append(tris)
-                refilled += n_holes
-                kept_volume += t.volume
+                sort.kept.append(rest)
+                sort.flat_fills.append(tris)
+                sort.refilled += n_holes
+                sort.kept_volume += t.volume
         else:
-            kept.append(idx)
-            kept_volume += t.volume
-    if flat_fills:
-        # the fill triangles use welded (representative) vertices, as the fans do
-        extra = np.vstack(flat_fills)
-        kept.append(len(faces) + np.arange(len(extra)))
-        faces = np.vstack([faces, extra])
-        material = np.concatenate([material, np.full(len(extra), _dominant(material))])
-        notes.append(f"repair: {refilled} filled holes whose fan crossed the surface were filled in their rim's plane")
-    # A hole fill through the body's own surface makes a self-intersecting solid, which cannot be
-    # cut exactly. A fan that crosses is first replaced by a fill in the rim's plane (_refill_flat);
-    # bodies that still cross are left out while they are a small part of the whole (leaves, flaps);
-    # otherwise the input is rejected, saying which holes cross and how often.
-    crossed = 0
-    share = sum(crossing_volume) / (kept_volume + sum(crossing_volume)) if crossing else 0.0
-    if crossing and share <= _SELF_CROSSING_SHARE:
-        crossed = len(crossing)
-    elif crossing:
-        raise _self_crossing_error(positions, welded_new, filled, fill_loop, crossing, len(loops), share)
-    if not kept:
-        t = topology(positions, welded_new)
+            sort.kept.append(idx)
+            sort.kept_volume += t.volume
+    return sort
+
+
+def _add_flat_fills(draft: Draft, sort: Sorted) -> None:
+    """Append the flat fills to the draft's faces (they use welded vertices, as the fans do) and keep them."""
+    if not sort.flat_fills:
+        return
+    extra = np.vstack(sort.flat_fills)
+    sort.kept.append(len(draft.faces) + np.arange(len(extra)))
+    draft.faces = np.vstack([draft.faces, extra])
+    draft.material = np.concatenate([draft.material, np.full(len(extra), dominant(draft.material))])
+    draft.fill_loop = np.concatenate([draft.fill_loop, np.full(len(extra), -1, dtype=np.int64)])
+    draft.notes.append(
+        f"repair: {sort.refilled} filled holes whose fan crossed the surface were filled in their rim's plane"
+    )
+
+
+def _settle_crossing(draft: Draft, sort: Sorted) -> int:
+    """How many bodies whose fills cross their own surface are left out, or the refusal.
+
+    A hole fill through the body's own surface makes a self-intersecting solid, which cannot be
+    cut exactly: such bodies are left out while they are a small part of the whole (leaves,
+    flaps); otherwise the input is rejected, saying which holes cross and how often."""
+    if not sort.crossing:
+        return 0
+    share = sum(sort.crossing_volume) / (sort.kept_volume + sum(sort.crossing_volume))
+    if share <= _SELF_CROSSING_SHARE:
+        return len(sort.crossing)
+    raise _self_crossing_error(
+        draft.positions, draft.welded(), draft.filled, draft.fill_loop, sort.crossing, len(draft.loops), share
+    )
+
+
+def _assemble(surface: Surface, draft: Draft, sort: Sorted, crossed: int) -> Surface:
+    """The kept bodies as a surface, with notes on what was left out; or the error that says why
+    nothing could be kept."""
+    if not sort.kept:
+        t = topology(draft.positions, draft.welded())
         if t.closed and t.misoriented_edges == 0:  # closed now, but flat: say so, not "not closed"
             raise ZeroVolumeError("mesh encloses no volume (it is flat), also after repair", **t.as_dict())
         raise NotClosedError(
@@ -143,22 +255,21 @@ def repair(surface: Surface) -> Surface:
             f"in {t.holes} holes, {t.nonmanifold_edges} non-manifold edges remain",
             **t.as_dict(),
         )
-    if dropped:
-        notes.append(f"repair: left out {dropped} of {dropped + crossed + len(kept)} bodies that could not be closed")
+    total = sort.dropped + crossed + len(sort.kept)
+    notes = draft.notes
+    if sort.dropped:
+        notes.append(f"repair: left out {sort.dropped} of {total} bodies that could not be closed")
     if crossed:
-        notes.append(
-            f"repair: left out {crossed} of {dropped + crossed + len(kept)} bodies whose filled holes "
-            "would cross their own surface"
-        )
-    idx = np.sort(np.concatenate(kept))
-    repaired = Surface(
-        positions=positions,
-        faces=faces[idx],
-        normals=normals,
-        uvs=uvs,
-        colors=colors,
-        face_material=material[idx],
-        weld=weld,
+        notes.append(f"repair: left out {crossed} of {total} bodies whose filled holes would cross their own surface")
+    idx = np.sort(np.concatenate(sort.kept))
+    return Surface(
+        positions=draft.positions,
+        faces=draft.faces[idx],
+        normals=draft.normals,
+        uvs=draft.uvs,
+        colors=draft.colors,
+        face_material=draft.material[idx],
+        weld=draft.weld,
         has_normals=surface.has_normals,
         has_uvs=surface.has_uvs,
         has_colors=surface.has_colors,
@@ -167,8 +278,6 @@ def repair(surface: Surface) -> Surface:
         origin=surface.origin,
         notes=notes,
     )
-    # several bodies may overlap (or nest): cut as one mesh they would be one self-intersecting solid
-    return unite_bodies(repaired)
 
 
 def fix_winding(welded: I64) -> I64:
@@ -228,47 +337,6 @@ def _follow_permutation(faces: I64, weld: I64, new_welded: I64) -> I64:
     return out
 
 
-def _boundary_loops(welded: I64) -> list[I64]:
-    """Ordered vertex loops of the open boundary (holes whose rim is a simple cycle).
-
-    Each boundary half-edge a→b belongs to an existing face; a loop lists the
-    vertices in that direction. Rims that touch themselves are left alone.
-    """
-    directed = np.stack([welded[:, [0, 1]], welded[:, [1, 2]], welded[:, [2, 0]]], axis=1).reshape(-1, 2)
-    key = np.sort(directed, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    boundary = directed[counts[inv.reshape(-1)] == 1]
-    if len(boundary) == 0:
-        return []
-    starts, n_out = np.unique(boundary[:, 0], return_counts=True)
-    if (n_out > 1).any():
-        bad = set(starts[n_out > 1].tolist())
-        boundary = boundary[[a not in bad and b not in bad for a, b in boundary]]
-    nxt = {int(a): int(b) for a, b in boundary}
-    loops: list[I64] = []
-    seen: set[int] = set()
-    for a in sorted(nxt):
-        if a in seen:
-            continue
-        loop = [a]
-        seen.add(a)
-        cur = nxt[a]
-        while cur != a and cur in nxt and cur not in seen:
-            loop.append(cur)
-            seen.add(cur)
-            cur = nxt[cur]
-        if cur == a and len(loop) >= 3:
-            loops.append(np.asarray(loop, dtype=np.int64))
-    return loops
-
-
-def _dominant(material: I64) -> int:
-    if len(material) == 0:
-        return -1
-    values, counts = np.unique(material, return_counts=True)
-    return int(values[np.argmax(counts)])
-
-
 def _fills_crossing(positions: F64, welded: I64, idx: I64, filled: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
     """Which fill triangles of the body ``idx`` cross its own surface (all of them: the refill needs each)."""
     return _crossings(positions, welded[idx[filled[idx]]], welded[idx], first_only=False)[1]
@@ -295,7 +363,7 @@ def _refill_flat(
     bad = np.unique(fill_loop[fill[hit]])
     f = welded[idx]
     edges = {(int(a), int(b)) for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist()}
-    tris = [_flat_fill(positions, loops[int(k)], edges) for k in bad]
+    tris = [flat_fill(positions, loops[int(k)], edges) for k in bad]
     if any(t is None for t in tris):
         return None
     new = np.vstack([t for t in tris if t is not None])
@@ -308,104 +376,6 @@ def _refill_flat(
     if _crossings(positions, np.vstack([welded[still_filled], new]), body)[0]:
         return None
     return rest, new, len(bad)
-
-
-def _flat_fill(positions: F64, loop: I64, edges: set[tuple[int, int]]) -> I64 | None:
-    """Triangles closing ``loop`` in a plane of its rim, wound like its fan, or None.
-
-    The rim is projected onto the plane across its area vector (Newell), else onto its best-fit
-    plane; a projection that is not a simple polygon is not used. A chord the triangulation
-    draws along an edge the body already has (``edges``, sorted vertex pairs) is flipped away.
-    """
-    pts = positions[loop]
-    centred = pts - pts.mean(axis=0)
-    area = np.sum(cross(pts, np.roll(pts, -1, axis=0)), axis=0)
-    frames = [np.linalg.svd(centred, full_matrices=False)[2][:2]]
-    if np.linalg.norm(area) > 0:
-        t1, t2 = tangent_frame((area / np.linalg.norm(area))[None, :])
-        frames.insert(0, np.stack([t1[0], t2[0]]))
-    ring = loop[::-1]  # the fill runs along each rim edge against the face it closes, as the fan does
-    index = {int(v): k for k, v in enumerate(ring)}
-    taken = {(min(index[a], index[b]), max(index[a], index[b])) for a, b in edges if a in index and b in index}
-    for frame in frames:
-        q = np.ascontiguousarray((centred @ frame.T)[::-1])
-        if np.sum(q[:, 0] * np.roll(q[:, 1], -1) - np.roll(q[:, 0], -1) * q[:, 1]) < 0:
-            q[:, 1] = -q[:, 1]  # counter-clockwise for the triangulator, keeping the order of the ring
-        if not _simple(q):
-            continue
-        tri = kernel.triangulate([q]).reshape(-1, 3)
-        if len(tri) != len(loop) - 2:
-            continue
-        flipped = _flip_off(tri, q, taken)
-        if flipped is not None:
-            return ring[flipped]
-    return None
-
-
-def _flip_off(tri: I64, q: F64, taken: set[tuple[int, int]]) -> I64 | None:
-    """``tri`` with every inner edge found in ``taken`` flipped to the quad's other diagonal, or None."""
-    n = len(q)
-    tri = tri.copy()
-    for _ in range(4 * n):
-        owner: dict[tuple[int, int], int] = {}
-        bad = None
-        for f, (a, b, c) in enumerate(tri.tolist()):
-            for u, v in ((a, b), (b, c), (c, a)):
-                if (v - u) % n in (1, n - 1):
-                    continue  # a rim edge
-                key = (min(u, v), max(u, v))
-                if key in taken and key in owner:
-                    bad = (owner[key], f, key)
-                owner[key] = f
-        if bad is None:
-            return tri
-        f1, f2, (u, v) = bad
-        a = int(next(x for x in tri[f1] if x not in (u, v)))
-        b = int(next(x for x in tri[f2] if x not in (u, v)))
-        if (min(a, b), max(a, b)) in taken:
-            return None
-        # f1 = (a, p, r) runs along the chord p → r, f2 = (r, p, b) back: the quad is a, p, b, r
-        t1 = [int(x) for x in tri[f1]]
-        i = t1.index(a)
-        p_, r_ = t1[(i + 1) % 3], t1[(i + 2) % 3]
-        new1, new2 = np.array([a, p_, b]), np.array([a, b, r_])
-        for t in (new1, new2):
-            o = (q[t[1], 0] - q[t[0], 0]) * (q[t[2], 1] - q[t[0], 1]) - (q[t[1], 1] - q[t[0], 1]) * (
-                q[t[2], 0] - q[t[0], 0]
-            )
-            if not o > 0:
-                return None  # the quad is not convex: its other diagonal leaves it
-        tri[f1], tri[f2] = new1, new2
-    return None
-
-
-def _simple(q: F64) -> bool:
-    """Whether the closed polygon ``q`` (n, 2) has no two non-adjacent edges that meet."""
-    n = len(q)
-    a, b = q, np.roll(q, -1, axis=0)
-    i, j = np.triu_indices(n, k=2)
-    keep = (j - i) % n != n - 1  # the last edge is adjacent to the first
-    i, j = i[keep], j[keep]
-
-    def side(p: F64, r: F64, s: F64) -> F64:
-        return np.asarray((r[:, 0] - p[:, 0]) * (s[:, 1] - p[:, 1]) - (r[:, 1] - p[:, 1]) * (s[:, 0] - p[:, 0]))
-
-    for s in range(0, len(i), 1 << 18):
-        ci, cj = i[s : s + (1 << 18)], j[s : s + (1 << 18)]
-        d1, d2 = side(a[ci], b[ci], a[cj]), side(a[ci], b[ci], b[cj])
-        d3, d4 = side(a[cj], b[cj], a[ci]), side(a[cj], b[cj], b[ci])
-        # meeting includes touching: a rim that touches itself in projection is not filled this way
-        collinear = (d1 == 0) & (d2 == 0)
-        meet = (d1 * d2 <= 0) & (d3 * d4 <= 0) & ~collinear
-        if collinear.any():  # on one line: they meet where their spans along it overlap
-            e = b[ci] - a[ci]
-            t0 = np.einsum("ij,ij->i", a[cj] - a[ci], e)
-            t1 = np.einsum("ij,ij->i", b[cj] - a[ci], e)
-            span = np.einsum("ij,ij->i", e, e)
-            meet |= collinear & (np.maximum(t0, t1) >= 0) & (np.minimum(t0, t1) <= span)
-        if np.any(meet):
-            return False
-    return True
 
 
 def _self_crossing_error(
