@@ -918,7 +918,7 @@ class StoredPattern:
     one id, an edited one a new id) and when it was last saved.
     """
 
-    __schema__: ClassVar[str] = "StoredPatternOut"
+    __schema__: ClassVar[str] = "SavedPatternOut"
     id: str
     sites: tuple[tuple[float, ...], ...] = ()
     name: str | None = None
@@ -956,7 +956,7 @@ class ServiceLimits:
     """This service's limits (its ``FRACTURE_*`` settings): most pieces per level, triangles per
     input, upload bytes, levels and sites of a saved pattern."""
 
-    __schema__: ClassVar[str] = "OptionLimits"
+    __schema__: ClassVar[str] = "ServiceLimits"
     max_pieces: int | None = None
     max_triangles: int | None = None
     max_upload_bytes: int | None = None

@@ -142,7 +142,9 @@ def test_patterns_lists_the_built_in_ones(service: Any) -> None:
 
 def test_save_a_pattern_and_use_it_by_name(service: Any, box_file: Path, tmp_path: Path) -> None:
     pattern = tmp_path / "quarters.json"
-    sites = [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    # the octants, a little off their exact grid (a symmetric grid of sites is another test's matter)
+    octants = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
+    sites = [[x + 0.01 * i, y - 0.013 * i, z + 0.007 * i] for i, (x, y, z) in enumerate(octants)]
     pattern.write_text(json.dumps({"sites": sites, "description": "eight octants"}))
     saved = run(service, "save-pattern", str(pattern), "--name", "octants", "--json", ok=False)
     if saved.returncode != 0 and ("405" in saved.stderr or "404" in saved.stderr):

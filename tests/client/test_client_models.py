@@ -71,21 +71,16 @@ RESPONSE_MODELS: list[type] = [
     fc.ServiceOptions,
 ]
 #: response fields the SDK reads before the service's schemas declare them (round 2: the manifest
-#: additions of the plan, the saved patterns' listing); checked like the others once declared.
+#: additions of the plan, which the engine writes); checked like the others once declared.
 #: Empty this as service/schemas.py catches up.
 AHEAD_OF_THE_SCHEMA: dict[str, set[str]] = {
     "Manifest": {"units", "density", "collision"},
     "ManifestPiece": {"level", "parent", "children", "collision", "principal_moments", "principal_axes"},
     "Neighbour": {"normal", "centroid"},
-    "PatternOut": {"kind", "id", "saved_at"},
 }
 #: SDK models of round-2 payloads whose schemas openapi.json does not have yet: the manifest's
-#: units and collision shapes, a saved pattern as stored, GET /v1/options
-MODELS_AHEAD_OF_THE_SCHEMA = {fc.Units, fc.Hull, fc.PieceCollision, fc.CollisionInfo, fc.StoredPattern,
-                              fc.ServiceLimits, fc.ServiceOptions}  # fmt: skip
-#: schemas the engine's models define that openapi.json may not carry yet (the saved patterns'
-#: request body, before its route is documented): read from the engine's model meanwhile
-ENGINE_SCHEMAS = {"SavedPattern": "SavedPattern"}
+#: units and collision shapes
+MODELS_AHEAD_OF_THE_SCHEMA = {fc.Units, fc.Hull, fc.PieceCollision, fc.CollisionInfo}
 #: kinds the SDK accepts beyond the schema's, on purpose: ``simplify=0.5`` is sent as {"ratio": 0.5}
 SDK_ONLY: dict[str, set[str]] = {"FractureOptions.simplify": {"number"}}
 #: schemas the SDK holds as a plain name -> value mapping (links and file names are looked up
@@ -247,17 +242,7 @@ def openapi() -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def schemas(openapi: dict[str, Any]) -> Schemas:
-    components = dict(openapi["components"]["schemas"])
-    missing = [name for name in ENGINE_SCHEMAS if name not in components]
-    if missing:
-        options = pytest.importorskip("fracture.options")
-        for name in missing:
-            model = getattr(options, ENGINE_SCHEMAS[name])
-            schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
-            for sub, sub_schema in schema.pop("$defs", {}).items():
-                components.setdefault(sub, sub_schema)
-            components[name] = schema
-    return Schemas(components)
+    return Schemas(openapi["components"]["schemas"])
 
 
 # ---------------------------------------------------------------- the tests
