@@ -5,12 +5,25 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from .cells import Cell, tiling_cells, voronoi_cells, voronoi_guards
 from .errors import OptionsError
 from .inside import InsideTest
-from .model import F64
-from .options import ExplicitSites, FractureOptions, ImpactSites, PatternSites, SavedPattern, UniformSites
-from .patterns import PATTERNS
+from .model import F64, Solid
+from .noise import cell_meshes
+from .options import (
+    ExplicitSites,
+    FractureOptions,
+    ImpactSites,
+    NoiseOptions,
+    PatternSites,
+    SavedPattern,
+    UniformSites,
+)
+from .patterns import PATTERNS, Placement
+from .tiling import Tiling, voronoi_tiling
+from .tolerances import TOL
 
 #: saved patterns a job may use, by id (and by display name, where it has one)
 SavedPatterns = Mapping[str, SavedPattern]
@@ -106,7 +119,17 @@ def make_sites(
                 + (f"; saved: {', '.join(sorted(saved))}" if saved else ""),
                 field="sites.name",
             )
-        points = pattern.points if pattern is not None else np.asarray(own.sites, dtype=np.float64)  # type: ignore[union-attr]
+        if pattern is not None and pattern.tile is not None:
+            # cells built directly (slice, brick): the sites are their centres, cell by cell
+            tiling = pattern_tiling(options, lo, hi, shift)
+            return np.array([tiling.site[c] for c in sorted(tiling.cells)])
+        if pattern is not None and pattern.generate is not None:
+            points = pattern.generate(spec.params, rng)
+        elif pattern is not None:
+            points = pattern.points
+        else:
+            assert own is not None
+            points = np.asarray(own.sites, dtype=np.float64)
         pts = place(points, spec.point, spec.scale, spec.rotation) - shift
     else:  # pragma: no cover - the options union is closed
         raise OptionsError(f"unknown site mode {spec!r}")
@@ -149,14 +172,143 @@ def _check_reach(pts: F64, lo: F64, hi: F64, field: str, name: str) -> None:
 
 def place(points: F64, point: list[float], scale: float, rotation: list[float]) -> F64:
     """Pattern frame -> world: rotate (quaternion x, y, z, w), scale, translate."""
+    return np.asarray(point, dtype=np.float64) + (points * scale) @ rotation_matrix(rotation).T
+
+
+def rotation_matrix(rotation: list[float]) -> F64:
+    """The rotation of a quaternion (x, y, z, w), normalised first."""
     x, y, z, w = (float(v) for v in rotation)
     n = np.sqrt(x * x + y * y + z * z + w * w)
     x, y, z, w = x / n, y / n, z / n, w / n
-    r = np.array(
+    return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
             [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
-    return np.asarray(point, dtype=np.float64) + (points * scale) @ r.T
+
+
+def pattern_tiling(options: FractureOptions, lo: F64, hi: F64, shift: F64, gap: float = 0.0) -> Tiling:
+    """The cells of a directly built pattern (slice, brick) over the mesh's box [lo, hi], padded
+    past what noise can reach; ``shift``: the engine frame's origin in world units."""
+    spec = options.sites
+    assert isinstance(spec, PatternSites)
+    pattern = PATTERNS[spec.name]
+    assert pattern.tile is not None
+    extent = float(np.max(hi - lo)) or 1.0
+    amplitude = options.noise.amplitude if options.noise is not None else 0.0
+    pad = (TOL.box_pad + amplitude) * extent
+    placement = Placement(
+        np.asarray(spec.point, dtype=np.float64) - shift, float(spec.scale), rotation_matrix(spec.rotation)
+    )
+    return pattern.tile(spec.params, np.random.default_rng(options.seed), placement, lo - pad, hi + pad, gap)
+
+
+def effective_noise(options: FractureOptions, saved: SavedPatterns | None = None) -> NoiseOptions | None:
+    """The job's noise: its own, else the saved pattern's it names, else none (flat cracks)."""
+    if options.noise is not None:
+        return options.noise
+    spec = options.sites
+    if isinstance(spec, PatternSites) and spec.name not in PATTERNS:
+        own = saved_pattern(spec.name, saved)
+        if own is not None:
+            return own.noise
+    return None
+
+
+def make_cells(
+    options: FractureOptions,
+    sites: F64,
+    lo: F64,
+    hi: F64,
+    solid: Solid,
+    inside: InsideTest,
+    saved: SavedPatterns | None = None,
+) -> tuple[list[Cell], list[str]]:
+    """The cells the cut takes, and notes for the manifest.
+
+    Flat Voronoi cells (``[lo, hi]``: the box of mesh and sites) are the plain convex cells. With
+    noise the Voronoi cells become a tiling clipped to the mesh's box (padded past what noise can
+    reach), whose shared faces are displaced (``noise.py``); faces that lie off the mesh stay flat.
+    """
+    noise = effective_noise(options, saved)
+    noisy = noise is not None and noise.amplitude > 0
+    spec = options.sites
+    pattern = PATTERNS.get(spec.name) if isinstance(spec, PatternSites) else None
+    direct = pattern is not None and pattern.tile is not None
+    if not noisy and not direct:
+        return voronoi_cells(sites, lo, hi, options.gap), []
+    mesh_lo, mesh_hi = solid.lo, solid.hi
+    extent = float(np.max(mesh_hi - mesh_lo)) or 1.0
+    near = np.all((sites >= mesh_lo - TOL.box_pad * extent) & (sites <= mesh_hi + TOL.box_pad * extent), axis=1)
+    # the mean cell size the noise is measured in: the mesh's volume over the cells that reach it
+    cell_size = float((abs(solid.volume) / max(1, int(near.sum()) or len(sites))) ** (1.0 / 3.0))
+    reach = noise.amplitude * cell_size if noise is not None and noisy else 0.0
+    if direct:
+        tiling = pattern_tiling(options, mesh_lo, mesh_hi, solid.surface.origin, options.gap)
+    else:
+        tiling = voronoi_tiling(sites, voronoi_guards(lo, hi), float(np.max(hi - lo)) or 1.0)
+        pad = TOL.box_pad * extent + 2.0 * reach
+        tiling.clip_box(mesh_lo - pad, mesh_hi + pad)
+        if options.gap > 0:
+            tiling = tiling.shrunk(options.gap)
+    if noisy:
+        flat = _faces_off_the_mesh(tiling, solid, inside, reach)
+        meshes = cell_meshes(tiling, noise, options.seed, cell_size, flat)
+    elif pattern is not None and pattern.name == "brick":
+        # a brick's top faces two bricks: its planes do not describe it, its own (flat) mesh does
+        meshes = cell_meshes(tiling, None, options.seed, cell_size)
+    else:
+        return tiling_cells(tiling), []
+    return tiling_cells(tiling, meshes.surfaces, meshes.displacement), meshes.notes
+
+
+def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach: float) -> set[int]:
+    """Faces to leave flat: those that, moved by up to ``reach`` either way, meet no triangle of the
+    mesh and lie outside it (nothing of them shows, so they need not cost triangles), and those
+    that lie in the plane of a mesh triangle they touch (a brick course or a slice along a wall's
+    face: displaced, it would weave in and out of the surface and pinch the pieces there)."""
+    s = solid.surface
+    tri = s.positions[s.weld[s.faces]]
+    centroid = tri.mean(axis=1)
+    tri_radius = float(np.linalg.norm(tri - centroid[:, None, :], axis=2).max(initial=0.0))
+    geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(geo, axis=1)
+    tri_normal = geo / np.where(length > 0, length, 1.0)[:, None]
+    tol = TOL.on_plane * (float(np.max(solid.hi - solid.lo)) or 1.0)
+    tree = cKDTree(centroid)
+    fids, centres, radii, rings = [], [], [], []
+    for fid, f in enumerate(tiling.faces):
+        if f is None:
+            continue
+        ring = np.array([tiling.points[v] for v in f.ring])
+        c = ring.mean(axis=0)
+        fids.append(fid)
+        centres.append(c)
+        rings.append(ring)
+        radii.append(float(np.linalg.norm(ring - c, axis=1).max()) + reach + tri_radius)
+    if not fids:
+        return set()
+    centres_a = np.array(centres)
+    near = tree.query_ball_point(centres_a, np.array(radii))
+    flat: set[int] = set()
+    clear = [k for k, hits in enumerate(near) if not hits]
+    if clear:
+        outside = ~inside(centres_a[clear])
+        flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
+    for k, hits in enumerate(near):
+        if not hits:
+            continue
+        f = tiling.faces[fids[k]]
+        assert f is not None
+        cand = np.asarray(hits, dtype=np.int64)
+        parallel = np.abs(tri_normal[cand] @ f.normal) > 1.0 - 1e-9
+        if not parallel.any():
+            continue
+        cand = cand[parallel]
+        planes = np.einsum("tj,tj->t", tri[cand, 0], tri_normal[cand])
+        dist = np.abs(rings[k] @ tri_normal[cand].T - planes)
+        if np.any(dist.max(axis=0) <= tol):
+            flat.add(fids[k])
+    return flat

@@ -1,0 +1,377 @@
+"""Tilings: convex cells that share their faces exactly, one vertex array for all of them.
+
+The noisy cracks (``noise.py``) and the brick and slice patterns need what a list of
+separate convex cells does not give: the face between two cells as *one* polygon, the same
+vertex ids (so the same floats) on both sides, and every edge the same segment in each face
+that holds it. A ``Tiling`` keeps that: global vertices, faces as rings of vertex ids
+(counter-clockwise about the face's normal, which points out of cell ``a``), and which cells
+each face bounds.
+
+One operation builds everything: ``split`` cuts every cell a plane crosses into its two
+parts, exactly as a polyhedral complex is cut. A crossing edge gets one new vertex, made from
+its lower id end, and every face through the edge gets it; each split cell gets a cap on the
+plane, chained from the on-plane edges of its faces (no angle sorting, so no trouble with
+near-coincident vertices). Clipping to a box is six splits that drop the far side; the slice
+pattern's arrangement is a split per plane; a gap is a per-cell clip by its faces' planes
+moved in. Because every cell a plane crosses is split, an edge never ends inside another
+face (no T-junctions) except where a builder puts them on purpose (``brick``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import QhullError, Voronoi, cKDTree
+
+from .errors import EngineError
+from .model import F64, I64
+
+BOX = -1  # the other side of an outer face: nothing (cells.BOX_FACE)
+
+
+@dataclass
+class Face:
+    """A convex polygon between cell ``a`` and ``b`` (or BOX); ``normal`` points out of ``a``.
+
+    ``shared``: both cells hold this very ring (a tiling); otherwise it belongs to ``a`` alone
+    and ``b`` is only the neighbour across it (after a gap). ``gap``: how far the face was moved
+    in from the plane it shares with ``b``.
+    """
+
+    ring: list[int]
+    normal: F64
+    offset: float
+    a: int
+    b: int
+    shared: bool = True
+    gap: float = 0.0
+
+
+@dataclass
+class Tiling:
+    """Convex cells with shared faces; ``site`` of each cell (its Voronoi site, or its centroid)."""
+
+    points: list[F64]
+    faces: list[Face | None]
+    cells: dict[int, set[int]]  # cell -> face ids
+    site: dict[int, F64] = field(default_factory=dict)
+    scale: float = 1.0  # the size of the whole: signs within 1e-12 of it are "on the plane"
+
+    def add_point(self, p: F64) -> int:
+        self.points.append(np.asarray(p, dtype=np.float64))
+        return len(self.points) - 1
+
+    def add_face(self, face: Face) -> int:
+        self.faces.append(face)
+        fid = len(self.faces) - 1
+        self.cells.setdefault(face.a, set()).add(fid)
+        if face.shared and face.b != BOX:
+            self.cells.setdefault(face.b, set()).add(fid)
+        return fid
+
+    def drop_face(self, fid: int) -> None:
+        face = self.faces[fid]
+        assert face is not None
+        for c in (face.a, face.b):
+            if c in self.cells:
+                self.cells[c].discard(fid)
+        self.faces[fid] = None
+
+    def oriented(self, fid: int, cell: int) -> tuple[list[int], F64, float]:
+        """(ring, outward normal, offset) of face ``fid`` as seen from ``cell``."""
+        f = self.faces[fid]
+        assert f is not None
+        if f.a == cell:
+            return f.ring, f.normal, f.offset
+        return f.ring[::-1], -f.normal, -f.offset
+
+    def neighbour(self, fid: int, cell: int) -> int:
+        f = self.faces[fid]
+        assert f is not None
+        return f.b if f.a == cell else f.a
+
+    def cell_vertices(self, cell: int) -> list[int]:
+        ids: set[int] = set()
+        for fid in self.cells[cell]:
+            f = self.faces[fid]
+            assert f is not None
+            ids.update(f.ring)
+        return sorted(ids)
+
+    def centroid(self, cell: int) -> F64:
+        pts = np.array([self.points[v] for v in self.cell_vertices(cell)])
+        return np.asarray(pts.mean(axis=0), dtype=np.float64)
+
+    # ------------------------------------------------------------------------------------
+
+    def split(
+        self, normal: F64, offset: float, keep_far: bool = True, cap_neighbour: int | None = None, cap_gap: float = 0.0
+    ) -> None:
+        """Cut every cell that the plane ``normal · x = offset`` crosses into its two parts.
+
+        The near part (``normal · x < offset``) keeps the cell's id; the far part gets a new id,
+        or is dropped with ``keep_far`` False (its faces towards kept cells become outer faces).
+        ``cap_neighbour``: the neighbour the caps face (BOX unless given; a gap's clip names the
+        cell across the face it moved).
+        """
+        normal = np.asarray(normal, dtype=np.float64)
+        pts = np.asarray(self.points)
+        s = pts @ normal - offset
+        eps = 1e-12 * self.scale
+        sign = np.where(s > eps, 1, np.where(s < -eps, -1, 0))
+        n_old = len(sign)
+        crossing: list[int] = []
+        far_only: list[int] = []
+        for c in sorted(self.cells):
+            vs = self.cell_vertices(c)
+            sg = sign[vs]
+            if sg.min() < 0 < sg.max():
+                crossing.append(c)
+            elif sg.max() > 0 and not keep_far:
+                far_only.append(c)
+        if not crossing and not far_only:
+            return
+        next_id = max(self.cells) + 1 if self.cells else 0
+        far_of: dict[int, int] = {}
+        for c in crossing:
+            far_of[c] = next_id
+            next_id += 1
+        cut_vertex: dict[tuple[int, int], int] = {}
+
+        def cut(u: int, v: int) -> int:
+            key = (u, v) if u < v else (v, u)
+            w = cut_vertex.get(key)
+            if w is None:
+                lo, hi = key
+                t = s[lo] / (s[lo] - s[hi])
+                w = self.add_point(pts[lo] + t * (pts[hi] - pts[lo]))
+                cut_vertex[key] = w
+            return w
+
+        faces_of = sorted({fid for c in crossing for fid in self.cells[c]})
+        for fid in faces_of:
+            face = self.faces[fid]
+            assert face is not None
+            sg = sign[face.ring]
+            a_near, b_near = face.a, face.b
+            a_far = far_of.get(face.a, face.a)
+            # a face's own neighbour (not shared: a gap's) is only a name, never one of these parts
+            b_far = far_of.get(face.b, face.b) if face.shared and face.b != BOX else face.b
+            if sg.min() < 0 < sg.max():
+                near, far = [], []
+                k = len(face.ring)
+                for i in range(k):
+                    u, v = face.ring[i], face.ring[(i + 1) % k]
+                    if sign[u] <= 0:
+                        near.append(u)
+                    if sign[u] >= 0:
+                        far.append(u)
+                    if sign[u] * sign[v] < 0:
+                        w = cut(u, v)
+                        near.append(w)
+                        far.append(w)
+                self.drop_face(fid)
+                self.add_face(Face(near, face.normal, face.offset, a_near, b_near, face.shared, face.gap))
+                self.add_face(Face(far, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
+            elif sg.max() > 0 and (a_far != face.a or b_far != face.b):  # wholly on the far side
+                self.drop_face(fid)
+                self.add_face(Face(face.ring, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
+        # caps: each split cell's on-plane edges, as its near part's faces see them, reversed
+        for c in crossing:
+            nxt: dict[int, int] = {}
+            for fid in self.cells[c]:
+                ring, _, _ = self.oriented(fid, c)
+                k = len(ring)
+                for i in range(k):
+                    u, v = ring[i], ring[(i + 1) % k]
+                    # new vertices (ids past the signs) lie on the plane
+                    if (u >= n_old or sign[u] == 0) and (v >= n_old or sign[v] == 0):
+                        nxt[v] = u
+            cap = _chain(nxt)
+            if cap is None:
+                raise EngineError("splitting a cell by a plane: its cut is not one loop")
+            across = far_of[c] if cap_neighbour is None else cap_neighbour
+            self.add_face(Face(cap, normal.copy(), float(offset), c, across, shared=cap_neighbour is None, gap=cap_gap))
+        for c in crossing:
+            self.site.setdefault(far_of[c], self.site.get(c, np.zeros(3)))
+        if not keep_far:
+            for c in [far_of[c] for c in crossing] + far_only:
+                self._drop_cell(c)
+
+    def _drop_cell(self, cell: int) -> None:
+        """Remove ``cell``; faces towards it from other cells become outer faces."""
+        for fid in sorted(self.cells.pop(cell, set())):
+            face = self.faces[fid]
+            if face is None:
+                continue
+            other = face.b if face.a == cell else face.a
+            if other == BOX or other not in self.cells or not face.shared:
+                self.drop_face(fid)
+                continue
+            ring, normal, offset = self.oriented(fid, other)
+            self.faces[fid] = Face(ring, normal, offset, other, BOX, True, face.gap)
+        self.site.pop(cell, None)
+
+    def clip_box(self, lo: F64, hi: F64) -> None:
+        """Keep only what lies in the box [lo, hi]."""
+        eye = np.eye(3)
+        for k in range(3):
+            self.split(eye[k], float(hi[k]), keep_far=False)
+            self.split(-eye[k], float(-lo[k]), keep_far=False)
+
+    def shrunk(self, gap: float) -> Tiling:
+        """Every cell on its own, each face towards another cell moved in by ``gap / 2``.
+
+        The cells no longer share faces; each face still names the cell across it.
+        """
+        out = Tiling([], [], {}, dict(self.site), self.scale)
+        for c in sorted(self.cells):
+            one = Tiling([], [], {}, {c: self.site.get(c, np.zeros(3))}, self.scale)
+            remap: dict[int, int] = {}
+            for v in self.cell_vertices(c):
+                remap[v] = one.add_point(self.points[v])
+            planes = []
+            for fid in sorted(self.cells[c]):
+                ring, normal, offset = self.oriented(fid, c)
+                across = self.neighbour(fid, c)
+                one.add_face(Face([remap[v] for v in ring], normal, offset, c, across, shared=False))
+                if across != BOX:
+                    planes.append((normal, offset, across))
+            for normal, offset, across in planes:
+                if c not in one.cells:
+                    break
+                one._clip_own(normal, offset - gap / 2, across, gap)
+            if c not in one.cells or not one.cells[c]:
+                continue  # the gap swallowed the cell
+            base = len(out.points)
+            out.points.extend(one.points)
+            for fid in sorted(one.cells[c]):
+                f = one.faces[fid]
+                assert f is not None
+                out.add_face(Face([v + base for v in f.ring], f.normal, f.offset, c, f.b, False, f.gap))
+        out.site = {c: out.site[c] for c in out.cells if c in out.site}
+        return out
+
+    def _clip_own(self, normal: F64, offset: float, across: int, gap: float) -> None:
+        """Clip the single cell of this tiling by a plane moved in; the cap faces ``across``."""
+        (cell,) = self.cells
+        pts = np.asarray(self.points)
+        s = pts[self.cell_vertices(cell)] @ normal - offset
+        eps = 1e-12 * self.scale
+        if s.max() <= eps:
+            return  # already inside (the face moved by an earlier, parallel plane)
+        if s.min() >= -eps:
+            self.cells.pop(cell)
+            return
+        self.split(normal, offset, keep_far=False, cap_neighbour=across, cap_gap=gap)
+
+
+def _chain(nxt: dict[int, int]) -> list[int] | None:
+    """The single loop through the directed edges ``u -> nxt[u]``, from the lowest id, or None."""
+    if len(nxt) < 3:
+        return None
+    start = min(nxt)
+    loop = [start]
+    u = nxt[start]
+    while u != start:
+        if u not in nxt or len(loop) > len(nxt):
+            return None
+        loop.append(u)
+        u = nxt[u]
+    return loop if len(loop) == len(nxt) else None
+
+
+def voronoi_tiling(sites: F64, guards: F64, scale: float) -> Tiling:
+    """The Voronoi cells of ``sites`` (bounded by the ``guards``) as a tiling.
+
+    Ridges come from Qhull with their vertices in order; vertices closer than 1e-12 × scale
+    are merged first (co-spherical sites give several copies of one vertex), so a ridge that
+    shrinks to a segment or a point drops out and its neighbours close over it. Each face's
+    plane is the one ``cells.voronoi_cells`` gives the same two sites, bit for bit.
+    """
+    k = len(sites)
+    pts = np.vstack([sites, guards])
+    try:
+        vor = Voronoi(pts)
+    except QhullError as exc:
+        raise EngineError(f"Voronoi diagram failed: {str(exc).splitlines()[0]}") from None
+    verts = np.asarray(vor.vertices, dtype=np.float64)
+    rep = np.arange(len(verts))
+    pairs = cKDTree(verts).query_pairs(1e-12 * scale, output_type="ndarray") if len(verts) else np.zeros((0, 2))
+    for u, v in sorted(map(tuple, np.asarray(pairs, dtype=np.int64).tolist())):
+        ru, rv = _root(rep, u), _root(rep, v)
+        if ru != rv:
+            rep[max(ru, rv)] = min(ru, rv)
+    rep = np.array([_root(rep, i) for i in range(len(rep))], dtype=np.int64)
+    tiling = Tiling([], [], {}, {i: sites[i] for i in range(k)}, scale)
+    new_id = np.full(len(verts), -1, dtype=np.int64)
+    used_of = {}
+    for v in np.unique(rep).tolist():
+        new_id[v] = tiling.add_point(verts[v])
+        used_of[int(new_id[v])] = v
+    for (a, b), ring in zip(np.asarray(vor.ridge_points).tolist(), vor.ridge_vertices, strict=True):
+        if a >= k and b >= k:
+            continue
+        if -1 in ring:
+            raise EngineError(f"Voronoi cell {min(a, b)} is unbounded")
+        lo_site, hi_site = (a, b) if a < b else (b, a)
+        # the plane as voronoi_cells computes it for the lower site
+        d = pts[hi_site] - sites[lo_site]
+        normal = d / np.linalg.norm(d)
+        offset = float(np.dot(normal, 0.5 * (pts[hi_site] + sites[lo_site])))
+        ids = [int(new_id[rep[v]]) for v in ring]
+        ids = [v for i, v in enumerate(ids) if v != ids[i - 1]] if len(set(ids)) > 1 else []
+        if len(set(ids)) < 3:
+            continue  # a ridge merged down to a segment or a point
+        if len(set(ids)) != len(ids):
+            raise EngineError(f"Voronoi ridge between sites {a} and {b} is not a simple polygon")
+        poly = verts[[int(used_of[v]) for v in ids]]
+        e1, e2 = poly[1:-1] - poly[0], poly[2:] - poly[0]
+        area = (e1[:, [1, 2, 0]] * e2[:, [2, 0, 1]] - e1[:, [2, 0, 1]] * e2[:, [1, 2, 0]]).sum(axis=0)
+        if float(area @ normal) < 0:
+            ids = ids[::-1]
+        tiling.add_face(Face(ids, normal, offset, lo_site, hi_site if hi_site < k else BOX))
+    for i in range(k):
+        tiling.cells.setdefault(i, set())
+    return tiling
+
+
+def _root(rep: I64, i: int) -> int:
+    while rep[i] != i:
+        i = int(rep[i])
+    return i
+
+
+def box_tiling(lo: F64, hi: F64) -> Tiling:
+    """One cell (id 0): the box [lo, hi], every face an outer one."""
+    tiling = Tiling([], [], {0: set()}, {0: 0.5 * (lo + hi)}, float(np.max(hi - lo)) or 1.0)
+    ids = {}
+    for corner in range(8):
+        p = np.array([hi[k] if corner >> k & 1 else lo[k] for k in range(3)])
+        ids[corner] = tiling.add_point(p)
+    eye = np.eye(3)
+    for k in range(3):
+        a, b = (k + 1) % 3, (k + 2) % 3
+        for side in (0, 1):
+            # the face's corners counter-clockwise about its outward normal (±e_k)
+            quad = [(0, 0), (1, 0), (1, 1), (0, 1)] if side else [(0, 0), (0, 1), (1, 1), (1, 0)]
+            ring = [ids[(side << k) | (i << a) | (j << b)] for i, j in quad]
+            normal = eye[k] if side else -eye[k]
+            offset = float(hi[k]) if side else float(-lo[k])
+            tiling.add_face(Face(ring, normal, offset, 0, BOX))
+    return tiling
+
+
+def renumbered(tiling: Tiling) -> Tiling:
+    """The same tiling with its cells numbered 0, 1, ... in the order of their ids."""
+    new = {c: i for i, c in enumerate(sorted(c for c in tiling.cells if tiling.cells[c]))}
+    out = Tiling(list(tiling.points), [], {i: set() for i in new.values()}, {}, tiling.scale)
+    for f in tiling.faces:
+        if f is None or f.a not in new:
+            continue
+        b = new.get(f.b, BOX) if f.b != BOX else BOX
+        out.add_face(Face(f.ring, f.normal, f.offset, new[f.a], b, f.shared, f.gap))
+    for c, i in new.items():
+        out.site[i] = tiling.site[c] if c in tiling.site else out.centroid(i)
+    return out
