@@ -14,6 +14,8 @@ import fracture
 from fracture.errors import OptionsError
 
 few = settings(max_examples=8, deadline=None, derandomize=True, database=None)
+#: the patterns that are fixed sets of points (the parametric ones: test_engine_patterns.py)
+FIXED_PATTERNS = sorted(name for name, p in fracture.PATTERNS.items() if not p.parametric)
 
 
 def sites_of(source: object, **options: object) -> np.ndarray:
@@ -103,7 +105,7 @@ def test_explicit_duplicate_points_rejected() -> None:
     assert "sites.points" in info.value.message
 
 
-@pytest.mark.parametrize("name", sorted(fracture.PATTERNS))
+@pytest.mark.parametrize("name", FIXED_PATTERNS)
 def test_pattern_placed_by_point_scale_rotation(name: str) -> None:
     pattern = fracture.PATTERNS[name]
     assert len(pattern.points) >= 8
@@ -125,7 +127,7 @@ def test_pattern_placed_by_point_scale_rotation(name: str) -> None:
     assert len(unz.manifest["pieces"]) >= 4
 
 
-@pytest.mark.parametrize("name", sorted(fracture.PATTERNS))
+@pytest.mark.parametrize("name", FIXED_PATTERNS)
 def test_pattern_points_are_fixed(name: str) -> None:
     """A pattern is the same set of points regardless of the request's seed."""
     spec = {"mode": "pattern", "name": name}
