@@ -158,3 +158,14 @@ def test_a_saved_pattern_round_trips_through_the_service(client: FractureClient,
         assert isinstance(sites, fc.PatternSites) and sites.name == saved.id  # resolved to the id at submit
     with pytest.raises(fc.InvalidOptionsError):
         client.save_pattern([[0, 0, 0]])  # one site is no pattern
+
+
+def test_the_services_options_info(client: FractureClient) -> None:
+    info = client.options_info()
+    engine_options = pytest.importorskip("fracture.options")
+    defaults = engine_options.FractureOptions()
+    assert info.defaults is not None and info.defaults.density == defaults.density
+    assert isinstance(info.defaults.collision, fc.CollisionOptions) and info.defaults.collision.mode == "hull"
+    assert info.limits is not None and info.limits.extra == {}
+    assert info.limits.max_levels == engine_options.MAX_LEVELS and (info.limits.max_pieces or 0) >= 2
+    assert "properties" in info.schema and "collision" in info.schema["properties"]
