@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import html
 import logging
+import math
 import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from fastapi import APIRouter, Depends, FastAPI, Request
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 import fracture
+from fracture.errors import OptionsError
+from fracture.options import PatternSites, options_object
+from fracture.sites import pattern_tiling
+from fracture.tiling import BOX
 
 from ..deps import require_api_key
 from ..logs import event
@@ -74,15 +80,72 @@ def _plain_docs(app: FastAPI) -> HTMLResponse:
     )
 
 
+#: the most cut polygons one preview answers (a brick wall over a large mesh has thousands)
+MAX_PREVIEW_POLYGONS = 4000
+
+
+def _numbers(text: str, count: int, name: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise OptionsError(f"{name}: {count} comma-separated finite numbers", field=name)
+    return values
+
+
 @router.get("/web/pattern-preview", dependencies=[Depends(require_api_key)])
-def pattern_preview(name: str) -> dict[str, Any]:
-    """A built-in pattern's sites in its unit frame, for the page to place on the model (as
-    ``fracture.sites.place`` does) before it submits. Saved patterns' sites come from
-    ``GET /v1/patterns/{id}``."""
+def pattern_preview(
+    name: str,
+    params: str = "",
+    seed: int = 0,
+    point: str = "0,0,0",
+    scale: float = 1.0,
+    rotation: str = "0,0,0,1",
+    box: str = "",
+) -> dict[str, Any]:
+    """What the page previews of a built-in pattern before it submits, made by the engine's own
+    generators with the job's params and seed: a site pattern's sites in its unit frame (the page
+    places them as ``fracture.sites.place`` does), and for the patterns whose cells are built
+    directly (slice, brick) the faces between their cells over the mesh's box (``box``: min x, y, z,
+    max x, y, z, world units), placed by ``point``, ``scale`` and ``rotation``. Saved patterns'
+    sites come from ``GET /v1/patterns/{id}``. A sync route: FastAPI runs it in a worker thread."""
     pattern = fracture.PATTERNS.get(name)
     if pattern is None:
         raise NotFound(f"no built-in pattern {name!r}; built-in patterns: {', '.join(sorted(fracture.PATTERNS))}")
-    return {"name": name, "sites": pattern.points.tolist(), "planes": []}
+    raw: dict[str, Any] = {
+        "mode": "pattern",
+        "name": name,
+        "point": _numbers(point, 3, "sites.point"),
+        "scale": scale,
+        "rotation": _numbers(rotation, 4, "sites.rotation"),
+    }
+    if params:
+        raw["params"] = options_object(params)
+    options = fracture.parse_options({"seed": seed, "sites": raw})
+    spec = options.sites
+    assert isinstance(spec, PatternSites)
+    out: dict[str, Any] = {"name": name, "sites": [], "polygons": [], "params": None}
+    if spec.params is not None:
+        out["params"] = spec.params.model_dump(mode="json")
+    tile = getattr(pattern, "tile", None)
+    generate = getattr(pattern, "generate", None)
+    if tile is None:
+        sites = generate(spec.params, np.random.default_rng(options.seed)) if generate is not None else pattern.points
+        out["sites"] = np.asarray(sites).tolist()
+        return out
+    corners = _numbers(box, 6, "box") if box else [-1.0, -1.0, -1.0, 1.0, 1.0, 1.0]
+    lo, hi = np.array(corners[:3]), np.array(corners[3:])
+    if np.any(hi <= lo):
+        raise OptionsError("box: the max corner must lie above the min corner", field="box")
+    tiling = pattern_tiling(options, lo, hi, np.zeros(3))
+    polygons = [
+        [tiling.points[v].tolist() for v in face.ring] for face in tiling.faces if face is not None and face.b != BOX
+    ]
+    out["cells"] = len(tiling.cells)
+    out["polygons"] = polygons[:MAX_PREVIEW_POLYGONS]
+    out["polygons_total"] = len(polygons)
+    return out
 
 
 #: what ``service/web/`` holds besides the page's own files: never served (nor packaged)

@@ -118,10 +118,20 @@ export async function savePattern(pattern) {
   return response.json();
 }
 
-/** A built-in pattern's sites or cut planes in its unit frame, for the preview (the page's route). */
-export async function patternPreview(name, params = null, seed = 0) {
+/**
+ * What the page previews of a built-in pattern (its own route, the engine's generators): a site
+ * pattern's sites in its unit frame, or a directly built one's faces between cells (world units)
+ * placed by `placement` {point, scale, rotation} over `box` {min, max}.
+ */
+export async function patternPreview(name, params, seed, placement, box) {
   const q = new URLSearchParams({ name, seed: String(seed) });
   if (params) q.set('params', JSON.stringify(params));
+  if (placement) {
+    q.set('point', placement.point.join(','));
+    q.set('scale', String(placement.scale));
+    q.set('rotation', placement.rotation.join(','));
+  }
+  if (box) q.set('box', [...box.min, ...box.max].join(','));
   return getJson(`/web/pattern-preview?${q}`);
 }
 

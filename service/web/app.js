@@ -8,7 +8,7 @@ import * as api from './api.js';
 import { describeProblem, formatBytes } from './errors.js';
 import { BUILTIN, applyBounds, bounds, checkNumber, loadOptionsDescription } from './options.js';
 import { Controls } from './controls.js';
-import { place, placePlane, planeInBox, quaternionFromDegrees, toPatternFrame } from './placement.js';
+import { place, quaternionFromDegrees, toPatternFrame } from './placement.js';
 
 const $ = (id) => document.getElementById(id);
 
@@ -128,7 +128,7 @@ function fieldTarget(field) {
 }
 
 /** Put each message under its field; returns the names of the fields that got one. */
-function showFieldErrors(fields) {
+function showFieldErrors(fields, { focus = true } = {}) {
   let first = null;
   const names = [];
   for (const { field, message } of fields) {
@@ -142,7 +142,7 @@ function showFieldErrors(fields) {
     const name = field.startsWith('sites') && !field.includes('.') ? 'Site placement' : controlName(input);
     if (name && !names.includes(name)) names.push(name);
   }
-  first?.focus();
+  if (focus) first?.focus();
   return names;
 }
 
@@ -514,26 +514,43 @@ function patternChanged() {
   schedulePreview();
 }
 
+/** A built-in pattern whose cells the engine builds directly (slice, brick): no sites to place. */
+const directCells = (p) => p.kind !== 'saved' && p.cells === 'direct';
+
 /**
- * The selected pattern's sites and cut planes in its unit frame: a saved pattern's from
- * GET /v1/patterns/{id}, a built-in's from the page's preview route (with its params and the
- * job's seed, since the engine makes them from both). Cached per request.
+ * The selected pattern's geometry: a saved pattern's sites (unit frame) from GET /v1/patterns/{id};
+ * a built-in's from the page's preview route, made by the engine from the params and the job's
+ * seed: sites in the unit frame, or for directly built cells the faces between them (world units,
+ * placed, over the model's box). Cached per request.
  */
-async function unitGeometry(p, params, seed) {
-  const key = JSON.stringify([p.kind === 'saved' ? p.id : p.name, params, seed]);
+async function patternGeometry(p, params, seed, placement, box) {
+  const direct = directCells(p);
+  const key = JSON.stringify([p.kind === 'saved' ? p.id : p.name, params, seed, direct ? [placement, box] : null]);
   if (!state.previewCache.has(key)) {
     const load = p.kind === 'saved'
-      ? api.getPattern(p.id).then((r) => ({ sites: r.sites || [], planes: [] }))
-      : api.patternPreview(p.name, params, seed);
+      ? api.getPattern(p.id).then((r) => ({ sites: r.sites || [], polygons: [] }))
+      : api.patternPreview(p.name, params, seed, direct ? placement : null, direct ? box : null);
     state.previewCache.set(key, load);
     load.catch(() => state.previewCache.delete(key));
   }
   return state.previewCache.get(key);
 }
 
+/** The original model (where the pattern preview and picking are) or the pieces. */
+function showSourceView(showSource) {
+  const v = state.viewer;
+  if (!v || !v.piecesRoot) return;
+  v.setView(showSource ? 'source' : 'pieces');
+  $('toggle-source').setAttribute('aria-pressed', String(showSource));
+  $('toggle-source').textContent = showSource ? 'Show pieces' : 'Show original';
+  $('explode').disabled = showSource;
+}
+
 let previewTimer = 0;
-function schedulePreview() {
+/** Preview again; `shown`: a person changed the pattern, so show it on the model (not the pieces). */
+function schedulePreview(shown = false) {
   clearTimeout(previewTimer);
+  if (shown === true && mode() === 'pattern' && state.viewer?.view === 'pieces') showSourceView(true);
   previewTimer = setTimeout(updatePreview, 120);
 }
 
@@ -550,29 +567,42 @@ async function updatePreview() {
   const params = state.controls?.readParams(errors) ?? null;
   const seed = Number($('seed').value) || 0;
   if (errors.length) { status.textContent = 'Preview: waiting for a valid origin, scale and rotation.'; return; }
-  let unit;
+  const sourceBox = state.viewer?.sourceBox;
+  const box = sourceBox && !sourceBox.isEmpty() ? { min: sourceBox.min.toArray(), max: sourceBox.max.toArray() } : null;
+  if (directCells(p) && !box) { status.textContent = 'Preview: choose a mesh to see where the cuts go.'; return; }
+  let geometry;
   try {
-    unit = await unitGeometry(p, params, seed);
+    geometry = await patternGeometry(p, params, seed, { point, scale, rotation }, box);
   } catch (err) {
     v?.setPreview();
     state.preview = null;
-    status.textContent = `No preview for this pattern (${err.message}).`;
+    if (err instanceof api.ApiError && err.code === 'invalid-options') {
+      // the engine's own check of these params (brick: too many bricks over this mesh): at the field
+      const { fields } = describeProblem(err.problem, { status: err.status, mode: 'pattern' });
+      state.previewErrors = fields.map((f) => f.field);
+      showFieldErrors(fields, { focus: false });
+      status.textContent = 'No preview: the pattern’s parameters need fixing.';
+    } else status.textContent = `No preview for this pattern (${err.message}).`;
     return;
   }
+  for (const field of state.previewErrors || []) {
+    const [input, p] = fieldTarget(field);
+    input?.removeAttribute('aria-invalid');
+    if (p) { p.hidden = true; p.textContent = ''; }
+  }
+  state.previewErrors = [];
   if (patternOf($('pattern').value) !== p || mode() !== 'pattern') return;
-  if (unit.params) state.controls?.fillParams(unit.params);
-  const sites = place(unit.sites || [], point, scale, rotation);
-  const box = state.viewer?.sourceBox;
-  const planes = (unit.planes || []).map((pl) => placePlane(pl, point, scale, rotation));
-  const polygons = box && !box.isEmpty()
-    ? planes.map((pl) => planeInBox(pl, { min: box.min.toArray(), max: box.max.toArray() })).filter((poly) => poly.length)
-    : [];
-  state.preview = { pattern: p.kind === 'saved' ? p.id : p.name, sites, planes, polygons: polygons.length };
+  if (geometry.params) state.controls?.fillParams(geometry.params);
+  const sites = directCells(p) ? [] : place(geometry.sites || [], point, scale, rotation);
+  const polygons = geometry.polygons || [];
+  state.preview = { pattern: p.kind === 'saved' ? p.id : p.name, sites, polygons, cells: geometry.cells ?? null };
   v?.setPreview({ sites, polygons });
-  const parts = [];
-  if (sites.length) parts.push(`${sites.length} sites`);
-  if (planes.length) parts.push(`${planes.length} cut planes (${polygons.length} cross the model’s box)`);
-  status.textContent = parts.length ? `Preview: ${parts.join(', ')}, where they will cut.` : 'This pattern has nothing to preview.';
+  const total = geometry.polygons_total ?? polygons.length;
+  status.textContent = sites.length
+    ? `Preview: ${sites.length} sites, where they will cut.`
+    : polygons.length
+      ? `Preview: ${geometry.cells} cells, ${total} cut faces${total > polygons.length ? ` (the first ${polygons.length} drawn)` : ''}.`
+      : 'This pattern has nothing to preview.';
 }
 
 // ---------------------------------------------------------------- save as pattern
@@ -1010,7 +1040,7 @@ function init() {
   setState('empty');
   document.body.dataset.preview = 'none';
   state.threeReady = load3d();
-  state.controls = new Controls({ onChange: schedulePreview });
+  state.controls = new Controls({ onChange: () => schedulePreview(true) });
   applyDescription({ schema: null, defaults: BUILTIN.defaults, limits: BUILTIN.limits, source: 'loading', note: '' });
   for (const input of document.querySelectorAll('#options-form input')) {
     input.addEventListener('input', () => { input.dataset.edited = '1'; });
@@ -1045,8 +1075,11 @@ function init() {
     updateMarkers();
   });
   $('points-clear').addEventListener('click', () => { $('points').value = ''; updateMarkers(); });
-  for (const id of ['pattern-scale', 'prot-x', 'prot-y', 'prot-z', 'seed']) $(id).addEventListener('input', schedulePreview);
-  $('pattern').addEventListener('change', patternChanged);
+  for (const id of ['pattern-scale', 'prot-x', 'prot-y', 'prot-z', 'ppoint-x', 'ppoint-y', 'ppoint-z']) {
+    $(id).addEventListener('input', () => schedulePreview(true));
+  }
+  $('seed').addEventListener('input', () => schedulePreview());
+  $('pattern').addEventListener('change', () => { patternChanged(); schedulePreview(true); });
   $('points-save').addEventListener('click', () => {
     const pts = parsePoints($('points').value);
     const ok = pts.filter((q) => q.length === 3 && q.every(Number.isFinite));
@@ -1083,15 +1116,7 @@ function init() {
     state.viewer?.setExplode(v / 100);
   });
   $('show-interior').addEventListener('change', () => state.viewer?.setInteriorHighlight($('show-interior').checked));
-  $('toggle-source').addEventListener('click', () => {
-    const v = state.viewer;
-    if (!v) return;
-    const showSource = v.view === 'pieces';
-    v.setView(showSource ? 'source' : 'pieces');
-    $('toggle-source').setAttribute('aria-pressed', String(showSource));
-    $('toggle-source').textContent = showSource ? 'Show pieces' : 'Show original';
-    $('explode').disabled = showSource;
-  });
+  $('toggle-source').addEventListener('click', () => showSourceView(state.viewer?.view === 'pieces'));
 
   const key = api.getApiKey();
   if (key) {

@@ -331,7 +331,7 @@ def test_placement_is_the_engines(node_import_map: Path) -> None:
     world = rng.normal(size=(12, 3)).tolist()
     script = (
         "import { Euler, Quaternion } from 'three';\n"
-        "import { place, placePlane, planeInBox, quaternionFromDegrees, toPatternFrame } from './placement.js';\n"
+        "import { place, quaternionFromDegrees, toPatternFrame } from './placement.js';\n"
         f"const cases = {json.dumps(cases)};\n"
         f"const degrees = {json.dumps(degrees)}; const world = {json.dumps(world)};\n"
         "const placed = cases.map((c) => place(c.points, c.point, c.scale, c.rotation));\n"
@@ -340,10 +340,7 @@ def test_placement_is_the_engines(node_import_map: Path) -> None:
         "const three = degrees.map((d) => new Quaternion().setFromEuler(new Euler(...rad(d), 'XYZ')).toArray());\n"
         "const frame = toPatternFrame(world);\n"
         "const back = place(frame.sites, frame.origin, frame.scale, [0, 0, 0, 1]);\n"
-        "const turn = quaternionFromDegrees([0, 0, 90]);\n"
-        "const plane = placePlane({ normal: [1, 0, 0], offset: 0.5 }, [1, 2, 3], 2, turn);\n"
-        "const square = planeInBox({ normal: [0, 0, 1], offset: 0.25 }, { min: [0, 0, 0], max: [1, 2, 1] });\n"
-        "console.log(JSON.stringify({ placed, ours, three, frame, back, plane, square }));\n"
+        "console.log(JSON.stringify({ placed, ours, three, frame, back }));\n"
     )
     out = json.loads(_node(script, node_import_map))
     for case, got in zip(cases, out["placed"], strict=True):
@@ -353,12 +350,6 @@ def test_placement_is_the_engines(node_import_map: Path) -> None:
     np.testing.assert_allclose(out["back"], world, atol=1e-12)
     radii = np.linalg.norm(out["frame"]["sites"], axis=1)
     assert radii.max() == pytest.approx(1.0) and np.all(radii <= 1 + 1e-12)
-    # x = 0.5 in the pattern frame, scaled by 2 and turned 90° about z: the plane y = 2 + 1 = 3
-    np.testing.assert_allclose(out["plane"]["normal"], [0, 1, 0], atol=1e-12)
-    assert out["plane"]["offset"] == pytest.approx(3.0)
-    assert len(out["square"]) == 4 and all(p[2] == pytest.approx(0.25) for p in out["square"])
-    xs = sorted({(round(p[0], 9), round(p[1], 9)) for p in out["square"]})
-    assert xs == [(0, 0), (0, 2), (1, 0), (1, 2)]
 
 
 def test_field_keys_of_round_2_options(node_import_map: Path) -> None:

@@ -44,27 +44,6 @@ def sphere(tmp_path: Path) -> Path:
     return sphere_glb(tmp_path / "sphere.glb", 3)
 
 
-def with_parametric_patterns(page: Any, url: str) -> None:
-    """List the parametric built-ins (brick, radial, slice, clustered) where the engine does not
-    list them yet: their params are validated by the option model already, so what the page sends
-    and the service's errors about it are real; only the list entry is added here."""
-    listed = httpx.get(f"{url}/v1/patterns").json()["patterns"]
-    names = {p.get("name") for p in listed}
-    extra = [
-        {"name": n, "description": f"{n} (parametric)", "sites": 0}
-        for n in ("brick", "radial", "slice", "clustered")
-        if n not in names
-    ]
-
-    def handle(route: Any) -> None:
-        if route.request.method != "GET":
-            route.continue_()
-            return
-        route.fulfill(status=200, content_type="application/json", body=json.dumps({"patterns": listed + extra}))
-
-    page.route("**/v1/patterns", handle)
-
-
 def test_pattern_preview_is_where_the_engine_cuts(page: Any, service_url: str, sphere: Path, artifacts: Path) -> None:
     from fracture.patterns import PATTERNS
     from fracture.sites import place
@@ -109,7 +88,6 @@ def test_params_fields_come_from_the_schema_and_errors_sit_beside_them(
     page: Any, service_url: str, sphere: Path, artifacts: Path
 ) -> None:
     schema = httpx.get(f"{service_url}/openapi.json").json()["components"]["schemas"]
-    with_parametric_patterns(page, service_url)
     open_with_mesh(page, service_url, sphere)
     page.get_by_role("radio", name="Pattern").check()
     for name, model in (("radial", "RadialParams"), ("brick", "BrickParams"), ("slice", "SliceParams")):
@@ -198,7 +176,6 @@ def test_levels_noise_and_collision_send_their_options(
 
 def test_keyboard_and_phone_width_with_the_new_controls(make_page: Any, service_url: str, sphere: Path) -> None:
     page = make_page(390, 844, device_scale_factor=2, is_mobile=True, has_touch=True)
-    with_parametric_patterns(page, service_url)
     open_with_mesh(page, service_url, sphere)
     page.focus("#level-add")
     page.keyboard.press("Enter")
@@ -451,3 +428,74 @@ def test_a_pattern_saved_with_the_noise_on_keeps_it(page: Any, service_url: str,
         page.get_by_role("button", name="Save pattern").click()
     assert "noise" not in json.loads(plain.value.request.post_data or "{}")
     assert plain.value.json()["id"] != saved.value.json()["id"]
+
+
+def test_parametric_patterns_preview_what_the_engine_makes(
+    page: Any, service_url: str, sphere: Path, artifacts: Path
+) -> None:
+    """radial's sites and slice's faces come from the engine's generators with the page's params
+    and the job's seed; the job then cuts there. A brick size the engine refuses for this mesh is
+    shown at the size field before anything is submitted."""
+    from fracture.options import FractureOptions, RadialParams
+    from fracture.patterns import PATTERNS
+    from fracture.sites import pattern_tiling, place
+
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_label("Seed", exact=True).fill("5")
+    page.get_by_role("radio", name="Pattern").check()
+    page.get_by_role("combobox", name="Pattern").select_option("radial")
+    page.get_by_label("Rays", exact=True).fill("6")
+    page.get_by_label("Rings", exact=True).fill("3")
+    expect(page.locator("#pattern-preview-status")).to_contain_text("Preview: 19 sites")
+    page.get_by_label("Scale", exact=True).fill("0.9")
+    page.locator("#prot-x").fill("90")
+    page.wait_for_timeout(400)
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
+        page.get_by_role("button", name="Fracture").click()
+    sent = request_options(posted.value.request)["sites"]
+    assert sent["params"]["rays"] == 6 and sent["params"]["rings"] == 3
+    unit = PATTERNS["radial"].generate(RadialParams(**sent["params"]), np.random.default_rng(5))
+    engine = place(unit, sent["point"], sent["scale"], sent["rotation"])
+    previewed = np.array(page.evaluate("window.fracture.preview.sites"))
+    np.testing.assert_allclose(previewed, engine, atol=1e-9)
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    cut = np.array([p["site"] for p in page.evaluate("window.fracture.manifest")["pieces"]])
+    assert np.linalg.norm(cut[:, None, :] - previewed[None], axis=2).min(axis=1).max() < 1e-9
+
+    # slice: the faces between its cells over the model's box, as the engine builds them
+    page.get_by_role("combobox", name="Pattern").select_option("slice")
+    page.locator("#f-sites-params-counts").fill("3")
+    page.locator("#f-sites-params-counts-1").fill("2")
+    page.locator("#f-sites-params-counts-2").fill("1")
+    status = page.locator("#pattern-preview-status")
+    expect(status).to_contain_text("cut faces")
+    expect(page.get_by_role("button", name="Show pieces")).to_be_visible()  # back on the model, for the preview
+    page.wait_for_timeout(400)
+    page.locator("#view").screenshot(path=str(artifacts / "slice-preview.png"))
+    preview = page.evaluate("window.fracture.preview")
+    box = page.evaluate("(b => [b.min.toArray(), b.max.toArray()])(window.fracture.viewer.sourceBox)")
+    options = FractureOptions.model_validate(
+        {"seed": 5, "sites": {**sent, "name": "slice", "params": {"counts": [3, 2, 1]}}}
+    )
+    tiling = pattern_tiling(options, np.array(box[0]), np.array(box[1]), np.zeros(3))
+    inner = [f for f in tiling.faces if f is not None and f.b >= 0]  # faces between two cells
+    assert preview["cells"] == len(tiling.cells) and preview["sites"] == []
+    assert len(preview["polygons"]) == len(inner) > 0
+    np.testing.assert_allclose(
+        sorted(np.mean(p, axis=0).round(9).tolist() for p in preview["polygons"]),
+        sorted(np.mean([tiling.points[v] for v in f.ring], axis=0).round(9).tolist() for f in inner),
+        atol=1e-9,
+    )
+
+    # brick: bricks this small over this mesh are refused by the engine, at the size field
+    page.get_by_role("combobox", name="Pattern").select_option("brick")
+    for i, v in enumerate(("0.01", "0.01", "0.01")):
+        page.locator("#f-sites-params-size" + (f"-{i}" if i else "")).fill(v)
+    error = page.locator('[data-field="sites.params.size"] .field-error')
+    expect(error).to_contain_text("Bricks this small")
+    expect(status).to_contain_text("parameters need fixing")
+    page.locator("#f-sites-params-size").fill("0.5")
+    page.locator("#f-sites-params-size-1").fill("0.25")
+    page.locator("#f-sites-params-size-2").fill("2")
+    expect(status).to_contain_text("cut faces")
+    expect(error).to_be_hidden()
