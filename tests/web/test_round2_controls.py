@@ -499,3 +499,31 @@ def test_parametric_patterns_preview_what_the_engine_makes(
     page.locator("#f-sites-params-size-2").fill("2")
     expect(status).to_contain_text("cut faces")
     expect(error).to_be_hidden()
+
+
+def test_viewer_reads_omi_hulls(page: Any, service_url: str) -> None:
+    """The OMI_physics_body + OMI_physics_shape hulls (output.physics "omi", which the page does
+    not ask for itself) of a GLB the engine wrote: the viewer finds as many as the manifest lists."""
+    import base64
+
+    import trimesh
+
+    import fracture
+
+    torus = trimesh.creation.torus(major_radius=1, minor_radius=0.3).export(file_type="glb")
+    result = fracture.fracture(torus, {"pieces": 3, "output": {"physics": "omi"}})
+    hulls = sorted((i, h["vertices"]) for i, p in enumerate(result.manifest["pieces"]) for h in p["collision"]["hulls"])
+    page.goto(service_url + "/")
+    expect(page.locator("body")).to_have_attribute("data-three", "loaded")
+    wires = page.evaluate(
+        """async ([b64, pieces]) => {
+            const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+            const gltf = await new window.fracture.three.GLTFLoader().parseAsync(bytes.buffer, '');
+            const v = window.fracture.viewer;
+            v.showPieces(gltf.scene, pieces);
+            await v.showHulls(gltf);
+            return v.hulls.map((h) => [h.userData.pieceIndex, h.userData.hullVertices]);
+        }""",
+        [base64.b64encode(result.scene_glb or b"").decode(), result.manifest["pieces"]],
+    )
+    assert hulls and sorted(tuple(w) for w in wires) == hulls
