@@ -39,7 +39,7 @@ STATUS_BY_CODE: dict[str, tuple[int, str]] = {
     "mesh-not-manifold": (422, "Mesh is not manifold"),
     "mesh-inside-out": (422, "Mesh is inside out"),
     "zero-volume": (422, "Mesh has zero volume"),
-    "mesh-self-intersecting": (422, "Mesh intersects itself after repair"),
+    "mesh-self-intersecting": (422, "Mesh intersects itself"),  # as loaded, or where repair would fill
     "non-finite-coordinates": (422, "Mesh has non-finite coordinates"),
     "engine-error": (500, "Engine error"),
     "fracture-error": (500, "Engine error"),

@@ -210,7 +210,8 @@ def test_a_full_queue_answers_429_with_retry_after(make_server: Callable[..., Se
     # the same job again is not a new one: it joins the queued job instead of being refused
     assert submit(c, box_glb(), {"pieces": 2, "seed": 2}).status_code == 202
     c.delete(f"/v1/fractures/{running}")
-    assert wait_job(c, queued.json()["id"])["status"] == "succeeded"
+    done = wait_job(c, queued.json()["id"])
+    assert done["status"] == "succeeded", done["error"]
 
 
 def many_nodes_gltf(nodes: int = 700_000, size: int = 14_600_000) -> bytes:
