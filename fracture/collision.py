@@ -13,8 +13,9 @@ collider needs:
 - the directions include the piece's crack planes (``pins``, the cut faces' own cell-plane
   normals). A Voronoi piece lies in its cell, the intersection of its crack half-spaces; a
   collider that keeps them lies in the cell too, so the colliders of pieces of different cells do
-  not overlap (the two sides of a crack are the same plane, ``n`` and ``−n``). Only when the budget
-  cannot hold every crack plane (small ``max_vertices``) are the smallest ones given up.
+  not overlap (the two sides of a crack are the same plane, ``n`` and ``−n``). Islands of one
+  cell have no crack between them: a plane that separates their hulls is a pin of both. Only
+  when the budget cannot hold every pin (small ``max_vertices``) are the smallest given up.
 
 The remaining directions approximate the rest of the piece's convex hull: normals of its facets,
 picked by area-weighted farthest-point sampling (deterministic), one supporting plane each. A
@@ -27,7 +28,8 @@ holds it best and each part is reduced as above, with the piece's crack planes a
 directions: every piece vertex lies in one of the piece's colliders, and none leaves the cell.
 CoACD takes seconds per concave piece, so a job has a time budget (``Limits.collision_seconds``):
 pieces are decomposed in id order until it runs out, the rest keep their single hull and the
-manifest's notes say how many.
+manifest's notes say how many. (Such a result depends on the machine's speed: the same request
+gives the same bytes only while the budget suffices.)
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross
+from .geometry import cross, stable_order
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -128,12 +130,24 @@ def collision_shapes(
 
 @dataclass
 class PieceShape:
-    """A piece as the collider builder sees it: its exact convex hull, its crack planes."""
+    """A piece as the collider builder sees it: its convex hull's facets and corners, its pins."""
 
     points: F64  # (n, 3) its positions
-    exact: Hull  # its exact convex hull
-    pins: F64  # (c, 3) unit crack-plane normals, largest contact first
+    pins: F64  # (c, 3) unit normals of planes its collider keeps (crack planes first by area)
     convexity: float
+    facets: tuple[F64, F64]  # its convex hull's facets: unit normals (m, 3), areas (m,)
+    corners: int  # at most this many corners has its convex hull
+    exact: Hull | None = None  # its convex hull, once built
+    welded: I64 | None = None  # a convex piece's faces on distinct positions: its own hull
+    volume: float = 0.0
+
+    def hull(self) -> Hull:
+        """The exact convex hull (a convex piece's own surface, welded)."""
+        if self.exact is None:
+            assert self.welded is not None
+            used, inverse = np.unique(self.welded, return_inverse=True)
+            self.exact = Hull(self.points[used], inverse.reshape(-1, 3), self.volume)
+        return self.exact
 
     def decomposed(self, piece: Piece, max_vertices: int, max_hulls: int, seed: int) -> list[Hull] | None:
         """At most ``max_hulls`` reduced hulls that hold every vertex of the piece between them,
@@ -141,9 +155,11 @@ class PieceShape:
         import coacd
 
         points, inverse = np.unique(piece.positions, axis=0, return_inverse=True)
+        faces = inverse.reshape(-1)[piece.faces]
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
         coacd.set_log_level("error")
         parts = coacd.run_coacd(
-            coacd.Mesh(points, inverse.reshape(-1)[piece.faces]),
+            coacd.Mesh(points, faces),
             max_convex_hull=max_hulls,
             seed=seed % 2**32,
             **_COACD,
@@ -161,25 +177,96 @@ class PieceShape:
 
 
 def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
-    """Every piece's shape: its exact convex hull, the convexity that gives, and its crack planes
-    (grouped for all pieces in one pass)."""
+    """Every piece's shape: its exact convex hull, the convexity that gives, and its crack planes.
+
+    One pass over all the pieces finds the convex ones by their edges (a closed surface convex at
+    every edge bounds a convex solid): such a piece is its own hull, welded, with convexity 1, and
+    needs no hull built. The others get theirs from ``convex_hull``."""
+    n_verts = np.array([len(p.positions) for p in pieces], dtype=np.int64)
     n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
+    vert_start = np.concatenate([[0], np.cumsum(n_verts)[:-1]]).astype(np.int64)
+    face_start = np.concatenate([[0], np.cumsum(n_faces)[:-1]]).astype(np.int64)
+    positions = np.concatenate([p.positions for p in pieces])
+    faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
+    weld = _weld(positions, np.repeat(np.arange(len(pieces)), n_verts))
+    tri = positions[faces]
+    doubled = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 × area × unit normal
+    length = np.linalg.norm(doubled, axis=1)
+    unit = doubled / np.maximum(length, 1e-300)[:, None]
+    convex = _convex(positions, faces, weld, unit, vert_start, n_verts, n_faces)
     cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
-    tri = np.concatenate([p.positions[p.faces[p.face_material == INTERIOR]] for p in pieces])
-    area = 0.5 * np.linalg.norm(cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    normals = np.concatenate([p.face_normal[p.face_material == INTERIOR] for p in pieces])
-    pins = _pins(normals, area, face_piece[cut], len(pieces))
-    exact = [convex_hull(piece.positions) for piece in pieces]
-    extra = _separating(pieces, exact)
-    out = []
+    area = 0.5 * length
+    normals = np.concatenate([p.face_normal for p in pieces])
+    pins = _pins(normals[cut], area[cut], face_piece[cut], len(pieces))
+    distinct = np.bincount(np.repeat(np.arange(len(pieces)), n_verts)[np.unique(weld)], minlength=len(pieces))
+    shapes = []
     for k, piece in enumerate(pieces):
-        convexity = 1.0 if exact[k].volume <= 0 else min(1.0, piece.volume / exact[k].volume)
-        out.append(PieceShape(piece.positions, exact[k], np.vstack([extra[k], pins[k]]), convexity))
-    return out
+        if convex[k]:
+            lo, hi = vert_start[k], vert_start[k] + n_verts[k]
+            welded = (weld[lo:hi] - lo)[piece.faces]
+            welded = welded[
+                (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
+            ]
+            f0, f1 = face_start[k], face_start[k] + n_faces[k]
+            ok = length[f0:f1] > 0
+            facets = (unit[f0:f1][ok], area[f0:f1][ok])
+            shape = PieceShape(piece.positions, pins[k], 1.0, facets, int(distinct[k]), None, welded, piece.volume)
+        else:
+            exact = convex_hull(piece.positions)
+            convexity = 1.0 if exact.volume <= 0 else min(1.0, piece.volume / exact.volume)
+            facets = _facets(exact.positions, exact.faces)
+            shape = PieceShape(piece.positions, pins[k], convexity, facets, len(exact.positions), exact)
+        shapes.append(shape)
+    for k, extra in enumerate(_separating(pieces, shapes)):
+        if len(extra):
+            shapes[k].pins = np.vstack([extra, shapes[k].pins])
+    return shapes
 
 
-def _separating(pieces: list[Piece], exact: list[Hull]) -> list[F64]:
+def _weld(positions: F64, owner: I64) -> I64:
+    """For each vertex, the first vertex of its piece at the bit-same position (global indices)."""
+    rows = np.ascontiguousarray(np.hstack([positions + 0.0, owner[:, None].astype(np.float64)]))
+    _, first, inverse = np.unique(
+        rows.view(np.dtype((np.void, 32))).reshape(-1), return_index=True, return_inverse=True
+    )
+    return first[inverse.reshape(-1)].astype(np.int64)
+
+
+def _convex(
+    positions: F64, faces: I64, weld: I64, unit: F64, vert_start: I64, n_verts: I64, n_faces: I64
+) -> np.ndarray:
+    """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
+    the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin (a
+    closed two-manifold after welding; anything else counts as concave and gets its hull built)."""
+    welded = weld[faces]
+    head = welded.reshape(-1)
+    tail = welded[:, [1, 2, 0]].reshape(-1)
+    far = faces[:, [2, 0, 1]].reshape(-1)  # the corner across from each edge, in its own face
+    n = len(positions)
+    by_key, keys = stable_order(head * n + tail)
+    by_twin, twin_keys = stable_order(tail * n + head)
+    edge_piece = np.repeat(np.repeat(np.arange(len(n_faces)), n_faces), 3)
+    if np.array_equal(keys, twin_keys) and not np.any(keys[1:] == keys[:-1]):
+        twin = np.empty(len(keys), dtype=np.int64)
+        twin[by_twin] = by_key  # the k-th smallest key's reverse is the k-th smallest reverse key
+        paired = np.ones(len(keys), dtype=bool)
+    else:  # some edge lacks its twin or has several: their pieces count as concave
+        want = tail * n + head
+        at = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+        twin = by_key[at]
+        repeated = np.zeros(len(keys), dtype=bool)
+        same = keys[1:] == keys[:-1]
+        repeated[by_key[1:][same]] = True
+        repeated[by_key[:-1][same]] = True
+        paired = (keys[at] == want) & ~repeated & ~repeated[twin]
+    rise = np.einsum("ij,ij->i", np.repeat(unit, 3, axis=0), positions[far[twin]] - positions[faces.reshape(-1)])
+    size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
+    bad = ~paired | (rise > 1e-9 * size[edge_piece])
+    return (n_faces > 0) & (np.bincount(edge_piece, weights=bad, minlength=len(n_faces)) == 0)
+
+
+def _separating(pieces: list[Piece], shapes: list[PieceShape]) -> list[F64]:
     """For each piece, the normals of planes between it and its siblings (islands of the same cell).
 
     No crack plane lies between two islands of one cell, so a reduced hull could bulge into its
@@ -192,7 +279,8 @@ def _separating(pieces: list[Piece], exact: list[Hull]) -> list[F64]:
     for members in by_cell.values():
         for i, a in enumerate(members):
             for b in members[i + 1 :]:
-                pa, pb = exact[a].positions, exact[b].positions
+                ha, hb = shapes[a].hull(), shapes[b].hull()
+                pa, pb = ha.positions, hb.positions
                 pad = 0.05 * max(float(np.ptp(pa, axis=0).max()), float(np.ptp(pb, axis=0).max()))
                 if np.any(pa.min(axis=0) > pb.max(axis=0) + pad) or np.any(pb.min(axis=0) > pa.max(axis=0) + pad):
                     continue  # far apart: no bulge reaches across
@@ -200,8 +288,8 @@ def _separating(pieces: list[Piece], exact: list[Hull]) -> list[F64]:
                 candidates = np.vstack(
                     [
                         towards / max(float(np.linalg.norm(towards)), 1e-300),
-                        _facets(exact[a].positions, exact[a].faces)[0],
-                        -_facets(exact[b].positions, exact[b].faces)[0],
+                        shapes[a].facets[0],
+                        -shapes[b].facets[0],
                     ]
                 )
                 gap = (pb @ candidates.T).min(axis=0) - (pa @ candidates.T).max(axis=0)
@@ -249,42 +337,58 @@ def _outside(points: F64, hull_positions: F64, hull_faces: I64) -> F64:
     return (points @ unit.T - offset).max(axis=1)
 
 
-def reduce_hull(points: F64, pins: F64, max_vertices: int, exact: Hull | None = None) -> Hull:
+def reduce_hull(points: F64, pins: F64, max_vertices: int) -> Hull:
     """A convex hull of at most ``max_vertices`` vertices holding ``points`` (n, 3): their exact hull
     when it is small enough, else the intersection of supporting half-spaces along the ``pins``
-    (unit normals, kept first) and along clustered normals of the exact hull's facets."""
-    plan = _plan(points, pins, max_vertices, exact)
-    if isinstance(plan, Hull):
-        return plan
-    return plan.finish(_cluster_many([(plan.unit, plan.area)], [plan.free])[0])
+    (unit normals, kept first) and along normals of the exact hull's facets."""
+    exact = convex_hull(points)
+    shape = PieceShape(points, pins, 1.0, _facets(exact.positions, exact.faces), len(exact.positions), exact)
+    return reduce_hulls([shape], max_vertices)[0]
 
 
 def reduce_hulls(shapes: list[PieceShape], max_vertices: int) -> list[Hull]:
-    """``reduce_hull`` for every piece, the clustering of all of them done together."""
-    plans = [_plan(s.points, s.pins, max_vertices, s.exact) for s in shapes]
+    """``reduce_hull`` for every piece: the directions of all of them picked together, one
+    half-space intersection each, their surfaces built together."""
+    plans = [_plan(s, max_vertices) for s in shapes]
     todo = [p for p in plans if isinstance(p, _Plan)]
-    centres = iter(_cluster_many([(p.unit, p.area) for p in todo], [p.free for p in todo]))
-    return [p.finish(next(centres)) if isinstance(p, _Plan) else p for p in plans]
+    chosen = _cluster_many([(p.unit, p.area) for p in todo], [p.free for p in todo])
+    cut = [_corners(p.points, np.vstack([p.kept, c]), p.centre) for p, c in zip(todo, chosen, strict=True)]
+    good = [(c, p.extent) for p, c in zip(todo, cut, strict=True) if c is not None]
+    meshes = iter(_polytopes([c for c, _ in good], [e for _, e in good]))
+    done = iter([next(meshes) if c is not None else None for c in cut])
+    out = []
+    for plan in plans:
+        if isinstance(plan, Hull):
+            out.append(plan)
+            continue
+        hull = next(done)
+        out.append(hull if hull is not None and len(hull.positions) <= max_vertices else plan.fallback())
+    return out
 
 
 @dataclass
 class _Plan:
-    """A hull to reduce: its points, the crack planes kept, the facets left to cluster."""
+    """A hull to reduce: its points, the pins kept, the facets left to pick directions from."""
 
     points: F64
-    kept: F64  # (c, 3) crack-plane normals that stay
+    kept: F64  # (c, 3) pin normals that stay
     unit: F64  # (m, 3) the other facets' unit normals
     area: F64  # (m,) and areas
-    free: int  # how many clustered directions fit beside the kept ones
+    free: int  # how many picked directions fit beside the kept ones
     max_vertices: int
 
-    def finish(self, centres: F64) -> Hull:
-        centre = self.points.mean(axis=0)
-        extent = float(np.ptp(self.points, axis=0).max())
-        hull = _intersect(self.points, np.vstack([self.kept, centres]), centre, extent)
-        if hull is not None and len(hull.positions) <= self.max_vertices:
-            return hull
-        # numerically unlucky (unbounded, degenerate, split corners): fewer directions, the axes to close it
+    @property
+    def centre(self) -> F64:
+        return self.points.mean(axis=0)
+
+    @property
+    def extent(self) -> float:
+        return float(np.ptp(self.points, axis=0).max())
+
+    def fallback(self) -> Hull:
+        """Numerically unlucky (unbounded, degenerate, split corners): fewer directions, the axes to
+        close it, and at the last four planes along a tetrahedron's directions (always bounded)."""
+        centre, extent = self.centre, self.extent
         for free in range(self.free - 1, 0, -1):
             for extra in (np.zeros((0, 3)), _AXES):
                 if free <= len(extra):
@@ -294,22 +398,25 @@ class _Plan:
                 if hull is not None and len(hull.positions) <= self.max_vertices:
                     return hull
         hull = _intersect(self.points, _TETRAHEDRON, centre, extent)
-        assert hull is not None  # four supporting planes along a tetrahedron's directions always enclose
+        assert hull is not None
         return hull
 
 
-def _plan(points: F64, pins: F64, max_vertices: int, exact: Hull | None) -> Hull | _Plan:
-    exact = exact if exact is not None else convex_hull(points)
-    if len(exact.positions) <= max_vertices:
+def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
+    points = shape.points
+    if shape.corners <= max_vertices:
+        if shape.welded is not None:  # a convex piece: its own surface
+            return shape.hull()
+        exact = shape.hull()
         extent = float(np.ptp(points, axis=0).max())
-        # the collider itself: it must hold the points, whatever the fold check let through
+        # the kernel's hull as the collider itself: it must hold the points, whatever the fold check let through
         return exact if _outside(points, exact.positions, exact.faces).max() <= _FOLD * extent else _qhull(points)
     planes = (max_vertices + 4) // 2
-    unit, area = _facets(exact.positions, exact.faces)
-    keep = min(len(pins), planes - min(4, planes))
-    kept = pins[:keep]
+    unit, area = shape.facets
+    keep = min(len(shape.pins), planes - min(4, planes))
+    kept = shape.pins[:keep]
     if keep and len(unit):
-        on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept crack plane are that plane already
+        on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
     return _Plan(points, kept, unit, area, planes - keep, max_vertices)
 
@@ -372,27 +479,110 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
 def _intersect(points: F64, directions: F64, centre: F64, extent: float) -> Hull | None:
     """The intersection of the supporting half-spaces of ``points`` along ``directions``, or None
     when it is unbounded or degenerate."""
-    from scipy.spatial import HalfspaceIntersection, QhullError
+    found = _corners(points, directions, centre)
+    return _polytopes([found], [extent])[0] if found is not None else None
+
+
+@dataclass
+class _Corners:
+    """A half-space intersection as Qhull gives it: corners, and the planes meeting at each."""
+
+    corners: F64  # (k, 3)
+    directions: F64  # (f, 3) the planes' unit normals
+    plane: I64  # (3k,) each corner's three planes (Qhull's triangulated dual)
+    corner: I64  # (3k,) and the corner of each
+    centre: F64
+
+
+def _corners(points: F64, directions: F64, centre: F64) -> _Corners | None:
+    """The corners of the supporting half-spaces' intersection, through its dual: plane ``j``
+    (``n·x ≤ h``, ``h − n·c > 0``) is the point ``n / (h − n·c)``; a facet ``m·y + d = 0`` of those
+    points' hull (Qhull, triangulated) is the corner ``c − m / d`` of its three planes, and the
+    intersection is bounded exactly when every ``d < 0`` (the dual hull holds the origin)."""
+    from scipy.spatial import ConvexHull, QhullError
 
     support = (points @ directions.T).max(axis=0)
-    halfspaces = np.hstack([directions, -support[:, None]])
+    depth = support - directions @ centre
+    if depth.min() <= 0:
+        return None
     try:
-        with np.errstate(divide="ignore", invalid="ignore"):  # an unbounded one divides by zero
-            corners = HalfspaceIntersection(halfspaces, centre).intersections
+        dual = ConvexHull(directions / depth[:, None], qhull_options="Qt")
     except (QhullError, ValueError):
         return None
-    if not np.isfinite(corners).all() or np.abs(corners - centre).max() > 100.0 * max(extent, 1e-300):
+    offset = dual.equations[:, 3]
+    if offset.max() >= 0:
         return None
+    corners = centre - dual.equations[:, :3] / offset[:, None]
+    if not np.isfinite(corners).all():
+        return None
+    plane = dual.simplices.astype(np.int64).reshape(-1)
+    return _Corners(corners, directions, plane, np.repeat(np.arange(len(corners)), 3), centre)
+
+
+def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]:
+    """The surfaces of several half-space intersections, built together: each plane's face is its
+    corners in turn about its normal, fanned into triangles (Qhull said which planes meet at each
+    corner: no hull of the corners is built again). None for one that comes out flat."""
+    if not found:
+        return []
+    sizes = np.array([len(f.corners) for f in found], dtype=np.int64)
+    n_planes = np.array([len(f.directions) for f in found], dtype=np.int64)
+    corner_start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    plane_start = np.concatenate([[0], np.cumsum(n_planes)[:-1]])
+    owner = np.repeat(np.arange(len(found)), sizes)
+    corners = np.concatenate([f.corners for f in found])
+    directions = np.concatenate([f.directions for f in found])
     # a corner where more than three planes meet comes back once per triple, a rounding apart:
     # one copy each (moving a corner by 1e-9 of the extent leaves every point inside to that)
-    step = _MERGE * max(extent, 1e-300)
-    _, first = np.unique(np.round((corners - centre) / step), axis=0, return_index=True)
-    hull = convex_hull(corners[np.sort(first)])
-    # Qhull answers an unbounded intersection too (with corners that bound nothing): the hull must
-    # hold the points, or it is not the intersection
-    if _outside(points, hull.positions, hull.faces).max() > _FOLD * extent:
-        return None
-    return hull
+    step = _MERGE * np.maximum(np.asarray(extents), 1e-300)
+    centre = np.stack([f.centre for f in found])
+    grid = np.round((corners - centre[owner]) / step[owner, None]).astype(np.int64)
+    rows = np.ascontiguousarray(np.hstack([owner[:, None], grid]))
+    _, first, copy_of = np.unique(
+        rows.view(np.dtype((np.void, 32))).reshape(-1), return_index=True, return_inverse=True
+    )
+    representative = first[copy_of.reshape(-1)]
+    plane = np.concatenate([f.plane + s for f, s in zip(found, plane_start, strict=True)])
+    at = representative[np.concatenate([f.corner + s for f, s in zip(found, corner_start, strict=True)])]
+    # each (plane, corner) once, ordered about the plane's normal
+    total = len(corners)
+    pairs = np.unique(plane * total + at)
+    plane, at = pairs // total, pairs % total
+    normal = directions[plane]
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = cross(normal, helper)
+    t2 = cross(normal, t1)
+    bounds = np.concatenate([[0], np.flatnonzero(plane[1:] != plane[:-1]) + 1, [len(plane)]])
+    count = np.diff(bounds)
+    rel = corners[at] - np.repeat(np.add.reduceat(corners[at], bounds[:-1], axis=0) / count[:, None], count, axis=0)
+    ring = at[np.lexsort((np.arctan2(np.einsum("ij,ij->i", rel, t2), np.einsum("ij,ij->i", rel, t1)), plane))]
+    # fans: corner 0 of each ring with each following pair
+    fan = np.maximum(count - 2, 0)
+    first_of = np.repeat(bounds[:-1], fan)
+    step_in = np.arange(int(fan.sum())) - np.repeat(np.cumsum(fan) - fan, fan)
+    tri = np.stack([ring[first_of], ring[first_of + step_in + 1], ring[first_of + step_in + 2]], axis=1)
+    tri_owner = owner[tri[:, 0]]
+    order = np.argsort(tri_owner, kind="stable")
+    tri, tri_owner = tri[order], tri_owner[order]
+    # corners kept: those on some face, numbered within their intersection
+    used = np.zeros(total, dtype=bool)
+    used[tri.reshape(-1)] = True
+    number = np.cumsum(used) - 1
+    kept_start = np.concatenate([[0], np.cumsum(np.bincount(owner[used], minlength=len(found)))[:-1]])
+    local = number - kept_start[owner]
+    t = corners[tri] - centre[tri_owner][:, None, :]
+    volume = np.bincount(
+        tri_owner, weights=np.einsum("ij,ij->i", t[:, 0], cross(t[:, 1], t[:, 2])) / 6.0, minlength=len(found)
+    )
+    tri_bounds = np.searchsorted(tri_owner, np.arange(len(found) + 1))
+    out: list[Hull | None] = []
+    for k in range(len(found)):
+        if volume[k] <= 0:
+            out.append(None)
+            continue
+        mine = used & (owner == k)
+        out.append(Hull(corners[mine], local[tri[tri_bounds[k] : tri_bounds[k + 1]]], float(volume[k])))
+    return out
 
 
 def convex_hull(points: F64) -> Hull:

@@ -155,15 +155,14 @@ def _joints(infos: list[PieceInfo], surface: Surface) -> list[Joint]:
         for other, bond in info.bonds:
             if other < info.id:
                 continue
-            at = np.asarray(bond.centroid)
-            at_a, at_b = at - np.asarray(info.centroid), at - np.asarray(infos[other].centroid)
+            (x, y, z), (ax, ay, az), (bx, by, bz) = bond.centroid, info.centroid, infos[other].centroid
             out.append(
                 Joint(
                     info.id,
                     other,
                     f"bond_{info.id:04d}_{other:04d}",
-                    (float(at_a[0]), float(at_a[1]), float(at_a[2])),
-                    (float(at_b[0]), float(at_b[1]), float(at_b[2])),
+                    (x - ax, y - ay, z - az),
+                    (x - bx, y - by, z - bz),
                     tuple(surface.world(bond.centroid)),  # type: ignore[arg-type]
                 )
             )

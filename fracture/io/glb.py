@@ -59,8 +59,7 @@ class GlbBuilder:
         self.nodes: list[dict[str, Any]] = []
 
     def _view(self, data: bytes, target: int | None) -> int:
-        while len(self.bin) % 4:
-            self.bin.append(0)
+        self.bin.extend(bytes(-len(self.bin) % 4))
         view: dict[str, Any] = {"buffer": 0, "byteOffset": len(self.bin), "byteLength": len(data)}
         if target is not None:
             view["target"] = target
@@ -86,8 +85,8 @@ class GlbBuilder:
             view = self._view(data32.tobytes(), 34962)
             acc = {"bufferView": view, "componentType": 5126, "count": int(len(data32)), "type": kind}
             if bounds:
-                acc["min"] = [float(x) for x in data32.min(axis=0)]
-                acc["max"] = [float(x) for x in data32.max(axis=0)]
+                acc["min"] = data32.min(axis=0).astype(np.float64).tolist()  # the same floats, at C speed
+                acc["max"] = data32.max(axis=0).astype(np.float64).tolist()
         self.accessors.append(acc)
         return len(self.accessors) - 1
 
@@ -155,8 +154,7 @@ class GlbBuilder:
         self._write_materials()
         self.doc["accessors"] = self.accessors
         self.doc["bufferViews"] = self.views
-        while len(self.bin) % 4:
-            self.bin.append(0)
+        self.bin.extend(bytes(-len(self.bin) % 4))
         if self.bin:
             self.doc["buffers"] = [{"byteLength": len(self.bin)}]
         payload = json.dumps(self.doc, sort_keys=True, separators=(",", ":")).encode("utf-8")

@@ -128,3 +128,25 @@ def hull_volume(hull: tuple[np.ndarray, np.ndarray]) -> float:
     positions, faces = hull
     t = positions[faces]
     return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+
+def convex_solid(points: np.ndarray) -> Any:
+    """The convex hull of ``points`` as a manifold3d solid, built from Qhull's facets (the kernel's
+    own ``hull_points`` folds on some point sets)."""
+    import manifold3d as m3d
+    from scipy.spatial import ConvexHull
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    hull = ConvexHull(points)
+    simplices = hull.simplices.copy()
+    tri = points[simplices]
+    flip = np.einsum("ij,ij->i", np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), hull.equations[:, :3]) < 0
+    simplices[flip] = simplices[flip][:, ::-1]
+    used, inverse = np.unique(simplices, return_inverse=True)
+    mesh = m3d.Mesh64(
+        vert_properties=np.ascontiguousarray(points[used]),
+        tri_verts=np.ascontiguousarray(inverse.reshape(-1, 3), dtype=np.uint64),
+    )
+    solid = m3d.Manifold(mesh)
+    assert solid.status() == m3d.Error.NoError, solid.status()
+    return solid

@@ -11,13 +11,12 @@ import os
 import subprocess
 import sys
 
-import manifold3d as m3d
 import numpy as np
 import pytest
 from engine_util import REPO, Unzipped, generated, khronos, reference, unzip_result
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from physics_util import bodies, hull_volume, outside
+from physics_util import bodies, convex_solid, hull_volume, outside
 from scipy.spatial import ConvexHull
 
 import fracture
@@ -61,22 +60,27 @@ def check_colliders(unz: Unzipped, max_vertices: int = 64, max_hulls: int = 1) -
 
 
 def check_no_collider_overlap(unz: Unzipped, share: float = 1e-3) -> float:
-    """The colliders of two pieces overlap by at most ``share`` of the smaller one's volume; the
-    largest share seen."""
+    """The colliders of two pieces overlap by at most ``share`` of the smaller one's volume more than
+    the pieces' exact convex hulls do (on a convex mesh those are disjoint; a concave piece's hull
+    can hold another piece whatever a collider does); the largest excess share seen."""
     solids = []
-    for body in bodies(unz.files["scene.glb"]):
-        parts = [m3d.Manifold.hull_points(np.ascontiguousarray(p)) for p, _ in body.world_hulls]
-        boxes = np.array([np.concatenate([p.min(axis=0), p.max(axis=0)]) for p, _ in body.world_hulls])
-        solids.append((parts, boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0), sum(s.volume() for s in parts)))
+    for body, piece in zip(bodies(unz.files["scene.glb"]), unz.pieces, strict=True):
+        parts = [convex_solid(p) for p, _ in body.world_hulls]
+        corners = np.vstack([p for p, _ in body.world_hulls])
+        solids.append((parts, corners.min(axis=0), corners.max(axis=0), sum(s.volume() for s in parts), piece))
     worst = 0.0
-    for i, (a, alo, ahi, va) in enumerate(solids):
+    for i, (a, alo, ahi, va, pa) in enumerate(solids):
         for j in range(i + 1, len(solids)):
-            b, blo, bhi, vb = solids[j]
+            b, blo, bhi, vb, pb = solids[j]
             if np.any(alo > bhi) or np.any(blo > ahi):
                 continue
             common = sum((x ^ y).volume() for x in a for y in b)
-            worst = max(worst, common / min(va, vb))
-            assert common <= share * min(va, vb), (i, j, common / min(va, vb))
+            if common <= share * min(va, vb):
+                continue
+            exact = (convex_solid(pa.soup()[0]) ^ convex_solid(pb.soup()[0])).volume()
+            excess = (common - exact) / min(va, vb)
+            worst = max(worst, excess)
+            assert excess <= share, (i, j, common / min(va, vb), exact / min(va, vb))
     return worst
 
 
