@@ -37,6 +37,14 @@ def _job(source: Any, options: dict[str, Any]) -> float:
     return time.perf_counter() - start
 
 
+def _job_times(source: Any, options: dict[str, Any]) -> tuple[float, float]:
+    """(wall, CPU) seconds of one whole job; CPU time (this process, all its threads) is the steadier
+    of the two on a shared machine."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fracture.fracture(source, options).zip_bytes()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
 def hull_overhead(reps: int) -> None:
     sphere = make_mesh("ico5")
     base = {"pieces": 100, "seed": 0}
@@ -48,17 +56,21 @@ def hull_overhead(reps: int) -> None:
     }
     for options in variants.values():  # warm up: imports, caches
         _job(sphere, options)
-    times: dict[str, list[float]] = {name: [] for name in variants}
+    walls: dict[str, list[float]] = {name: [] for name in variants}
+    cpus: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(reps):
         for name, options in variants.items():
-            times[name].append(_job(sphere, options))
-    median = {name: statistics.median(t) for name, t in times.items()}
+            wall, cpu = _job_times(sphere, options)
+            walls[name].append(wall)
+            cpus[name].append(cpu)
+    wall_m = {name: statistics.median(t) for name, t in walls.items()}
+    cpu_m = {name: statistics.median(t) for name, t in cpus.items()}
     print(f"sphere20k × 100 pieces, whole job, median of {reps} (alternating):")
-    for name, value in median.items():
-        print(f"  {name:16s} {value * 1000:8.1f} ms")
-    print(f"  hull / none              {median['hull'] / median['none']:.3f}  (target ≤ 1.15)")
-    print(f"  hull / no physics        {median['hull'] / median['no physics']:.3f}")
-    print(f"  omi+joints / none        {median['hull omi+joints'] / median['none']:.3f}")
+    for name in variants:
+        print(f"  {name:16s} wall {wall_m[name] * 1000:8.1f} ms   cpu {cpu_m[name] * 1000:8.1f} ms")
+    for a, b in (("hull", "none"), ("hull", "no physics"), ("hull omi+joints", "none")):
+        print(f"  {a + ' / ' + b:26s} wall {wall_m[a] / wall_m[b]:.3f}   cpu {cpu_m[a] / cpu_m[b]:.3f}")
+    print("  (target: hull / none ≤ 1.15)")
 
 
 def decompose_costs(quick: bool) -> None:

@@ -260,9 +260,11 @@ def _convex(
         repeated[by_key[1:][same]] = True
         repeated[by_key[:-1][same]] = True
         paired = (keys[at] == want) & ~repeated & ~repeated[twin]
-    rise = np.einsum("ij,ij->i", np.repeat(unit, 3, axis=0), positions[far[twin]] - positions[faces.reshape(-1)])
+    # the far corners' heights over each face's plane, the three of a face at once
+    offset = np.einsum("ij,ij->i", unit, positions[faces[:, 0]])
+    rise = np.einsum("fj,fkj->fk", unit, positions[far[twin]].reshape(-1, 3, 3)) - offset[:, None]
     size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
-    bad = ~paired | (rise > 1e-9 * size[edge_piece])
+    bad = ~paired | (rise.reshape(-1) > 1e-9 * size[edge_piece])
     return (n_faces > 0) & (np.bincount(edge_piece, weights=bad, minlength=len(n_faces)) == 0)
 
 
