@@ -38,13 +38,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from . import kernel
 from .band import vertex_cells
 from .cells import Cell
-from .geometry import edge_key, edge_runs, exact_classes, ragged_arange, stable_order
+from .geometry import connected_labels, edge_key, edge_runs, exact_classes, ragged_arange, stable_order
 from .interior import tangent_frame
 from .model import F64, I64, INTERIOR, Piece, Surface
 
@@ -421,20 +419,16 @@ class _Rings:
 
 def _rings(cells: list[Cell], planes: _Planes) -> tuple[_Rings, F64, I64]:
     """The faces' rings, and the cells' corners as points (positions, owner cell)."""
-    verts, owner_v, inc_v, inc_g = [], [], [], []
-    base = 0
-    for k, cell in enumerate(cells):
-        v = cell.vertices
-        tol = _ON_FACE * (float(np.ptp(v, axis=0).max()) or 1.0)
-        on_v, on_p = np.nonzero(np.abs(v @ cell.normals.T - cell.offsets) <= tol)
-        verts.append(v)
-        owner_v.append(np.full(len(v), k, dtype=np.int64))
-        inc_v.append(on_v + base)
-        inc_g.append(on_p + planes.start[k])
-        base += len(v)
-    points = np.vstack(verts)
-    owner = np.concatenate(owner_v)
-    iv, ig = np.concatenate(inc_v), np.concatenate(inc_g)
+    points = np.vstack([c.vertices for c in cells])
+    owner = np.repeat(np.arange(len(cells)), [len(c.vertices) for c in cells])
+    size = np.array([float(np.ptp(c.vertices, axis=0).max()) or 1.0 for c in cells])
+    # every corner against every plane of its own cell
+    per = np.diff(planes.start)[owner]
+    iv_all = np.repeat(np.arange(len(points)), per)
+    ig_all = planes.start[owner][iv_all] + ragged_arange(per)
+    dist = np.abs(np.einsum("ij,ij->i", points[iv_all], planes.normals[ig_all]) - planes.offsets[ig_all])
+    on = dist <= _ON_FACE * size[owner[iv_all]]
+    iv, ig = iv_all[on], ig_all[on]
     t1, t2 = tangent_frame(planes.normals)
     u, w = t1, -t2  # (u, w, n) right-handed: counter-clockwise about n
     n_planes = len(planes.offsets)
@@ -472,95 +466,108 @@ def _rings(cells: list[Cell], planes: _Planes) -> tuple[_Rings, F64, I64]:
 def _caps(
     ext: _Exterior, planes: _Planes, cells: list[Cell], inside: Callable[[F64], npt.NDArray[np.bool_]]
 ) -> tuple[_Caps, set[int]]:
-    """The caps of every cell, and the cells (positions in ``cells``) whose caps failed."""
+    """The caps of every cell, and the cells (positions in ``cells``) whose caps failed.
+
+    All of it vectorised: a node is a (face, point) pair; the cap edges, and the border edges
+    that close each path's end to the next path's start through the corners between, give every
+    node one successor, so the caps' loops are the cycles of that map, ordered by pointer jumping.
+    """
     rings, corner_pos, corner_cell = _rings(cells, planes)
     n_corner = len(corner_pos)
-    # one id per distinct point of a cell: cap edge ends and cell corners (ids below n_corner)
     n_edges = len(ext.cap_plane)
+    n_planes = len(planes.offsets)
+    n_cells = len(cells)
+    failed = np.zeros(n_cells, dtype=bool)
+    # one id per distinct point of a cell: cell corners (their own index) and cap edge ends
     edge_cell = planes.owner[ext.cap_plane]
     pts = np.vstack([corner_pos, ext.cap_from, ext.cap_to])
-    pt_cell = np.concatenate([corner_cell, edge_cell, edge_cell])
-    first, inverse = exact_classes(np.column_stack([pt_cell.astype(np.float64), pts]))
-    # ids: a point's first occurrence; corners keep their own index when they coincide with nothing earlier
+    first, inverse = exact_classes(np.column_stack([np.concatenate([corner_cell, edge_cell, edge_cell]), pts]))
     point_id = first[inverse]
-    frm_id, to_id = point_id[n_corner : n_corner + n_edges], point_id[n_corner + n_edges :]
-    ring_id = point_id[rings.corner]
-    # where each path end lies along its face's border: on the ring edge of the plane it meets
-    frm_pos = _border_position(rings, ext.cap_plane, ext.cap_from, ext.cap_from_label, pts)
-    to_pos = _border_position(rings, ext.cap_plane, ext.cap_to, ext.cap_to_label, pts)
-    failed: set[int] = set()
-    status: dict[int, dict[int, bool]] = {}  # per cell: corner point id -> inside the mesh
-    loops: list[tuple[int, list[int]]] = []  # (face, point ids counter-clockwise)
-    crossed: set[int] = set()
-    only_loops: dict[int, list[list[int]]] = {}
-    edges_of = _group(ext.cap_plane)
-    owners = planes.owner.tolist()
-    frm_l, to_l, fp_l, tp_l = frm_id.tolist(), to_id.tolist(), frm_pos.tolist(), to_pos.tolist()
-    for g, edges in edges_of.items():
-        k = owners[g]
-        if k in failed:
-            continue
-        ring = ring_id[rings.start[g] : rings.start[g + 1]].tolist()
-        try:
-            if len(ring) < 3:
-                raise _CapFailed("a face without area")
-            el = edges.tolist()
-            face_loops, corner_in = _walk(
-                ring, [frm_l[e] for e in el], [to_l[e] for e in el], [fp_l[e] for e in el], [tp_l[e] for e in el]
-            )
-        except _CapFailed:
-            failed.add(k)
-            continue
-        if corner_in is None:
-            only_loops[g] = face_loops
-            continue
-        seen = status.setdefault(k, {})
-        for c, value in corner_in.items():
-            if seen.setdefault(c, value) != value:
-                failed.add(k)
-        crossed.add(g)
-        loops.extend((g, lp) for lp in face_loops)
-    # the other faces are wholly inside or outside (but for closed loops), as their corners are
-    met = np.zeros(len(cells), dtype=bool)
-    met[: len(ext.cells_met)] = ext.cells_met
-    decided = _decide_cells(cells, rings, ring_id, planes, status, failed, corner_pos, point_id, met, inside)
-    whole_faces: list[tuple[int, list[list[int]]]] = []
-    for k in range(len(cells)):
-        if k in failed:
-            continue
-        lo, hi = int(planes.start[k]), int(planes.start[k + 1])
-        seen = status.get(k, {})
-        faces = [(g, ring_id[rings.start[g] : rings.start[g + 1]].tolist()) for g in range(lo, hi) if g not in crossed]
-        _spread(seen, [r for _, r in faces])
-        try:
-            for g, ring in faces:
-                face_loops = only_loops.get(g, [])
-                if len(ring) < 3:
-                    if face_loops:
-                        raise _CapFailed("loops on a face without area")
-                    continue
-                votes = {seen[c] for c in ring if c in seen}
-                if len(votes) > 1:
-                    raise _CapFailed("a face with corners inside and outside but no path")
-                face_in = votes.pop() if votes else decided.get(k)
-                if face_in is None:
-                    raise _CapFailed("a face that nothing decides")
-                if face_in:
-                    whole_faces.append((g, [ring, *face_loops]))
-                else:
-                    loops.extend((g, lp) for lp in face_loops)
-        except _CapFailed:
-            failed.add(k)
-    # every face's loops together: a face with one convex loop is a fan, the others triangulated
-    by_face: dict[int, list[list[int]]] = {}
-    for g, lp in loops:
-        by_face.setdefault(g, []).append(lp)
-    for g, lps in whole_faces:
-        by_face.setdefault(g, []).extend(lps)
-    tris, tri_plane = _triangulate_faces(by_face, pts, rings, {owners[g] for g in by_face} & failed)
+    frm, to = point_id[n_corner : n_corner + n_edges], point_id[n_corner + n_edges :]
+    n_pts = len(pts)
+    g_e = ext.cap_plane
+    live = frm != to  # a cut through a vertex: no length
+    g_e, frm, to = g_e[live], frm[live], to[live]
+    frm_pos = _border_position(rings, ext.cap_plane, ext.cap_from, ext.cap_from_label, pts)[live]
+    to_pos = _border_position(rings, ext.cap_plane, ext.cap_to, ext.cap_to_label, pts)[live]
+    # nodes: (face, point); every node at most one edge out and one in
+    node_from, node_to = g_e * n_pts + frm, g_e * n_pts + to
+    out_deg = _Counts(node_from)
+    in_deg = _Counts(node_to)
+    bad = np.concatenate([node_from[out_deg.of(node_from) > 1], node_to[in_deg.of(node_to) > 1]])
+    failed[planes.owner[bad // n_pts]] = True
+    # path ends: a start has no edge in, an end no edge out; each lies on its face's border
+    is_start = in_deg.of(node_from) == 0
+    is_end = out_deg.of(node_to) == 0
+    mark_node = np.concatenate([node_from[is_start], node_to[is_end]])
+    mark_pos = np.concatenate([frm_pos[is_start], to_pos[is_end]])
+    mark_kind = np.concatenate([np.ones(int(is_start.sum()), np.int64), np.zeros(int(is_end.sum()), np.int64)])
+    mark_g = mark_node // n_pts
+    off_border = ~(mark_pos >= 0)  # NaN or -1: an end inside the face or on no edge of it
+    failed[planes.owner[mark_g[off_border]]] = True
+    order = np.lexsort((mark_kind, mark_pos, mark_g))
+    mark_node, mark_pos, mark_kind, mark_g = mark_node[order], mark_pos[order], mark_kind[order], mark_g[order]
+    m_start = np.flatnonzero(np.r_[True, mark_g[1:] != mark_g[:-1]]) if len(mark_g) else np.zeros(0, np.int64)
+    m_count = np.diff(np.r_[m_start, len(mark_g)])
+    m_face = mark_g[m_start]
+    # along each face's border the ends and starts alternate; an end pairs with the next start
+    local = ragged_arange(m_count)
+    first_kind = np.repeat(mark_kind[m_start], m_count)
+    alternate = mark_kind == (first_kind + local) % 2
+    odd = np.repeat(m_count % 2 == 1, m_count)
+    failed[planes.owner[mark_g[~alternate | odd]]] = True
+    # the marks of the cells that passed, grouped by face again
+    ok = ~failed[planes.owner[mark_g]]
+    mark_node, mark_pos, mark_kind, mark_g = mark_node[ok], mark_pos[ok], mark_kind[ok], mark_g[ok]
+    m_start = np.flatnonzero(np.r_[True, mark_g[1:] != mark_g[:-1]]) if len(mark_g) else np.zeros(0, np.int64)
+    m_count = np.diff(np.r_[m_start, len(mark_g)])
+    ends = np.flatnonzero(mark_kind == 0)
+    group = np.repeat(np.arange(len(m_start)), m_count)
+    nxt = ends + 1
+    wrap = nxt >= (m_start[group[ends]] + m_count[group[ends]])
+    nxt[wrap] = m_start[group[ends[wrap]]]
+    # the corners between an end and the next start (counter-clockwise) are inside the mesh
+    g_pair = mark_g[ends]
+    ring_n = (rings.start[g_pair + 1] - rings.start[g_pair]).astype(np.int64)
+    pe, ps = mark_pos[ends], mark_pos[nxt]
+    first_r = np.floor(pe).astype(np.int64) + 1
+    stop = np.where(ps > pe, ps, ps + ring_n)
+    n_between = np.maximum(np.ceil(stop).astype(np.int64) - first_r, 0)
+    pair_of = np.repeat(np.arange(len(ends)), n_between)
+    r = (first_r[pair_of] + ragged_arange(n_between)) % np.maximum(ring_n[pair_of], 1)
+    corner_node_pt = point_id[rings.corner[rings.start[g_pair[pair_of]] + r]]
+    corner_node = g_pair[pair_of] * n_pts + corner_node_pt
+    # border edges: end -> corner -> ... -> corner -> start
+    e_nodes, s_nodes = mark_node[ends], mark_node[nxt]
+    first_corner = np.cumsum(n_between) - n_between
+    with_corners = n_between > 0
+    first_target = s_nodes.copy()
+    first_target[with_corners] = corner_node[first_corner[with_corners]]
+    corner_next = np.roll(corner_node, -1)
+    corner_next[(first_corner + n_between - 1)[with_corners]] = s_nodes[with_corners]
+    border_from = np.concatenate([e_nodes, corner_node])
+    border_to = np.concatenate([first_target, corner_next])
+    # inside-ness of the crossed faces' corners: in where a border edge passes, out elsewhere
+    crossed_face = np.zeros(n_planes, dtype=bool)
+    crossed_face[m_face] = True
+    status = _corner_status(rings, point_id, corner_cell, crossed_face, corner_node_pt, g_pair[pair_of], planes, failed)
+    # the loops: cycles of node -> successor over cap edges and border edges
+    src = np.concatenate([node_from, border_from])
+    dst = np.concatenate([node_to, border_to])
+    keep = ~failed[planes.owner[src // n_pts]]
+    src, dst = src[keep], dst[keep]
+    loop_nodes, loop_start = _cycles(src, dst, failed, planes, n_pts)
+    loop_g = loop_nodes[loop_start] // n_pts if len(loop_start) else np.zeros(0, np.int64)
+    # faces no path crosses: wholly inside or outside, as their corners (or their cell) are
+    face_in = _uncrossed_faces(
+        cells, rings, point_id, corner_cell, corner_pos, crossed_face, status, planes, failed, ext, inside
+    )
+    tris, tri_plane = _triangulate_loops(
+        loop_nodes, loop_start, loop_g, face_in, rings, point_id, pts, n_pts, crossed_face
+    )
     cell_of = planes.owner[tri_plane]
-    keep = ~np.isin(cell_of, sorted(failed))
-    return _Caps(cell_of[keep], tri_plane[keep], tris[keep]), failed
+    keep = ~failed[cell_of]
+    return _Caps(cell_of[keep], tri_plane[keep], tris[keep]), set(np.flatnonzero(failed).tolist())
 
 
 def _border_position(rings: _Rings, plane: I64, point: F64, label: I64, pts: F64) -> F64:
@@ -590,223 +597,240 @@ def _border_position(rings: _Rings, plane: I64, point: F64, label: I64, pts: F64
     return out
 
 
-def _walk(
-    ring: list[int], frm: list[int], to: list[int], frm_pos: list[float], to_pos: list[float]
-) -> tuple[list[list[int]], dict[int, bool] | None]:
-    """The cap's loops on one face (point ids, counter-clockwise about its normal) from its cap
-    edges, and whether each corner of the face is inside the mesh (None when no path reaches the
-    border: the loops are then islands or holes, as the face turns out to be outside or inside)."""
-    succ: dict[int, int] = {}
-    has_in: set[int] = set()
-    pos: dict[int, float] = {}
-    for a, b, pa, pb in zip(frm, to, frm_pos, to_pos, strict=True):
-        if a == b:
-            continue  # a cut through a vertex: no length
-        if a in succ or b in has_in:
-            raise _CapFailed("two cap edges leave or reach one point")
-        succ[a] = b
-        has_in.add(b)
-        if pa == pa:  # not NaN
-            pos[a] = pa
-        if pb == pb:
-            pos[b] = pb
-    starts = [a for a in succ if a not in has_in]
-    ends = {b for b in has_in if b not in succ}
-    n = len(ring)
-    marks = []
-    for key, kind in [(a, 1) for a in starts] + [(b, 0) for b in ends]:
-        p = pos.get(key, -1.0)
-        if p < 0:
-            raise _CapFailed("a path ends off the face's border")
-        marks.append((p, kind, key))
-    marks.sort()
-    loops: list[list[int]] = []
-    corner_in: dict[int, bool] = dict.fromkeys(ring, False)
-    if marks:
-        kinds = [m[1] for m in marks]
-        if 0 not in kinds:
-            raise _CapFailed("paths without ends")
-        f = kinds.index(0)
-        rolled = marks[f:] + marks[:f]
-        if any(m[1] != i % 2 for i, m in enumerate(rolled)):
-            raise _CapFailed("path ends do not alternate along the face's border")
-        next_start = {
-            rolled[i][2]: (rolled[i][0], rolled[i + 1][2], rolled[i + 1][0]) for i in range(0, len(rolled), 2)
-        }
-        done: set[int] = set()
-        for e_key in next_start:
-            if e_key in done:
-                continue
-            loop: list[int] = []
-            cur = e_key
-            while cur not in done:
-                done.add(cur)
-                pos_e, s_key, pos_s = next_start[cur]
-                loop.append(cur)
-                # the corners passed counter-clockwise from the end to the next start are inside
-                r = int(pos_e) + 1
-                stop = pos_s if pos_s > pos_e else pos_s + n
-                while r < stop:
-                    corner = ring[r % n]
-                    loop.append(corner)
-                    corner_in[corner] = True
-                    r += 1
-                cur = s_key
-                guard = 0
-                while cur not in ends:
-                    loop.append(cur)
-                    cur = succ[cur]
-                    guard += 1
-                    if guard > len(succ):
-                        raise _CapFailed("a path does not end")
-            loops.append(_no_repeats(loop))
-    # closed loops of the cross-section (no end on the border)
-    on_path = set(ends)
-    for a in starts:
-        cur = a
-        while cur in succ and cur not in on_path:
-            on_path.add(cur)
-            cur = succ[cur]
-    for a in succ:
-        if a in on_path:
-            continue
-        loop = []
-        cur = a
-        while True:
-            on_path.add(cur)
-            loop.append(cur)
-            cur = succ.get(cur, -1)
-            if cur == a:
-                break
-            if cur < 0 or cur in on_path:
-                raise _CapFailed("a cross-section loop does not close")
-        loops.append(_no_repeats(loop))
-    return [lp for lp in loops if len(lp) >= 3], (corner_in if marks else None)
+class _Counts:
+    """Occurrences of each value of an int64 array, looked up by value (a sorted table)."""
+
+    def __init__(self, values: I64) -> None:
+        self.values, self.counts = np.unique(values, return_counts=True)
+
+    def of(self, keys: I64) -> I64:
+        at = np.minimum(np.searchsorted(self.values, keys), max(len(self.values) - 1, 0))
+        found = (self.values[at] == keys) if len(self.values) else np.zeros(len(keys), dtype=bool)
+        return np.where(found, self.counts[at] if len(self.values) else 0, 0)
 
 
-def _no_repeats(loop: list[int]) -> list[int]:
-    """The loop without repeated consecutive points (a path end at a corner)."""
-    out = [p for i, p in enumerate(loop) if p != loop[i - 1]] if len(loop) > 1 else loop
-    return out
+def _corner_status(
+    rings: _Rings,
+    point_id: I64,
+    corner_cell: I64,
+    crossed_face: Bools,
+    inside_pts: I64,
+    inside_faces: I64,
+    planes: _Planes,
+    failed: Bools,
+) -> I64:
+    """Per cell corner (its point index): 1 inside the mesh, 0 outside, -1 not known yet; a
+    corner that one crossed face of its cell has inside and another outside fails the cell."""
+    n = len(corner_cell)
+    ring_face = np.repeat(np.arange(len(rings.start) - 1), np.diff(rings.start))
+    on_crossed = crossed_face[ring_face]
+    pid = point_id[rings.corner]
+    votes_out = np.zeros(len(point_id), dtype=np.int64)
+    votes_in = np.zeros(len(point_id), dtype=np.int64)
+    np.add.at(votes_out, pid[on_crossed], 1)
+    # a corner passed by a border edge is inside (its own face's vote for "out" is taken back)
+    passed_key = np.unique(inside_faces * len(point_id) + inside_pts)
+    np.add.at(votes_in, passed_key % len(point_id), 1)
+    votes_out_net = votes_out.copy()
+    np.subtract.at(votes_out_net, passed_key % len(point_id), 1)
+    status = np.full(len(point_id), -1, dtype=np.int64)
+    status[votes_out_net > 0] = 0
+    status[votes_in > 0] = 1
+    both = (votes_in > 0) & (votes_out_net > 0)
+    failed[corner_cell[np.flatnonzero(both[:n])]] = True
+    return status
 
 
-def _spread(status: dict[int, bool], rings: list[list[int]]) -> None:
-    """Give the corners of faces the mesh does not cross the status of any corner they share:
-    such a face is wholly inside or outside. (A crossed face's corners all have one already.)"""
-    changed = bool(status)
-    while changed:
-        changed = False
-        for ring in rings:
-            known = [status[c] for c in ring if c in status]
-            if known and len(known) < len(ring):
-                for c in ring:
-                    status.setdefault(c, known[0])
-                changed = True
+def _cycles(src: I64, dst: I64, failed: Bools, planes: _Planes, n_pts: int) -> tuple[I64, I64]:
+    """The cycles of the map src -> dst (every node once in each): their nodes in order, and where
+    each cycle starts; a node without a successor fails its cell."""
+    if len(src) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    nodes, local_src = np.unique(src, return_inverse=True)
+    at = np.searchsorted(nodes, dst)
+    ok = (at < len(nodes)) & (nodes[np.minimum(at, len(nodes) - 1)] == dst) if len(nodes) else np.zeros(0, bool)
+    if not ok.all():
+        failed[planes.owner[src[~ok] // n_pts]] = True
+        keep_nodes = ~np.isin(planes.owner[nodes // n_pts], np.flatnonzero(failed))
+        keep_edges = keep_nodes[local_src]
+        return _cycles(src[keep_edges], dst[keep_edges], failed, planes, n_pts)
+    succ = np.empty(len(nodes), dtype=np.int64)
+    succ[local_src] = at
+    # each node's cycle: the least node of it, by pointer jumping
+    label = np.arange(len(nodes))
+    jump = succ.copy()
+    for _ in range(max(1, int(np.ceil(np.log2(max(len(nodes), 2)))) + 1)):
+        label = np.minimum(label, label[jump])
+        jump = jump[jump]
+    # each node's distance from its cycle's least node, by jumping on the cycle cut there
+    head = label == np.arange(len(nodes))
+    stop = succ.copy()
+    last = np.flatnonzero(head[succ])  # the node before the head ends its cycle's list
+    stop[last] = last
+    dist = np.where(head[succ], 0, 1).astype(np.int64)
+    for _ in range(max(1, int(np.ceil(np.log2(max(len(nodes), 2)))) + 1)):
+        dist = dist + dist[stop]
+        stop = stop[stop]
+    # order: by cycle, the head first (the farthest from the cycle's end), then along the successors
+    order = np.lexsort((-dist, label))
+    starts = np.flatnonzero(np.r_[True, label[order][1:] != label[order][:-1]])
+    return nodes[order], starts
 
 
-def _group(values: I64) -> dict[int, I64]:
-    """Indices of each distinct value, by value."""
-    if len(values) == 0:
-        return {}
-    order, sorted_values = stable_order(values)
-    cuts = np.flatnonzero(np.diff(sorted_values)) + 1
-    return {int(sorted_values[a]): order[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(order)], strict=True)}
-
-
-def _decide_cells(
+def _uncrossed_faces(
     cells: list[Cell],
     rings: _Rings,
-    ring_id: I64,
-    planes: _Planes,
-    status: dict[int, dict[int, bool]],
-    failed: set[int],
-    corner_pos: F64,
     point_id: I64,
-    met: Bools,
+    corner_cell: I64,
+    corner_pos: F64,
+    crossed_face: Bools,
+    status: I64,
+    planes: _Planes,
+    failed: Bools,
+    ext: _Exterior,
     inside: Callable[[F64], npt.NDArray[np.bool_]],
-) -> dict[int, bool]:
-    """Inside the mesh or not, for the cells that no crossed face decides: by a corner they share
-    with a decided cell (Voronoi cells share their corners exactly), else by the site."""
-    # corners across cells are one point when their positions are (ids are per cell)
-    _, pos_class = exact_classes(corner_pos)
-    corner_of_id = {int(i): int(c) for c, i in enumerate(point_id[: len(corner_pos)].tolist())}
-    known: dict[int, bool] = {}
-    for k, st in status.items():
-        if k not in failed:
-            for pid, value in st.items():
-                if pid in corner_of_id:
-                    known[int(pos_class[corner_of_id[pid]])] = value
-    owner_ranges = [(int(planes.start[k]), int(planes.start[k + 1])) for k in range(len(cells))]
-    out: dict[int, bool] = {}
-    todo = [k for k in range(len(cells)) if k not in status and k not in failed]
-    classes: dict[int, set[int]] = {}
-    for k in todo:
-        lo, hi = owner_ranges[k]
-        ids = set(ring_id[rings.start[lo] : rings.start[hi]].tolist())
-        classes[k] = {int(pos_class[corner_of_id[i]]) for i in ids if i in corner_of_id}
-    while todo:
-        rest = []
-        for k in todo:
-            votes = {known[c] for c in classes[k] if c in known}
-            if len(votes) == 1:
-                out[k] = votes.pop()
-                known.update(dict.fromkeys(classes[k], out[k]))
-            else:
-                rest.append(k)
-        if len(rest) == len(todo):
+) -> Bools:
+    """Per face: whether it is wholly inside the mesh (for faces no path crosses).
+
+    Such a face has all its corners on one side: known corners spread to the faces that share
+    them within a cell; cells still unknown take the status of a corner they share with a known
+    cell (Voronoi cells share corners exactly), else of their site (a cell no triangle meets) or
+    of a corner (a cell holding a body that reaches none of its faces), by ray parity."""
+    n_faces = len(rings.start) - 1
+    ring_face = np.repeat(np.arange(n_faces), np.diff(rings.start))
+    pid = point_id[rings.corner]
+    st = status.copy()
+    # spread within cells over uncrossed faces, until nothing changes
+    open_ring = ~crossed_face[ring_face]
+    for _ in range(64):
+        face_known = np.full(n_faces, -1, dtype=np.int64)
+        sel = open_ring & (st[pid] >= 0)
+        face_known[ring_face[sel]] = st[pid[sel]]
+        spread = open_ring & (face_known[ring_face] >= 0) & (st[pid] < 0)
+        if not spread.any():
             break
-        todo = rest
-    if todo:
-        # a cell with no triangle is wholly inside or outside, as its site is; one whose triangles
-        # reach none of its faces (a body within it) has its border wholly inside or outside
-        probe = np.array([cells[k].vertices[0] if met[k] else cells[k].site for k in todo])
-        for k, value in zip(todo, inside(probe), strict=True):
-            out[k] = bool(value)
-    return out
+        st[pid[spread]] = face_known[ring_face[spread]]
+    # conflicts on an uncrossed face: corners inside and outside with no path between them
+    lo = np.full(n_faces, 2, dtype=np.int64)
+    hi = np.full(n_faces, -1, dtype=np.int64)
+    known = open_ring & (st[pid] >= 0)
+    np.minimum.at(lo, ring_face[known], st[pid[known]])
+    np.maximum.at(hi, ring_face[known], st[pid[known]])
+    conflict = (lo == 0) & (hi == 1)
+    failed[planes.owner[np.flatnonzero(conflict)]] = True
+    # cells with no known corner at all
+    cell_known = np.zeros(len(cells), dtype=bool)
+    has = st[: len(corner_cell)] >= 0
+    cell_known[corner_cell[has]] = True
+    todo = np.flatnonzero(~cell_known & ~failed)
+    if len(todo):
+        _, pos_class = exact_classes(corner_pos)
+        class_status = np.full(int(pos_class.max()) + 1, -1, dtype=np.int64)
+        kn = np.flatnonzero(st[: len(corner_cell)] >= 0)
+        class_status[pos_class[kn]] = st[kn]
+        cell_corners = {int(k): np.flatnonzero(corner_cell == k) for k in todo}
+        pending = [int(k) for k in todo]
+        while pending:
+            rest = []
+            for k in pending:
+                votes = set(class_status[pos_class[cell_corners[k]]].tolist()) - {-1}
+                if len(votes) == 1:
+                    value = votes.pop()
+                    st[cell_corners[k]] = value
+                    class_status[pos_class[cell_corners[k]]] = value
+                else:
+                    rest.append(k)
+            if len(rest) == len(pending):
+                break
+            pending = rest
+        if pending:
+            met = np.zeros(len(cells), dtype=bool)
+            met[: len(ext.cells_met)] = ext.cells_met
+            probe = np.array([cells[k].vertices[0] if met[k] else cells[k].site for k in pending])
+            for k, value in zip(pending, inside(probe), strict=True):
+                st[cell_corners[k]] = int(bool(value))
+    face_in = np.zeros(n_faces, dtype=bool)
+    sel = open_ring & (st[pid] == 1)
+    face_in[ring_face[sel]] = True
+    return face_in
 
 
-def _triangulate_faces(by_face: dict[int, list[list[int]]], pts: F64, rings: _Rings, skip: set[int]) -> tuple[F64, I64]:
-    """Triangles (t, 3, 3) and their face of every face's loops, counter-clockwise about its normal:
-    one convex loop as a fan, anything else by the kernel's polygon triangulation."""
-    fans: list[tuple[int, list[int]]] = []
-    others: list[tuple[int, list[list[int]]]] = []
-    for g, lps in by_face.items():
-        if len(lps) == 1:
-            fans.append((g, lps[0]))
-        else:
-            others.append((g, lps))
+def _triangulate_loops(
+    loop_nodes: I64,
+    loop_start: I64,
+    loop_g: I64,
+    face_in: Bools,
+    rings: _Rings,
+    point_id: I64,
+    pts: F64,
+    n_pts: int,
+    crossed_face: Bools,
+) -> tuple[F64, I64]:
+    """Triangles (t, 3, 3) and their face: per face its loops, and the whole ring of a face inside
+    the mesh that no path crosses; a face of one loop that is convex is a fan (about its centroid
+    where it has straight runs), any other by the kernel's polygon triangulation."""
+    loop_n = np.diff(np.r_[loop_start, len(loop_nodes)])
+    loop_pts = loop_nodes % n_pts
+    # whole faces as loops of their ring (holes: the closed loops already on them)
+    whole = np.flatnonzero(face_in & ~crossed_face)
+    ring_n = (rings.start[whole + 1] - rings.start[whole]).astype(np.int64)
+    ring_idx = rings.start[whole].repeat(ring_n) + ragged_arange(ring_n)
+    all_pts = np.concatenate([loop_pts, point_id[rings.corner[ring_idx]]])
+    all_n = np.concatenate([loop_n, ring_n])
+    all_g = np.concatenate([loop_g, whole])
+    all_start = np.cumsum(all_n) - all_n
+    # faces of a single loop
+    by_g = np.argsort(all_g, kind="stable")
+    per_face = np.bincount(all_g, minlength=len(rings.start) - 1)
+    single = per_face[all_g] == 1
+    # 2D coordinates and the turn at every vertex
+    g_v = np.repeat(all_g, all_n)
+    p = pts[all_pts]
+    xy = np.stack([np.einsum("ij,ij->i", p, rings.u[g_v]), np.einsum("ij,ij->i", p, rings.w[g_v])], axis=1)
+    local = ragged_arange(all_n)
+    base = np.repeat(all_start, all_n)
+    n_rep = np.repeat(all_n, all_n)
+    i1, i2 = base + (local + 1) % n_rep, base + (local + 2) % n_rep
+    e1, e2 = xy[i1] - xy, xy[i2] - xy[i1]
+    turn = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    scale = np.maximum(np.abs(e1).max(axis=1), np.abs(e2).max(axis=1)) ** 2
+    straight = np.abs(turn) <= 1e-12 * scale
+    convex = np.minimum.reduceat(np.where(straight, 1.0, turn), all_start) > 0 if len(all_start) else np.zeros(0, bool)
+    has_straight = np.maximum.reduceat(straight, all_start) if len(all_start) else np.zeros(0, bool)
     out_t: list[F64] = []
     out_g: list[I64] = []
-    if fans:
-        ids = np.concatenate([np.asarray(lp, dtype=np.int64) for _, lp in fans])
-        n = np.array([len(lp) for _, lp in fans], dtype=np.int64)
-        face_g = np.repeat(np.array([f for f, _ in fans], dtype=np.int64), n)
-        start = np.cumsum(n) - n
-        local = ragged_arange(n)
-        nxt = start.repeat(n) + (local + 1) % n.repeat(n)
-        nxt2 = start.repeat(n) + (local + 2) % n.repeat(n)
-        p = pts[ids]
-        xy = np.stack([np.einsum("ij,ij->i", p, rings.u[face_g]), np.einsum("ij,ij->i", p, rings.w[face_g])], axis=1)
-        e1, e2 = xy[nxt] - xy, xy[nxt2] - xy[nxt]
-        turn = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        convex = np.minimum.reduceat(turn, start) > 0
-        for f in np.flatnonzero(~convex).tolist():
-            others.append((fans[f][0], [fans[f][1]]))
-        cv = np.flatnonzero(convex)
-        tri_n = n[cv] - 2
-        owner = np.repeat(cv, tri_n)
+    plain = np.flatnonzero(single & convex & ~has_straight)
+    if len(plain):
+        tri_n = all_n[plain] - 2
+        owner = np.repeat(plain, tri_n)
         k = ragged_arange(tri_n) + 1
-        base = start[owner]
-        tri = np.stack([ids[base], ids[base + k], ids[base + k + 1]], axis=1)
+        b0 = all_start[owner]
+        tri = np.stack([all_pts[b0], all_pts[b0 + k], all_pts[b0 + k + 1]], axis=1)
         out_t.append(pts[tri])
-        out_g.append(face_g[base])
-    for g_, lps in others:
-        loops = [np.asarray(lp, dtype=np.int64) for lp in lps]
-        flat = [np.stack([pts[lp] @ rings.u[g_], pts[lp] @ rings.w[g_]], axis=1) for lp in loops]
+        out_g.append(all_g[owner])
+    centred = np.flatnonzero(single & convex & has_straight)
+    if len(centred):
+        # straight runs (a cut along a flat side) would give a fan triangles of no area
+        centre = (np.add.reduceat(p, all_start, axis=0)[centred]) / all_n[centred][:, None]
+        tri_n = all_n[centred]
+        owner = np.repeat(centred, tri_n)
+        k = ragged_arange(tri_n)
+        b0 = all_start[owner]
+        a = pts[all_pts[b0 + k]]
+        b = pts[all_pts[b0 + (k + 1) % all_n[owner]]]
+        out_t.append(np.stack([np.repeat(centre, tri_n, axis=0), a, b], axis=1))
+        out_g.append(all_g[owner])
+    # everything else, face by face, by the kernel
+    rest = np.flatnonzero(~(single & convex))
+    faces_rest = np.unique(all_g[rest])
+    for g in faces_rest.tolist():
+        loops = by_g[np.searchsorted(all_g[by_g], g) : np.searchsorted(all_g[by_g], g, side="right")]
+        polys = [all_pts[all_start[i] : all_start[i] + all_n[i]] for i in loops]
+        flat = [np.stack([pts[lp] @ rings.u[g], pts[lp] @ rings.w[g]], axis=1) for lp in polys]
         tri = kernel.triangulate(flat)
-        every = np.concatenate(loops)
+        every = np.concatenate(polys)
         out_t.append(pts[every[tri]])
-        out_g.append(np.full(len(tri), g_, dtype=np.int64))
+        out_g.append(np.full(len(tri), g, dtype=np.int64))
     if not out_t:
         return np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64)
     return np.concatenate(out_t), np.concatenate(out_g)
@@ -844,9 +868,7 @@ def _assemble(
     bad_cells = set(np.unique(cell[face_of[bad_run[run]]]).tolist())
     # islands: faces joined across their shared edges
     two = first[count == 2]
-    a, b = face_of[two], face_of[two + 1]
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-    _, island = connected_components(graph, directed=False)
+    island = connected_labels(m, face_of[two], face_of[two + 1])
     # pieces: (cell, island) groups, cell order, then by island's first face
     key = cell * m + island
     by_key, keys_sorted = stable_order(key)
@@ -866,7 +888,7 @@ def _assemble(
     u_group = uniq // n_props
     u_start = np.searchsorted(u_group, np.arange(len(groups) + 1))
     local_all = (local_all.reshape(-1) - u_start[corner_group]).reshape(-1, 3)
-    volumes = [float(det[sel].sum()) / 6.0 for sel in groups]
+    volumes = (np.add.reduceat(det[by_key], np.r_[0, cuts]) / 6.0).tolist() if m else []
     pieces: list[Piece] = []
     for gi, sel in enumerate(groups):
         k = int(cell[sel[0]])

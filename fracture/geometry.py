@@ -191,3 +191,24 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     inverse = np.empty(n, dtype=np.int64)
     inverse[order] = np.cumsum(np.concatenate([[0], ~same_hash])).astype(np.int64)
     return first.astype(np.int64), inverse
+
+
+def connected_labels(n: int, a: I64, b: I64) -> I64:
+    """The component of each of ``n`` nodes joined by the edges (a[i], b[i]): its least node.
+
+    Hooking roots onto the least root across every edge, then pointer jumping to the roots, until
+    no edge joins two components: a few rounds of whole-array steps (scipy's sparse
+    ``connected_components`` spends about a millisecond just building its matrix).
+    """
+    parent = np.arange(n, dtype=np.int64)
+    while True:
+        pa, pb = parent[a], parent[b]
+        apart = pa != pb
+        if not apart.any():
+            return parent
+        np.minimum.at(parent, np.maximum(pa, pb)[apart], np.minimum(pa, pb)[apart])
+        while True:
+            up = parent[parent]
+            if np.array_equal(up, parent):
+                break
+            parent = up
