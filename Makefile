@@ -44,6 +44,7 @@ bench: venv
 
 openapi: venv
 	$(PY) -m service.openapi
+	$(PY) -m fracture_client._schema openapi/openapi.json
 
 clean:
 	rm -rf $(VENV) tests/tools/node_modules service/web/node_modules

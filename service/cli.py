@@ -36,6 +36,7 @@ def serve(argv: list[str]) -> int:
     import uvicorn
 
     from . import logs
+    from .http_server import server_options
     from .main import create_app
 
     logs.configure(settings.log_level)
@@ -56,6 +57,8 @@ def serve(argv: list[str]) -> int:
         # open SSE streams must not hold up shutdown; running jobs get shutdown_grace_s after this
         timeout_graceful_shutdown=5,
         server_header=False,
+        # requests uvicorn itself refuses (a 10 MB query string) are answered as problems too
+        **server_options(settings),
     )
     return 0
 

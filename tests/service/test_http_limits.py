@@ -121,11 +121,6 @@ def test_options_over_uvicorns_default_limit_now_reach_the_service(limited: Serv
     assert json.loads(body)["options"]["pieces"] == 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="service/cli.py (the client helper's) does not pass service.http_server.server_options(settings) "
-    "to uvicorn.run yet, so `fracture serve` still answers with uvicorn's 400 text/plain",
-)
 def test_fracture_serve_answers_a_10_mb_query_string_with_a_problem(make_server: Callable[..., Server]) -> None:
     srv = make_server(FRACTURE_WORKERS="1")
     assert_refused(*exchange(srv.port, ten_mb_options_request()), expected=414)
