@@ -69,7 +69,7 @@ class BrickParams(_Strict):
     """``brick``: courses in running bond along the pattern's x, stacked along y, through z."""
 
     size: Vec3 = Field(
-        default_factory=lambda: [0.5, 0.25, 0.25],
+        default=[0.5, 0.25, 0.25],
         description="brick length (x), height (y) and depth (z), pattern units",
     )
     mortar: float = Field(default=0.0, ge=0, description="mortar joint between bricks, pattern units (0: none)")
@@ -98,7 +98,7 @@ class SliceParams(_Strict):
     """``slice``: full planes along the pattern's axes (planks, columns)."""
 
     counts: Annotated[list[int], Field(min_length=3, max_length=3)] = Field(
-        default_factory=lambda: [3, 1, 1], description="number of slices along x, y and z (1: no cut along it)"
+        default=[3, 1, 1], description="number of slices along x, y and z (1: no cut along it)"
     )
     angle_jitter: float = Field(default=5.0, ge=0, le=45, description="random tilt of each plane, degrees")
     offset_jitter: float = Field(
@@ -143,11 +143,11 @@ class PatternSites(_Strict):
     mode: Literal["pattern"]
     name: str = Field(min_length=1, max_length=128, description="a built-in pattern, or a saved pattern's id or name")
     point: Vec3 = Field(
-        default_factory=lambda: [0.0, 0.0, 0.0], description="where the pattern's origin goes, world units"
+        default=[0.0, 0.0, 0.0], description="where the pattern's origin goes, world units"
     )
     scale: float = Field(default=1.0, gt=0, description="world units per pattern unit (patterns span about ±1)")
     rotation: Vec4 = Field(
-        default_factory=lambda: [0.0, 0.0, 0.0, 1.0], description="the pattern's orientation, a quaternion x, y, z, w"
+        default=[0.0, 0.0, 0.0, 1.0], description="the pattern's orientation, a quaternion x, y, z, w"
     )
     params: PatternParams | None = Field(
         default=None,
@@ -198,7 +198,7 @@ class InteriorOptions(_Strict):
         default="interior", min_length=1, max_length=64, description="name of the cut faces' material"
     )
     color: Vec4 = Field(
-        default_factory=lambda: [0.8, 0.35, 0.25, 1.0], description="base colour of the cut faces, linear RGBA in 0..1"
+        default=[0.8, 0.35, 0.25, 1.0], description="base colour of the cut faces, linear RGBA in 0..1"
     )
     uv_scale: float = Field(default=1.0, gt=0, description="cut faces' planar UVs: texture repeats per world unit")
 
@@ -255,14 +255,14 @@ class LevelOptions(_Strict):
     """One more level of fracture: every piece of the level above is fractured again."""
 
     pieces: int = Field(default=8, ge=2, le=MAX_PIECES, description="sites inside each piece of the level above")
-    sites: SiteOptions = Field(default_factory=UniformSites, description="how the sites are placed in each piece")
+    sites: SiteOptions = Field(default=UniformSites(), description="how the sites are placed in each piece")
 
 
 class FractureOptions(_Strict):
     pieces: int = Field(default=16, ge=2, le=MAX_PIECES, description="number of Voronoi sites (pieces)")
     seed: int = Field(default=0, ge=0, le=2**63 - 1, description="same input and options give the same bytes")
-    sites: SiteOptions = Field(default_factory=UniformSites, description="how the sites are placed")
-    interior: InteriorOptions = Field(default_factory=InteriorOptions, description="the cut faces' material")
+    sites: SiteOptions = Field(default=UniformSites(), description="how the sites are placed")
+    interior: InteriorOptions = Field(default=InteriorOptions(), description="the cut faces' material")
     gap: float = Field(default=0.0, ge=0, description="space left between neighbouring pieces, world units")
     min_piece_volume: float = Field(
         default=DEFAULT_MIN_PIECE_VOLUME,
@@ -273,10 +273,10 @@ class FractureOptions(_Strict):
     simplify: SimplifyOptions | None = Field(default=None, description="simplify each piece's outer surface")
     density: float = Field(default=1000.0, gt=0, description="kg/m³ (glTF is in metres): masses are in kg")
     repair: bool = Field(default=False, description="weld, fix winding, fill holes and drop stray bodies first")
-    output: OutputOptions = Field(default_factory=OutputOptions, description="which files the zip holds")
-    collision: CollisionOptions = Field(default_factory=CollisionOptions, description="collision shapes per piece")
+    output: OutputOptions = Field(default=OutputOptions(), description="which files the zip holds")
+    collision: CollisionOptions = Field(default=CollisionOptions(), description="collision shapes per piece")
     levels: list[LevelOptions] = Field(
-        default_factory=list, max_length=MAX_LEVELS, description="up to three more levels: each piece fractured again"
+        default=[], max_length=MAX_LEVELS, description="up to three more levels: each piece fractured again"
     )
     noise: NoiseOptions | None = Field(
         default=None, description="noisy cracks; none: the saved pattern's own noise, or flat cracks"
