@@ -31,9 +31,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from . import kernel
-from .geometry import cross
+from .geometry import cross, ragged_arange
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Tiling
@@ -219,10 +221,15 @@ def cell_meshes(
         lines = _edge_lines([(float(x), float(y)) for x, y in corners.tolist()])
         insets = []
         if lines is not None:
-            depth = h
-            while (inset := _inset(lines, depth)) is not None:
+            # rings evenly spaced about h apart up to the inradius, so the last one is not a sliver
+            deepest = _inradius(lines, float(np.abs(corners).max()), 0.01 * h)
+            count = math.ceil(deepest / h)
+            step = deepest / count if count else h
+            for r in range(1, count):
+                inset = _inset(lines, r * step)
+                if inset is None:
+                    break
                 insets.append(inset)
-                depth += h
         todo.append(fid)
         rings.append(_FaceRings(flat2, np.array(edge) + tau_a, corners, insets))
         frames.append((centre, frame))
@@ -264,9 +271,9 @@ def cell_meshes(
         got = float(np.abs(disp).sum())
         if want > 0 and got < _NOTE_BELOW * want:
             notes.append(
-                f"noise: the cracks were displaced {got / want:.0%} as much as asked on average "
-                "(kept from folding over each other where cells are thin or meet, and under 30° of slope); "
-                "every piece is still closed"
+                f"noise: the cracks were displaced {got / want:.0%} as much as asked on average: they are held "
+                "under 30° of slope (so their planar UVs stretch by 15% at most) and from folding where cells "
+                "are thin; a lower frequency allows more displacement. Every piece is still closed"
             )
     moved = pos.copy()
     for fid, keys in inner_keys.items():
@@ -468,12 +475,10 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
         is_o[:, None], np.stack([o_here, o_next, i_here], axis=1), np.stack([o_here, i_next, i_here], axis=1)
     )
     tri_band = ev_band
-    # fans of the last rings
-    fan_ring_len = r_len[last]
-    fan_face_ring = np.repeat(np.arange(len(last)), fan_ring_len)
-    jf = np.arange(int(fan_ring_len.sum())) - np.repeat(np.cumsum(fan_ring_len) - fan_ring_len, fan_ring_len)
-    fs = r_start[last][fan_face_ring]
-    fan = np.stack([centre_id[fan_face_ring], fs + jf, fs + (jf + 1) % fan_ring_len[fan_face_ring]], axis=1)
+    # the last rings (no wider than two steps): a strip across each, zipped along its length
+    strips = [_strip(xy_all, int(r_start[gi]), int(r_len[gi])) for gi in last.tolist()]
+    fan = np.vstack(strips)
+    fan_face_ring = np.repeat(np.arange(len(last)), [len(t) for t in strips])
 
     # which faces came out clean
     def positive(t: I64) -> np.ndarray:
@@ -485,7 +490,15 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
     band_ok = np.bincount(tri_band, weights=~positive(tri), minlength=nb) == 0
     band_ok &= ~bad_ring[bo] & ~bad_ring[bi]
     face_ok = np.ones(n_faces, dtype=bool)
-    face_ok[ring_face_a[last][np.bincount(fan_face_ring, weights=~positive(fan), minlength=len(last)) > 0]] = False
+    strip_bad = np.bincount(fan_face_ring, weights=~positive(fan), minlength=len(last)) > 0
+    for j in np.flatnonzero(strip_bad).tolist():  # the kernel's triangulator for a strip that folded
+        gi = int(last[j])
+        t2 = kernel.triangulate([xy_all[r_start[gi] : r_start[gi] + r_len[gi]]]) + r_start[gi]
+        if len(t2) == r_len[gi] - 2 and positive(t2).all():
+            fan = np.vstack([fan[fan_face_ring != j], t2])
+            fan_face_ring = np.concatenate([fan_face_ring[fan_face_ring != j], np.full(len(t2), j)])
+            strip_bad[j] = False
+    face_ok[ring_face_a[last][strip_bad]] = False
     face_ok[ring_face_a[bad_ring]] = False
     band_tris: dict[int, I64] = {}
     for band in np.flatnonzero(~band_ok).tolist():
@@ -534,6 +547,41 @@ def _cross3(a: F64, b: F64) -> F64:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def _strip(xy: F64, start: int, n: int) -> I64:
+    """Triangles over the convex ring ``xy[start : start + n]``: its two sides from the point least
+    far along its longest direction to the farthest, zipped in order along it (indices into xy)."""
+    pts = xy[start : start + n]
+    centred = pts - pts.mean(axis=0)
+    axis = np.linalg.eigh(centred.T @ centred)[1][:, -1]
+    t = centred @ axis
+    # the two ends are corners, so the sides leave them along different edges
+    before, after = pts - np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0) - pts
+    turn = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
+    corner = np.flatnonzero(turn > 1e-9 * float(np.abs(centred).max()) ** 2)
+    if len(corner) < 3:
+        corner = np.arange(n)
+    i0, i1 = int(corner[np.argmin(t[corner])]), int(corner[np.argmax(t[corner])])
+    one = [(i0 + k) % n for k in range((i1 - i0) % n + 1)]
+    other = [(i0 - k) % n for k in range((i0 - i1) % n + 1)]
+    tris = []
+    a = b = 0
+    while a < len(one) - 1 or b < len(other) - 1:
+        if b == len(other) - 1 or (a < len(one) - 1 and t[one[a + 1]] <= t[other[b + 1]]):
+            tri = (one[a], one[a + 1], other[b])
+            a += 1
+        else:
+            tri = (one[a], other[b + 1], other[b])
+            b += 1
+        if tri[0] != tri[1] != tri[2] != tri[0]:
+            tris.append(tri)
+    out = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    # the side walked first may run either way round: turn every triangle counter-clockwise
+    p0, p1, p2 = pts[out[:, 0]], pts[out[:, 1]], pts[out[:, 2]]
+    area = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
+    out = np.where((area < 0)[:, None], out[:, ::-1], out)
+    return out + start
+
+
 def _edge_lines(corners: list[tuple[float, float]]) -> list[tuple[float, float, float]] | None:
     """(nx, ny, c) per edge of a counter-clockwise convex polygon: outward unit normal, n · p <= c inside."""
     out = []
@@ -547,6 +595,18 @@ def _edge_lines(corners: list[tuple[float, float]]) -> list[tuple[float, float, 
         nx, ny = ey / length, -ex / length
         out.append((nx, ny, nx * x0 + ny * y0))
     return out
+
+
+def _inradius(lines: list[tuple[float, float, float]], reach: float, precision: float) -> float:
+    """How far the polygon's edges move in before nothing is left (to within ``precision``)."""
+    lo, hi = 0.0, reach
+    while hi - lo > precision:
+        mid = 0.5 * (lo + hi)
+        if _inset(lines, mid) is None:
+            hi = mid
+        else:
+            lo = mid
+    return lo
 
 
 def _inset(lines: list[tuple[float, float, float]], depth: float) -> tuple[list[int], list[tuple[float, float]]] | None:
@@ -642,45 +702,75 @@ def _bounds(tiling: Tiling, pos: F64, inner_keys: dict[int, I64]) -> tuple[dict[
 
 def _limit_slope(disp: F64, moving: np.ndarray, tris: I64, normals: F64, pos: F64, slope: float) -> F64:
     """``disp`` moved towards 0 (never past it) until no triangle's surface rises more than
-    ``slope`` (its gradient over the face's plane); fixed points (not ``moving``) stay at 0.
+    ``slope`` over its plane; fixed points (not ``moving``) stay at 0.
 
-    Each pass scales the vertices of every triangle that is too steep by how much too steep it
-    is (a vertex by its steepest triangle's factor). Values only shrink; a triangle still too
-    steep after many passes (a sliver between big and small values) has its vertices set to 0,
-    and the passes go on until none is.
+    First the largest function under |disp| that rises at most 0.7 ``slope`` along every edge,
+    for the positive and the negative part (shortest paths from a source joined to each vertex
+    by its value: one Dijkstra each). That leaves only triangles whose corners differ across a
+    short side steeper than their edges: their corners are scaled towards 0 by how much too
+    steep they are, pass by pass over the triangles around what changed, until none is (after
+    many passes, the corners of any still too steep are set to 0).
     """
+    d = np.where(moving, disp, 0.0)
+    both = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    key = np.sort(np.minimum(both[:, 0], both[:, 1]) * len(d) + np.maximum(both[:, 0], both[:, 1]))
+    key = key[np.r_[True, key[1:] != key[:-1]]]  # each edge once: the sparse graph would add up repeats
+    edges = np.stack([key // len(d), key % len(d)], axis=1)
+    length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+    d = np.where(d > 0, _envelope(np.maximum(d, 0.0), edges, length, 0.7 * slope), 0.0) - np.where(
+        d < 0, _envelope(np.maximum(-d, 0.0), edges, length, 0.7 * slope), 0.0
+    )
     p0, p1, p2 = pos[tris[:, 0]], pos[tris[:, 1]], pos[tris[:, 2]]
     twice = np.einsum("ij,ij->i", cross(p1 - p0, p2 - p0), normals)  # twice the area, > 0
     ok = twice > 0
     tris, normals, twice = tris[ok], normals[ok], twice[ok]
     p0, p1, p2 = p0[ok], p1[ok], p2[ok]
     # gradient of the hat function of each corner: n × (opposite edge) / twice the area
-    g0 = cross(normals, p2 - p1) / twice[:, None]
-    g1 = cross(normals, p0 - p2) / twice[:, None]
-    g2 = cross(normals, p1 - p0) / twice[:, None]
+    g = (
+        np.stack([cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)], axis=1)
+        / twice[:, None, None]
+    )
     corner = tris.reshape(-1)
-    order = np.argsort(corner, kind="stable")
-    sorted_corner = corner[order]
-    starts = np.flatnonzero(np.r_[True, sorted_corner[1:] != sorted_corner[:-1]])
-    owner = sorted_corner[starts]
-    d = disp.copy()
-    d[~moving] = 0.0
-    for sweep in range(100_000):
-        v = d[tris]
-        grad = g0 * v[:, :1] + g1 * v[:, 1:2] + g2 * v[:, 2:]
+    by_vertex = np.argsort(corner, kind="stable")
+    vertex_start = np.searchsorted(corner[by_vertex], np.arange(len(d) + 1))
+    active = np.arange(len(tris))
+    for sweep in range(10_000):
+        grad = np.einsum("tkj,tk->tj", g[active], d[tris[active]])
         steep = np.sqrt(np.einsum("ij,ij->i", grad, grad))
         too = steep > slope
         if not too.any():
             break
-        factor = np.where(too, slope / np.where(too, steep, 1.0) * (1 - 1e-9), 1.0)
-        per_corner = np.repeat(factor, 3)[order]
+        bad = active[too]
+        factor = slope / steep[too] * (1 - 1e-9)
+        corners = tris[bad].reshape(-1)
         scale = np.ones(len(d))
-        scale[owner] = np.minimum.reduceat(per_corner, starts)
-        if sweep >= 200:
-            scale[np.unique(tris[too])] = 0.0
-        d *= scale
+        np.minimum.at(scale, corners, np.repeat(factor, 3))
+        if sweep >= 100:
+            scale[corners] = 0.0
+        mark = np.zeros(len(d), dtype=bool)
+        mark[corners] = True
+        changed = np.flatnonzero(mark)
+        d[changed] *= scale[changed]
+        # next pass: the triangles around the corners that moved
+        counts = vertex_start[changed + 1] - vertex_start[changed]
+        around = np.zeros(len(tris), dtype=bool)
+        around[by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3] = True
+        active = np.flatnonzero(around)
     d[~moving] = 0.0
     return d
+
+
+def _envelope(value: F64, edges: I64, length: F64, slope: float) -> F64:
+    """The largest function under ``value`` (>= 0) that rises at most ``slope`` × length along each edge."""
+    n = len(value)
+    # a source joined to every vertex by value / slope (plus a hair: zero weights are no edges)
+    hair = 1e-12 * (float(length.max(initial=0.0)) or 1.0)
+    rows = np.concatenate([edges[:, 0], edges[:, 1], np.full(n, n)])
+    cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(n)])
+    weight = np.concatenate([length, length, value / slope + hair])
+    graph = coo_matrix((weight, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+    dist = np.asarray(dijkstra(graph, directed=True, indices=n))[:n]
+    return np.asarray(np.minimum(value, np.maximum(dist - hair, 0.0) * slope), dtype=np.float64)
 
 
 def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:

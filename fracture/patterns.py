@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import OptionsError
 from .model import F64
 from .options import PATTERN_PARAMS, BrickParams, ClusteredParams, RadialParams, SliceParams
 from .tiling import BOX, Face, Tiling, box_tiling, renumbered
@@ -196,12 +197,10 @@ def _brick(p: BrickParams, rng: np.random.Generator, place: Placement, lo: F64, 
 
     count = len(c_range) * len(w_range) * max((len(k_range(c)) for c in c_range), default=0)
     if count > MAX_CELLS:
-        from .errors import OptionsError
-
         raise OptionsError(
-            f"sites.params.size: bricks this small make about {count} cells over the mesh; at most {MAX_CELLS}: "
-            "use larger bricks or a larger sites.scale",
-            field="sites.params.size",
+            f"sites.pattern.params.size: bricks this small make about {count} cells over the mesh; "
+            f"at most {MAX_CELLS}: use larger bricks or a larger sites.scale",
+            field="sites.pattern.params.size",
         )
     shrink = (p.mortar * place.scale + gap) / 2.0  # engine units, each side
     m = shrink / place.scale  # the same in pattern units

@@ -250,7 +250,8 @@ def make_cells(
     else:
         tiling = voronoi_tiling(sites, voronoi_guards(lo, hi), float(np.max(hi - lo)) or 1.0)
         pad = TOL.box_pad * extent + 2.0 * reach
-        tiling.clip_box(mesh_lo - pad, mesh_hi + pad)
+        s = solid.surface
+        tiling.clip_around(s.positions[s.weld[s.faces]].reshape(-1, 3), pad)
         if options.gap > 0:
             tiling = tiling.shrunk(options.gap)
     if noisy:
@@ -297,18 +298,15 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     if clear:
         outside = ~inside(centres_a[clear])
         flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
-    for k, hits in enumerate(near):
-        if not hits:
+    # faces in the plane of a triangle they come near: the pairs with parallel normals first
+    counts = np.array([len(h) for h in near])
+    pair_face = np.repeat(np.arange(len(near)), counts)
+    pair_tri = np.concatenate([np.asarray(h, dtype=np.int64) for h in near]) if counts.sum() else np.zeros(0, int)
+    normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
+    parallel = np.abs(np.einsum("pj,pj->p", tri_normal[pair_tri], normals[pair_face])) > 1.0 - 1e-9
+    for k, t in zip(pair_face[parallel].tolist(), pair_tri[parallel].tolist(), strict=True):
+        if fids[k] in flat:
             continue
-        f = tiling.faces[fids[k]]
-        assert f is not None
-        cand = np.asarray(hits, dtype=np.int64)
-        parallel = np.abs(tri_normal[cand] @ f.normal) > 1.0 - 1e-9
-        if not parallel.any():
-            continue
-        cand = cand[parallel]
-        planes = np.einsum("tj,tj->t", tri[cand, 0], tri_normal[cand])
-        dist = np.abs(rings[k] @ tri_normal[cand].T - planes)
-        if np.any(dist.max(axis=0) <= tol):
+        if np.abs((rings[k] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
             flat.add(fids[k])
     return flat

@@ -19,6 +19,7 @@ face (no T-junctions) except where a builder puts them on purpose (``brick``).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,10 @@ from .errors import EngineError
 from .model import F64, I64
 
 BOX = -1  # the other side of an outer face: nothing (cells.BOX_FACE)
+
+_DOP = np.array([d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)], dtype=np.float64)
+#: the 26 directions of the axes, face diagonals and corner diagonals (a 26-DOP)
+DOP_DIRECTIONS = _DOP / np.linalg.norm(_DOP, axis=1, keepdims=True)
 
 
 @dataclass
@@ -219,6 +224,13 @@ class Tiling:
         for k in range(3):
             self.split(eye[k], float(hi[k]), keep_far=False)
             self.split(-eye[k], float(-lo[k]), keep_far=False)
+
+    def clip_around(self, points: F64, pad: float) -> None:
+        """Keep only what lies within ``pad`` of the 26-sided hull of ``points`` (the box with its
+        edges and corners cut off at 45°): a round mesh's cells lose twice the volume the box takes
+        off them."""
+        for direction in DOP_DIRECTIONS:
+            self.split(direction, float((points @ direction).max()) + pad, keep_far=False)
 
     def shrunk(self, gap: float) -> Tiling:
         """Every cell on its own, each face towards another cell moved in by ``gap / 2``.

@@ -60,7 +60,7 @@ def check_noisy(name: str, seed: int, pieces: int, amplitude: float) -> fracture
     )
     fr = result.fracture
     assert fr is not None
-    assert any(c.noisy for c in fr.cells), "no crack was displaced"
+    assert any(c.noisy for c in fr.cells), ("no crack was displaced", seed, pieces, amplitude)
     check_closed_pieces(unz)
     check_volume_sum(unz, ref)
     total = sum(p.volume for p in fr.pieces)
@@ -141,7 +141,7 @@ def test_cracks_are_not_flat(seed: int, amplitude: float, pieces: int) -> None:
 
 def test_cells_share_their_displaced_faces() -> None:
     """Two noisy cells carry the very same triangles (opposite windings) on the face between them; each
-    cell is closed; and the cells tile their box: their volumes sum to its volume."""
+    cell is closed; and the cells tile the region they were clipped to: their volumes sum to its."""
     import manifold3d as m3d
 
     result, _ = run(
@@ -151,8 +151,6 @@ def test_cells_share_their_displaced_faces() -> None:
     assert fr is not None
     cells = {c.index: c for c in fr.cells}
     total = 0.0
-    lo = np.min([c.lo for c in fr.cells], axis=0)
-    hi = np.max([c.hi for c in fr.cells], axis=0)
     shared = 0
     for c in fr.cells:
         assert c.surface is not None
@@ -176,9 +174,11 @@ def test_cells_share_their_displaced_faces() -> None:
             assert canon == canon_theirs, (c.index, nb)
             shared += 1
     assert shared > 5
-    # the cells were clipped to the padded box of the mesh and tile it
-    box = float(np.prod(hi - lo))
-    assert abs(total - box) <= 1e-9 * box, (total, box)
+    # the cells were clipped to a convex region around the mesh (a 26-sided hull) and tile it
+    from scipy.spatial import ConvexHull
+
+    region = ConvexHull(np.vstack([c.vertices for c in fr.cells])).volume
+    assert abs(total - region) <= 1e-9 * region, (total, region)
 
 
 def test_displacement_vanishes_on_the_crack_border_and_is_recorded() -> None:
