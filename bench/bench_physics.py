@@ -29,6 +29,8 @@ from bench_engine import make_mesh  # noqa: E402
 import fracture  # noqa: E402
 
 KHRONOS = HERE.parent.parent / "shared" / "assets" / "khronos"
+if not KHRONOS.is_dir():
+    KHRONOS = Path("/work/shared/assets/khronos")
 
 
 def _job(source: Any, options: dict[str, Any]) -> float:

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross, stable_order
+from .geometry import cross, exact_classes, stable_order
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -226,11 +226,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
 
 def _weld(positions: F64, owner: I64) -> I64:
     """For each vertex, the first vertex of its piece at the bit-same position (global indices)."""
-    rows = np.ascontiguousarray(np.hstack([positions + 0.0, owner[:, None].astype(np.float64)]))
-    _, first, inverse = np.unique(
-        rows.view(np.dtype((np.void, 32))).reshape(-1), return_index=True, return_inverse=True
-    )
-    return first[inverse.reshape(-1)].astype(np.int64)
+    first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
+    return first[inverse]
 
 
 def _convex(
@@ -307,11 +304,8 @@ def _pins(normals: F64, area: F64, piece: I64, n_pieces: int) -> list[F64]:
     out = [np.zeros((0, 3)) for _ in range(n_pieces)]
     if len(normals) == 0:
         return out
-    rows = np.ascontiguousarray(np.hstack([piece[:, None].astype(np.float64), normals + 0.0]))
-    _, first, inverse = np.unique(
-        rows.view(np.dtype((np.void, 32))).reshape(-1), return_index=True, return_inverse=True
-    )
-    group_area = np.bincount(inverse.reshape(-1), weights=area)
+    first, inverse = exact_classes(np.hstack([piece[:, None].astype(np.float64), normals]))
+    group_area = np.bincount(inverse, weights=area)
     group_piece, group_normal = piece[first], normals[first]
     length = np.linalg.norm(group_normal, axis=1)
     keep = np.flatnonzero(length > 0.5)  # unit normals; anything else is not a plane's
@@ -539,11 +533,8 @@ def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]
     step = _MERGE * np.maximum(np.asarray(extents), 1e-300)
     centre = np.stack([f.centre for f in found])
     grid = np.round((corners - centre[owner]) / step[owner, None]).astype(np.int64)
-    rows = np.ascontiguousarray(np.hstack([owner[:, None], grid]))
-    _, first, copy_of = np.unique(
-        rows.view(np.dtype((np.void, 32))).reshape(-1), return_index=True, return_inverse=True
-    )
-    representative = first[copy_of.reshape(-1)]
+    first, copy_of = exact_classes(np.hstack([owner[:, None], grid]))
+    representative = first[copy_of]
     plane = np.concatenate([f.plane + s for f, s in zip(found, plane_start, strict=True)])
     at = representative[np.concatenate([f.corner + s for f, s in zip(found, corner_start, strict=True)])]
     # each (plane, corner) once, ordered about the plane's normal

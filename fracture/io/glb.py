@@ -166,21 +166,6 @@ class GlbBuilder:
             out += struct.pack("<II", len(self.bin), 0x004E4942) + self.bin
         return bytes(out)
 
-    def build(self, nodes: list[NodeSpec], *, scene_name: str = "pieces") -> bytes:
-        """A GLB of plain nodes, each a root of the scene."""
-        roots = []
-        for spec in nodes:
-            node: dict[str, Any] = {"name": spec.name}
-            mesh = self.mesh(spec.name, spec.parts)
-            if mesh is not None:
-                node["mesh"] = mesh
-            if any(spec.translation):
-                node["translation"] = [float(x) for x in spec.translation]
-            if spec.extras:
-                node["extras"] = spec.extras
-            roots.append(self.node(node))
-        return self.finish(roots, scene_name=scene_name)
-
     def _write_materials(self) -> None:
         """Materials with their textures; images embedded or referenced by URI, each once."""
         textures: list[dict[str, Any]] = []
