@@ -346,7 +346,8 @@ def parse_options(data: FractureOptions | dict[str, Any] | str | bytes | None) -
         return FractureOptions.model_validate(raw)
     except ValidationError as exc:
         errors = [
-            {"field": ".".join(str(p) for p in e["loc"]) or "(root)", "message": e["msg"]}
+            # a validator's own message without pydantic's "Value error, " in front of it
+            {"field": ".".join(str(p) for p in e["loc"]) or "(root)", "message": e["msg"].removeprefix("Value error, ")}
             for e in exc.errors(include_url=False)
         ]
         summary = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
