@@ -2,12 +2,6 @@
 # One image for both roles: `api` (default) or `worker` (see docker/entrypoint.sh).
 # Build from the repository root:  docker build -f docker/Dockerfile -t fracture .
 
-# --- the page's vendored three.js (service/web/install.sh needs node + npm) -----------------
-FROM node:20-bookworm-slim AS web
-WORKDIR /web
-COPY service/web/ ./
-RUN bash install.sh && rm -rf node_modules
-
 # --- Python dependencies and the package, into a virtual environment -----------------------
 FROM python:3.11-slim-bookworm AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -16,11 +10,11 @@ ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY fracture/ fracture/
+# service/web/vendor/ holds the page's pinned third-party modules (committed): no node needed
 COPY service/ service/
-COPY --from=web /web/vendor/ service/web/vendor/
 RUN pip install ".[scaleout]"
 
-# --- runtime: no compilers, no node, a non-root user ---------------------------------------
+# --- runtime: no compilers, a non-root user ---------------------------------------
 FROM python:3.11-slim-bookworm AS runtime
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin fracture \
  && mkdir -p /data /app/docker && chown fracture:fracture /data
