@@ -119,29 +119,45 @@ def clip_cells(
     return _assemble(surface, cells, planes, ext, caps, failed)
 
 
+#: candidate (triangle, cell) pairs box-tested at once
+_PAIR_BLOCK = 1 << 21
+
+
 def _pairs(positions: F64, welded: I64, band: I64, cells: list[Cell]) -> tuple[I64, I64]:
     """(triangle, cell) for every band triangle and every cell whose box its box meets."""
-    if len(band) == 0:
+    if len(band) == 0 or not cells:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     tri = positions[welded[band]]
     t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
-    # sorted by the box's low x: the triangles that can reach a cell start within the widest
+    c_lo = np.array([c.lo for c in cells])
+    c_hi = np.array([c.hi for c in cells])
+    # sorted by the box's low x, the triangles that can reach a cell start within the widest
     # triangle's width below the cell's low x and end at its high x
     order = np.argsort(t_lo[:, 0], kind="stable")
     lo_sorted = t_lo[order, 0]
     widest = float(np.max(t_hi[:, 0] - t_lo[:, 0]))
+    first = np.searchsorted(lo_sorted, c_lo[:, 0] - widest, side="left")
+    last = np.searchsorted(lo_sorted, c_hi[:, 0], side="right")
+    count = np.maximum(last - first, 0)
     out_t: list[I64] = []
     out_c: list[I64] = []
-    for k, cell in enumerate(cells):
-        c_lo, c_hi = cell.lo, cell.hi
-        a, b = np.searchsorted(lo_sorted, [c_lo[0] - widest, c_hi[0]], side="left")
-        b = np.searchsorted(lo_sorted, c_hi[0], side="right")
-        cand = order[a:b]
-        meets = np.all((t_hi[cand] >= c_lo) & (t_lo[cand] <= c_hi), axis=1)
-        sel = np.sort(cand[meets])
-        out_t.append(band[sel])
-        out_c.append(np.full(len(sel), k, dtype=np.int64))
-    return np.concatenate(out_t), np.concatenate(out_c)
+    block_start = 0
+    ends = np.cumsum(count)
+    while block_start < len(cells):
+        # cells in blocks of about _PAIR_BLOCK candidates, so memory stays bounded
+        base = ends[block_start - 1] if block_start else 0
+        block_end = max(int(np.searchsorted(ends, base + _PAIR_BLOCK, side="right")), block_start + 1)
+        ks = np.arange(block_start, block_end)
+        cell_of = np.repeat(ks, count[ks])
+        cand = order[np.repeat(first[ks], count[ks]) + ragged_arange(count[ks])]
+        meets = np.all((t_hi[cand] >= c_lo[cell_of]) & (t_lo[cand] <= c_hi[cell_of]), axis=1)
+        out_t.append(cand[meets])
+        out_c.append(cell_of[meets])
+        block_start = block_end
+    pair_t, pair_c = np.concatenate(out_t), np.concatenate(out_c)
+    # in (cell, triangle) order: the same pairs in the same order whatever the sort did
+    by = np.lexsort((pair_t, pair_c))
+    return band[pair_t[by]], pair_c[by]
 
 
 @dataclass
