@@ -1,11 +1,18 @@
-"""Convex Voronoi cells of the sites, bounded by guard sites around a box.
+"""Cells: what the cut takes. Convex Voronoi cells of the sites, bounded by guard sites around a box;
+and cells from a tiling (``tiling.py``: noisy Voronoi cells, slices, bricks), which may carry
+their own surface.
 
-One Qhull call for all cells. 26 guard sites far outside the box (around its
+One Qhull call for all Voronoi cells. 26 guard sites far outside the box (around its
 centre, on a slightly jittered 3×3×3 grid) bound every real cell; a cell may
 reach past the box, which changes nothing since the mesh lies inside it.
 (Mirroring every site across the box faces bounds the cells by the box
 exactly, but makes every pair of sites co-circular with its mirrors, and
 Qhull was 10× slower on that: 30 ms against 3.5 ms at 100 sites.)
+
+Every cell keeps one neighbour per plane. Where a face meets several cells across one plane
+(a brick's top meets two bricks), the plane is listed once per neighbour with that
+neighbour's polygon, and ``resolve_split_planes`` tells which a cut face lies on; the kernel
+keeps the polygons apart (each plane's triangles are one face id), so no cut face straddles two.
 """
 
 from __future__ import annotations
