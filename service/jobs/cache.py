@@ -1,9 +1,12 @@
 """Content-addressed blob cache: inputs and results stored by their sha256.
 
-Writes are atomic (temp file in the same directory tree, fsync, rename, fsync of the
-directory). Reads are verified: a blob whose bytes no longer hash to its name is discarded,
-never served. The total size is bounded with least-recently-used eviction; blobs that queued
-or running jobs still need are pinned.
+Writes are atomic (temp file in the same directory tree, rename). Inputs are also durable
+(fsync of the file and of the directory): they are the one copy. Results are not fsynced: they
+are made again from their input, and reads are verified, so a result a crash tore or lost is
+recomputed, never served (each fsync cost 4-8 ms on this machine's disk, five of them per job).
+A blob whose bytes no longer hash to its name is discarded, never served. The total size is
+bounded with least-recently-used eviction; blobs that queued or running jobs still need are
+pinned.
 """
 
 from __future__ import annotations
@@ -124,13 +127,15 @@ class LocalBlobStore:
         """A named temp file on the cache's filesystem (so that ``put_file`` is a rename)."""
         return cast(IO[bytes], tempfile.NamedTemporaryFile(dir=self.tmp_dir, prefix="up-", delete=False))
 
-    def put_file(self, path: Path, sha256: str) -> Blob:
-        """Move ``path`` (already fsynced, hashing to ``sha256``) into the cache."""
+    def put_file(self, path: Path, sha256: str, durable: bool = True) -> Blob:
+        """Move ``path`` (hashing to ``sha256``; fsynced already where ``durable``) into the cache;
+        ``durable``: the rename is made to last too (an input; a result can be made again)."""
         target = self.path_of(sha256)
         size = path.stat().st_size
         target.parent.mkdir(exist_ok=True)
         os.replace(path, target)
-        fsync_dir(target.parent)
+        if durable:
+            fsync_dir(target.parent)
         with self._lock:
             if sha256 in self._lru:
                 self.total_bytes -= self._lru[sha256]

@@ -252,7 +252,8 @@ class LocalBackend(JobCore):
         if current is not None and current.status == "running":
             if isinstance(outcome, TaskSucceeded):
                 for artifact in outcome.artifacts.values():
-                    self.local_blobs.put_file(Path(artifact.path), artifact.sha256)
+                    # a result is a cache entry: verified when served, made again if a crash lost it
+                    self.local_blobs.put_file(Path(artifact.path), artifact.sha256, durable=False)
                 result = outcome.job_result()
                 job, changed = self.states.update(
                     job_id, lambda j: core.succeeded(j, result) if j.status == "running" else None

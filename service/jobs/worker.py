@@ -143,11 +143,10 @@ class _Progress:
 
 
 def _write(out_dir: Path, name: str, data: bytes) -> Artifact:
+    # not fsynced: a result is made again from its input if a crash loses it (the cache verifies
+    # every blob it serves), and four fsyncs were most of what HTTP added to a small job
     path = out_dir / name
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+    path.write_bytes(data)
     return Artifact(str(path), hashlib.sha256(data).hexdigest(), len(data))
 
 
@@ -180,7 +179,7 @@ def run_task(
     report: ProgressSink | None = None,
     passthrough: tuple[type[BaseException], ...] = (),
 ) -> TaskOutcome:
-    """Run one job: the engine on the input blob, artifacts written (fsynced) into ``out_dir``.
+    """Run one job: the engine on the input blob, artifacts written into ``out_dir``.
 
     ``passthrough``: exceptions that are the caller's to handle, not the job's failure (Celery's
     soft time limit, raised inside the engine).
