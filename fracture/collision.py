@@ -372,14 +372,8 @@ class _Plan:
     area: F64  # (m,) and areas
     free: int  # how many picked directions fit beside the kept ones
     max_vertices: int
-
-    @property
-    def centre(self) -> F64:
-        return self.points.mean(axis=0)
-
-    @property
-    def extent(self) -> float:
-        return float(np.ptp(self.points, axis=0).max())
+    centre: F64  # the points' mean: inside their hull
+    extent: float
 
     def fallback(self) -> Hull:
         """Numerically unlucky (unbounded, degenerate, split corners): fewer directions, the axes to
@@ -414,7 +408,8 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
     if keep and len(unit):
         on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
-    return _Plan(points, kept, unit, area, planes - keep, max_vertices)
+    extent = float(np.ptp(points, axis=0).max())
+    return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
 
 
 #: corners of a halfspace intersection closer than this (× the extent) are one

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .interior import interior_corners
-from .io.glb import GlbBuilder, MeshPart, NodeSpec, material_json
+from .io.glb import GlbBuilder, MeshPart, NodeSpec, encode_shape, material_json
 from .metadata import PieceInfo
 from .model import F64, INTERIOR, Material, Piece, Surface
 from .options import FractureOptions
@@ -144,7 +144,7 @@ def build_outputs(
 def _body(info: PieceInfo) -> Body:
     """A piece's physics in its node's space (origin at its centroid): mass, inertia, hulls."""
     origin = np.asarray(info.centroid)
-    hulls = [(h.positions - origin, h.faces) for h in info.collider.hulls] if info.collider is not None else []
+    hulls = [encode_shape(h.positions - origin, h.faces) for h in info.collider.hulls] if info.collider else []
     return Body(info.mass, info.principal, hulls)
 
 

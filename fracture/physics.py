@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from .io.glb import GlbBuilder, NodeSpec
-from .model import F64, I64
+from .io.glb import GlbBuilder, NodeSpec, ShapeData
+from .model import F64
 
 KHR = "KHR_physics_rigid_bodies"
 OMI_BODY = "OMI_physics_body"
@@ -142,7 +142,7 @@ class Body:
 
     mass: float
     inertia: Principal
-    hulls: list[tuple[F64, I64]]  # each hull's positions (k, 3) and outward faces (m, 3)
+    hulls: list[ShapeData]  # each hull, encoded once for all the GLBs it goes into
 
 
 @dataclass
@@ -209,7 +209,7 @@ class _Writer:
             return
         self.bodies = True
         ext: dict[str, Any] = {"motion": motion(self.mode, body.mass, (0.0, 0.0, 0.0), body.inertia)}
-        colliders = [self._collider(f"{name}_hull_{k}", *hull) for k, hull in enumerate(body.hulls)]
+        colliders = [self._collider(f"{name}_hull_{k}", hull) for k, hull in enumerate(body.hulls)]
         node = self.builder.nodes[index]
         if len(colliders) == 1:
             ext["collider"] = colliders[0]
@@ -222,8 +222,8 @@ class _Writer:
             node["children"] = node.get("children", []) + children
         node.setdefault("extensions", {})[self.key] = ext
 
-    def _collider(self, name: str, positions: F64, faces: I64) -> dict[str, Any]:
-        mesh = self.builder.shape_mesh(name, positions, faces)
+    def _collider(self, name: str, hull: ShapeData) -> dict[str, Any]:
+        mesh = self.builder.shape_mesh(name, hull)
         if self.mode == "khr":
             # the geometry's node is in no scene: only this reference reaches its mesh, nothing draws it
             return {"geometry": {"convexHull": True, "node": self.builder.node({"name": name, "mesh": mesh})}}

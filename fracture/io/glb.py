@@ -30,6 +30,35 @@ class MeshPart:
     colors: F64 | None = None
 
 
+@dataclass(frozen=True)
+class ShapeData:
+    """A collision shape's triangles as a GLB stores them: float32 positions and their bounds,
+    unsigned indices."""
+
+    positions: bytes
+    count: int
+    lo: list[float]
+    hi: list[float]
+    indices: bytes
+    index_count: int
+    index_type: int  # 5123 (uint16) or 5125 (uint32)
+
+
+def encode_shape(positions: F64, faces: np.ndarray) -> ShapeData:
+    data32 = np.ascontiguousarray(positions, dtype="<f4")
+    flat = np.asarray(faces).reshape(-1)
+    big = bool(flat.size) and int(flat.max()) > 65535
+    return ShapeData(
+        data32.tobytes(),
+        len(data32),
+        data32.min(axis=0).astype(np.float64).tolist(),
+        data32.max(axis=0).astype(np.float64).tolist(),
+        flat.astype("<u4" if big else "<u2").tobytes(),
+        int(flat.size),
+        5125 if big else 5123,
+    )
+
+
 @dataclass
 class NodeSpec:
     name: str
@@ -117,14 +146,26 @@ class GlbBuilder:
         self.meshes.append({"name": name, "primitives": prims})
         return len(self.meshes) - 1
 
-    def shape_mesh(self, name: str, positions: F64, faces: np.ndarray) -> int:
+    def shape_mesh(self, name: str, shape: ShapeData) -> int:
         """A mesh of positions and triangles only (no normals, no material): a collision shape, which
-        only an extension references."""
-        prim = {
-            "attributes": {"POSITION": self._accessor(positions, "VEC3", bounds=True)},
-            "indices": self._accessor(faces, "SCALAR", indices=True),
-            "mode": 4,
+        only an extension references. Encoded once (``encode_shape``) for every GLB it goes into."""
+        position: dict[str, Any] = {
+            "bufferView": self._view(shape.positions, 34962),
+            "componentType": 5126,
+            "count": shape.count,
+            "type": "VEC3",
+            "min": shape.lo,
+            "max": shape.hi,
         }
+        index: dict[str, Any] = {
+            "bufferView": self._view(shape.indices, 34963),
+            "componentType": shape.index_type,
+            "count": shape.index_count,
+            "type": "SCALAR",
+        }
+        self.accessors.extend([position, index])
+        n = len(self.accessors)
+        prim = {"attributes": {"POSITION": n - 2}, "indices": n - 1, "mode": 4}
         self.meshes.append({"name": name, "primitives": [prim]})
         return len(self.meshes) - 1
 
