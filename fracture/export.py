@@ -119,7 +119,7 @@ def build_outputs(
             name=f"piece_{info.id:04d}",
             parts=parts,
             translation=tuple(surface.world(info.centroid)),  # type: ignore[arg-type]
-            extras={"piece": info.id, "volume": info.volume, "mass": info.mass},
+            extras={"piece": info.id, "volume": info.volume, "mass": info.mass, **_level_extras(info)},
         )
         own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)
         builder = GlbBuilder(
@@ -129,16 +129,45 @@ def build_outputs(
         scene_nodes.append(node)
     if options.output.scene:
         nodes = [
-            NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], nd.translation, nd.extras) for nd in scene_nodes
+            NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], _in_parent(nd, info, infos), nd.extras)
+            for nd, info in zip(scene_nodes, infos, strict=True)
         ]
         mats = _compact([nd.parts for nd in nodes], materials)
-        joints = _joints(infos, surface) if options.output.joints else None
-        files["scene.glb"] = write_glb(GlbBuilder(mats, surface.images, embed_images=True), nodes, bodies, mode, joints)
+        top = [info for info in infos if info.level == 1]
+        joints = _joints(top, surface) if options.output.joints else None
+        # levels: the scene's bodies (and joints) are the first level's; the pieces below ride in
+        # their parent's node (a loader would otherwise simulate every level at once, one inside the
+        # other); each piece's own GLB carries its body
+        scene_bodies = [body if info.level == 1 else None for body, info in zip(bodies, infos, strict=True)]
+        parents = [info.parent for info in infos] if len(top) < len(infos) else None
+        files["scene.glb"] = write_glb(
+            GlbBuilder(mats, surface.images, embed_images=True), nodes, scene_bodies, mode, joints, parents=parents
+        )
     if options.output.preview:
-        files["preview.png"] = preview(pieces, infos, surface, options)
+        # levels: the preview explodes the deepest level's pieces (the finest, covering the whole)
+        deepest = max((info.level for info in infos), default=1)
+        shown = [k for k, info in enumerate(infos) if info.level == deepest]
+        files["preview.png"] = preview([pieces[k] for k in shown], [infos[k] for k in shown], surface, options)
     # one line: json's C encoder does not indent, and its Python one took 20 ms for 100 pieces
     files["manifest.json"] = (json.dumps(manifest, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8")
     return files
+
+
+def _level_extras(info: PieceInfo) -> dict[str, Any]:
+    """A node's place in the chunk hierarchy (levels), in its extras: only where there are levels."""
+    if info.level == 1 and not info.children:
+        return {}
+    return {"level": info.level, "parent": info.parent}
+
+
+def _in_parent(node: NodeSpec, info: PieceInfo, infos: list[PieceInfo]) -> tuple[float, float, float]:
+    """A scene node's translation: its centroid, less its parent's (levels) so that nested nodes
+    land where their pieces are (world = the sum of the translations down to the node)."""
+    if info.parent is None:
+        return node.translation
+    x, y, z = info.centroid
+    px, py, pz = infos[info.parent].centroid
+    return (x - px, y - py, z - pz)
 
 
 def _body(info: PieceInfo) -> Body:

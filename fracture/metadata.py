@@ -36,6 +36,10 @@ class PieceInfo:
     collider: Collider | None = None
     #: (neighbour id, the bond seen from this piece) in engine coordinates, for the GLBs' joints
     bonds: list[tuple[int, Bond]] = field(default_factory=list)
+    #: the chunk hierarchy (levels.py): 1 for the first fracture, the id it was cut from, its pieces' ids
+    level: int = 1
+    parent: int | None = None
+    children: list[int] = field(default_factory=list)
 
     def physics(self) -> dict[str, Any]:
         """The manifest's physics fields of this piece (beside its mass and inertia tensor)."""

@@ -166,12 +166,16 @@ def write_glb(
     joints: list[Joint] | None = None,
     *,
     scene_name: str = "pieces",
+    parents: list[int | None] | None = None,
 ) -> bytes:
     """A GLB of the pieces' nodes (the scene's roots), each with its body as ``mode``'s extension,
-    and the bonds as joints when ``joints`` is given."""
+    and the bonds as joints when ``joints`` is given. ``parents`` (levels): the index of each
+    node's parent among ``nodes`` (an earlier one), or None for a root; a child's translation is
+    relative to its parent's."""
     writer = _Writer(builder, mode)
     roots = []
-    for spec, body in zip(nodes, bodies, strict=True):
+    written: list[int] = []  # levels: each spec's node (roots are the first level's)
+    for k, (spec, body) in enumerate(zip(nodes, bodies, strict=True)):
         node: dict[str, Any] = {"name": spec.name}
         mesh = builder.mesh(spec.name, spec.parts)
         if mesh is not None:
@@ -181,11 +185,17 @@ def write_glb(
         if spec.extras:
             node["extras"] = spec.extras
         index = builder.node(node)
-        roots.append(index)
+        written.append(index)
+        parent = parents[k] if parents is not None else None
+        if parent is None:
+            roots.append(index)
+        else:
+            above = builder.nodes[written[parent]]
+            above["children"] = above.get("children", []) + [index]
         if body is not None:
             writer.body(index, spec.name, body)
     for joint in joints or []:
-        roots.extend(writer.joint(roots[joint.a], roots[joint.b], joint))
+        roots.extend(writer.joint(written[joint.a], written[joint.b], joint))
     extensions, used = writer.document()
     return builder.finish(roots, scene_name=scene_name, extensions=extensions, extensions_used=used)
 

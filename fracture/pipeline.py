@@ -3,7 +3,9 @@
 load → validate → sites → cells → cut → cleanup → interior → metadata → collision → export
 
 Each stage is announced to ``progress`` as it starts, so a progress bar shows what runs. The
-interior attributes come after the clean-up: merging and simplifying change the cut faces.
+interior attributes come after the clean-up: merging and simplifying change the cut faces. The
+levels below the first (``levels``) are cut in the clean-up stage, each from the cleaned-up pieces
+of the level above (``levels.py``); the stages after it cover every level.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .interior import interior_corners
 from .io import load
+from .levels import check_levels, fill_interior, level_infos, split_levels
 from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
@@ -141,14 +144,19 @@ def compute(
         )
     progress("cleanup", 0.0)
     pieces, notes = clean_up(pieces, cells, solid, options)
-    notes = cell_notes + notes
+    # levels below the first (levels.py): each cleaned-up piece cut again, within this stage
+    tree = split_levels(pieces, surface, solid.volume, options, saved, limits, lambda f: progress("cleanup", f))
+    notes = cell_notes + notes + tree.notes
     progress("interior", 0.0)
     smooth = any(c.noisy for c in cells)  # noisy cracks: normals follow the displaced surface
     for piece in pieces:
         piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale, smooth)
+    fill_interior(tree, options.interior.uv_scale, smooth)
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)
     attach_bonds(infos, pieces, extent, surface.world)
+    infos = level_infos(tree, infos, options.density, extent, surface.world)
+    pieces = tree.pieces  # every level's, in id order
     progress("collision", 0.0)
     budget = limits.collision_seconds if limits is not None else None
     colliders, more = collision_shapes(pieces, options.collision, seed=options.seed, budget_seconds=budget)
@@ -183,7 +191,8 @@ def clean_up(
 
 def manifest_of(result: Fracture, options: FractureOptions, source_format: str) -> dict[str, Any]:
     s = result.surface
-    total = float(sum(i.volume for i in result.infos))
+    # every level's pieces sum to the input: the totals are the first level's (``pieces``: all levels')
+    total = float(sum(i.volume for i in result.infos if i.level == 1))
     world = s.world  # the engine works about ``s.origin``; the manifest is in world units
 
     return {
@@ -227,6 +236,9 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
                 "interior_area": i.interior_area,
                 "triangles": i.triangles,
                 "neighbours": i.neighbours,
+                "level": i.level,
+                "parent": i.parent,
+                "children": i.children,
                 **i.physics(),
             }
             for i in result.infos
@@ -249,6 +261,7 @@ def fracture(
     report = progress or _noop
     opts = parse_options(options)
     limits = limits or Limits()
+    check_levels(opts, limits, patterns)  # too many pieces over all levels: refused before any work
     report("load", 0.0)
     asset = load_asset(source, limits)
     report("validate", 0.0)

@@ -37,6 +37,8 @@ class Limits:
     #: seconds a job may spend on convex decomposition (``collision.mode = "decompose"``); when they
     #: run out the remaining pieces keep a single hull. None: no limit
     collision_seconds: float | None = None
+    #: pieces a job may make over all its fracture levels (``levels``; levels.py): each is a GLB
+    max_pieces_total: int = 5000
 
 
 @dataclass
