@@ -19,7 +19,7 @@ that says what is wrong, and a ``details`` dict with the counts behind it.
     │       ├── NonManifoldError   edges shared by more than two faces
     │       ├── InsideOutError     negative volume (inverted winding)
     │       ├── ZeroVolumeError    flat or empty solid
-    │       └── SelfIntersectingError repair's hole fills would cross the mesh's own surface
+    │       └── SelfIntersectingError the surface crosses itself (or repair's fills would cross it)
     └── EngineError                our fault: a geometry kernel failure
 """
 
@@ -95,7 +95,8 @@ class ZeroVolumeError(MeshError):
 
 
 class SelfIntersectingError(MeshError):
-    """Repair closed the holes, but the fills cross the mesh's own surface: no exact solid to cut."""
+    """The surface passes through itself (as loaded, or where repair's fills would cross it) in a
+    way that is neither resolved nor small enough to leave out: no exact solid to cut."""
 
     code = "mesh-self-intersecting"
 

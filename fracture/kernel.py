@@ -95,6 +95,11 @@ def union(solids: Sequence[m3d.Manifold], what: str) -> m3d.Manifold:
     return checked(m3d.Manifold.batch_boolean(list(solids), m3d.OpType.Add), what)
 
 
+def subtract(solid: m3d.Manifold, cutters: Sequence[m3d.Manifold], what: str) -> m3d.Manifold:
+    """``solid`` less every one of ``cutters``."""
+    return checked(m3d.Manifold.batch_boolean([solid, *cutters], m3d.OpType.Subtract), what)
+
+
 def compose(solids: Sequence[m3d.Manifold]) -> m3d.Manifold:
     """Disjoint solids as one manifold (no boolean: they must not overlap)."""
     return solids[0] if len(solids) == 1 else m3d.Manifold.compose(list(solids))

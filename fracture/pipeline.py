@@ -33,6 +33,7 @@ from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
 from .repair import repair as repair_surface
+from .selfcrossing import resolve_crossings
 from .sites import SavedPatterns, make_cells, make_sites
 from .tolerances import TOL
 from .validate import Limits, check, to_surface, topology, unite_bodies
@@ -107,12 +108,13 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
         if not (topo.closed and topo.misoriented_edges == 0 and topo.volume > 0):
             surface = repair_surface(surface)  # unites overlapping bodies too
             check(surface, limits)
-            return surface
+            return resolve_crossings(surface)
     topo = check(surface, limits)
     if topo.bodies > 1:
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)
-    return surface
+    # a surface that crosses itself would give pieces that overlap where it does
+    return resolve_crossings(surface)
 
 
 def compute(

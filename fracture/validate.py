@@ -355,17 +355,17 @@ def unite_bodies(surface: Surface) -> Surface:
     materials = np.unique(surface.face_material)
     first_id = kernel.reserve_ids(len(materials))
     run_material = {first_id + k: int(m) for k, m in enumerate(materials)}
-    solids = [_body_manifold(surface, f, materials, first_id) for f in bodies]
+    solids = [body_manifold(surface, f, materials, first_id) for f in bodies]
     volumes = [s.volume() for s in solids]
     union = kernel.union(solids, "uniting the bodies")
     total = float(sum(volumes))
     if abs(total - union.volume()) <= 1e-12 * total:
         return surface  # they touch at most: nothing counts twice
-    united = _read_surface(union, surface, run_material)
+    united = read_surface(union, surface, run_material)
     if not _clean(united):
         # slivers whose corners weld onto each other in a way dropping them does not fix
         extent = float(np.ptp(pos, axis=0).max())
-        united = _read_surface(union.simplify(4 * TOL.weld * extent), surface, run_material)
+        united = read_surface(union.simplify(4 * TOL.weld * extent), surface, run_material)
         if not _clean(united):
             surface.notes.append(f"{n_bodies} closed bodies overlap; their union is not clean, cut as they are")
             return surface
@@ -389,8 +389,13 @@ def _clean(surface: Surface) -> bool:
     return t.closed and t.misoriented_edges == 0 and t.volume > 0
 
 
-def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) -> kernel.Manifold:
-    """One closed body as a manifold: attributes as properties, one run (and original id) per material."""
+def body_manifold(
+    surface: Surface, faces: I64, materials: I64, first_id: int, *, face_ids: bool = False
+) -> kernel.Manifold:
+    """One closed body as a manifold: attributes as properties, one run (and original id) per material.
+
+    ``face_ids``: each triangle keeps its index in ``surface`` as its face id, which the kernel's
+    results report for every triangle (and it then keeps coplanar neighbours apart)."""
     faces = faces[np.argsort(surface.face_material[faces], kind="stable")]
     mat = surface.face_material[faces]
     tri = surface.faces[faces]
@@ -414,10 +419,13 @@ def _body_manifold(surface: Surface, faces: I64, materials: I64, first_id: int) 
         merge_to=target[merge_from],
         run_index=starts,
         run_ids=ids,
+        face_id=faces if face_ids else None,
     )
 
 
-def _read_surface(union: kernel.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
+def read_surface(union: kernel.Manifold, like: Surface, run_material: dict[int, int]) -> Surface:
+    """A kernel result as a surface with ``like``'s materials and images, welded by position (a
+    float32 input's new vertices snapped to float32 first)."""
     mesh = kernel.read(union)
     props, faces = mesh_arrays(mesh)
     face_material, _ = run_faces(mesh, run_material, unknown=-1)

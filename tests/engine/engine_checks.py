@@ -15,7 +15,32 @@ from engine_util import (
     winding_number,
 )
 
+import fracture
+
 INTERIOR = "interior"
+
+
+def check_union_volume(result: fracture.FractureResult) -> None:
+    """The pieces do not overlap: the sum of their volumes equals the volume of their union, both as
+    the geometry kernel (manifold3d) computes them, to 1e-9. (The engine's float64 pieces: the
+    float32 GLBs round each piece about its own centroid, so neighbours' shared faces part by ~1e-8.
+    The kernel's volumes: it collapses slivers as it reads a mesh, which moved SheenChair's largest
+    piece by 2e-6 of its volume.)"""
+    import manifold3d as m3d
+
+    assert result.fracture is not None
+    solids, total = [], 0.0
+    for piece in result.fracture.pieces:
+        # seam copies welded by exact position (the pieces' topology, as an importer sees it)
+        _, first, inverse = np.unique(piece.positions, axis=0, return_index=True, return_inverse=True)
+        positions, faces = piece.positions[first], inverse.reshape(-1)[piece.faces]
+        solid = m3d.Manifold(m3d.Mesh64(vert_properties=positions, tri_verts=faces.astype(np.uint64)))
+        assert solid.status() == m3d.Error.NoError, (piece.cell, solid.status())
+        assert abs(solid.volume() - volume(positions, faces)) <= 1e-5 * abs(solid.volume()), piece.cell
+        total += solid.volume()
+        solids.append(solid)
+    union = m3d.Manifold.batch_boolean(solids, m3d.OpType.Add).volume()
+    assert abs(total - union) <= 1e-9 * abs(total), (total, union, (total - union) / total)
 
 
 def check_closed_pieces(unz: Unzipped) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from engine_checks import check_closed_pieces, check_pieces_disjoint
+from engine_checks import check_closed_pieces, check_pieces_disjoint, check_union_volume
 from engine_util import run
 
 
@@ -24,6 +24,7 @@ def test_overlapping_closed_bodies_are_cut_as_their_union(repair: bool) -> None:
     assert abs(result.manifest["totals"]["volume"] - union_volume) < 1e-9
     assert any("united 2 closed bodies" in n for n in result.manifest["notes"])
     check_closed_pieces(unz)
+    check_union_volume(result)
     assert check_pieces_disjoint(unz, np.random.default_rng(0), count=1000) > 0
 
 
@@ -38,6 +39,7 @@ def test_a_cavity_stays_hollow(repair: bool) -> None:
     assert abs(result.manifest["totals"]["volume"] - expected) < 1e-9
     assert not any("united" in n for n in result.manifest["notes"])
     check_closed_pieces(unz)
+    check_union_volume(result)
 
 
 def test_bodies_apart_are_left_as_they_are() -> None:
@@ -47,3 +49,4 @@ def test_bodies_apart_are_left_as_they_are() -> None:
     assert abs(result.manifest["totals"]["volume"] - 2.0) < 1e-9
     assert not any("united" in n for n in result.manifest["notes"])
     check_closed_pieces(unz)
+    check_union_volume(result)

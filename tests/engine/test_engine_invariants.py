@@ -1,5 +1,6 @@
 """SPEC.md's invariants on generated meshes and closed Khronos assets, with hypothesis over
-seeds and piece counts: closed manifold pieces, volume conservation, no overlap, pieces in
+seeds and piece counts: closed manifold pieces, volume conservation, no overlap (sampled, and
+the pieces' volumes adding up to their union's), pieces in
 their cells, symmetric neighbours, flat interior normals, exterior UVs preserved."""
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from engine_checks import (
     check_interior_normals,
     check_neighbours,
     check_no_overlap,
+    check_union_volume,
     check_volume_sum,
     check_within_cells,
 )
@@ -45,6 +47,7 @@ def check_all(name: str, seed: int, pieces: int) -> None:
     check_contact_area_sum(unz)
     check_interior_normals(unz)
     check_no_overlap(unz, ref, rng)
+    check_union_volume(result)
     if name in WITH_UVS:
         check_exterior_uvs(unz, ref, rng)
     # every site yields at least one piece: uniform sites lie inside the volume

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from engine_checks import check_closed_pieces, check_pieces_disjoint
+from engine_checks import check_closed_pieces, check_pieces_disjoint, check_union_volume
 from engine_util import FAST_OUTPUT, KHRONOS, unzip_result, volume
 
 import fracture
@@ -31,14 +31,21 @@ SLOW = {"MetalRoughSpheresNoTextures.glb"}  # ~1M triangles, ~35 s alone on 2 co
 #: and leaves out the bodies that still cross (DamagedHelmet 6 holding 2 % of the volume, BrainStem 2
 #: holding 2 %; at most 5 % may go). Before, both were cut as self-intersecting solids: DamagedHelmet's
 #: union failed and its bodies were cut overlapping, BrainStem's volumes missed by 1.4e-5.
-OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "BrainStem.glb", "DamagedHelmet.glb"}
+OVERLAPPING_BODIES = {"WaterBottle/WaterBottle.gltf", "GlassVaseFlowers.glb", "BrainStem.glb"}
 #: what the sweep expects to be rejected, and with what. ToyCar: its own surface passes through some
 #: holes of its main bodies, so repair's fills cross it (8 of 65 filled holes, 1118 intersecting
 #: triangle pairs, in bodies holding 99 % of the volume; no fill in the rim's plane avoids it). The
 #: self-intersecting solid could not be cut exactly (volumes missed by 2e-5 relative, some pieces not
 #: closed), so repair rejects it with the counts.
+#: DamagedHelmet and GlamVelvetSofa: closed (after repair), but their main body passes through
+#: itself (9 and 37 intersecting triangle pairs, in bodies holding 81 % and 100 % of the volume);
+#: neither the kernel's union of the body with itself nor a local refill makes it a solid that
+#: crosses nowhere, so they are refused rather than cut into pieces that overlap there. (Duck's
+#: 2 and SheenChair's 1 are resolved: by the union, and by a refill moving 6e-7 of the volume.)
 REJECTED = {
     "BoxAnimated.glb": "NotClosedError",
+    "DamagedHelmet.glb": "SelfIntersectingError",
+    "GlamVelvetSofa.glb": "SelfIntersectingError",
     "MeshPrimitiveModes.gltf": "ZeroVolumeError",
     "ToyCar/ToyCar.gltf": "SelfIntersectingError",
     "Triangle.gltf": "ZeroVolumeError",
@@ -71,12 +78,15 @@ def test_khronos_asset_fractures_or_is_rejected(name: str) -> None:
         assert type(exc).__name__ == REJECTED[name], exc.message
         if isinstance(exc, SelfIntersectingError):
             d = exc.details
-            assert 0 < d["crossing_holes"] <= d["filled_holes"] and d["intersecting_pairs"] > 0, d
+            assert d["intersecting_pairs"] > 0, d
+            if "crossing_holes" in d:  # repair's fills cross the surface (else the surface itself does)
+                assert 0 < d["crossing_holes"] <= d["filled_holes"], d
             assert f"{d['intersecting_pairs']} intersecting triangle pair" in exc.message
         return
     assert name not in REJECTED, f"{name} used to be rejected with {REJECTED[name]}"
     unz = unzip_result(result.zip_bytes())
     check_closed_pieces(unz)
+    check_union_volume(result)
     m = result.manifest
     v_in = m["input"]["volume"]
     assert v_in > 0
