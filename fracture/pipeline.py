@@ -91,7 +91,7 @@ def load_asset(source: Source, limits: Limits) -> Asset:
             source_format="trimesh",
         )
     else:
-        asset = load(source, max_triangles=limits.max_triangles)
+        asset = load(source, max_triangles=limits.max_triangles, max_nodes=limits.max_nodes)
     if asset.triangle_count > limits.max_triangles:
         raise TooLargeError(
             f"mesh has {asset.triangle_count} triangles; the limit is {limits.max_triangles}",
@@ -174,9 +174,13 @@ def clean_up(
     notes: list[str] = []
     if options.min_piece_volume > 0:
         before = len(pieces)
+        smallest = min((p.volume for p in pieces), default=0.0) / solid.volume
         pieces = merge_small(pieces, {c.index: c for c in cells}, solid, options.min_piece_volume * solid.volume)
         if len(pieces) < before:
-            notes.append(f"merged {before - len(pieces)} pieces under min_piece_volume into neighbours")
+            notes.append(
+                f"merged {before - len(pieces)} pieces under min_piece_volume ({options.min_piece_volume:g} of the "
+                f"volume; the smallest held {smallest:.2g}) into neighbours"
+            )
     if options.simplify is not None:
         kept = 0
         for k, p in enumerate(pieces):

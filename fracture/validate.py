@@ -34,6 +34,9 @@ class Limits:
     """Resource limits the caller (the service) imposes on one job."""
 
     max_triangles: int = 2_000_000
+    #: nodes a glTF may hold, and times its nodes and GPU instances may place a mesh: each costs
+    #: the loader work however small its mesh (700,000 one-triangle nodes, 15 MB, took a minute)
+    max_nodes: int = 100_000
     #: seconds a job may spend on convex decomposition (``collision.mode = "decompose"``); when they
     #: run out the remaining pieces keep a single hull. None: no limit
     collision_seconds: float | None = None

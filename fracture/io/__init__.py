@@ -55,11 +55,18 @@ def sniff_format(data: bytes) -> str | None:
 _OBJ_KEYWORDS = {"#", "v", "vt", "vn", "vp", "f", "o", "g", "s", "l", "p", "mtllib", "usemtl", "usemap"}
 
 
-def load(source: str | Path | bytes, *, name: str | None = None, max_triangles: int | None = None) -> Asset:
+def load(
+    source: str | Path | bytes,
+    *,
+    name: str | None = None,
+    max_triangles: int | None = None,
+    max_nodes: int | None = None,
+) -> Asset:
     """Load an asset from a path or from bytes; ``name`` is only used in messages.
 
     ``max_triangles``: a glTF whose node instances hold more triangles raises
-    ``TooLargeError`` while it is read, before they are all in memory."""
+    ``TooLargeError`` while it is read, before they are all in memory; ``max_nodes``: so does
+    one with more nodes, or more placements of meshes, counted from its JSON."""
     resolve = None
     if isinstance(source, str | Path):
         path = Path(source)
@@ -86,16 +93,16 @@ def load(source: str | Path | bytes, *, name: str | None = None, max_triangles: 
             name=name,
         )
     if fmt in ("glb", "gltf"):
-        asset = load_gltf(data, resolve, is_glb=fmt == "glb", max_triangles=max_triangles)
+        asset = load_gltf(data, resolve, is_glb=fmt == "glb", max_triangles=max_triangles, max_nodes=max_nodes)
     elif fmt == "zip":
-        asset = _load_zip(data, max_triangles)
+        asset = _load_zip(data, max_triangles, max_nodes)
     else:
         asset = load_with_trimesh(data, fmt)
     asset.source_format = fmt
     return asset
 
 
-def _load_zip(data: bytes, max_triangles: int | None = None) -> Asset:
+def _load_zip(data: bytes, max_triangles: int | None = None, max_nodes: int | None = None) -> Asset:
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         infos = [i for i in archive.infolist() if not i.is_dir()]
@@ -120,7 +127,7 @@ def _load_zip(data: bytes, max_triangles: int | None = None) -> Asset:
             raise UnreadableFileError(f"file referenced by the glTF is not in the zip: {uri}")
         return _member(archive, info)
 
-    return load_gltf(_member(archive, names[main]), resolve, max_triangles=max_triangles)
+    return load_gltf(_member(archive, names[main]), resolve, max_triangles=max_triangles, max_nodes=max_nodes)
 
 
 def _member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> bytes:

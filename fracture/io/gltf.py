@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from ..errors import NoMeshError, TooLargeError, UnreadableFileError, UnsupportedFeatureError
 from ..model import F64, Asset, Image, Material, Primitive
@@ -41,6 +42,17 @@ _MAX_UNBACKED_VALUES = 1 << 25
 Resolver = Callable[[str], bytes]
 
 
+class _Local(NamedTuple):
+    """One triangle primitive of a mesh as the file stores it, before any node places it."""
+
+    positions: F64
+    faces: npt.NDArray[np.int64]
+    normals: F64 | None
+    uvs: F64 | None
+    colors: F64 | None
+    material: int | None
+
+
 class _Layout(NamedTuple):
     acc: dict[str, Any]
     ctype: int
@@ -53,8 +65,8 @@ class _Layout(NamedTuple):
     stride: int
 
 
-def split_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
-    """The JSON document and the BIN chunk of a GLB container."""
+def split_glb(data: bytes, max_nodes: int | None = None) -> tuple[dict[str, Any], bytes]:
+    """The JSON document and the BIN chunk of a GLB container (``max_nodes``: see ``_parse_json``)."""
     if len(data) < 20:
         raise UnreadableFileError(f"GLB file is truncated: {len(data)} bytes, a header needs 20")
     magic, version, length = struct.unpack_from("<4sII", data, 0)
@@ -77,7 +89,7 @@ def split_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
         if end > length:
             raise UnreadableFileError(f"GLB chunk at byte {offset} runs past the end of the file")
         if chunk_type == _CHUNK_JSON and doc is None:
-            doc = _parse_json(data[start:end])
+            doc = _parse_json(data[start:end], max_nodes)
         elif chunk_type == _CHUNK_BIN and not binary:
             binary = data[start:end]
         offset = end
@@ -86,7 +98,14 @@ def split_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
     return doc, binary
 
 
-def _parse_json(raw: bytes) -> dict[str, Any]:
+def _parse_json(raw: bytes, max_nodes: int | None = None) -> dict[str, Any]:
+    """The glTF JSON document; with ``max_nodes``, a document whose top-level ``nodes`` array holds
+    more raises ``TooLargeError`` before it is parsed (Python's parser takes seconds on the 15 MB of
+    700,000 nodes; counting them in the bytes, tens of milliseconds)."""
+    if max_nodes is not None and len(raw) > 16 * max_nodes:  # smaller ones parse fast and are counted after
+        count = _count_nodes(raw)
+        if count is not None and count > max_nodes:
+            raise TooLargeError(f"the file has {count} nodes; the limit is {max_nodes}", nodes=count, limit=max_nodes)
     try:
         doc = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
@@ -97,23 +116,68 @@ def _parse_json(raw: bytes) -> dict[str, Any]:
     return doc
 
 
+def _count_nodes(raw: bytes) -> int | None:
+    """The number of elements of the document's top-level ``nodes`` array, read from the JSON text
+    without parsing it (None when there is none to be found): brackets outside strings give each
+    byte its depth; the array's elements are the objects it opens one level down."""
+    text = np.frombuffer(raw, dtype=np.uint8)
+    is_quote = text == ord('"')
+    if b"\\" in raw:
+        # a quote is escaped by an odd run of backslashes before it
+        quote = np.flatnonzero(is_quote)
+        slash = text == ord("\\")
+        last_other = np.maximum.accumulate(np.where(slash, -1, np.arange(len(text), dtype=np.int64)))
+        run = quote - 1 - last_other[np.maximum(quote - 1, 0)]
+        run[quote == 0] = 0
+        is_quote = np.zeros(len(text), dtype=bool)
+        is_quote[quote[run % 2 == 0]] = True
+    # a byte is in a string when an odd number of (unescaped) quotes come before it; quotes themselves
+    # are never brackets
+    inside = (np.cumsum(is_quote, dtype=np.uint8) - is_quote) & 1
+    step = np.zeros(len(text), dtype=np.int8)
+    step[(text == ord("{")) | (text == ord("["))] = 1
+    step[(text == ord("}")) | (text == ord("]"))] = -1
+    step[inside.astype(bool)] = 0
+    depth = np.cumsum(step, dtype=np.int32)  # depth after each byte
+    key = b'"nodes"'
+    at = raw.find(key)
+    while at >= 0:
+        if depth[at] == 1 and not inside[at]:
+            rest = raw[at + len(key) :].lstrip()
+            if rest[:1] == b":" and rest[1:].lstrip()[:1] == b"[":
+                start = len(raw) - len(rest[1:].lstrip())  # the array's "["
+                ends = np.flatnonzero(depth[start:] < 2)
+                end = start + int(ends[0]) if len(ends) else len(raw)
+                span = slice(start + 1, end)
+                return int(((text[span] == ord("{")) & (depth[span] == 3) & (inside[span] == 0)).sum())
+        at = raw.find(key, at + 1)
+    return None
+
+
 def load_gltf(
-    data: bytes, resolve: Resolver | None = None, *, is_glb: bool | None = None, max_triangles: int | None = None
+    data: bytes,
+    resolve: Resolver | None = None,
+    *,
+    is_glb: bool | None = None,
+    max_triangles: int | None = None,
+    max_nodes: int | None = None,
 ) -> Asset:
     """Read a GLB or .gltf document. ``resolve`` maps a relative URI to its bytes.
 
     ``max_triangles``: the triangles of every node and GPU instance are counted from the
     JSON first, and more raise ``TooLargeError`` before any mesh is read (a small file can
-    instance one mesh a million times).
+    instance one mesh a million times). ``max_nodes``: so are the document's nodes (before they
+    are walked) and the placements of meshes by nodes and GPU instances. Each mesh is read once
+    and all its placements are transformed together.
     """
     if is_glb is None:
         is_glb = data[:4] == GLB_MAGIC
     if is_glb:
-        doc, binary = split_glb(data)
+        doc, binary = split_glb(data, max_nodes)
     else:
-        doc, binary = _parse_json(data), b""
+        doc, binary = _parse_json(data, max_nodes), b""
     try:
-        return _Reader(doc, binary, resolve, max_triangles).read()
+        return _Reader(doc, binary, resolve, max_triangles, max_nodes).read()
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         # A structurally broken document: name what we tripped over, never a traceback.
         raise UnreadableFileError(f"glTF document is inconsistent: {type(exc).__name__}: {exc}") from None
@@ -132,6 +196,21 @@ def _quat_matrix(q: Any) -> F64:
     )
 
 
+def trs_matrices(t: F64, r: F64, s: F64) -> F64:
+    """(k, 4, 4) ``trs_matrix`` of each row of translations (k, 3), quaternions (k, 4) and scales (k, 3)."""
+    x, y, z, w = (np.asarray(r, dtype=np.float64)[:, i] for i in range(4))
+    n = x * x + y * y + z * z + w * w
+    q = np.where(n > 0, 2.0 / np.where(n > 0, n, 1.0), 0.0)
+    m = np.zeros((len(x), 4, 4))
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = 1 - q * (y * y + z * z), q * (x * y - z * w), q * (x * z + y * w)
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = q * (x * y + z * w), 1 - q * (x * x + z * z), q * (y * z - x * w)
+    m[:, 2, 0], m[:, 2, 1], m[:, 2, 2] = q * (x * z - y * w), q * (y * z + x * w), 1 - q * (x * x + y * y)
+    m[:, :3, :3] *= np.asarray(s, dtype=np.float64)[:, None, :]
+    m[:, :3, 3] = t
+    m[:, 3, 3] = 1.0
+    return m
+
+
 def trs_matrix(t: Any = (0, 0, 0), r: Any = (0, 0, 0, 1), s: Any = (1, 1, 1)) -> F64:
     m = np.eye(4)
     m[:3, :3] = _quat_matrix(r) * np.asarray(s, dtype=np.float64)[None, :]
@@ -141,13 +220,20 @@ def trs_matrix(t: Any = (0, 0, 0), r: Any = (0, 0, 0, 1), s: Any = (1, 1, 1)) ->
 
 class _Reader:
     def __init__(
-        self, doc: dict[str, Any], binary: bytes, resolve: Resolver | None, max_triangles: int | None = None
+        self,
+        doc: dict[str, Any],
+        binary: bytes,
+        resolve: Resolver | None,
+        max_triangles: int | None = None,
+        max_nodes: int | None = None,
     ) -> None:
         self.doc = doc
         self.glb_binary = binary
         self.resolve = resolve
         self.max_triangles = max_triangles
+        self.max_nodes = max_nodes
         self._buffers: dict[int, bytes] = {}
+        self._local: dict[int, list[_Local]] = {}
         self.notes: list[str] = []
 
     def entry(self, kind: str, ref: Any, what: str) -> dict[str, Any]:
@@ -306,9 +392,25 @@ class _Reader:
                 f"this file uses {what} ({name}), which the engine cannot decode; export it without compression",
                 extension=name,
             )
+        nodes = doc.get("nodes", [])
+        if self.max_nodes is not None and isinstance(nodes, list) and len(nodes) > self.max_nodes:
+            # counted before the walk: a 15 MB file of 700,000 one-triangle nodes took a worker a minute
+            raise TooLargeError(
+                f"the file has {len(nodes)} nodes; the limit is {self.max_nodes}",
+                nodes=len(nodes),
+                limit=self.max_nodes,
+            )
         images = self.read_images()
         materials = self.read_materials()
         placed = list(self.walk())
+        if self.max_nodes is not None:
+            count = sum(self.instance_count(node) for _, node, _, _ in placed)
+            if count > self.max_nodes:
+                raise TooLargeError(
+                    f"the file places meshes {count} times (nodes and GPU instances); the limit is {self.max_nodes}",
+                    instances=count,
+                    limit=self.max_nodes,
+                )
         if self.max_triangles is not None:
             # counted from the JSON first: a small file can instance one mesh a million times
             per_mesh = functools.cache(self.mesh_triangles)  # 10,000 nodes may place one mesh
@@ -319,13 +421,23 @@ class _Reader:
                     triangles=total,
                     limit=self.max_triangles,
                 )
-        primitives: list[Primitive] = []
-        instances = 0
-        for _, node, mesh, world in placed:
-            for m in self.instance_matrices(node, world):
-                before = len(primitives)
-                primitives.extend(self.read_mesh(mesh, m))
-                instances += len(primitives) > before
+        # every placement of a mesh is transformed in one batch, then laid out in the file's order
+        matrices = [self.instance_matrices(node, world) for _, node, _, world in placed]
+        by_mesh: dict[int, list[int]] = {}
+        for k, (_, _, mesh, _) in enumerate(placed):
+            by_mesh.setdefault(mesh, []).append(k)
+        placed_prims: list[list[list[Primitive]]] = [[] for _ in placed]  # placement, instance, primitive
+        for mesh, ks in by_mesh.items():
+            local = self.local_mesh(mesh)
+            stack = np.concatenate([matrices[k] for k in ks])
+            per_local = [self.place(lp, stack) for lp in local]
+            start = 0
+            for k in ks:
+                count = len(matrices[k])
+                placed_prims[k] = [[prims[start + i] for prims in per_local] for i in range(count)]
+                start += count
+        primitives = [p for per_node in placed_prims for per_instance in per_node for p in per_instance]
+        instances = sum(1 for per_node in placed_prims for per_instance in per_node if per_instance)
         if not primitives:
             raise NoMeshError(
                 "the file holds no triangle geometry" + (f" ({'; '.join(self.notes)})" if self.notes else "")
@@ -388,25 +500,26 @@ class _Reader:
             total += n // 3 if mode == 4 else max(n - 2, 0)
         return total
 
-    def instance_matrices(self, node: dict[str, Any], world: F64) -> list[F64]:
+    def instance_matrices(self, node: dict[str, Any], world: F64) -> F64:
+        """(k, 4, 4): the world matrix of each GPU instance of the node (just ``world`` without any)."""
         ext = node.get("extensions", {}).get("EXT_mesh_gpu_instancing")
         if not ext:
-            return [world]
+            return world[None]
         attrs = ext.get("attributes", {})
         arrays = {k: self.accessor(_index(v, f"instancing {k}")) for k, v in attrs.items() if k in _INSTANCE_ATTRIBUTES}
         if not arrays:
-            return [world]
+            return world[None]
         count = min(len(a) for a in arrays.values())
-        t = arrays.get("TRANSLATION", np.zeros((count, 3)))
-        r = arrays.get("ROTATION", np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)))
-        s = arrays.get("SCALE", np.ones((count, 3)))
-        return [world @ trs_matrix(t[i], r[i], s[i]) for i in range(count)]
+        t = arrays.get("TRANSLATION", np.zeros((count, 3)))[:count]
+        r = arrays.get("ROTATION", np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)))[:count]
+        s = arrays.get("SCALE", np.ones((count, 3)))[:count]
+        return np.matmul(world[None], trs_matrices(t, r, s))
 
-    def read_mesh(self, mesh_index: int, matrix: F64) -> list[Primitive]:
-        out: list[Primitive] = []
-        linear = matrix[:3, :3]
-        normal_matrix = np.linalg.inv(linear).T if abs(np.linalg.det(linear)) > 1e-300 else linear
-        flip = np.linalg.det(linear) < 0
+    def local_mesh(self, mesh_index: int) -> list[_Local]:
+        """The mesh's triangle primitives as stored (read once however many nodes place it)."""
+        if mesh_index in self._local:
+            return self._local[mesh_index]
+        out: list[_Local] = []
         for p_index, prim in enumerate(self.entry("meshes", mesh_index, f"mesh {mesh_index}").get("primitives", [])):
             where = f"mesh {mesh_index} primitive {p_index}"
             if not isinstance(prim, dict):
@@ -440,20 +553,43 @@ class _Reader:
             if len(faces) == 0:
                 self.notes.append(f"{where} skipped: no triangles")
                 continue
-            world_pos = pos @ linear.T + matrix[:3, 3]
             normals = uvs = colors = None
             if (nrm := self.attribute(attrs, "NORMAL", 3, n, where)) is not None:
-                nrm = nrm[:, :3] @ normal_matrix.T
-                length = np.linalg.norm(nrm, axis=1, keepdims=True)
-                normals = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0)
+                normals = nrm[:, :3]
             if (uv := self.attribute(attrs, "TEXCOORD_0", 2, n, where)) is not None:
                 uvs = uv[:, :2]
             if (col := self.attribute(attrs, "COLOR_0", 3, n, where)) is not None:
                 colors = np.hstack([col[:, :3], col[:, 3:4] if col.shape[1] == 4 else np.ones((len(col), 1))])
-            if flip:
-                faces = faces[:, ::-1].copy()
-            out.append(Primitive(world_pos, faces, normals, uvs, colors, self.material_of(prim, where)))
+            out.append(_Local(pos, faces, normals, uvs, colors, self.material_of(prim, where)))
+        self._local[mesh_index] = out
         return out
+
+    def place(self, local: _Local, matrices: F64) -> list[Primitive]:
+        """The primitive placed by each of ``matrices`` (k, 4, 4), in world space (all at once)."""
+        linear = matrices[:, :3, :3]
+        det = np.linalg.det(linear)
+        invertible = np.abs(det) > 1e-300
+        normal_matrix = linear.copy()
+        if invertible.any():
+            normal_matrix[invertible] = np.linalg.inv(linear[invertible]).transpose(0, 2, 1)
+        world = np.matmul(local.positions[None], linear.transpose(0, 2, 1)) + matrices[:, None, :3, 3]
+        normals = None
+        if local.normals is not None:
+            nrm = np.matmul(local.normals[None], normal_matrix.transpose(0, 2, 1))
+            length = np.linalg.norm(nrm, axis=2, keepdims=True)
+            normals = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0)
+        flipped = local.faces[:, ::-1].copy()
+        return [
+            Primitive(
+                world[k],
+                flipped if det[k] < 0 else local.faces,
+                None if normals is None else normals[k],
+                local.uvs,
+                local.colors,
+                local.material,
+            )
+            for k in range(len(matrices))
+        ]
 
     def attribute(self, attrs: dict[str, Any], name: str, width: int, n: int, where: str) -> F64 | None:
         """An optional vertex attribute, or None with a note when the file's is unusable: the
