@@ -43,7 +43,9 @@ def load_with_trimesh(data: bytes, fmt: str) -> Asset:
             raise UnreadableFileError(
                 f"{fmt.upper()} face refers to vertex {bad}, but the file has {n} vertices", vertex=bad, vertices=n
             )
-        if "vertex_normals" in g._cache or fmt == "obj" and g.vertex_normals is not None:
+        # only normals the file has: asking trimesh for ``vertex_normals`` otherwise computes them from
+        # the faces, warning on coordinates past float range (the engine makes its own, quietly)
+        if "vertex_normals" in g._cache:
             prim.normals = np.asarray(g.vertex_normals, dtype=np.float64)
         visual = g.visual
         if isinstance(visual, trimesh.visual.TextureVisuals):

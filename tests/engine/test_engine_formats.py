@@ -105,3 +105,28 @@ def test_instances_are_kept() -> None:
     # every instance's triangles are there, not just the first mesh's
     assert report["triangles"] % report["instances"] == 0
     assert report["triangles"] > len(doc["meshes"]) * 12
+
+
+@pytest.mark.parametrize(
+    "coordinate",
+    ["1e200", "inf", "1e-320"],  # past float range once multiplied, infinite, subnormal
+)
+def test_an_obj_without_normals_loads_quietly(coordinate: str) -> None:
+    """``fracture info`` printed numpy's RuntimeWarnings: the loader asked trimesh for normals the
+    OBJ does not have, which it computes from the faces (overflowing on such coordinates)."""
+    import contextlib
+    import warnings
+
+    obj = f"v 0 0 0\nv {coordinate} 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n".encode()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        asset = fracture.io.load(obj)
+        assert asset.primitives[0].normals is None
+        with contextlib.suppress(fracture.errors.NonFiniteError):  # refused, quietly
+            fracture.inspect(obj)
+
+
+def test_an_obj_keeps_the_normals_it_has() -> None:
+    obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\n"
+    normals = fracture.io.load(obj).primitives[0].normals
+    assert normals is not None and np.allclose(normals, [[0, 0, 1]] * 3)
