@@ -3,9 +3,9 @@
 Usage: python bench/bench_physics.py [--reps N] [--quick] [--skip-decompose]
 
 1. ``hull`` against ``none`` on the 20k-triangle sphere into 100 pieces, the whole job in process
-   (load to zip bytes, scene and preview included): runs alternate between the two so that a busy
-   machine slows both alike; the ratio is of their medians. Also against ``output.physics: none``
-   (no extension at all), and the same for ``omi`` with joints.
+   (load to zip bytes, scene and preview included): runs alternate between the variants, each
+   round in another order, so that a busy machine slows all alike; the ratio is of their medians.
+   Also against ``output.physics: none`` (no extension at all), and ``omi`` with joints.
 2. ``decompose`` (CoACD) on the engine benchmark's meshes and on three Khronos assets: the whole job
    against the same job with ``hull``, how many pieces were concave, how many hulls they became,
    and the seconds per decomposed piece (what ``Limits.collision_seconds`` budgets).
@@ -14,6 +14,7 @@ Usage: python bench/bench_physics.py [--reps N] [--quick] [--skip-decompose]
 from __future__ import annotations
 
 import argparse
+import gc
 import statistics
 import sys
 import time
@@ -60,9 +61,12 @@ def hull_overhead(reps: int) -> None:
         _job(sphere, options)
     walls: dict[str, list[float]] = {name: [] for name in variants}
     cpus: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(reps):
-        for name, options in variants.items():
-            wall, cpu = _job_times(sphere, options)
+    names = list(variants)
+    for rep in range(reps):
+        # each round in another order: the first job of a round is the slow one on a busy machine
+        for name in names[rep % len(names) :] + names[: rep % len(names)]:
+            gc.collect()
+            wall, cpu = _job_times(sphere, variants[name])
             walls[name].append(wall)
             cpus[name].append(cpu)
     wall_m = {name: statistics.median(t) for name, t in walls.items()}

@@ -189,7 +189,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     positions = np.concatenate([p.positions for p in pieces])
     faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
-    weld = _weld(positions, np.repeat(np.arange(len(pieces)), n_verts))
+    owner = np.repeat(np.arange(len(pieces)), n_verts)
+    weld = _weld(positions, owner)
     tri = positions[faces]
     doubled = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 × area × unit normal
     length = np.linalg.norm(doubled, axis=1)
@@ -199,7 +200,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     area = 0.5 * length
     normals = np.concatenate([p.face_normal for p in pieces])
     pins = _pins(normals[cut], area[cut], face_piece[cut], len(pieces))
-    distinct = np.bincount(np.repeat(np.arange(len(pieces)), n_verts)[np.unique(weld)], minlength=len(pieces))
+    # a piece's distinct positions: its vertices that are their own class's first
+    distinct = np.bincount(owner[weld == np.arange(len(weld))], minlength=len(pieces))
     shapes = []
     for k, piece in enumerate(pieces):
         if convex[k]:
@@ -234,35 +236,64 @@ def _convex(
     positions: F64, faces: I64, weld: I64, unit: F64, vert_start: I64, n_verts: I64, n_faces: I64
 ) -> np.ndarray:
     """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
-    the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin (a
-    closed two-manifold after welding; anything else counts as concave and gets its hull built)."""
+    the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin running
+    the other way (a closed, consistently wound two-manifold after welding; anything else counts as
+    concave and gets its hull built)."""
     welded = weld[faces]
     head = welded.reshape(-1)
     tail = welded[:, [1, 2, 0]].reshape(-1)
     far = faces[:, [2, 0, 1]].reshape(-1)  # the corner across from each edge, in its own face
     n = len(positions)
-    by_key, keys = stable_order(head * n + tail)
-    by_twin, twin_keys = stable_order(tail * n + head)
-    edge_piece = np.repeat(np.repeat(np.arange(len(n_faces)), n_faces), 3)
-    if np.array_equal(keys, twin_keys) and not np.any(keys[1:] == keys[:-1]):
-        twin = np.empty(len(keys), dtype=np.int64)
-        twin[by_twin] = by_key  # the k-th smallest key's reverse is the k-th smallest reverse key
-        paired = np.ones(len(keys), dtype=bool)
-    else:  # some edge lacks its twin or has several: their pieces count as concave
-        want = tail * n + head
-        at = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
-        twin = by_key[at]
-        repeated = np.zeros(len(keys), dtype=bool)
-        same = keys[1:] == keys[:-1]
-        repeated[by_key[1:][same]] = True
-        repeated[by_key[:-1][same]] = True
-        paired = (keys[at] == want) & ~repeated & ~repeated[twin]
+    face_piece = np.repeat(np.arange(len(n_faces)), n_faces)
+    # one sort by the undirected edge: an edge and its twin land side by side
+    order, keys = stable_order(np.minimum(head, tail) * n + np.maximum(head, tail))
+    first, second = order[0::2], order[1::2]
+    paired = (
+        len(order) % 2 == 0
+        and bool(np.array_equal(keys[0::2], keys[1::2]))
+        and not bool(np.any(keys[2::2] == keys[1:-1:2]))
+        and bool(np.array_equal(head[first], tail[second]))
+    )
+    if not paired:
+        return _convex_slow(positions, faces, head, tail, far, unit, vert_start, face_piece, len(n_faces))
+    twin = np.empty(len(order), dtype=np.int64)
+    twin[first], twin[second] = second, first
     # the far corners' heights over each face's plane, the three of a face at once
     offset = np.einsum("ij,ij->i", unit, positions[faces[:, 0]])
     rise = np.einsum("fj,fkj->fk", unit, positions[far[twin]].reshape(-1, 3, 3)) - offset[:, None]
     size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
-    bad = ~paired | (rise.reshape(-1) > 1e-9 * size[edge_piece])
-    return (n_faces > 0) & (np.bincount(edge_piece, weights=bad, minlength=len(n_faces)) == 0)
+    bad = (rise > 1e-9 * size[face_piece][:, None]).any(axis=1)
+    return (n_faces > 0) & (np.bincount(face_piece, weights=bad, minlength=len(n_faces)) == 0)
+
+
+def _convex_slow(
+    positions: F64,
+    faces: I64,
+    head: I64,
+    tail: I64,
+    far: I64,
+    unit: F64,
+    vert_start: I64,
+    face_piece: I64,
+    n_pieces: int,
+) -> np.ndarray:
+    """``_convex`` when some edge has no twin, several, or one running the same way: each edge's
+    twin looked up, the pieces of the unpaired ones concave."""
+    n = len(positions)
+    by_key, keys = stable_order(head * n + tail)
+    want = tail * n + head
+    at = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+    twin = by_key[at]
+    repeated = np.zeros(len(keys), dtype=bool)
+    same = keys[1:] == keys[:-1]
+    repeated[by_key[1:][same]] = True
+    repeated[by_key[:-1][same]] = True
+    paired = (keys[at] == want) & ~repeated & ~repeated[twin]
+    offset = np.einsum("ij,ij->i", unit, positions[faces[:, 0]])
+    rise = np.einsum("fj,fkj->fk", unit, positions[far[twin]].reshape(-1, 3, 3)) - offset[:, None]
+    size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
+    bad = (~paired.reshape(-1, 3) | (rise > 1e-9 * size[face_piece][:, None])).any(axis=1)
+    return np.bincount(face_piece, weights=bad, minlength=n_pieces) == 0
 
 
 def _separating(pieces: list[Piece], shapes: list[PieceShape]) -> list[F64]:
