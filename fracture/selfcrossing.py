@@ -31,11 +31,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from . import kernel
 from .crossings import crossing_pairs
 from .errors import SelfIntersectingError
-from .geometry import volume
+from .geometry import edge_key, volume
 from .holes import boundary_loops, dominant, flat_fill
 from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Surface
@@ -47,7 +48,8 @@ from .validate import body_manifold, face_bodies, label_groups, topology, weld_b
 SELF_CROSSING_SHARE = 0.05
 #: a local refill of a fold may move at most this share of the volume
 REFILL_SHARE = 0.01
-#: bodies of more faces are not united with themselves (DamagedHelmet's 7k take the kernel 1.4 s)
+#: faces (all bodies together) the kernel may unite with themselves: a union of two coincident
+#: copies is slow (DamagedHelmet's 7k took 1.4 s); beyond it bodies go straight to the refill
 _SELF_UNION_FACES = 20_000
 #: rings of triangles around a fold taken out with it, tried in turn
 _REFILL_RINGS = (0, 1, 2, 3)
@@ -84,10 +86,14 @@ def _fix_folds(surface: Surface, pairs: I64, notes: list[str]) -> Surface:
     total = abs(volume(surface.positions[surface.weld], surface.faces))
     drop = np.zeros(len(surface.faces), dtype=bool)
     additions: list[_Addition] = []
+    budget = _SELF_UNION_FACES  # faces the kernel may unite with themselves, all bodies together
     for body in np.unique(labels[pairs[same, 0]]):
         faces = np.flatnonzero(labels == body)
         mine = same & (labels[pairs[:, 0]] == body)
-        fixed, how = _self_union(surface, faces), "replaced by its union with itself"
+        fixed, how = None, "replaced by its union with itself"
+        if len(faces) <= budget:
+            budget -= len(faces)
+            fixed = _self_union(surface, faces)
         if fixed is None:
             fixed, how = (
                 _refill(surface, faces, np.unique(pairs[mine]), REFILL_SHARE * total),
@@ -221,10 +227,7 @@ def _kernel_solid(surface: Surface, parts: list[I64]) -> tuple[list[kernel.Manif
 
 def _self_union(surface: Surface, faces: I64) -> tuple[npt.NDArray[np.bool_], _Addition] | None:
     """The surface with the body ``faces`` replaced by the kernel's union of it with itself, where
-    that is sound (tried on bodies of at most ``_SELF_UNION_FACES``: the kernel's union of two
-    coincident copies is slow)."""
-    if len(faces) > _SELF_UNION_FACES:
-        return None
+    that is sound."""
     try:
         (solid,), run_material = _kernel_solid(surface, [faces])
         union = kernel.union([solid, solid], "uniting a body with itself")
@@ -234,11 +237,28 @@ def _self_union(surface: Surface, faces: I64) -> tuple[npt.NDArray[np.bool_], _A
     if len(body.faces) == 0:
         return None
     body = _apart(_without_specks(body))
-    if not _sound(body):
+    if not _sound(body) or not _far_apart(body):
         return None
     drop = np.zeros(len(surface.faces), dtype=bool)
     drop[faces] = True
     return drop, _Addition.of(body, len(surface.positions))
+
+
+def _far_apart(body: Surface) -> bool:
+    """Whether no two vertices that share no edge lie within ``_PINCH_STEP / 4`` (× the extent) of
+    each other: closer ones could be joined when the pieces are written in float32 (SheenChair's
+    union left such a pair, and a piece came out with edges of four faces)."""
+    welded = body.welded_faces()
+    reps = np.unique(welded)
+    extent = float(np.ptp(body.positions[reps], axis=0).max())
+    close = cKDTree(body.positions[reps]).query_pairs(0.25 * _PINCH_STEP * extent, output_type="ndarray")
+    if len(close) == 0:
+        return True
+    n = int(reps.max()) + 1
+    a, b = reps[close[:, 0]], reps[close[:, 1]]
+    edges = welded[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    joined = np.isin(edge_key(a, b, n), edge_key(edges[:, 0], edges[:, 1], n))
+    return bool(joined.all())
 
 
 def _without_specks(body: Surface) -> Surface:
@@ -433,7 +453,7 @@ def _unite(surface: Surface, labels: I64, group: I64) -> tuple[npt.NDArray[np.bo
     if len(body.faces) == 0:
         return None
     body = _apart(body)
-    if not _sound(body):
+    if not _sound(body) or not _far_apart(body):
         return None
     return np.isin(labels, group), _Addition.of(body, len(surface.positions))
 
