@@ -18,6 +18,9 @@ returned untouched. Otherwise, in this order:
 4. Bodies that still cross are left out, smallest first, while together they hold at most
    ``SELF_CROSSING_SHARE`` of the volume (noted); otherwise the input is refused with
    ``SelfIntersectingError`` and the counts.
+5. Where a cavity is among the bodies, a body that lies inside solid material (or in the open
+   inside a cavity's cavity) counts its region twice without crossing anything: it is left out
+   (``_drop_nested``; without cavities ``unite_bodies`` has already united such bodies).
 
 A surface that leaves this module is closed and no two of its triangles cross, so every region
 inside it is counted once, and the pieces the cut makes of it cannot overlap.
@@ -64,9 +67,10 @@ _PINCH_STEP = 1e-6
 def resolve_crossings(surface: Surface) -> Surface:
     """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``."""
     pairs = crossing_pairs(surface.positions, surface.welded_faces())
-    if len(pairs) == 0:
-        return surface
     notes: list[str] = []
+    if len(pairs) == 0:
+        nested = _drop_nested(surface, notes)
+        return replace(nested, notes=[*nested.notes, *notes]) if nested is not surface else surface
     for step in (_fix_folds, _fix_bodies):
         fixed = step(surface, pairs, notes)
         if fixed is not surface:
@@ -76,7 +80,66 @@ def resolve_crossings(surface: Surface) -> Surface:
                 break
     if len(pairs):
         surface = _leave_out(surface, pairs, notes)
+    surface = _drop_nested(surface, notes)
     return replace(surface, notes=[*surface.notes, *notes])
+
+
+def _drop_nested(surface: Surface, notes: list[str]) -> Surface:
+    """Step 5, for bodies that cross nowhere but lie inside one another where one of them is a
+    cavity (``unite_bodies`` unites outward bodies only: a union would fill the cavity in).
+
+    The solid is where the bodies wind at least once about a point. A body that crosses no other
+    lies wholly inside or outside each other one, so the others wind a fixed number of times w
+    about it; its surface bounds the solid only if it faces out with w = 0 (a body in the open,
+    or in a cavity) or faces in with w = 1 (a cavity in solid material). Any other body (a ball in
+    the wall of a hollow box) lies inside solid material or in the open and is left out, noted."""
+    welded = surface.welded_faces()
+    labels = face_bodies(welded)
+    n = int(labels.max()) + 1 if len(labels) else 0
+    if n < 2:
+        return surface
+    parts = label_groups(labels, n)
+    signed = np.array([volume(surface.positions, welded[f]) for f in parts])
+    if not (signed < 0).any():
+        return surface
+    tri = surface.positions[welded]
+    winding = np.array([_winding_about(tri, labels, b, parts[b]) for b in range(n)])
+    bounds = ((signed > 0) & (winding == 0)) | ((signed < 0) & (winding == 1))
+    if bounds.all():
+        return surface
+    gone = int((~bounds).sum())
+    share = float(np.abs(signed[~bounds]).sum() / signed.sum())
+    notes.append(
+        f"left out {gone} of {n} closed bodies that add nothing to the solid (they lie inside solid "
+        f"material, as a ball in the wall of a hollow box): the pieces would have counted their {share:.2g} "
+        "of the volume twice"
+    )
+    return _without(surface, ~bounds[labels])[0]
+
+
+def _winding_about(tri: F64, labels: I64, body: int, faces: I64) -> int:
+    """How many times the other bodies wind about body ``body``: the signed count of their faces a
+    ray up from a point of it passes (a face facing up counts 1, down -1), the majority of three
+    points (the centroids of its largest faces, off any other face's edge in the view from below)."""
+    others = labels != body
+    other = tri[others]
+    area = np.linalg.norm(np.cross(tri[faces, 1] - tri[faces, 0], tri[faces, 2] - tri[faces, 0]), axis=1)
+    votes = []
+    for f in faces[np.argsort(-area, kind="stable")[:3]]:
+        q = tri[f].mean(axis=0)
+        a, b, c = other[:, 0, :2] - q[:2], other[:, 1, :2] - q[:2], other[:, 2, :2] - q[:2]
+        s1 = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        s2 = b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0]
+        s3 = c[:, 0] * a[:, 1] - c[:, 1] * a[:, 0]
+        over = ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
+        hit = np.flatnonzero(over)
+        t = other[hit]
+        normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        # the height of each face above q (plane through its first corner)
+        z = t[:, 0, 2] - (normal[:, 0] * (q[0] - t[:, 0, 0]) + normal[:, 1] * (q[1] - t[:, 0, 1])) / normal[:, 2]
+        above = z > q[2]
+        votes.append(int(np.sign(normal[above, 2]).sum()))
+    return max(set(votes), key=votes.count)
 
 
 def _fix_folds(surface: Surface, pairs: I64, notes: list[str]) -> Surface:

@@ -222,3 +222,18 @@ def _volume_inside_box(sphere: trimesh.Trimesh) -> float:
     )
     box = m3d.Manifold.cube([2.0, 2.0, 2.0], center=True)
     return float((s ^ box).volume())
+
+
+def test_a_solid_inside_the_wall_of_a_hollow_box_is_counted_once() -> None:
+    """No triangle crosses, but the ball lies in solid material next to a cavity: ``unite_bodies``
+    leaves bodies with a cavity among them as they are, and the ball's region would count twice."""
+    box = trimesh.creation.box((4.0, 4.0, 4.0))
+    cavity = trimesh.creation.icosphere(2, radius=0.8).apply_translation((-1.0, 0.0, 0.0))
+    cavity.invert()
+    ball = trimesh.creation.icosphere(2, radius=0.6).apply_translation((1.2, 0.5, 0.3))
+    result, unz = run(trimesh.util.concatenate([box, cavity, ball]), pieces=6, seed=1)
+    m = result.manifest
+    assert abs(m["input"]["volume"] - (box.volume + cavity.volume)) <= 1e-9 * box.volume  # the ball adds nothing
+    assert any("add nothing to the solid" in n for n in m["notes"]), m["notes"]
+    check_closed_pieces(unz)
+    check_union_volume(result)
