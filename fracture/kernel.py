@@ -155,3 +155,16 @@ def run_faces(
 def bounding_box(manifold: m3d.Manifold) -> tuple[F64, F64]:
     box = np.asarray(manifold.bounding_box(), dtype=np.float64)
     return box[:3], box[3:]
+
+
+def region(contours: Sequence[F64]) -> m3d.CrossSection:
+    """A planar region from closed contours (each (k, 2), either winding, filled where their winding
+    is not zero; levels.py: a piece's part of a crack). Clipper2 keeps coordinates to about 1e-8:
+    give them at unit scale."""
+    return m3d.CrossSection([np.ascontiguousarray(c, dtype=np.float64) for c in contours], m3d.FillRule.NonZero)
+
+
+def overlap(a: m3d.CrossSection, b: m3d.CrossSection) -> list[F64]:
+    """The contours (each (k, 2)) of the intersection of two regions: outer loops counter-clockwise,
+    holes clockwise; none when they do not overlap."""
+    return [np.asarray(c, dtype=np.float64) for c in (a ^ b).to_polygons()]

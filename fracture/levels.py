@@ -24,10 +24,16 @@ Which crack a face lies on
 Bonds
     Siblings touch across the cracks of their own level: the contact graph of the first level
     (``metadata.bonds``), given only those faces. Children of two different parents touch across
-    the parents' crack, which each side cut into its own children: there the contact is the overlap
-    of the two sides' crack triangles, clipped against each other in the crack's plane
-    (``_cross_bonds``). With ``gap = 0`` every crack face of a piece faces one of its level, so the
-    contact areas of a piece add up to its interior area, as on the first level.
+    the parents' crack, which each side cut into its own children, each triangulating it its own
+    way: there the contact is the overlap of the two sides' parts of the crack (``_cross_bonds``).
+    On a flat crack each child's part is a region of the crack's plane, its outline chained from its
+    triangles' edges, and two children's contact is the intersection of their regions (Clipper2,
+    through ``kernel.overlap``: the two sides' thin fan triangles overlap pairwise by the ten
+    thousands, their outlines once). On a noisy crack the triangles are clipped pairwise in the
+    crack's mean plane, each overlap measured on its own triangle's slope. With ``gap = 0`` every
+    crack face of a piece faces one of its level, so the contact areas of a piece add up to its
+    interior area, as on the first level (to about 1e-8: Clipper2 keeps coordinates to 1e-8 of the
+    contact's size).
 
 Ids
     Level 1 first (as without levels), then level 2: the children of piece 0 in the cut's order,
@@ -52,23 +58,27 @@ What else applies per level
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from . import kernel
 from .cells import BOX_FACE
 from .cleanup import collapse_slivers, merge_small
+from .collision import Collider, collision_shapes
 from .cut import build_solid, cut
 from .errors import OptionsError
-from .geometry import cross
+from .geometry import cross, exact_classes
 from .inside import InsideTest
 from .interior import tangent_frame
 from .metadata import Bond, PieceInfo, bonds, piece_infos
 from .model import F64, I64, INTERIOR, Piece, Surface
 from .noise import crack_normals
 from .options import (
+    CollisionOptions,
     ExplicitSites,
     FractureOptions,
     ImpactSites,
@@ -142,6 +152,12 @@ class Hierarchy:
     top: list[Piece]
     levels: list[Level] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    top_noisy: bool = False  # the first level's cracks are noisy
+
+    @property
+    def noisy_levels(self) -> frozenset[int]:
+        """The levels whose cracks are noisy (smooth normals, curved contacts)."""
+        return frozenset(([1] if self.top_noisy else []) + [lv.number for lv in self.levels if lv.smooth])
 
     @property
     def pieces(self) -> list[Piece]:
@@ -209,10 +225,13 @@ def split_levels(
     saved: SavedPatterns | None = None,
     limits: Limits | None = None,
     progress: Callable[[float], None] | None = None,
+    *,
+    top_noisy: bool = False,
 ) -> Hierarchy:
     """Every level of ``options.levels`` below the first-level pieces ``top`` (cleaned up), each
-    piece cut again; ``volume``: the input's (``min_piece_volume`` is a fraction of it)."""
-    tree = Hierarchy(top)
+    piece cut again; ``volume``: the input's (``min_piece_volume`` is a fraction of it);
+    ``top_noisy``: the first level's cracks are noisy."""
+    tree = Hierarchy(top, top_noisy=top_noisy)
     if not options.levels:
         return tree
     limit = (limits or Limits()).max_pieces_total
@@ -495,15 +514,37 @@ def interior_corners(
     return normals, np.stack([u, v], axis=2)
 
 
-def fill_interior(tree: Hierarchy, uv_scale: float, top_noisy: bool) -> None:
-    """The interior normals and UVs of every piece below the first level (``top_noisy``: the first
-    level's cracks are noisy)."""
-    noisy = {1} if top_noisy else set()
+def fill_interior(tree: Hierarchy, uv_scale: float) -> None:
+    """The interior normals and UVs of every piece below the first level."""
+    noisy = tree.noisy_levels
     for lv in tree.levels:
-        if lv.smooth:
-            noisy.add(lv.number)
         for piece, cracks in zip(lv.pieces, lv.cracks, strict=True):
-            piece.interior_normals, piece.interior_uvs = interior_corners(piece, cracks, uv_scale, frozenset(noisy))
+            piece.interior_normals, piece.interior_uvs = interior_corners(piece, cracks, uv_scale, noisy)
+
+
+# ---------------------------------------------------------------------------------- collision
+
+
+def level_colliders(
+    tree: Hierarchy,
+    options: CollisionOptions,
+    *,
+    seed: int = 0,
+    budget_seconds: float | None = None,
+    clock: Callable[[], float] = time.monotonic,
+) -> tuple[list[Collider], list[str]]:
+    """``collision.collision_shapes`` level by level, in id order, under one time budget: each
+    level's cells are numbered on their own, and pieces of one cell are islands (kept apart by
+    planes between them) only within their level."""
+    colliders: list[Collider] = []
+    notes: list[str] = []
+    deadline = None if budget_seconds is None else clock() + budget_seconds
+    for pieces in [tree.top] + [lv.pieces for lv in tree.levels]:
+        left = None if deadline is None else max(0.0, deadline - clock())
+        found, more = collision_shapes(pieces, options, seed=seed, budget_seconds=left, clock=clock)
+        colliders += found
+        notes += more
+    return colliders, notes
 
 
 # ---------------------------------------------------------------------------------- metadata
@@ -528,7 +569,7 @@ def level_infos(
             infos[info.parent].children.append(info.id)
         infos.extend(new)
         found = dict(_sibling_bonds(lv, extent))
-        found.update(_cross_bonds(lv, infos, extent))
+        found.update(_cross_bonds(lv, infos, extent, tree.noisy_levels))
         for (a, b), bond in sorted(found.items()):
             new[a].bonds.append((lv.first_id + b, bond))
             new[b].bonds.append((lv.first_id + a, bond.reversed()))
@@ -558,11 +599,16 @@ def _ancestry(infos: list[PieceInfo], pid: int) -> list[int]:
     return chain[::-1]
 
 
-def _cross_bonds(lv: Level, infos: list[PieceInfo], extent: float) -> dict[tuple[int, int], Bond]:
+def _cross_bonds(
+    lv: Level, infos: list[PieceInfo], extent: float, noisy: frozenset[int]
+) -> dict[tuple[int, int], Bond]:
     """Bonds between children of bonded parents, across the parents' crack: the overlap of both
-    sides' crack triangles in the crack's plane, by the level's piece index."""
+    sides' crack faces in the crack's plane, by the level's piece index. A flat crack's sides are
+    regions of the plane (``_region_bonds``); a noisy one's are compared triangle by triangle
+    (``_overlap_bonds``), each overlap measured on its own triangle's slope."""
     # per bond: side A's triangles and owners, side B's, the parents' bond normal and centroid
-    pair_rows: list[tuple[F64, I64, F64, I64, F64, F64]] = []
+    flat_rows: list[tuple[F64, I64, F64, I64, F64, F64]] = []
+    noisy_rows: list[tuple[F64, I64, F64, I64, F64, F64]] = []
     for p in sorted({pid for pid in lv.parents}):
         for q, bond in infos[p].bonds:
             if q < p or not infos[q].children:
@@ -573,10 +619,12 @@ def _cross_bonds(lv: Level, infos: list[PieceInfo], extent: float) -> dict[tuple
             side_a = _crack_triangles(lv, infos[p].children, d + 1, cell_p, cell_q)
             side_b = _crack_triangles(lv, infos[q].children, d + 1, cell_q, cell_p)
             if side_a[0].size and side_b[0].size:
-                pair_rows.append((*side_a, *side_b, np.asarray(bond.normal), np.asarray(bond.centroid)))
-    if not pair_rows:
-        return {}
-    return _overlap_bonds(pair_rows, extent)
+                rows = noisy_rows if d + 1 in noisy else flat_rows
+                rows.append((*side_a, *side_b, np.asarray(bond.normal), np.asarray(bond.centroid)))
+    found = _region_bonds(flat_rows) if flat_rows else {}
+    if noisy_rows:
+        found.update(_overlap_bonds(noisy_rows, extent))
+    return found
 
 
 def _crack_triangles(lv: Level, children: list[int], crack_level: int, own: int, across: int) -> tuple[F64, I64]:
@@ -598,6 +646,155 @@ def _crack_triangles(lv: Level, children: list[int], crack_level: int, own: int,
     if not tris:
         return np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64)
     return np.concatenate(tris), np.concatenate(owners)
+
+
+def _region_bonds(rows: list[Any]) -> dict[tuple[int, int], Bond]:
+    """Contacts across flat cracks: each child's part of the crack as a region of its plane (the
+    union of its triangles there), the contact of two children the intersection of their regions
+    (``kernel.overlap``), its area and centroid measured from its contours and the centroid put
+    back on the crack's plane; the normal is the first side's, from the lower index to the higher."""
+    out: dict[tuple[int, int], Bond] = {}
+    for ta, oa, tb, ob, normal, origin in rows:
+        n = normal / max(float(np.linalg.norm(normal)), 1e-300)
+        t1, t2 = (t[0] for t in tangent_frame(n[None, :]))
+        pa, pb = _project(ta, origin, t1, t2), _project(tb, origin, t1, t2)
+        both = np.concatenate([pa.reshape(-1, 2), pb.reshape(-1, 2)])
+        # at unit scale: the regions keep their coordinates to about 1e-8 of it
+        mid = 0.5 * (both.min(axis=0) + both.max(axis=0))
+        scale = max(float(np.ptp(both, axis=0).max()), 1e-300)
+        side_a = _regions((pa - mid) / scale, ta, oa)
+        side_b = _regions((pb - mid) / scale, tb, ob)
+        for i, (region_a, lo_a, hi_a, unit, corner, area_a) in side_a.items():
+            for j, (region_b, lo_b, hi_b, _, _, area_b) in side_b.items():
+                if np.any(lo_a > hi_b) or np.any(lo_b > hi_a):
+                    continue
+                contours = kernel.overlap(region_a, region_b)
+                if not contours:
+                    continue
+                area2, centre2 = _contour_measures(contours)
+                if area2 <= _OVERLAP_FLOOR * min(area_a, area_b):
+                    continue
+                if not _in_contours(centre2, contours):  # a contact in several parts, or bent
+                    centre2 = _point_in(contours, centre2)
+                u, v = mid + scale * centre2
+                at = origin + u * t1 + v * t2
+                slope = float(unit @ n)
+                at = at + float(unit @ (corner - at)) / slope * n
+                lo, hi = min(i, j), max(i, j)
+                nx, ny, nz = (float(x) for x in (unit if i == lo else -unit))
+                cx, cy, cz = (float(x) for x in at)
+                out[(lo, hi)] = Bond(area2 * scale * scale / abs(slope), (nx, ny, nz), (cx, cy, cz))
+    return out
+
+
+def _regions(tri2: F64, tri3: F64, owner: I64) -> dict[int, tuple[Any, F64, F64, F64, F64, float]]:
+    """Per child (level index): its crack triangles' region of the plane, its box, the unit normal
+    of its faces there, one corner on them (3D) and its area (plane units)."""
+    out: dict[int, tuple[Any, F64, F64, F64, F64, float]] = {}
+    outlines = _outlines(tri2, tri3, owner)
+    for k in np.unique(owner).tolist():
+        sel = owner == k
+        t2, t3 = tri2[sel], tri3[sel]
+        geo = cross(t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]).sum(axis=0)
+        unit = geo / max(float(np.linalg.norm(geo)), 1e-300)
+        d1, d2 = t2[:, 1] - t2[:, 0], t2[:, 2] - t2[:, 0]
+        area = 0.5 * float(np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]).sum())
+        flat = t2.reshape(-1, 2)
+        contours = outlines.get(k) or list(t2)
+        out[k] = (kernel.region(contours), flat.min(axis=0), flat.max(axis=0), unit, t3[0, 0], area)
+    return out
+
+
+def _outlines(tri2: F64, tri3: F64, owner: I64) -> dict[int, list[F64]]:
+    """Per child: the closed contours (plane coordinates) that bound its patch of consistently
+    wound triangles (2D (k, 3, 2), 3D (k, 3, 3)), so that its region costs Clipper the outline and
+    not a union of every triangle. The outline is the edges without a twin (corners one by their
+    3D position within the child), each corner with one edge out; its loops are the cycles of that
+    successor, found for every child at once by pointer jumping. A child whose outline pinches (a
+    corner with two edges out) or does not close is left out: its triangles stand for it."""
+    rows = np.hstack([tri3.reshape(-1, 3), np.repeat(owner, 3)[:, None].astype(np.float64)])
+    _, vid = exact_classes(rows)
+    corners = vid.reshape(-1, 3)
+    head, tail = corners.reshape(-1), corners[:, [1, 2, 0]].reshape(-1)
+    n = int(vid.max()) + 1
+    key = head * n + tail
+    keys, counts = np.unique(key, return_counts=True)
+    lone = ~np.isin(key, tail * n + head) & (counts[np.searchsorted(keys, key)] == 1) & (head != tail)
+    vertex_owner = np.empty(n, dtype=np.int64)
+    vertex_owner[vid] = np.repeat(owner, 3)
+    where = np.empty((n, 2))
+    where[vid] = tri2.reshape(-1, 2)  # the corners of one position project to one point
+    a, b = head[lone], tail[lone]
+    out_degree = np.bincount(a, minlength=n)
+    succ = np.full(n, -1, dtype=np.int64)
+    succ[a] = b
+    bad = set(vertex_owner[a[(out_degree[a] != 1) | (succ[b] < 0)]].tolist())
+    keep = ~np.isin(vertex_owner[a], list(bad))
+    verts = a[keep]
+    if not len(verts):
+        return {}
+    # cycles of the successor: each one's smallest corner, and each corner's distance to it
+    hop = succ.copy()
+    first = np.full(n, -1, dtype=np.int64)
+    first[verts] = verts
+    rounds = int(np.ceil(np.log2(len(verts) + 1))) + 1
+    for _ in range(rounds):
+        first[verts] = np.minimum(first[verts], first[hop[verts]])
+        hop[verts] = hop[hop[verts]]
+    rep = first[verts]
+    # list ranking on each cycle cut before its smallest corner: steps from there to the cut
+    end = succ[verts] == rep
+    rank = np.zeros(n, dtype=np.int64)
+    rank[verts] = np.where(end, 0, 1)
+    nxt = np.arange(n)
+    nxt[verts] = np.where(end, verts, succ[verts])
+    for _ in range(rounds):
+        rank[verts] = rank[verts] + rank[nxt[verts]]
+        nxt[verts] = nxt[nxt[verts]]
+    order = np.lexsort((-rank[verts], rep))
+    ordered, loop_of = verts[order], rep[order]
+    cuts = np.flatnonzero(np.diff(loop_of)) + 1
+    outlines: dict[int, list[F64]] = {}
+    for loop in np.split(ordered, cuts):
+        if len(loop) >= 3:
+            outlines.setdefault(int(vertex_owner[loop[0]]), []).append(where[loop])
+    return outlines
+
+
+def _contour_measures(contours: list[F64]) -> tuple[float, F64]:
+    """Area and centroid of a region given by its contours (holes clockwise: they count negative)."""
+    area, moment = 0.0, np.zeros(2)
+    for c in contours:
+        x, y = c[:, 0], c[:, 1]
+        xn, yn = np.roll(x, -1), np.roll(y, -1)
+        w = x * yn - xn * y
+        area += 0.5 * float(w.sum())
+        moment += np.array([float(((x + xn) * w).sum()), float(((y + yn) * w).sum())]) / 6.0
+    return area, moment / area if area > 0 else contours[0].mean(axis=0)
+
+
+def _in_contours(point: F64, contours: list[F64]) -> bool:
+    """Whether ``point`` lies in the region (non-zero winding over all contours)."""
+    winding = 0
+    px, py = float(point[0]), float(point[1])
+    for c in contours:
+        a, b = c, np.roll(c, -1, axis=0)
+        side = (b[:, 0] - a[:, 0]) * (py - a[:, 1]) - (px - a[:, 0]) * (b[:, 1] - a[:, 1])
+        up = (a[:, 1] <= py) & (b[:, 1] > py) & (side > 0)
+        down = (a[:, 1] > py) & (b[:, 1] <= py) & (side < 0)
+        winding += int(up.sum()) - int(down.sum())
+    return winding != 0
+
+
+def _point_in(contours: list[F64], near: F64) -> F64:
+    """A point of the region near ``near``: the centre of its triangle (the region triangulated)
+    whose centre is nearest."""
+    points = np.concatenate(contours)
+    tri = points[kernel.triangulate(contours)]
+    d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    real = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) > 0
+    centres = tri[real].mean(axis=1) if real.any() else tri.mean(axis=1)
+    return np.asarray(centres[int(np.argmin(np.linalg.norm(centres - near, axis=1)))])
 
 
 def _overlap_bonds(rows: list[Any], extent: float) -> dict[tuple[int, int], Bond]:
@@ -645,10 +842,14 @@ def _overlap_bonds(rows: list[Any], extent: float) -> dict[tuple[int, int], Bond
         return {}
     idx = np.flatnonzero(keep)
     area = area2[idx] / cos[idx]
-    # the 2D centre lifted onto its triangle's plane: origin + u t1 + v t2 + h n
-    flat = origin[idx] + centre2[idx, :1] * t1[idx] + centre2[idx, 1:] * t2[idx]
-    h = np.einsum("kj,kj->k", unit[idx], tri_a[idx, 0] - flat) / np.einsum("kj,kj->k", unit[idx], n[idx])
-    centre = flat + h[:, None] * n[idx]
+
+    def lift(uv: F64, rows: I64) -> F64:
+        """Points of the plane frame of overlaps ``rows`` (of ``idx``) on their first-side triangles."""
+        r = idx[rows]
+        flat = origin[r] + uv[:, :1] * t1[r] + uv[:, 1:] * t2[r]
+        h = np.einsum("kj,kj->k", unit[r], tri_a[r, 0] - flat) / np.einsum("kj,kj->k", unit[r], n[r])
+        return np.asarray(flat + h[:, None] * n[r])
+
     lo, hi = np.minimum(own_a[idx], own_b[idx]), np.maximum(own_a[idx], own_b[idx])
     sign = np.where(own_a[idx] == lo, 1.0, -1.0)
     n_pieces = int(max(hi.max(), lo.max())) + 1
@@ -656,19 +857,22 @@ def _overlap_bonds(rows: list[Any], extent: float) -> dict[tuple[int, int], Bond
     pairs, label = np.unique(key, return_inverse=True)
     label = label.reshape(-1)
     total = np.bincount(label, weights=area)
-    weighted = np.stack([np.bincount(label, weights=area * centre[:, j]) for j in range(3)], axis=1)
     normal = np.stack([np.bincount(label, weights=area * sign * unit[idx, j]) for j in range(3)], axis=1)
     normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
-    centroid = weighted / np.maximum(total, 1e-300)[:, None]
-    # a non-convex contact can have its centroid off it: then the nearest overlap's own centre
+    # the centroid: the area-weighted mean in the crack's plane, lifted onto an overlap that holds
+    # it (onto a noisy crack's surface); where none holds it (a contact in several parts, or bent),
+    # the centre of the overlap nearest to it, so that it always lies on both pieces' crack faces
     mean2: F64 = np.stack([np.bincount(label, weights=area * centre2[idx, j]) for j in range(2)], axis=1)
     mean2 = mean2 / np.maximum(total, 1e-300)[:, None]
-    on = _in_polygons(poly[idx], count[idx], mean2[label])
-    covered = np.bincount(label, weights=on.astype(np.float64)) > 0
-    for g in np.flatnonzero(~covered).tolist():
+    on = np.flatnonzero(_in_polygons(poly[idx], count[idx], mean2[label]))
+    holder = np.full(len(pairs), -1, dtype=np.int64)
+    holder[label[on][::-1]] = on[::-1]  # the first overlap of each pair that holds its mean
+    point2 = mean2.copy()
+    for g in np.flatnonzero(holder < 0).tolist():
         members = np.flatnonzero(label == g)
-        nearest = members[int(np.argmin(np.linalg.norm(centre2[idx][members] - mean2[g], axis=1)))]
-        centroid[g] = centre[nearest]
+        holder[g] = members[int(np.argmin(np.linalg.norm(centre2[idx[members]] - mean2[g], axis=1)))]
+        point2[g] = centre2[idx[holder[g]]]
+    centroid = lift(point2, holder)
     out: dict[tuple[int, int], Bond] = {}
     for g, k in enumerate(pairs.tolist()):
         a, b = divmod(int(k), n_pieces)

@@ -21,14 +21,13 @@ import trimesh
 from . import __version__
 from .cells import Cell
 from .cleanup import collapse_slivers, merge_small, simplify
-from .collision import collision_shapes
 from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
 from .interior import interior_corners
 from .io import load
-from .levels import check_levels, fill_interior, level_infos, split_levels
+from .levels import check_levels, fill_interior, level_colliders, level_infos, split_levels
 from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
@@ -147,13 +146,15 @@ def compute(
     progress("cleanup", 0.0)
     pieces, notes = clean_up(pieces, cells, solid, options)
     # levels below the first (levels.py): each cleaned-up piece cut again, within this stage
-    tree = split_levels(pieces, surface, solid.volume, options, saved, limits, lambda f: progress("cleanup", f))
+    smooth = any(c.noisy for c in cells)  # noisy cracks: normals follow the displaced surface
+    tree = split_levels(
+        pieces, surface, solid.volume, options, saved, limits, lambda f: progress("cleanup", f), top_noisy=smooth
+    )
     notes = cell_notes + notes + tree.notes
     progress("interior", 0.0)
-    smooth = any(c.noisy for c in cells)  # noisy cracks: normals follow the displaced surface
     for piece in pieces:
         piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale, smooth)
-    fill_interior(tree, options.interior.uv_scale, smooth)
+    fill_interior(tree, options.interior.uv_scale)
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)
     attach_bonds(infos, pieces, extent, surface.world)
@@ -161,7 +162,7 @@ def compute(
     pieces = tree.pieces  # every level's, in id order
     progress("collision", 0.0)
     budget = limits.collision_seconds if limits is not None else None
-    colliders, more = collision_shapes(pieces, options.collision, seed=options.seed, budget_seconds=budget)
+    colliders, more = level_colliders(tree, options.collision, seed=options.seed, budget_seconds=budget)
     for info, collider in zip(infos, colliders, strict=False):
         info.collider = collider
     return Fracture(surface, solid, sites, cells, pieces, infos, notes + more)

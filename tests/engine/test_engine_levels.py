@@ -137,32 +137,35 @@ def check_no_overlap(unz: Unzipped, ref: Reference, rng: np.random.Generator, co
         assert np.array_equal(parent_of, owner[level - 1])
 
 
-def check_union_per_level(result: fracture.FractureResult) -> None:
-    """The engine's float64 pieces of each level: the sum of their volumes is their union's
-    (manifold3d), so they do not overlap; and each parent's children unite to the parent."""
+def check_disjoint_per_level(result: fracture.FractureResult) -> None:
+    """The engine's float64 pieces, as manifold3d solids: no two pieces of one level share volume,
+    and every child lies in its parent. (Pairs, not a union of the whole level: a batch union of
+    many pieces whose touching faces are triangulated differently on each side, as they are
+    across two parents' crack, loses up to 1e-4 of the volume in manifold3d.)"""
     import manifold3d as m3d
 
     assert result.fracture is not None
-    solids = []
+    solids, boxes = [], []
     for piece in result.fracture.pieces:
         _, first, inverse = np.unique(piece.positions, axis=0, return_index=True, return_inverse=True)
-        mesh = m3d.Mesh64(
-            vert_properties=piece.positions[first], tri_verts=inverse.reshape(-1)[piece.faces].astype(np.uint64)
-        )
-        solid = m3d.Manifold(mesh)
+        faces = inverse.reshape(-1)[piece.faces].astype(np.uint64)
+        solid = m3d.Manifold(m3d.Mesh64(vert_properties=piece.positions[first], tri_verts=faces))
         assert solid.status() == m3d.Error.NoError
         solids.append(solid)
+        boxes.append((piece.positions.min(axis=0), piece.positions.max(axis=0)))
     pieces = result.manifest["pieces"]
     for members in _levels(result.manifest).values():
-        group = [solids[p["id"]] for p in members]
-        total = sum(s.volume() for s in group)
-        union = m3d.Manifold.batch_boolean(group, m3d.OpType.Add).volume()
-        assert abs(total - union) <= 1e-9 * total, (total, union)
+        ids = [p["id"] for p in members]
+        for x, a in enumerate(ids):
+            for b in ids[x + 1 :]:
+                if np.any(boxes[a][0] > boxes[b][1]) or np.any(boxes[b][0] > boxes[a][1]):
+                    continue
+                shared = (solids[a] ^ solids[b]).volume()
+                assert shared <= 1e-9 * min(pieces[a]["volume"], pieces[b]["volume"]), (a, b, shared)
     for p in pieces:
-        if len(p["children"]) > 1:
-            union = m3d.Manifold.batch_boolean([solids[c] for c in p["children"]], m3d.OpType.Add)
-            rest = (solids[p["id"]] - union).volume() + (union - solids[p["id"]]).volume()
-            assert rest <= 1e-9 * p["volume"], (p["id"], rest)
+        if p["parent"] is not None:
+            outside = (solids[p["id"]] - solids[p["parent"]]).volume()
+            assert outside <= 1e-9 * p["volume"], (p["id"], outside)
 
 
 def check_bonds(unz: Unzipped, extent: float) -> int:
@@ -185,11 +188,18 @@ def check_bonds(unz: Unzipped, extent: float) -> int:
                 cross_parents += 1
             for k in (p["id"], j):
                 ipos, ifaces = unz.pieces[k].soup(INTERIOR)
-                _, dist = closest_triangles(ipos, ifaces, np.asarray([bond["centroid"]]))
-                assert dist[0] <= 1e-5 * extent, (p["id"], j, k, float(dist[0]))
+                dist = _distance_to_triangles(np.asarray(bond["centroid"]), ipos[ifaces])
+                assert dist <= 1e-5 * extent, (p["id"], j, k, dist)
         total = sum(n["area"] for n in p["neighbours"])
         assert abs(total - p["interior_area"]) <= 1e-6 * p["interior_area"], (p["id"], total, p["interior_area"])
     return cross_parents // 2
+
+
+def _distance_to_triangles(point: np.ndarray, tri: np.ndarray) -> float:
+    import trimesh
+
+    nearest = trimesh.triangles.closest_point(tri, np.repeat(point[None, :], len(tri), axis=0))
+    return float(np.linalg.norm(nearest - point, axis=1).min())
 
 
 def check_inherited_uvs(unz: Unzipped, extent: float) -> int:
@@ -207,7 +217,9 @@ def check_inherited_uvs(unz: Unzipped, extent: float) -> int:
         centre = tri.mean(axis=1)
         flat_pos = ptri.reshape(-1, 3)
         which, dist = closest_triangles(flat_pos, np.arange(len(flat_pos)).reshape(-1, 3), centre)
-        on = np.flatnonzero(dist <= 1e-6 * extent)
+        # on the parent's face, facing its way (a new crack's sliver can end near a parent's edge)
+        facing = np.einsum("kj,kj->k", _unit_normals(tri), _unit_normals(ptri)[which])
+        on = np.flatnonzero((dist <= 1e-6 * extent) & (facing > 1 - 1e-6))
         if not len(on):
             continue
         w = barycentric(ptri[which[on]], centre[on])
@@ -218,6 +230,11 @@ def check_inherited_uvs(unz: Unzipped, extent: float) -> int:
         assert err.max(initial=0.0) <= 1e-4, (p["id"], float(err.max()))
         compared += len(on)
     return compared
+
+
+def _unit_normals(tri: np.ndarray) -> np.ndarray:
+    geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return geo / np.maximum(np.linalg.norm(geo, axis=1), 1e-300)[:, None]
 
 
 def _interior(glb: GlbMesh) -> tuple[np.ndarray, np.ndarray]:
@@ -237,7 +254,7 @@ def check_all(result: fracture.FractureResult, unz: Unzipped, ref: Reference, de
     check_hierarchy(unz.manifest, depth)
     check_closed_and_volumes(unz, ref)
     check_no_overlap(unz, ref, rng)
-    check_union_per_level(result)
+    check_disjoint_per_level(result)
     check_bonds(unz, ref.extent)
     check_interior_normals(unz)
     if ref.uvs is not None:
