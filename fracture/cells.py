@@ -21,12 +21,12 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import HalfspaceIntersection, QhullError, Voronoi
 
 from . import kernel
-from .errors import EngineError, OptionsError
+from .errors import OptionsError
 from .model import F64, I64
 from .tiling import BOX, Tiling
+from .voronoi import BOX_NORMALS, box_offsets, halfspace_vertices, voronoi
 
 BOX_FACE = -1  # neighbour id of a cell face towards a guard site (outside the box)
 
@@ -91,43 +91,31 @@ class Cell:
 
 
 def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
-    """Cells of ``sites``, covering the box [lo, hi]; with ``gap`` each face moves in by gap / 2."""
+    """Cells of ``sites``, each clipped to the box [lo, hi] (which holds the mesh and the sites;
+    its faces are ``BOX_FACE`` planes); with ``gap`` each face between cells moves in by gap / 2."""
     k = len(sites)
     if k < 2:
         raise OptionsError("need at least two sites", field="pieces")
-    pts = np.vstack([sites, voronoi_guards(lo, hi)])
-    try:
-        vor = Voronoi(pts)
-    except QhullError as exc:
-        raise EngineError(f"Voronoi diagram failed: {str(exc).splitlines()[0]}") from None
-    # planes of each real cell from Voronoi ridges
-    ridges = np.asarray(vor.ridge_points, dtype=np.int64)
-    real = ridges[(ridges[:, 0] < k) | (ridges[:, 1] < k)]
-    a = np.concatenate([real[:, 0], real[:, 1]])
-    b = np.concatenate([real[:, 1], real[:, 0]])
-    keep = a < k
-    a, b = a[keep], b[keep]
-    order = np.lexsort((b, a))
-    a, b = a[order], b[order]
-    starts = np.searchsorted(a, np.arange(k + 1))
-    d = pts[b] - sites[a]
-    all_normals = d / np.linalg.norm(d, axis=1, keepdims=True)
-    all_offsets = np.einsum("ij,ij->i", all_normals, 0.5 * (pts[b] + sites[a]))
-    all_neighbours = np.where(b < k, b, BOX_FACE)
+    box_o = box_offsets(lo, hi)
     cells: list[Cell] = []
-    for i in range(k):
-        span = slice(starts[i], starts[i + 1])
-        normals, offsets, neighbours = all_normals[span], all_offsets[span], all_neighbours[span]
-        region = vor.regions[vor.point_region[i]]
-        if -1 in region or not region:
-            raise EngineError(f"Voronoi cell {i} is unbounded")
-        verts = vor.vertices[region]
+    for i, (corners, planes) in enumerate(voronoi(sites, lo, hi)):
+        across = planes >= 0
+        other = sites[np.maximum(planes, 0)]
+        d = other - sites[i]
+        length = np.linalg.norm(d, axis=1, keepdims=True)
+        normals = np.divide(d, length, out=np.zeros_like(d), where=across[:, None])
+        offsets = np.einsum("ij,ij->i", normals, 0.5 * (other + sites[i]))
+        face = np.where(across, 0, -1 - planes)
+        normals[~across] = BOX_NORMALS[face[~across]]
+        offsets[~across] = box_o[face[~across]]
+        neighbours = np.where(across, planes, BOX_FACE)
+        verts = corners
         if gap > 0:
-            inner = neighbours != BOX_FACE
-            offsets = offsets - np.where(inner, gap / 2, 0.0)
-            verts = _halfspace_vertices(normals, offsets, sites[i])
-            if verts is None:
+            offsets = offsets - np.where(across, gap / 2, 0.0)
+            shrunk = halfspace_vertices(normals, offsets, sites[i])
+            if shrunk is None:
                 continue  # the gap swallowed the whole cell
+            verts = shrunk
         cells.append(Cell(i, sites[i], verts, normals, offsets, neighbours))
     return cells
 
@@ -149,7 +137,7 @@ def clipped_vertices(cell: Cell, lo: F64, hi: F64) -> F64:
     grow = float(cell.displacement.max(initial=0.0))
     normals = np.vstack([cell.normals, eye, -eye])
     offsets = np.concatenate([cell.offsets + grow, hi + pad, -(lo - pad)])
-    verts = _halfspace_vertices(normals, offsets, np.clip(cell.site, lo, hi))
+    verts = halfspace_vertices(normals, offsets, np.clip(cell.site, lo, hi))
     # no interior point at hand: keep the whole cell (correct, only slower)
     if verts is None:
         return cell.vertices if cell.surface is None else cell.surface[0]
@@ -302,12 +290,3 @@ def _inside_depth(polygon: F64, normal: F64, points: F64) -> F64:
     return np.asarray(np.einsum("pkj,kj->pk", points[:, None, :] - a[ok][None], inward).min(axis=1))
 
 
-def _halfspace_vertices(normals: F64, offsets: F64, inner: F64) -> F64 | None:
-    """Corners of {x : normals · x <= offsets}, or None when ``inner`` is not strictly inside."""
-    if np.any(offsets - normals @ inner <= 1e-12):
-        return None  # e.g. the site within gap / 2 of a face: nothing left
-    try:
-        hs = HalfspaceIntersection(np.hstack([normals, -offsets[:, None]]), inner)
-    except QhullError:
-        return None
-    return np.asarray(hs.intersections, dtype=np.float64)

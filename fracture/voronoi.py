@@ -1,0 +1,257 @@
+"""Voronoi cells without Qhull: each cell as the polar dual of a convex hull, by manifold3d.
+
+The cell of site s is {x : n_j · (x - s) <= d_j} over the bisector planes of the other sites j
+(unit normal n_j towards s_j, distance d_j = |s_j - s| / 2 > 0). Taken about s, the polar dual of
+that intersection is the convex hull of the points q_j = n_j / d_j: a plane is a face of the
+cell exactly when its q_j is a corner of the hull, and each facet of the hull is a corner of
+the cell. So one hull per cell gives its corners and its neighbours.
+
+Only the nearest sites can be neighbours: a site farther than twice the cell's farthest corner
+from s cannot cut it (its bisector lies beyond that corner). Each hull starts from the nearest
+few sites and takes more until that holds.
+
+A corner where four sites meet is computed from those four sites in one fixed order (the
+centre of their sphere, sites sorted), so every cell that has it has the very same point; where
+more than four sites are co-spherical, the facets of that one corner are merged within a
+tolerance in each cell.
+
+Why not Qhull (``scipy.spatial.Voronoi``: 3.5 ms at 100 sites, 30 ms at 1000): importing
+``scipy.spatial`` costs about 0.4 s, a third of a whole ``fracture run`` on a small mesh; the
+hulls cost about 0.1 ms a cell.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernel
+from .geometry import exact_classes, ragged_arange
+from .model import F64, I64
+
+#: neighbour candidates to start with (enough for almost every cell of random sites)
+_FIRST_CANDIDATES = 32
+#: corners of one cell closer than this × the cell's size are one corner (co-spherical sites)
+_SAME_CORNER = 1e-10
+
+
+#: the faces of the bounding box have neighbour ids -1 - f, f = 0..5 for +x, +y, +z, -x, -y, -z
+BOX_NORMALS = np.vstack([np.eye(3), -np.eye(3)])
+
+
+def voronoi(sites: F64, lo: F64, hi: F64) -> list[tuple[F64, I64]]:
+    """(corners (v, 3), planes (p,) ascending) of the Voronoi cells of ``sites`` within the box
+    [lo, hi] (which must hold every site): a plane is a neighbour's index, or -1 - f for face f
+    of the box (``BOX_NORMALS[f] · x <= box_offsets(lo, hi)[f]``)."""
+    n = len(sites)
+    box_n = BOX_NORMALS
+    box_o = box_offsets(lo, hi)
+    d2 = np.sum((sites[:, None, :] - sites[None, :, :]) ** 2, axis=2)
+    d2[np.arange(n), np.arange(n)] = np.inf
+    take = min(n - 1, _FIRST_CANDIDATES)
+    near = np.argpartition(d2, take - 1, axis=1)[:, :take] if take < n - 1 else np.argsort(d2, axis=1)[:, : n - 1]
+    near = np.take_along_axis(near, np.argsort(np.take_along_axis(d2, near, axis=1), axis=1, kind="stable"), axis=1)
+    candidates = [row for row in near]
+    todo = np.arange(n)
+    out: list[tuple[F64, I64] | None] = [None] * n
+    while len(todo):
+        cells = _dual_cells(sites, todo, [candidates[k] for k in todo.tolist()], box_n, box_o)
+        # a site cuts a cell only if a corner lies beyond its bisector; only sites within twice
+        # the farthest corner can (their bisector is nearer than that corner): test those
+        n_c = np.array([len(c) for c, _ in cells], dtype=np.int64)
+        c_owner = np.repeat(np.arange(len(todo)), n_c)
+        rel = np.vstack([c for c, _ in cells]) - sites[todo[c_owner]]
+        reach = np.zeros(len(todo))
+        np.maximum.at(reach, c_owner, 4.0 * np.sum(rel * rel, axis=1))
+        outside = d2[todo] <= reach[:, None]
+        for row, k in enumerate(todo.tolist()):
+            outside[row, candidates[k]] = False
+        row_e, site_e = np.nonzero(outside)
+        c_start = np.cumsum(n_c) - n_c
+        per = n_c[row_e]
+        pair = np.repeat(np.arange(len(row_e)), per)
+        corner = c_start[row_e][pair] + ragged_arange(per)
+        e = sites[site_e] - sites[todo[row_e]]
+        beyond = np.einsum("ij,ij->i", rel[corner], e[pair]) > 0.5 * np.sum(e * e, axis=1)[pair] * (1 + 1e-12)
+        redo = np.zeros(len(todo), dtype=bool)
+        redo[row_e[pair[beyond]]] = True
+        for row, k in enumerate(todo.tolist()):
+            if redo[row]:
+                ball = np.flatnonzero(d2[k] <= reach[row])
+                candidates[k] = ball[np.argsort(d2[k, ball], kind="stable")]
+            elif _sound(sites, k, *cells[row], candidates[k], box_n, box_o):
+                out[k] = cells[row]
+            else:  # the kernel's hull folded (coplanar dual points): Qhull decides this cell
+                out[k] = _qhull_cell(sites, k, candidates[k], box_n, box_o)
+        todo = todo[redo]
+    return [c for c in out if c is not None]
+
+
+def _planes_of(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F64, F64, I64]:
+    """The bisector planes of site k with ``cand`` and the box's faces: normals, offsets, ids."""
+    s = sites[k]
+    other = sites[cand]
+    n = other - s
+    o = np.einsum("ij,ij->i", n, 0.5 * (other + s))
+    ids = np.concatenate([-1 - np.arange(len(box_o)), cand])
+    return np.vstack([box_n, n]), np.concatenate([box_o, o]), ids
+
+
+def _sound(sites: F64, k: int, corners: F64, planes: I64, cand: I64, box_n: F64, box_o: F64) -> bool:
+    """Whether the cell is its planes' intersection: every corner inside every plane, on at least
+    three of them, and the planes it lists exactly those that carry three corners."""
+    if len(corners) < 4:
+        return False
+    normals, offsets, ids = _planes_of(sites, k, cand, box_n, box_o)
+    scale = np.linalg.norm(normals, axis=1)
+    size = float(np.ptp(corners, axis=0).max()) or 1.0
+    dist = (corners @ normals.T - offsets) / scale  # (corners, planes), <= 0 inside
+    tol = 1e-9 * size
+    if dist.max() > tol:
+        return False
+    on = np.abs(dist) <= tol
+    if np.any(on.sum(axis=1) < 3):
+        return False
+    faces = ids[on.sum(axis=0) >= 3]
+    return bool(np.array_equal(np.sort(faces), np.sort(planes)))
+
+
+def _qhull_cell(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F64, I64]:
+    """The cell by Qhull's half-space intersection (imported only for this rare case)."""
+    from scipy.spatial import HalfspaceIntersection
+
+    normals, offsets, ids = _planes_of(sites, k, cand, box_n, box_o)
+    hs = HalfspaceIntersection(np.hstack([normals, -offsets[:, None]]), sites[k])
+    corners = np.asarray(hs.intersections, dtype=np.float64)
+    size = float(np.ptp(corners, axis=0).max()) or 1.0
+    first, _ = exact_classes(np.round(corners / (_SAME_CORNER * size)))
+    corners = corners[np.sort(first)]
+    dist = np.abs(corners @ normals.T - offsets) / np.linalg.norm(normals, axis=1)
+    faces = ids[(dist <= 1e-9 * size).sum(axis=0) >= 3]
+    return corners, np.sort(faces).astype(np.int64)
+
+
+def _dual_cells(sites: F64, todo: I64, candidates: list[I64], box_n: F64, box_o: F64) -> list[tuple[F64, I64]]:
+    """One hull per site (its candidates' bisectors and the box's faces), then every cell's
+    corners at once."""
+    m = len(todo)
+    take = np.array([len(c) for c in candidates], dtype=np.int64)
+    per = take + len(box_o)
+    owner = np.repeat(np.arange(m), per)
+    slot = ragged_arange(per)
+    is_box = slot < len(box_o)
+    cand = -1 - slot  # the box's faces first
+    rows = np.flatnonzero(~is_box)
+    cand[rows] = np.concatenate(candidates) if m else np.zeros(0, np.int64)
+    s = sites[todo[owner]]
+    dual = np.empty((len(owner), 3))
+    rel = sites[cand[rows]] - s[rows]
+    dual[rows] = rel / (0.5 * np.sum(rel * rel, axis=1))[:, None]  # n / d: n = rel / |rel|, d = |rel| / 2
+    b = np.flatnonzero(is_box)
+    face = slot[b]
+    dual[b] = box_n[face] / (box_o[face] - np.einsum("ij,ij->i", box_n[face], s[b]))[:, None]
+    starts = np.cumsum(per) - per
+    hull_pos: list[F64] = []
+    hull_tri: list[I64] = []
+    for r in range(m):
+        pos, tri = kernel.positions_and_faces(kernel.hull(dual[starts[r] : starts[r] + per[r]]))
+        hull_pos.append(pos)
+        hull_tri.append(tri)
+    # which plane each hull corner is: the hull keeps its input points, bit for bit
+    n_pos = np.array([len(p) for p in hull_pos], dtype=np.int64)
+    pos_owner = np.repeat(np.arange(m), n_pos)
+    both = np.vstack(
+        [
+            np.column_stack([owner.astype(np.float64), dual]),
+            np.column_stack([pos_owner.astype(np.float64), np.vstack(hull_pos)]),
+        ]
+    )
+    first, inverse = exact_classes(both)
+    of_pos = first[inverse[len(owner) :]]  # the plane row each hull corner is
+    which = cand[of_pos]
+    pos_start = np.cumsum(n_pos) - n_pos
+    n_tri = np.array([len(t) for t in hull_tri], dtype=np.int64)
+    tri_owner = np.repeat(np.arange(m), n_tri)
+    tri = np.vstack(hull_tri) + pos_start[tri_owner][:, None]
+    # a corner is where three planes meet; computed from what it is, in one order, so every cell
+    # that has it has the very same point: the sphere through four sites, or the point on the
+    # box's faces equidistant from the sites (the lowest site's bisectors with the others)
+    corners = canonical_corners(sites, np.column_stack([todo[tri_owner], which[tri]]), box_n, box_o)
+    # one corner per facet: merge the triangles of a facet (co-spherical sites) within a tolerance
+    lo = np.full((m, 3), np.inf)
+    hi = np.full((m, 3), -np.inf)
+    np.minimum.at(lo, tri_owner, corners)
+    np.maximum.at(hi, tri_owner, corners)
+    size = np.maximum((hi - lo).max(axis=1), 1e-300)
+    key = np.round(corners / (_SAME_CORNER * size[tri_owner])[:, None])
+    first_c, _ = exact_classes(np.column_stack([tri_owner.astype(np.float64), key]))
+    keep = np.sort(first_c)
+    c_owner, c_pos = tri_owner[keep], corners[keep]
+    c_start = np.searchsorted(c_owner, np.arange(m + 1))
+    nb = np.unique(np.column_stack([pos_owner, which]), axis=0)
+    nb_start = np.searchsorted(nb[:, 0], np.arange(m + 1))
+    out: list[tuple[F64, I64]] = []
+    for r in range(m):
+        corners_r: F64 = np.asarray(c_pos[c_start[r] : c_start[r + 1]], dtype=np.float64)
+        planes_r: I64 = np.asarray(nb[nb_start[r] : nb_start[r + 1], 1], dtype=np.int64)
+        out.append((corners_r, planes_r))
+    return out
+
+
+def canonical_corners(sites: F64, ids: I64, box_n: F64, box_o: F64) -> F64:
+    """The corner of each row of four plane ids (k, 4): the cell's own site and three planes, each
+    a site (its bisector with the cell's site) or -1 - f (box face f). The same point for every
+    ordering of the same four ids."""
+    ids = np.sort(ids, axis=1)  # box faces (negative) first, then sites in order
+    n_box = np.sum(ids < 0, axis=1)
+    out = np.empty((len(ids), 3))
+    quad = n_box == 0
+    if quad.any():
+        out[quad] = circumcentres(sites[ids[quad]])
+    rest = np.flatnonzero(~quad)
+    if len(rest):
+        normals = np.empty((len(rest), 3, 3))
+        offsets = np.empty((len(rest), 3))
+        r_ids, r_box = ids[rest], n_box[rest]
+        for row in range(3):  # plane row: a box face while there are any, then bisectors a0-a_t
+            is_box = row < r_box
+            face = np.where(is_box, -1 - r_ids[:, row], 0)
+            a0 = r_ids[np.arange(len(rest)), np.minimum(r_box, 3)]
+            other = r_ids[:, np.minimum(row + 1, 3)]
+            a, b = sites[np.maximum(a0, 0)], sites[np.maximum(other, 0)]
+            n = b - a
+            o = np.einsum("ij,ij->i", n, 0.5 * (a + b))
+            normals[:, row] = np.where(is_box[:, None], box_n[face], n)
+            offsets[:, row] = np.where(is_box, box_o[face], o)
+        out[rest] = np.linalg.solve(normals, offsets[:, :, None])[:, :, 0]
+    return out
+
+
+def box_offsets(lo: F64, hi: F64) -> F64:
+    return np.concatenate([hi, -lo])
+
+
+def circumcentres(tets: F64) -> F64:
+    """Centres (k, 3) of the spheres through the four points of each tetrahedron (k, 4, 3)."""
+    a = tets[:, 0]
+    e = tets[:, 1:] - a[:, None, :]  # (k, 3, 3)
+    rhs = 0.5 * np.einsum("kij,kij->ki", e, e)
+    return a + np.linalg.solve(e, rhs[:, :, None])[:, :, 0]
+
+
+def halfspace_vertices(normals: F64, offsets: F64, inner: F64) -> F64 | None:
+    """Corners of {x : normals · x <= offsets} (a bounded intersection), or None when ``inner``
+    is not strictly inside: the polar dual of the hull of normals / (offsets - normals · inner)."""
+    depth = offsets - normals @ inner
+    if np.any(depth <= 1e-12):
+        return None
+    dual = normals / depth[:, None]
+    pos, tri = kernel.positions_and_faces(kernel.hull(dual))
+    if len(tri) == 0:
+        return None
+    # each facet m · q = 1 of the hull is the corner inner + m
+    a, b, c = pos[tri[:, 0]], pos[tri[:, 1]], pos[tri[:, 2]]
+    m = np.linalg.solve(np.stack([a, b, c], axis=1), np.ones((len(tri), 3, 1)))[:, :, 0]
+    corners = inner + m
+    size = float(np.ptp(corners, axis=0).max()) or 1.0
+    first, _ = exact_classes(np.round(corners / (_SAME_CORNER * size)))
+    return np.asarray(corners[np.sort(first)], dtype=np.float64)
