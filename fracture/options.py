@@ -255,7 +255,11 @@ class LevelOptions(_Strict):
     """One more level of fracture: every piece of the level above is fractured again."""
 
     pieces: int = Field(default=8, ge=2, le=MAX_PIECES, description="sites inside each piece of the level above")
-    sites: SiteOptions = Field(default=UniformSites(), description="how the sites are placed in each piece")
+    sites: SiteOptions = Field(
+        default=UniformSites(),
+        description="how the sites are placed in each piece: uniform inside it; impact and explicit in world "
+        "units; a pattern left at its default point and scale is centred on each piece and scaled to it",
+    )
 
 
 class FractureOptions(_Strict):

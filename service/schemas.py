@@ -79,6 +79,11 @@ class ManifestPiece(BaseModel):
     interior_area: float
     triangles: int
     neighbours: list[Neighbour]
+    # levels (the chunk hierarchy; fracture/levels.py): ids run level by level, each parent's
+    # children in order, a parent's id below its children's
+    level: int = Field(ge=1, description="fracture level: 1 for the first fracture, 2 for its pieces' pieces, …")
+    parent: int | None = Field(description="the id of the piece this one was cut from (null at level 1)")
+    children: list[int] = Field(description="the ids of the pieces cut from this one by the next level")
 
 
 class ManifestEngine(BaseModel):
@@ -98,8 +103,8 @@ class ManifestInput(BaseModel):
 
 
 class ManifestTotals(BaseModel):
-    pieces: int
-    volume: float
+    pieces: int = Field(description="pieces over all levels")
+    volume: float = Field(description="the first level's pieces' volume (each level's adds up to it)")
     volume_relative_error: float
     triangles: int
 

@@ -75,7 +75,7 @@ RESPONSE_MODELS: list[type] = [
 #: Empty this as service/schemas.py catches up.
 AHEAD_OF_THE_SCHEMA: dict[str, set[str]] = {
     "Manifest": {"units", "density", "collision"},
-    "ManifestPiece": {"level", "parent", "children", "collision", "principal_moments", "principal_axes"},
+    "ManifestPiece": {"collision", "principal_moments", "principal_axes"},
     "Neighbour": {"normal", "centroid"},
 }
 #: SDK models of round-2 payloads whose schemas openapi.json does not have yet: the manifest's
