@@ -52,6 +52,10 @@ class Settings(BaseSettings):
     cache_max_bytes: int = Field(default=5 * 1024**3, ge=1024 * 1024)
     max_pieces: int = Field(default=500, ge=2, le=1000)
     max_triangles: int = Field(default=2_000_000, ge=12)
+    max_nodes: int = Field(default=100_000, ge=1, description="glTF nodes and mesh placements per upload")
+    collision_seconds: float | None = Field(
+        default=None, gt=0, description="seconds a job may spend on convex decomposition; default half the job timeout"
+    )
     api_keys: Annotated[list[str], NoDecode] = Field(default_factory=list, repr=False)
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
     host: str = "127.0.0.1"
@@ -108,6 +112,12 @@ class Settings(BaseSettings):
         if self.store_url and not self.broker_url:
             raise ValueError("FRACTURE_STORE_URL is only used with FRACTURE_BROKER_URL (scale-out mode)")
         return self
+
+    def engine_limits(self) -> dict[str, object]:
+        """The engine's ``fracture.Limits`` for every job, by field (they travel in the task)."""
+        # decomposition may take half the job's time; the rest keep single hulls (noted)
+        seconds = self.collision_seconds if self.collision_seconds is not None else self.job_timeout_s / 2
+        return {"max_triangles": self.max_triangles, "max_nodes": self.max_nodes, "collision_seconds": seconds}
 
 
 class SettingsError(Exception):

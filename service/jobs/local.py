@@ -16,7 +16,7 @@ import shutil
 import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..logs import event
 from . import core
@@ -132,13 +132,13 @@ class PoolRunner:
     """``core.TaskRunner`` on the process pool."""
 
     def __init__(
-        self, pool: WorkerPool, blobs: LocalBlobStore, patterns: PatternStore, work_dir: Path, max_triangles: int
+        self, pool: WorkerPool, blobs: LocalBlobStore, patterns: PatternStore, work_dir: Path, limits: dict[str, Any]
     ) -> None:
         self.pool = pool
         self.blobs = blobs
         self.patterns = patterns
         self.work_dir = work_dir
-        self.max_triangles = max_triangles
+        self.limits = limits
 
     def send(self, job: Job) -> None:
         task = FractureTask(
@@ -146,7 +146,7 @@ class PoolRunner:
             input_path=str(self.blobs.path_of(job.input.sha256)),
             options=job.options,
             out_dir=str(self.work_dir / job.id),
-            max_triangles=self.max_triangles,
+            limits=self.limits,
             patterns={pid: p.model_dump(mode="json") for pid, p in patterns_of(job.options, self.patterns).items()},
         )
         self.pool.submit(task)
@@ -172,7 +172,7 @@ class LocalBackend(JobCore):
             settings.workers, settings.job_timeout_s, handler=self, memory_limit_mb=settings.worker_max_memory_mb
         )
         self.pool.restarts = lambda reason: metrics.worker_restarts.labels(reason).inc()
-        runner = PoolRunner(self.pool, blobs, self.store.patterns, self.work_dir, settings.max_triangles)
+        runner = PoolRunner(self.pool, blobs, self.store.patterns, self.work_dir, settings.engine_limits())
         super().__init__(
             self.local_states,
             runner,

@@ -20,7 +20,7 @@ from typing import Any
 
 from .model import JobError, JobResult
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
 
 class ProtocolError(ValueError):
@@ -34,9 +34,10 @@ class FractureTask:
     input_path: str
     #: the job's canonical options (saved patterns named by id)
     options: dict[str, Any]
-    #: where the worker writes the artifacts (fsynced) for its caller to store
+    #: where the worker writes the artifacts for its caller to store
     out_dir: str
-    max_triangles: int
+    #: the engine's ``fracture.Limits`` for this job, by field (the service's settings)
+    limits: dict[str, Any]
     #: the saved patterns the options name: id → ``SavedPattern`` JSON
     patterns: dict[str, dict[str, Any]] = field(default_factory=dict)
 

@@ -195,7 +195,7 @@ def run_task(
             data,
             options,
             progress=progress,
-            limits=fracture.Limits(max_triangles=task.max_triangles),
+            limits=fracture.Limits(**task.limits),
             patterns=patterns,
         )
         zip_bytes = result.zip_bytes()

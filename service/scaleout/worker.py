@@ -155,7 +155,7 @@ def run_job(rt: Runtime, job_id: str, delivery: str | None = None) -> str:
             input_path=str(blob.path),
             options=job.options,
             out_dir=str(work / "out"),
-            max_triangles=rt.settings.max_triangles,
+            limits=rt.settings.engine_limits(),
             patterns={pid: pattern.model_dump(mode="json") for pid, pattern in saved.items()},
         )
         started = time.monotonic()

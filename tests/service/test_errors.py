@@ -244,11 +244,6 @@ def many_nodes_gltf(nodes: int = 700_000, size: int = 14_600_000) -> bytes:
     return text.replace('"padding":""', '"padding":"' + "x" * max(0, size - len(text)) + '"').encode()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="needs the loader's node/instance limit counted from the glTF JSON (fracture/io/gltf.py, the "
-    "hardening helper's, issue 11); until then the worker spends about a minute in `load` on this file",
-)
 def test_a_gltf_of_700000_nodes_is_refused_in_under_a_second(make_server: Callable[..., Server]) -> None:
     import time
 
