@@ -77,10 +77,10 @@ def main() -> None:
     print(f"sphere20k ({len(sphere.faces)} triangles), whole job, median of {args.reps} (alternating):")
     for name in VARIANTS:
         staged = {s: statistics.median(run.get(s, 0.0) for run in stages[name]) for s in fracture.STAGES}
-        parts = "  ".join(f"{s} {staged[s] * 1000:.0f}" for s in ("cut", "cleanup", "collision", "export"))
+        parts = "  ".join(f"{s} {staged[s] * 1000:.0f}" for s in fracture.STAGES if staged[s] >= 0.0005)
         print(
             f"  {name:6s} {pieces[name]:3d} pieces   wall {wall_m[name] * 1000:7.1f} ms   "
-            f"cpu {cpu_m[name] * 1000:7.1f} ms   ({parts} ms)"
+            f"cpu {cpu_m[name] * 1000:7.1f} ms\n         stages, wall ms: {parts}"
         )
     for a, b in (("8 x 6", "48"), ("8 x 6", "8")):
         print(f"  {a + ' / ' + b:10s} wall {wall_m[a] / wall_m[b]:.3f}   cpu {cpu_m[a] / cpu_m[b]:.3f}")

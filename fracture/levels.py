@@ -653,8 +653,8 @@ def _region_bonds(rows: list[Any]) -> dict[tuple[int, int], Bond]:
     union of its triangles there), the contact of two children the intersection of their regions
     (``kernel.overlap``), its area and centroid measured from its contours and the centroid put
     back on the crack's plane; the normal is the first side's, from the lower index to the higher."""
-    out: dict[tuple[int, int], Bond] = {}
-    for ta, oa, tb, ob, normal, origin in rows:
+    frames, tri2, tri3, children = [], [], [], []
+    for r, (ta, oa, tb, ob, normal, origin) in enumerate(rows):
         n = normal / max(float(np.linalg.norm(normal)), 1e-300)
         t1, t2 = (t[0] for t in tangent_frame(n[None, :]))
         pa, pb = _project(ta, origin, t1, t2), _project(tb, origin, t1, t2)
@@ -662,10 +662,23 @@ def _region_bonds(rows: list[Any]) -> dict[tuple[int, int], Bond]:
         # at unit scale: the regions keep their coordinates to about 1e-8 of it
         mid = 0.5 * (both.min(axis=0) + both.max(axis=0))
         scale = max(float(np.ptp(both, axis=0).max()), 1e-300)
-        side_a = _regions((pa - mid) / scale, ta, oa)
-        side_b = _regions((pb - mid) / scale, tb, ob)
-        for i, (region_a, lo_a, hi_a, unit, corner, area_a) in side_a.items():
-            for j, (region_b, lo_b, hi_b, _, _, area_b) in side_b.items():
+        frames.append((n, t1, t2, origin, mid, scale))
+        for side, (p2, p3, owner) in enumerate(((pa, ta, oa), (pb, tb, ob))):
+            tri2.append((p2 - mid) / scale)
+            tri3.append(p3)
+            children.append(np.stack([np.full(len(owner), r), np.full(len(owner), side), owner], axis=1))
+    # one region per (row, side, child), all outlined at once
+    keys, group = np.unique(np.concatenate(children), axis=0, return_inverse=True)
+    regions = _regions(np.concatenate(tri2), np.concatenate(tri3), group.reshape(-1))
+    sides: dict[tuple[int, int], list[int]] = {}
+    for g, (r, side, _) in enumerate(keys.tolist()):
+        sides.setdefault((r, side), []).append(g)
+    out: dict[tuple[int, int], Bond] = {}
+    for r, (n, t1, t2, origin, mid, scale) in enumerate(frames):
+        for ga in sides.get((r, 0), []):
+            region_a, lo_a, hi_a, unit, corner, area_a = regions[ga]
+            for gb in sides.get((r, 1), []):
+                region_b, lo_b, hi_b, _, _, area_b = regions[gb]
                 if np.any(lo_a > hi_b) or np.any(lo_b > hi_a):
                     continue
                 contours = kernel.overlap(region_a, region_b)
@@ -680,6 +693,7 @@ def _region_bonds(rows: list[Any]) -> dict[tuple[int, int], Bond]:
                 at = origin + u * t1 + v * t2
                 slope = float(unit @ n)
                 at = at + float(unit @ (corner - at)) / slope * n
+                i, j = int(keys[ga, 2]), int(keys[gb, 2])
                 lo, hi = min(i, j), max(i, j)
                 nx, ny, nz = (float(x) for x in (unit if i == lo else -unit))
                 cx, cy, cz = (float(x) for x in at)
@@ -687,21 +701,25 @@ def _region_bonds(rows: list[Any]) -> dict[tuple[int, int], Bond]:
     return out
 
 
-def _regions(tri2: F64, tri3: F64, owner: I64) -> dict[int, tuple[Any, F64, F64, F64, F64, float]]:
-    """Per child (level index): its crack triangles' region of the plane, its box, the unit normal
-    of its faces there, one corner on them (3D) and its area (plane units)."""
-    out: dict[int, tuple[Any, F64, F64, F64, F64, float]] = {}
-    outlines = _outlines(tri2, tri3, owner)
-    for k in np.unique(owner).tolist():
-        sel = owner == k
-        t2, t3 = tri2[sel], tri3[sel]
-        geo = cross(t3[:, 1] - t3[:, 0], t3[:, 2] - t3[:, 0]).sum(axis=0)
-        unit = geo / max(float(np.linalg.norm(geo)), 1e-300)
-        d1, d2 = t2[:, 1] - t2[:, 0], t2[:, 2] - t2[:, 0]
-        area = 0.5 * float(np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]).sum())
-        flat = t2.reshape(-1, 2)
-        contours = outlines.get(k) or list(t2)
-        out[k] = (kernel.region(contours), flat.min(axis=0), flat.max(axis=0), unit, t3[0, 0], area)
+def _regions(tri2: F64, tri3: F64, group: I64) -> list[tuple[Any, F64, F64, F64, F64, float]]:
+    """Per group 0..g-1 of triangles (2D (k, 3, 2), 3D (k, 3, 3)): its region of the plane, its
+    box, the unit normal of its faces, one corner of them (3D) and its area (plane units)."""
+    count = int(group.max()) + 1
+    outlines = _outlines(tri2, tri3, group)
+    geo = cross(tri3[:, 1] - tri3[:, 0], tri3[:, 2] - tri3[:, 0])
+    summed = np.stack([np.bincount(group, weights=geo[:, j], minlength=count) for j in range(3)], axis=1)
+    unit = summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None]
+    d1, d2 = tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0]
+    area = 0.5 * np.bincount(group, weights=np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]), minlength=count)
+    order = np.argsort(group, kind="stable")
+    starts = np.searchsorted(group[order], np.arange(count))
+    lo = np.minimum.reduceat(tri2[order].min(axis=1), starts)
+    hi = np.maximum.reduceat(tri2[order].max(axis=1), starts)
+    corner = tri3[order[starts], 0]
+    out = []
+    for g in range(count):
+        contours = outlines.get(g) or list(tri2[group == g])
+        out.append((kernel.region(contours), lo[g], hi[g], unit[g], corner[g], float(area[g])))
     return out
 
 
@@ -766,7 +784,7 @@ def _contour_measures(contours: list[F64]) -> tuple[float, F64]:
     area, moment = 0.0, np.zeros(2)
     for c in contours:
         x, y = c[:, 0], c[:, 1]
-        xn, yn = np.roll(x, -1), np.roll(y, -1)
+        xn, yn = np.concatenate([x[1:], x[:1]]), np.concatenate([y[1:], y[:1]])
         w = x * yn - xn * y
         area += 0.5 * float(w.sum())
         moment += np.array([float(((x + xn) * w).sum()), float(((y + yn) * w).sum())]) / 6.0
@@ -778,7 +796,7 @@ def _in_contours(point: F64, contours: list[F64]) -> bool:
     winding = 0
     px, py = float(point[0]), float(point[1])
     for c in contours:
-        a, b = c, np.roll(c, -1, axis=0)
+        a, b = c, np.concatenate([c[1:], c[:1]])
         side = (b[:, 0] - a[:, 0]) * (py - a[:, 1]) - (px - a[:, 0]) * (b[:, 1] - a[:, 1])
         up = (a[:, 1] <= py) & (b[:, 1] > py) & (side > 0)
         down = (a[:, 1] > py) & (b[:, 1] <= py) & (side < 0)
