@@ -23,12 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from .cells import Cell
-from .geometry import edge_key, edge_runs, stable_order
+from .geometry import components, edge_key, edge_runs, stable_order
 from .model import F64, I64, Surface
 
 #: a patch is worth replacing only when it saves the kernel this many triangles
@@ -125,8 +122,7 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
 
     # patches: connected pure faces (twins of pure faces are pure only within the same cell)
     inner = pure[face_of] & pure[twin_face] & (face_of < twin_face)
-    graph = coo_matrix((np.ones(int(inner.sum())), (face_of[inner], twin_face[inner])), shape=(m, m))
-    _, comp = connected_components(graph, directed=False)
+    _, comp = components(m, face_of[inner], twin_face[inner])
     # a patch without boundary is a whole body inside one cell: the kernel takes it as it is
     # (it drops degenerate sheets that are closed only by index)
     bounded = np.zeros(m, dtype=bool)
@@ -147,8 +143,7 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
     b_start, b_end = start[boundary], end[boundary]
     nodes, local = np.unique(np.concatenate([b_start, b_end]), return_inverse=True)
     a, b = local[: len(b_start)], local[len(b_start) :]
-    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(len(nodes), len(nodes)))
-    n_loops, loop_of_node = connected_components(g, directed=False)
+    n_loops, loop_of_node = components(len(nodes), a, b)
     loop_of_edge = loop_of_node[a]
     count = np.bincount(loop_of_node, minlength=n_loops).astype(np.float64)
     centres = np.stack(
@@ -169,24 +164,85 @@ def find_band(surface: Surface, cells: list[Cell], margin: float) -> Band:
     )
 
 
-_THREADED_QUERY_MIN = 50_000
-
-
 def vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) -> I64:
-    """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1."""
+    """Position in ``cells`` of the cell each vertex lies inside by ``margin``, or -1.
+
+    The nearest site's cell is the candidate (for Voronoi cells it is the cell), and the cell's
+    own planes decide: gaps shrink cells, a noisy cell's planes count moved in by their
+    displacement (the convex cell so shrunk lies inside it). A wrong candidate (cells that are not
+    Voronoi, a site only nearly the nearest) only leaves the vertex unlabelled: its triangles are
+    then cut, as any in the band.
+    """
     label = np.full(len(positions), -1, dtype=np.int64)
-    sites = np.array([c.site for c in cells])
-    # threads only pay off for many queries: starting them costs ~1.5 ms, more than a small mesh's query
-    workers = -1 if len(used) >= _THREADED_QUERY_MIN else 1
-    near = np.asarray(cKDTree(sites).query(positions[used], workers=workers)[1], dtype=np.int64)
+    if len(used) == 0 or not cells:
+        return label
+    near = nearest_site(positions[used], np.array([c.site for c in cells]))
     order, sorted_near = stable_order(near)
     cuts = np.searchsorted(sorted_near, np.arange(len(cells) + 1))
     for k, cell in enumerate(cells):
         sel = used[order[cuts[k] : cuts[k + 1]]]
         if len(sel) == 0:
             continue
-        # nearest site is only the candidate: the cell's own planes decide (gaps shrink cells); a noisy
-        # cell's planes count moved in by their displacement (the convex cell so shrunk lies inside it)
         depth = (positions[sel] @ cell.normals.T - cell.offsets + cell.displacement).max(axis=1)
         label[sel[depth < -margin]] = k
     return label
+
+
+#: points whose nearest site is found against all sites at once, in blocks of this many
+_NEAREST_BLOCK = 4096
+#: with more sites than this the nearest is looked for among the sites of nearby grid cells
+_NEAREST_BRUTE_MAX = 16
+
+
+def nearest_site(points: F64, sites: F64) -> I64:
+    """The index of a nearest site of each point (the nearest, for up to ``_NEAREST_BRUTE_MAX``
+    sites; else the nearest among the sites binned near it, which may miss by a little where a
+    region holds no site: good enough for a candidate). No k-d tree: importing scipy.spatial
+    costs about 0.4 s."""
+    if len(sites) <= _NEAREST_BRUTE_MAX:
+        return _nearest_of(points, sites, np.arange(len(sites)))
+    lo = np.minimum(sites.min(axis=0), points.min(axis=0))
+    span = np.maximum(np.maximum(sites.max(axis=0), points.max(axis=0)) - lo, 1e-300)
+    per_axis = max(1, int(round((len(sites) / 4.0) ** (1 / 3))))  # about four sites a bin
+
+    def bins(p: F64) -> I64:
+        b = np.clip(((p - lo) / span * per_axis).astype(np.int64), 0, per_axis - 1)
+        return np.asarray((b[:, 0] * per_axis + b[:, 1]) * per_axis + b[:, 2], dtype=np.int64)
+
+    site_order, site_sorted = stable_order(bins(sites))
+    site_start = np.searchsorted(site_sorted, np.arange(per_axis**3 + 1))
+    point_order, point_sorted = stable_order(bins(points))
+    point_start = np.searchsorted(point_sorted, np.arange(per_axis**3 + 1))
+    out = np.empty(len(points), dtype=np.int64)
+    for b in np.flatnonzero(np.diff(point_start)).tolist():
+        x, r = divmod(b, per_axis * per_axis)
+        y, z = divmod(r, per_axis)
+        # the sites of the bins around this one (a ring more where those hold none)
+        for reach in range(1, per_axis + 1):
+            near = [
+                site_order[site_start[k] : site_start[k + 1]]
+                for i in range(max(0, x - reach), min(per_axis, x + reach + 1))
+                for j in range(max(0, y - reach), min(per_axis, y + reach + 1))
+                for k in range(
+                    max(0, z - reach) + (i * per_axis + j) * per_axis,
+                    min(per_axis, z + reach + 1) + (i * per_axis + j) * per_axis,
+                )
+            ]
+            ids = np.concatenate(near) if near else np.zeros(0, np.int64)
+            if len(ids):
+                break
+        mine = point_order[point_start[b] : point_start[b + 1]]
+        out[mine] = _nearest_of(points[mine], sites[ids], ids)
+    return out
+
+
+def _nearest_of(points: F64, sites: F64, ids: I64) -> I64:
+    """The nearest of ``sites`` to each point, against all of them, in blocks (no BLAS: the
+    distances are the same bits in every process)."""
+    out = np.empty(len(points), dtype=np.int64)
+    sx, sy, sz = (np.ascontiguousarray(sites[:, k]) for k in range(3))
+    for a in range(0, len(points), _NEAREST_BLOCK):
+        p = points[a : a + _NEAREST_BLOCK]
+        d = (p[:, 0:1] - sx) ** 2 + (p[:, 1:2] - sy) ** 2 + (p[:, 2:3] - sz) ** 2
+        out[a : a + len(p)] = ids[np.argmin(d, axis=1)]
+    return out

@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import fast_simplification
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from . import kernel
 from .band import no_band
 from .cells import Cell, cell_solid
 from .cut import kernel_solid, read_piece
 from .errors import EngineError
-from .geometry import cross
+from .geometry import components, cross
 from .interior import tangent_frame
 from .metadata import contact_graph
 from .model import F64, I64, INTERIOR, Piece, Solid
@@ -244,6 +240,8 @@ def simplify(piece: Piece, ratio: float) -> tuple[Piece, bool]:
     ext_faces = weld[piece.faces[ext]]
     used, local = np.unique(ext_faces, return_inverse=True)
     local = local.reshape(-1, 3)
+    import fast_simplification  # only when simplifying
+
     pts, tris = fast_simplification.simplify(
         piece.positions[used].astype(np.float64),
         local.astype(np.int64),
@@ -256,6 +254,8 @@ def simplify(piece: Piece, ratio: float) -> tuple[Piece, bool]:
         return piece, False
     # material of a new face: that of the original exterior face nearest its centroid
     orig_centroids = piece.positions[piece.faces[ext]].mean(axis=1)
+    from scipy.spatial import cKDTree  # only when simplifying: importing it costs ~0.4 s
+
     _, face_near = cKDTree(orig_centroids).query(pts[tris].mean(axis=1))
     _, vert_near = cKDTree(piece.positions[piece.faces[ext]].reshape(-1, 3)).query(pts)
     corner = piece.faces[ext].reshape(-1)[vert_near]
@@ -344,8 +344,7 @@ def _collapse_short_edges(piece: Piece, radius: float) -> int:
         short = e[_length2(upos[e[:, 0]] - upos[e[:, 1]]) < radius * radius]
         if len(short) == 0:
             break
-        g = coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(len(upos), len(upos)))
-        _, comp = connected_components(g, directed=False)
+        _, comp = components(len(upos), short[:, 0], short[:, 1])
         rep = np.full(comp.max() + 1, len(upos), dtype=np.int64)
         np.minimum.at(rep, comp, np.arange(len(upos)))
         step = rep[comp]

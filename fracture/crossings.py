@@ -37,10 +37,8 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
-from .geometry import edge_key, ragged_arange, stable_order
+from .geometry import components, cycle_labels, edge_key, ragged_arange, stable_order
 from .model import F64, I64
 
 B = npt.NDArray[np.bool_]
@@ -214,8 +212,7 @@ def _parts(twin: I64, members: I64, key: I64) -> I64:
     own = np.repeat(np.arange(n), 3)
     joined = other >= 0
     joined[joined] = key[other[joined]] == key[own[joined]]
-    graph = coo_matrix((np.ones(int(joined.sum())), (own[joined], other[joined])), shape=(n, n))
-    return connected_components(graph, directed=False)[1].astype(np.int64)
+    return components(n, own[joined], other[joined])[1]
 
 
 def _certify(
@@ -295,9 +292,9 @@ def _embedded(cols: F64, faces: I64, twin: I64, face_patch: I64, middle: F64, di
         following[todo[~inside]] = where[turn[~inside]]
         todo = todo[inside]
         turn = _succ(back[inside])
-    loops, loop = connected_components(
-        coo_matrix((np.ones(n), (np.arange(n), following)), shape=(n, n)), directed=True, connection="strong"
-    )
+    # the boundary's loops: every edge is followed by exactly one other
+    heads, loop = np.unique(cycle_labels(following), return_inverse=True)
+    loops = len(heads)
     # each loop simple: it passes each vertex once
     visit, _ = _compact(loop * (int(tail.max()) + 1) + tail)
     ok[patch[np.bincount(visit)[visit] > 1]] = False

@@ -212,3 +212,83 @@ def connected_labels(n: int, a: I64, b: I64) -> I64:
             if np.array_equal(up, parent):
                 break
             parent = up
+
+
+def components(n: int, a: I64, b: I64) -> tuple[int, I64]:
+    """(count, label): the connected components of ``n`` nodes joined by the edges (a[i], b[i]),
+    numbered in the order of their least node (as scipy's ``connected_components`` numbers them)."""
+    if n == 0:
+        return 0, np.zeros(0, dtype=np.int64)
+    roots, label = np.unique(connected_labels(n, np.asarray(a, np.int64), np.asarray(b, np.int64)), return_inverse=True)
+    return len(roots), label.reshape(-1).astype(np.int64)
+
+
+def near_pairs(points: F64, radius: float) -> I64:
+    """Every pair (i, j), i < j, of ``points`` (n, 3) at most ``radius`` apart, sorted: what
+    ``scipy.spatial.cKDTree.query_pairs`` gives, for the tiny radii of a weld.
+
+    Points are binned in cubes of ``_NEAR_CELLS`` × radius; a point within ``radius`` of a cube's
+    face is also put in the cube across it, so every near pair shares a cube; the pairs in each
+    cube are then measured. At a weld's radius (1e-9 of the mesh) almost no point is near a face.
+    """
+    n = len(points)
+    if n < 2 or radius <= 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    size = radius * _NEAR_CELLS
+    lo = points.min(axis=0)
+    grid = np.floor((points - lo) / size).astype(np.int64)
+    frac = (points - lo) / size - grid
+    low = frac * size <= radius  # within radius of the cube's lower face, on each axis
+    # copies into the cubes below on the axes where a point is near the lower face (up to 8)
+    copies = [np.arange(n)]
+    keys = [grid]
+    for mask in range(1, 8):
+        axes = [k for k in range(3) if mask >> k & 1]
+        sel = np.flatnonzero(np.all(low[:, axes], axis=1))
+        if len(sel):
+            shifted = grid[sel].copy()
+            shifted[:, axes] -= 1
+            copies.append(sel)
+            keys.append(shifted)
+    idx = np.concatenate(copies)
+    _, cube = exact_classes(np.vstack(keys))
+    order = np.argsort(cube, kind="stable")
+    cube_sorted = cube[order]
+    starts = np.flatnonzero(np.concatenate([[True], cube_sorted[1:] != cube_sorted[:-1]]))
+    count = np.diff(np.append(starts, len(order)))
+    crowded = np.flatnonzero(count > 1)
+    if len(crowded) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    # all pairs within each crowded cube (small groups: near-duplicates), the cubes of one size at once
+    pairs_i: list[I64] = []
+    pairs_j: list[I64] = []
+    for size in np.unique(count[crowded]).tolist():
+        cubes = crowded[count[crowded] == size]
+        members = idx[order[starts[cubes][:, None] + np.arange(size)[None, :]]]  # (cubes, size)
+        i, j = np.triu_indices(size, 1)
+        pairs_i.append(members[:, i].reshape(-1))
+        pairs_j.append(members[:, j].reshape(-1))
+    pi, pj = np.concatenate(pairs_i), np.concatenate(pairs_j)
+    d = points[pi] - points[pj]
+    close = np.einsum("ij,ij->i", d, d) <= radius * radius
+    lo_ij, hi_ij = np.minimum(pi, pj)[close], np.maximum(pi, pj)[close]
+    keep = lo_ij != hi_ij
+    out = np.unique(np.stack([lo_ij[keep], hi_ij[keep]], axis=1), axis=0)
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2)
+
+
+#: near_pairs' cube size, in radii: large enough that few points are near a face, small enough
+#: that a cube holds few points
+_NEAR_CELLS = 1024.0
+
+
+def cycle_labels(succ: I64) -> I64:
+    """For a permutation ``succ`` (every node on one cycle), each node's cycle: its least node,
+    by pointer jumping (ceil(log2 n) rounds)."""
+    n = len(succ)
+    label = np.arange(n, dtype=np.int64)
+    jump = np.asarray(succ, dtype=np.int64).copy()
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))) + 1)):
+        label = np.minimum(label, label[jump])
+        jump = jump[jump]
+    return label

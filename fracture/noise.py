@@ -31,8 +31,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from . import kernel
 from .geometry import cross, ragged_arange
@@ -768,6 +766,9 @@ def _envelope(value: F64, edges: I64, length: F64, slope: float) -> F64:
     rows = np.concatenate([edges[:, 0], edges[:, 1], np.full(n, n)])
     cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(n)])
     weight = np.concatenate([length, length, value / slope + hair])
+    from scipy.sparse import coo_matrix  # noisy cracks only: importing scipy costs ~0.3 s
+    from scipy.sparse.csgraph import dijkstra
+
     graph = coo_matrix((weight, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
     dist = np.asarray(dijkstra(graph, directed=True, indices=n))[:n]
     return np.asarray(np.minimum(value, np.maximum(dist - hair, 0.0) * slope), dtype=np.float64)

@@ -13,10 +13,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
-import trimesh
 
 from . import __version__
 from .cells import Cell
@@ -31,13 +30,17 @@ from .levels import check_levels, fill_interior, level_colliders, level_infos, s
 from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
 from .model import Asset, Piece, Primitive, Solid, Surface
 from .options import FractureOptions, parse_options
-from .repair import repair as repair_surface
 from .selfcrossing import resolve_crossings
 from .sites import SavedPatterns, make_cells, make_sites
 from .tolerances import TOL
 from .validate import Limits, check, to_surface, topology, unite_bodies
 
-Source = str | Path | bytes | Asset | trimesh.Trimesh
+if TYPE_CHECKING:
+    import trimesh
+
+#: a path, the file's bytes, a loaded asset, or a ``trimesh.Trimesh`` (trimesh is imported only
+#: for OBJ/STL/PLY files and repair: importing it costs ~0.3 s of a whole run)
+Source: TypeAlias = "str | Path | bytes | Asset | trimesh.Trimesh"
 Progress = Callable[[str, float], None]
 
 STAGES = ("load", "validate", "sites", "cells", "cut", "cleanup", "interior", "metadata", "collision", "export")
@@ -84,7 +87,7 @@ def _noop(stage: str, fraction: float) -> None:
 def load_asset(source: Source, limits: Limits) -> Asset:
     if isinstance(source, Asset):
         asset = source
-    elif isinstance(source, trimesh.Trimesh):
+    elif hasattr(source, "vertices") and hasattr(source, "faces"):  # a trimesh.Trimesh
         asset = Asset(
             [Primitive(np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64))],
             source_format="trimesh",
@@ -105,6 +108,8 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
     if repair:
         topo = topology(surface.positions, surface.welded_faces())
         if not (topo.closed and topo.misoriented_edges == 0 and topo.volume > 0):
+            from .repair import repair as repair_surface  # trimesh, only when repairing
+
             surface = repair_surface(surface)  # unites overlapping bodies too
             check(surface, limits)
             return resolve_crossings(surface)

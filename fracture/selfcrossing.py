@@ -32,14 +32,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from . import kernel
 from .crossings import crossing_pairs
 from .errors import SelfIntersectingError
-from .geometry import edge_key, volume
+from .geometry import components, edge_key, near_pairs, volume
 from .holes import boundary_loops, dominant, flat_fill
 from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Surface
@@ -195,7 +192,7 @@ def _crossing_groups(labels: I64, pairs: I64) -> list[I64]:
     """The sets of bodies joined by crossings between them."""
     a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
     n = int(labels.max()) + 1
-    _, comp = connected_components(coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)), directed=False)
+    _, comp = components(n, a, b)
     involved = np.unique(np.concatenate([a, b]))
     return [involved[comp[involved] == c] for c in np.unique(comp[involved])]
 
@@ -314,7 +311,7 @@ def _far_apart(body: Surface) -> bool:
     welded = body.welded_faces()
     reps = np.unique(welded)
     extent = float(np.ptp(body.positions[reps], axis=0).max())
-    close = cKDTree(body.positions[reps]).query_pairs(0.25 * _PINCH_STEP * extent, output_type="ndarray")
+    close = near_pairs(body.positions[reps], 0.25 * _PINCH_STEP * extent)
     if len(close) == 0:
         return True
     n = int(reps.max()) + 1

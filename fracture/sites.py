@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .cells import Cell, tiling_cells, voronoi_cells, voronoi_guards
 from .errors import OptionsError
@@ -278,6 +277,8 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     length = np.linalg.norm(geo, axis=1)
     tri_normal = geo / np.where(length > 0, length, 1.0)[:, None]
     tol = TOL.on_plane * (float(np.max(solid.hi - solid.lo)) or 1.0)
+    from scipy.spatial import cKDTree  # noisy cells only: importing it costs ~0.4 s
+
     tree = cKDTree(centroid)
     fids, centres, radii, rings = [], [], [], []
     for fid, f in enumerate(tiling.faces):

@@ -23,7 +23,6 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import QhullError, Voronoi, cKDTree
 
 from .errors import EngineError
 from .model import F64, I64
@@ -302,6 +301,8 @@ def voronoi_tiling(sites: F64, guards: F64, scale: float) -> Tiling:
     shrinks to a segment or a point drops out and its neighbours close over it. Each face's
     plane is the one ``cells.voronoi_cells`` gives the same two sites, bit for bit.
     """
+    from scipy.spatial import QhullError, Voronoi, cKDTree  # noisy cells only: importing it costs ~0.4 s
+
     k = len(sites)
     pts = np.vstack([sites, guards])
     try:

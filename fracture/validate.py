@@ -9,9 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from . import kernel
 from .errors import (
@@ -23,7 +20,7 @@ from .errors import (
     TooLargeError,
     ZeroVolumeError,
 )
-from .geometry import edge_key, edge_runs, volume
+from .geometry import components, edge_key, edge_runs, near_pairs, volume
 from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Asset, Surface
 from .tolerances import TOL
@@ -187,11 +184,9 @@ def weld_by_position(positions: F64) -> I64:
     first, inverse = _exact_classes(positions)
     uniq = positions[first]
     # an unbalanced tree builds in half the time, and the pairs within ``radius`` are the same
-    pairs = cKDTree(uniq, balanced_tree=False, compact_nodes=False).query_pairs(radius, output_type="ndarray")
+    pairs = near_pairs(uniq, radius)
     if len(pairs):
-        m = len(uniq)
-        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-        _, label = connected_components(graph, directed=False)
+        _, label = components(len(uniq), pairs[:, 0], pairs[:, 1])
         rep_of_label = np.full(label.max() + 1, n, dtype=np.int64)
         np.minimum.at(rep_of_label, label, first)
         return rep_of_label[label[inverse]]
@@ -236,15 +231,13 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     if len(boundary):
         nodes, local = np.unique(boundary.ravel(), return_inverse=True)
         local = local.reshape(-1, 2)
-        g = coo_matrix((np.ones(len(local)), (local[:, 0], local[:, 1])), shape=(len(nodes), len(nodes)))
-        holes = int(connected_components(g, directed=False)[0])
+        holes = components(len(nodes), local[:, 0], local[:, 1])[0]
     bodies = 0
     if m:
         face_of_edge = np.repeat(np.arange(m), 3)[keep]
         same = run_sorted[1:] == run_sorted[:-1]
         a, b = face_of_edge[order][:-1][same], face_of_edge[order][1:][same]
-        g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-        bodies = int(connected_components(g, directed=False)[0])
+        bodies = components(m, a, b)[0]
     return Topology(
         boundary_edges=len(boundary),
         holes=holes,
@@ -301,8 +294,7 @@ def face_bodies(welded_faces: I64) -> I64:
     face = np.repeat(np.arange(m), 3)
     same = run_sorted[1:] == run_sorted[:-1]
     a, b = face[order][:-1][same], face[order][1:][same]
-    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
-    return connected_components(g, directed=False)[1].astype(np.int64)
+    return components(m, a, b)[1]
 
 
 def label_groups(labels: I64, n: int) -> list[I64]:

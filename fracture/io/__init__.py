@@ -16,7 +16,6 @@ from pathlib import Path
 from ..errors import UnreadableFileError, UnsupportedFormatError
 from ..model import Asset
 from .gltf import GLB_MAGIC, load_gltf
-from .trimesh_formats import load_with_trimesh
 
 #: zip uploads may not expand past this (a zip bomb guard)
 MAX_ZIP_EXPANDED_BYTES = 1 << 30
@@ -97,6 +96,8 @@ def load(
     elif fmt == "zip":
         asset = _load_zip(data, max_triangles, max_nodes)
     else:
+        from .trimesh_formats import load_with_trimesh  # trimesh only for these formats
+
         asset = load_with_trimesh(data, fmt)
     asset.source_format = fmt
     return asset
@@ -115,6 +116,8 @@ def _load_zip(data: bytes, max_triangles: int | None = None, max_nodes: int | No
     if not scenes:
         others = sorted(n for n in names if n.lower().endswith((".obj", ".stl", ".ply")))
         if others:
+            from .trimesh_formats import load_with_trimesh
+
             return load_with_trimesh(_member(archive, names[others[0]]), others[0].rsplit(".", 1)[1].lower())
         raise UnsupportedFormatError("zip archive holds no .gltf or .glb file")
     main = scenes[0]
