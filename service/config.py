@@ -53,6 +53,7 @@ class Settings(BaseSettings):
     max_pieces: int = Field(default=500, ge=2, le=1000)
     max_triangles: int = Field(default=2_000_000, ge=12)
     max_nodes: int = Field(default=100_000, ge=1, description="glTF nodes and mesh placements per upload")
+    max_pieces_total: int = Field(default=5000, ge=2, description="pieces of one job over all its levels")
     collision_seconds: float | None = Field(
         default=None, gt=0, description="seconds a job may spend on convex decomposition; default half the job timeout"
     )
@@ -117,7 +118,12 @@ class Settings(BaseSettings):
         """The engine's ``fracture.Limits`` for every job, by field (they travel in the task)."""
         # decomposition may take half the job's time; the rest keep single hulls (noted)
         seconds = self.collision_seconds if self.collision_seconds is not None else self.job_timeout_s / 2
-        return {"max_triangles": self.max_triangles, "max_nodes": self.max_nodes, "collision_seconds": seconds}
+        return {
+            "max_triangles": self.max_triangles,
+            "max_nodes": self.max_nodes,
+            "collision_seconds": seconds,
+            "max_pieces_total": self.max_pieces_total,
+        }
 
 
 class SettingsError(Exception):

@@ -183,6 +183,7 @@ class ServiceLimits(BaseModel):
     max_upload_bytes: int
     max_levels: int = Field(description="levels of fracture below the first")
     max_saved_pattern_sites: int
+    max_pieces_total: int = Field(description="pieces of one job over all its levels")
 
 
 class OptionsInfo(BaseModel):

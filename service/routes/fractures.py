@@ -123,6 +123,12 @@ def _check_limits(options: fracture.FractureOptions, settings: Settings) -> None
     if count > settings.max_pieces:
         message = f"at most {settings.max_pieces} pieces on this server"
         raise OptionsError(f"invalid options: {field}: {message}", errors=[{"field": field, "message": message}])
+    if options.levels:
+        # pieces over all levels, counted up front (a saved pattern by its request's pieces: the
+        # engine counts again at each level), so a job that would be refused is refused now
+        from fracture.levels import check_levels
+
+        check_levels(options, fracture.Limits(max_pieces_total=settings.max_pieces_total))
 
 
 def _job_response(job: Job, status: int, extra: dict[str, str] | None = None) -> JSONResponse:

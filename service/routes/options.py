@@ -34,5 +34,6 @@ async def get_options(settings: SettingsDep) -> dict[str, Any]:
             "max_upload_bytes": settings.max_upload_bytes,
             "max_levels": MAX_LEVELS,
             "max_saved_pattern_sites": settings.max_pieces,
+            "max_pieces_total": settings.max_pieces_total,
         },
     }

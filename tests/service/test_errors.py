@@ -267,3 +267,15 @@ def test_a_gltf_of_700000_nodes_is_refused_in_under_a_second(make_server: Callab
     # the service keeps answering, and its worker is free
     assert srv.healthy()
     assert submit(c, box_glb(), {"pieces": 2}, wait=60).json()["status"] == "succeeded"
+
+
+def test_levels_over_the_total_piece_limit_are_refused_at_submit(make_server: Callable[..., Server]) -> None:
+    # 10 × 10 × 10 pieces over three levels: 1110 in all, over this server's 500; refused before
+    # any job is queued, naming the field
+    srv = make_server(FRACTURE_MAX_PIECES_TOTAL="500")
+    c = srv.client()
+    options = {"pieces": 10, "levels": [{"pieces": 10}, {"pieces": 10}]}
+    r = c.post("/v1/fractures", files={"mesh": ("box.glb", box_glb())}, data={"options": json.dumps(options)})
+    body = assert_problem(r, 422, "invalid-options")
+    assert "levels" in body["detail"] and "1110" in body["detail"], body
+    assert submit(c, box_glb(), {"pieces": 10, "levels": [{"pieces": 4}]}, wait=60).json()["status"] == "succeeded"

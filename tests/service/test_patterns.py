@@ -186,6 +186,7 @@ def test_options_give_the_schema_the_defaults_and_this_servers_limits(client: ht
         "max_upload_bytes": int(SHARED_ENV["FRACTURE_MAX_UPLOAD_BYTES"]),
         "max_levels": MAX_LEVELS,
         "max_saved_pattern_sites": int(SHARED_ENV["FRACTURE_MAX_PIECES"]),
+        "max_pieces_total": 5000,
     }
     # the defaults are what a job with no options runs with
     job = submit(client, box_glb(), {"seed": unique_seed()}).json()
