@@ -58,10 +58,34 @@ class JobResource(BaseModel):
 
 
 class Neighbour(BaseModel):
-    """A piece touching this one across a crack, with the shared contact area."""
+    """A bond: a piece touching this one across a crack (Blast's support graph)."""
 
     id: int
-    area: float
+    area: float = Field(description="the contact's area (the same in the neighbour's entry)")
+    normal: Vec3 = Field(description="unit, area-weighted normal of the contact, from this piece to the neighbour")
+    centroid: Vec3 = Field(description="the contact's area centroid (the same in the neighbour's entry)")
+
+
+class CollisionHull(BaseModel):
+    """One convex hull of a piece's collider (its mesh is in the piece's GLB, referenced by the
+    physics extension)."""
+
+    vertices: int
+    volume: float
+
+
+class PieceCollision(BaseModel):
+    hulls: list[CollisionHull]
+    convexity: float = Field(description="the piece's volume / its convex hull's volume (1: convex)")
+
+
+class ManifestUnits(BaseModel):
+    length: Literal["m"] = "m"
+    mass: Literal["kg"] = "kg"
+
+
+class ManifestCollision(BaseModel):
+    tolerance: float = Field(description="every piece vertex lies within this × the piece's extent of its collider")
 
 
 class ManifestPiece(BaseModel):
@@ -79,6 +103,11 @@ class ManifestPiece(BaseModel):
     interior_area: float
     triangles: int
     neighbours: list[Neighbour]
+    collision: PieceCollision | None = Field(description="the piece's collider (null: collision.mode none)")
+    principal_moments: Vec3 = Field(description="the inertia's eigenvalues, ascending (kg m²)")
+    principal_axes: list[float] = Field(
+        min_length=4, max_length=4, description="the inertia's orientation: a unit quaternion x, y, z, w"
+    )
     # levels (the chunk hierarchy; fracture/levels.py): ids run level by level, each parent's
     # children in order, a parent's id below its children's
     level: int = Field(ge=1, description="fracture level: 1 for the first fracture, 2 for its pieces' pieces, …")
@@ -119,6 +148,9 @@ class Manifest(BaseModel):
 
     engine: ManifestEngine
     options: FractureOptions
+    units: ManifestUnits
+    density: float = Field(description="kg/m³, as the options gave it")
+    collision: ManifestCollision | None
     input: ManifestInput
     notes: list[str]
     totals: ManifestTotals

@@ -954,7 +954,7 @@ class StoredPattern:
 @dataclass(frozen=True)
 class ServiceLimits:
     """This service's limits (its ``FRACTURE_*`` settings): most pieces per level, triangles per
-    input, upload bytes, levels and sites of a saved pattern."""
+    input, upload bytes, levels, sites of a saved pattern and pieces over all levels."""
 
     __schema__: ClassVar[str] = "ServiceLimits"
     max_pieces: int | None = None
@@ -962,6 +962,7 @@ class ServiceLimits:
     max_upload_bytes: int | None = None
     max_levels: int | None = None
     max_saved_pattern_sites: int | None = None
+    max_pieces_total: int | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 
 

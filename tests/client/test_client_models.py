@@ -73,14 +73,9 @@ RESPONSE_MODELS: list[type] = [
 #: response fields the SDK reads before the service's schemas declare them (round 2: the manifest
 #: additions of the plan, which the engine writes); checked like the others once declared.
 #: Empty this as service/schemas.py catches up.
-AHEAD_OF_THE_SCHEMA: dict[str, set[str]] = {
-    "Manifest": {"units", "density", "collision"},
-    "ManifestPiece": {"collision", "principal_moments", "principal_axes"},
-    "Neighbour": {"normal", "centroid"},
-}
-#: SDK models of round-2 payloads whose schemas openapi.json does not have yet: the manifest's
-#: units and collision shapes
-MODELS_AHEAD_OF_THE_SCHEMA = {fc.Units, fc.Hull, fc.PieceCollision, fc.CollisionInfo}
+AHEAD_OF_THE_SCHEMA: dict[str, set[str]] = {}
+#: SDK models of round-2 payloads whose schemas openapi.json does not have yet
+MODELS_AHEAD_OF_THE_SCHEMA: set[type] = set()
 #: kinds the SDK accepts beyond the schema's, on purpose: ``simplify=0.5`` is sent as {"ratio": 0.5}
 SDK_ONLY: dict[str, set[str]] = {"FractureOptions.simplify": {"number"}}
 #: schemas the SDK holds as a plain name -> value mapping (links and file names are looked up
