@@ -252,13 +252,16 @@ def near_pairs(points: F64, radius: float) -> I64:
             keys.append(shifted)
     idx = np.concatenate(copies)
     _, cube = exact_classes(np.vstack(keys))
+    # only the cubes holding two or more points matter (at a weld's radius: almost none)
+    crowd = np.flatnonzero(np.bincount(cube)[cube] > 1)
+    if len(crowd) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    idx, cube = idx[crowd], cube[crowd]
     order = np.argsort(cube, kind="stable")
     cube_sorted = cube[order]
     starts = np.flatnonzero(np.concatenate([[True], cube_sorted[1:] != cube_sorted[:-1]]))
     count = np.diff(np.append(starts, len(order)))
-    crowded = np.flatnonzero(count > 1)
-    if len(crowded) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
+    crowded = np.arange(len(starts))
     # all pairs within each crowded cube (small groups: near-duplicates), the cubes of one size at once
     pairs_i: list[I64] = []
     pairs_j: list[I64] = []

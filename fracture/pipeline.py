@@ -118,7 +118,7 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)
     # a surface that crosses itself would give pieces that overlap where it does
-    return resolve_crossings(surface)
+    return resolve_crossings(surface, bodies=topo.bodies if topo.bodies == 1 else None)
 
 
 def compute(

@@ -61,11 +61,14 @@ _SPECK = 1e-6
 _PINCH_STEP = 1e-6
 
 
-def resolve_crossings(surface: Surface) -> Surface:
-    """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``."""
+def resolve_crossings(surface: Surface, bodies: int | None = None) -> Surface:
+    """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``;
+    ``bodies``: how many the surface has, where the caller counted them (one body nests in nothing)."""
     pairs = crossing_pairs(surface.positions, surface.welded_faces())
     notes: list[str] = []
     if len(pairs) == 0:
+        if bodies == 1:
+            return surface
         nested = _drop_nested(surface, notes)
         return replace(nested, notes=[*nested.notes, *notes]) if nested is not surface else surface
     for step in (_fix_folds, _fix_bodies):

@@ -220,8 +220,8 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     counts = np.diff(np.append(starts, len(order)))
     inverse = np.empty(len(order), dtype=np.int64)
     inverse[order] = run_sorted
-    first_of_run = order[starts]
-    boundary = np.stack([lo[first_of_run], hi[first_of_run]], axis=1)[counts == 1]
+    open_runs = order[starts[counts == 1]]
+    boundary = np.stack([lo[open_runs], hi[open_runs]], axis=1)
     nonmanifold = int((counts > 2).sum())
     # A closed, consistently wound edge is used once in each direction.
     forward = (directed[:, 0] < directed[:, 1]).astype(np.int64)
