@@ -383,6 +383,49 @@ LEVELLED_SCENE = """async ([nested]) => {
 }"""
 
 
+def test_a_fracture_with_levels_shows_each_level_and_explodes_it(
+    page: Any, service_url: str, sphere: Path, artifacts: Path
+) -> None:
+    """End to end: a job with a second level (the engine writes level, parent and children in the
+    manifest and nests the pieces in scene.glb): the page offers the levels, draws the deepest,
+    and its level-2 slider moves level-2 pieces apart within their parents."""
+    open_with_mesh(page, service_url, sphere)
+    page.get_by_label("Pieces", exact=True).fill("3")
+    page.get_by_role("button", name="Add a level").click()
+    page.get_by_label("Level 2: pieces in each piece").fill("2")
+    page.get_by_role("button", name="Fracture").click()
+    expect(page.locator("body")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
+    expect(page.locator("body")).to_have_attribute("data-scene", "shown")
+    manifest = page.evaluate("window.fracture.manifest")
+    levels = sorted({p["level"] for p in manifest["pieces"]})
+    assert levels == [1, 2], levels
+    assert all(p["parent"] is not None for p in manifest["pieces"] if p["level"] == 2)
+    expect(page.locator("#level-controls")).to_be_visible()
+    expect(page.locator("#show-level option")).to_have_count(2)
+    expect(page.locator("#show-level")).to_have_value("2")
+    assert page.evaluate("window.fracture.viewer.levels") == 2
+    # the level-2 slider moves the level-2 pieces (and only them)
+    positions = """() => window.fracture.viewer.pieces.map((p) => { p.node.updateWorldMatrix(true, false);
+        return [p.level ?? null, p.node.matrixWorld.elements[12], p.node.matrixWorld.elements[13],
+                p.node.matrixWorld.elements[14]]; })"""
+    before = page.evaluate(positions)
+    page.get_by_label("Explode level 2").fill("100")
+    page.get_by_label("Explode level 2").dispatch_event("input")
+    page.wait_for_timeout(200)
+    after = page.evaluate(positions)
+    moved = [not np.allclose(b[1:], a[1:]) for b, a in zip(before, after, strict=True)]
+    level_of = [p["level"] for p in manifest["pieces"]]
+    assert len(moved) == len(level_of)
+    assert any(m for m, lv in zip(moved, level_of, strict=True) if lv == 2), "the level-2 slider moved nothing"
+    assert not any(m for m, lv in zip(moved, level_of, strict=True) if lv == 1), "it moved level-1 pieces"
+    page.screenshot(path=str(artifacts / "levels-end-to-end.png"))
+    # drawing level 1 shows the level-1 pieces only
+    page.get_by_label("Show level").select_option("1")
+    drawn = page.evaluate("window.fracture.viewer.pieces.map((p) => p.materials.every((m) => m.visible))")
+    n1 = sum(1 for p in manifest["pieces"] if p["level"] == 1)
+    assert sum(drawn) == n1, (drawn, n1)
+
+
 @pytest.mark.parametrize("nested", [True, False], ids=["nested", "flat"])
 def test_viewer_explodes_each_level(page: Any, service_url: str, nested: bool) -> None:
     """The viewer's explode per level, on a two-level scene built in the page: level-1 pieces move
