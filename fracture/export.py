@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from .geometry import exact_classes, stable_order
 from .interior import interior_corners
-from .io.glb import GlbBuilder, MeshPart, NodeSpec, encode_shape, material_json
+from .io.glb import GlbBuilder, NodeSpec, PartData, ShapeData, encode_parts, encode_shapes, material_json
 from .metadata import PieceInfo
-from .model import F64, INTERIOR, Material, Piece, Surface
+from .model import F64, I64, INTERIOR, Material, Piece, Surface
 from .options import FractureOptions
 from .physics import Body, Joint, write_glb
 from .preview import render_exploded
@@ -20,43 +21,151 @@ from .preview import render_exploded
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
-def _parts(piece: Piece, n_materials: int, options: FractureOptions, surface: Surface, origin: F64) -> list[MeshPart]:
-    """One part per exterior material plus one for the cut faces; material n = default, n+1 = interior."""
-    parts: list[MeshPart] = []
-    ext_materials = sorted(set(piece.face_material.tolist()) - {INTERIOR})
-    for m in ext_materials:
-        sel = piece.faces[piece.face_material == m]
-        used, local = np.unique(sel, return_inverse=True)
-        parts.append(
-            MeshPart(
-                positions=piece.positions[used] - origin,
-                faces=local.reshape(-1, 3),
-                normals=_unit(piece.normals[used]),
-                material=m if m >= 0 else n_materials,
-                uvs=piece.uvs[used] if surface.has_uvs else None,
-                colors=piece.colors[used] if surface.has_colors else None,
-            )
-        )
-    interior = piece.face_material == INTERIOR
-    if interior.any():
-        normals, uvs = piece.interior_normals, piece.interior_uvs
+def _piece_parts(
+    pieces: list[Piece], origins: F64, n_materials: int, options: FractureOptions, surface: Surface
+) -> list[list[PartData]]:
+    """Every piece's primitives, encoded: one part per exterior material (in material order, the
+    default first) and one for the cut faces last; material n = default, n+1 = interior. Positions
+    are relative to the piece's ``origins`` row. All pieces at once: the per-piece work is slicing."""
+    if not pieces:
+        return []
+    n = len(pieces)
+    n_verts = np.array([len(p.positions) for p in pieces], dtype=np.int64)
+    n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
+    vert_start = np.cumsum(n_verts) - n_verts
+    face_piece = np.repeat(np.arange(n), n_faces)
+    vert_piece = np.repeat(np.arange(n), n_verts)
+    shifted = np.concatenate([p.positions for p in pieces]) - origins[vert_piece]
+    faces = np.concatenate([p.faces for p in pieces]) + vert_start[face_piece][:, None]
+    material = np.concatenate([p.face_material for p in pieces])
+    outer = _exterior_parts(pieces, shifted, faces, material, face_piece, n_verts, vert_start, n_materials, surface)
+    inner = _interior_parts(pieces, shifted, faces, material, face_piece, vert_piece, options, surface)
+    out: list[list[PartData]] = [[] for _ in range(n)]
+    for k, part in outer:
+        out[k].append(part)
+    for k, part in inner:
+        out[k].append(part)
+    return out
+
+
+def _exterior_parts(
+    pieces: list[Piece],
+    shifted: F64,
+    faces: I64,
+    material: I64,
+    face_piece: I64,
+    n_verts: I64,
+    vert_start: I64,
+    n_materials: int,
+    surface: Surface,
+) -> list[tuple[int, PartData]]:
+    """(piece, part) for each exterior material of each piece, in piece then material order; a
+    part's vertices are the ones its faces use, in index order (``np.unique`` of its faces)."""
+    chosen = np.flatnonzero(material != INTERIOR)
+    if len(chosen) == 0:
+        return []
+    mats, rank = np.unique(material[chosen], return_inverse=True)
+    n_mats = len(mats)
+    # faces grouped by (piece, material), in face order within a group
+    order, group = stable_order(face_piece[chosen] * n_mats + rank.reshape(-1))
+    chosen = chosen[order]
+    new_group = np.concatenate([[True], group[1:] != group[:-1]])
+    keys = group[new_group]
+    part_piece, part_rank = keys // n_mats, keys % n_mats
+    part_faces = np.diff(np.append(np.flatnonzero(new_group), len(group)))
+    # each (piece, material, vertex) a slot, numbered in that order: marking the used ones and
+    # counting them gives every part's vertices in index order without a sort
+    piece = face_piece[chosen]
+    corners = faces[chosen]
+    base = vert_start * (n_mats - 1)
+    slot = (base[piece] + rank.reshape(-1)[order] * n_verts[piece])[:, None] + corners
+    total = int(vert_start[-1] + n_verts[-1]) * n_mats
+    mark = np.zeros(total + 1, dtype=bool)
+    mark[slot] = True
+    number = np.cumsum(mark) - 1
+    part_lo = vert_start[part_piece] * n_mats + part_rank * n_verts[part_piece]
+    before = np.concatenate([[0], number + 1])  # used slots before each slot
+    first = before[part_lo]
+    part_verts = before[part_lo + n_verts[part_piece]] - first
+    used = np.flatnonzero(mark[:total])
+    of_part = np.repeat(np.arange(len(keys)), part_verts)
+    vertex = vert_start[part_piece][of_part] + (used - part_lo[of_part])
+    local = number[slot] - np.repeat(first, part_faces)[:, None]
+    normals = _unit(np.concatenate([p.normals for p in pieces])[vertex])
+    uvs = np.concatenate([p.uvs for p in pieces])[vertex] if surface.has_uvs else None
+    colors = np.concatenate([p.colors for p in pieces])[vertex] if surface.has_colors else None
+    m = mats[part_rank]
+    encoded = encode_parts(
+        np.where(m >= 0, m, n_materials).tolist(), part_verts, part_faces, shifted[vertex], normals, uvs, colors, local
+    )
+    return list(zip(part_piece.tolist(), encoded, strict=True))
+
+
+def _interior_parts(
+    pieces: list[Piece],
+    shifted: F64,
+    faces: I64,
+    material: I64,
+    face_piece: I64,
+    vert_piece: I64,
+    options: FractureOptions,
+    surface: Surface,
+) -> list[tuple[int, PartData]]:
+    """(piece, part) of each piece's cut faces: one vertex per distinct (position, normal) of their
+    corners, in the order of those six floats (``np.unique(axis=0)`` of them, as each piece had it),
+    with the first such corner's normal and UVs."""
+    chosen = np.flatnonzero(material == INTERIOR)
+    if len(chosen) == 0:
+        return []
+    normals_of, uvs_of = [], []
+    for p in pieces:
+        normals, uvs = p.interior_normals, p.interior_uvs
         if normals is None or uvs is None:  # pieces that did not go through the interior stage
-            normals, uvs = interior_corners(piece, options.interior.uv_scale)
-        corners = piece.faces[interior].reshape(-1)
-        pos = piece.positions[corners] - origin
-        key = np.hstack([pos, normals.reshape(-1, 3)])
-        uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-        parts.append(
-            MeshPart(
-                positions=uniq[:, :3],
-                faces=inverse.reshape(-1, 3),
-                normals=normals.reshape(-1, 3)[first],
-                material=n_materials + 1,
-                uvs=uvs.reshape(-1, 2)[first],
-                colors=np.tile(options.interior.color, (len(uniq), 1)) if surface.has_colors else None,
-            )
-        )
-    return parts
+            normals, uvs = interior_corners(p, options.interior.uv_scale)
+        normals_of.append(normals.reshape(-1, 3))
+        uvs_of.append(uvs.reshape(-1, 2))
+    normal = np.concatenate(normals_of)
+    uv = np.concatenate(uvs_of)
+    corners = faces[chosen].reshape(-1)
+    piece = np.repeat(face_piece[chosen], 3)
+    # the positions' order: used vertices sorted by (piece, x, y, z), equal positions one rank
+    used = np.unique(corners)
+    pos = shifted[used]
+    by_pos = np.lexsort((pos[:, 2], pos[:, 1], pos[:, 0], vert_piece[used]))
+    pos, owner = pos[by_pos], vert_piece[used][by_pos]
+    step = np.concatenate([[True], (owner[1:] != owner[:-1]) | np.any(pos[1:] != pos[:-1], axis=1)])
+    pos_rank = np.empty(len(shifted), dtype=np.int64)
+    pos_rank[used[by_pos]] = np.cumsum(step) - 1
+    # the normals' order: distinct normals sorted by (x, y, z)
+    first_n, normal_class = exact_classes(normal)
+    distinct = normal[first_n]
+    normal_rank = np.empty(len(distinct), dtype=np.int64)
+    normal_rank[np.lexsort((distinct[:, 2], distinct[:, 1], distinct[:, 0]))] = np.arange(len(distinct))
+    key = pos_rank[corners] * len(distinct) + normal_rank[normal_class]
+    order, ks = stable_order(key)
+    new_run = np.concatenate([[True], ks[1:] != ks[:-1]])
+    first = order[new_run]  # the first corner of each vertex (a stable order)
+    vertex_of = np.empty(len(key), dtype=np.int64)
+    vertex_of[order] = np.cumsum(new_run) - 1
+    run_piece = piece[first]
+    counts = np.bincount(run_piece, minlength=len(pieces))
+    has = np.flatnonzero(counts)
+    start = np.cumsum(counts) - counts
+    local = (vertex_of - start[piece]).reshape(-1, 3)
+    colors = np.tile(options.interior.color, (len(first), 1)) if surface.has_colors else None
+    face_counts = np.bincount(face_piece[chosen], minlength=len(pieces))[has]
+    n_materials = len(surface.materials)
+    encoded = encode_parts(
+        [n_materials + 1] * len(has),
+        counts[has],
+        face_counts,
+        shifted[corners[first]],
+        normal[first],
+        uv[first],
+        colors,
+        local,
+    )
+    return list(zip(has.tolist(), encoded, strict=True))
 
 
 def _unit(n: F64) -> F64:
@@ -81,16 +190,6 @@ def _materials(surface: Surface, options: FractureOptions) -> list[dict[str, Any
     return mats
 
 
-def _compact(parts_per_node: list[list[MeshPart]], materials: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Keep only the materials the parts use, renumbering the parts in place."""
-    used = sorted({p.material for parts in parts_per_node for p in parts})
-    remap = {m: i for i, m in enumerate(used)}
-    for parts in parts_per_node:
-        for p in parts:
-            p.material = remap[p.material]
-    return [materials[m] for m in used]
-
-
 def build_outputs(
     surface: Surface,
     pieces: list[Piece],
@@ -111,28 +210,28 @@ def build_outputs(
             files[f"pieces/{texture_names[i]}"] = surface.images[i].data
     mode = options.output.physics
     scene_nodes: list[NodeSpec] = []
-    bodies: list[Body | None] = [_body(info) for info in infos]
-    for piece, info, body in zip(pieces, infos, bodies, strict=True):
-        origin = np.asarray(info.centroid)
-        parts = _parts(piece, n_mat, options, surface, origin)
+    origins = np.array([info.centroid for info in infos], dtype=np.float64).reshape(-1, 3)
+    bodies: list[Body | None] = list(_bodies(infos, origins))
+    # the nodes' world translations (``Surface.world`` of each centroid: the same floats)
+    world = (origins + surface.origin if surface.origin.any() else origins).tolist()
+    every_parts = _piece_parts(pieces, origins, n_mat, options, surface)
+    for parts, info, body, at in zip(every_parts, infos, bodies, world, strict=True):
         node = NodeSpec(
             name=f"piece_{info.id:04d}",
             parts=parts,
-            translation=tuple(surface.world(info.centroid)),  # type: ignore[arg-type]
+            translation=(at[0], at[1], at[2]),
             extras={"piece": info.id, "volume": info.volume, "mass": info.mass, **_level_extras(info)},
         )
-        own = NodeSpec(name=node.name, parts=[MeshPart(**vars(p)) for p in parts], extras=node.extras)
-        builder = GlbBuilder(
-            _compact([own.parts], materials), surface.images, embed_images=embed, image_uris=texture_names
-        )
+        own = NodeSpec(name=node.name, parts=parts, extras=node.extras)
+        builder = GlbBuilder(materials, surface.images, embed_images=embed, image_uris=texture_names)
         files[f"pieces/piece_{info.id:04d}.glb"] = write_glb(builder, [own], [body], mode, scene_name=node.name)
         scene_nodes.append(node)
     if options.output.scene:
         nodes = [
-            NodeSpec(nd.name, [MeshPart(**vars(p)) for p in nd.parts], _in_parent(nd, info, infos), nd.extras)
+            NodeSpec(nd.name, nd.parts, _in_parent(nd, info, infos), nd.extras)
             for nd, info in zip(scene_nodes, infos, strict=True)
         ]
-        mats = _compact([nd.parts for nd in nodes], materials)
+        mats = materials
         top = [info for info in infos if info.level == 1]
         joints = _joints(top, surface) if options.output.joints else None
         # levels: the scene's bodies (and joints) are the first level's; the pieces below ride in
@@ -170,11 +269,21 @@ def _in_parent(node: NodeSpec, info: PieceInfo, infos: list[PieceInfo]) -> tuple
     return (x - px, y - py, z - pz)
 
 
-def _body(info: PieceInfo) -> Body:
-    """A piece's physics in its node's space (origin at its centroid): mass, inertia, hulls."""
-    origin = np.asarray(info.centroid)
-    hulls = [encode_shape(h.positions - origin, h.faces) for h in info.collider.hulls] if info.collider else []
-    return Body(info.mass, info.principal, hulls)
+def _bodies(infos: list[PieceInfo], origins: F64) -> list[Body]:
+    """Every piece's physics in its node's space (origin at its centroid): mass, inertia, hulls
+    (all pieces' hulls encoded at once)."""
+    hulls = [(k, h) for k, info in enumerate(infos) if info.collider is not None for h in info.collider.hulls]
+    shapes = []
+    if hulls:
+        owner = np.array([k for k, _ in hulls], dtype=np.int64)
+        counts = np.array([len(h.positions) for _, h in hulls], dtype=np.int64)
+        positions = np.concatenate([h.positions for _, h in hulls]) - origins[np.repeat(owner, counts)]
+        faces = np.concatenate([h.faces for _, h in hulls]).reshape(-1, 3)
+        shapes = encode_shapes(positions, faces, counts, np.array([len(h.faces) for _, h in hulls]))
+    per: list[list[ShapeData]] = [[] for _ in infos]
+    for (k, _), shape in zip(hulls, shapes, strict=True):
+        per[k].append(shape)
+    return [Body(info.mass, info.principal, mine) for info, mine in zip(infos, per, strict=True)]
 
 
 def _joints(infos: list[PieceInfo], surface: Surface) -> list[Joint]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -13,7 +13,7 @@ from .collision import Collider
 from .geometry import cross, mass_properties_many, stable_order, triangle_areas
 from .model import F64, I64, INTERIOR, Piece
 from .options import FractureOptions
-from .physics import Principal, principal
+from .physics import Principal, principal_many
 from .tolerances import TOL
 
 
@@ -73,6 +73,7 @@ def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceIn
     lo, hi = props.lo.tolist(), props.hi.tolist()
     site = sites.tolist()
     outer, inner_area = (whole - inner).tolist(), inner.tolist()
+    axes = principal_many(props.inertia)
     out = []
     for k, piece in enumerate(pieces):
         out.append(
@@ -88,15 +89,15 @@ def piece_infos(pieces: list[Piece], sites: F64, density: float) -> list[PieceIn
                 surface_area=outer[k],
                 interior_area=inner_area[k],
                 triangles=len(piece.faces),
-                principal=principal(props.inertia[k]),
+                principal=axes[k],
             )
         )
     return out
 
 
-@dataclass(frozen=True)
-class Bond:
-    """The contact of two touching pieces ``a < b``, as Blast's bonds have it."""
+class Bond(NamedTuple):
+    """The contact of two touching pieces ``a < b``, as Blast's bonds have it. (A named tuple:
+    a job makes two per touching pair, and a frozen dataclass costs several times more to make.)"""
 
     area: float
     #: unit, area-weighted mean of both sides' crack-face normals, pointing from ``a`` to ``b``
@@ -127,9 +128,31 @@ def bonds(pieces: list[Piece], extent: float = 1.0) -> dict[tuple[int, int], Bon
 
     ``extent``: the mesh's size; a centroid farther than ``TOL.on_plane × extent`` from the contact's
     faces is moved onto them."""
+    table = _bond_table(pieces, extent)
+    return {
+        (a, b): Bond(area, (n[0], n[1], n[2]), (c[0], c[1], c[2]))
+        for a, b, area, n, c in zip(*table.lists(), strict=True)
+    }
+
+
+@dataclass
+class _BondTable:
+    """Every bond as arrays, in key order (``lo < hi``)."""
+
+    lo: I64
+    hi: I64
+    area: F64
+    normal: F64  # (p, 3) from lo to hi
+    centroid: F64  # (p, 3)
+
+    def lists(self) -> tuple[list[int], list[int], list[float], list[list[float]], list[list[float]]]:
+        return self.lo.tolist(), self.hi.tolist(), self.area.tolist(), self.normal.tolist(), self.centroid.tolist()
+
+
+def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     c = _contacts(pieces)
-    if not c.index:
-        return {}
+    if not len(c.lo):
+        return _BondTable(c.lo, c.hi, c.area, np.zeros((0, 3)), np.zeros((0, 3)))
     pair_area = np.bincount(c.face_pair, weights=c.face_area, minlength=len(c.area))
     centroid = _sums(c.face_pair, c.face_area[:, None] * c.face_centre, len(c.area))
     centroid /= np.maximum(pair_area, 1e-300)[:, None]
@@ -144,11 +167,7 @@ def bonds(pieces: list[Piece], extent: float = 1.0) -> dict[tuple[int, int], Bon
     first = order[np.concatenate([[True], c.face_pair[order][1:] != c.face_pair[order][:-1]])]
     off = dist[first] > TOL.on_plane * extent
     centroid[c.face_pair[first[off]]] = near[first[off]]
-    area, n_list, c_list = c.area.tolist(), normal.tolist(), centroid.tolist()
-    return {
-        key: Bond(area[k], (n_list[k][0], n_list[k][1], n_list[k][2]), (c_list[k][0], c_list[k][1], c_list[k][2]))
-        for key, k in c.index.items()
-    }
+    return _BondTable(c.lo, c.hi, c.area, normal, centroid)
 
 
 def _sums(label: I64, values: F64, n: int) -> F64:
@@ -159,17 +178,30 @@ def _sums(label: I64, values: F64, n: int) -> F64:
 def attach_bonds(
     infos: list[PieceInfo], pieces: list[Piece], extent: float, world: Callable[[Any], list[float]]
 ) -> None:
-    """Fill every piece's ``bonds`` and ``neighbours`` (by id) with its bonds, seen from that piece;
-    ``world`` turns an engine point into world coordinates for the manifest."""
-    for (a, b), bond in bonds(pieces, extent).items():
-        infos[a].bonds.append((b, bond))
-        infos[b].bonds.append((a, bond.reversed()))
-    for info in infos:
-        info.bonds.sort(key=lambda entry: entry[0])
-        info.neighbours = [
-            {"id": other, "area": bond.area, "normal": list(bond.normal), "centroid": world(bond.centroid)}
-            for other, bond in info.bonds
-        ]
+    """Fill every piece's ``bonds`` and ``neighbours`` (by id) with its bonds, seen from that piece
+    (in the order of the other piece's id); ``world`` turns an engine point into world coordinates
+    for the manifest."""
+    table = _bond_table(pieces, extent)
+    lo, hi, area, normal, centroid = table.lists()
+    back = (-table.normal).tolist()
+    # both sides of every bond: row k < p is lo's view, p + k hi's (its normal reversed)
+    n = len(lo)
+    owner = np.concatenate([table.lo, table.hi])
+    by_piece = np.lexsort((np.concatenate([table.hi, table.lo]), owner)).tolist()
+    start = np.searchsorted(owner[by_piece], np.arange(len(infos) + 1)).tolist() if n else [0] * (len(infos) + 1)
+    at = [world(c) for c in centroid]
+    for k, info in enumerate(infos):
+        rows = by_piece[start[k] : start[k + 1]]
+        entries = []
+        neighbours = []
+        for r in rows:
+            j = r if r < n else r - n
+            other, nrm = (hi[j], normal[j]) if r < n else (lo[j], back[j])
+            c = centroid[j]
+            entries.append((other, Bond(area[j], (nrm[0], nrm[1], nrm[2]), (c[0], c[1], c[2]))))
+            neighbours.append({"id": other, "area": area[j], "normal": nrm, "centroid": list(at[j])})
+        info.bonds = entries
+        info.neighbours = neighbours
 
 
 @dataclass
@@ -284,15 +316,12 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     keep = (ma < mb) | ~has_mirror
     lo, hi = np.minimum(ma, mb)[keep], np.maximum(ma, mb)[keep]
     mean = 0.5 * (marea[keep] + other[keep])
-    index: dict[tuple[int, int], int] = {}
-    rows: list[int] = []
-    for k in np.lexsort((hi, lo)).tolist():
-        pair = (int(lo[k]), int(hi[k]))
-        if pair not in index:
-            index[pair] = len(rows)
-            rows.append(k)
-    pick = np.array(rows, dtype=np.int64)
+    # each pair once (its first row in key order)
+    by_pair = np.lexsort((hi, lo))
+    key = lo[by_pair] * n_pieces + hi[by_pair]
+    pick = by_pair[np.concatenate([[True], key[1:] != key[:-1]])]
     pair_lo, pair_hi = lo[pick], hi[pick]
+    index = {pair: k for k, pair in enumerate(zip(pair_lo.tolist(), pair_hi.tolist(), strict=True))}
     counted = np.flatnonzero(partner >= 0)
     f_lo, f_hi = np.minimum(owner[counted], partner[counted]), np.maximum(owner[counted], partner[counted])
     pair_key = pair_lo * n_pieces + pair_hi

@@ -58,42 +58,67 @@ def principal(inertia: Any) -> Principal:
     """Principal moments (ascending) and their orientation as a unit quaternion, of a symmetric
     3 × 3 inertia tensor. The same tensor always gives the same floats (a canonical sign for each
     axis, a right-handed frame, ``w ≥ 0``)."""
-    tensor = np.asarray(inertia, dtype=np.float64)
-    tensor = 0.5 * (tensor + tensor.T)
+    return principal_many(np.asarray(inertia, dtype=np.float64).reshape(1, 3, 3))[0]
+
+
+def principal_many(inertia: F64) -> list[Principal]:
+    """``principal`` of every tensor of a stack (k, 3, 3), in one pass (the same floats)."""
+    tensor = np.asarray(inertia, dtype=np.float64).reshape(-1, 3, 3)
+    tensor = 0.5 * (tensor + tensor.transpose(0, 2, 1))
+    if len(tensor) == 0:
+        return []
     moments, axes = np.linalg.eigh(tensor)
     # each axis points where its largest component is positive; then the frame is made right-handed
-    for k in range(3):
-        if axes[int(np.argmax(np.abs(axes[:, k]))), k] < 0:
-            axes[:, k] = -axes[:, k]
-    if np.linalg.det(axes) < 0:
-        axes[:, 2] = -axes[:, 2]
-    top = float(max(moments.max(), 0.0))
-    floor = top * MIN_MOMENT_RATIO if top > 0 else np.finfo(np.float64).tiny
-    moments = np.maximum(moments, floor)
-    x, y, z, w = quaternion(axes)
-    return Principal((float(moments[0]), float(moments[1]), float(moments[2])), (x, y, z, w))
+    largest = np.argmax(np.abs(axes), axis=1)  # (k, 3): the row of each column's largest component
+    flip = np.take_along_axis(axes, largest[:, None, :], axis=1)[:, 0, :] < 0
+    axes = np.where(flip[:, None, :], -axes, axes)
+    left = np.linalg.det(axes) < 0
+    axes[left, :, 2] = -axes[left, :, 2]
+    top = np.maximum(moments.max(axis=1), 0.0)
+    floor = np.where(top > 0, top * MIN_MOMENT_RATIO, np.finfo(np.float64).tiny)
+    moments = np.maximum(moments, floor[:, None])
+    quats = quaternions(axes)
+    return [Principal((m[0], m[1], m[2]), q) for m, q in zip(moments.tolist(), quats, strict=True)]
 
 
 def quaternion(rotation: F64) -> tuple[float, float, float, float]:
     """The unit quaternion (x, y, z, w), ``w ≥ 0``, of a 3 × 3 rotation matrix (Shepperd's method)."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0:
-        s = 2.0 * np.sqrt(1.0 + trace)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return quaternions(np.asarray(rotation, dtype=np.float64).reshape(1, 3, 3))[0]
+
+
+#: Shepperd's cases (trace, then the largest diagonal entry x, y or z): each quaternion component
+#: (x, y, z, w) as (m[i, j] + sign · m[k, l]) / s, or None for s / 4
+_SHEPPERD: tuple[tuple[tuple[int, int, int, int, float] | None, ...], ...] = (
+    ((2, 1, 1, 2, -1.0), (0, 2, 2, 0, -1.0), (1, 0, 0, 1, -1.0), None),
+    (None, (0, 1, 1, 0, 1.0), (0, 2, 2, 0, 1.0), (2, 1, 1, 2, -1.0)),
+    ((0, 1, 1, 0, 1.0), None, (1, 2, 2, 1, 1.0), (0, 2, 2, 0, -1.0)),
+    ((0, 2, 2, 0, 1.0), (1, 2, 2, 1, 1.0), None, (1, 0, 0, 1, -1.0)),
+)
+
+
+def quaternions(rotations: F64) -> list[tuple[float, float, float, float]]:
+    """``quaternion`` of every matrix of a stack (k, 3, 3): Shepperd's four cases, each row taking
+    the one its diagonal picks (the same floats as one matrix at a time)."""
+    m = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    trace = m00 + m11 + m22
+    case = np.where(trace > 0, 0, np.where((m00 > m11) & (m00 > m22), 1, np.where(m11 > m22, 2, 3)))
+    q = np.empty((len(m), 4))
+    radicands = (1.0 + trace, 1.0 + m00 - m11 - m22, 1.0 + m11 - m00 - m22, 1.0 + m22 - m00 - m11)
+    for c, radicand in enumerate(radicands):
+        rows = np.flatnonzero(case == c)
+        if len(rows) == 0:
+            continue
+        r = m[rows]
+        s = 2.0 * np.sqrt(radicand[rows])
+        terms = _SHEPPERD[c]
+        q[rows] = np.stack(
+            [0.25 * s if t is None else (r[:, t[0], t[1]] + t[4] * r[:, t[2], t[3]]) / s for t in terms], axis=1
+        )
+    # each row's length as np.linalg.norm takes it (a dot product of the row with itself)
+    q /= np.sqrt([row.dot(row) for row in q])[:, None] if len(q) else 1.0
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    return [(a, b, c, d) for a, b, c, d in q.tolist()]
 
 
 def rotation(q: Any) -> F64:

@@ -2,25 +2,34 @@
 extensions that an extension's writer (``fracture.physics``) hands it as JSON.
 
 Same inputs give the same bytes: no timestamps, sorted JSON keys, fixed padding.
+
+Meshes come encoded: ``encode_parts`` and ``encode_shapes`` turn the arrays of every piece's
+primitives (or collision shapes) into float32 and index bytes, with their bounds, in a few numpy
+calls for all of them; a GLB then only copies slices of those bytes and writes their JSON, so a
+piece written into its own GLB and into the scene is encoded once.
 """
 
 from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..model import F64, Image, Material
+from ..model import F64, I64, Image, Material
 
 GENERATOR = "fracture-service"
+
+#: bytes-like: a view into an array encoded for many primitives at once, or bytes
+Blob = bytes | bytearray | memoryview
 
 
 @dataclass
 class MeshPart:
-    """One primitive: its own vertices, so attributes never leak between materials."""
+    """One primitive as arrays: its own vertices, so attributes never leak between materials."""
 
     positions: F64
     faces: np.ndarray
@@ -31,43 +40,167 @@ class MeshPart:
 
 
 @dataclass(frozen=True)
-class ShapeData:
-    """A collision shape's triangles as a GLB stores them: float32 positions and their bounds,
-    unsigned indices."""
+class PartData:
+    """One drawn primitive as a GLB stores it: float32 attributes (positions with their bounds),
+    unsigned indices, and its material (an index into the writer's full material list)."""
 
-    positions: bytes
+    material: int
     count: int
+    positions: Blob
     lo: list[float]
     hi: list[float]
-    indices: bytes
+    normals: Blob
+    uvs: Blob | None
+    colors: Blob | None
+    indices: Blob
     index_count: int
     index_type: int  # 5123 (uint16) or 5125 (uint32)
 
 
+@dataclass(frozen=True)
+class ShapeData:
+    """A collision shape's triangles as a GLB stores them: float32 positions and their bounds,
+    unsigned indices."""
+
+    positions: Blob
+    count: int
+    lo: list[float]
+    hi: list[float]
+    indices: Blob
+    index_count: int
+    index_type: int  # 5123 (uint16) or 5125 (uint32)
+
+
+def _bytes_of(array: np.ndarray) -> memoryview:
+    return np.ascontiguousarray(array).data.cast("B")
+
+
+def _bounds(data32: np.ndarray, starts: I64) -> tuple[list[list[float]], list[list[float]]]:
+    """Per run of rows (each non-empty) its float32 minimum and maximum, as float64 lists: the
+    same floats a per-run ``min(axis=0)`` gives."""
+    if len(starts) == 0:
+        return [], []
+    lo = np.minimum.reduceat(data32, starts, axis=0).astype(np.float64).tolist()
+    hi = np.maximum.reduceat(data32, starts, axis=0).astype(np.float64).tolist()
+    return lo, hi
+
+
+def _index_blobs(indices: np.ndarray, big: np.ndarray, index_counts: I64) -> list[tuple[Blob, int]]:
+    """Each run's indices (the next ``index_counts`` of them) as uint16 bytes, or as uint32 where
+    ``big`` (it indexes past 65535)."""
+    flat = np.asarray(indices).reshape(-1)
+    small16 = _bytes_of(flat.astype("<u2")) if not big.all() else memoryview(b"")
+    wide32 = _bytes_of(flat.astype("<u4")) if big.any() else memoryview(b"")
+    out: list[tuple[Blob, int]] = []
+    at = 0
+    for count, wide in zip(index_counts.tolist(), big.tolist(), strict=True):
+        if wide:
+            out.append((wide32[4 * at : 4 * (at + count)], 5125))
+        else:
+            out.append((small16[2 * at : 2 * (at + count)], 5123))
+        at += count
+    return out
+
+
+def encode_parts(
+    materials: Sequence[int],
+    counts: I64,
+    face_counts: I64,
+    positions: F64,
+    normals: F64,
+    uvs: F64 | None,
+    colors: F64 | None,
+    faces: np.ndarray,
+) -> list[PartData]:
+    """Many primitives at once: part ``k`` is the next ``counts[k]`` (≥ 1) rows of the attribute
+    arrays and the next ``face_counts[k]`` rows of ``faces`` (indices into its own rows, every row
+    used)."""
+    counts = np.asarray(counts, dtype=np.int64)
+    face_counts = np.asarray(face_counts, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    pos32 = np.ascontiguousarray(positions, dtype="<f4")
+    lo, hi = _bounds(pos32, starts)
+    pos_b = _bytes_of(pos32)
+    nrm_b = _bytes_of(np.asarray(normals, dtype="<f4"))
+    uv_b = _bytes_of(np.asarray(uvs, dtype="<f4")) if uvs is not None else None
+    col_b = _bytes_of(np.asarray(colors, dtype="<f4")) if colors is not None else None
+    # every row is used, so a part's largest index is its count less one
+    index = _index_blobs(faces, counts > 65536, 3 * face_counts)
+    out = []
+    for k, (start, count) in enumerate(zip(starts.tolist(), counts.tolist(), strict=True)):
+        a, b = start, start + count
+        out.append(
+            PartData(
+                int(materials[k]),
+                count,
+                pos_b[12 * a : 12 * b],
+                lo[k],
+                hi[k],
+                nrm_b[12 * a : 12 * b],
+                uv_b[8 * a : 8 * b] if uv_b is not None else None,
+                col_b[16 * a : 16 * b] if col_b is not None else None,
+                index[k][0],
+                3 * int(face_counts[k]),
+                index[k][1],
+            )
+        )
+    return out
+
+
+def encode_part(part: MeshPart) -> PartData:
+    """One primitive given as arrays (``encode_parts`` for a single part)."""
+    return encode_parts(
+        [part.material],
+        np.array([len(part.positions)]),
+        np.array([len(part.faces)]),
+        part.positions,
+        part.normals,
+        part.uvs,
+        part.colors,
+        part.faces,
+    )[0]
+
+
+def encode_shapes(positions: F64, faces: np.ndarray, counts: I64, face_counts: I64) -> list[ShapeData]:
+    """Many collision shapes at once: shape ``k`` is the next ``counts[k]`` (≥ 1) rows of
+    ``positions`` and the next ``face_counts[k]`` rows of ``faces`` (indices into its own rows)."""
+    counts = np.asarray(counts, dtype=np.int64)
+    face_counts = np.asarray(face_counts, dtype=np.int64)
+    starts = np.cumsum(counts) - counts
+    pos32 = np.ascontiguousarray(positions, dtype="<f4")
+    lo, hi = _bounds(pos32, starts)
+    pos_b = _bytes_of(pos32)
+    flat = np.asarray(faces, dtype=np.int64).reshape(-1)
+    # a shape's index type from its largest index
+    top = np.zeros(len(counts), dtype=np.int64)
+    has = face_counts > 0
+    if has.any():
+        top[has] = np.maximum.reduceat(flat, 3 * (np.cumsum(face_counts) - face_counts)[has])
+    index = _index_blobs(flat, top > 65535, 3 * face_counts)
+    return [
+        ShapeData(pos_b[12 * a : 12 * (a + c)], c, lo[k], hi[k], index[k][0], 3 * int(face_counts[k]), index[k][1])
+        for k, (a, c) in enumerate(zip(starts.tolist(), counts.tolist(), strict=True))
+    ]
+
+
 def encode_shape(positions: F64, faces: np.ndarray) -> ShapeData:
-    data32 = np.ascontiguousarray(positions, dtype="<f4")
-    flat = np.asarray(faces).reshape(-1)
-    big = bool(flat.size) and int(flat.max()) > 65535
-    return ShapeData(
-        data32.tobytes(),
-        len(data32),
-        data32.min(axis=0).astype(np.float64).tolist(),
-        data32.max(axis=0).astype(np.float64).tolist(),
-        flat.astype("<u4" if big else "<u2").tobytes(),
-        int(flat.size),
-        5125 if big else 5123,
-    )
+    """One collision shape (``encode_shapes`` for a single shape)."""
+    faces = np.asarray(faces).reshape(-1, 3)
+    return encode_shapes(positions, faces, np.array([len(positions)]), np.array([len(faces)]))[0]
 
 
 @dataclass
 class NodeSpec:
     name: str
-    parts: list[MeshPart]
+    parts: list[PartData]
     translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
     extras: dict[str, Any] = field(default_factory=dict)
 
 
 class GlbBuilder:
+    """One GLB. ``materials``: every material the parts may name; the GLB keeps those its meshes
+    use, in their order, and renumbers the primitives accordingly."""
+
     def __init__(
         self,
         materials: list[dict[str, Any]],
@@ -86,8 +219,9 @@ class GlbBuilder:
         self.image_uris = image_uris or []
         self.meshes: list[dict[str, Any]] = []
         self.nodes: list[dict[str, Any]] = []
+        self._drawn: list[dict[str, Any]] = []  # primitives, their "material" still the full list's
 
-    def _view(self, data: bytes, target: int | None) -> int:
+    def _view(self, data: Blob, target: int | None) -> int:
         self.bin.extend(bytes(-len(self.bin) % 4))
         view: dict[str, Any] = {"buffer": 0, "byteOffset": len(self.bin), "byteLength": len(data)}
         if target is not None:
@@ -96,53 +230,45 @@ class GlbBuilder:
         self.views.append(view)
         return len(self.views) - 1
 
-    def _accessor(self, array: np.ndarray, kind: str, *, indices: bool = False, bounds: bool = False) -> int:
-        if indices:
-            flat = array.reshape(-1)
-            big = flat.size and int(flat.max()) > 65535
-            data = flat.astype(np.uint32 if big else np.uint16)
-            ctype = 5125 if big else 5123
-            view = self._view(data.tobytes(), 34963)
-            acc: dict[str, Any] = {
-                "bufferView": view,
-                "componentType": ctype,
-                "count": int(flat.size),
-                "type": "SCALAR",
-            }
-        else:
-            data32 = np.ascontiguousarray(array, dtype="<f4")
-            view = self._view(data32.tobytes(), 34962)
-            acc = {"bufferView": view, "componentType": 5126, "count": int(len(data32)), "type": kind}
-            if bounds:
-                acc["min"] = data32.min(axis=0).astype(np.float64).tolist()  # the same floats, at C speed
-                acc["max"] = data32.max(axis=0).astype(np.float64).tolist()
-        self.accessors.append(acc)
+    def _attribute(self, data: Blob, count: int, kind: str) -> int:
+        self.accessors.append(
+            {"bufferView": self._view(data, 34962), "componentType": 5126, "count": count, "type": kind}
+        )
         return len(self.accessors) - 1
 
-    def mesh(self, name: str, parts: list[MeshPart]) -> int | None:
+    def mesh(self, name: str, parts: Sequence[PartData]) -> int | None:
         """A drawn mesh of one primitive per part (parts without faces left out); None if none is left."""
         prims = []
         for part in parts:
-            if len(part.faces) == 0:
+            if part.index_count == 0:
                 continue
-            attrs = {
-                "POSITION": self._accessor(part.positions, "VEC3", bounds=True),
-                "NORMAL": self._accessor(part.normals, "VEC3"),
+            position = {
+                "bufferView": self._view(part.positions, 34962),
+                "componentType": 5126,
+                "count": part.count,
+                "type": "VEC3",
+                "min": part.lo,
+                "max": part.hi,
             }
+            self.accessors.append(position)
+            attrs = {"POSITION": len(self.accessors) - 1, "NORMAL": self._attribute(part.normals, part.count, "VEC3")}
             if part.uvs is not None:
-                attrs["TEXCOORD_0"] = self._accessor(part.uvs, "VEC2")
+                attrs["TEXCOORD_0"] = self._attribute(part.uvs, part.count, "VEC2")
             if part.colors is not None:
-                attrs["COLOR_0"] = self._accessor(part.colors, "VEC4")
-            prims.append(
+                attrs["COLOR_0"] = self._attribute(part.colors, part.count, "VEC4")
+            self.accessors.append(
                 {
-                    "attributes": attrs,
-                    "indices": self._accessor(part.faces, "SCALAR", indices=True),
-                    "material": part.material,
-                    "mode": 4,
+                    "bufferView": self._view(part.indices, 34963),
+                    "componentType": part.index_type,
+                    "count": part.index_count,
+                    "type": "SCALAR",
                 }
             )
+            prim = {"attributes": attrs, "indices": len(self.accessors) - 1, "material": part.material, "mode": 4}
+            prims.append(prim)
         if not prims:
             return None
+        self._drawn.extend(prims)
         self.meshes.append({"name": name, "primitives": prims})
         return len(self.meshes) - 1
 
@@ -183,6 +309,13 @@ class GlbBuilder:
         extensions_used: list[str] | None = None,
     ) -> bytes:
         """The GLB: one scene of ``roots``; nodes outside it exist only for extensions to name."""
+        # the materials the meshes use, in the full list's order
+        used = sorted({prim["material"] for prim in self._drawn})
+        remap = {m: k for k, m in enumerate(used)}
+        for prim in self._drawn:
+            prim["material"] = remap[prim["material"]]
+        self._drawn = []
+        self.materials = [self.materials[m] for m in used]
         self.doc["scene"] = 0
         self.doc["scenes"] = [{"name": scene_name, "nodes": list(roots)}]
         self.doc["nodes"] = self.nodes
@@ -201,11 +334,10 @@ class GlbBuilder:
         payload = json.dumps(self.doc, sort_keys=True, separators=(",", ":")).encode("utf-8")
         payload += b" " * ((4 - len(payload) % 4) % 4)
         total = 12 + 8 + len(payload) + (8 + len(self.bin) if self.bin else 0)
-        out = bytearray(struct.pack("<4sII", b"glTF", 2, total))
-        out += struct.pack("<II", len(payload), 0x4E4F534A) + payload
+        chunks: list[Blob] = [struct.pack("<4sIIII", b"glTF", 2, total, len(payload), 0x4E4F534A), payload]
         if self.bin:
-            out += struct.pack("<II", len(self.bin), 0x004E4942) + self.bin
-        return bytes(out)
+            chunks += [struct.pack("<II", len(self.bin), 0x004E4942), self.bin]
+        return b"".join(chunks)  # one copy of the binary chunk, however large
 
     def _write_materials(self) -> None:
         """Materials with their textures; images embedded or referenced by URI, each once."""
