@@ -60,6 +60,64 @@ def test_band_cut_equals_plain_cut(seed: int, pieces: int, kind: str) -> None:
             assert abs(area - _crack_areas(q)[n]) <= 1e-9 * extent**2
 
 
+@settings(max_examples=12, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 10_000),
+    pieces=st.integers(2, 60),
+    kind=st.sampled_from(["sphere", "torus", "capsule", "box", "tree"]),
+)
+def test_clip_cut_equals_plain_cut(seed: int, pieces: int, kind: str) -> None:
+    """The numpy clipper (clip.py) gives the pieces one boolean per cell on the whole mesh gives:
+    per cell the same volume, per piece the same crack areas towards the same neighbours; and it
+    cut every cell itself (none left to the kernel) on these meshes."""
+    import fracture.cut as cut_module
+
+    mesh = {
+        "sphere": lambda: trimesh.creation.icosphere(subdivisions=3),
+        "torus": lambda: trimesh.creation.torus(1.0, 0.3, major_sections=32, minor_sections=16),
+        "capsule": lambda: trimesh.creation.capsule(height=2.0, radius=0.5, count=[16, 16]),
+        "box": lambda: trimesh.creation.box((2.0, 1.0, 0.5)),
+        "tree": _tree,
+    }[kind]()
+    surface, solid, cells, extent = _setup(mesh, pieces, seed)
+    inside = InsideTest(surface.positions, surface.welded_faces())
+    left: list[int] = []
+    clip_cells = cut_module.clip_cells
+
+    def counting(*args, **kwargs):  # type: ignore[no-untyped-def]
+        out = clip_cells(*args, **kwargs)
+        left.append(len(out.rest))
+        return out
+
+    cut_module.clip_cells = counting
+    try:
+        fast = cut(solid, cells, extent, inside=inside)
+    finally:
+        cut_module.clip_cells = clip_cells
+    assert left == [0], f"the clipper left {left} cells to the kernel"
+    plain = cut(solid, cells, extent, use_band=False)
+    assert len(fast) == len(plain)
+    a, b = _by_cell(fast), _by_cell(plain)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert abs(a[k] - b[k]) <= 1e-9 * solid.volume, (k, a[k], b[k])
+    key = lambda p: (p.cell, p.volume)  # noqa: E731
+    for p, q in zip(sorted(fast, key=key), sorted(plain, key=key), strict=True):
+        assert p.cell == q.cell
+        assert _crack_areas(p).keys() == _crack_areas(q).keys()
+        for n, area in _crack_areas(p).items():
+            assert abs(area - _crack_areas(q)[n]) <= 1e-9 * extent**2
+
+
+def _tree() -> trimesh.Trimesh:
+    """A trunk and a canopy, one solid (their union): thin parts and a concave join."""
+    import manifold3d as m3d
+
+    solid = m3d.Manifold.cylinder(1.5, 0.1, 0.08, 16) + m3d.Manifold.sphere(0.5, 24).translate((0.0, 0.0, 1.6))
+    mesh = solid.to_mesh()
+    return trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3], np.asarray(mesh.tri_verts), process=True)
+
+
 def _crack_areas(piece) -> dict[int, float]:  # type: ignore[no-untyped-def]
     tri = piece.positions[piece.faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
