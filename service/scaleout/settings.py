@@ -1,7 +1,7 @@
 """Settings only the scale-out mode reads, from ``FRACTURE_`` environment variables.
 
 They live apart from ``service.config.Settings`` so that the embedded default does not grow
-knobs it never uses; README (docs/notes-scaleout.md) lists each with its default.
+knobs it never uses; the README lists each with its default.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Sweep over every Khronos sample asset: with repair on, each either fractures into closed
 pieces that conserve volume, or is rejected with an ``InputError`` that says why (no xfails: the
-README's outcome table lists the rejected ones)."""
+docs/inputs.md lists the outcomes, the rejected ones too)."""
 
 from __future__ import annotations
 
