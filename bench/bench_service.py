@@ -1,7 +1,8 @@
 """Service benchmark (issue 3): three ratios measured in one run, printed; not a test.
 
 1. overhead   end-to-end HTTP (submit with `Prefer: wait` + download) vs the engine in process,
-              fresh jobs on a small mesh: target ≤ 15 ms added at the median;
+              fresh jobs on a small real asset (the Duck into 16 pieces, from ../shared when it is
+              there): target ≤ 15 ms added at the median; also the worker's own run time;
 2. cache hits requests/s for a ~200 KB result vs a bare Starlette app serving the same file
               with FileResponse under the same uvicorn settings: target ≥ 0.7;
 3. workers    throughput of 1 vs 2 workers on 40 mid-size jobs: target ≥ 1.7×.
@@ -80,23 +81,29 @@ def service(data: Path, workers: int) -> Proc:
     return Proc([sys.executable, "-m", "service", "serve", "--port", "{port}"], env, "/readyz")
 
 
-def bench_overhead(tmp: Path, runs: int) -> tuple[float, float]:
+DUCK = REPO.parent / "shared" / "assets" / "khronos" / "Duck.glb"
+
+
+def _stamp(value: str) -> float:
+    from datetime import datetime, timezone
+
+    return datetime.strptime(value, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=timezone.utc).timestamp()
+
+
+def bench_overhead(tmp: Path, runs: int) -> tuple[str, float, float, float]:
+    """(mesh, in process ms, over HTTP ms, the worker's own ms), medians of interleaved fresh jobs:
+    the Duck into 16 pieces (a small real asset) where ../shared has it, else a small sphere."""
+    import json
+
     import fracture
 
-    mesh = sphere(2)
-    options = {"pieces": 8, "output": {"scene": True, "preview": True}}
+    mesh, name = (DUCK.read_bytes(), "Duck × 16") if DUCK.exists() else (sphere(2), "icosphere(2) × 16")
+    options = {"pieces": 16}
     fracture.fracture(mesh, {**options, "seed": 1}).zip_bytes()  # warm, like the worker
-    direct = []
-    for seed in range(runs):
-        t = time.perf_counter()
-        fracture.fracture(mesh, {**options, "seed": 10_000 + seed}).zip_bytes()
-        direct.append(time.perf_counter() - t)
     srv = service(tmp / "overhead", 1)
-    http = []
+    direct, http, worker = [], [], []
     try:
         with httpx.Client(base_url=srv.url, timeout=60) as c:
-            import json
-
             c.post(
                 "/v1/fractures",
                 content=mesh,
@@ -105,18 +112,24 @@ def bench_overhead(tmp: Path, runs: int) -> tuple[float, float]:
             )  # warm the worker
             for seed in range(runs):
                 t = time.perf_counter()
+                fracture.fracture(mesh, {**options, "seed": 10_000 + seed}).zip_bytes()
+                direct.append(time.perf_counter() - t)
+                t = time.perf_counter()
                 r = c.post(
                     "/v1/fractures",
                     content=mesh,
                     headers={"Content-Type": GLB, "Prefer": "wait=30"},
                     params={"options": json.dumps({**options, "seed": 20_000 + seed})},
                 )
-                assert r.json()["status"] == "succeeded", r.text
-                c.get(r.json()["links"]["result"]).raise_for_status()
+                job = r.json()
+                assert job["status"] == "succeeded", r.text
+                c.get(job["links"]["result"]).raise_for_status()
                 http.append(time.perf_counter() - t)
+                worker.append(_stamp(job["finished_at"]) - _stamp(job["started_at"]))
     finally:
         srv.stop()
-    return statistics.median(direct) * 1000, statistics.median(http) * 1000
+    ms = lambda xs: statistics.median(xs) * 1000  # noqa: E731
+    return name, ms(direct), ms(http), ms(worker)
 
 
 async def _hammer(url: str, total: int, concurrency: int) -> float:
@@ -227,10 +240,12 @@ def main() -> None:
     runs, hits, jobs = (5, 300, 8) if args.quick else (30, 3000, 40)
     tmp = Path(tempfile.mkdtemp(prefix="bench-service-"))
     try:
-        direct_ms, http_ms = bench_overhead(tmp, runs)
+        name, direct_ms, http_ms, worker_ms = bench_overhead(tmp, runs)
         print(
-            f"1. overhead: engine in process {direct_ms:.1f} ms, over HTTP {http_ms:.1f} ms (median of {runs})"
-            f" -> added {http_ms - direct_ms:.1f} ms (target <= 15 ms)"
+            f"1. overhead, {name}: engine in process {direct_ms:.1f} ms, over HTTP {http_ms:.1f} ms (submit with"
+            f" Prefer: wait, then the zip; median of {runs}, interleaved) -> added {http_ms - direct_ms:.1f} ms"
+            f" (target <= 15 ms); the worker's own run {worker_ms:.1f} ms, so HTTP, queue and storage"
+            f" {http_ms - worker_ms:.1f} ms"
         )
         service_rps, bare_rps, size = bench_cache_hits(tmp, hits)
         print(

@@ -11,7 +11,6 @@ import asyncio
 import hashlib
 import json
 import mmap
-import os
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -115,8 +114,8 @@ class _Sink:
         await asyncio.to_thread(self._close)
 
     def _close(self) -> None:
+        # not fsynced here: the blob store makes an input durable while its job runs
         self.file.flush()
-        os.fsync(self.file.fileno())
         self.file.close()
 
     def discard(self) -> None:

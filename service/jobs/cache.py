@@ -1,9 +1,12 @@
 """Content-addressed blob cache: inputs and results stored by their sha256.
 
-Writes are atomic (temp file in the same directory tree, rename). Inputs are also durable
-(fsync of the file and of the directory): they are the one copy. Results are not fsynced: they
-are made again from their input, and reads are verified, so a result a crash tore or lost is
-recomputed, never served (each fsync cost 4-8 ms on this machine's disk, five of them per job).
+Writes are atomic (temp file in the same directory tree, rename). Inputs are also made durable
+(fsync of the file and of the directory), they are the one copy, but in a background thread
+while their job already runs: the worker reads them from memory, and the two fsyncs (4-8 ms
+each on this machine's disk) no longer add to a small job's answer. A machine crash in those
+milliseconds can lose a just-accepted input, and its job then fails as "input lost" at the next
+start, never runs on torn bytes. Results are not fsynced: they are made again from their input,
+and reads are verified, so a result a crash tore or lost is recomputed, never served.
 A blob whose bytes no longer hash to its name is discarded, never served. The total size is
 bounded with least-recently-used eviction; blobs that queued or running jobs still need are
 pinned.
@@ -20,6 +23,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Protocol, cast
@@ -72,6 +76,15 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def _make_durable(path: Path) -> None:
+    try:
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())
+        fsync_dir(path.parent)
+    except FileNotFoundError:  # evicted meanwhile: nothing to keep
+        pass
+
+
 def fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -97,6 +110,8 @@ class LocalBlobStore:
         self.corruptions = 0
         self.blob_dir.mkdir(parents=True, exist_ok=True)
         self.tmp_dir.mkdir(parents=True, exist_ok=True)
+        # one thread makes inputs durable, in the order they came
+        self._syncer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="blob-fsync")
         self._scan()
 
     def _scan(self) -> None:
@@ -128,14 +143,14 @@ class LocalBlobStore:
         return cast(IO[bytes], tempfile.NamedTemporaryFile(dir=self.tmp_dir, prefix="up-", delete=False))
 
     def put_file(self, path: Path, sha256: str, durable: bool = True) -> Blob:
-        """Move ``path`` (hashing to ``sha256``; fsynced already where ``durable``) into the cache;
-        ``durable``: the rename is made to last too (an input; a result can be made again)."""
+        """Move ``path`` (hashing to ``sha256``) into the cache; ``durable``: it and its name are
+        fsynced soon, in the background (an input; a result can be made again)."""
         target = self.path_of(sha256)
         size = path.stat().st_size
         target.parent.mkdir(exist_ok=True)
         os.replace(path, target)
         if durable:
-            fsync_dir(target.parent)
+            self._syncer.submit(_make_durable, target)
         with self._lock:
             if sha256 in self._lru:
                 self.total_bytes -= self._lru[sha256]
@@ -150,9 +165,11 @@ class LocalBlobStore:
         sha = hashlib.sha256(data).hexdigest()
         with self.new_temp() as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
         return self.put_file(Path(f.name), sha)
+
+    def flush(self) -> None:
+        """Wait until every input put so far is durable (at shutdown)."""
+        self._syncer.submit(lambda: None).result()
 
     @staticmethod
     def _stat_key(path: Path) -> tuple[int, int, int, int]:

@@ -212,6 +212,7 @@ class LocalBackend(JobCore):
         left = self.store.counts()
         # what is left runs again at the next start (running: it was stopped at the end of the grace period)
         event(log, "backend stopped", running=left.get("running", 0), queued=left.get("queued", 0))
+        await asyncio.to_thread(self.local_blobs.flush)  # every accepted input durable before exit
         self.store.close()
 
     def accepting(self) -> bool:
