@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
+from .crackfans import CellFans
 from .errors import OptionsError
 from .model import F64, I64
 from .tiling import BOX, Tiling
@@ -57,6 +58,9 @@ class Cell:
                    the convex cell with every plane moved out by its largest value holds it
     polygons     : per plane, the face's corners (k, 3) in order (cells built from a tiling);
                    several planes may be one plane with a neighbour each (a brick's top face)
+    fans         : noisy cells: the surface the kernel cuts with, the parts of the cracks clear of
+                   the mesh's surface as fans, and how to put them back (``crackfans.py``); None
+                   where the kernel takes ``surface`` as it is
     """
 
     index: int
@@ -68,6 +72,7 @@ class Cell:
     surface: tuple[F64, I64, I64] | None = None
     displacement: F64 = field(default_factory=lambda: np.zeros(0))
     polygons: list[F64] | None = None
+    fans: CellFans | None = None
 
     def __post_init__(self) -> None:
         if len(self.displacement) != len(self.offsets):
@@ -144,6 +149,13 @@ def clipped_vertices(cell: Cell, lo: F64, hi: F64) -> F64:
     return verts
 
 
+def cell_kernel_solid(cell: Cell) -> kernel.Manifold:
+    """The noisy cell as the kernel cuts it: its cracks' clear parts as fans (``crackfans.py``)."""
+    assert cell.fans is not None
+    verts, tris, face_id = cell.fans.surface
+    return kernel.solid(verts, tris, what=f"cell {cell.index} (with fans)", face_id=face_id)
+
+
 def cell_solid(cell: Cell) -> kernel.Manifold:
     """The cell as a kernel solid: its own surface where it has one, else the hull of its corners."""
     if cell.surface is None:
@@ -158,11 +170,13 @@ def tiling_cells(
     tiling: Tiling,
     surfaces: dict[int, tuple[F64, I64, I64]] | None = None,
     displacement: dict[int, F64] | None = None,
+    fans: dict[int, CellFans] | None = None,
 ) -> list[Cell]:
     """The cells of a tiling, in index order: one plane per face, polygons as the faces' rings.
 
     ``surfaces``/``displacement``: a cell's own mesh and per-face displacement (noise.py), in the
-    order of the cell's faces (sorted face ids).
+    order of the cell's faces (sorted face ids); ``fans``: a noisy cell's surface for the kernel
+    (crackfans.py).
     """
     out = []
     for c in sorted(tiling.cells):
@@ -189,6 +203,7 @@ def tiling_cells(
                 surface=None if surfaces is None else surfaces.get(c),
                 displacement=np.zeros(len(fids)) if displacement is None else displacement.get(c, np.zeros(len(fids))),
                 polygons=rings,
+                fans=None if fans is None else fans.get(c),
             )
         )
     return out

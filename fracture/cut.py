@@ -22,8 +22,9 @@ import numpy.typing as npt
 
 from . import kernel
 from .band import Band, find_band, no_band
-from .cells import BOX_FACE, Cell, cell_solid, choose_planes, clipped_vertices
+from .cells import BOX_FACE, Cell, cell_kernel_solid, cell_solid, choose_planes, clipped_vertices
 from .clip import clip_cells
+from .crackfans import put_back
 from .geometry import cross, volume
 from .kernel import Manifold, mesh_arrays, run_faces
 from .model import F64, I64, INTERIOR, Piece, Solid, Surface
@@ -200,7 +201,7 @@ def _cut_band(
         groups = _split(band_solid, live, corners)
     else:
         groups = [(band_solid, live)]
-    for _, (cell, islands) in sorted(_cell_islands(groups, solid).items()):
+    for _, (cell, islands) in sorted(_cell_islands(groups, solid, shortcuts).items()):
         pieces.extend(_assemble(islands, cell, solid, band))
     by_index = {c.index: c for c in cells}
     _tag_and_measure(pieces, [[by_index[p.cell]] for p in pieces])
@@ -296,7 +297,9 @@ def _cell_piece(cell: Cell) -> Piece:
     return _bare_piece(cell.index, props, faces, np.full(len(faces), INTERIOR, dtype=np.int64))
 
 
-def _cell_islands(groups: list[tuple[Manifold, list[Cell]]], solid: Solid) -> dict[int, tuple[Cell, list[_Raw]]]:
+def _cell_islands(
+    groups: list[tuple[Manifold, list[Cell]]], solid: Solid, shortcuts: bool = True
+) -> dict[int, tuple[Cell, list[_Raw]]]:
     """Every island of part ∩ cell, for every group and cell, read back as arrays.
 
     One kernel call per cell: batching cells into one call (moving copies of the
@@ -306,11 +309,28 @@ def _cell_islands(groups: list[tuple[Manifold, list[Cell]]], solid: Solid) -> di
     out: dict[int, tuple[Cell, list[_Raw]]] = {}
     for part, cells in groups:
         for cell in cells:
-            raw = kernel.checked(part ^ cell_solid(cell), f"the boolean of cell {cell.index}")
-            if not raw.is_empty():
-                meshes = [kernel.read(i) for i in raw.decompose()]
-                out[cell.index] = (cell, [_island(m, solid.run_material, solid.fan_id) for m in meshes])
+            islands = _islands_of(part, cell, solid, shortcuts)
+            if islands:
+                out[cell.index] = (cell, islands)
     return out
+
+
+def _islands_of(part: Manifold, cell: Cell, solid: Solid, shortcuts: bool) -> list[_Raw]:
+    """The islands of part ∩ cell. [noisy cells, cracks helper] With ``shortcuts`` a noisy cell is
+    cut with the clear parts of its cracks as fans, swapped back after (``crackfans.py``); a fan
+    that did not come out whole makes the cut again with the cell's fine surface."""
+    fans = cell.fans if shortcuts else None
+    with_fans = cell_kernel_solid(cell) if fans is not None else cell_solid(cell)
+    raw = kernel.checked(part ^ with_fans, f"the boolean of cell {cell.index}")
+    if raw.is_empty():
+        return []
+    islands = [_island(kernel.read(i), solid.run_material, solid.fan_id) for i in raw.decompose()]
+    if fans is None:
+        return islands
+    back = [put_back(fans, r.props, r.faces, r.material, r.fan, r.face_id) for r in islands]
+    if any(b is None for b in back):
+        return _islands_of(part, cell, solid, shortcuts=False)
+    return [_Raw(*b) for b in back if b is not None]
 
 
 def _island(mesh: kernel.Mesh, run_material: dict[int, int], fan_id: int) -> _Raw:
@@ -340,7 +360,8 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
     if not islands:
         return []
     if not any(r.fan.any() for r in islands):
-        return [_bare_piece(cell.index, r.props, r.faces, r.material) for r in islands]
+        bare = [_bare_piece(cell.index, r.props, r.faces, r.material) for r in islands]
+        return [_planes_from_ids(p, cell, r.face_id) for p, r in zip(bare, islands, strict=True)]
     fan = [r.fan for r in islands]
     fan_patch = [band.loop_patch[r.face_id[r.fan]] for r in islands]
     n_patch = len(band.patch_fans)
@@ -373,12 +394,14 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
         parts_props = [islands[i].props for i in group]
         parts_faces = []
         parts_mat = []
+        parts_id = []
         offset = 0
         for i in group:
             r = islands[i]
             keep = ~fan[i]
             parts_faces.append(r.faces[keep] + offset)
             parts_mat.append(r.material[keep])
+            parts_id.append(r.face_id[keep])
             offset += len(r.props)
         group_patches = patches[group[0]] if len(group) == 1 else np.unique(np.concatenate([patches[i] for i in group]))
         if len(group_patches):
@@ -387,10 +410,27 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
             parts_props.append(_surface_props(solid.surface, verts))
             parts_faces.append(local + offset)
             parts_mat.append(solid.surface.face_material[pf])
+            parts_id.append(pf)
         props = np.vstack(parts_props)
         faces = np.vstack(parts_faces)
-        out.append(_bare_piece(cell.index, props, faces, np.concatenate(parts_mat)))
+        piece = _bare_piece(cell.index, props, faces, np.concatenate(parts_mat))
+        out.append(_planes_from_ids(piece, cell, np.concatenate(parts_id)))
     return out
+
+
+def _planes_from_ids(piece: Piece, cell: Cell, face_id: npt.NDArray[np.integer]) -> Piece:
+    """[noisy cells, cracks helper] A cell with its own surface gave the kernel each triangle's
+    plane as its face id, and a cut face keeps the id of the cell triangle it came from: its
+    plane, known without measuring (``_tag_and_measure`` then leaves it as it is)."""
+    if cell.surface is None:
+        return piece
+    cut_faces = np.flatnonzero(piece.face_material == INTERIOR)
+    plane = np.asarray(face_id, dtype=np.int64)[cut_faces]
+    if len(plane) == 0 or plane.min() < 0 or plane.max() >= len(cell.offsets):
+        return piece  # not ids of its planes (never seen): measured instead
+    piece.face_neighbour[cut_faces] = cell.neighbours[plane]
+    piece.face_normal[cut_faces] = cell.normals[plane]
+    return piece
 
 
 def _compact(faces: I64, n: int) -> tuple[I64, I64]:
@@ -459,7 +499,9 @@ def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     volumes = np.add.reduceat(det, starts) / 6.0
     material = np.concatenate([p.face_material for p in pieces])
-    cut_faces = np.flatnonzero(material == INTERIOR)
+    # [noisy cells] cut faces whose plane the kernel's face ids gave (``_planes_from_ids``) stay
+    given_neighbour = np.concatenate([p.face_neighbour for p in pieces])
+    cut_faces = np.flatnonzero((material == INTERIOR) & (given_neighbour == -3))
     if len(cut_faces):
         owner = np.repeat(np.arange(len(pieces)), counts)[cut_faces]
         fa, fb, fc = a[cut_faces], b[cut_faces], c[cut_faces]
@@ -475,8 +517,8 @@ def _tag_and_measure(pieces: list[Piece], cells_of: list[list[Cell]]) -> None:
         best = np.argmin(dist, axis=1)
         # noisy cells and planes facing several neighbours (bricks): cells.choose_planes (cracks helper)
         best = choose_planes(best, centroid, n, offsets[owner], neighbours[owner], owner, cells_of)
-        all_neighbour = np.full(len(faces), -3, dtype=np.int64)
-        all_normal = np.zeros((len(faces), 3))
+        all_neighbour = given_neighbour.copy()
+        all_normal = np.concatenate([p.face_normal for p in pieces])
         all_neighbour[cut_faces] = neighbours[owner, best]
         all_normal[cut_faces] = n[np.arange(len(cut_faces)), best]
     for k, p in enumerate(pieces):

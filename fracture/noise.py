@@ -28,7 +28,7 @@ gap, so it never leaves its own unshrunk cell and pieces never meet.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -136,6 +136,13 @@ class CellMeshes:
     surfaces: dict[int, tuple[F64, I64, I64]]
     displacement: dict[int, F64]
     notes: list[str]
+    #: every vertex of the faces' meshes (global keys), where it lies and where it lay before the noise
+    moved: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    flat: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    #: face id -> its triangles (keys into ``moved``), counter-clockwise about the face's normal
+    face_tris: dict[int, I64] = field(default_factory=dict)
+    #: face id -> the largest distance its vertices moved (0: flat)
+    face_dmax: dict[int, float] = field(default_factory=dict)
 
 
 def cell_meshes(
@@ -300,7 +307,8 @@ def cell_meshes(
         used, local = np.unique(keys, return_inverse=True)
         surfaces[c] = (moved[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(which))
         displacement[c] = dmax
-    return CellMeshes(surfaces, displacement, notes)
+    face_dmax = {fid: float(np.abs(disp[keys]).max(initial=0.0)) for fid, keys in inner_keys.items()}
+    return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
 
 @dataclass

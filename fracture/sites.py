@@ -7,6 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from .cells import Cell, tiling_cells, voronoi_cells, voronoi_guards
+from .crackfans import crack_fans
 from .errors import OptionsError
 from .inside import InsideTest
 from .model import F64, Solid
@@ -253,15 +254,27 @@ def make_cells(
         tiling.clip_around(s.positions[s.weld[s.faces]].reshape(-1, 3), pad)
         if options.gap > 0:
             tiling = tiling.shrunk(options.gap)
+    fans = None
     if noisy:
         flat = _faces_off_the_mesh(tiling, solid, inside, reach)
         meshes = cell_meshes(tiling, noise, options.seed, cell_size, flat)
+        # the kernel cuts with the cracks' parts clear of the mesh's surface as fans (crackfans.py)
+        s = solid.surface
+        fans = crack_fans(
+            tiling,
+            meshes.moved,
+            meshes.flat,
+            meshes.face_tris,
+            meshes.face_dmax,
+            s.positions[s.weld[s.faces]],
+            TOL.on_plane * extent,
+        )
     elif pattern is not None and pattern.name == "brick":
         # a brick's top faces two bricks: its planes do not describe it, its own (flat) mesh does
         meshes = cell_meshes(tiling, None, options.seed, cell_size)
     else:
         return tiling_cells(tiling), []
-    return tiling_cells(tiling, meshes.surfaces, meshes.displacement), meshes.notes
+    return tiling_cells(tiling, meshes.surfaces, meshes.displacement, fans), meshes.notes
 
 
 def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach: float) -> set[int]:

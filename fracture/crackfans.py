@@ -1,0 +1,454 @@
+"""Coarse noisy cells for the kernel: the parts of each crack clear of the mesh's surface are
+fans while the kernel cuts, and are put back afterwards.
+
+The cut keeps mesh ∩ cell. Where a displaced crack is far from the mesh's surface, the kernel's
+work on it is only to decide that it is wholly inside the mesh (and keep every triangle) or
+wholly outside (and drop it). So before the cut, each such region of a crack, a *patch*, is
+replaced by a fan from the centre of its boundary loop, as ``band.py`` does for the mesh; after
+the cut a fan that came out (whole) is swapped back for its patch's triangles. The kernel then
+sees the fine crack triangles only in a strip along the mesh's surface.
+
+Why the pieces are exactly those of the fine cells (closed, the same volumes, the same crack
+surface on both sides):
+
+- A patch P is a set of triangles of one face F's mesh (``noise.py``) that is a disc (one
+  boundary loop, no pinch), and whose fan from c, the mean of its loop's vertices, is
+  counter-clockwise about F's normal triangle by triangle, in projection on F's plane. The loop
+  is simple, so its winding about c is 1 and the fan's projection tiles P's projection exactly:
+  fan and patch are two height fields over the same region of F's plane with the same border,
+  and replacing one by the other changes the cell only by the region V between them.
+- Every vertex of F's mesh moves along F's normal by at most F's largest displacement d, so V
+  lies in the union of the prisms T × [-d, d] (along the normal) over the triangles T of P; P
+  is made only of triangles whose prism meets no triangle of the mesh's surface (tested
+  conservatively on a voxel grid, with a margin). So V lies wholly inside the mesh or wholly
+  outside it: mesh ∩ cell changes by all of V or none of it, and the fan lies inside the mesh
+  (and comes out of the cut untouched) exactly when P does.
+- The fan stays clear of the cell's other faces: every moved vertex of F lies in F's
+  closest-plane regions of its two cells (``noise.py``); their union Q_F is convex (at each
+  edge of F the two regions' angles are half the two cells' dihedral angles, which add up to
+  less than 180°), so the fan, in the hull of P's vertices, lies in Q_F, and the faces' regions
+  have disjoint interiors. Within F the fan covers only P's region, so it meets none of F's
+  other triangles. This needs the cells' planes to be Voronoi-like: a face whose cells have two
+  coplanar planes (a brick's top facing two bricks), or that belongs to one cell only (a gap),
+  keeps all its triangles.
+- The mesh's own fans (``band.py``) lie in each cell's convex cell shrunk by its faces'
+  displacement, which no crack's fan enters.
+
+A fan the kernel changed anyway (never seen) makes the cut of that cell again with its fine
+surface (``put_back`` returns None).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from . import kernel
+from .geometry import cross, cycle_labels
+from .model import F64, I64, INTERIOR
+from .tiling import BOX, Tiling
+
+#: a crack triangle's kernel face id is its cell's plane; a fan's is this plus its patch (the
+#: kernel keeps face ids as 32-bit signed integers: larger ones are lost)
+FAN_FACE_BASE = 1 << 24
+_MAX_PATCHES = (1 << 31) - FAN_FACE_BASE - 1
+#: a patch smaller than this many triangles saves the kernel too little to be worth a fan
+_MIN_PATCH = 12
+#: a patch whose fan would fold is halved, at most this many times over
+_SPLITS = 10
+#: the prism of a crack triangle fits in this many voxels either way of its centre's voxel
+_REACH = 2
+#: the voxel grid's size is capped: beyond it voxels grow (the test only gets more cautious)
+_MAX_VOXELS = 4_000_000
+
+
+@dataclass
+class CrackFans:
+    """The patches of every crack and their fans, shared by the cells.
+
+    positions   : (n, 3) every crack vertex where it lies (keys of ``noise.CellMeshes``), then the
+                  fans' centres
+    patch_face  : (p,) the tiling face of each patch
+    patch_tris  : (t, 3) the patches' triangles, counter-clockwise about their face's normal
+    patch_start : (p + 1,) each patch's triangles in ``patch_tris``
+    fan_size    : (p,) the triangles of each patch's fan
+    """
+
+    positions: F64
+    patch_face: I64
+    patch_tris: I64
+    patch_start: I64
+    fan_size: I64
+
+
+@dataclass
+class CellFans:
+    """One cell's view for the kernel: its surface with fans, and how to put its patches back.
+
+    surface : (vertices (n, 3), triangles (m, 3), kernel face id (m,) uint64): the plane's slot in
+              the cell for crack triangles, FAN_FACE_BASE + patch for a fan's
+    patches : (q,) sorted ids of the patches on the cell's faces; ``slot`` (q,) the plane of each
+              in the cell and ``flip`` (q,) whether the cell sees its face from the back
+    """
+
+    surface: tuple[F64, I64, npt.NDArray[np.uint64]]
+    fans: CrackFans
+    patches: I64
+    slot: I64
+    flip: npt.NDArray[np.bool_]
+
+
+def crack_fans(
+    tiling: Tiling,
+    moved: F64,
+    flat: F64,
+    face_tris: dict[int, I64],
+    face_dmax: dict[int, float],
+    surface_tri: F64,
+    margin: float,
+) -> dict[int, CellFans]:
+    """Each cell's surface for the kernel, where some crack of it has a patch clear of the mesh.
+
+    ``moved``/``flat``/``face_tris``/``face_dmax``: the cells' meshes (``noise.CellMeshes``);
+    ``surface_tri`` (m, 3, 3): the mesh's triangles; ``margin``: how far (world units) a patch's
+    prisms keep from them at least.
+    """
+    eligible = _eligible_faces(tiling, face_dmax)
+    if not eligible:
+        return {}
+    fids = np.array(eligible, dtype=np.int64)
+    tris = np.vstack([face_tris[f] for f in eligible])
+    tri_face = np.repeat(np.arange(len(fids)), [len(face_tris[f]) for f in eligible])
+    normals = np.array([tiling.faces[f].normal for f in eligible])  # type: ignore[union-attr]
+    dmax = np.array([face_dmax[f] for f in eligible])
+    clear = _prisms_clear(flat, tris, normals[tri_face], dmax[tri_face] + margin, surface_tri)
+    patch_of, coarse = _patches(flat, tris, tri_face, normals, clear)
+    n_patch = len(coarse)
+    if n_patch == 0 or n_patch > _MAX_PATCHES:
+        return {}
+    # the patches' triangles grouped by patch
+    in_patch = np.flatnonzero(patch_of >= 0)
+    order = in_patch[np.argsort(patch_of[in_patch], kind="stable")]
+    patch_start = np.searchsorted(patch_of[order], np.arange(n_patch + 1))
+    fan = np.vstack(coarse)
+    fan_size = np.array([len(c) for c in coarse], dtype=np.int64)
+    fan_start = np.concatenate([[0], np.cumsum(fan_size)])
+    fans = CrackFans(
+        positions=moved,
+        patch_face=fids[tri_face[order[patch_start[:-1]]]],
+        patch_tris=tris[order],
+        patch_start=patch_start,
+        fan_size=fan_size,
+    )
+    # per face: what stays (the triangles in no patch), and its patches
+    rest = np.flatnonzero(patch_of < 0)  # in face order: tri_face is sorted
+    bounds = np.searchsorted(tri_face[rest], np.arange(len(fids) + 1))
+    face_rest = {int(fids[k]): tris[rest[bounds[k] : bounds[k + 1]]] for k in range(len(fids))}
+    face_patches: dict[int, list[int]] = {}
+    for p, f in enumerate(fans.patch_face.tolist()):
+        face_patches.setdefault(f, []).append(p)
+    out: dict[int, CellFans] = {}
+    for c in sorted(tiling.cells):
+        fs = sorted(tiling.cells[c])
+        if not any(f in face_patches for f in fs):
+            continue
+        parts, ids, mine, slots, flips = [], [], [], [], []
+        for slot, f in enumerate(fs):
+            face = tiling.faces[f]
+            assert face is not None
+            back = face.a != c
+            own = face_rest.get(f, face_tris[f])
+            parts.append(own[:, ::-1] if back else own)
+            ids.append(np.full(len(own), slot, dtype=np.uint64))
+            for p in face_patches.get(f, []):
+                t = fan[fan_start[p] : fan_start[p + 1]]
+                parts.append(t[:, ::-1] if back else t)
+                ids.append(np.full(len(t), FAN_FACE_BASE + p, dtype=np.uint64))
+                mine.append(p)
+                slots.append(slot)
+                flips.append(back)
+        keys = np.vstack(parts)
+        used, local = np.unique(keys, return_inverse=True)
+        by_id = np.argsort(mine, kind="stable")
+        out[c] = CellFans(
+            surface=(fans.positions[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(ids)),
+            fans=fans,
+            patches=np.array(mine, dtype=np.int64)[by_id],
+            slot=np.array(slots, dtype=np.int64)[by_id],
+            flip=np.array(flips, dtype=bool)[by_id],
+        )
+    return out
+
+
+def put_back(
+    cf: CellFans, props: F64, faces: I64, material: I64, fan: npt.NDArray[np.bool_], face_id: npt.NDArray[np.integer]
+) -> tuple[F64, I64, I64, npt.NDArray[np.bool_], I64] | None:
+    """One island of (band + fans) ∩ the cell's kernel surface with every crack fan in it swapped
+    back for its patch (whose triangles get their plane's slot as face id); None if a fan did not
+    come out whole."""
+    fid = np.asarray(face_id).astype(np.int64)
+    is_fan = (fid >= FAN_FACE_BASE) & (material == INTERIOR) & ~fan
+    if not is_fan.any():
+        return props, faces, material, fan, fid
+    patch = fid[is_fan] - FAN_FACE_BASE
+    present, count = np.unique(patch, return_counts=True)
+    k = np.searchsorted(cf.patches, present)
+    if np.any(k >= len(cf.patches)) or np.any(cf.patches[np.minimum(k, len(cf.patches) - 1)] != present):
+        return None
+    if np.any(count != cf.fans.fan_size[present]):
+        return None
+    f = cf.fans
+    lo, hi = f.patch_start[present], f.patch_start[present + 1]
+    sizes = hi - lo
+    rows = np.repeat(lo - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
+    tri = f.patch_tris[rows]
+    flip = np.repeat(cf.flip[k], sizes)
+    tri = np.where(flip[:, None], tri[:, ::-1], tri)
+    used, local = np.unique(tri, return_inverse=True)
+    extra = np.zeros((len(used), props.shape[1]))
+    extra[:, :3] = f.positions[used]
+    keep = ~is_fan
+    return (
+        np.vstack([props, extra]),
+        np.vstack([faces[keep], local.reshape(-1, 3) + len(props)]),
+        np.concatenate([material[keep], np.full(len(tri), INTERIOR, dtype=np.int64)]),
+        np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
+        np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),
+    )
+
+
+def _eligible_faces(tiling: Tiling, face_dmax: dict[int, float]) -> list[int]:
+    """Displaced faces shared by two cells neither of which has two coplanar planes."""
+    coplanar: set[int] = set()
+    for c, fs in tiling.cells.items():
+        rows = []
+        for f in fs:
+            _, n, o = tiling.oriented(f, c)
+            rows.append((*np.round(n, 9).tolist(), round(o, 9)))
+        if len(set(rows)) < len(rows):
+            coplanar.add(c)
+    out = []
+    for f in sorted(face_dmax):
+        face = tiling.faces[f]
+        if face is None or face_dmax[f] <= 0 or not face.shared or face.b == BOX:
+            continue
+        if face.a in coplanar or face.b in coplanar:
+            continue
+        out.append(f)
+    return out
+
+
+def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F64) -> npt.NDArray[np.bool_]:
+    """Whether each crack triangle's prism (its flat triangle moved up to ``reach`` either way
+    along ``normal``) surely meets no triangle of ``surface_tri``.
+
+    On a voxel grid: the surface is sampled no farther apart than a voxel (so every point of it
+    is within a voxel of a sample, in each axis), and a prism's box fits within ``_REACH`` voxels
+    of its centre's voxel; a prism is clear when no sample lies within ``_REACH + 1`` voxels of
+    that voxel. Conservative only: a prism called clear is clear.
+    """
+    a, b, c = flat[tris[:, 0]], flat[tris[:, 1]], flat[tris[:, 2]]
+    spread = np.abs(normal) * reach[:, None]
+    lo = np.minimum(np.minimum(a, b), c) - spread
+    hi = np.maximum(np.maximum(a, b), c) + spread
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo).max(axis=1)
+    if len(surface_tri) == 0:
+        return np.ones(len(tris), dtype=bool)
+    s_lo = surface_tri.reshape(-1, 3).min(axis=0)
+    s_hi = surface_tri.reshape(-1, 3).max(axis=0)
+    # voxels sized so that most prisms fit; the few larger ones are simply not clear
+    size = float(np.quantile(half, 0.98)) / _REACH if len(half) else 1.0
+    pad = _REACH + 2
+    span = np.maximum(s_hi - s_lo, 1e-300)
+    size = max(size, float(np.prod(span)) ** (1 / 3) / 1e4, 1e-300)
+    while float(np.prod(np.ceil(span / size) + 2 * pad)) > _MAX_VOXELS:
+        size *= 1.25
+    origin = s_lo - pad * size
+    dims = (np.ceil(span / size).astype(np.int64) + 2 * pad).tolist()
+    occupied = np.zeros(dims, dtype=bool)
+    samples = _surface_samples(surface_tri, size)
+    v = np.floor((samples - origin) / size).astype(np.int64)
+    occupied[v[:, 0], v[:, 1], v[:, 2]] = True
+    near = _dilate(occupied, _REACH + 1)
+    at = np.floor((centre - origin) / size).astype(np.int64)
+    inside_grid = np.all((at >= 0) & (at < np.array(dims)), axis=1)
+    hit = np.zeros(len(tris), dtype=bool)
+    ci = at[inside_grid]
+    hit[inside_grid] = near[ci[:, 0], ci[:, 1], ci[:, 2]]
+    return np.asarray(~hit & (half <= _REACH * size))
+
+
+def _surface_samples(tri: F64, spacing: float) -> F64:
+    """Points on the triangles (m, 3, 3), every point of them within ``spacing`` of one."""
+    edge = np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2).max(axis=1)
+    k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
+    out = []
+    for n in np.unique(k).tolist():
+        sel = tri[k == n]
+        i, j = np.triu_indices(n + 1)  # i <= j: (i, j - i) runs over i + j' <= n
+        u = i / n
+        w = (j - i) / n
+        a, b, c = sel[:, 0], sel[:, 1], sel[:, 2]
+        pts = a[:, None, :] + u[None, :, None] * (b - a)[:, None, :] + w[None, :, None] * (c - a)[:, None, :]
+        out.append(pts.reshape(-1, 3))
+    return np.vstack(out)
+
+
+def _dilate(grid: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:
+    """``grid`` grown by ``r`` voxels along every axis (a cube of 2r + 1 about each voxel)."""
+    out = grid
+    for axis in range(3):
+        src = np.moveaxis(out, axis, 0)
+        grown = src.copy()
+        for s in range(1, r + 1):
+            grown[s:] |= src[:-s]
+            grown[:-s] |= src[s:]
+        out = np.moveaxis(grown, 0, axis)
+    return np.ascontiguousarray(out)
+
+
+def _patches(flat: F64, tris: I64, tri_face: I64, normals: F64, clear: npt.NDArray[np.bool_]) -> tuple[I64, list[I64]]:
+    """The patches among the clear triangles: (patch of each triangle or -1, each patch's coarse
+    triangles (keys, counter-clockwise about its face's normal)).
+
+    A patch is a connected set of clear triangles of one face whose border passes each vertex
+    once; its coarse triangles are a triangulation of that border alone (outer loop and holes),
+    by the kernel's polygon triangulator in the face's plane, checked: as many triangles as a
+    triangulation of that region has, each counter-clockwise. A set the triangulator fails on
+    stays as it is.
+    """
+    from scipy.sparse import coo_matrix  # noisy cracks only: importing scipy costs ~0.3 s
+    from scipy.sparse.csgraph import connected_components
+
+    t = len(tris)
+    n_keys = int(tris.max(initial=-1)) + 1
+    start = tris.reshape(-1)
+    end = tris[:, [1, 2, 0]].reshape(-1)
+    he_tri = np.repeat(np.arange(t), 3)
+    # each half-edge's twin within its own face (-1 on the face's border)
+    key = (tri_face[he_tri] * n_keys + np.minimum(start, end)) * n_keys + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    pair = np.flatnonzero(ks[1:] == ks[:-1])
+    twin = np.full(3 * t, -1, dtype=np.int64)
+    twin[order[pair]] = order[pair + 1]
+    twin[order[pair + 1]] = order[pair]
+    twin_tri = np.where(twin >= 0, he_tri[np.maximum(twin, 0)], -1)
+    live = clear.copy()
+    while True:
+        inner = live[he_tri] & (twin_tri >= 0) & live[np.maximum(twin_tri, 0)]
+        graph = coo_matrix((np.ones(int(inner.sum())), (he_tri[inner], twin_tri[inner])), shape=(t, t))
+        _, comp = connected_components(graph, directed=False)
+        comp = np.where(live, comp, -1)
+        boundary = live[he_tri] & ~inner
+        # a vertex the border of a set passes twice (a pinch): the set's triangles there leave it
+        bkey = comp[he_tri[boundary]] * n_keys + start[boundary]
+        bk, bcount = np.unique(bkey, return_counts=True)
+        pinched = bk[bcount > 1]
+        if len(pinched) == 0:
+            break
+        corner_key = np.repeat(comp, 3) * n_keys + start
+        live[he_tri[np.isin(corner_key, pinched) & np.repeat(live, 3)]] = False
+    patch_of = np.full(t, -1, dtype=np.int64)
+    if not live.any():
+        return patch_of, []
+    # the borders as loops: the next border half-edge of a set starts where one ends
+    b = np.flatnonzero(boundary)
+    bc = comp[he_tri[b]]
+    s_key = bc * n_keys + start[b]
+    by_start = np.argsort(s_key, kind="stable")
+    nxt = by_start[np.searchsorted(s_key[by_start], bc * n_keys + end[b])]
+    loop = cycle_labels(nxt)
+    rank = _rank_in_cycle(nxt, loop)
+    # every set's loops, each from its least half-edge on, sets in order of their least triangle
+    by_loop = np.lexsort((rank, loop, bc))
+    ref = np.where(np.abs(normals[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = cross(normals, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = cross(normals, e1)  # (e1, e2) turn counter-clockwise about the normal
+    vert = start[b][by_loop]
+    face = tri_face[he_tri[b]][by_loop]
+    set_of = bc[by_loop]
+    loop_of = loop[by_loop]
+    set_bounds = np.flatnonzero(np.r_[True, set_of[1:] != set_of[:-1], True])
+    # in each face's plane, about each set's first vertex: the triangulator's tolerance is relative
+    rel = flat[vert] - flat[vert[np.repeat(set_bounds[:-1], np.diff(set_bounds))]]
+    xy = np.stack([np.einsum("ij,ij->i", rel, e1[face]), np.einsum("ij,ij->i", rel, e2[face])], axis=1)
+    loop_starts = np.flatnonzero(np.r_[True, loop_of[1:] != loop_of[:-1]])
+    loops_in_set = np.diff(np.searchsorted(loop_starts, set_bounds))
+    set_ids = set_of[set_bounds[:-1]]
+    comp_sorted = np.argsort(comp, kind="stable")
+    comp_start = np.searchsorted(comp[comp_sorted], set_ids)
+    size = np.searchsorted(comp[comp_sorted], set_ids + 1) - comp_start
+    expect_all = np.diff(set_bounds) - 2 + 2 * (loops_in_set - 1)
+    coarse: list[I64] = []
+    for k in np.flatnonzero(expect_all < size).tolist():  # else no fewer triangles: nothing to gain
+        lo, hi = int(set_bounds[k]), int(set_bounds[k + 1])
+        members = comp_sorted[comp_start[k] : comp_start[k] + size[k]]
+        first_loop = int(np.searchsorted(loop_starts, lo))
+        loops = np.append(loop_starts[first_loop : first_loop + loops_in_set[k]], hi)
+        local = xy[lo:hi]
+        contours = [local[a - lo : z - lo] for a, z in zip(loops[:-1].tolist(), loops[1:].tolist(), strict=True)]
+        tri2 = kernel.triangulate(contours)
+        if not _tiles(local, tri2, loops - lo, int(expect_all[k])):
+            continue
+        patch_of[members] = len(coarse)
+        coarse.append(vert[lo:hi][tri2])
+    return patch_of, coarse
+
+
+def _tiles(xy: F64, tri: I64, loop_bounds: I64, expect: int) -> bool:
+    """Whether ``tri`` (over the loops' points ``xy``, loop i being ``loop_bounds[i]`` up to the
+    next) triangulates the region the loops bound: ``expect`` triangles, each counter-clockwise,
+    every loop edge used once and every other edge once each way. Then the triangles form a surface
+    whose border is the loops, mapped to the plane keeping orientation: each point of the region is
+    covered once (the loops wind once about it), nothing else is."""
+    if len(tri) != expect or expect == 0:
+        return False
+    p0, p1, p2 = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
+    turn = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
+    span = float(np.abs(xy).max(initial=0.0)) or 1.0
+    if not np.all(turn > 1e-12 * span * span):
+        return False
+    n = len(xy)
+    half = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = half[:, 0] * n + half[:, 1]
+    if len(np.unique(key)) != len(key):
+        return False
+    idx = np.arange(n)
+    first = np.repeat(loop_bounds[:-1], np.diff(loop_bounds))
+    last = np.repeat(loop_bounds[1:] - 1, np.diff(loop_bounds))
+    succ = np.where(idx == last, first, idx + 1)
+    border = idx * n + succ
+    on_border = np.isin(key, border)
+    return bool(np.isin(border, key).all() and np.isin(half[~on_border, 1] * n + half[~on_border, 0], key).all())
+
+
+def _rank_in_cycle(nxt: I64, label: I64) -> I64:
+    """Each node's place along its cycle of ``nxt``, from the cycle's least node (``label``) on."""
+    n = len(nxt)
+    # cut each cycle before its least node, then count the steps to the cut by pointer jumping
+    head = label == np.arange(n)
+    step = np.where(head[nxt], 0, 1).astype(np.int64)
+    jump = np.where(head[nxt], np.arange(n), nxt)
+    to_end = step.copy()
+    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2))))) + 1):
+        to_end = to_end + to_end[jump] * (jump != np.arange(n))
+        jump = jump[jump]
+    length = np.bincount(label, minlength=n)
+    return np.asarray(length[label] - 1 - to_end, dtype=np.int64)
+
+
+def fan_stats(fans: dict[int, CellFans]) -> tuple[int, int]:
+    """(patches, triangles in patches): how much of the cracks the kernel sees as fans."""
+    if not fans:
+        return 0, 0
+    f = next(iter(fans.values())).fans
+    return len(f.patch_face), int(f.patch_start[-1])
+
+
+_ = math
