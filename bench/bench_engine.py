@@ -187,17 +187,42 @@ def run_case(name: str, kind: str, pieces: int, reps: int) -> dict[str, object]:
         "naive_ms": 1000 * statistics.median(base),
         "floor_ms": 1000 * statistics.median(floor),
         "volume_rel_err": abs(float(totals["volume_relative_error"])),
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "stages_ms": {k: round(1000 * v, 1) for k, v in stages.items()},
         "stages_total_ms": round(1000 * (time.perf_counter() - t0), 1),
     }
+
+
+def peak_of(name: str, side: str) -> float:
+    """Peak RSS (MB) of a fresh process that runs one whole job of ``side`` (ours with the
+    defaults, or the naive script) on case ``name``: its memory, not the benchmark's."""
+    out = subprocess.run(
+        [sys.executable, __file__, "--peak", side, "--case", name], capture_output=True, text=True, check=True
+    )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _peak_main(side: str, name: str) -> None:
+    import naive_job
+
+    import fracture
+
+    _, kind, pieces = next(c for c in CASES if c[0] == name)
+    glb = glb_of(kind)
+    sites = sites_for(glb, pieces)
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if side == "ours":
+        fracture.fracture(glb, {"sites": {"mode": "explicit", "points": sites.tolist()}}).zip_bytes()
+    else:
+        naive_job.job(glb, sites)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(max(peak, base) / 1024)
 
 
 def in_process(reps: int, quick: bool) -> list[dict[str, object]]:
     print("In process: a whole job, GLB bytes to zip bytes (medians)")
     print(
         f"{'case':<14}{'tris':>8}{'K':>5}{'pieces':>7}{'ours job':>10}{'naive':>9}{'naive/ours':>11}"
-        f"{'ours full':>10}{'naive/full':>11}{'floor':>8}{'vol err':>9}{'peak MB':>8}"
+        f"{'ours full':>10}{'naive/full':>11}{'floor':>8}{'vol err':>9}{'MB ours':>8}{'naive':>7}"
     )
     rows = []
     for name, _, _ in CASES:
@@ -210,10 +235,11 @@ def in_process(reps: int, quick: bool) -> list[dict[str, object]]:
         r = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(r)
         ours, full, naive = float(r["ours_ms"]), float(r["full_ms"]), float(r["naive_ms"])
+        r["peak_ours_mb"], r["peak_naive_mb"] = peak_of(name, "ours"), peak_of(name, "naive")
         print(
             f"{name:<14}{r['triangles']:>8}{r['pieces_requested']:>5}{r['pieces']:>7}{ours:>10.1f}{naive:>9.1f}"
             f"{naive / ours:>10.2f}x{full:>10.1f}{naive / full:>10.2f}x{float(r['floor_ms']):>8.1f}"
-            f"{float(r['volume_rel_err']):>9.1e}{float(r['peak_rss_mb']):>8.0f}",
+            f"{float(r['volume_rel_err']):>9.1e}{float(r['peak_ours_mb']):>8.0f}{float(r['peak_naive_mb']):>7.0f}",
             flush=True,
         )
     big = rows[-1] if quick else next(r for r in rows if r["case"] == "sphere320k")
@@ -282,10 +308,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--peak", choices=["ours", "naive"], help=argparse.SUPPRESS)
     ap.add_argument("--quick", action="store_true", help="skip the 320k-triangle case")
     ap.add_argument("--no-process", action="store_true", help="skip the whole-process rows")
     ap.add_argument("--no-blender", action="store_true", help="skip Blender in the whole-process rows")
     a = ap.parse_args()
+    if a.peak:
+        _peak_main(a.peak, a.case)
+        return
     if a.case:
         name, kind, pieces = next(c for c in CASES if c[0] == a.case)
         print(json.dumps(run_case(name, kind, pieces, a.reps)))
