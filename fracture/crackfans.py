@@ -385,47 +385,57 @@ def _patches(flat: F64, tris: I64, tri_face: I64, normals: F64, clear: npt.NDArr
     comp_start = np.searchsorted(comp[comp_sorted], set_ids)
     size = np.searchsorted(comp[comp_sorted], set_ids + 1) - comp_start
     expect_all = np.diff(set_bounds) - 2 + 2 * (loops_in_set - 1)
-    coarse: list[I64] = []
-    for k in np.flatnonzero(expect_all < size).tolist():  # else no fewer triangles: nothing to gain
+    # triangulated one set at a time (a call each), checked all at once
+    todo = np.flatnonzero(expect_all < size)  # else no fewer triangles: nothing to gain
+    found: list[I64] = []
+    for k in todo.tolist():
         lo, hi = int(set_bounds[k]), int(set_bounds[k + 1])
-        members = comp_sorted[comp_start[k] : comp_start[k] + size[k]]
         first_loop = int(np.searchsorted(loop_starts, lo))
-        loops = np.append(loop_starts[first_loop : first_loop + loops_in_set[k]], hi)
-        local = xy[lo:hi]
-        contours = [local[a - lo : z - lo] for a, z in zip(loops[:-1].tolist(), loops[1:].tolist(), strict=True)]
-        tri2 = kernel.triangulate(contours)
-        if not _tiles(local, tri2, loops - lo, int(expect_all[k])):
+        cuts = np.append(loop_starts[first_loop : first_loop + loops_in_set[k]], hi).tolist()
+        found.append(kernel.triangulate([xy[a:z] for a, z in zip(cuts[:-1], cuts[1:], strict=True)]) + lo)
+    if not found:
+        return patch_of, []
+    loop_end = np.append(loop_starts[1:], len(vert))
+    place = np.arange(len(vert))
+    owner_loop = np.searchsorted(loop_starts, place, side="right") - 1
+    succ = np.where(place + 1 == loop_end[owner_loop], loop_starts[owner_loop], place + 1)
+    ok = _tile(xy, np.vstack(found), np.repeat(todo, [len(f) for f in found]), succ, set_bounds, expect_all)
+    coarse: list[I64] = []
+    for k, tri2 in zip(todo.tolist(), found, strict=True):
+        if not ok[k]:
             continue
-        patch_of[members] = len(coarse)
-        coarse.append(vert[lo:hi][tri2])
+        patch_of[comp_sorted[comp_start[k] : comp_start[k] + size[k]]] = len(coarse)
+        coarse.append(vert[tri2])
     return patch_of, coarse
 
 
-def _tiles(xy: F64, tri: I64, loop_bounds: I64, expect: int) -> bool:
-    """Whether ``tri`` (over the loops' points ``xy``, loop i being ``loop_bounds[i]`` up to the
-    next) triangulates the region the loops bound: ``expect`` triangles, each counter-clockwise,
-    every loop edge used once and every other edge once each way. Then the triangles form a surface
+def _tile(xy: F64, tri: I64, tri_set: I64, succ: I64, set_bounds: I64, expect: I64) -> npt.NDArray[np.bool_]:
+    """Per set: whether its triangles (``tri`` over the loops' points ``xy``, ``tri_set`` saying
+    whose) triangulate the region its loops bound (the points ``set_bounds[k]`` up to the next,
+    ``succ`` the next point along each one's loop): ``expect`` triangles, each counter-clockwise,
+    every loop edge used once and every other edge once each way. The triangles then form a surface
     whose border is the loops, mapped to the plane keeping orientation: each point of the region is
-    covered once (the loops wind once about it), nothing else is."""
-    if len(tri) != expect or expect == 0:
-        return False
+    covered once (the loops wind once about it), and nothing else is."""
+    n_sets = len(set_bounds) - 1
+    n = len(xy)
+    bad = np.bincount(tri_set, minlength=n_sets) != expect
     p0, p1, p2 = xy[tri[:, 0]], xy[tri[:, 1]], xy[tri[:, 2]]
     turn = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
-    span = float(np.abs(xy).max(initial=0.0)) or 1.0
-    if not np.all(turn > 1e-12 * span * span):
-        return False
-    n = len(xy)
+    set_of_point = np.repeat(np.arange(n_sets), np.diff(set_bounds))
+    span = np.zeros(n_sets)
+    np.maximum.at(span, set_of_point, np.abs(xy).max(axis=1))
+    bad |= np.bincount(tri_set, weights=turn <= 1e-12 * span[tri_set] ** 2, minlength=n_sets) > 0
     half = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    half_set = np.repeat(tri_set, 3)
     key = half[:, 0] * n + half[:, 1]
-    if len(np.unique(key)) != len(key):
-        return False
-    idx = np.arange(n)
-    first = np.repeat(loop_bounds[:-1], np.diff(loop_bounds))
-    last = np.repeat(loop_bounds[1:] - 1, np.diff(loop_bounds))
-    succ = np.where(idx == last, first, idx + 1)
-    border = idx * n + succ
+    keys, count = np.unique(key, return_counts=True)
+    bad[half_set[np.isin(key, keys[count > 1])]] = True
+    border = np.arange(n) * n + succ
     on_border = np.isin(key, border)
-    return bool(np.isin(border, key).all() and np.isin(half[~on_border, 1] * n + half[~on_border, 0], key).all())
+    bad[set_of_point[~np.isin(border, key)]] = True
+    inner = ~on_border
+    bad[half_set[inner][~np.isin(half[inner, 1] * n + half[inner, 0], key)]] = True
+    return ~bad
 
 
 def _rank_in_cycle(nxt: I64, label: I64) -> I64:

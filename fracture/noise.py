@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from . import kernel
 from .geometry import cross, ragged_arange
@@ -156,105 +157,34 @@ def cell_meshes(
     noisy = noise is not None and noise.amplitude > 0
     h = cell_size / noise.detail if noise is not None and noisy else math.inf
     points = np.asarray(tiling.points, dtype=np.float64)
-    nv = len(points)
-    faces = [(fid, f) for fid, f in enumerate(tiling.faces) if f is not None]
     skip = flat or set()
-    displaced = {fid for fid, f in faces if noisy and f.b != BOX and fid not in skip}
+    faces = [(fid, f) for fid, f in enumerate(tiling.faces) if f is not None]
+    wanted = np.array([noisy and f.b != BOX and fid not in skip for fid, f in faces], dtype=bool)
+    border = _borders(points, [f.ring for _, f in faces], wanted, h)
+    normals = np.array([f.normal for _, f in faces], dtype=np.float64).reshape(-1, 3)
+    todo = np.flatnonzero(wanted)
+    meshed = _mesh_faces(_ring_table(border, normals, todo, h), h) if len(todo) else {}
 
-    # edges: subdivided only where a displaced face needs them, the same for every face that holds them
-    edge_n: dict[tuple[int, int], int] = {}
-    for fid, f in faces:
-        ring = f.ring
-        for i in range(len(ring)):
-            u, v = ring[i], ring[(i + 1) % len(ring)]
-            key = (u, v) if u < v else (v, u)
-            n = 1
-            if fid in displaced:
-                n = max(1, math.ceil(float(np.linalg.norm(points[v] - points[u])) / h))
-            edge_n[key] = max(edge_n.get(key, 1), n)
-    edge_base: dict[tuple[int, int], int] = {}
-    next_key = nv
-    parts_pos = [points]
-    for key in sorted(edge_n):
-        n = edge_n[key]
-        if n > 1:
-            edge_base[key] = next_key
-            t = np.arange(1, n, dtype=np.float64)[:, None] / n
-            lo, hi = points[key[0]], points[key[1]]
-            parts_pos.append(lo + t * (hi - lo))
-            next_key += n - 1
-    edge_pos = np.vstack(parts_pos)
-
-    def boundary(ring: list[int]) -> tuple[list[int], list[int], list[float]]:
-        """Keys of the face's border points in ring order, with each one's edge and place on it."""
-        keys, edge, tau = [], [], []
-        for i in range(len(ring)):
-            u, v = ring[i], ring[(i + 1) % len(ring)]
-            key = (u, v) if u < v else (v, u)
-            n = edge_n[key]
-            keys.append(u)
-            edge.append(i)
-            tau.append(0.0)
-            for t in range(1, n):
-                keys.append(edge_base[key] + ((t if u < v else n - t) - 1))
-                edge.append(i)
-                tau.append(t / n)
-        return keys, edge, tau
-
+    parts_pos = [border.positions]
+    next_key = len(border.positions)
     face_tris: dict[int, I64] = {}
     inner_keys: dict[int, I64] = {}  # displaced face -> keys of its moving vertices
     face_tri_list: list[I64] = []
     face_normal_list: list[F64] = []
-    borders: dict[int, I64] = {}
-    todo: list[int] = []
-    rings: list[_FaceRings] = []
-    frames: list[tuple[F64, F64]] = []
-    for fid, f in faces:
-        loop, edge, tau = boundary(f.ring)
-        b = np.array(loop, dtype=np.int64)
-        borders[fid] = b
-        if fid not in displaced:
-            continue
-        centre = edge_pos[b].mean(axis=0)
-        ref = np.array([1.0, 0.0, 0.0]) if abs(f.normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        across = _cross3(f.normal, ref)
-        across /= math.sqrt(float(across @ across))
-        frame = np.stack([across, _cross3(f.normal, across)])  # counter-clockwise about the normal
-        flat2 = (edge_pos[b] - centre) @ frame.T
-        tau_a = np.array(tau)
-        corners = flat2[tau_a == 0]
-        lines = _edge_lines([(float(x), float(y)) for x, y in corners.tolist()])
-        insets = []
-        if lines is not None:
-            # rings evenly spaced about h apart up to the inradius, so the last one is not a sliver
-            deepest = _inradius(lines, float(np.abs(corners).max()), 0.01 * h)
-            count = math.ceil(deepest / h)
-            step = deepest / count if count else h
-            for r in range(1, count):
-                inset = _inset(lines, r * step)
-                if inset is None:
-                    break
-                insets.append(inset)
-        todo.append(fid)
-        rings.append(_FaceRings(flat2, np.array(edge) + tau_a, corners, insets))
-        frames.append((centre, frame))
-    meshed = dict(zip(todo, _mesh_faces(rings, h), strict=True))
-    slot_of = {fid: k for k, fid in enumerate(todo)}
-    for fid, f in faces:
-        b = borders[fid]
-        mesh = meshed.get(fid)
+    for k, (fid, f) in enumerate(faces):
+        b = border.keys[border.face_start[k] : border.face_start[k + 1]]
+        mesh = meshed.get(k)
         if mesh is None:  # flat: a fan from the centre
             centre = points[f.ring].mean(axis=0)
             parts_pos.append(centre[None])
             face_tris[fid] = np.stack([np.full(len(b), next_key), b, np.roll(b, -1)], axis=1)
             next_key += 1
             continue
-        centre, frame = frames[slot_of[fid]]
-        inner2, tris = mesh
-        keys = np.concatenate([b, np.arange(next_key, next_key + len(inner2), dtype=np.int64)])
-        parts_pos.append(centre + inner2 @ frame)
+        inner3, tris = mesh
+        keys = np.concatenate([b, np.arange(next_key, next_key + len(inner3), dtype=np.int64)])
+        parts_pos.append(inner3)
         inner_keys[fid] = keys[len(b) :]
-        next_key += len(inner2)
+        next_key += len(inner3)
         face_tris[fid] = keys[tris]
         face_tri_list.append(face_tris[fid])
         face_normal_list.append(np.broadcast_to(f.normal, (len(tris), 3)))
@@ -285,6 +215,7 @@ def cell_meshes(
         moving_face = tiling.faces[fid]
         assert moving_face is not None
         moved[keys] += disp[keys, None] * moving_face.normal
+    face_dmax = {fid: float(np.abs(disp[keys]).max(initial=0.0)) for fid, keys in inner_keys.items()}
 
     surfaces: dict[int, tuple[F64, I64, I64]] = {}
     displacement: dict[int, F64] = {}
@@ -299,32 +230,239 @@ def cell_meshes(
             ft = face_tris[fid]
             tri.append(ft if own.a == c else ft[:, ::-1])
             which.append(np.full(len(ft), slot, dtype=np.int64))
-            if fid in inner_keys:
-                dmax[slot] = float(np.abs(disp[inner_keys[fid]]).max(initial=0.0))
+            dmax[slot] = face_dmax.get(fid, 0.0)
         if not tri:
             continue
         keys = np.vstack(tri)
         used, local = np.unique(keys, return_inverse=True)
         surfaces[c] = (moved[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(which))
         displacement[c] = dmax
-    face_dmax = {fid: float(np.abs(disp[keys]).max(initial=0.0)) for fid, keys in inner_keys.items()}
     return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
 
 @dataclass
-class _FaceRings:
-    """What the ring mesher needs of one face, in the face's own 2D frame."""
+class _Borders:
+    """Every face's border points, each edge subdivided by its two ends alone (the lower id
+    first), so faces that share an edge share its points.
 
-    border: F64  # (b, 2) the border points in order, from corner 0
-    place: F64  # (b,) edge index + place along it
-    corners: F64  # (k, 2)
-    insets: list[tuple[list[int], list[tuple[float, float]]]]  # rings 1..R: (edges left, corners)
+    positions  : (n, 3) the tiling's points, then the edges' inner points
+    keys       : (b,) each border point (into ``positions``), face after face, in ring order
+    place      : (b,) the edge of the face it lies on + how far along it (0 at the edge's start)
+    face_start : (f + 1,) each face's border points in ``keys``
+    """
+
+    positions: F64
+    keys: I64
+    place: F64
+    face_start: I64
 
 
-def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | None]:
-    """Every face's triangulation at once: its border, rings moved in by h, 2h, ... (each edge
-    cut into pieces about h long) and a centre; per face (inner points (i, 2), triangles over
-    border then inner points, counter-clockwise), or None where the face stays flat.
+def _borders(points: F64, rings: list[list[int]], wanted: npt.NDArray[np.bool_], h: float) -> _Borders:
+    """The faces' borders: an edge of a face in ``wanted`` is cut into pieces at most ``h`` long,
+    and so it is for every face that holds it."""
+    nv = len(points)
+    ring_len = np.array([len(r) for r in rings], dtype=np.int64)
+    ring_v = np.concatenate([np.asarray(r, dtype=np.int64) for r in rings]) if rings else np.zeros(0, np.int64)
+    ring_start = np.concatenate([[0], np.cumsum(ring_len)])
+    face_of = np.repeat(np.arange(len(rings)), ring_len)
+    local = np.arange(len(ring_v)) - ring_start[face_of]
+    u = ring_v
+    v = ring_v[ring_start[face_of] + (local + 1) % np.maximum(ring_len[face_of], 1)]
+    length = np.linalg.norm(points[v] - points[u], axis=1)
+    need = np.where(wanted[face_of], np.maximum(1.0, np.ceil(length / h)), 1.0).astype(np.int64)
+    edge_keys, edge_of = np.unique(np.minimum(u, v) * nv + np.maximum(u, v), return_inverse=True)
+    edge_of = edge_of.reshape(-1)
+    n_edge = np.ones(len(edge_keys), dtype=np.int64)
+    np.maximum.at(n_edge, edge_of, need)
+    # the edges' inner points, edge after edge in key order, from the lower id end
+    extra = n_edge - 1
+    base = nv + np.cumsum(extra) - extra
+    which = np.repeat(np.arange(len(edge_keys)), extra)
+    t = (ragged_arange(extra) + 1).astype(np.float64)
+    lo, hi = points[edge_keys[which] // nv], points[edge_keys[which] % nv]
+    inner = lo + (t / n_edge[which])[:, None] * (hi - lo)
+    # each ring position: its vertex, then its edge's inner points from it towards the next
+    n_here = n_edge[edge_of]
+    of = np.repeat(np.arange(len(ring_v)), n_here)
+    step = ragged_arange(n_here)
+    n_of = n_here[of]
+    along = np.where(u[of] < v[of], step - 1, n_of - step - 1)
+    keys = np.where(step == 0, u[of], base[edge_of][of] + along)
+    place = local[of] + step / n_of
+    face_start = np.concatenate([[0], np.cumsum(np.bincount(face_of[of], minlength=len(rings)))])
+    return _Borders(np.vstack([points, inner]), keys.astype(np.int64), place, face_start.astype(np.int64))
+
+
+@dataclass
+class _RingTable:
+    """The faces to mesh, each in its own 2D frame, and their rings: the border (ring 0), then the
+    border moved in by ``step``, 2 ``step``, ... (each inset ring given by its corners).
+
+    face        : (f,) the index (in ``_Borders``) of each face to mesh
+    centre      : (f, 3), frame (f, 2, 3): 2D point p is centre + p @ frame
+    border_xy   : (b, 2), border_place (b,), border_face (b,): the faces' border points
+    corners     : (c, 2) each face's corners, face_corner_start (f + 1,)
+    ring_face   : (r,) the face of each inset ring (faces in order, rings inwards)
+    cxy (q, 2), cedge (q,), cring (q,): each inset ring's corners, ring after ring: corner i starts
+                 the face's edge ``cedge`` (the edges left at that depth)
+    """
+
+    face: I64
+    centre: F64
+    frame: F64
+    border_xy: F64
+    border_place: F64
+    border_face: I64
+    corners: F64
+    face_corner_start: I64
+    ring_face: I64
+    cxy: F64
+    cedge: I64
+    cring: I64
+
+
+def _ring_table(border: _Borders, normals: F64, todo: I64, h: float) -> _RingTable:
+    """Frames, borders and inset rings (evenly spaced about ``h`` apart up to the inradius, so
+    the last one is no sliver) of the faces ``todo``."""
+    counts = border.face_start[todo + 1] - border.face_start[todo]
+    at = np.repeat(border.face_start[todo], counts) + ragged_arange(counts)
+    local_face = np.repeat(np.arange(len(todo)), counts)
+    pts = border.positions[border.keys[at]]
+    sums = np.stack([np.bincount(local_face, weights=pts[:, k], minlength=len(todo)) for k in range(3)], axis=1)
+    centre = np.asarray(sums / counts[:, None], dtype=np.float64)
+    n = normals[todo]
+    ref = np.where(np.abs(n[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    across = cross(n, ref)
+    across /= np.linalg.norm(across, axis=1, keepdims=True)
+    frame = np.stack([across, cross(n, across)], axis=1)  # counter-clockwise about the normal
+    rel = pts - centre[local_face]
+    xy = np.stack([np.einsum("ij,ij->i", rel, frame[local_face, k]) for k in range(2)], axis=1)
+    place = border.place[at]
+    is_corner = place == np.floor(place)
+    corners = xy[is_corner]
+    k_of = np.bincount(local_face[is_corner], minlength=len(todo))
+    face_corner_start = np.concatenate([[0], np.cumsum(k_of)]).astype(np.int64)
+    # each face's edges as lines n . p <= c (outward unit normals), and when each vanishes inwards
+    nxt = np.arange(len(corners)) + 1
+    last = face_corner_start[1:] - 1
+    nxt[last] = face_corner_start[:-1]
+    e = corners[nxt] - corners
+    length = np.linalg.norm(e, axis=1)
+    ok = length > 0
+    safe = np.where(ok, length, 1.0)
+    lines = np.stack([e[:, 1] / safe, -e[:, 0] / safe, np.zeros(len(e))], axis=1)
+    lines[:, 2] = lines[:, 0] * corners[:, 0] + lines[:, 1] * corners[:, 1]
+    face_ok = np.bincount(np.repeat(np.arange(len(todo)), k_of), weights=~ok, minlength=len(todo)) == 0
+    vanish = np.zeros(len(corners))
+    depth = np.zeros(len(todo))
+    for f in np.flatnonzero(face_ok & (k_of >= 3)).tolist():
+        lo, hi = int(face_corner_start[f]), int(face_corner_start[f + 1])
+        vanish[lo:hi], depth[f] = _skeleton(lines[lo:hi].tolist())
+    count = np.where(depth > 0, np.ceil(depth / h), 0).astype(np.int64)
+    rings = np.maximum(count - 1, 0)  # ring r at r * step, r = 1 .. count - 1
+    step = np.where(count > 0, depth / np.maximum(count, 1), h)
+    ring_face = np.repeat(np.arange(len(todo)), rings)
+    ring_depth = (ragged_arange(rings) + 1) * step[ring_face]
+    # (ring, edge) pairs: the edges still there at the ring's depth, in order; corner i of a ring
+    # is where the edge before it (cyclically) meets edge i
+    pair_ring = np.repeat(np.arange(len(ring_face)), k_of[ring_face])
+    pair_edge = face_corner_start[ring_face][pair_ring] + ragged_arange(k_of[ring_face])
+    alive = vanish[pair_edge] > ring_depth[pair_ring]
+    pair_ring, pair_edge = pair_ring[alive], pair_edge[alive]
+    first = np.flatnonzero(np.r_[True, pair_ring[1:] != pair_ring[:-1]])
+    size = np.diff(np.append(first, len(pair_ring)))
+    prev = np.arange(len(pair_ring)) - 1
+    prev[first] = first + size - 1
+    d = ring_depth[pair_ring]
+    a, b = lines[pair_edge[prev]], lines[pair_edge]
+    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    ca, cb = a[:, 2] - d, b[:, 2] - d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cxy = np.stack([(ca * b[:, 1] - cb * a[:, 1]) / det, (a[:, 0] * cb - b[:, 0] * ca) / det], axis=1)
+    # a ring with fewer than three edges, or two that no longer turn left, closed up: fewer rings
+    bad = (det <= 1e-15) | ~np.isfinite(cxy).all(axis=1)
+    bad_ring = np.bincount(pair_ring, weights=bad, minlength=len(ring_face)) > 0
+    bad_ring |= np.bincount(pair_ring, minlength=len(ring_face)) < 3
+    # a face keeps its rings up to its first bad one
+    first_bad = np.full(len(todo), np.iinfo(np.int64).max)
+    np.minimum.at(first_bad, ring_face[bad_ring], np.flatnonzero(bad_ring))
+    keep_ring = np.arange(len(ring_face)) < first_bad[ring_face]
+    keep_pair = keep_ring[pair_ring]
+    renumber = np.cumsum(keep_ring) - 1
+    return _RingTable(
+        face=todo,
+        centre=centre,
+        frame=frame,
+        border_xy=xy,
+        border_place=place,
+        border_face=local_face,
+        corners=corners,
+        face_corner_start=face_corner_start,
+        ring_face=ring_face[keep_ring],
+        cxy=cxy[keep_pair],
+        cedge=(pair_edge - face_corner_start[ring_face][pair_ring])[keep_pair],
+        cring=renumber[pair_ring[keep_pair]],
+    )
+
+
+def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
+    """When each edge of a convex polygon vanishes as all its edges move in at the same speed
+    (the polygon's straight skeleton), and the depth at which the polygon closes up.
+
+    ``lines``: per edge (nx, ny, c), outward unit normal, n . p <= c inside, counter-clockwise.
+    Each step, every edge's length between its neighbours shrinks linearly with the depth: the
+    first to reach zero leaves and its neighbours meet; the polygon closes when three edges are
+    left, or two that no longer turn left become neighbours (a slot closes along its length).
+    """
+    k = len(lines)
+    alive = list(range(k))
+    vanish = [math.inf] * k
+    depth = 0.0
+
+    def corner(a: list[float], b: list[float], d: float) -> tuple[float, float, float]:
+        det = a[0] * b[1] - a[1] * b[0]  # > 0: checked before
+        ca, cb = a[2] - d, b[2] - d
+        return det, (ca * b[1] - cb * a[1]) / det, (a[0] * cb - b[0] * ca) / det
+
+    while len(alive) >= 3:
+        m = len(alive)
+        ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
+        if min(p[0] * q[1] - p[1] * q[0] for p, q in ends) <= 1e-15:
+            break  # two neighbours no longer turn left: closed up (or never open: collinear corners)
+        best, best_j = math.inf, -1
+        for j in range(m):
+            a, i, b = lines[alive[j - 1]], lines[alive[j]], lines[alive[(j + 1) % m]]
+            _, x0, y0 = corner(a, i, depth)
+            _, x1, y1 = corner(i, b, depth)
+            _, x0b, y0b = corner(a, i, depth + 1.0)
+            _, x1b, y1b = corner(i, b, depth + 1.0)
+            # length along the edge's direction (-ny, nx), now and one unit deeper
+            now = (x1 - x0) * -i[1] + (y1 - y0) * i[0]
+            later = (x1b - x0b) * -i[1] + (y1b - y0b) * i[0]
+            rate = now - later
+            if rate > 0:
+                when = depth + max(now, 0.0) / rate
+                if when < best:
+                    best, best_j = when, j
+        if best_j < 0 or best == math.inf:
+            break
+        depth = best
+        if m == 3:
+            for e in alive:
+                vanish[e] = depth
+            break
+        vanish[alive[best_j]] = depth
+        del alive[best_j]
+    for e in alive:
+        vanish[e] = min(vanish[e], depth)
+    return vanish, depth
+
+
+def _mesh_faces(table: _RingTable, h: float) -> dict[int, tuple[F64, I64]]:
+    """Every face's triangulation at once: its border, its inset rings (each edge cut into pieces
+    about h long) and a strip across the last; per face (by its index in ``_Borders``: inner points
+    (i, 3) and triangles over border then inner points, counter-clockwise); a face left out stays
+    flat.
 
     Each ring's edges are parallel to the face's, so a point's place (its edge + where it
     projects on the face's edge of that index) says where it lies along the border: consecutive
@@ -332,42 +470,28 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
     current point of the other. A band where that would fold (never seen) is triangulated by the
     kernel's polygon triangulator instead; failing that, the face stays flat.
     """
-    n_faces = len(rings)
-    out: list[tuple[F64, I64] | None] = [None] * n_faces
-    live = [f for f in range(n_faces) if rings[f].insets]
-    if not live:
+    n_faces = len(table.face)
+    out: dict[int, tuple[F64, I64]] = {}
+    insets_of = np.bincount(table.ring_face, minlength=n_faces)
+    live = np.flatnonzero(insets_of > 0)
+    if len(live) == 0:
         return out
     # the ring table: ring 0 of each live face is its border, then its insets
-    ring_face, ring_level, pts_parts, place_parts = [], [], [], []
-    corner_xy, corner_edge, corner_ring, corner_k, corner_face = [], [], [], [], []
-    k_of = np.array([len(r.corners) for r in rings])
-    face_corner_start = np.concatenate([[0], np.cumsum(k_of)[:-1]])
-    all_corners = np.vstack([r.corners for r in rings])
-    g = 0
-    for f in live:
-        fr = rings[f]
-        ring_face.append(f)
-        ring_level.append(0)
-        pts_parts.append(fr.border)
-        place_parts.append(fr.place)
-        g += 1
-        for level, (active, pts) in enumerate(fr.insets, start=1):
-            ring_face.append(f)
-            ring_level.append(level)
-            corner_xy.extend(pts)
-            corner_edge.extend(active)
-            corner_ring.extend([g] * len(active))
-            corner_k.extend([len(fr.corners)] * len(active))
-            corner_face.extend([f] * len(active))
-            g += 1
-    n_rings = g
-    ring_face_a = np.array(ring_face)
+    per_face = insets_of[live] + 1
+    ring_face_a = np.repeat(live, per_face)
+    n_rings = len(ring_face_a)
+    block = np.zeros(n_faces, dtype=np.int64)
+    block[live] = np.cumsum(per_face) - per_face
+    inset_g = block[table.ring_face] + ragged_arange(insets_of[live]) + 1
+    face_corner_start = table.face_corner_start[:-1]
+    k_of = np.diff(table.face_corner_start)
+    all_corners = table.corners
+    cxy = table.cxy
+    cedge = table.cedge
+    cring = inset_g[table.cring]
+    cface = table.ring_face[table.cring]
+    ck = k_of[cface]
     # insets: each edge cut into pieces about h long
-    cxy = np.array(corner_xy, dtype=np.float64)
-    cedge = np.array(corner_edge, dtype=np.int64)
-    cring = np.array(corner_ring, dtype=np.int64)
-    ck = np.array(corner_k, dtype=np.int64)
-    cface = np.array(corner_face, dtype=np.int64)
     first_of = np.r_[True, cring[1:] != cring[:-1]]
     ring_first = np.flatnonzero(first_of)
     ring_len = np.diff(np.append(ring_first, len(cring)))
@@ -408,28 +532,27 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
     rolled[np.repeat(pt_first, pt_len) + rank] = np.arange(len(iring))
     ipts, iplace = ipts[rolled], iplace[rolled]
     # all rings' points in ring order: border rings from the faces, insets from above
-    inset_start = dict(zip(np.unique(iring).tolist(), pt_first.tolist(), strict=True))
-    inset_len = dict(zip(np.unique(iring).tolist(), pt_len.tolist(), strict=True))
-    parts_xy, parts_place, r_start, r_len = [], [], np.zeros(n_rings, dtype=np.int64), np.zeros(n_rings, dtype=np.int64)
-    at = 0
-    b = 0
-    for gi in range(n_rings):
-        if ring_level[gi] == 0:
-            xy, pl = pts_parts[b], place_parts[b]
-            b += 1
-        else:
-            s0, ln = inset_start[gi], inset_len[gi]
-            xy, pl = ipts[s0 : s0 + ln], iplace[s0 : s0 + ln]
-        parts_xy.append(xy)
-        parts_place.append(pl)
-        r_start[gi], r_len[gi] = at, len(xy)
-        at += len(xy)
-    # each face's last ring is fanned from its centre, added after all ring points
+    border_live = np.isin(table.border_face, live)
+    b_xy, b_place = table.border_xy[border_live], table.border_place[border_live]
+    b_face = table.border_face[border_live]
+    b_first = np.searchsorted(b_face, live)
+    b_len = np.bincount(b_face, minlength=n_faces)[live]
+    ring_src = np.zeros(n_rings, dtype=np.int64)
+    ring_len_all = np.zeros(n_rings, dtype=np.int64)
+    ring_src[block[live]] = b_first
+    ring_len_all[block[live]] = b_len
+    inset_rings = iring[pt_first]
+    ring_src[inset_rings] = len(b_xy) + pt_first
+    ring_len_all[inset_rings] = pt_len
+    src_xy = np.vstack([b_xy, ipts])
+    src_place = np.concatenate([b_place, iplace])
+    gather = np.repeat(ring_src, ring_len_all) + ragged_arange(ring_len_all)
+    xy_all = src_xy[gather]
+    place_all = src_place[gather]
+    r_len = ring_len_all
+    r_start = np.cumsum(r_len) - r_len
+    # each face's last ring is zipped across as a strip
     last = np.flatnonzero(np.r_[ring_face_a[1:] != ring_face_a[:-1], True])
-    centres = np.array([parts_xy[gi].mean(axis=0) for gi in last.tolist()])
-    xy_all = np.vstack(parts_xy + [centres])
-    place_all = np.concatenate(parts_place)
-    centre_id = at + np.arange(len(last))
 
     # bands: ring gi (outer) and gi + 1 (inner) of one face
     bo = np.flatnonzero(np.r_[ring_face_a[1:] == ring_face_a[:-1], False])
@@ -482,9 +605,7 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
     )
     tri_band = ev_band
     # the last rings (no wider than two steps): a strip across each, zipped along its length
-    strips = [_strip(xy_all, int(r_start[gi]), int(r_len[gi])) for gi in last.tolist()]
-    fan = np.vstack(strips)
-    fan_face_ring = np.repeat(np.arange(len(last)), [len(t) for t in strips])
+    fan, fan_face_ring = _strips(xy_all, r_start[last], r_len[last])
 
     # which faces came out clean
     def positive(t: I64) -> np.ndarray:
@@ -531,115 +652,93 @@ def _mesh_faces(rings: list[_FaceRings], h: float) -> list[tuple[F64, I64] | Non
     by_face = np.argsort(all_face, kind="stable")
     all_tri, all_face = all_tri[by_face], all_face[by_face]
     cuts = np.searchsorted(all_face, np.arange(n_faces + 1))
-    face_first_ring = np.searchsorted(ring_face_a, np.arange(n_faces))
-    for f in live:
+    for f in live.tolist():
         if not face_ok[f]:
             continue
-        gi0 = int(face_first_ring[f])
+        gi0 = int(block[f])
         lo_pt = int(r_start[gi0])
         n_border = int(r_len[gi0])
         last_ring = int(last[np.searchsorted(ring_face_a[last], f)])
         hi_pt = int(r_start[last_ring] + r_len[last_ring])
-        t_f = all_tri[cuts[f] : cuts[f + 1]]
-        centre = int(centre_id[np.searchsorted(ring_face_a[last], f)])
-        # local: border 0..b-1, inner ring points, then the centre
-        local = np.where(t_f == centre, hi_pt - lo_pt, t_f - lo_pt)
-        inner = np.vstack([xy_all[lo_pt + n_border : hi_pt], xy_all[centre][None]])
-        out[f] = (inner, local.astype(np.int64))
+        local = all_tri[cuts[f] : cuts[f + 1]] - lo_pt  # border 0..b-1, then the inner ring points
+        inner = xy_all[lo_pt + n_border : hi_pt]
+        out[int(table.face[f])] = (table.centre[f] + inner @ table.frame[f], local.astype(np.int64))
     return out
 
 
-def _cross3(a: F64, b: F64) -> F64:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _strip(xy: F64, start: int, n: int) -> I64:
-    """Triangles over the convex ring ``xy[start : start + n]``: its two sides from the point least
-    far along its longest direction to the farthest, zipped in order along it (indices into xy)."""
-    pts = xy[start : start + n]
-    centred = pts - pts.mean(axis=0)
-    axis = np.linalg.eigh(centred.T @ centred)[1][:, -1]
-    t = centred @ axis
+def _strips(xy: F64, start: I64, n: I64) -> tuple[I64, I64]:
+    """Triangles over each convex ring ``xy[start[j] : start[j] + n[j]]`` (indices into xy), and
+    the ring of each: its two sides from the point least far along its longest direction to the
+    farthest, zipped in order along it, each triangle turned counter-clockwise."""
+    rings = len(start)
+    ring = np.repeat(np.arange(rings), n)
+    idx = np.repeat(start, n) + ragged_arange(n)
+    pts = xy[idx]
+    count = n.astype(np.float64)
+    mean = np.stack([np.bincount(ring, weights=pts[:, k], minlength=rings) for k in range(2)], axis=1) / count[:, None]
+    centred = pts - mean[ring]
+    cov = np.zeros((rings, 2, 2))
+    np.add.at(cov, ring, centred[:, :, None] * centred[:, None, :])
+    axis = np.linalg.eigh(cov)[1][:, :, -1]
+    t = np.einsum("ij,ij->i", centred, axis[ring])
     # the two ends are corners, so the sides leave them along different edges
-    before, after = pts - np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0) - pts
+    pos = ragged_arange(n)
+    ring_first = np.cumsum(n) - n
+    prv = ring_first[ring] + (pos - 1) % n[ring]
+    nxt = ring_first[ring] + (pos + 1) % n[ring]
+    before, after = pts - pts[prv], pts[nxt] - pts
     turn = before[:, 0] * after[:, 1] - before[:, 1] * after[:, 0]
-    corner = np.flatnonzero(turn > 1e-9 * float(np.abs(centred).max()) ** 2)
-    if len(corner) < 3:
-        corner = np.arange(n)
-    i0, i1 = int(corner[np.argmin(t[corner])]), int(corner[np.argmax(t[corner])])
-    one = [(i0 + k) % n for k in range((i1 - i0) % n + 1)]
-    other = [(i0 - k) % n for k in range((i0 - i1) % n + 1)]
-    tris = []
-    a = b = 0
-    while a < len(one) - 1 or b < len(other) - 1:
-        if b == len(other) - 1 or (a < len(one) - 1 and t[one[a + 1]] <= t[other[b + 1]]):
-            tri = (one[a], one[a + 1], other[b])
-            a += 1
-        else:
-            tri = (one[a], other[b + 1], other[b])
-            b += 1
-        if tri[0] != tri[1] != tri[2] != tri[0]:
-            tris.append(tri)
-    out = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    # the side walked first may run either way round: turn every triangle counter-clockwise
-    p0, p1, p2 = pts[out[:, 0]], pts[out[:, 1]], pts[out[:, 2]]
+    reach = np.zeros(rings)
+    np.maximum.at(reach, ring, np.abs(centred).max(axis=1))
+    corner = turn > 1e-9 * reach[ring] ** 2
+    few = np.bincount(ring, weights=corner, minlength=rings) < 3
+    corner |= few[ring]
+    low = np.lexsort((pos, np.where(corner, t, np.inf), ring))
+    high = np.lexsort((pos, np.where(corner, -t, np.inf), ring))
+    i0 = pos[low[ring_first]]
+    i1 = pos[high[ring_first]]
+    # side one: i0 forward to i1; side other: i0 backward to i1 (both hold both ends)
+    len_one = (i1 - i0) % n + 1
+    len_other = (i0 - i1) % n + 1
+    one_ring = np.repeat(np.arange(rings), len_one)
+    one = (np.repeat(i0, len_one) + ragged_arange(len_one)) % n[one_ring]
+    other_ring = np.repeat(np.arange(rings), len_other)
+    other = (np.repeat(i0, len_other) - ragged_arange(len_other)) % n[other_ring]
+    one_first = np.cumsum(len_one) - len_one
+    other_first = np.cumsum(len_other) - len_other
+    # steps: along one to its point a + 1 (key: that point's t), or along other to its b + 1
+    step_one = np.flatnonzero(ragged_arange(len_one) > 0)
+    step_other = np.flatnonzero(ragged_arange(len_other) > 0)
+    t_one = t[ring_first[one_ring[step_one]] + one[step_one]]
+    t_other = t[ring_first[other_ring[step_other]] + other[step_other]]
+    ev_ring = np.concatenate([one_ring[step_one], other_ring[step_other]])
+    ev_key = np.concatenate([t_one, t_other])
+    ev_side = np.concatenate([np.zeros(len(step_one), np.int64), np.ones(len(step_other), np.int64)])
+    ev_at = np.concatenate([step_one, step_other])
+    order = np.lexsort((ev_side, ev_key, ev_ring))
+    ev_ring, ev_side, ev_at = ev_ring[order], ev_side[order], ev_at[order]
+    is_one = ev_side == 0
+    ev_first = np.searchsorted(ev_ring, np.arange(rings))
+    done_one = np.cumsum(is_one) - is_one
+    done_other = np.cumsum(~is_one) - ~is_one
+    a = done_one - done_one[ev_first][ev_ring]  # steps along one before this one
+    b = done_other - done_other[ev_first][ev_ring]
+    g = ring_first[ev_ring]
+    p_a = one[one_first[ev_ring] + a]
+    p_b = other[other_first[ev_ring] + b]
+    p_a1 = one[one_first[ev_ring] + np.minimum(a + 1, len_one[ev_ring] - 1)]
+    p_b1 = other[other_first[ev_ring] + np.minimum(b + 1, len_other[ev_ring] - 1)]
+    tri = np.where(is_one[:, None], np.stack([p_a, p_a1, p_b], axis=1), np.stack([p_a, p_b1, p_b], axis=1)) + g[:, None]
+    keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 2] != tri[:, 0])
+    tri, owner = tri[keep], ev_ring[keep]
+    local = tri - g[keep][:, None]
+    p0 = pts[ring_first[owner] + local[:, 0]]
+    p1 = pts[ring_first[owner] + local[:, 1]]
+    p2 = pts[ring_first[owner] + local[:, 2]]
     area = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
-    out = np.where((area < 0)[:, None], out[:, ::-1], out)
-    return out + start
-
-
-def _edge_lines(corners: list[tuple[float, float]]) -> list[tuple[float, float, float]] | None:
-    """(nx, ny, c) per edge of a counter-clockwise convex polygon: outward unit normal, n · p <= c inside."""
-    out = []
-    k = len(corners)
-    for i in range(k):
-        (x0, y0), (x1, y1) = corners[i], corners[(i + 1) % k]
-        ex, ey = x1 - x0, y1 - y0
-        length = math.hypot(ex, ey)
-        if length <= 0:
-            return None
-        nx, ny = ey / length, -ex / length
-        out.append((nx, ny, nx * x0 + ny * y0))
-    return out
-
-
-def _inradius(lines: list[tuple[float, float, float]], reach: float, precision: float) -> float:
-    """How far the polygon's edges move in before nothing is left (to within ``precision``)."""
-    lo, hi = 0.0, reach
-    while hi - lo > precision:
-        mid = 0.5 * (lo + hi)
-        if _inset(lines, mid) is None:
-            hi = mid
-        else:
-            lo = mid
-    return lo
-
-
-def _inset(lines: list[tuple[float, float, float]], depth: float) -> tuple[list[int], list[tuple[float, float]]] | None:
-    """(edges left, corners) of the convex polygon with every edge moved in by ``depth``, corner i
-    starting edge i, or None when nothing is left."""
-    active = list(range(len(lines)))
-    while len(active) >= 3:
-        pts = []
-        for i in range(len(active)):
-            a, b = lines[active[i - 1]], lines[active[i]]
-            det = a[0] * b[1] - a[1] * b[0]
-            if det <= 1e-15:
-                return None  # neighbouring edges turned parallel or back: the polygon closed up
-            ca, cb = a[2] - depth, b[2] - depth
-            pts.append(((ca * b[1] - cb * a[1]) / det, (a[0] * cb - b[0] * ca) / det))
-        # edge i runs from pts[i] to pts[i + 1]; one that came out backwards has vanished
-        worst, worst_len = -1, 0.0
-        for i in range(len(active)):
-            nx, ny, _ = lines[active[i]]
-            (x0, y0), (x1, y1) = pts[i], pts[(i + 1) % len(active)]
-            length = (x1 - x0) * -ny + (y1 - y0) * nx
-            if length < worst_len:
-                worst, worst_len = i, length
-        if worst < 0:
-            return active, pts
-        del active[worst]
-    return None
+    tri = np.where((area < 0)[:, None], tri[:, ::-1], tri)
+    out = idx[ring_first[owner][:, None] + (tri - g[keep][:, None])]
+    return out.astype(np.int64), owner.astype(np.int64)
 
 
 def _asked(
