@@ -36,13 +36,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, stable_order
+from .geometry import cross, exact_classes, stable_order, volume
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -138,14 +138,17 @@ class PieceShape:
     facets: tuple[F64, F64]  # its convex hull's facets: unit normals (m, 3), areas (m,)
     corners: int  # at most this many corners has its convex hull
     exact: Hull | None = None  # its convex hull, once built
-    welded: I64 | None = None  # a convex piece's faces on distinct positions: its own hull
+    welded: I64 | None = None  # a convex piece's faces on its welded vertices (some collapsed): its own hull
     volume: float = 0.0
+    extent: float | None = None  # its largest extent (measured when None)
 
     def hull(self) -> Hull:
         """The exact convex hull (a convex piece's own surface, welded)."""
         if self.exact is None:
             assert self.welded is not None
-            used, inverse = np.unique(self.welded, return_inverse=True)
+            w = self.welded
+            welded = w[(w[:, 0] != w[:, 1]) & (w[:, 1] != w[:, 2]) & (w[:, 2] != w[:, 0])]
+            used, inverse = np.unique(welded, return_inverse=True)
             self.exact = Hull(self.points[used], inverse.reshape(-1, 3), self.volume)
         return self.exact
 
@@ -184,18 +187,27 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     needs no hull built. The others get theirs from ``convex_hull``."""
     n_verts = np.array([len(p.positions) for p in pieces], dtype=np.int64)
     n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
-    vert_start = np.concatenate([[0], np.cumsum(n_verts)[:-1]]).astype(np.int64)
-    face_start = np.concatenate([[0], np.cumsum(n_faces)[:-1]]).astype(np.int64)
+    vert_start = np.cumsum(n_verts) - n_verts
+    face_start = np.cumsum(n_faces) - n_faces
     positions = np.concatenate([p.positions for p in pieces])
-    faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
+    faces = np.concatenate([p.faces for p in pieces]) + vert_start[face_piece][:, None]
     owner = np.repeat(np.arange(len(pieces)), n_verts)
     weld = _weld(positions, owner)
-    tri = positions[faces]
-    doubled = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2 × area × unit normal
-    length = np.linalg.norm(doubled, axis=1)
+    # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
+    x, y, z = positions.T.copy()
+    a, b, c = faces.T
+    ax, ay, az = x[b] - x[a], y[b] - y[a], z[b] - z[a]
+    bx, by, bz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+    doubled = np.empty((len(faces), 3))  # 2 × area × unit normal (``cross``, column by column)
+    doubled[:, 0] = ay * bz - az * by
+    doubled[:, 1] = az * bx - ax * bz
+    doubled[:, 2] = ax * by - ay * bx
+    length = np.sqrt(doubled[:, 0] * doubled[:, 0] + doubled[:, 1] * doubled[:, 1] + doubled[:, 2] * doubled[:, 2])
     unit = doubled / np.maximum(length, 1e-300)[:, None]
-    convex = _convex(positions, faces, weld, unit, vert_start, n_verts, n_faces)
+    convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece)
+    starts = np.minimum(vert_start, max(len(positions) - 1, 0))
+    extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
     cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
     area = 0.5 * length
     normals = np.concatenate([p.face_normal for p in pieces])
@@ -203,22 +215,27 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     # a piece's distinct positions: its vertices that are their own class's first
     distinct = np.bincount(owner[weld == np.arange(len(weld))], minlength=len(pieces))
     shapes = []
+    degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
     for k, piece in enumerate(pieces):
         if convex[k]:
             lo, hi = vert_start[k], vert_start[k] + n_verts[k]
             welded = (weld[lo:hi] - lo)[piece.faces]
-            welded = welded[
-                (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
-            ]
             f0, f1 = face_start[k], face_start[k] + n_faces[k]
-            ok = length[f0:f1] > 0
-            facets = (unit[f0:f1][ok], area[f0:f1][ok])
-            shape = PieceShape(piece.positions, pins[k], 1.0, facets, int(distinct[k]), None, welded, piece.volume)
+            if degenerate[k]:
+                ok = length[f0:f1] > 0
+                facets = (unit[f0:f1][ok], area[f0:f1][ok])
+            else:
+                facets = (unit[f0:f1], area[f0:f1])
+            shape = PieceShape(
+                piece.positions, pins[k], 1.0, facets, int(distinct[k]), None, welded, piece.volume, extents[k]
+            )
         else:
-            exact = convex_hull(piece.positions)
+            exact = convex_hull(piece.positions, extent=extents[k])
             convexity = 1.0 if exact.volume <= 0 else min(1.0, piece.volume / exact.volume)
             facets = _facets(exact.positions, exact.faces)
-            shape = PieceShape(piece.positions, pins[k], convexity, facets, len(exact.positions), exact)
+            shape = PieceShape(
+                piece.positions, pins[k], convexity, facets, len(exact.positions), exact, extent=extents[k]
+            )
         shapes.append(shape)
     for k, extra in enumerate(_separating(pieces, shapes)):
         if len(extra):
@@ -226,25 +243,56 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     return shapes
 
 
+#: the multipliers of ``_weld``'s hash of a vertex's coordinates and piece
+_WELD_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
+
+
 def _weld(positions: F64, owner: I64) -> I64:
-    """For each vertex, the first vertex of its piece at the bit-same position (global indices)."""
-    first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
-    return first[inverse]
+    """For each vertex, the first vertex of its piece at the bit-same position (global indices).
+
+    ``geometry.exact_classes`` of (position, piece) without stacking them: a 64-bit hash of both
+    sorted; vertices with equal hashes are compared (equal hashes of different vertices, possible
+    and never seen, fall back to ``exact_classes``)."""
+    if len(positions) == 0:
+        return np.zeros(0, dtype=np.int64)
+    bits = (np.ascontiguousarray(positions, dtype=np.float64) + 0.0).view(np.uint64)  # -0.0 is 0.0
+    h = bits[:, 0] * np.uint64(_WELD_HASH[0])
+    h ^= bits[:, 1] * np.uint64(_WELD_HASH[1]) + (h >> np.uint64(29))
+    h ^= bits[:, 2] * np.uint64(_WELD_HASH[2]) + (h >> np.uint64(30))
+    h ^= owner.astype(np.uint64) * np.uint64(_WELD_HASH[3]) + (h >> np.uint64(31))
+    order = np.argsort(h)
+    same = h[order][1:] == h[order][:-1]
+    if same.any():
+        a, b = order[:-1][same], order[1:][same]
+        if np.any(positions[a] != positions[b]) or np.any(owner[a] != owner[b]):
+            first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
+            return first[inverse]
+    starts = np.flatnonzero(np.concatenate([[True], ~same]))
+    first = np.minimum.reduceat(order, starts)
+    out = np.empty(len(h), dtype=np.int64)
+    out[order] = first[np.cumsum(np.concatenate([[0], ~same]))]
+    return out
 
 
 def _convex(
-    positions: F64, faces: I64, weld: I64, unit: F64, vert_start: I64, n_verts: I64, n_faces: I64
+    columns: tuple[F64, F64, F64],
+    faces: I64,
+    weld: I64,
+    unit: F64,
+    vert_start: I64,
+    n_verts: I64,
+    n_faces: I64,
+    face_piece: I64,
 ) -> np.ndarray:
     """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
     the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin running
     the other way (a closed, consistently wound two-manifold after welding; anything else counts as
-    concave and gets its hull built)."""
+    concave and gets its hull built). ``columns``: the x, y and z of every vertex."""
     welded = weld[faces]
     head = welded.reshape(-1)
-    tail = welded[:, [1, 2, 0]].reshape(-1)
-    far = faces[:, [2, 0, 1]].reshape(-1)  # the corner across from each edge, in its own face
-    n = len(positions)
-    face_piece = np.repeat(np.arange(len(n_faces)), n_faces)
+    tail = np.roll(welded, -1, axis=1).reshape(-1)
+    far = np.roll(faces, 1, axis=1).reshape(-1)  # the corner across from each edge, in its own face
+    n = len(weld)
     # one sort by the undirected edge: an edge and its twin land side by side
     order, keys = stable_order(np.minimum(head, tail) * n + np.maximum(head, tail))
     first, second = order[0::2], order[1::2]
@@ -255,19 +303,31 @@ def _convex(
         and bool(np.array_equal(head[first], tail[second]))
     )
     if not paired:
-        return _convex_slow(positions, faces, head, tail, far, unit, vert_start, face_piece, len(n_faces))
+        return _convex_slow(columns, faces, head, tail, far, unit, vert_start, face_piece, len(n_faces))
     twin = np.empty(len(order), dtype=np.int64)
     twin[first], twin[second] = second, first
-    # the far corners' heights over each face's plane, the three of a face at once
-    offset = np.einsum("ij,ij->i", unit, positions[faces[:, 0]])
-    rise = np.einsum("fj,fkj->fk", unit, positions[far[twin]].reshape(-1, 3, 3)) - offset[:, None]
-    size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
-    bad = (rise > 1e-9 * size[face_piece][:, None]).any(axis=1)
+    bad = _rises(columns, faces, far[twin], unit, vert_start, face_piece)
     return (n_faces > 0) & (np.bincount(face_piece, weights=bad, minlength=len(n_faces)) == 0)
 
 
+def _rises(
+    columns: tuple[F64, F64, F64], faces: I64, across: I64, unit: F64, vert_start: I64, face_piece: I64
+) -> np.ndarray:
+    """Per face: whether one of the far corners ``across`` its edges (3 per face) lies above its
+    plane by more than 1e-9 × its piece's largest coordinate."""
+    x, y, z = columns
+    ux, uy, uz = unit[:, 0].copy(), unit[:, 1].copy(), unit[:, 2].copy()
+    a = faces[:, 0]
+    offset = ux * x[a] + uy * y[a] + uz * z[a]
+    corner = across.reshape(-1, 3)
+    rise = ux[:, None] * x[corner] + uy[:, None] * y[corner] + uz[:, None] * z[corner] - offset[:, None]
+    top = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
+    size = np.maximum.reduceat(top, np.minimum(vert_start, max(len(x) - 1, 0)))
+    return np.asarray((rise > 1e-9 * size[face_piece][:, None]).any(axis=1))
+
+
 def _convex_slow(
-    positions: F64,
+    columns: tuple[F64, F64, F64],
     faces: I64,
     head: I64,
     tail: I64,
@@ -279,7 +339,7 @@ def _convex_slow(
 ) -> np.ndarray:
     """``_convex`` when some edge has no twin, several, or one running the same way: each edge's
     twin looked up, the pieces of the unpaired ones concave."""
-    n = len(positions)
+    n = len(columns[0])
     by_key, keys = stable_order(head * n + tail)
     want = tail * n + head
     at = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
@@ -289,10 +349,7 @@ def _convex_slow(
     repeated[by_key[1:][same]] = True
     repeated[by_key[:-1][same]] = True
     paired = (keys[at] == want) & ~repeated & ~repeated[twin]
-    offset = np.einsum("ij,ij->i", unit, positions[faces[:, 0]])
-    rise = np.einsum("fj,fkj->fk", unit, positions[far[twin]].reshape(-1, 3, 3)) - offset[:, None]
-    size = np.maximum.reduceat(np.abs(positions).max(axis=1), np.minimum(vert_start, max(n - 1, 0)))
-    bad = (~paired.reshape(-1, 3) | (rise > 1e-9 * size[face_piece][:, None])).any(axis=1)
+    bad = ~paired.reshape(-1, 3).all(axis=1) | _rises(columns, faces, far[twin], unit, vert_start, face_piece)
     return np.bincount(face_piece, weights=bad, minlength=n_pieces) == 0
 
 
@@ -379,7 +436,8 @@ def reduce_hulls(shapes: list[PieceShape], max_vertices: int) -> list[Hull]:
     plans = [_plan(s, max_vertices) for s in shapes]
     todo = [p for p in plans if isinstance(p, _Plan)]
     chosen = _cluster_many([(p.unit, p.area) for p in todo], [p.free for p in todo])
-    cut = [_corners(p.points, np.vstack([p.kept, c]), p.centre) for p, c in zip(todo, chosen, strict=True)]
+    directions = [np.vstack([p.kept, c]) for p, c in zip(todo, chosen, strict=True)]
+    cut = _corners_many([p.points for p in todo], directions, [p.centre for p in todo], [p.extent for p in todo])
     good = [(c, p.extent) for p, c in zip(todo, cut, strict=True) if c is not None]
     meshes = iter(_polytopes([c for c, _ in good], [e for _, e in good]))
     done = iter([next(meshes) if c is not None else None for c in cut])
@@ -429,9 +487,15 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
         if shape.welded is not None:  # a convex piece: its own surface
             return shape.hull()
         exact = shape.hull()
-        extent = float(np.ptp(points, axis=0).max())
-        # the kernel's hull as the collider itself: it must hold the points, whatever the fold check let through
-        return exact if _outside(points, exact.positions, exact.faces).max() <= _FOLD * extent else _qhull(points)
+        extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
+        # the kernel's hull as the collider itself: it must hold every point
+        if _outside(points, exact.positions, exact.faces).max() > _FOLD * extent:
+            pushed = _pushed_hull(points, extent, strict=True)
+            exact = pushed if pushed is not None else _qhull(points)
+        if len(exact.positions) <= max_vertices:
+            return exact
+        # more corners than the budget (the check's hull keeps some the kernel's dropped): reduce it
+        shape = replace(shape, facets=_facets(exact.positions, exact.faces), corners=len(exact.positions), exact=exact)
     planes = (max_vertices + 4) // 2
     unit, area = shape.facets
     keep = min(len(shape.pins), planes - min(4, planes))
@@ -439,7 +503,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
     if keep and len(unit):
         on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
-    extent = float(np.ptp(points, axis=0).max())
+    extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
     return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
 
 
@@ -501,50 +565,184 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
 def _intersect(points: F64, directions: F64, centre: F64, extent: float) -> Hull | None:
     """The intersection of the supporting half-spaces of ``points`` along ``directions``, or None
     when it is unbounded or degenerate."""
-    found = _corners(points, directions, centre)
+    found = _corners(points, directions, centre, extent)
     return _polytopes([found], [extent])[0] if found is not None else None
 
 
 @dataclass
 class _Corners:
-    """A half-space intersection as Qhull gives it: corners, and the planes meeting at each."""
+    """A half-space intersection: its corners, and the three planes meeting at each."""
 
     corners: F64  # (k, 3)
     directions: F64  # (f, 3) the planes' unit normals
-    plane: I64  # (3k,) each corner's three planes (Qhull's triangulated dual)
+    plane: I64  # (3k,) each corner's three planes (a triangulated dual hull's facets)
     corner: I64  # (3k,) and the corner of each
     centre: F64
 
 
-def _corners(points: F64, directions: F64, centre: F64) -> _Corners | None:
-    """The corners of the supporting half-spaces' intersection, through its dual: plane ``j``
-    (``n·x ≤ h``, ``h − n·c > 0``) is the point ``n / (h − n·c)``; a facet ``m·y + d = 0`` of those
-    points' hull (Qhull, triangulated) is the corner ``c − m / d`` of its three planes, and the
-    intersection is bounded exactly when every ``d < 0`` (the dual hull holds the origin)."""
+def _corners(points: F64, directions: F64, centre: F64, extent: float) -> _Corners | None:
+    """``_corners_many`` of one intersection."""
+    return _corners_many([points], [directions], [centre], [extent])[0]
+
+
+def _corners_many(
+    points: list[F64], directions: list[F64], centres: list[F64], extents: list[float]
+) -> list[_Corners | None]:
+    """The corners of each intersection of the supporting half-spaces of ``points[i]`` along
+    ``directions[i]`` (None where it is unbounded), through its dual: plane ``j`` (``n·x ≤ h``,
+    ``d = h − n·c > 0`` about the centre ``c``) is the point ``n / d``; each facet of those points'
+    hull is a corner, where its three planes meet, and the intersection is bounded exactly when the
+    dual hull holds the origin strictly.
+
+    The kernel builds each dual hull; all of them are checked together (convex, holding every dual
+    point and the origin), and Qhull (imported only then) builds the ones that fail. A corner is
+    solved from its three planes in one order (their indices sorted), so the same planes give the
+    same point however the hull was triangulated; each corner must then lie within every one of its
+    half-spaces (a wrong facet would put it outside), or the intersection is None."""
+    count = len(points)
+    if count == 0:
+        return []
+    sizes = np.array([len(d) for d in directions], dtype=np.int64)
+    owner = np.repeat(np.arange(count), sizes)
+    start = np.cumsum(sizes) - sizes
+    normal = np.concatenate(directions)
+    support = np.concatenate([(d @ p.T).max(axis=1) for p, d in zip(points, directions, strict=True)])
+    depth = support - np.einsum("ij,ij->i", normal, np.asarray(centres)[owner])
+    bounded = np.minimum.reduceat(depth, start) > 0
+    dual = normal / np.where(depth > 0, depth, 1.0)[:, None]
+    hulls = [
+        kernel.positions_and_faces(kernel.hull(dual[start[k] : start[k] + sizes[k]])) if bounded[k] else None
+        for k in range(count)
+    ]
+    facets = _dual_facets(dual, sizes, hulls)
+    for k in np.flatnonzero(bounded).tolist():
+        if facets[k] is None:
+            facets[k] = _qhull_facets(dual[start[k] : start[k] + sizes[k]])
+    return _solve_corners(normal, support, start, sizes, facets, np.asarray(extents), centres)
+
+
+#: a solved corner farther than this × the extent outside one of the half-spaces: a wrong dual facet
+_CORNER_TOL = 1e-7
+
+
+def _solve_corners(
+    normal: F64,
+    support: F64,
+    start: I64,
+    sizes: I64,
+    facets: list[I64 | None],
+    extents: F64,
+    centres: list[F64],
+) -> list[_Corners | None]:
+    """For each intersection with facets (triples of its planes, rows ``start[k]`` on of ``normal``
+    and ``support``), the corners where those triples meet, checked to lie within every plane."""
+    out: list[_Corners | None] = [None] * len(sizes)
+    done = [k for k, f in enumerate(facets) if f is not None and len(f)]
+    if not done:
+        return out
+    triples = [np.sort(facets[k], axis=1) for k in done]  # type: ignore[arg-type]
+    n_corners = np.array([len(t) for t in triples], dtype=np.int64)
+    which = np.array(done, dtype=np.int64)
+    rows = np.concatenate(triples) + np.repeat(start[which], n_corners)[:, None]
+    matrix = normal[rows]
+    corner_of = np.repeat(np.arange(len(done)), n_corners)
+    # three nearly parallel planes meet nowhere near: that intersection is given up
+    flat = np.abs(np.linalg.det(matrix)) < 1e-12
+    matrix[flat] = np.eye(3)
+    corners = np.linalg.solve(matrix, support[rows][:, :, None])[:, :, 0]
+    bad = flat | ~np.isfinite(corners).all(axis=1)
+    # every corner within every plane of its intersection (padded to the widest)
+    width = int(sizes[which].max())
+    slot = np.minimum(np.arange(width)[None, :], sizes[which][:, None] - 1)  # padding repeats a plane
+    planes = start[which][:, None] + slot
+    reach = np.einsum("kj,kpj->kp", np.nan_to_num(corners), normal[planes][corner_of]) - support[planes][corner_of]
+    bad |= reach.max(axis=1) > _CORNER_TOL * extents[which][corner_of]
+    bad_of = np.bincount(corner_of, weights=bad, minlength=len(done)) > 0
+    corner_start = np.cumsum(n_corners) - n_corners
+    for j, k in enumerate(done):
+        if bad_of[j]:
+            continue
+        mine = slice(corner_start[j], corner_start[j] + n_corners[j])
+        out[k] = _Corners(
+            corners[mine],
+            normal[start[k] : start[k] + sizes[k]],
+            triples[j].reshape(-1),
+            np.repeat(np.arange(n_corners[j]), 3),
+            np.asarray(centres[k]),
+        )
+    return out
+
+
+def _dual_facets(dual: F64, sizes: I64, hulls: list[tuple[F64, I64] | None]) -> list[I64 | None]:
+    """For each dual point set (the next ``sizes[k]`` rows of ``dual``), its kernel hull's facets
+    (m, 3) as indices into the set, where the hull is sound: its corners points of the set, every
+    point of the set on or below every facet (so the surface is convex), the origin strictly
+    inside; else None."""
+    count = len(sizes)
+    out: list[I64 | None] = [None] * count
+    built = [k for k in range(count) if hulls[k] is not None and len(hulls[k][1]) >= 4]  # type: ignore[index]
+    if not built:
+        return out
+    which = np.array(built, dtype=np.int64)
+    start = np.cumsum(sizes) - sizes
+    pos = [hulls[k][0] for k in built]  # type: ignore[index]
+    tri = [hulls[k][1] for k in built]  # type: ignore[index]
+    n_pos = np.array([len(p) for p in pos], dtype=np.int64)
+    n_tri = np.array([len(t) for t in tri], dtype=np.int64)
+    # which dual point each hull corner is: the kernel's hull keeps its corners bit for bit
+    owner = np.repeat(np.arange(count), sizes).astype(np.float64)
+    rows = np.vstack(
+        [np.column_stack([owner, dual]), np.column_stack([np.repeat(which, n_pos).astype(np.float64), np.vstack(pos)])]
+    )
+    first, inverse = exact_classes(rows)
+    index = first[inverse[len(dual) :]]
+    pos_start = np.cumsum(n_pos) - n_pos
+    faces = np.vstack(tri) + np.repeat(pos_start, n_tri)[:, None]
+    face_hull = np.repeat(np.arange(len(built)), n_tri)
+    corners = np.vstack(pos)
+    a = corners[faces[:, 0]]
+    w = cross(corners[faces[:, 1]] - a, corners[faces[:, 2]] - a)
+    length = np.linalg.norm(w, axis=1)
+    size = (np.maximum.reduceat(dual, start, axis=0) - np.minimum.reduceat(dual, start, axis=0)).max(axis=1)
+    size = size[which][face_hull]
+    offset = np.einsum("ij,ij->i", w, a)
+    # the origin strictly inside every facet
+    bad = offset <= 1e-9 * size * length
+    # every dual point of the set on or below every facet: padded to the largest set
+    width = int(sizes[which].max())
+    slot = np.minimum(np.arange(width)[None, :], sizes[which][:, None] - 1)
+    members = dual[start[which][:, None] + slot]  # (hulls, width, 3)
+    height = np.einsum("fj,fpj->fp", w, members[face_hull]) - offset[:, None]
+    bad |= height.max(axis=1) > _FOLD * size * length
+    bad_hull = np.bincount(face_hull, weights=bad, minlength=len(built)) > 0
+    missing = index >= len(dual)  # a corner that is none of the points
+    bad_hull |= np.bincount(np.repeat(np.arange(len(built)), n_pos), weights=missing, minlength=len(built)) > 0
+    tri_start = np.cumsum(n_tri) - n_tri
+    for j, k in enumerate(built):
+        if not bad_hull[j]:
+            mine = faces[tri_start[j] : tri_start[j] + n_tri[j]]
+            out[k] = np.asarray(index[mine] - start[k], dtype=np.int64)
+    return out
+
+
+def _qhull_facets(dual: F64) -> I64 | None:
+    """``_dual_facets`` by Qhull (imported only when the kernel's hull fails), or None when the
+    dual hull does not hold the origin (unbounded) or cannot be built."""
     from scipy.spatial import ConvexHull, QhullError
 
-    support = (points @ directions.T).max(axis=0)
-    depth = support - directions @ centre
-    if depth.min() <= 0:
-        return None
     try:
-        dual = ConvexHull(directions / depth[:, None], qhull_options="Qt")
+        hull = ConvexHull(dual, qhull_options="Qt")
     except (QhullError, ValueError):
         return None
-    offset = dual.equations[:, 3]
-    if offset.max() >= 0:
+    if hull.equations[:, 3].max() >= 0:
         return None
-    corners = centre - dual.equations[:, :3] / offset[:, None]
-    if not np.isfinite(corners).all():
-        return None
-    plane = dual.simplices.astype(np.int64).reshape(-1)
-    return _Corners(corners, directions, plane, np.repeat(np.arange(len(corners)), 3), centre)
+    return np.asarray(hull.simplices, dtype=np.int64)
 
 
 def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]:
     """The surfaces of several half-space intersections, built together: each plane's face is its
-    corners in turn about its normal, fanned into triangles (Qhull said which planes meet at each
-    corner: no hull of the corners is built again). None for one that comes out flat."""
+    corners in turn about its normal, fanned into triangles (the dual hull said which planes meet
+    at each corner: no hull of the corners is built again). None for one that comes out flat."""
     if not found:
         return []
     sizes = np.array([len(f.corners) for f in found], dtype=np.int64)
@@ -604,18 +802,107 @@ def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]
     return out
 
 
-def convex_hull(points: F64) -> Hull:
-    """The exact convex hull of ``points`` (n, 3), faces outward.
+def convex_hull(points: F64, *, strict: bool = False, extent: float | None = None) -> Hull:
+    """The exact convex hull of ``points`` (n, 3), faces outward, its corners points of ``points``.
 
-    The kernel's hull first (the fastest); on these point sets (many points on each crack plane)
-    it returns a folded surface for about one piece in ten, faces turned inward across the solid,
-    so its result is checked (every corner on the inner side of every face) and Qhull (scipy)
-    builds the hull where it fails."""
+    The kernel's hull (the fastest). On these point sets (many points on each crack plane, noisy
+    cracks' nearly flat sheets) it returns a wrong surface for about one piece in eight: folded
+    (faces turned inward across the solid) or missing a corner. Each result is checked: its surface
+    convex, and the points lie inside it (``strict``: all of them; else those extreme along
+    ``_PROBES``, which finds every gross miss for a fraction of the cost). Where the check fails,
+    the points are hulled again pushed outward from their centre by about ``_PUSH`` of their extent
+    (seeded, so that they are in general position: no fold was seen then) and the hull's corners
+    mapped back to the points they came from; points still outside are hulled again with its
+    corners. Qhull (scipy, imported only then) is the last resort."""
+    if extent is None:
+        extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
     solid = kernel.hull(points)
     positions, faces = kernel.positions_and_faces(solid)
-    if len(faces) >= 4 and _convex_surface(positions, faces):
+    if len(faces) >= 4 and _holds(points, positions, faces, extent, strict) is None:
         return Hull(positions, faces, float(solid.volume()))
-    return _qhull(points)
+    found = _pushed_hull(points, extent, strict)
+    return found if found is not None else _qhull(points)
+
+
+#: the kernel's hull is taken again of the points pushed out from their centre by up to this × extent
+_PUSH = 1e-9
+#: pushed hulls tried (each with fresh pushes), and repair rounds of each (points left outside added)
+_PUSH_TRIES = 3
+_REPAIRS = 2
+#: the fixed seed of the pushes: a piece's hull depends on its points only
+_PUSH_SEED = 20240613
+
+
+def _probe_directions() -> F64:
+    axes = np.array([(x, y, z) for x in (0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) > (0, 0, 0)], float)
+    more = np.random.default_rng(_PUSH_SEED).normal(size=(8, 3))
+    out = np.vstack([axes, more])
+    return np.asarray(out / np.linalg.norm(out, axis=1, keepdims=True), dtype=np.float64)
+
+
+#: the points extreme along these 21 directions and their opposites (the 26 of a cube's faces,
+#: edges and corners, and 16 seeded ones) are the ones a hull that is not strictly checked must
+#: hold: on 660 piece point sets, every kernel hull that missed a point by more than 4e-4 of the
+#: extent missed one of these
+_PROBES = _probe_directions()
+
+
+def _extreme(points: F64) -> I64:
+    """The points extreme along ``_PROBES`` (either way)."""
+    along = _PROBES @ points.T
+    return np.unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
+
+
+def _holds(points: F64, positions: F64, faces: I64, extent: float, strict: bool) -> I64 | None:
+    """None when the surface (``positions``, ``faces``) is convex and holds the points (all of them
+    when ``strict``, else the probed extreme ones) to ``_FOLD`` × ``extent``; else the indices of
+    the points found outside (empty for a surface that is not convex)."""
+    if not _convex_surface(positions, faces):
+        return np.zeros(0, dtype=np.int64)
+    tested = np.arange(len(points)) if strict else _extreme(points)
+    out = _outside(points[tested], positions, faces) > _FOLD * extent
+    return tested[out] if out.any() else None
+
+
+def _pushed_hull(points: F64, extent: float, strict: bool) -> Hull | None:
+    """``convex_hull`` of the points pushed apart (see there), checked; None when every try fails."""
+    rng = np.random.default_rng(_PUSH_SEED)
+    centre = points.mean(axis=0)
+    for _ in range(_PUSH_TRIES):
+        subset = np.arange(len(points))
+        for _ in range(_REPAIRS + 1):
+            found = _hull_of_pushed(points[subset], centre, extent, rng)
+            if found is None:
+                break
+            corners, faces = found
+            positions = points[subset][corners]
+            outside = _holds(points, positions, faces, extent, strict)
+            if outside is None:
+                return Hull(positions, faces, volume(positions, faces))
+            if not len(outside):  # not convex: push again
+                break
+            subset = np.union1d(subset[corners], outside)  # its corners and the points it missed
+    return None
+
+
+def _hull_of_pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -> tuple[I64, I64] | None:
+    """The kernel's hull of ``points`` each pushed away from ``centre`` by 0.5-1 × ``_PUSH`` ×
+    ``extent`` (and taken about it): (which points are its corners, its faces on them), or None
+    when it comes out flat."""
+    away = points - centre
+    length = np.linalg.norm(away, axis=1, keepdims=True)
+    push = _PUSH * extent * rng.uniform(0.5, 1.0, (len(points), 1))
+    # about the centre: the kernel's tolerance is relative to the largest coordinate
+    moved = away + away / np.maximum(length, 1e-300) * push
+    positions, faces = kernel.positions_and_faces(kernel.hull(moved))
+    if len(faces) < 4:
+        return None
+    # the kernel's hull keeps its corners bit for bit: each is one of the moved points
+    first, inverse = exact_classes(np.vstack([moved, positions]))
+    corners = first[inverse[len(moved) :]]
+    if np.any(corners >= len(moved)):
+        return None
+    return corners, faces
 
 
 #: a hull's corner farther than this (× its extent) beyond one of its faces' planes: a fold, not rounding
@@ -640,6 +927,8 @@ def _nondegenerate(positions: F64, faces: I64) -> np.ndarray:
 
 
 def _qhull(points: F64) -> Hull:
+    """``convex_hull`` by Qhull: the last resort, imported only here (importing scipy.spatial costs
+    about 0.4 s)."""
     from scipy.spatial import ConvexHull, QhullError
 
     try:
