@@ -249,10 +249,15 @@ def in_process(reps: int, quick: bool) -> list[dict[str, object]]:
     return rows
 
 
+#: whole processes run as an installed package does: with its bytecode cached (pip compiles it
+#: at install; a PYTHONDONTWRITEBYTECODE environment would compile our modules on every start)
+_PROCESS_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def _timed(cmd: list[str], cwd: Path) -> tuple[float, int]:
     """Wall seconds and peak RSS (MB) of a whole child process."""
     t = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=_PROCESS_ENV)
     wall = time.perf_counter() - t
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd[:3])} failed:\n{proc.stderr[-2000:]}")
@@ -280,6 +285,8 @@ def whole_processes(reps: int, blender: bool, quick: bool) -> None:
             naive_cmd = [sys.executable, str(HERE / "naive_job.py"), "in.glb", "sites.json", "naive.zip"]
             blender_cmd = ["bash", str(PEERS / "run_blender_peer.sh"), "in.glb", str(pieces), "1", str(work / "bl")]
             ours, naive, blend = [], [], []
+            _timed(ours_cmd, work)  # writes the bytecode, as an install would have
+            _timed(naive_cmd, work)
             n = max(1, reps // 2) if name == "sphere320k" else reps
             for _ in range(n):
                 ours.append(_timed(ours_cmd, work)[0])
