@@ -303,12 +303,23 @@ def whole_processes(reps: int, blender: bool, quick: bool) -> None:
 
 
 def import_time() -> None:
-    probe = "import time; t = time.perf_counter(); import fracture; print(time.perf_counter() - t)"
-    times = [
-        float(subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout)
-        for _ in range(5)
-    ]
-    print(f"\nimport fracture: {statistics.median(times):.3f} s (median of 5 fresh processes)")
+    probe = (
+        "import time; t = time.perf_counter(); import fracture; a = time.perf_counter() - t; "
+        "fracture.fracture; print(a, time.perf_counter() - t)"
+    )
+
+    def once() -> list[float]:
+        out = subprocess.run(
+            [sys.executable, "-c", probe], capture_output=True, text=True, check=True, env=_PROCESS_ENV
+        )
+        return [float(x) for x in out.stdout.split()]
+
+    once()  # writes the bytecode
+    runs = [once() for _ in range(5)]
+    print(
+        f"\nimport fracture: {statistics.median(r[0] for r in runs):.3f} s; with the engine's modules (first use of "
+        f"fracture.fracture): {statistics.median(r[1] for r in runs):.3f} s (medians of 5 fresh processes)"
+    )
 
 
 def main() -> None:
