@@ -193,7 +193,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
     faces = np.concatenate([p.faces for p in pieces]) + vert_start[face_piece][:, None]
     owner = np.repeat(np.arange(len(pieces)), n_verts)
-    weld = _weld(positions, owner)
+    weld = weld_by_piece(positions, owner)
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
     x, y, z = positions.T.copy()
     a, b, c = faces.T
@@ -243,11 +243,11 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     return shapes
 
 
-#: the multipliers of ``_weld``'s hash of a vertex's coordinates and piece
+#: the multipliers of ``weld_by_piece``'s hash of a vertex's coordinates and piece
 _WELD_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
 
 
-def _weld(positions: F64, owner: I64) -> I64:
+def weld_by_piece(positions: F64, owner: I64) -> I64:
     """For each vertex, the first vertex of its piece at the bit-same position (global indices).
 
     ``geometry.exact_classes`` of (position, piece) without stacking them: a 64-bit hash of both

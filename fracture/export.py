@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .collision import weld_by_piece
 from .geometry import exact_classes, stable_order
 from .interior import interior_corners
 from .io.glb import GlbBuilder, NodeSpec, PartData, ShapeData, encode_parts, encode_shapes, material_json
@@ -112,8 +113,7 @@ def _interior_parts(
     surface: Surface,
 ) -> list[tuple[int, PartData]]:
     """(piece, part) of each piece's cut faces: one vertex per distinct (position, normal) of their
-    corners, in the order of those six floats (``np.unique(axis=0)`` of them, as each piece had it),
-    with the first such corner's normal and UVs."""
+    corners, numbered in the order the faces first use them, with that first corner's UVs."""
     chosen = np.flatnonzero(material == INTERIOR)
     if len(chosen) == 0:
         return []
@@ -128,44 +128,56 @@ def _interior_parts(
     uv = np.concatenate(uvs_of)
     corners = faces[chosen].reshape(-1)
     piece = np.repeat(face_piece[chosen], 3)
-    # the positions' order: used vertices sorted by (piece, x, y, z), equal positions one rank
-    used = np.unique(corners)
-    pos = shifted[used]
-    by_pos = np.lexsort((pos[:, 2], pos[:, 1], pos[:, 0], vert_piece[used]))
-    pos, owner = pos[by_pos], vert_piece[used][by_pos]
-    step = np.concatenate([[True], (owner[1:] != owner[:-1]) | np.any(pos[1:] != pos[:-1], axis=1)])
-    pos_rank = np.empty(len(shifted), dtype=np.int64)
-    pos_rank[used[by_pos]] = np.cumsum(step) - 1
-    # the normals' order: distinct normals sorted by (x, y, z)
-    first_n, normal_class = exact_classes(normal)
-    distinct = normal[first_n]
-    normal_rank = np.empty(len(distinct), dtype=np.int64)
-    normal_rank[np.lexsort((distinct[:, 2], distinct[:, 1], distinct[:, 0]))] = np.arange(len(distinct))
-    key = pos_rank[corners] * len(distinct) + normal_rank[normal_class]
-    order, ks = stable_order(key)
-    new_run = np.concatenate([[True], ks[1:] != ks[:-1]])
-    first = order[new_run]  # the first corner of each vertex (a stable order)
-    vertex_of = np.empty(len(key), dtype=np.int64)
-    vertex_of[order] = np.cumsum(new_run) - 1
-    run_piece = piece[first]
-    counts = np.bincount(run_piece, minlength=len(pieces))
+    position = shifted[corners]
+    # corners at one position (seam copies welded, within a piece) with one normal are one vertex
+    used = np.flatnonzero(np.bincount(corners, minlength=len(shifted)))
+    spot = np.zeros(len(shifted), dtype=np.int64)
+    spot[used] = weld_by_piece(shifted[used], vert_piece[used])
+    first, corner_class = _corner_classes(spot[corners], normal)
+    # vertices numbered by their first corner: the corners are in piece order, so are the vertices
+    new = np.zeros(len(corners), dtype=bool)
+    new[first] = True
+    number = np.cumsum(new) - 1
+    vertex_of = number[first[corner_class]]
+    firsts = np.flatnonzero(new)
+    counts = np.bincount(piece[firsts], minlength=len(pieces))
     has = np.flatnonzero(counts)
     start = np.cumsum(counts) - counts
     local = (vertex_of - start[piece]).reshape(-1, 3)
-    colors = np.tile(options.interior.color, (len(first), 1)) if surface.has_colors else None
+    colors = np.tile(options.interior.color, (len(firsts), 1)) if surface.has_colors else None
     face_counts = np.bincount(face_piece[chosen], minlength=len(pieces))[has]
     n_materials = len(surface.materials)
+    at = firsts
     encoded = encode_parts(
-        [n_materials + 1] * len(has),
-        counts[has],
-        face_counts,
-        shifted[corners[first]],
-        normal[first],
-        uv[first],
-        colors,
-        local,
+        [n_materials + 1] * len(has), counts[has], face_counts, position[at], normal[at], uv[at], colors, local
     )
     return list(zip(has.tolist(), encoded, strict=True))
+
+
+def _corner_classes(spot: I64, normal: F64) -> tuple[I64, I64]:
+    """(first, class): the classes of corners with the same ``spot`` (a position's id) and the
+    bit-same normal (-0.0 and 0.0 one value), the first corner of each, and each corner's class.
+
+    Corners are grouped by spot with one integer sort; almost every spot has one normal (a flat
+    crack's plane, or a noisy crack's smoothed normal), and only the spots where corners of
+    several normals meet are split further, exactly."""
+    order, keys = stable_order(spot)
+    new = np.concatenate([[True], keys[1:] != keys[:-1]])
+    group = np.cumsum(new) - 1  # of each sorted corner
+    starts = np.flatnonzero(new)
+    leader = order[starts]  # each spot's first corner (the order is stable)
+    differs = np.any(normal[order] != normal[leader][group], axis=1)
+    corner_class = np.empty(len(spot), dtype=np.int64)
+    corner_class[order] = group
+    if not differs.any():
+        return leader, corner_class
+    # spots with several normals: their corners classed again by (spot, normal), in corner order
+    mixed = np.bincount(group, weights=differs, minlength=len(starts)) > 0
+    members = np.sort(order[mixed[group]])
+    rows = np.column_stack([spot[members].astype(np.float64), normal[members]])
+    first_of, inverse = exact_classes(rows)
+    corner_class[members] = len(starts) + inverse
+    return np.concatenate([leader, members[first_of]]), corner_class
 
 
 def _unit(n: F64) -> F64:
