@@ -10,7 +10,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .collision import Collider
-from .geometry import cross, mass_properties_many, stable_order, triangle_areas
+from .geometry import cross, mass_properties_many, stable_order
 from .model import F64, I64, INTERIOR, Piece
 from .options import FractureOptions
 from .physics import Principal, principal_many
@@ -160,13 +160,22 @@ def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     sign = np.where(c.face_owner == c.lo[c.face_pair], 1.0, -1.0)
     normal = _sums(c.face_pair, sign[:, None] * c.face_doubled, len(c.area))
     normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
-    # a non-convex contact (a plane through a concave mesh) can have its centroid off its faces
-    near = _closest_on_triangles(centroid[c.face_pair], c.face_triangles)
-    dist = np.linalg.norm(near - centroid[c.face_pair], axis=1)
-    order = np.lexsort((dist, c.face_pair))
-    first = order[np.concatenate([[True], c.face_pair[order][1:] != c.face_pair[order][:-1]])]
+    # a non-convex contact (a plane through a concave mesh) can have its centroid off its faces:
+    # the nearest point of its faces, measured only on the faces that can hold it (a face whose
+    # centre lies farther from the centroid, less its reach, than some face's centre is not nearer)
+    point = centroid[c.face_pair]
+    to_centre = np.linalg.norm(point - c.face_centre, axis=1)
+    reach = np.linalg.norm(c.face_triangles - c.face_centre[:, None, :], axis=2).max(axis=1)
+    bound = np.full(len(c.area), np.inf)
+    np.minimum.at(bound, c.face_pair, to_centre)
+    maybe = np.flatnonzero(to_centre - reach <= bound[c.face_pair] + 1e-9 * extent)
+    pair = c.face_pair[maybe]
+    near = _closest_on_triangles(point[maybe], c.face_triangles[maybe])
+    dist = np.linalg.norm(near - point[maybe], axis=1)
+    order = np.lexsort((dist, pair))
+    first = order[np.concatenate([[True], pair[order][1:] != pair[order][:-1]])]
     off = dist[first] > TOL.on_plane * extent
-    centroid[c.face_pair[first[off]]] = near[first[off]]
+    centroid[pair[first[off]]] = near[first[off]]
     return _BondTable(c.lo, c.hi, c.area, normal, centroid)
 
 
@@ -239,7 +248,8 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     positions = np.concatenate([p.positions for p in pieces])
     faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])[chosen]
     triangles = positions[faces]
-    areas = triangle_areas(triangles)
+    doubled = cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", doubled, doubled))  # geometry.triangle_areas
     # groups: the cut faces of piece a towards cell j, with their summed area
     key = owner * n_cells + neighbour[chosen]
     order, ks = stable_order(key)
@@ -337,8 +347,8 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
         at,
         owner[counted],
         areas[counted],
-        cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
-        tri.mean(axis=1),
+        doubled[counted],
+        (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0,
         tri,
     )
 
