@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import cross, cycle_labels
+from .geometry import cross, cycle_labels, exact_classes
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -208,12 +208,23 @@ def put_back(
     flip = np.repeat(cf.flip[k], sizes)
     tri = np.where(flip[:, None], tri[:, ::-1], tri)
     used, local = np.unique(tri, return_inverse=True)
-    extra = np.zeros((len(used), props.shape[1]))
-    extra[:, :3] = f.positions[used]
+    # the patches' border vertices are the fans' own, which the island has (the same floats): the
+    # patches take those, and new vertices inside
+    fan_verts = np.unique(faces[is_fan])
+    _, cls = exact_classes(np.vstack([props[fan_verts, :3], f.positions[used]]))
+    island_of = np.full(int(cls.max()) + 1, -1, dtype=np.int64)
+    island_of[cls[: len(fan_verts)]] = fan_verts
+    index = island_of[cls[len(fan_verts) :]]
+    if len(np.unique(index[index >= 0])) != len(fan_verts):
+        return None  # a fan's vertex moved: the patch would not fit
+    new = index < 0
+    index[new] = len(props) + np.arange(int(new.sum()))
+    extra = np.zeros((int(new.sum()), props.shape[1]))
+    extra[:, :3] = f.positions[used[new]]
     keep = ~is_fan
     return (
         np.vstack([props, extra]),
-        np.vstack([faces[keep], local.reshape(-1, 3) + len(props)]),
+        np.vstack([faces[keep], index[local.reshape(-1, 3)]]),
         np.concatenate([material[keep], np.full(len(tri), INTERIOR, dtype=np.int64)]),
         np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
         np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),

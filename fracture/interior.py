@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import cross
+from .geometry import cross, exact_classes
 from .model import F64, INTERIOR, Piece
 from .noise import crack_normals
 
@@ -37,7 +37,10 @@ def interior_corners(piece: Piece, uv_scale: float, smooth: bool = False) -> tup
     n = piece.face_normal[idx]
     forward = (piece.face_neighbour[idx] > piece.cell) | (piece.face_neighbour[idx] < 0)
     canonical = np.where(forward[:, None], n, -n)
-    t1, t2 = tangent_frame(canonical)
+    # one frame per crack plane (every face of a crack has its plane's normal)
+    first, which = exact_classes(canonical)
+    f1, f2 = tangent_frame(canonical[first])
+    t1, t2 = f1[which], f2[which]
     p = piece.positions[piece.faces[idx]]  # (k, 3, 3)
     u = np.einsum("kcj,kj->kc", p, t1) * uv_scale
     v = np.einsum("kcj,kj->kc", p, t2) * uv_scale

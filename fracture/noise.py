@@ -34,11 +34,10 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import cross, ragged_arange
+from .geometry import cross, exact_classes, ragged_arange
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Tiling
-from .validate import same_position
 
 #: the steepest a crack may rise over its plane (tan 30°): its planar UVs stretch by at most 15%
 MAX_SLOPE = math.tan(math.radians(30.0))
@@ -886,15 +885,18 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
     normals around the corner's position, over the faces of the same crack only."""
     tri = positions[faces]
     geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length: twice the area
-    _, cls = same_position(positions)
+    # corners at the very same position on the same crack are one group: positions classed once
+    # per vertex the faces use, then (class, crack) pairs numbered
+    used, corner = np.unique(faces.reshape(-1), return_inverse=True)
+    _, cls = exact_classes(positions[used])
     _, slot = np.unique(crack, return_inverse=True)
-    _, group = np.unique(cls[faces] * (int(slot.max(initial=0)) + 1) + slot.reshape(-1, 1), return_inverse=True)
+    _, group = np.unique(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3), return_inverse=True)
     group = group.reshape(-1)
     own = np.repeat(geo, 3, axis=0)
     summed = np.stack([np.bincount(group, weights=own[:, j]) for j in range(3)], axis=1)
     n = summed[group]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    own_len = np.linalg.norm(own, axis=1, keepdims=True)
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
+    own_len = np.sqrt(np.einsum("ij,ij->i", own, own))[:, None]
     flat = np.divide(own, own_len, out=np.zeros_like(own), where=own_len > 0)
     out = np.where(length > 0, n / np.where(length > 0, length, 1.0), flat)
     return out.reshape(-1, 3, 3)
