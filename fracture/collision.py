@@ -205,10 +205,18 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     doubled[:, 2] = ax * by - ay * bx
     length = np.sqrt(doubled[:, 0] * doubled[:, 0] + doubled[:, 1] * doubled[:, 1] + doubled[:, 2] * doubled[:, 2])
     unit = doubled / np.maximum(length, 1e-300)[:, None]
-    convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece)
+    cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
+    # the edge test only for the pieces that one of their crack planes does not already show concave
+    maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece)
+    if maybe.all():
+        convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece)
+    else:
+        mine = maybe[face_piece]
+        convex = _convex(
+            (x, y, z), faces[mine], weld, unit[mine], vert_start, n_verts, n_faces * maybe, face_piece[mine]
+        )
     starts = np.minimum(vert_start, max(len(positions) - 1, 0))
     extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
-    cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
     area = 0.5 * length
     normals = np.concatenate([p.face_normal for p in pieces])
     pins = _pins(normals[cut], area[cut], face_piece[cut], len(pieces))
@@ -272,6 +280,33 @@ def weld_by_piece(positions: F64, owner: I64) -> I64:
     out = np.empty(len(h), dtype=np.int64)
     out[order] = first[np.cumsum(np.concatenate([[0], ~same]))]
     return out
+
+
+def _maybe_convex(
+    columns: tuple[F64, F64, F64],
+    faces: I64,
+    unit: F64,
+    cut: np.ndarray,
+    n_verts: I64,
+    face_start: I64,
+    face_piece: I64,
+) -> np.ndarray:
+    """Which pieces may be convex: no vertex lies above the plane of the piece's first cut face
+    (a noisy crack's bumps rise above it), beyond ``_rises``' tolerance. A necessary condition,
+    for a fraction of the edge test's cost."""
+    x, y, z = columns
+    n_pieces = len(n_verts)
+    cuts = np.flatnonzero(cut)
+    at = np.minimum(np.searchsorted(face_piece[cuts], np.arange(n_pieces)), max(len(cuts) - 1, 0))
+    face = np.where(face_piece[cuts[at]] == np.arange(n_pieces), cuts[at], face_start) if len(cuts) else face_start
+    u = unit[face]
+    a = faces[face, 0]
+    offset = u[:, 0] * x[a] + u[:, 1] * y[a] + u[:, 2] * z[a]
+    rise = np.repeat(u[:, 0], n_verts) * x + np.repeat(u[:, 1], n_verts) * y + np.repeat(u[:, 2], n_verts) * z
+    corner = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
+    starts = np.cumsum(n_verts) - n_verts
+    above = np.maximum.reduceat(rise, starts) - offset
+    return np.asarray(above <= 1e-9 * np.maximum.reduceat(corner, starts))
 
 
 def _convex(
@@ -392,7 +427,11 @@ def _pins(normals: F64, area: F64, piece: I64, n_pieces: int) -> list[F64]:
     out = [np.zeros((0, 3)) for _ in range(n_pieces)]
     if len(normals) == 0:
         return out
-    first, inverse = exact_classes(np.hstack([piece[:, None].astype(np.float64), normals]))
+    # a crack's faces come one after another, with their plane's very normal: runs of them first
+    rows = np.hstack([piece[:, None].astype(np.float64), normals])
+    run = np.flatnonzero(np.concatenate([[True], np.any(rows[1:] != rows[:-1], axis=1)]))
+    rows, piece, normals, area = rows[run], piece[run], normals[run], np.add.reduceat(area, run)
+    first, inverse = exact_classes(rows)
     group_area = np.bincount(inverse, weights=area)
     group_piece, group_normal = piece[first], normals[first]
     length = np.linalg.norm(group_normal, axis=1)
@@ -490,7 +529,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
         extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
         # the kernel's hull as the collider itself: it must hold every point
         if _outside(points, exact.positions, exact.faces).max() > _FOLD * extent:
-            pushed = _pushed_hull(points, extent, strict=True)
+            pushed = _pushed_hull(points, extent, None)
             exact = pushed if pushed is not None else _qhull(points)
         if len(exact.positions) <= max_vertices:
             return exact
@@ -818,9 +857,10 @@ def convex_hull(points: F64, *, strict: bool = False, extent: float | None = Non
         extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
     solid = kernel.hull(points)
     positions, faces = kernel.positions_and_faces(solid)
-    if len(faces) >= 4 and _holds(points, positions, faces, extent, strict) is None:
+    tested = None if strict else _extreme(points)
+    if len(faces) >= 4 and _holds(points, positions, faces, extent, tested) is None:
         return Hull(positions, faces, float(solid.volume()))
-    found = _pushed_hull(points, extent, strict)
+    found = _pushed_hull(points, extent, tested)
     return found if found is not None else _qhull(points)
 
 
@@ -853,19 +893,21 @@ def _extreme(points: F64) -> I64:
     return np.unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
 
 
-def _holds(points: F64, positions: F64, faces: I64, extent: float, strict: bool) -> I64 | None:
-    """None when the surface (``positions``, ``faces``) is convex and holds the points (all of them
-    when ``strict``, else the probed extreme ones) to ``_FOLD`` × ``extent``; else the indices of
-    the points found outside (empty for a surface that is not convex)."""
+def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 | None) -> I64 | None:
+    """None when the surface (``positions``, ``faces``) is convex and holds the ``tested`` points
+    (all of them when None) to ``_FOLD`` × ``extent``; else the indices of the points found
+    outside (empty for a surface that is not convex)."""
     if not _convex_surface(positions, faces):
         return np.zeros(0, dtype=np.int64)
-    tested = np.arange(len(points)) if strict else _extreme(points)
+    if tested is None:
+        tested = np.arange(len(points))
     out = _outside(points[tested], positions, faces) > _FOLD * extent
     return tested[out] if out.any() else None
 
 
-def _pushed_hull(points: F64, extent: float, strict: bool) -> Hull | None:
-    """``convex_hull`` of the points pushed apart (see there), checked; None when every try fails."""
+def _pushed_hull(points: F64, extent: float, tested: I64 | None) -> Hull | None:
+    """``convex_hull`` of the points pushed apart (see there), checked (``_holds``); None when
+    every try fails."""
     rng = np.random.default_rng(_PUSH_SEED)
     centre = points.mean(axis=0)
     for _ in range(_PUSH_TRIES):
@@ -876,7 +918,7 @@ def _pushed_hull(points: F64, extent: float, strict: bool) -> Hull | None:
                 break
             corners, faces = found
             positions = points[subset][corners]
-            outside = _holds(points, positions, faces, extent, strict)
+            outside = _holds(points, positions, faces, extent, tested)
             if outside is None:
                 return Hull(positions, faces, volume(positions, faces))
             if not len(outside):  # not convex: push again
