@@ -46,18 +46,7 @@ def test_band_cut_equals_plain_cut(seed: int, pieces: int, kind: str) -> None:
     surface, solid, cells, extent = _setup(mesh, pieces, seed)
     fast = cut(solid, cells, extent)
     plain = cut(solid, cells, extent, use_band=False)
-    assert len(fast) == len(plain)
-    a, b = _by_cell(fast), _by_cell(plain)
-    assert a.keys() == b.keys()
-    for k in a:
-        assert abs(a[k] - b[k]) <= 1e-9 * solid.volume, (k, a[k], b[k])
-    # same crack areas towards the same neighbours
-    key = lambda p: (p.cell, p.volume)  # noqa: E731
-    for p, q in zip(sorted(fast, key=key), sorted(plain, key=key), strict=True):
-        assert p.cell == q.cell
-        assert _crack_areas(p).keys() == _crack_areas(q).keys()
-        for n, area in _crack_areas(p).items():
-            assert abs(area - _crack_areas(q)[n]) <= 1e-9 * extent**2
+    _assert_same_pieces(fast, plain, solid.volume, extent)
 
 
 @settings(max_examples=12, deadline=None, derandomize=True, database=None)
@@ -95,12 +84,16 @@ def test_clip_cut_equals_plain_cut(seed: int, pieces: int, kind: str) -> None:
     finally:
         cut_module.clip_cells = clip_cells
     assert left == [0], f"the clipper left {left} cells to the kernel"
-    plain = cut(solid, cells, extent, use_band=False)
+    _assert_same_pieces(fast, cut(solid, cells, extent, use_band=False), solid.volume, extent)
+
+
+def _assert_same_pieces(fast, plain, volume: float, extent: float) -> None:  # type: ignore[no-untyped-def]
+    """The same pieces: per cell the same volume, per piece the same crack areas per neighbour."""
     assert len(fast) == len(plain)
     a, b = _by_cell(fast), _by_cell(plain)
     assert a.keys() == b.keys()
     for k in a:
-        assert abs(a[k] - b[k]) <= 1e-9 * solid.volume, (k, a[k], b[k])
+        assert abs(a[k] - b[k]) <= 1e-9 * volume, (k, a[k], b[k])
     key = lambda p: (p.cell, p.volume)  # noqa: E731
     for p, q in zip(sorted(fast, key=key), sorted(plain, key=key), strict=True):
         assert p.cell == q.cell
