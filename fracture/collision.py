@@ -655,7 +655,7 @@ def _corners_many(
     ]
     facets = _dual_facets(dual, sizes, hulls)
     for k in np.flatnonzero(bounded).tolist():
-        if facets[k] is None:
+        if facets[k] is None:  # the kernel's hull is not sound: Qhull decides
             facets[k] = _qhull_facets(dual[start[k] : start[k] + sizes[k]])
     return _solve_corners(normal, support, start, sizes, facets, np.asarray(extents), centres)
 
@@ -715,8 +715,9 @@ def _solve_corners(
 def _dual_facets(dual: F64, sizes: I64, hulls: list[tuple[F64, I64] | None]) -> list[I64 | None]:
     """For each dual point set (the next ``sizes[k]`` rows of ``dual``), its kernel hull's facets
     (m, 3) as indices into the set, where the hull is sound: its corners points of the set, every
-    point of the set on or below every facet (so the surface is convex), the origin strictly
-    inside; else None."""
+    point of the set on or below every facet (so the surface is convex). A sound hull that does
+    not hold the origin strictly (the intersection is unbounded) gives no facets, (0, 3); a hull
+    that is not sound gives None."""
     count = len(sizes)
     out: list[I64 | None] = [None] * count
     built = [k for k in range(count) if hulls[k] is not None and len(hulls[k][1]) >= 4]  # type: ignore[index]
@@ -745,22 +746,26 @@ def _dual_facets(dual: F64, sizes: I64, hulls: list[tuple[F64, I64] | None]) -> 
     size = (np.maximum.reduceat(dual, start, axis=0) - np.minimum.reduceat(dual, start, axis=0)).max(axis=1)
     size = size[which][face_hull]
     offset = np.einsum("ij,ij->i", w, a)
-    # the origin strictly inside every facet
-    bad = offset <= 1e-9 * size * length
+    # the origin strictly inside every facet, or the intersection is unbounded
+    open_side = np.bincount(face_hull, weights=offset <= 1e-9 * size * length, minlength=len(built)) > 0
     # every dual point of the set on or below every facet: padded to the largest set
     width = int(sizes[which].max())
     slot = np.minimum(np.arange(width)[None, :], sizes[which][:, None] - 1)
     members = dual[start[which][:, None] + slot]  # (hulls, width, 3)
     height = np.einsum("fj,fpj->fp", w, members[face_hull]) - offset[:, None]
-    bad |= height.max(axis=1) > _FOLD * size * length
+    bad = height.max(axis=1) > _FOLD * size * length
     bad_hull = np.bincount(face_hull, weights=bad, minlength=len(built)) > 0
     missing = index >= len(dual)  # a corner that is none of the points
     bad_hull |= np.bincount(np.repeat(np.arange(len(built)), n_pos), weights=missing, minlength=len(built)) > 0
     tri_start = np.cumsum(n_tri) - n_tri
     for j, k in enumerate(built):
-        if not bad_hull[j]:
-            mine = faces[tri_start[j] : tri_start[j] + n_tri[j]]
-            out[k] = np.asarray(index[mine] - start[k], dtype=np.int64)
+        if bad_hull[j]:
+            continue
+        if open_side[j]:
+            out[k] = np.zeros((0, 3), dtype=np.int64)
+            continue
+        mine = faces[tri_start[j] : tri_start[j] + n_tri[j]]
+        out[k] = np.asarray(index[mine] - start[k], dtype=np.int64)
     return out
 
 
