@@ -49,3 +49,47 @@ def interior_corners(piece: Piece, uv_scale: float, smooth: bool = False) -> tup
     else:
         normals = np.repeat(n[:, None, :], 3, axis=1)
     return normals, np.stack([u, v], axis=2)
+
+
+def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> list[tuple[F64, F64]]:
+    """``interior_corners`` of every piece, computed for all of them at once (the same floats):
+    one tangent frame per distinct crack orientation, one smoothing of the noisy cracks' normals
+    (each piece's cracks kept apart)."""
+    if not pieces:
+        return []
+    n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
+    n_verts = np.array([len(p.positions) for p in pieces], dtype=np.int64)
+    face_piece = np.repeat(np.arange(len(pieces)), n_faces)
+    chosen = np.flatnonzero(np.concatenate([p.face_material == INTERIOR for p in pieces]))
+    owner = face_piece[chosen]
+    cell = np.array([p.cell for p in pieces], dtype=np.int64)[owner]
+    n = np.concatenate([p.face_normal for p in pieces])[chosen]
+    across = np.concatenate([p.face_neighbour for p in pieces])[chosen]
+    forward = (across > cell) | (across < 0)
+    canonical = np.where(forward[:, None], n, -n)
+    first, which = exact_classes(canonical)
+    f1, f2 = tangent_frame(canonical[first])
+    t1, t2 = f1[which], f2[which]
+    positions = np.concatenate([p.positions for p in pieces])
+    faces = (np.concatenate([p.faces for p in pieces]) + np.repeat(np.cumsum(n_verts) - n_verts, n_faces)[:, None])[
+        chosen
+    ]
+    p = positions[faces]
+    u = np.einsum("kcj,kj->kc", p, t1) * uv_scale
+    v = np.einsum("kcj,kj->kc", p, t2) * uv_scale
+    uvs = np.stack([u, v], axis=2)
+    bounds = np.searchsorted(owner, np.arange(len(pieces) + 1)).tolist()
+    if not smooth:
+        normals = np.repeat(n[:, None, :], 3, axis=1)
+        return [(normals[a:b], uvs[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    # noisy cracks' normals piece by piece: their sorts are cheaper small than all at once
+    face_start = (np.cumsum(n_faces) - n_faces).tolist()
+    out = []
+    for k, piece in enumerate(pieces):
+        a, b = bounds[k], bounds[k + 1]
+        if a == b:
+            out.append((np.repeat(n[a:b, None, :], 3, axis=1), uvs[a:b]))
+            continue
+        idx = chosen[a:b] - face_start[k]
+        out.append((crack_normals(piece.positions, piece.faces[idx], piece.face_neighbour[idx]), uvs[a:b]))
+    return out

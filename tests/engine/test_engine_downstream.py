@@ -18,6 +18,7 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 import fracture
 from fracture import collision, export, kernel, metadata, physics
+from fracture.interior import interior_all, interior_corners
 from fracture.io.glb import MeshPart, encode_part, encode_parts, encode_shape, encode_shapes
 from fracture.model import INTERIOR, Piece
 from fracture.options import CollisionOptions, FractureOptions
@@ -416,3 +417,18 @@ def test_bond_centroids_are_the_brute_force_ones() -> None:
             assert got[key] is bond and bond.centroid == tuple(centroid[k].tolist())
         if (name, count) == ("torus", 2):
             assert off.any()  # two halves of a ring touch in two places: their centroid falls between
+
+
+# ------------------------------------------------------------------------------ interior
+
+
+@pytest.mark.parametrize(("name", "count", "noisy"), [("sphere", 12, False), ("torus", 9, True), ("cube", 8, True)])
+def test_interior_of_all_pieces_is_each_pieces(name: str, count: int, noisy: bool) -> None:
+    pieces, _ = pieces_of(name, count, noisy)
+    together = interior_all(pieces, 2.5, noisy)
+    assert len(together) == len(pieces)
+    for piece, (normals, uvs) in zip(pieces, together, strict=True):
+        one_normals, one_uvs = interior_corners(piece, 2.5, noisy)
+        assert normals.shape == one_normals.shape and uvs.shape == one_uvs.shape
+        assert np.array_equal(normals, one_normals) and np.array_equal(uvs, one_uvs)
+    assert interior_all([], 1.0) == []
