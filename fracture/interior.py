@@ -52,9 +52,8 @@ def interior_corners(piece: Piece, uv_scale: float, smooth: bool = False) -> tup
 
 
 def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> list[tuple[F64, F64]]:
-    """``interior_corners`` of every piece, computed for all of them at once (the same floats):
-    one tangent frame per distinct crack orientation, one smoothing of the noisy cracks' normals
-    (each piece's cracks kept apart)."""
+    """``interior_corners`` of every piece (the same floats), the frames and UVs of all of them at
+    once: one tangent frame per distinct crack orientation."""
     if not pieces:
         return []
     n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
