@@ -396,27 +396,37 @@ def _patches(flat: F64, tris: I64, tri_face: I64, normals: F64, clear: npt.NDArr
     comp_start = np.searchsorted(comp[comp_sorted], set_ids)
     size = np.searchsorted(comp[comp_sorted], set_ids + 1) - comp_start
     expect_all = np.diff(set_bounds) - 2 + 2 * (loops_in_set - 1)
-    # triangulated one set at a time (a call each), checked all at once
     todo = np.flatnonzero(expect_all < size)  # else no fewer triangles: nothing to gain
-    found: list[I64] = []
-    for k in todo.tolist():
-        lo, hi = int(set_bounds[k]), int(set_bounds[k + 1])
-        first_loop = int(np.searchsorted(loop_starts, lo))
-        cuts = np.append(loop_starts[first_loop : first_loop + loops_in_set[k]], hi).tolist()
-        found.append(kernel.triangulate([xy[a:z] for a, z in zip(cuts[:-1], cuts[1:], strict=True)]) + lo)
-    if not found:
+    if len(todo) == 0:
         return patch_of, []
+    # all sets triangulated in one call, each moved to a square of its own on a grid (the
+    # triangulator keeps separate regions apart), then each checked
+    point_set = np.repeat(np.arange(len(set_bounds) - 1), np.diff(set_bounds))
+    take = np.isin(point_set, todo)
+    width = 2.0 * float(np.abs(xy[take]).max(initial=0.0)) * 1.25 or 1.0
+    columns = int(np.ceil(np.sqrt(len(todo))))
+    cell_of = np.full(len(set_bounds) - 1, -1, dtype=np.int64)
+    cell_of[todo] = np.arange(len(todo))
+    offset = np.stack([cell_of % columns, cell_of // columns], axis=1) * width
+    placed = np.flatnonzero(take)
+    moved_xy = xy[placed] + offset[point_set[placed]]
+    loop_cuts = np.flatnonzero(np.r_[True, loop_of[placed][1:] != loop_of[placed][:-1], True])
+    contours = [moved_xy[a:z] for a, z in zip(loop_cuts[:-1].tolist(), loop_cuts[1:].tolist(), strict=True)]
+    tri = placed[kernel.triangulate(contours)]
+    tri_set = point_set[tri[:, 0]]
+    mixed = (point_set[tri[:, 1]] != tri_set) | (point_set[tri[:, 2]] != tri_set)
     loop_end = np.append(loop_starts[1:], len(vert))
     place = np.arange(len(vert))
     owner_loop = np.searchsorted(loop_starts, place, side="right") - 1
     succ = np.where(place + 1 == loop_end[owner_loop], loop_starts[owner_loop], place + 1)
-    ok = _tile(xy, np.vstack(found), np.repeat(todo, [len(f) for f in found]), succ, set_bounds, expect_all)
+    ok = _tile(xy, tri[~mixed], tri_set[~mixed], succ, set_bounds, expect_all)
+    ok[tri_set[mixed]] = False
+    by_set = np.argsort(tri_set, kind="stable")
+    tri_bounds = np.searchsorted(tri_set[by_set], np.arange(len(set_bounds)))
     coarse: list[I64] = []
-    for k, tri2 in zip(todo.tolist(), found, strict=True):
-        if not ok[k]:
-            continue
+    for k in todo[ok[todo]].tolist():
         patch_of[comp_sorted[comp_start[k] : comp_start[k] + size[k]]] = len(coarse)
-        coarse.append(vert[tri2])
+        coarse.append(vert[tri[by_set[tri_bounds[k] : tri_bounds[k + 1]]]])
     return patch_of, coarse
 
 
@@ -439,14 +449,22 @@ def _tile(xy: F64, tri: I64, tri_set: I64, succ: I64, set_bounds: I64, expect: I
     half = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     half_set = np.repeat(tri_set, 3)
     key = half[:, 0] * n + half[:, 1]
-    keys, count = np.unique(key, return_counts=True)
-    bad[half_set[np.isin(key, keys[count > 1])]] = True
+    keys = np.sort(key)
+    repeated = keys[1:][keys[1:] == keys[:-1]]
+    bad[half_set[_member(key, repeated)]] = True
     border = np.arange(n) * n + succ
-    on_border = np.isin(key, border)
-    bad[set_of_point[~np.isin(border, key)]] = True
-    inner = ~on_border
-    bad[half_set[inner][~np.isin(half[inner, 1] * n + half[inner, 0], key)]] = True
+    bad[set_of_point[~_member(border, keys)]] = True
+    inner = ~_member(key, np.sort(border))
+    bad[half_set[inner][~_member(half[inner, 1] * n + half[inner, 0], keys)]] = True
     return ~bad
+
+
+def _member(values: I64, sorted_keys: I64) -> npt.NDArray[np.bool_]:
+    """Whether each value is one of ``sorted_keys`` (sorted)."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(values), dtype=bool)
+    at = np.minimum(np.searchsorted(sorted_keys, values), len(sorted_keys) - 1)
+    return np.asarray(sorted_keys[at] == values)
 
 
 def _rank_in_cycle(nxt: I64, label: I64) -> I64:

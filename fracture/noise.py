@@ -887,11 +887,11 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
     geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length: twice the area
     # corners at the very same position on the same crack are one group: positions classed once
     # per vertex the faces use, then (class, crack) pairs numbered
-    used, corner = np.unique(faces.reshape(-1), return_inverse=True)
+    used, corner = _dense_labels(faces.reshape(-1))
     _, cls = exact_classes(positions[used])
-    _, slot = np.unique(crack, return_inverse=True)
-    _, group = np.unique(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3), return_inverse=True)
-    group = group.reshape(-1)
+    lowest = int(crack.min(initial=0))
+    _, slot = _dense_labels(crack - lowest)
+    _, group = _dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
     own = np.repeat(geo, 3, axis=0)
     summed = np.stack([np.bincount(group, weights=own[:, j]) for j in range(3)], axis=1)
     n = summed[group]
@@ -900,3 +900,13 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
     flat = np.divide(own, own_len, out=np.zeros_like(own), where=own_len > 0)
     out = np.where(length > 0, n / np.where(length > 0, length, 1.0), flat)
     return out.reshape(-1, 3, 3)
+
+
+def _dense_labels(values: I64) -> tuple[I64, I64]:
+    """``np.unique(values, return_inverse=True)`` for small non-negative integers, without a sort."""
+    if len(values) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    seen = np.zeros(int(values.max()) + 1, dtype=bool)
+    seen[values] = True
+    rank = np.cumsum(seen) - 1
+    return np.flatnonzero(seen).astype(np.int64), rank[values].astype(np.int64)
