@@ -22,6 +22,7 @@ import numpy as np
 from ..model import F64, I64, Image, Material
 
 GENERATOR = "fracture-service"
+SEPARATORS = (",", ":")
 
 #: bytes-like: a view into an array encoded for many primitives at once, or bytes
 Blob = bytes | bytearray | memoryview
@@ -49,6 +50,7 @@ class PartData:
     positions: Blob
     lo: list[float]
     hi: list[float]
+    bounds: str  # the positions accessor's "max" and "min" members, as JSON text
     normals: Blob
     uvs: Blob | None
     colors: Blob | None
@@ -69,6 +71,12 @@ class ShapeData:
     indices: Blob
     index_count: int
     index_type: int  # 5123 (uint16) or 5125 (uint32)
+    bounds: str  # the positions accessor's "max" and "min" members, as JSON text
+
+
+def _bounds_json(lo: list[float], hi: list[float]) -> str:
+    """``"max":[..],"min":[..]`` as ``json.dumps`` writes them (floats by their repr)."""
+    return f'"max":[{hi[0]!r},{hi[1]!r},{hi[2]!r}],"min":[{lo[0]!r},{lo[1]!r},{lo[2]!r}]'
 
 
 def _bytes_of(array: np.ndarray) -> memoryview:
@@ -136,6 +144,7 @@ def encode_parts(
                 pos_b[12 * a : 12 * b],
                 lo[k],
                 hi[k],
+                _bounds_json(lo[k], hi[k]),
                 nrm_b[12 * a : 12 * b],
                 uv_b[8 * a : 8 * b] if uv_b is not None else None,
                 col_b[16 * a : 16 * b] if col_b is not None else None,
@@ -178,7 +187,16 @@ def encode_shapes(positions: F64, faces: np.ndarray, counts: I64, face_counts: I
         top[has] = np.maximum.reduceat(flat, 3 * (np.cumsum(face_counts) - face_counts)[has])
     index = _index_blobs(flat, top > 65535, 3 * face_counts)
     return [
-        ShapeData(pos_b[12 * a : 12 * (a + c)], c, lo[k], hi[k], index[k][0], 3 * int(face_counts[k]), index[k][1])
+        ShapeData(
+            pos_b[12 * a : 12 * (a + c)],
+            c,
+            lo[k],
+            hi[k],
+            index[k][0],
+            3 * int(face_counts[k]),
+            index[k][1],
+            _bounds_json(lo[k], hi[k]),
+        )
         for k, (a, c) in enumerate(zip(starts.tolist(), counts.tolist(), strict=True))
     ]
 
@@ -211,8 +229,9 @@ class GlbBuilder:
     ) -> None:
         self.doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": GENERATOR}}
         self.bin = bytearray()
-        self.accessors: list[dict[str, Any]] = []
-        self.views: list[dict[str, Any]] = []
+        # accessors and buffer views as JSON text (json.dumps' bytes): a piece has a dozen of each
+        self.accessors: list[str] = []
+        self.views: list[str] = []
         self.materials = materials
         self.images = images
         self.embed_images = embed_images
@@ -222,17 +241,19 @@ class GlbBuilder:
         self._drawn: list[dict[str, Any]] = []  # primitives, their "material" still the full list's
 
     def _view(self, data: Blob, target: int | None) -> int:
-        self.bin.extend(bytes(-len(self.bin) % 4))
-        view: dict[str, Any] = {"buffer": 0, "byteOffset": len(self.bin), "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
+        pad = -len(self.bin) % 4
+        if pad:
+            self.bin.extend(bytes(pad))
+        offset = len(self.bin)
         self.bin.extend(data)
-        self.views.append(view)
+        aim = f',"target":{target}' if target is not None else ""
+        self.views.append(f'{{"buffer":0,"byteLength":{len(self.bin) - offset},"byteOffset":{offset}{aim}}}')
         return len(self.views) - 1
 
-    def _attribute(self, data: Blob, count: int, kind: str) -> int:
+    def _accessor(self, view: int, component: int, count: int, kind: str, bounds: str = "") -> int:
+        extra = f",{bounds}" if bounds else ""
         self.accessors.append(
-            {"bufferView": self._view(data, 34962), "componentType": 5126, "count": count, "type": kind}
+            f'{{"bufferView":{view},"componentType":{component},"count":{count}{extra},"type":"{kind}"}}'
         )
         return len(self.accessors) - 1
 
@@ -242,30 +263,17 @@ class GlbBuilder:
         for part in parts:
             if part.index_count == 0:
                 continue
-            position = {
-                "bufferView": self._view(part.positions, 34962),
-                "componentType": 5126,
-                "count": part.count,
-                "type": "VEC3",
-                "min": part.lo,
-                "max": part.hi,
+            n = part.count
+            attrs = {
+                "POSITION": self._accessor(self._view(part.positions, 34962), 5126, n, "VEC3", part.bounds),
+                "NORMAL": self._accessor(self._view(part.normals, 34962), 5126, n, "VEC3"),
             }
-            self.accessors.append(position)
-            attrs = {"POSITION": len(self.accessors) - 1, "NORMAL": self._attribute(part.normals, part.count, "VEC3")}
             if part.uvs is not None:
-                attrs["TEXCOORD_0"] = self._attribute(part.uvs, part.count, "VEC2")
+                attrs["TEXCOORD_0"] = self._accessor(self._view(part.uvs, 34962), 5126, n, "VEC2")
             if part.colors is not None:
-                attrs["COLOR_0"] = self._attribute(part.colors, part.count, "VEC4")
-            self.accessors.append(
-                {
-                    "bufferView": self._view(part.indices, 34963),
-                    "componentType": part.index_type,
-                    "count": part.index_count,
-                    "type": "SCALAR",
-                }
-            )
-            prim = {"attributes": attrs, "indices": len(self.accessors) - 1, "material": part.material, "mode": 4}
-            prims.append(prim)
+                attrs["COLOR_0"] = self._accessor(self._view(part.colors, 34962), 5126, n, "VEC4")
+            index = self._accessor(self._view(part.indices, 34963), part.index_type, part.index_count, "SCALAR")
+            prims.append({"attributes": attrs, "indices": index, "material": part.material, "mode": 4})
         if not prims:
             return None
         self._drawn.extend(prims)
@@ -275,23 +283,9 @@ class GlbBuilder:
     def shape_mesh(self, name: str, shape: ShapeData) -> int:
         """A mesh of positions and triangles only (no normals, no material): a collision shape, which
         only an extension references. Encoded once (``encode_shape``) for every GLB it goes into."""
-        position: dict[str, Any] = {
-            "bufferView": self._view(shape.positions, 34962),
-            "componentType": 5126,
-            "count": shape.count,
-            "type": "VEC3",
-            "min": shape.lo,
-            "max": shape.hi,
-        }
-        index: dict[str, Any] = {
-            "bufferView": self._view(shape.indices, 34963),
-            "componentType": shape.index_type,
-            "count": shape.index_count,
-            "type": "SCALAR",
-        }
-        self.accessors.extend([position, index])
-        n = len(self.accessors)
-        prim = {"attributes": {"POSITION": n - 2}, "indices": n - 1, "mode": 4}
+        position = self._accessor(self._view(shape.positions, 34962), 5126, shape.count, "VEC3", shape.bounds)
+        index = self._accessor(self._view(shape.indices, 34963), shape.index_type, shape.index_count, "SCALAR")
+        prim = {"attributes": {"POSITION": position}, "indices": index, "mode": 4}
         self.meshes.append({"name": name, "primitives": [prim]})
         return len(self.meshes) - 1
 
@@ -326,12 +320,16 @@ class GlbBuilder:
         if extensions_used:
             self.doc["extensionsUsed"] = sorted(extensions_used)
         self._write_materials()
-        self.doc["accessors"] = self.accessors
-        self.doc["bufferViews"] = self.views
         self.bin.extend(bytes(-len(self.bin) % 4))
         if self.bin:
             self.doc["buffers"] = [{"byteLength": len(self.bin)}]
-        payload = json.dumps(self.doc, sort_keys=True, separators=(",", ":")).encode("utf-8")
+        # the document as json.dumps(sort_keys) writes it, the accessors and views already text
+        text = {"accessors": "[" + ",".join(self.accessors) + "]", "bufferViews": "[" + ",".join(self.views) + "]"}
+        members = [
+            f'"{key}":' + (text[key] if key in text else json.dumps(value, sort_keys=True, separators=SEPARATORS))
+            for key, value in sorted({**self.doc, **text}.items())
+        ]
+        payload = ("{" + ",".join(members) + "}").encode("utf-8")
         payload += b" " * ((4 - len(payload) % 4) % 4)
         total = 12 + 8 + len(payload) + (8 + len(self.bin) if self.bin else 0)
         chunks: list[Blob] = [struct.pack("<4sIIII", b"glTF", 2, total, len(payload), 0x4E4F534A), payload]
