@@ -224,6 +224,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     distinct = np.bincount(owner[weld == np.arange(len(weld))], minlength=len(pieces))
     shapes = []
     degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
+    small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     for k, piece in enumerate(pieces):
         if convex[k]:
             lo, hi = vert_start[k], vert_start[k] + n_verts[k]
@@ -234,8 +235,10 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
                 facets = (unit[f0:f1][ok], area[f0:f1][ok])
             else:
                 facets = (unit[f0:f1], area[f0:f1])
+            own = small.get(k)
+            exact = Hull(own[0], own[1], piece.volume) if own is not None else None
             shape = PieceShape(
-                piece.positions, pins[k], 1.0, facets, int(distinct[k]), None, welded, piece.volume, extents[k]
+                piece.positions, pins[k], 1.0, facets, int(distinct[k]), exact, welded, piece.volume, extents[k]
             )
         else:
             exact = convex_hull(piece.positions, extent=extents[k])
@@ -253,6 +256,38 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
 
 #: the multipliers of ``weld_by_piece``'s hash of a vertex's coordinates and piece
 _WELD_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
+
+
+#: the most vertices a collider may have (``CollisionOptions.max_vertices``' bound)
+_MOST_VERTICES = 255
+
+
+def _own_hulls(
+    positions: F64, faces: I64, weld: I64, chosen: np.ndarray, face_piece: I64, vert_start: I64
+) -> dict[int, tuple[F64, I64]]:
+    """The ``chosen`` (convex) pieces' own surfaces as their hulls, all at once: their welded
+    vertices in index order and their faces on them, those that collapsed left out (what
+    ``PieceShape.hull`` makes of one piece)."""
+    if not chosen.any():
+        return {}
+    mine = np.flatnonzero(chosen[face_piece])
+    w = weld[faces[mine]]
+    keep = (w[:, 0] != w[:, 1]) & (w[:, 1] != w[:, 2]) & (w[:, 2] != w[:, 0])
+    w, owner = w[keep], face_piece[mine][keep]
+    used = np.zeros(len(weld) + 1, dtype=bool)
+    used[w] = True
+    number = np.cumsum(used) - 1
+    corners = np.flatnonzero(used[: len(weld)])
+    # each piece's vertices numbered from its first used one's number
+    corner_piece = np.searchsorted(vert_start, corners, side="right") - 1
+    c_bounds = np.searchsorted(corner_piece, np.arange(len(vert_start) + 1))
+    first = number[corners[np.minimum(c_bounds[:-1], max(len(corners) - 1, 0))]]
+    local = number[w] - first[owner][:, None]
+    f_bounds = np.searchsorted(owner, np.arange(len(vert_start) + 1))
+    return {
+        k: (positions[corners[c_bounds[k] : c_bounds[k + 1]]], local[f_bounds[k] : f_bounds[k + 1]])
+        for k in np.flatnonzero(chosen).tolist()
+    }
 
 
 def weld_by_piece(positions: F64, owner: I64) -> I64:
@@ -685,10 +720,14 @@ def _solve_corners(
     rows = np.concatenate(triples) + np.repeat(start[which], n_corners)[:, None]
     matrix = normal[rows]
     corner_of = np.repeat(np.arange(len(done)), n_corners)
-    # three nearly parallel planes meet nowhere near: that intersection is given up
-    flat = np.abs(np.linalg.det(matrix)) < 1e-12
-    matrix[flat] = np.eye(3)
-    corners = np.linalg.solve(matrix, support[rows][:, :, None])[:, :, 0]
+    try:
+        corners = np.linalg.solve(matrix, support[rows][:, :, None])[:, :, 0]
+        flat = np.zeros(len(rows), dtype=bool)
+    except np.linalg.LinAlgError:  # three planes of one direction: that intersection is given up
+        flat = np.abs(np.linalg.det(matrix)) < 1e-12
+        matrix[flat] = np.eye(3)
+        corners = np.linalg.solve(matrix, support[rows][:, :, None])[:, :, 0]
+    # three nearly parallel planes meet far off: the check against every plane below finds it
     bad = flat | ~np.isfinite(corners).all(axis=1)
     # every corner within every plane of its intersection (padded to the widest)
     width = int(sizes[which].max())
