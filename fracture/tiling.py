@@ -120,20 +120,15 @@ class Tiling:
         cell across the face it moved).
         """
         normal = np.asarray(normal, dtype=np.float64)
-        pts = np.asarray(self.points)
+        pts = self._points_array()
         s = pts @ normal - offset
         eps = 1e-12 * self.scale
         sign = np.where(s > eps, 1, np.where(s < -eps, -1, 0))
         n_old = len(sign)
-        crossing: list[int] = []
-        far_only: list[int] = []
-        for c in sorted(self.cells):
-            vs = self.cell_vertices(c)
-            sg = sign[vs]
-            if sg.min() < 0 < sg.max():
-                crossing.append(c)
-            elif sg.max() > 0 and not keep_far:
-                far_only.append(c)
+        beyond, before = bool((sign > 0).any()), bool((sign < 0).any())
+        if not beyond or (not before and keep_far):
+            return  # the plane crosses no cell (and, clipping, nothing lies beyond it)
+        crossing, far_only, face_lo, face_hi = self._sides(sign, keep_far)
         if not crossing and not far_only:
             return
         next_id = max(self.cells) + 1 if self.cells else 0
@@ -157,12 +152,11 @@ class Tiling:
         for fid in faces_of:
             face = self.faces[fid]
             assert face is not None
-            sg = sign[face.ring]
             a_near, b_near = face.a, face.b
             a_far = far_of.get(face.a, face.a)
             # a face's own neighbour (not shared: a gap's) is only a name, never one of these parts
             b_far = far_of.get(face.b, face.b) if face.shared and face.b != BOX else face.b
-            if sg.min() < 0 < sg.max():
+            if face_lo[fid] < 0 < face_hi[fid]:
                 near, far = [], []
                 k = len(face.ring)
                 for i in range(k):
@@ -178,7 +172,7 @@ class Tiling:
                 self.drop_face(fid)
                 self.add_face(Face(near, face.normal, face.offset, a_near, b_near, face.shared, face.gap))
                 self.add_face(Face(far, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
-            elif sg.max() > 0 and (a_far != face.a or b_far != face.b):  # wholly on the far side
+            elif face_hi[fid] > 0 and (a_far != face.a or b_far != face.b):  # wholly on the far side
                 self.drop_face(fid)
                 self.add_face(Face(face.ring, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
         # caps: each split cell's on-plane edges, as its near part's faces see them, reversed
@@ -202,6 +196,53 @@ class Tiling:
         if not keep_far:
             for c in [far_of[c] for c in crossing] + far_only:
                 self._drop_cell(c)
+
+    def _points_array(self) -> F64:
+        """``points`` as one array, kept between calls (points are only ever appended)."""
+        cached = self.__dict__.get("_points_cache")
+        if cached is None or len(cached) > len(self.points):
+            cached = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        elif len(cached) < len(self.points):
+            cached = np.vstack([cached, np.asarray(self.points[len(cached) :], dtype=np.float64)])
+        self.__dict__["_points_cache"] = cached
+        return cached
+
+    def _sides(self, sign: I64, keep_far: bool) -> tuple[list[int], list[int], I64, I64]:
+        """(cells with vertices on both sides of a plane, cells wholly beyond it unless
+        ``keep_far``, in id order; each face's least and greatest side, by face id) from each
+        vertex's side (-1, 0, 1): all faces at once."""
+        pairs = [(fid, f) for fid, f in enumerate(self.faces) if f is not None]
+        ids = [fid for fid, _ in pairs]
+        live = [f for _, f in pairs]
+        if not live:
+            return [], [], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        lengths = np.fromiter((len(f.ring) for f in live), dtype=np.int64, count=len(live))
+        total = int(lengths.sum())
+        rings = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), dtype=np.int64, count=total)
+        starts = np.cumsum(lengths) - lengths
+        face_min = np.minimum.reduceat(sign[rings], starts)
+        face_max = np.maximum.reduceat(sign[rings], starts)
+        a = np.fromiter((f.a for f in live), dtype=np.int64, count=len(live))
+        b = np.fromiter((f.b if f.shared else BOX for f in live), dtype=np.int64, count=len(live))
+        top = max(self.cells) + 1 if self.cells else 0
+        lo = np.full(top, 2, dtype=np.int64)
+        hi = np.full(top, -2, dtype=np.int64)
+        two = b != BOX
+        np.minimum.at(lo, a, face_min)
+        np.maximum.at(hi, a, face_max)
+        np.minimum.at(lo, b[two], face_min[two])
+        np.maximum.at(hi, b[two], face_max[two])
+        crossing, far_only = [], []
+        for c in sorted(self.cells):
+            if lo[c] < 0 < hi[c]:
+                crossing.append(c)
+            elif hi[c] > 0 and not keep_far:
+                far_only.append(c)
+        by_id_lo = np.zeros(len(self.faces), dtype=np.int64)
+        by_id_hi = np.zeros(len(self.faces), dtype=np.int64)
+        by_id_lo[ids] = face_min
+        by_id_hi[ids] = face_max
+        return crossing, far_only, by_id_lo, by_id_hi
 
     def _drop_cell(self, cell: int) -> None:
         """Remove ``cell``; faces towards it from other cells become outer faces."""
