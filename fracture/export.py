@@ -66,9 +66,13 @@ def _exterior_parts(
     if len(chosen) == 0:
         return []
     mats, rank = np.unique(material[chosen], return_inverse=True)
+    rank = rank.reshape(-1)
     n_mats = len(mats)
-    # faces grouped by (piece, material), in face order within a group
-    order, group = stable_order(face_piece[chosen] * n_mats + rank.reshape(-1))
+    # faces grouped by (piece, material), in face order within a group (already, for one material)
+    if n_mats == 1:
+        order, group = np.arange(len(chosen)), face_piece[chosen]
+    else:
+        order, group = stable_order(face_piece[chosen] * n_mats + rank)
     chosen = chosen[order]
     new_group = np.concatenate([[True], group[1:] != group[:-1]])
     keys = group[new_group]
@@ -79,7 +83,7 @@ def _exterior_parts(
     piece = face_piece[chosen]
     corners = faces[chosen]
     base = vert_start * (n_mats - 1)
-    slot = (base[piece] + rank.reshape(-1)[order] * n_verts[piece])[:, None] + corners
+    slot = (base[piece] + rank[order] * n_verts[piece])[:, None] + corners
     total = int(vert_start[-1] + n_verts[-1]) * n_mats
     mark = np.zeros(total + 1, dtype=bool)
     mark[slot] = True
@@ -181,7 +185,8 @@ def _corner_classes(spot: I64, normal: F64) -> tuple[I64, I64]:
 
 
 def _unit(n: F64) -> F64:
-    length = np.linalg.norm(n, axis=1, keepdims=True)
+    # the rows' lengths as np.linalg.norm takes them, column by column (the same floats, faster)
+    length = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])[:, None]
     out = np.divide(n, length, out=np.zeros_like(n), where=length > 1e-12)
     out[length[:, 0] <= 1e-12] = (0.0, 1.0, 0.0)
     return out
