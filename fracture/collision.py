@@ -196,15 +196,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     weld = weld_by_piece(positions, owner)
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
     x, y, z = positions.T.copy()
-    a, b, c = faces.T
-    ax, ay, az = x[b] - x[a], y[b] - y[a], z[b] - z[a]
-    bx, by, bz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
-    doubled = np.empty((len(faces), 3))  # 2 × area × unit normal (``cross``, column by column)
-    doubled[:, 0] = ay * bz - az * by
-    doubled[:, 1] = az * bx - ax * bz
-    doubled[:, 2] = ax * by - ay * bx
-    length = np.sqrt(doubled[:, 0] * doubled[:, 0] + doubled[:, 1] * doubled[:, 1] + doubled[:, 2] * doubled[:, 2])
-    unit = doubled / np.maximum(length, 1e-300)[:, None]
+    unit, length = _face_normals((x, y, z), faces)
     cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
     # the edge test only for the pieces that one of their crack planes does not already show concave
     maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece)
@@ -317,6 +309,25 @@ def weld_by_piece(positions: F64, owner: I64) -> I64:
     return out
 
 
+def _face_normals(columns: tuple[F64, F64, F64], faces: I64) -> tuple[F64, F64]:
+    """Each face's unit normal (m, 3) and twice its area (m,): ``cross`` of its edges, column by
+    column, in blocks that stay in cache (the same floats)."""
+    x, y, z = columns
+    unit = np.empty((len(faces), 3))
+    length = np.empty(len(faces))
+    for lo in range(0, len(faces), _BLOCK):
+        hi = min(lo + _BLOCK, len(faces))
+        a, b, c = faces[lo:hi, 0], faces[lo:hi, 1], faces[lo:hi, 2]
+        ax, ay, az = x[b] - x[a], y[b] - y[a], z[b] - z[a]
+        bx, by, bz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        size = np.sqrt(nx * nx + ny * ny + nz * nz)
+        length[lo:hi] = size
+        scale = np.maximum(size, 1e-300)
+        unit[lo:hi, 0], unit[lo:hi, 1], unit[lo:hi, 2] = nx / scale, ny / scale, nz / scale
+    return unit, length
+
+
 def _maybe_convex(
     columns: tuple[F64, F64, F64],
     faces: I64,
@@ -386,14 +397,23 @@ def _rises(
     """Per face: whether one of the far corners ``across`` its edges (3 per face) lies above its
     plane by more than 1e-9 × its piece's largest coordinate."""
     x, y, z = columns
-    ux, uy, uz = unit[:, 0].copy(), unit[:, 1].copy(), unit[:, 2].copy()
-    a = faces[:, 0]
-    offset = ux * x[a] + uy * y[a] + uz * z[a]
-    corner = across.reshape(-1, 3)
-    rise = ux[:, None] * x[corner] + uy[:, None] * y[corner] + uz[:, None] * z[corner] - offset[:, None]
     top = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
     size = np.maximum.reduceat(top, np.minimum(vert_start, max(len(x) - 1, 0)))
-    return np.asarray((rise > 1e-9 * size[face_piece][:, None]).any(axis=1))
+    corners = across.reshape(-1, 3)
+    out = np.empty(len(faces), dtype=bool)
+    # in blocks that stay in cache: the arithmetic is memory-bound
+    for lo in range(0, len(faces), _BLOCK):
+        hi = min(lo + _BLOCK, len(faces))
+        ux, uy, uz = unit[lo:hi, 0, None], unit[lo:hi, 1, None], unit[lo:hi, 2, None]
+        a = faces[lo:hi, 0, None]
+        c = corners[lo:hi]
+        rise = ux * (x[c] - x[a]) + uy * (y[c] - y[a]) + uz * (z[c] - z[a])
+        out[lo:hi] = (rise > 1e-9 * size[face_piece[lo:hi]][:, None]).any(axis=1)
+    return out
+
+
+#: faces per block of ``_rises``
+_BLOCK = 1 << 14
 
 
 def _convex_slow(
