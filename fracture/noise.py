@@ -68,6 +68,7 @@ _GRADIENTS = np.array(
     ],
     dtype=np.float64,
 )
+_GX, _GY, _GZ = (np.ascontiguousarray(_GRADIENTS[:, k]) for k in range(3))
 #: the standard deviation of one octave of the gradient noise (measured over 200k points)
 _OCTAVE_STD = 0.2725
 #: noise of unit variance is squashed by tanh(x / _SOFT): |x| > 0.82 (two points in five) gives
@@ -102,15 +103,16 @@ class Fbm:
         i = cell.astype(np.int64) & 255
         u = f * f * f * (f * (f * 6.0 - 15.0) + 10.0)
         perm = self._perm
-        out = np.zeros(len(p))
+        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
         corners = []
         for dx in (0, 1):
+            hx = perm[i[:, 0] + dx] + i[:, 1]  # the hash is perm[perm[perm[x] + y] + z]: shared per axis
             for dy in (0, 1):
+                hxy = perm[hx + dy] + i[:, 2]
                 for dz in (0, 1):
-                    h = perm[perm[perm[i[:, 0] + dx] + i[:, 1] + dy] + i[:, 2] + dz] & 15
-                    g = _GRADIENTS[h]
-                    d = f - np.array([dx, dy, dz], dtype=np.float64)
-                    corners.append(np.einsum("ij,ij->i", g, d))
+                    h = perm[hxy + dz] & 15
+                    # the gradient's dot with the offset from this corner
+                    corners.append(_GX[h] * (fx - dx) + _GY[h] * (fy - dy) + _GZ[h] * (fz - dz))
         # trilinear blend of the 8 corner values by the faded coordinates
         c = corners
         x0 = c[0] + u[:, 2] * (c[1] - c[0])
