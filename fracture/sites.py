@@ -217,6 +217,10 @@ def effective_noise(options: FractureOptions, saved: SavedPatterns | None = None
     return None
 
 
+#: how far (× extent) past twice the noise's reach the noisy cells reach outside the mesh's hull
+_NOISY_PAD = 0.01
+
+
 def make_cells(
     options: FractureOptions,
     sites: F64,
@@ -249,7 +253,9 @@ def make_cells(
         tiling = pattern_tiling(options, mesh_lo, mesh_hi, solid.surface.origin, options.gap)
     else:
         tiling = voronoi_tiling(sites, voronoi_guards(lo, hi), float(np.max(hi - lo)) or 1.0)
-        pad = TOL.box_pad * extent + 2.0 * reach
+        # twice the reach: a crack's displacement is held within half its distance to an outer face,
+        # so at the mesh's surface the outer faces hold nothing back; more only meshes crack outside it
+        pad = _NOISY_PAD * extent + 2.0 * reach
         s = solid.surface
         tiling.clip_around(s.positions[s.weld[s.faces]].reshape(-1, 3), pad)
         if options.gap > 0:
