@@ -51,6 +51,11 @@ CONVEX_ENOUGH = 0.98
 #: the four directions of a tetrahedron: supporting planes along them always enclose
 _TETRAHEDRON = np.array([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]]) / np.sqrt(3.0)
 _AXES = np.vstack([np.eye(3), -np.eye(3)])
+#: OpenBLAS hands a product of m·n·k ≥ 2**18 (a matrix-vector product of m·n ≥ 9216) to its
+#: threads. For these thin products (k = 3) that costs far more than it saves, and its spinning
+#: threads and manifold3d's fight for the cores: a 320k-triangle job's collision stage ran 1.7×
+#: slower. So every large product here is taken in slices that stay on the calling thread.
+_BLAS_SLICE = 9000
 #: CoACD's search, lighter than its defaults (about half the time on a Voronoi piece for the same
 #: number of parts at this size); concavity threshold as CoACD's default
 _COACD = {
@@ -469,7 +474,7 @@ def _separating(pieces: list[Piece], shapes: list[PieceShape]) -> list[F64]:
                         -shapes[b].facets[0],
                     ]
                 )
-                gap = (pb @ candidates.T).min(axis=0) - (pa @ candidates.T).max(axis=0)
+                gap = _times(pb, candidates).min(axis=0) - _times(pa, candidates).max(axis=0)
                 best = int(np.argmax(gap))
                 if gap[best] > 0:
                     out[a] = np.vstack([out[a], candidates[best]])
@@ -508,11 +513,23 @@ def _facets(positions: F64, faces: I64) -> tuple[F64, F64]:
     return doubled[ok] / length[ok, None], 0.5 * length[ok]
 
 
+def _times(a: F64, b: F64) -> F64:
+    """``a @ b.T`` of (n, 3) and (k, 3) rows, in products small enough for one thread (the same
+    floats: each entry is its own three-term dot product)."""
+    if len(a) * len(b) <= _BLAS_SLICE * 9:
+        return a @ b.T
+    if len(a) >= len(b):
+        step = max(1, _BLAS_SLICE * 9 // max(len(b), 1))
+        return np.vstack([a[lo : lo + step] @ b.T for lo in range(0, len(a), step)])
+    step = max(1, _BLAS_SLICE * 9 // max(len(a), 1))
+    return np.hstack([a @ b[lo : lo + step].T for lo in range(0, len(b), step)])
+
+
 def _outside(points: F64, hull_positions: F64, hull_faces: I64) -> F64:
     """How far each point lies outside a convex hull given by its faces (≤ 0: inside)."""
     unit, _ = _facets(hull_positions, hull_faces)
     offset = np.einsum("ij,ij->i", unit, hull_positions[hull_faces[_nondegenerate(hull_positions, hull_faces), 0]])
-    return (points @ unit.T - offset).max(axis=1)
+    return (_times(points, unit) - offset).max(axis=1)
 
 
 def reduce_hull(points: F64, pins: F64, max_vertices: int) -> Hull:
@@ -595,7 +612,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
     keep = min(len(shape.pins), planes - min(4, planes))
     kept = shape.pins[:keep]
     if keep and len(unit):
-        on_pin = (unit @ kept.T).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
+        on_pin = _times(unit, kept).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
     extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
     return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
@@ -646,14 +663,27 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
     rows = np.arange(p)
     centres = np.empty((p, k, 3))
     centres[:, 0] = unit[rows, np.argmax(area, axis=1)]
-    nearest = np.matmul(unit, centres[:, 0, :, None])[..., 0]
+    nearest = _along(unit, centres[:, 0])
     for s in range(1, k):
         score = area * (1.0 - nearest)
         far = np.argmax(score, axis=1)
         # nothing left uncovered (fewer distinct normals than directions): repeat the first
         centres[:, s] = np.where((score[rows, far] > 0)[:, None], unit[rows, far], centres[:, 0])
-        nearest = np.maximum(nearest, np.matmul(unit, centres[:, s, :, None])[..., 0])
+        nearest = np.maximum(nearest, _along(unit, centres[:, s]))
     return [centres[j, : counts[j]] for j in range(p)]
+
+
+def _along(unit: F64, direction: F64) -> F64:
+    """Each row of ``unit`` (p, m, 3) dotted with its stack's ``direction`` (p, 3): (p, m), in
+    matrix-vector products small enough for one thread (``_BLAS_SLICE``)."""
+    step = _BLAS_SLICE // 3
+    column = direction[:, :, None]
+    if unit.shape[1] <= step:
+        return np.asarray(np.matmul(unit, column)[..., 0])
+    out = np.empty(unit.shape[:2])
+    for lo in range(0, unit.shape[1], step):
+        out[:, lo : lo + step] = np.matmul(unit[:, lo : lo + step], column)[..., 0]
+    return out
 
 
 def _intersect(points: F64, directions: F64, centre: F64, extent: float) -> Hull | None:
@@ -700,7 +730,7 @@ def _corners_many(
     owner = np.repeat(np.arange(count), sizes)
     start = np.cumsum(sizes) - sizes
     normal = np.concatenate(directions)
-    support = np.concatenate([(d @ p.T).max(axis=1) for p, d in zip(points, directions, strict=True)])
+    support = np.concatenate([_times(d, p).max(axis=1) for p, d in zip(points, directions, strict=True)])
     depth = support - np.einsum("ij,ij->i", normal, np.asarray(centres)[owner])
     bounded = np.minimum.reduceat(depth, start) > 0
     dual = normal / np.where(depth > 0, depth, 1.0)[:, None]
@@ -953,7 +983,7 @@ _PROBES = _probe_directions()
 
 def _extreme(points: F64) -> I64:
     """The points extreme along ``_PROBES`` (either way)."""
-    along = _PROBES @ points.T
+    along = _times(_PROBES, points)
     return np.unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
 
 
