@@ -432,3 +432,14 @@ def test_interior_of_all_pieces_is_each_pieces(name: str, count: int, noisy: boo
         assert normals.shape == one_normals.shape and uvs.shape == one_uvs.shape
         assert np.array_equal(normals, one_normals) and np.array_equal(uvs, one_uvs)
     assert interior_all([], 1.0) == []
+
+
+@pytest.mark.parametrize(("n", "k"), [(5, 7), (40_000, 3), (30_000, 34), (3, 40_000), (12, 9000)])
+def test_sliced_products_are_the_products(n: int, k: int) -> None:
+    """The products collision takes in one-thread slices give the very floats of the whole ones."""
+    rng = np.random.default_rng(n + k)
+    a, b = rng.normal(size=(n, 3)), rng.normal(size=(k, 3))
+    assert np.array_equal(collision._times(a, b), a @ b.T)
+    stack = rng.normal(size=(3, n, 3))
+    direction = rng.normal(size=(3, 3))
+    assert np.array_equal(collision._along(stack, direction), np.matmul(stack, direction[:, :, None])[..., 0])
