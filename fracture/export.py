@@ -69,6 +69,8 @@ def _exterior_parts(
     rank = rank.reshape(-1)
     n_mats = len(mats)
     # faces grouped by (piece, material), in face order within a group (already, for one material)
+    order: np.ndarray
+    group: np.ndarray
     if n_mats == 1:
         order, group = np.arange(len(chosen)), face_piece[chosen]
     else:
