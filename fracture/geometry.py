@@ -169,13 +169,13 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     than sorting the rows as bytes; equal hashes of different rows (possible, never seen) fall
     back to that sort. Classes are numbered in hash order, not first-appearance order.
     """
+    if len(rows) == 0:  # (0, k) cannot be viewed and reshaped to (0, -1)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     data = np.ascontiguousarray(rows)
     if data.dtype.kind == "f":
         data = data + 0.0
     bits = data.view(np.uint64).reshape(len(data), -1)
     n, k = bits.shape
-    if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     h = bits[:, 0] * np.uint64(_HASH_MULTIPLIERS[0])
     for c in range(1, k):
         h ^= bits[:, c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))

@@ -24,7 +24,7 @@ from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
 from .inside import InsideTest
-from .interior import interior_corners
+from .interior import interior_all
 from .io import load
 from .levels import check_levels, fill_interior, level_colliders, level_infos, split_levels
 from .metadata import PieceInfo, attach_bonds, manifest_physics, piece_infos
@@ -157,8 +157,8 @@ def compute(
     )
     notes = cell_notes + notes + tree.notes
     progress("interior", 0.0)
-    for piece in pieces:
-        piece.interior_normals, piece.interior_uvs = interior_corners(piece, options.interior.uv_scale, smooth)
+    for piece, (normals, uvs) in zip(pieces, interior_all(pieces, options.interior.uv_scale, smooth), strict=True):
+        piece.interior_normals, piece.interior_uvs = normals, uvs
     fill_interior(tree, options.interior.uv_scale)
     progress("metadata", 0.0)
     infos = piece_infos(pieces, sites, options.density)

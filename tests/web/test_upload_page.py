@@ -276,7 +276,8 @@ def test_patterns_are_listed(page: Any, service_url: str, duck: Path) -> None:
     options = page.locator("#pattern option")
     expect(options).to_have_count(len(listed))
     values = [options.nth(i).get_attribute("value") for i in range(len(listed))]
-    assert values == [p["name"] for p in listed]
+    # built-ins by name, saved patterns (another test may have saved one) by id
+    assert values == [p["id"] if p.get("kind") == "saved" else p["name"] for p in listed]
     box = page.locator("#view").bounding_box()
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     expect(page.locator("#ppoint-x")).not_to_have_value("0")
