@@ -68,3 +68,13 @@ def test_vertex_normals_add_in_the_order_add_at_did() -> None:
     acc = acc[weld]
     want = acc / np.linalg.norm(acc, axis=1, keepdims=True)
     assert np.array_equal(vertex_normals(pos, faces, weld), want)
+
+def test_exact_classes_of_no_rows_are_empty() -> None:
+    """A piece wholly inside one cell has no cut faces: no rows give no classes, of any width."""
+    from fracture.geometry import exact_classes
+
+    for k in (1, 2, 3, 4):
+        first, cls = exact_classes(np.zeros((0, k)))
+        assert first.shape == (0,) and cls.shape == (0,)
+        first, cls = exact_classes(np.zeros((0, k), dtype=np.int64))
+        assert first.shape == (0,) and cls.shape == (0,)
