@@ -89,7 +89,7 @@ def validate_surface_before_resolve(path: Path) -> fracture.model.Surface:
     from fracture import pipeline
 
     resolve = pipeline.resolve_crossings
-    pipeline.resolve_crossings = lambda s: s  # type: ignore[assignment]
+    pipeline.resolve_crossings = lambda s, **_: s  # type: ignore[assignment]
     try:
         return validate_surface(load_asset(path, Limits()), True, Limits())
     finally:
