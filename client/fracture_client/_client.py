@@ -13,7 +13,7 @@ import os
 import tempfile
 from collections.abc import AsyncGenerator, Generator, Mapping, Sequence
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, Protocol, TypeVar
 
 import httpx
 
@@ -76,6 +76,24 @@ def _etag_of_file(path: Path) -> str | None:
     return f'"{h.hexdigest()}"'
 
 
+class _FromDict(Protocol):
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Any: ...
+
+
+_Model = TypeVar("_Model", bound=_FromDict)
+
+
+def _parsed(model: type[_Model], data: Any, what: str, response: httpx.Response | None) -> _Model:
+    """``model.from_dict(data)``, or the SDK's validation error saying that ``what`` was malformed."""
+    if not isinstance(data, Mapping):
+        raise APIResponseValidationError(f"expected the {what} as a JSON object", response=response)
+    try:
+        return model.from_dict(data)  # type: ignore[no-any-return]
+    except (TypeError, ValueError) as exc:
+        raise APIResponseValidationError(f"malformed {what}: {exc}", response=response) from exc
+
+
 class _Digest:
     """sha256 of a download, checked against the response's ETag when that is a sha256."""
 
@@ -131,12 +149,7 @@ class _Endpoints:
 
     @staticmethod
     def _state(data: Any, response: httpx.Response | None = None) -> JobState:
-        if not isinstance(data, Mapping):
-            raise APIResponseValidationError("expected a job resource (JSON object)", response=response)
-        try:
-            return JobState.from_dict(data)
-        except (TypeError, ValueError) as exc:
-            raise APIResponseValidationError(f"malformed job resource: {exc}", response=response) from exc
+        return _parsed(JobState, data, "job resource", response)
 
     @classmethod
     def _states_from_event(cls, sse: ServerSentEvent) -> JobState | None:
@@ -192,18 +205,11 @@ class _Endpoints:
 
     @staticmethod
     def _stored_pattern(data: Any, response: httpx.Response | None = None) -> StoredPattern:
-        if not isinstance(data, Mapping):
-            raise APIResponseValidationError("expected a saved pattern (JSON object)", response=response)
-        try:
-            return StoredPattern.from_dict(data)
-        except (TypeError, ValueError) as exc:
-            raise APIResponseValidationError(f"malformed saved pattern: {exc}", response=response) from exc
+        return _parsed(StoredPattern, data, "saved pattern", response)
 
     @staticmethod
     def _options_info(data: Any, response: httpx.Response | None = None) -> ServiceOptions:
-        if not isinstance(data, Mapping):
-            raise APIResponseValidationError("expected the options description (JSON object)", response=response)
-        return ServiceOptions.from_dict(data)
+        return _parsed(ServiceOptions, data, "options description", response)
 
     @staticmethod
     def _check_event_stream(response: httpx.Response) -> None:

@@ -6,7 +6,7 @@
 
 import * as api from './api.js';
 import { describeProblem, formatBytes } from './errors.js';
-import { BUILTIN, applyBounds, bounds, checkNumber, loadOptionsDescription } from './options.js';
+import { BUILTIN, applyBounds, bounds, checkNumber, el, loadOptionsDescription } from './options.js';
 import { Controls } from './controls.js';
 import { place, quaternionFromDegrees, toPatternFrame } from './placement.js';
 
@@ -55,18 +55,6 @@ function objectUrl(blob) {
   const url = URL.createObjectURL(blob);
   state.objectUrls.push(url);
   return url;
-}
-
-function el(tag, props = {}, ...children) {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(props)) {
-    if (k === 'class') e.className = v;
-    else if (k === 'dataset') Object.assign(e.dataset, v);
-    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? '' : v);
-  }
-  for (const c of children) if (c != null) e.append(c);
-  return e;
 }
 
 // ---------------------------------------------------------------- errors on the page

@@ -4,21 +4,9 @@
 // the service names in its errors (`levels.0.pieces`, `noise.amplitude`, `sites.params.rays`),
 // where the page puts the message.
 
-import { applyBounds, bounds, checkNumber, fillFields, readFields, renderFields } from './options.js';
+import { applyBounds, bounds, checkNumber, el, fillFields, readFields, renderFields } from './options.js';
 
 const $ = (id) => document.getElementById(id);
-
-function el(tag, props = {}, ...children) {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(props)) {
-    if (k === 'class') e.className = v;
-    else if (k === 'dataset') Object.assign(e.dataset, v);
-    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
-    else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? '' : v);
-  }
-  for (const c of children) if (c != null) e.append(c);
-  return e;
-}
 
 /** The built-in pattern names that take params, with their model: 'brick' → 'BrickParams'. */
 export function parametricPatterns(schema) {

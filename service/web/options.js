@@ -132,11 +132,13 @@ const idOf = (path) => `f-${path.replace(/[^a-zA-Z0-9]+/g, '-')}`;
 const AXES = ['x', 'y', 'z', 'w'];
 const sentenceCase = (t) => (t ? t[0].toUpperCase() + t.slice(1) : t);
 
-function el(tag, props = {}, ...children) {
+/** An element with attributes (`class`, `dataset`, `on…` listeners, the rest as attributes) and children. */
+export function el(tag, props = {}, ...children) {
   const e = document.createElement(tag);
   for (const [k, v] of Object.entries(props)) {
     if (k === 'class') e.className = v;
     else if (k === 'dataset') Object.assign(e.dataset, v);
+    else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
     else if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? '' : v);
   }
   for (const c of children) if (c != null) e.append(c);
