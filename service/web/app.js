@@ -34,7 +34,7 @@ const FIELDS = {
 const state = {
   file: null, format: '', analysis: null, job: null, manifest: null, pieces: [], options: null,
   sentOptions: null, patterns: [], viewer: null, busy: false, highlighted: null, transport: '',
-  abort: null, retryTimer: null, progressLog: [], pendingAuthRetry: null, objectUrls: [],
+  abort: null, retryTimer: null, progressLog: [], pendingAuthRetries: new Map(), objectUrls: [],
   three: null, threeError: null, desc: null, bounds: {}, controls: null, preview: null, previewCache: new Map(),
   saving: null, saved: null,
 };
@@ -182,7 +182,10 @@ function showProblem(problem, { status, retryAfter, retry } = {}) {
       $('auth-message').textContent = api.getApiKey()
         ? 'The server did not accept the saved API key. Enter a valid one.'
         : info.message;
-      state.pendingAuthRetry = retry || null;
+      // every action refused for the key runs again once it is given (the page asks for the
+      // options and the patterns at once: both may be waiting, in either order); one of each
+      // kind, keyed by its source text (two clicks on Fracture are one submit to retry)
+      if (retry) state.pendingAuthRetries.set(String(retry), retry);
       if (api.getApiKey()) $('api-key').setAttribute('aria-invalid', 'true');
       $('api-key').focus();
       renderError($('submit-error'), { ...info, message: 'An API key is needed: enter it in the “API key” box above.' });
@@ -1118,9 +1121,9 @@ function init() {
     api.setApiKey(value);
     $('api-key').removeAttribute('aria-invalid');
     $('auth-message').textContent = value ? 'API key saved in this browser.' : 'No API key set.';
-    const retry = state.pendingAuthRetry;
-    state.pendingAuthRetry = null;
-    if (retry && value) { clearErrors(); retry(); }
+    const retries = [...state.pendingAuthRetries.values()];
+    state.pendingAuthRetries.clear();
+    if (retries.length && value) { clearErrors(); for (const retry of retries) retry(); }
   });
   $('api-key-clear').addEventListener('click', () => {
     api.setApiKey('');

@@ -330,6 +330,27 @@ def test_api_key_is_asked_for_and_sent(make_page: Any, keyed_service_url: str, d
     expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
 
 
+@pytest.mark.parametrize("late", ["/v1/options", "/v1/patterns"])
+def test_the_key_retries_every_request_it_was_asked_for(make_page: Any, keyed_service_url: str, late: str) -> None:
+    """The page asks for the options and the patterns at once; whichever 401 comes last, saving
+    the key loads both (one retry slot kept only the last, so the patterns stayed unloaded)."""
+    page = make_page()
+
+    def slow(route: Any) -> None:
+        time.sleep(0.4)  # this one's 401 arrives after the other's
+        route.continue_()
+
+    page.route(f"**{late}", slow)
+    open_page(page, keyed_service_url)
+    expect(page.locator("#auth")).to_be_visible()
+    expect(page.locator("#pattern option").first).to_have_text("Patterns could not be loaded")
+    page.unroute(f"**{late}")
+    page.get_by_role("textbox", name="API key").fill(API_KEY)
+    page.get_by_role("button", name="Save key").click()
+    expect(page.locator("#pattern option").first).not_to_have_text("Patterns could not be loaded")
+    expect(page.locator("body")).to_have_attribute("data-options", "service")
+
+
 def submit_for_problem(page: Any, status: int, code: str) -> Any:
     """Click Fracture and return the service's error response (asserting its status and code)."""
     with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/v1/fractures")) as posted:
