@@ -34,15 +34,19 @@ def render_exploded(
         # contiguous columns, corner by corner: numpy's reductions and products over the axes of
         # (n, 3) arrays are several times slower than over whole columns (and a matrix product
         # wakes BLAS threads that spin on a busy machine)
-        wx, wy, wz = (np.ascontiguousarray(tris[:, :, k]).reshape(-1) for k in range(3))
+        # float32 throughout: the pieces are in the mesh's local frame, and a pixel is ~1/600 of
+        # the view; the arrays of every corner move half the bytes
+        wx, wy, wz = (np.ascontiguousarray(tris[:, :, k], dtype=np.float32).reshape(-1) for k in range(3))
+        view = view.astype(np.float32)
         x, y, z = (view[k, 0] * wx + view[k, 1] * wy + view[k, 2] * wz for k in range(3))
-        lo = np.array([x.min(), y.min(), z.min()])
-        hi = np.array([x.max(), y.max(), z.max()])
+        lo = [float(x.min()), float(y.min()), float(z.min())]
+        hi = [float(x.max()), float(y.max()), float(z.max())]
         scale = 0.9 * min(size[0] / max(hi[0] - lo[0], 1e-12), size[1] / max(hi[1] - lo[1], 1e-12))
-        centre = (lo + hi) / 2
-        sx = ((x - centre[0]) * scale + size[0] / 2).reshape(-1, 3)
-        sy = (size[1] / 2 - (y - centre[1]) * scale).reshape(-1, 3)
-        x, y, z = x.reshape(-1, 3), y.reshape(-1, 3), z.reshape(-1, 3)
+        # in pixels from here (Python floats keep the arrays float32), so that the normals' products
+        # stay far from float32's underflow whatever the mesh's units
+        x, y, z = (((c - (a + b) / 2) * scale).reshape(-1, 3) for c, a, b in zip((x, y, z), lo, hi, strict=True))
+        sx = x + size[0] / 2
+        sy = size[1] / 2 - y
         e1 = [c[:, 1] - c[:, 0] for c in (x, y, z)]
         e2 = [c[:, 2] - c[:, 0] for c in (x, y, z)]
         nx = e1[1] * e2[2] - e1[2] * e2[1]
@@ -82,11 +86,11 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     y1 = np.clip(np.floor(np.maximum(np.maximum(ay, by), cy) - 0.5), -1, h - 1).astype(np.int64)
     rows = np.maximum(y1 - y0 + 1, 0)
     t = np.repeat(np.arange(len(keep)), rows)
-    yc = (y0[t] + ragged_arange(rows)).astype(np.float64) + 0.5
+    yc = (y0[t] + ragged_arange(rows)).astype(xy.dtype) + np.float32(0.5)
     # on a row, edge (p -> q) keeps the side where s * ((qx - px) * (yc - py) - (qy - py) * (x - px)) >= 0
     sign = np.sign(area)[t]
-    lo = np.full(len(t), -np.inf)
-    hi = np.full(len(t), np.inf)
+    lo = np.full(len(t), -np.inf, dtype=xy.dtype)
+    hi = np.full(len(t), np.inf, dtype=xy.dtype)
     for px, py, qx, qy in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
         slope = -(qy - py)[t] * sign  # coefficient of x
         rest = ((qx - px)[t] * (yc - py[t]) + (qy - py)[t] * px[t]) * sign
@@ -106,12 +110,12 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     zx = ((db - da) * (cy - ay) - (dc - da) * (by - ay)) / area
     zy = ((dc - da) * (bx - ax) - (db - da) * (cx - ax)) / area
     z0 = da - zx * ax - zy * ay
-    z = zx[tri] * (px_ + 0.5) + zy[tri] * yc[frag] + z0[tri]
+    z = zx[tri] * (px_.astype(xy.dtype) + np.float32(0.5)) + zy[tri] * yc[frag] + z0[tri]
     pix = (yc[frag] - 0.5).astype(np.int64) * w + px_
     if len(pix) == 0:
         return
     # the nearest fragment of each pixel wins (ties: the one drawn last, the same in every process)
-    zbuf = np.full(h * w, -np.inf)
+    zbuf = np.full(h * w, -np.inf, dtype=z.dtype)
     np.maximum.at(zbuf, pix, z)
     won = np.flatnonzero(z >= zbuf[pix])
     pixels.reshape(-1, 3)[pix[won]] = colour[keep[tri[won]]]

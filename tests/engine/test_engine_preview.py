@@ -98,3 +98,16 @@ def test_small_triangles_between_pixel_centres_draw_nothing() -> None:
     tri[1] = [[1.2, 1.2], [2.8, 1.2], [1.2, 2.8]]  # covers the centre (1.5, 1.5): drawn
     _rasterise(tri, np.zeros((2, 3)), np.full((2, 3), 200, dtype=np.uint8), pixels)
     assert (pixels[1, 1] == 200).all() and (pixels == 200).all(axis=2).sum() >= 1
+
+
+@pytest.mark.parametrize("units", [1e-12, 1e12])
+def test_the_preview_is_the_same_in_any_units(units: float) -> None:
+    """The render works in pixels, so a mesh of any size draws the same pixels (float32 normals
+    of the world's edges would underflow to nothing at 1e-12 and overflow at 1e12)."""
+    tris = np.asarray(trimesh.creation.icosphere(subdivisions=3).triangles)
+    rgb = np.full((len(tris), 3), 0.7)
+    metres = _image([(tris, rgb)])
+    scaled = _image([(tris * units, rgb)])
+    drawn = [np.any(img != np.array(BACKGROUND), axis=2) for img in (metres, scaled)]
+    assert np.array_equal(drawn[0], drawn[1])
+    assert np.abs(metres.astype(int) - scaled.astype(int)).max() <= 2
