@@ -29,7 +29,7 @@ import fracture  # noqa: E402
 from fracture.crossings import crossing_pairs  # noqa: E402
 from fracture.geometry import volume  # noqa: E402
 from fracture.pipeline import load_asset, validate_surface  # noqa: E402
-from fracture.validate import Limits  # noqa: E402
+from fracture.validate import Limits, topology  # noqa: E402
 
 KHRONOS = REPO.parent / "shared" / "assets" / "khronos"
 CROSSING_ASSETS = ["Duck.glb", "SheenChair/SheenChair.gltf", "BrainStem.glb", "DamagedHelmet.glb"]
@@ -67,10 +67,15 @@ def main() -> None:
     options = {"pieces": 100, "seed": 0}
     job = timed(lambda: fracture.fracture(sphere, options), args.reps)
     check = timed(lambda: crossing_pairs(surface.positions, welded), args.reps)
+    # as the pipeline runs it: the half-edge twins come from the topology's edge sort (its
+    # own cost there is the few lines that read the twins off the sorted runs)
+    twins = topology(surface.positions, welded).twins
+    in_job = timed(lambda: crossing_pairs(surface.positions, welded, twins), args.reps)
     kernel = timed(lambda: kernel_check(surface.positions[surface.weld], welded), 1)
     print(f"sphere, {len(welded):,} triangles, {options['pieces']} pieces (medians of {args.reps})")
     print(f"  whole job (fracture.fracture, check included) {job:8.3f} s")
     print(f"  self-crossing check (crossings.crossing_pairs)  {check:8.3f} s  = {check / job:6.1%} of the job")
+    print(f"  the same given the topology's twins (the job's)  {in_job:8.3f} s  = {in_job / job:6.1%} of the job")
     print(f"  kernel: solid ∪ solid vs its volume (one run)   {kernel:8.3f} s  = {kernel / job:6.1%} of the job")
     if KHRONOS.is_dir():
         print("Khronos assets that cross themselves (after repair), the check alone:")

@@ -56,11 +56,13 @@ _SLACK = 1e-9
 _ORIENT_ERR = 4e-15
 
 
-def crossing_pairs(positions: F64, faces: I64) -> I64:
+def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
     """(k, 2) face indices (a < b, sorted) of the triangles that cross each other.
 
     ``faces`` index ``positions`` (welded: a vertex shared by two faces is one index). Pairs of
     triangles that share a vertex are never reported; neither is touching or coplanar contact.
+    ``twins``: the half edges' twins of these faces where the caller has them
+    (``validate.Topology.twins``, the same as ``_twins(faces)``), else found here.
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     m = len(faces)
@@ -73,7 +75,7 @@ def crossing_pairs(positions: F64, faces: I64) -> I64:
     typical = float(np.median(extent))
     if typical <= 0:
         typical = float(extent.max()) or 1.0
-    twin = _twins(faces)
+    twin = twins if twins is not None and len(twins) == 3 * m else _twins(faces)
     group, certified = _patches(cols, faces, twin, lo, hi, centre, normal, typical)
     near = _near_other_patches(centre, lo, hi, extent, group, certified, typical)
     a, b = _box_pairs(lo, hi, centre, normal, group, near, typical)

@@ -117,8 +117,10 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
     if topo.bodies > 1:
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)
-    # a surface that crosses itself would give pieces that overlap where it does
-    return resolve_crossings(surface, bodies=topo.bodies if topo.bodies == 1 else None)
+        return resolve_crossings(surface)
+    # a surface that crosses itself would give pieces that overlap where it does (the check walks
+    # the edges the topology already paired)
+    return resolve_crossings(surface, bodies=topo.bodies, twins=topo.twins)
 
 
 def compute(

@@ -61,10 +61,11 @@ _SPECK = 1e-6
 _PINCH_STEP = 1e-6
 
 
-def resolve_crossings(surface: Surface, bodies: int | None = None) -> Surface:
+def resolve_crossings(surface: Surface, bodies: int | None = None, twins: I64 | None = None) -> Surface:
     """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``;
-    ``bodies``: how many the surface has, where the caller counted them (one body nests in nothing)."""
-    pairs = crossing_pairs(surface.positions, surface.welded_faces())
+    ``bodies``: how many the surface has, where the caller counted them (one body nests in nothing);
+    ``twins``: its welded faces' half-edge twins, where the caller has them (``Topology.twins``)."""
+    pairs = crossing_pairs(surface.positions, surface.welded_faces(), twins)
     notes: list[str] = []
     if len(pairs) == 0:
         if bodies == 1:

@@ -6,7 +6,7 @@ vertices welded by position; the attributes stay per original vertex.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -51,6 +51,11 @@ class Topology:
     misoriented_edges: int
     bodies: int
     volume: float
+    #: each half edge's twin (half edge 3 f + k runs from corner k of face f to corner k + 1): the
+    #: other use of its edge, run the other way; -1 where the edge is not used exactly so twice.
+    #: The self-crossing check's patches walk it (``crossings.crossing_pairs``); made here from
+    #: the edge sort the counts already did
+    twins: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False, compare=False)
 
     @property
     def closed(self) -> bool:
@@ -238,6 +243,18 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         same = run_sorted[1:] == run_sorted[:-1]
         a, b = face_of_edge[order][:-1][same], face_of_edge[order][1:][same]
         bodies = components(m, a, b)[0]
+    # the twins: runs of two uses in opposite directions, as half-edge ids (before ``keep``)
+    pair = starts[counts == 2]
+    h0, h1 = order[pair], order[pair + 1]
+    tail = np.ascontiguousarray(directed[:, 0])
+    opposite = tail[h0] != tail[h1]
+    h0, h1 = h0[opposite], h1[opposite]
+    if not keep.all():
+        kept = np.flatnonzero(keep)
+        h0, h1 = kept[h0], kept[h1]
+    twins = np.full(3 * m, -1, dtype=np.int64)
+    twins[h0] = h1
+    twins[h1] = h0
     return Topology(
         boundary_edges=len(boundary),
         holes=holes,
@@ -245,6 +262,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         misoriented_edges=misoriented,
         bodies=bodies,
         volume=volume(positions, f),
+        twins=twins,
     )
 
 

@@ -99,6 +99,27 @@ def test_crossing_pairs_are_those_of_a_brute_force_over_all_pairs(kind: int, see
     )
 
 
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(kind=st.integers(0, 3), seed=st.integers(0, 2**31), collapse=st.integers(0, 8), extra=st.integers(0, 3))
+def test_the_topologys_twins_are_the_crossing_checks_own(kind: int, seed: int, collapse: int, extra: int) -> None:
+    """The check takes the half-edge twins from the topology's edge sort: the same as it finds
+    itself, also with collapsed (degenerate) edges, edges used three times and open edges."""
+    from fracture.crossings import _twins
+    from fracture.validate import topology
+
+    positions, faces = _mesh(kind, seed)
+    faces = np.asarray(faces, dtype=np.int64).copy()
+    rng = np.random.default_rng(seed)
+    for f in rng.integers(0, len(faces), collapse):  # a corner welded onto the next: a degenerate edge
+        faces[f, 1] = faces[f, 0]
+    faces = np.concatenate([faces, faces[rng.integers(0, len(faces), extra)]])  # edges used 3 or 4 times
+    faces = faces[rng.permutation(len(faces))[: len(faces) - extra]]  # and some open ones
+    positions = np.asarray(positions, dtype=np.float64)
+    twins = topology(positions, faces).twins
+    assert np.array_equal(twins, _twins(faces))
+    assert _as_set(crossing_pairs(positions, faces, twins)) == _as_set(crossing_pairs(positions, faces))
+
+
 def test_a_smooth_closed_surface_has_no_crossing_and_a_poked_one_has() -> None:
     sphere = trimesh.creation.icosphere(5)  # 20k triangles, certified in a few patches
     faces = np.asarray(sphere.faces, dtype=np.int64)
