@@ -447,7 +447,9 @@ def _as_surface(piece: Piece, cracks: _Cracks, root: Surface) -> tuple[Surface, 
         normals[corners[pick]] = piece.face_normal[corner_faces[pick]]
         still = np.linalg.norm(normals, axis=1) < 0.5
         normals[still] = (0.0, 0.0, 1.0)
-    surface = Surface(
+    # the piece's geometry in the root's layout (attributes present, materials, images, origin)
+    surface = replace(
+        root,
         positions=piece.positions,
         faces=piece.faces,
         normals=normals,
@@ -455,12 +457,7 @@ def _as_surface(piece: Piece, cracks: _Cracks, root: Surface) -> tuple[Surface, 
         colors=piece.colors,
         face_material=material,
         weld=first_of[cls],
-        has_normals=root.has_normals,
-        has_uvs=root.has_uvs,
-        has_colors=root.has_colors,
-        materials=root.materials,
-        images=root.images,
-        origin=root.origin,
+        notes=[],
     )
     return surface, table
 

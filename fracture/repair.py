@@ -21,7 +21,7 @@ crosses is found by the pipeline's self-crossing check afterwards.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -262,7 +262,8 @@ def _assemble(surface: Surface, draft: Draft, sort: Sorted, crossed: int) -> Sur
     if crossed:
         notes.append(f"repair: left out {crossed} of {total} bodies whose filled holes would cross their own surface")
     idx = np.sort(np.concatenate(sort.kept))
-    return Surface(
+    return replace(
+        surface,
         positions=draft.positions,
         faces=draft.faces[idx],
         normals=draft.normals,
@@ -270,12 +271,6 @@ def _assemble(surface: Surface, draft: Draft, sort: Sorted, crossed: int) -> Sur
         colors=draft.colors,
         face_material=draft.material[idx],
         weld=draft.weld,
-        has_normals=surface.has_normals,
-        has_uvs=surface.has_uvs,
-        has_colors=surface.has_colors,
-        materials=surface.materials,
-        images=surface.images,
-        origin=surface.origin,
         notes=notes,
     )
 

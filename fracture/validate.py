@@ -243,12 +243,10 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         same = run_sorted[1:] == run_sorted[:-1]
         a, b = face_of_edge[order][:-1][same], face_of_edge[order][1:][same]
         bodies = components(m, a, b)[0]
-    # the twins: runs of two uses in opposite directions, as half-edge ids (before ``keep``)
-    pair = starts[counts == 2]
+    # the twins: runs of two uses in opposite directions (one of them forward), as half-edge ids
+    # (before ``keep``)
+    pair = starts[(counts == 2) & (fwd_count == 1)]
     h0, h1 = order[pair], order[pair + 1]
-    tail = np.ascontiguousarray(directed[:, 0])
-    opposite = tail[h0] != tail[h1]
-    h0, h1 = h0[opposite], h1[opposite]
     if not keep.all():
         kept = np.flatnonzero(keep)
         h0, h1 = kept[h0], kept[h1]

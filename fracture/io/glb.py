@@ -110,6 +110,19 @@ def _index_blobs(indices: np.ndarray, big: np.ndarray, index_counts: I64) -> lis
     return out
 
 
+def _positions_of_parts(
+    positions: F64, counts: I64, face_counts: I64
+) -> tuple[I64, I64, I64, list[list[float]], list[list[float]], memoryview]:
+    """What every batch of parts starts from: the counts as int64, each part's first row, its
+    float32 positions' bounds, and the positions' bytes."""
+    counts = np.asarray(counts, dtype=np.int64)
+    face_counts = np.asarray(face_counts, dtype=np.int64)
+    starts: I64 = np.cumsum(counts) - counts
+    pos32 = np.ascontiguousarray(positions, dtype="<f4")
+    lo, hi = _bounds(pos32, starts)
+    return counts, face_counts, starts, lo, hi, _bytes_of(pos32)
+
+
 def encode_parts(
     materials: Sequence[int],
     counts: I64,
@@ -123,12 +136,7 @@ def encode_parts(
     """Many primitives at once: part ``k`` is the next ``counts[k]`` (≥ 1) rows of the attribute
     arrays and the next ``face_counts[k]`` rows of ``faces`` (indices into its own rows, every row
     used)."""
-    counts = np.asarray(counts, dtype=np.int64)
-    face_counts = np.asarray(face_counts, dtype=np.int64)
-    starts = np.cumsum(counts) - counts
-    pos32 = np.ascontiguousarray(positions, dtype="<f4")
-    lo, hi = _bounds(pos32, starts)
-    pos_b = _bytes_of(pos32)
+    counts, face_counts, starts, lo, hi, pos_b = _positions_of_parts(positions, counts, face_counts)
     nrm_b = _bytes_of(np.asarray(normals, dtype="<f4"))
     uv_b = _bytes_of(np.asarray(uvs, dtype="<f4")) if uvs is not None else None
     col_b = _bytes_of(np.asarray(colors, dtype="<f4")) if colors is not None else None
@@ -173,12 +181,7 @@ def encode_part(part: MeshPart) -> PartData:
 def encode_shapes(positions: F64, faces: np.ndarray, counts: I64, face_counts: I64) -> list[ShapeData]:
     """Many collision shapes at once: shape ``k`` is the next ``counts[k]`` (≥ 1) rows of
     ``positions`` and the next ``face_counts[k]`` rows of ``faces`` (indices into its own rows)."""
-    counts = np.asarray(counts, dtype=np.int64)
-    face_counts = np.asarray(face_counts, dtype=np.int64)
-    starts = np.cumsum(counts) - counts
-    pos32 = np.ascontiguousarray(positions, dtype="<f4")
-    lo, hi = _bounds(pos32, starts)
-    pos_b = _bytes_of(pos32)
+    counts, face_counts, starts, lo, hi, pos_b = _positions_of_parts(positions, counts, face_counts)
     flat = np.asarray(faces, dtype=np.int64).reshape(-1)
     # a shape's index type from its largest index
     top = np.zeros(len(counts), dtype=np.int64)
