@@ -408,6 +408,9 @@ def _face_colours(piece: Piece, surface: Surface, options: FractureOptions, text
 #: UVs) deflate only to ~74 % of their size at ~15 % of a whole job's time (320k triangles into 100
 #: pieces: 17.0 MB stored against 12.5 MB at any zlib level from 1 to 6, 0.5-0.7 s to deflate)
 _STORED = (".glb", ".png", ".jpg", ".jpeg", ".webp", ".ktx2", ".bin")
+#: the rest (the manifest, text) deflates at zlib's fastest level: a 100-piece manifest (300 KB of
+#: JSON, mostly bonds) took 15 ms at level 6 and takes 3 ms at level 1, for 13 % more bytes
+_DEFLATE_LEVEL = 1
 
 
 def zip_files(files: dict[str, bytes]) -> bytes:
@@ -420,5 +423,5 @@ def zip_files(files: dict[str, bytes]) -> bytes:
             info.create_system = 3
             stored = name.endswith(_STORED)
             info.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
-            zf.writestr(info, files[name], compresslevel=None if stored else 6)
+            zf.writestr(info, files[name], compresslevel=None if stored else _DEFLATE_LEVEL)
     return buf.getvalue()

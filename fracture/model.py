@@ -7,6 +7,7 @@ Array shapes in docstrings: ``(n, 3) float64`` etc. Positions are world space
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -123,8 +124,14 @@ class Surface:
     def world(self, point: Any) -> list[float]:
         """An engine point (about ``origin``) in world units; the very same floats when the
         origin is zero, as it is for most meshes (``-0.0 + 0.0`` would print as ``0.0``)."""
-        shifted = np.asarray(point, dtype=np.float64) + self.origin if self.origin.any() else point
+        shifted = np.asarray(point, dtype=np.float64) + self.origin if self._shifted else point
         return [float(x) for x in shifted]
+
+    @cached_property
+    def _shifted(self) -> bool:
+        # asked once: the manifest and the bonds call ``world`` ~10 times a piece (the origin is
+        # never changed in place; a changed surface is a new one, by dataclasses.replace)
+        return bool(self.origin.any())
 
     def welded_faces(self) -> I64:
         """Faces re-indexed onto position-welded vertices."""

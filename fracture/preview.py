@@ -1,11 +1,11 @@
-"""A headless CPU render of the exploded pieces (painter's algorithm with Pillow)."""
+"""A headless CPU render of the exploded pieces (a z-buffer in numpy), written as a PNG."""
 
 from __future__ import annotations
 
-import io
+import struct
+import zlib
 
 import numpy as np
-from PIL import Image
 
 from .geometry import ragged_arange
 from .model import F64
@@ -60,10 +60,33 @@ def render_exploded(
         colour = np.clip(rgb[facing] * shade[:, None] * 255, 0, 255).astype(np.uint8)
         xy = np.stack([sx[facing], sy[facing]], axis=2)
         _rasterise(xy, z[facing], colour, pixels)
-    buf = io.BytesIO()
-    # a fast zlib level: the preview is a few hundred KB either way, level 6 took 13 ms
-    Image.fromarray(pixels, "RGB").save(buf, format="PNG", optimize=False, compress_level=1)
-    return buf.getvalue()
+    return png_rgb(pixels)
+
+
+#: zlib level of the preview's pixels: level 3 of unfiltered rows took 4.6 ms for a 640 × 480
+#: preview (72 KB), where Pillow's level 1 took 10 ms (79 KB) and level 6 13 ms (57 KB)
+_PNG_LEVEL = 3
+
+
+def png_rgb(pixels: np.ndarray) -> bytes:
+    """A PNG of ``pixels`` (h, w, 3) uint8: 8-bit RGB, every row unfiltered (filter type 0).
+
+    Written here rather than by Pillow: the format is three chunks, and importing Pillow and its
+    format plugins cost ~20 ms of every ``fracture run`` (it is still what decodes textures)."""
+    h, w = pixels.shape[:2]
+    raw = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # each row: its filter byte (0), then RGB
+    raw[:, 1:] = pixels.reshape(h, 3 * w)
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, RGB, deflate, no filter set, no interlace
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _chunk(b"IHDR", header)
+        + _chunk(b"IDAT", zlib.compress(raw.tobytes(), _PNG_LEVEL))
+        + _chunk(b"IEND", b"")
+    )
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
 
 def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> None:
@@ -118,4 +141,9 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     zbuf = np.full(h * w, -np.inf, dtype=z.dtype)
     np.maximum.at(zbuf, pix, z)
     won = np.flatnonzero(z >= zbuf[pix])
-    pixels.reshape(-1, 3)[pix[won]] = colour[keep[tri[won]]]
+    # the winners' triangles by pixel, then one gather of their colours: assigning 3-byte rows
+    # for every winning fragment was a fifth of the rasteriser
+    owner = np.full(h * w, -1, dtype=np.int64)
+    owner[pix[won]] = keep[tri[won]]
+    drawn = np.flatnonzero(owner >= 0)
+    pixels.reshape(-1, 3)[drawn] = colour[owner[drawn]]

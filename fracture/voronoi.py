@@ -23,6 +23,7 @@ hulls cost about 0.1 ms a cell.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from . import kernel
 from .geometry import exact_classes, ragged_arange
@@ -74,11 +75,16 @@ def voronoi(sites: F64, lo: F64, hi: F64) -> list[tuple[F64, I64]]:
         beyond = np.einsum("ij,ij->i", rel[corner], e[pair]) > 0.5 * np.sum(e * e, axis=1)[pair] * (1 + 1e-12)
         redo = np.zeros(len(todo), dtype=bool)
         redo[row_e[pair[beyond]]] = True
+        done = np.flatnonzero(~redo)
+        sound = np.zeros(len(todo), dtype=bool)
+        sound[done] = _sound_all(
+            sites, todo[done], [cells[r] for r in done.tolist()], [candidates[k] for k in todo[done].tolist()], box_o
+        )
         for row, k in enumerate(todo.tolist()):
             if redo[row]:
                 ball = np.flatnonzero(d2[k] <= reach[row])
                 candidates[k] = ball[np.argsort(d2[k, ball], kind="stable")]
-            elif _sound(sites, k, *cells[row], candidates[k], box_n, box_o):
+            elif sound[row]:
                 out[k] = cells[row]
             else:  # the kernel's hull folded (coplanar dual points): Qhull decides this cell
                 out[k] = _qhull_cell(sites, k, candidates[k], box_n, box_o)
@@ -96,23 +102,67 @@ def _planes_of(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F
     return np.vstack([box_n, n]), np.concatenate([box_o, o]), ids
 
 
-def _sound(sites: F64, k: int, corners: F64, planes: I64, cand: I64, box_n: F64, box_o: F64) -> bool:
-    """Whether the cell is its planes' intersection: every corner inside every plane, on at least
-    three of them, and the planes it lists exactly those that carry three corners."""
-    if len(corners) < 4:
-        return False
-    normals, offsets, ids = _planes_of(sites, k, cand, box_n, box_o)
-    scale = np.linalg.norm(normals, axis=1)
-    size = float(np.ptp(corners, axis=0).max()) or 1.0
-    dist = (corners @ normals.T - offsets) / scale  # (corners, planes), <= 0 inside
+def _sound_all(
+    sites: F64, ks: I64, cells: list[tuple[F64, I64]], cands: list[I64], box_o: F64
+) -> npt.NDArray[np.bool_]:
+    """Whether each cell (of site ``ks[r]``, from its candidates ``cands[r]``) is its planes'
+    intersection: every corner inside every plane (the box's faces and the candidates'
+    bisectors), on at least three of them, and the planes it lists exactly those that carry three
+    corners. All cells at once, over every (corner, plane) pair of each cell."""
+    m = len(ks)
+    if m == 0:
+        return np.zeros(0, dtype=bool)
+    nb = len(box_o)
+    n_c = np.array([len(c) for c, _ in cells], dtype=np.int64)
+    n_k = np.array([len(c) for c in cands], dtype=np.int64)
+    n_p = nb + n_k
+    # each cell's planes, the box's faces first: normals, offsets, ids (-1 - f for face f)
+    p_owner = np.repeat(np.arange(m), n_p)
+    slot = ragged_arange(n_p)
+    is_box = slot < nb
+    ids = -1 - slot
+    ids[~is_box] = np.concatenate(cands)
+    s = sites[ks[p_owner]]
+    other = sites[np.maximum(ids, 0)]
+    normals = np.where(is_box[:, None], BOX_NORMALS[np.minimum(slot, nb - 1)], other - s)
+    offsets = np.where(is_box, box_o[np.minimum(slot, nb - 1)], np.einsum("ij,ij->i", other - s, 0.5 * (other + s)))
+    scale = np.sqrt(np.einsum("ij,ij->i", normals, normals))
+    corners = np.vstack([c for c, _ in cells])
+    c_start = np.cumsum(n_c) - n_c
+    p_start = np.cumsum(n_p) - n_p
+    # every (corner, plane) pair of a cell
+    per = n_c * n_p
+    owner = np.repeat(np.arange(m), per)
+    r = ragged_arange(per)
+    corner = c_start[owner] + r // n_p[owner]
+    plane = p_start[owner] + r % n_p[owner]
+    dist = (np.einsum("ij,ij->i", corners[corner], normals[plane]) - offsets[plane]) / scale[plane]  # <= 0 inside
+    starts = c_start[n_c > 0]
+    size = np.ones(m)
+    if len(starts):
+        size[n_c > 0] = (np.maximum.reduceat(corners, starts) - np.minimum.reduceat(corners, starts)).max(axis=1)
+    size[size == 0] = 1.0
     tol = 1e-9 * size
-    if dist.max() > tol:
-        return False
-    on = np.abs(dist) <= tol
-    if np.any(on.sum(axis=1) < 3):
-        return False
-    faces = ids[on.sum(axis=0) >= 3]
-    return bool(np.array_equal(np.sort(faces), np.sort(planes)))
+    ok = n_c >= 4
+    worst = np.full(m, -np.inf)
+    np.maximum.at(worst, owner, dist)
+    ok &= worst <= tol
+    on = np.abs(dist) <= tol[owner]
+    corner_on = np.bincount(corner[on], minlength=len(corners))
+    low = np.zeros(m, dtype=np.int64)
+    np.add.at(low, np.repeat(np.arange(m), n_c), corner_on < 3)
+    ok &= low == 0
+    # the planes with three corners on them, against the planes each cell lists (ids are distinct
+    # within a cell): the same count, and every listed one among them
+    face = np.bincount(plane[on], minlength=len(ids)) >= 3
+    width = len(sites) + nb + 1
+    got = p_owner[face] * width + ids[face] + nb
+    listed_owner = np.repeat(np.arange(m), [len(p) for _, p in cells])
+    listed = listed_owner * width + (np.concatenate([p for _, p in cells]) if len(listed_owner) else 0) + nb
+    ok &= np.bincount(p_owner[face], minlength=m) == np.bincount(listed_owner, minlength=m)
+    missing = listed_owner[~np.isin(listed, got)]
+    ok[missing] = False
+    return ok
 
 
 def _qhull_cell(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F64, I64]:
