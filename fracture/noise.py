@@ -31,13 +31,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
 from . import kernel
 from .geometry import cross, exact_classes, ragged_arange
 from .model import F64, I64
 from .options import NoiseOptions
-from .tiling import BOX, Tiling
+from .tiling import BOX, Face, Tiling
 
 #: the steepest a crack may rise over its plane (tan 30°): its planar UVs stretch by at most 15%
 MAX_SLOPE = math.tan(math.radians(30.0))
@@ -45,6 +44,13 @@ MAX_SLOPE = math.tan(math.radians(30.0))
 SAFETY = 0.5
 #: a crack whose displacement came out under this share of what was asked is noted in the manifest
 _NOTE_BELOW = 0.75
+#: a crack is subdivided more coarsely than cell / ``detail`` (h) while its flat triangles would
+#: stay within this share of h of its displacement (``_spacings``), up to 4 h (``_STEPS``)
+DEVIATION = 0.125
+#: the spacings tried, as multiples of h
+_STEPS = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0)
+#: the side of the patch, in mean cell sizes, on which the noise's interpolation error is measured
+_PATCH = 1.0
 
 # the 12 edge directions of the cube (Perlin's improved noise), 16 entries so a hash picks one
 _GRADIENTS = np.array(
@@ -156,15 +162,18 @@ def cell_meshes(
     ``flat``: faces to leave flat all the same (they lie off the mesh: nothing of them shows).
     """
     noisy = noise is not None and noise.amplitude > 0
-    h = cell_size / noise.detail if noise is not None and noisy else math.inf
     points = np.asarray(tiling.points, dtype=np.float64)
     skip = flat or set()
     faces = [(fid, f) for fid, f in enumerate(tiling.faces) if f is not None]
     wanted = np.array([noisy and f.b != BOX and fid not in skip for fid, f in faces], dtype=bool)
-    border = _borders(points, [f.ring for _, f in faces], wanted, h)
+    spacing = np.full(len(faces), math.inf)
+    if wanted.any():
+        assert noise is not None
+        spacing[wanted] = _spacings(tiling, [faces[k] for k in np.flatnonzero(wanted)], noise, seed, cell_size)
+    border = _borders(points, [f.ring for _, f in faces], spacing)
     normals = np.array([f.normal for _, f in faces], dtype=np.float64).reshape(-1, 3)
     todo = np.flatnonzero(wanted)
-    meshed = _mesh_faces(_ring_table(border, normals, todo, h), h) if len(todo) else {}
+    meshed = _mesh_faces(_ring_table(border, normals, todo, spacing[todo])) if len(todo) else {}
 
     parts_pos = [border.positions]
     next_key = len(border.positions)
@@ -196,7 +205,7 @@ def cell_meshes(
     if inner_keys:
         assert noise is not None
         asked = _asked(tiling, pos, inner_keys, noise, seed, cell_size)
-        bound_in, bound_out = _bounds(tiling, pos, inner_keys)
+        bound_in, bound_out = _bounds(tiling, {fid: pos[keys] for fid, keys in inner_keys.items()})
         for fid, keys in inner_keys.items():
             disp[keys] = np.clip(asked[fid], -SAFETY * bound_in[fid], SAFETY * bound_out[fid])
         moving = np.zeros(len(pos), dtype=bool)
@@ -241,6 +250,78 @@ def cell_meshes(
     return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
 
+def _spacings(tiling: Tiling, faces: list[tuple[int, Face]], noise: NoiseOptions, seed: int, cell_size: float) -> F64:
+    """How far apart each face's points are meant to be: the largest of ``_STEPS`` × h (h = cell
+    / ``detail``) at which its flat triangles would stay within ``DEVIATION`` × h of its noise.
+
+    A face's noise is the job's noise scaled to the face's room: the asked amplitude, held by how
+    far its centre may move (``_bounds``) and by the slope limit from its border (its inradius ×
+    0.7 ``MAX_SLOPE``, as ``_limit_slope`` rises). Small cracks and cracks whose cells leave them
+    little room are meshed coarsely; a crack that takes the whole amplitude gets the spacing at
+    which the noise's own interpolation error (``_interpolation_error``) fits the tolerance.
+    """
+    h = cell_size / noise.detail
+    error = _interpolation_error(Fbm(seed, noise.octaves, noise.frequency), np.array(_STEPS) / noise.detail)
+    centres, inradius = [], []
+    for _, f in faces:
+        ring = np.asarray([tiling.points[v] for v in f.ring], dtype=np.float64)
+        c = ring.mean(axis=0)
+        edge = np.roll(ring, -1, axis=0) - ring
+        off = np.cross(edge, c - ring) @ f.normal / np.maximum(np.linalg.norm(edge, axis=1), 1e-300)
+        centres.append(c)
+        inradius.append(float(np.abs(off).min(initial=np.inf)))
+    where = {fid: centres[k][None] for k, (fid, _) in enumerate(faces)}
+    bound_in, bound_out = _bounds(tiling, where)
+    room = np.array(
+        [
+            min(noise.amplitude * cell_size, SAFETY * float(bound_in[fid][0]), SAFETY * float(bound_out[fid][0]))
+            for fid, _ in faces
+        ]
+    )
+    room = np.minimum(room, 0.7 * MAX_SLOPE * np.array(inradius))
+    steps = np.array(_STEPS) * h
+    fits = room[:, None] * error[None, :] <= DEVIATION * h
+    # a face keeps at least one inset ring (fewer than its inradius apart), else it would stay flat
+    fits &= steps[None, :] < 0.9 * np.array(inradius)[:, None]
+    fits[:, 0] = True  # h itself: ``detail`` is the finest a crack is ever meshed
+    coarsest = np.cumprod(fits, axis=1).sum(axis=1) - 1  # the steps all fit up to it
+    return np.asarray(steps[coarsest], dtype=np.float64)
+
+
+def _interpolation_error(fbm: Fbm, spacings: F64) -> F64:
+    """The largest difference between ``fbm`` and its linear interpolation over a grid of right
+    triangles, per spacing (in mean cell sizes), on a patch ``_PATCH`` cells wide of a tilted
+    plane: measured at the edges' midpoints and the triangles' centroids, where it peaks."""
+    origin = np.array([0.37, 0.61, 0.29])
+    e1 = np.array([0.8, 0.36, 0.48])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(e1, np.array([0.0, 0.0, 1.0]))
+    e2 /= np.linalg.norm(e2)
+    # every spacing's grid vertices and samples (midpoints, centroids), noise read in one call
+    offsets = [(0.5, 0.0), (0.0, 0.5), (0.5, 0.5), (2 / 3, 1 / 3), (1 / 3, 2 / 3)]
+    where, sizes = [], []
+    for step in spacings.tolist():
+        n = max(2, math.ceil(_PATCH / step))
+        i, j = (g.reshape(-1, 1) for g in np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij"))
+        where.append(origin + step * (i * e1 + j * e2))
+        si, sj = (g.reshape(-1, 1) for g in np.meshgrid(np.arange(n), np.arange(n), indexing="ij"))
+        where.extend(origin + step * ((si + di) * e1 + (sj + dj) * e2) for di, dj in offsets)
+        sizes.append(n)
+    values = fbm(np.vstack(where))
+    out = np.zeros(len(spacings))
+    at = 0
+    for k, n in enumerate(sizes):
+        v = values[at : at + (n + 1) ** 2].reshape(n + 1, n + 1)
+        at += (n + 1) ** 2
+        a, b, c, d = v[:-1, :-1], v[1:, :-1], v[1:, 1:], v[:-1, 1:]
+        # each square split along its diagonal (a, c): the samples' linear values
+        for linear in ((a + b) / 2, (a + d) / 2, (a + c) / 2, (a + b + c) / 3, (a + c + d) / 3):
+            exact = values[at : at + n * n]
+            at += n * n
+            out[k] = max(out[k], float(np.abs(exact - linear.reshape(-1)).max()))
+    return out
+
+
 @dataclass
 class _Borders:
     """Every face's border points, each edge subdivided by its two ends alone (the lower id
@@ -258,9 +339,9 @@ class _Borders:
     face_start: I64
 
 
-def _borders(points: F64, rings: list[list[int]], wanted: npt.NDArray[np.bool_], h: float) -> _Borders:
-    """The faces' borders: an edge of a face in ``wanted`` is cut into pieces at most ``h`` long,
-    and so it is for every face that holds it."""
+def _borders(points: F64, rings: list[list[int]], spacing: F64) -> _Borders:
+    """The faces' borders: an edge of a face is cut into pieces at most the face's ``spacing``
+    long (infinite: left whole), and so it is for every face that holds it (the finest wins)."""
     nv = len(points)
     ring_len = np.array([len(r) for r in rings], dtype=np.int64)
     ring_v = np.concatenate([np.asarray(r, dtype=np.int64) for r in rings]) if rings else np.zeros(0, np.int64)
@@ -270,7 +351,8 @@ def _borders(points: F64, rings: list[list[int]], wanted: npt.NDArray[np.bool_],
     u = ring_v
     v = ring_v[ring_start[face_of] + (local + 1) % np.maximum(ring_len[face_of], 1)]
     length = np.linalg.norm(points[v] - points[u], axis=1)
-    need = np.where(wanted[face_of], np.maximum(1.0, np.ceil(length / h)), 1.0).astype(np.int64)
+    with np.errstate(divide="ignore"):  # an unmeshed face's spacing is infinite
+        need = np.maximum(1.0, np.ceil(length / spacing[face_of])).astype(np.int64)
     edge_keys, edge_of = np.unique(np.minimum(u, v) * nv + np.maximum(u, v), return_inverse=True)
     edge_of = edge_of.reshape(-1)
     n_edge = np.ones(len(edge_keys), dtype=np.int64)
@@ -306,6 +388,7 @@ class _RingTable:
     ring_face   : (r,) the face of each inset ring (faces in order, rings inwards)
     cxy (q, 2), cedge (q,), cring (q,): each inset ring's corners, ring after ring: corner i starts
                  the face's edge ``cedge`` (the edges left at that depth)
+    spacing     : (f,) how far apart each face's points are meant to be
     """
 
     face: I64
@@ -320,11 +403,12 @@ class _RingTable:
     cxy: F64
     cedge: I64
     cring: I64
+    spacing: F64
 
 
-def _ring_table(border: _Borders, normals: F64, todo: I64, h: float) -> _RingTable:
-    """Frames, borders and inset rings (evenly spaced about ``h`` apart up to the inradius, so
-    the last one is no sliver) of the faces ``todo``."""
+def _ring_table(border: _Borders, normals: F64, todo: I64, h: F64) -> _RingTable:
+    """Frames, borders and inset rings (evenly spaced about ``h`` (one per face) apart up to the
+    inradius, so the last one is no sliver) of the faces ``todo``."""
     counts = border.face_start[todo + 1] - border.face_start[todo]
     at = np.repeat(border.face_start[todo], counts) + ragged_arange(counts)
     local_face = np.repeat(np.arange(len(todo)), counts)
@@ -403,6 +487,7 @@ def _ring_table(border: _Borders, normals: F64, todo: I64, h: float) -> _RingTab
         cxy=cxy[keep_pair],
         cedge=(pair_edge - face_corner_start[ring_face][pair_ring])[keep_pair],
         cring=renumber[pair_ring[keep_pair]],
+        spacing=h,
     )
 
 
@@ -459,9 +544,9 @@ def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
     return vanish, depth
 
 
-def _mesh_faces(table: _RingTable, h: float) -> dict[int, tuple[F64, I64]]:
+def _mesh_faces(table: _RingTable) -> dict[int, tuple[F64, I64]]:
     """Every face's triangulation at once: its border, its inset rings (each edge cut into pieces
-    about h long) and a strip across the last; per face (by its index in ``_Borders``: inner points
+    about the face's spacing long) and a strip across the last; per face (by its index in ``_Borders``: inner points
     (i, 3) and triangles over border then inner points, counter-clockwise); a face left out stays
     flat.
 
@@ -501,7 +586,8 @@ def _mesh_faces(table: _RingTable, h: float) -> dict[int, tuple[F64, I64]]:
     prv = np.repeat(ring_first, ring_len) + (pos_in - 1) % np.repeat(ring_len, ring_len)
     seg = cxy[nxt] - cxy
     length = np.linalg.norm(seg, axis=1)
-    n = np.maximum(1, np.round(length / h)).astype(np.int64)
+    h = table.spacing
+    n = np.maximum(1, np.round(length / h[cface])).astype(np.int64)
     t = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
     w = (t / np.repeat(n, n))[:, None]
     ipts = np.repeat(cxy, n, axis=0) + w * np.repeat(seg, n, axis=0)
@@ -518,7 +604,7 @@ def _mesh_faces(table: _RingTable, h: float) -> dict[int, tuple[F64, I64]]:
     vanished = (cedge - cedge[prv] - 1) % ck
     iplace[np.cumsum(n) - n] = (cedge - vanished / 2.0) % ck
     bad_ring = np.zeros(n_rings, dtype=bool)
-    bad_ring[cring[length <= 1e-9 * h]] = True
+    bad_ring[cring[length <= 1e-9 * h[cface]]] = True
     # roll each inset ring to start at its smallest place
     order = np.lexsort((iplace, iring))
     first_pt = np.r_[True, iring[order][1:] != iring[order][:-1]]
@@ -609,10 +695,12 @@ def _mesh_faces(table: _RingTable, h: float) -> dict[int, tuple[F64, I64]]:
     fan, fan_face_ring = _strips(xy_all, r_start[last], r_len[last])
 
     # which faces came out clean
+    tiny = 1e-9 * float(h.min()) ** 2
+
     def positive(t: I64) -> np.ndarray:
         a, b_, c = xy_all[t[:, 0]], xy_all[t[:, 1]], xy_all[t[:, 2]]
         return np.asarray(
-            (b_[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b_[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > 1e-9 * h * h
+            (b_[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b_[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) > tiny
         )
 
     band_ok = np.bincount(tri_band, weights=~positive(tri), minlength=nb) == 0
@@ -771,9 +859,10 @@ def _asked(
     return out
 
 
-def _bounds(tiling: Tiling, pos: F64, inner_keys: dict[int, I64]) -> tuple[dict[int, F64], dict[int, F64]]:
-    """How far each moving vertex may go in (into cell a) and out (along the face's normal)
-    before it reaches the bisector of its face and another face of the cell it moves into."""
+def _bounds(tiling: Tiling, where: dict[int, F64]) -> tuple[dict[int, F64], dict[int, F64]]:
+    """How far each point of a face (``where``: face id -> (k, 3) points on it) may go in (into
+    cell a) and out (along the face's normal) before it reaches the bisector of its face and
+    another face of the cell it moves into."""
     planes: dict[int, tuple[F64, F64, I64]] = {}
     for c in tiling.cells:
         fids = sorted(tiling.cells[c])
@@ -794,10 +883,9 @@ def _bounds(tiling: Tiling, pos: F64, inner_keys: dict[int, I64]) -> tuple[dict[
 
     bound_in: dict[int, F64] = {}
     bound_out: dict[int, F64] = {}
-    for fid, keys in inner_keys.items():
+    for fid, x in where.items():
         f = tiling.faces[fid]
         assert f is not None
-        x = pos[keys]
         bound_in[fid] = bound(f.a, fid, f.normal, x)
         if f.shared:
             bound_out[fid] = bound(f.b, fid, -f.normal, x)

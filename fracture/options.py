@@ -224,7 +224,13 @@ class NoiseOptions(_Strict):
     octaves: int = Field(
         default=3, ge=1, le=8, description="fractal octaves, each twice the frequency, half the amplitude"
     )
-    detail: int = Field(default=16, ge=2, le=64, description="subdivisions of a crack per mean cell size")
+    detail: int = Field(
+        default=16,
+        ge=2,
+        le=64,
+        description="finest subdivisions of a crack per mean cell size; coarser (to 4x) where its flat triangles "
+        "stay within 1/8 of that spacing of its noise",
+    )
 
 
 class CollisionOptions(_Strict):

@@ -93,8 +93,10 @@ def test_cut_with_stand_ins_is_the_fine_cut(name: str, seed: int, pieces: int, a
 
 
 def test_stand_ins_replace_most_of_the_cracks() -> None:
-    """On a sphere into 20 at detail 16 the kernel sees well under half the cells' triangles
-    (else the stand-ins were not worth their cost), and the cut is still the fine one."""
+    """On a sphere into 20 at detail 16 the kernel sees well under the cells' triangles (else the
+    stand-ins were not worth their cost), and the cut is still the fine one. Cracks are meshed
+    only as finely as their noise needs (``noise._spacings``), so the strip along the surface that
+    the stand-ins leave is a larger share of fewer triangles than at a uniform ``detail``."""
     ref = reference("sphere")
     options = _job("sphere", 3, 20, 0.05, 16)
     shortcuts: list[bool] = []
@@ -123,7 +125,7 @@ def test_stand_ins_replace_most_of_the_cracks() -> None:
         for c in coarse.cells
         if c.surface is not None
     )
-    assert kernel_tris < 0.6 * fine_tris, (kernel_tris, fine_tris)
+    assert kernel_tris < 0.7 * fine_tris, (kernel_tris, fine_tris)
     _same_pieces(coarse, _fine(ref.source, options))
 
 
