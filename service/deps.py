@@ -1,4 +1,9 @@
-"""Shared route dependencies as ``Annotated`` aliases."""
+"""Shared route dependencies as ``Annotated`` aliases.
+
+They are ``async def`` although none awaits: FastAPI runs a plain ``def`` dependency in a worker
+thread, and a thread hop per dependency per request (four on a submit or a download) was a
+millisecond or more of what HTTP added to a small job, for what are attribute reads.
+"""
 
 from __future__ import annotations
 
@@ -16,17 +21,17 @@ from .metrics import Metrics
 from .problems import Unauthorized
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_backend(request: Request) -> JobBackend:
+async def get_backend(request: Request) -> JobBackend:
     backend: JobBackend = request.app.state.backend
     return backend
 
 
-def get_metrics(request: Request) -> Metrics:
+async def get_metrics(request: Request) -> Metrics:
     metrics: Metrics = request.app.state.metrics
     return metrics
 
@@ -57,7 +62,7 @@ def key_matches(given: str, keys: list[str]) -> bool:
     return ok
 
 
-def require_api_key(
+async def require_api_key(
     settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     if not settings.api_keys:

@@ -48,6 +48,10 @@ MULTIPART = "multipart/form-data"
 MAX_FIELD_BYTES = 1 << 20
 #: upload bytes buffered on the event loop before a thread hashes and writes them
 FLUSH_BYTES = 1 << 20
+#: an upload this small is hashed, written and sniffed on the event loop (~0.3 ms, into the page
+#: cache): less than the hop to a worker thread and back costs on a busy machine, where each
+#: hop waits for a core
+INLINE_BYTES = 256 << 10
 _UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\]")
 
 
@@ -76,8 +80,8 @@ class _Sink:
     """A temp file in the blob store that hashes and counts what is written to it.
 
     ``write`` (on the event loop, also from the multipart parser's callbacks) only counts and
-    buffers; hashing and writing happen in a thread (``drain``), a MiB at a time, so a large
-    upload never holds the event loop for its hash, its disk writes or its fsync.
+    buffers; hashing and writing happen in a thread (``drain``, ``finish``), a MiB at a time, so
+    a large upload never holds the event loop for its hash or its disk writes.
     """
 
     def __init__(self, blobs: BlobStore, limit: int) -> None:
@@ -97,9 +101,9 @@ class _Sink:
             self._pending.append(bytes(data))
             self._pending_bytes += len(data)
 
-    async def drain(self, force: bool = False) -> None:
-        """Hash and write the buffered bytes in a thread once a MiB is buffered (or ``force``)."""
-        if self._pending_bytes and (force or self._pending_bytes >= FLUSH_BYTES):
+    async def drain(self) -> None:
+        """Hash and write the buffered bytes in a thread once a MiB is buffered."""
+        if self._pending_bytes >= FLUSH_BYTES:
             data = b"".join(self._pending)
             self._pending.clear()
             self._pending_bytes = 0
@@ -109,14 +113,23 @@ class _Sink:
         self.hasher.update(data)
         self.file.write(data)
 
-    async def finish(self) -> None:
-        await self.drain(force=True)
-        await asyncio.to_thread(self._close)
+    async def finish(self) -> str:
+        """The upload's format, once the last bytes are hashed and written and the file closed:
+        on the event loop for an upload of at most ``INLINE_BYTES``, else in one thread hop."""
+        data = b"".join(self._pending)
+        self._pending.clear()
+        self._pending_bytes = 0
+        if self.size <= INLINE_BYTES:
+            return self._finish(data)
+        return await asyncio.to_thread(self._finish, data)
 
-    def _close(self) -> None:
+    def _finish(self, data: bytes) -> str:
+        if data:
+            self._store(data)
         # not fsynced here: the blob store makes an input durable while its job runs
         self.file.flush()
         self.file.close()
+        return _sniff(self.path, self.size)
 
     def discard(self) -> None:
         self._pending.clear()
@@ -152,8 +165,8 @@ async def receive(request: Request, blobs: BlobStore, limit: int) -> Received:
         boundary = params.get(b"boundary")
         if not boundary:
             raise InvalidRequest("multipart body without a boundary")
-        received = await _receive_multipart(request, blobs, limit, boundary)
-    elif media_type in RAW_TYPES or not media_type:
+        return await _receive_multipart(request, blobs, limit, boundary)
+    if media_type in RAW_TYPES or not media_type:
         if length is not None and length.isdigit() and int(length) > limit:
             raise too_large(limit)
         sink = _Sink(blobs, limit)
@@ -161,24 +174,17 @@ async def receive(request: Request, blobs: BlobStore, limit: int) -> Received:
             async for chunk in request.stream():
                 sink.write(chunk)
                 await sink.drain()
-            await sink.finish()
+            mesh_format = await sink.finish()
         except BaseException:
             sink.discard()
             raise
-        received = Received(sink.path, sink.hasher, sink.size, "", None)
-    else:
-        raise UnsupportedFormat(
-            f"Content-Type {media_type!r} is not accepted: send multipart/form-data with a `mesh` file, "
-            "or the file itself as model/gltf-binary, model/gltf+json, application/zip, model/obj, "
-            "model/stl, model/x-ply or application/octet-stream",
-            content_type=media_type,
-        )
-    try:
-        received.format = await asyncio.to_thread(_sniff, received.path, received.size)
-    except BaseException:
-        received.path.unlink(missing_ok=True)
-        raise
-    return received
+        return Received(sink.path, sink.hasher, sink.size, mesh_format, None)
+    raise UnsupportedFormat(
+        f"Content-Type {media_type!r} is not accepted: send multipart/form-data with a `mesh` file, "
+        "or the file itself as model/gltf-binary, model/gltf+json, application/zip, model/obj, "
+        "model/stl, model/x-ply or application/octet-stream",
+        content_type=media_type,
+    )
 
 
 async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, boundary: bytes) -> Received:
@@ -244,6 +250,7 @@ async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, bou
     }
     parser = MultipartParser(boundary, callbacks)  # type: ignore[arg-type]
     total = 0
+    mesh_format = ""
     try:
         async for chunk in request.stream():
             total += len(chunk)
@@ -254,7 +261,7 @@ async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, bou
                 await sink.drain()
         parser.finalize()
         if sink is not None:
-            await sink.finish()
+            mesh_format = await sink.finish()
     except BaseException as exc:
         if sink is not None:
             sink.discard()
@@ -264,7 +271,7 @@ async def _receive_multipart(request: Request, blobs: BlobStore, limit: int, bou
     if sink is None:
         raise InvalidRequest("the multipart body has no `mesh` file part", field="mesh")
     options_text = fields.pop("options", None)
-    return Received(sink.path, sink.hasher, sink.size, "", filename, options_text, fields)
+    return Received(sink.path, sink.hasher, sink.size, mesh_format, filename, options_text, fields)
 
 
 def options_from(query: Mapping[str, str], received: Received) -> dict[str, Any]:

@@ -379,12 +379,16 @@ class JobCore:
         if job is None or job.terminal or timeout <= 0:
             return job
 
-        async def until_terminal() -> None:
-            async for _ in self.subscribe(job_id):
-                pass
+        async def until_terminal() -> Job | None:
+            last = None
+            async for update in self.subscribe(job_id):
+                last = update
+            return last
 
         with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(until_terminal(), timeout)
+            ended = await asyncio.wait_for(until_terminal(), timeout)
+            if ended is not None and ended.terminal:
+                return ended  # the job as it ended, from the subscription: no second read of the state
         return await self.states.read(job_id)
 
     # -- saved patterns -----------------------------------------------------------------

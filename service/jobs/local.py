@@ -1,7 +1,7 @@
 """The embedded backend: the job core (``core``) on SQLite, a blob directory and a process pool.
 
 Its adapters: ``LocalJobStates`` keeps job state in the SQLite store (a running job's progress
-in memory, written at each stage) and hands every change to subscribers on the event loop;
+only in memory) and hands every change to subscribers on the event loop;
 ``PoolRunner`` runs tasks in the pool of worker processes. The pool's reports arrive on its
 dispatcher thread (``LocalBackend.on_*``) and go through the core's transitions like any other
 change. Changes come from request threads and the dispatcher thread; one lock orders them.
@@ -53,7 +53,7 @@ class LocalJobStates:
         self.store = store
         self.metrics = metrics
         self._lock = threading.RLock()
-        #: running jobs as they are now: progress is kept here and written to SQLite at each stage
+        #: running jobs as they are now: their progress is kept here, not written to SQLite
         self._live: dict[str, Job] = {}
         self._listeners: dict[str, set[asyncio.Queue[Job]]] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -83,8 +83,10 @@ class LocalJobStates:
                 return current, False
             if new.status == "running":
                 self._live[job_id] = new
-                if current.status != "running" or current.stage != new.stage:
-                    self.store.save(new)  # a write per progress report would be wasted
+                if current.status != "running":
+                    # the start (its attempt counted) is durable; its progress is not: a restart
+                    # runs the job again from the start, and every read takes ``_live`` first
+                    self.store.save(new)
             else:
                 self.store.save(new, requeue=new.status == "queued")
                 self._live.pop(job_id, None)
@@ -119,7 +121,9 @@ class LocalJobStates:
         if new.terminal and (old is None or not old.terminal):
             self.metrics.jobs_finished.labels(new.status, new.error.code if new.error else "").inc()
         loop = self._loop
-        if loop is not None and not loop.is_closed():
+        # no listener, no wake-up of the loop (a new job has none): one that registers after this
+        # check reads the state afterwards (``listen`` before ``read``), which holds the change
+        if new.id in self._listeners and loop is not None and not loop.is_closed():
             with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
                 loop.call_soon_threadsafe(self._fan_out, new)
 
@@ -249,27 +253,31 @@ class LocalBackend(JobCore):
 
     def on_outcome(self, outcome: TaskOutcome) -> None:
         job_id = outcome.job_id
-        current = self.states.get(job_id)
-        if current is not None and current.status == "running":
-            if isinstance(outcome, TaskSucceeded):
-                for artifact in outcome.artifacts.values():
-                    # a result is a cache entry: verified when served, made again if a crash lost it
-                    self.local_blobs.put_file(Path(artifact.path), artifact.sha256, durable=False)
-                result = outcome.job_result()
-                job, changed = self.states.update(
-                    job_id, lambda j: core.succeeded(j, result) if j.status == "running" else None
-                )
-            else:
-                error = outcome.error
-                job, changed = self.states.update(
-                    job_id, lambda j: core.failed(j, error) if j.status == "running" else None
-                )
-            if changed and job is not None:
-                code = job.error.code if job.error else None
-                detail = job.error.message if job.error else None
-                event(log, f"job {job.status}", job_id=job_id, code=code, detail=detail)
-        shutil.rmtree(self.work_dir / job_id, ignore_errors=True)
         for stage, seconds in outcome.stages.items():
             self.metrics.stage_seconds.labels(stage).observe(seconds)
         if outcome.stages:
             self.metrics.job_seconds.observe(sum(outcome.stages.values()))
+        current = self.states.get(job_id)
+        running = current is not None and current.status == "running"
+        if running and isinstance(outcome, TaskSucceeded):
+            for artifact in outcome.artifacts.values():
+                # a result is a cache entry: verified when served, made again if a crash lost it
+                self.local_blobs.put_file(Path(artifact.path), artifact.sha256, durable=False)
+        shutil.rmtree(self.work_dir / job_id, ignore_errors=True)
+        if not running:
+            return
+
+        def ended(job: Job) -> Job | None:
+            if job.status != "running":
+                return None
+            if isinstance(outcome, TaskSucceeded):
+                return core.succeeded(job, outcome.job_result())
+            return core.failed(job, outcome.error)
+
+        # the job's end is the last thing done here: from it on the event loop answers the job's
+        # waiters, and this thread would only hold the GIL they need
+        job, changed = self.states.update(job_id, ended)
+        if changed and job is not None:
+            code = job.error.code if job.error else None
+            detail = job.error.message if job.error else None
+            event(log, f"job {job.status}", job_id=job_id, code=code, detail=detail)

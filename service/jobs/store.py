@@ -95,8 +95,9 @@ class JobStore:
 
     def get(self, job_id: str) -> Job | None:
         with self._lock:
-            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
-            names = [d[0] for d in self._db.execute("SELECT * FROM jobs LIMIT 0").description]
+            cur = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,))
+            row = cur.fetchone()
+            names = [d[0] for d in cur.description]
         return _job(dict(zip(names, row, strict=True))) if row else None
 
     def save(self, job: Job, *, requeue: bool = False) -> None:

@@ -12,14 +12,12 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import hashlib
-import io
 import json
 import os
 import signal
 import sys
 import time
 import traceback
-import zipfile
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -202,19 +200,14 @@ def run_task(
         out_dir = Path(task.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         artifacts = {"zip": _write(out_dir, "result.zip", zip_bytes)}
-        with zipfile.ZipFile(io.BytesIO(zip_bytes)) as archive:
-            names = set(archive.namelist())
-            manifest_bytes = (
-                archive.read("manifest.json")
-                if "manifest.json" in names
-                else json.dumps(result.manifest, sort_keys=True).encode()
-            )
+        # the zip's own manifest.json bytes (``zip_bytes`` zips ``files``), not read back from the zip
+        manifest_bytes = result.files.get("manifest.json") or json.dumps(result.manifest, sort_keys=True).encode()
         artifacts["manifest"] = _write(out_dir, "manifest.json", manifest_bytes)
         if result.preview_png:
             artifacts["preview"] = _write(out_dir, "preview.png", result.preview_png)
         if result.scene_glb:
             artifacts["scene"] = _write(out_dir, "scene.glb", result.scene_glb)
-        summary = summarize(json.loads(manifest_bytes), len(zip_bytes))
+        summary = summarize(result.manifest, len(zip_bytes))
         return TaskSucceeded(task.job_id, artifacts, summary, progress.finish())
     except passthrough:
         raise

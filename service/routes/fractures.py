@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from email.utils import formatdate
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Request, Response
@@ -20,11 +23,13 @@ from fracture.errors import OptionsError
 
 from ..config import Settings
 from ..deps import BackendDep, MetricsDep, SettingsDep, call, require_api_key
-from ..jobs.core import Upload
+from ..jobs.backend import JobBackend
+from ..jobs.cache import Blob
+from ..jobs.core import Submission, Upload
 from ..jobs.model import Job, job_id_for
 from ..problems import JobProblem, NotFound, NotReady, ServiceUnavailable, problem_dict, problem_responses
 from ..schemas import REF_TEMPLATE, JobResource, job_resource
-from ..uploads import RAW_TYPES, options_from, receive
+from ..uploads import RAW_TYPES, Received, options_from, receive
 
 router = APIRouter(prefix="/v1/fractures", tags=["fractures"], dependencies=[Depends(require_api_key)])
 
@@ -131,16 +136,30 @@ def _check_limits(options: fracture.FractureOptions, settings: Settings) -> None
         check_levels(options, fracture.Limits(max_pieces_total=settings.max_pieces_total))
 
 
+def _submit_job(backend: JobBackend, received: Received, options: fracture.FractureOptions) -> Submission:
+    """The job of a received upload, submitted: its saved patterns resolved (so that the job id
+    covers their content) and its id made. Both steps may do I/O: one worker thread runs them."""
+    options = backend.resolve_patterns(options)
+    canonical = options.canonical_json()
+    job_id = job_id_for(received.hasher, canonical, fracture.ENGINE_VERSION)
+    upload = Upload(received.path, received.hasher.hexdigest(), received.size, received.format, received.filename)
+    return backend.submit(upload, job_id, json.loads(canonical))
+
+
 def _job_response(job: Job, status: int, extra: dict[str, str] | None = None) -> JSONResponse:
     headers = {"Location": f"/v1/fractures/{job.id}", **(extra or {})}
     return JSONResponse(job_resource(job), status_code=status, headers=headers)
 
 
-async def _get_job(backend: BackendDep, job_id: str) -> Job:
-    job = await call(backend, backend.get, job_id) if re.fullmatch(r"[0-9a-f]{64}", job_id) else None
+def _find_job(backend: JobBackend, job_id: str) -> Job:
+    job = backend.get(job_id) if re.fullmatch(r"[0-9a-f]{64}", job_id) else None
     if job is None:
         raise NotFound(f"no fracture job {job_id[:80]!r}")
     return job
+
+
+async def _get_job(backend: BackendDep, job_id: str) -> Job:
+    return await call(backend, _find_job, backend, job_id)
 
 
 @router.post(
@@ -164,12 +183,7 @@ async def submit(
     try:
         options = fracture.parse_options(options_from(request.query_params, received))
         _check_limits(options, settings)
-        # saved patterns named by id: the job id covers their content
-        options = await call(backend, backend.resolve_patterns, options)
-        canonical = options.canonical_json()
-        job_id = job_id_for(received.hasher, canonical, fracture.ENGINE_VERSION)
-        upload = Upload(received.path, received.hasher.hexdigest(), received.size, received.format, received.filename)
-        submission = await call(backend, backend.submit, upload, job_id, json.loads(canonical))
+        submission = await call(backend, _submit_job, backend, received, options)
     except BaseException:
         received.path.unlink(missing_ok=True)
         metrics.submissions.labels("rejected").inc()
@@ -266,6 +280,48 @@ def _etag_matches(header: str | None, etag: str) -> bool:
     return any(tag.strip().removeprefix("W/") == etag.removeprefix("W/") for tag in header.split(","))
 
 
+class BlobFileResponse(FileResponse):
+    """``FileResponse`` (ranges, HEAD, a client that goes away) read a MiB at a time: each read is
+    a hop to a worker thread, and Starlette's 64 KiB made a 1.4 MB zip 23 of them, ~5 ms of its
+    download here; a MiB held per download in flight is the price."""
+
+    chunk_size = 1 << 20
+
+
+#: a plain GET of a file up to this size is read whole, in the hop that finds and verifies it,
+#: and sent as one body: no hops of ``FileResponse``'s own (open, reads, close); most results are
+#: smaller, and 16 downloads in flight hold at most 64 MiB
+WHOLE_READ_BYTES = 4 << 20
+
+
+@dataclass(frozen=True)
+class _StoredArtifact:
+    blob: Blob
+    #: the local file's ``stat`` (``FileResponse`` would make it a hop of its own)
+    stat: os.stat_result | None = None
+    #: the whole file, when asked for and at most ``WHOLE_READ_BYTES``
+    data: bytes | None = None
+
+
+def _stored_artifact(backend: JobBackend, job_id: str, name: str, read_whole: bool) -> _StoredArtifact:
+    """A succeeded job's artifact ``name``: the job read, its blob verified and, for a local file,
+    its ``stat`` and (``read_whole``) its bytes, all in one worker thread."""
+    job = _find_job(backend, job_id)
+    if job.status != "succeeded":
+        retry = {"Retry-After": "1"} if not job.terminal else {}
+        raise NotReady(f"the job is {job.status}; there is no result (yet)", headers=retry, job_status=job.status)
+    blob = backend.artifact(job, name)
+    if blob.path is None:
+        return _StoredArtifact(blob)
+    try:
+        with open(blob.path, "rb") as f:
+            stat = os.fstat(f.fileno())
+            data = f.read() if read_whole and stat.st_size <= WHOLE_READ_BYTES else None
+    except FileNotFoundError:  # evicted since it was verified: answered as a missing blob is
+        return _StoredArtifact(backend.artifact(job, name))
+    return _StoredArtifact(blob, stat, data)
+
+
 async def _artifact(
     request: Request,
     backend: BackendDep,
@@ -275,11 +331,10 @@ async def _artifact(
     media_type: str,
     download_name: str | None = None,
 ) -> Response:
-    job = await _get_job(backend, job_id)
-    if job.status != "succeeded":
-        retry = {"Retry-After": "1"} if not job.terminal else {}
-        raise NotReady(f"the job is {job.status}; there is no result (yet)", headers=retry, job_status=job.status)
-    blob = await call(backend, backend.artifact, job, name)
+    # a range, a HEAD or a revalidation is FileResponse's (or a 304): no need for the bytes here
+    read_whole = request.method == "GET" and not {"range", "if-none-match"} & set(request.headers.keys())
+    stored = await call(backend, _stored_artifact, backend, job_id, name, read_whole)
+    blob = stored.blob
     etag = f'"{blob.sha256}"'
     headers = {"ETag": etag, "Cache-Control": IMMUTABLE}
     if _etag_matches(request.headers.get("if-none-match"), etag):
@@ -288,8 +343,13 @@ async def _artifact(
         metrics.bytes_served.labels(name).inc(blob.size)
     if download_name:
         headers["Content-Disposition"] = f'attachment; filename="{download_name}"'
+    if stored.data is not None and stored.stat is not None:
+        # the headers FileResponse would send, with the body in hand
+        headers["Accept-Ranges"] = "bytes"
+        headers["Last-Modified"] = formatdate(stored.stat.st_mtime, usegmt=True)
+        return Response(stored.data, media_type=media_type, headers=headers)
     if blob.path is not None:  # a HEAD gets FileResponse's headers (Content-Length from the file), no body
-        return FileResponse(blob.path, media_type=media_type, headers=headers)
+        return BlobFileResponse(blob.path, media_type=media_type, headers=headers, stat_result=stored.stat)
     headers["Content-Length"] = str(blob.size)
     return StreamingResponse(blob.iter_bytes(), media_type=media_type, headers=headers)
 

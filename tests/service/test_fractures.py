@@ -112,6 +112,28 @@ def test_result_download_is_an_immutable_attachment_named_by_the_job_id(client: 
     assert manifest.status_code == 200 and "content-disposition" not in manifest.headers
 
 
+def test_a_download_is_the_same_bytes_and_headers_whichever_way_it_is_sent(client: httpx.Client) -> None:
+    """A plain GET is read whole and sent as one body; a revalidation that does not match, a range
+    and a HEAD go through FileResponse: the same file, the same headers."""
+    job = submit(client, box_glb(), {"pieces": 3, "seed": unique_seed()}, wait=30).json()
+    for link in ("result", "manifest", "preview", "scene"):
+        url = job["links"][link]
+        plain = client.get(url)
+        revalidated = client.get(url, headers={"If-None-Match": '"other"'})
+        head = client.head(url)
+        whole_range = client.get(url, headers={"Range": "bytes=0-"})
+        assert plain.status_code == revalidated.status_code == head.status_code == 200, link
+        assert plain.content == revalidated.content == whole_range.content and head.content == b"", link
+        assert whole_range.status_code == 206, link
+        names = ("content-type", "content-length", "etag", "cache-control", "accept-ranges", "last-modified")
+        names += ("content-disposition",) if link == "result" else ()
+        expected = {name: revalidated.headers.get(name) for name in names}
+        assert None not in expected.values(), (link, expected)
+        assert {name: plain.headers.get(name) for name in names} == expected, link
+        assert {name: head.headers.get(name) for name in names} == expected, link
+        assert int(expected["content-length"]) == len(plain.content), link
+
+
 def test_events_stream_progress_then_done(make_server: Callable[..., Server]) -> None:
     """Subscribed before the job starts, the stream reports every engine stage, in order.
 

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from collections.abc import Callable
 
 import httpx
-from service_util import GLB, Server
+from service_util import GLB, Server, submit, unique_seed
+
+import fracture
+from service.uploads import INLINE_BYTES
 
 
 def _slow_ticks(c: httpx.Client, over: str) -> float:
@@ -22,6 +26,21 @@ def _slow_ticks(c: httpx.Client, over: str) -> float:
         values[("fracture_event_loop_lag_seconds_count", None)]
         - values[("fracture_event_loop_lag_seconds_bucket", over)]
     )
+
+
+def test_the_job_id_is_the_content_hash_however_the_upload_was_finished(client: httpx.Client) -> None:
+    """An upload up to ``INLINE_BYTES`` is hashed and written on the event loop, a larger one in a
+    thread: raw or multipart, each job id is sha256(upload, canonical options, engine version)."""
+    for mesh in (b"glTF" + bytes(1000), b"glTF" + bytes(INLINE_BYTES + 1000)):
+        for multipart in (False, True):
+            options = {"pieces": 3, "seed": unique_seed()}
+            r = submit(client, mesh, options, multipart=multipart)
+            assert r.status_code == 202, r.text
+            canonical = fracture.parse_options(options).canonical_json()
+            expected = hashlib.sha256(b"\0".join((mesh, canonical.encode(), fracture.ENGINE_VERSION.encode())))
+            job = r.json()
+            assert job["id"] == expected.hexdigest(), (len(mesh), multipart)
+            assert job["input"]["bytes"] == len(mesh) and job["input"]["format"] == "glb"
 
 
 def test_a_large_upload_does_not_block_the_event_loop(make_server: Callable[..., Server]) -> None:
