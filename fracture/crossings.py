@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .geometry import components, cycle_labels, edge_key, ragged_arange, stable_order
+from .geometry import Corners, bounds, components, corners, cycle_labels, edge_key, ragged_arange, stable_order
 from .model import F64, I64
 
 B = npt.NDArray[np.bool_]
@@ -68,6 +68,9 @@ def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
     m = len(faces)
     if m < 2:
         return np.zeros((0, 2), dtype=np.int64)
+    twin = twins if twins is not None and len(twins) == 3 * m else _twins(faces)
+    if star_shaped(positions, faces, twin):
+        return np.zeros((0, 2), dtype=np.int64)
     cols = np.ascontiguousarray(np.asarray(positions, dtype=np.float64).T)
     lo, hi, centre, normal = _face_geometry(cols, faces)
     size = hi - lo
@@ -75,7 +78,6 @@ def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
     typical = float(np.median(extent))
     if typical <= 0:
         typical = float(extent.max()) or 1.0
-    twin = twins if twins is not None and len(twins) == 3 * m else _twins(faces)
     group, certified = _patches(cols, faces, twin, lo, hi, centre, normal, typical)
     near = _near_other_patches(centre, lo, hi, extent, group, certified, typical)
     a, b = _box_pairs(lo, hi, centre, normal, group, near, typical)
@@ -90,6 +92,78 @@ def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
     if len(pairs) == 0:
         return pairs.reshape(0, 2)
     return np.unique(pairs, axis=0)
+
+
+# -- the whole surface at once: star-shaped about a point ------------------------------------------
+
+#: the ray ``star_shaped`` counts the faces along (any direction with no simple ratio between its
+#: coordinates: a mesh's edges and diagonals line up with simple ones, and a ray along one of them
+#: is likelier to graze an edge)
+_RAY = (0.5698402909980532, 0.7548776662466927, 0.3247179572447460)
+
+
+def star_shaped(positions: F64, faces: I64, twin: I64, corner: Corners | None = None) -> bool:
+    """Whether the closed surface ``faces`` is shown to cross itself nowhere, and to be one body,
+    by being star-shaped about the centre p of its box (a rock, a sphere, any convex solid).
+
+    The certificate: every edge is used once each way (``twin`` has every half edge's twin), and
+    every face is seen from p from its inner side, ``det[a - p, b - p, c - p] > 0``. Projected
+    from p onto a sphere about it, each face then covers its spherical triangle once, with
+    positive orientation, and since the surface is closed the triangles cover every direction
+    (off the projected edges) the same number w of times: its winding number about p. Where
+    w = 1 no direction meets two faces, so no two faces cross (a crossing would put points of
+    both faces on one ray from p, around the crossing), and there is no second body (each closed
+    body winds at least once about p). w is the number of faces one ray from p passes through:
+    the few faces near its line are found from signs per vertex, and the ray's side of their
+    edges is decided with exact predicates (a ray that grazes an edge or a vertex decides nothing).
+
+    ``corner``: the faces' ``geometry.corners`` where the caller has them.
+    """
+    m = len(faces)
+    if m < 4 or len(twin) != 3 * m or int(twin.min()) < 0:
+        return False
+    if len(positions) > 3 * m:  # a part of a larger mesh: work on its own vertices
+        used = np.unique(faces)
+        positions, faces, corner = positions[used], np.searchsorted(used, faces), None
+    if corner is None:
+        corner = corners(positions, faces)
+    lo, hi = bounds(positions)
+    p = 0.5 * (lo + hi)
+    size = float(np.abs(np.concatenate([lo, hi])).max())
+    xa, ya, za, xb, yb, zb, xc, yc, zc = corner
+    # det[a - p, b - p, c - p] as (a - p) · ((b - a) × (c - a)): its rounding stays far below
+    # 1e-12 of the largest coordinate cubed (a few hundred ulps at most)
+    ux, uy, uz = xb - xa, yb - ya, zb - za
+    vx, vy, vz = xc - xa, yc - ya, zc - za
+    det = (xa - p[0]) * (uy * vz - uz * vy)
+    det += (ya - p[1]) * (uz * vx - ux * vz)
+    det += (za - p[2]) * (ux * vy - uy * vx)
+    if not bool((det > 1e-12 * size**3).all()):
+        return False
+    # the faces whose closure may meet the line through p along the ray: per vertex, which side
+    # of two planes through that line it may lie on (with a margin far above the rounding)
+    q = np.array(_RAY)
+    e1 = np.cross(q, (1.0, 0.0, 0.0))
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(q, e1)
+    d = [positions[:, k] - p[k] for k in range(3)]
+    margin = 1e-10 * size
+    code = np.zeros(len(positions), dtype=np.uint8)
+    for bit, e in ((1, e1), (4, e2)):
+        s = d[0] * e[0] + d[1] * e[1] + d[2] * e[2]
+        code |= (s > -margin).astype(np.uint8) * np.uint8(bit)
+        code |= (s < margin).astype(np.uint8) * np.uint8(2 * bit)
+    f = np.ascontiguousarray(faces.T)
+    near = np.flatnonzero((code[f[0]] | code[f[1]] | code[f[2]]) == 15)
+    cols = np.ascontiguousarray(positions.T)
+    tip = p + size * q  # the ray runs from p through this point
+    rays = np.repeat(tip[:, None], len(near), axis=1)
+    centre = np.repeat(p[:, None], len(near), axis=1)
+    a, b, c = (cols[:, f[k][near]] for k in range(3))
+    sides = np.stack([_orient(rays, a, b, centre), _orient(rays, b, c, centre), _orient(rays, c, a, centre)])
+    inside = (sides > 0).all(axis=0)
+    grazed = (sides >= 0).all(axis=0) & ~inside
+    return int(inside.sum()) == 1 and not grazed.any()
 
 
 # -- geometry -------------------------------------------------------------------------------------

@@ -19,11 +19,35 @@ def cross(a: F64, b: F64) -> F64:
     return out
 
 
+def bounds(points: F64) -> tuple[F64, F64]:
+    """(lo, hi): the least and greatest coordinate of (n, 3) ``points`` on each axis, as
+    ``points.min(axis=0)`` and ``points.max(axis=0)`` give them, twenty times faster (a reduction
+    down the rows of an (n, 3) array is not vectorised; one down a column is)."""
+    lo = np.array([points[:, k].min() for k in range(3)])
+    hi = np.array([points[:, k].max() for k in range(3)])
+    return lo, hi
+
+
 def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
     """Signed volume enclosed by a closed triangle mesh."""
+    return corner_volume(corners(positions, faces))
+
+
+Corners = tuple[F64, F64, F64, F64, F64, F64, F64, F64, F64]
+
+
+def corners(positions: F64, faces: npt.NDArray[np.int64]) -> Corners:
+    """The coordinates of every face's corners, as nine (m,) rows: x, y, z of corner 0, then of
+    corners 1 and 2 (gathered once for the several sums a validation takes over them)."""
     x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers
-    a, b, c = faces.T
-    det = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c]) + z[a] * (x[b] * y[c] - y[b] * x[c])
+    a, b, c = np.ascontiguousarray(faces.T)
+    return x[a], y[a], z[a], x[b], y[b], z[b], x[c], y[c], z[c]
+
+
+def corner_volume(c: Corners) -> float:
+    """``volume`` of the faces whose ``corners`` these are."""
+    xa, ya, za, xb, yb, zb, xc, yc, zc = c
+    det = xa * (yb * zc - zb * yc) + ya * (zb * xc - xb * zc) + za * (xb * yc - yb * xc)
     return float(det.sum()) / 6.0
 
 
@@ -35,21 +59,32 @@ def edge_key(a: I64, b: I64, n: int) -> I64:
 def stable_order(key: npt.NDArray[np.integer]) -> tuple[I64, npt.NDArray[np.integer]]:
     """``(order, key[order])`` with ``order = np.argsort(key, kind="stable")``, faster.
 
-    Each key is packed with its index into one int64, so all are distinct and any sort gives the
-    stable order: numpy's SIMD quicksort then does it (a million edge keys: 7 ms, against 100 ms
-    for its stable argsort). Keys too wide to pack fall back to the stable argsort.
+    Each key is packed with its index into one int64 (the index in the low bits), so all are
+    distinct and any sort gives the stable order: numpy's SIMD quicksort then does it (a million
+    edge keys: 13 ms, against 100 ms for its stable argsort), and shifts and masks unpack it (an
+    int64 division costs more than the sort's share per key). Keys too wide to pack fall back to
+    the stable argsort.
     """
     n = len(key)
     if n == 0 or key.dtype.kind not in "iu":
         order = np.argsort(key, kind="stable")
         return order, key[order]
     lo, hi = int(key.min()), int(key.max())
-    if (hi - lo + 1) * n >= 2**63:
+    bits = max(n - 1, 1).bit_length()
+    if (hi - lo + 1) << bits >= 2**63:
         order = np.argsort(key, kind="stable")
         return order, key[order]
-    packed = np.sort((key.astype(np.int64) - lo) * n + np.arange(n, dtype=np.int64))
-    runs = packed // n
-    return packed - runs * n, (runs + lo).astype(key.dtype, copy=False)
+    packed = key.astype(np.int64)
+    if lo:
+        packed = packed - lo
+    packed <<= bits
+    packed |= np.arange(n, dtype=np.int64)
+    packed.sort()
+    order = packed & ((1 << bits) - 1)
+    packed >>= bits
+    if lo:
+        packed += lo
+    return order, packed.astype(key.dtype, copy=False)
 
 
 def ragged_arange(counts: I64) -> I64:
@@ -226,6 +261,67 @@ def components(n: int, a: I64, b: I64) -> tuple[int, I64]:
 def near_pairs(points: F64, radius: float) -> I64:
     """Every pair (i, j), i < j, of ``points`` (n, 3) at most ``radius`` apart, sorted: what
     ``scipy.spatial.cKDTree.query_pairs`` gives, for the tiny radii of a weld.
+
+    The pairs are those of ``_near_pairs_grid``: points binned in cubes of ``_NEAR_CELLS`` ×
+    radius, a point within ``radius`` of a cube's lower face also put in the cube below it, every
+    pair sharing a cube measured. Found here without binning every point: the points are sorted
+    along a generic direction w, and two points at most ``radius`` apart lie at most
+    ``|w|₁ · radius`` apart along it (plus a bound on the rounding of the projections), so only
+    the pairs that close along w are measured, and only the near ones have their cubes compared.
+    At a weld's radius (1e-9 of the mesh) that is a few dozen pairs of a 160k-vertex mesh; where
+    the projections crowd (more than a few candidates per point) the grid does it.
+    """
+    n = len(points)
+    if n < 2 or radius <= 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    proj = x + _NEAR_W[1] * y
+    proj += _NEAR_W[2] * z
+    order = np.argsort(proj)
+    s = proj[order]
+    # |w · d| <= |w|₁ |d|; each projection is off by under 4 ulps of |w|₁ max |coordinate|
+    w1 = 1.0 + _NEAR_W[1] + _NEAR_W[2]
+    reach = w1 * (radius * (1.0 + 1e-9) + 1e-14 * float(max(np.abs(x).max(), np.abs(y).max(), np.abs(z).max())))
+    end = np.searchsorted(s, s + reach, side="right")
+    count = end - np.arange(1, n + 1)
+    total = int(count.sum())
+    if total > 4 * n + 1024:
+        return _near_pairs_grid(points, radius)
+    none = np.zeros((0, 2), dtype=np.int64)
+    if total == 0:
+        return none
+    i = np.repeat(np.arange(n), count)
+    j = i + 1 + ragged_arange(count)
+    pi, pj = order[i], order[j]
+    d = points[pi] - points[pj]
+    close = np.einsum("ij,ij->i", d, d) <= radius * radius
+    pi, pj = pi[close], pj[close]
+    if len(pi) == 0:
+        return none
+    # the grid's cubes of both points, as the grid computes them (``_near_pairs_grid``)
+    size = radius * _NEAR_CELLS
+    lo = np.array([x.min(), y.min(), z.min()])
+    both = np.concatenate([pi, pj])
+    grid = np.floor((points[both] - lo) / size).astype(np.int64)
+    frac = (points[both] - lo) / size - grid
+    low = frac * size <= radius
+    k = len(pi)
+    gi, gj, li, lj = grid[:k], grid[k:], low[:k], low[k:]
+    # a point is in the cubes g - s over the subsets s of its low axes: per axis g, or g - 1 where low
+    shared = np.all((gi == gj) | (li & (gi - 1 == gj)) | (lj & (gj - 1 == gi)), axis=1)
+    a, b = np.minimum(pi, pj)[shared], np.maximum(pi, pj)[shared]
+    key = np.sort(a * n + b)
+    return np.stack([key // n, key % n], axis=1).astype(np.int64)
+
+
+#: the direction ``near_pairs`` sorts along (any with no simple ratio between its coordinates: a
+#: mesh's vertices line up along the axes and the diagonals, which would crowd the projections)
+_NEAR_W = (1.0, 0.7548776662466927, 0.5698402909980532)
+
+
+def _near_pairs_grid(points: F64, radius: float) -> I64:
+    """``near_pairs`` by its definition: every pair (i, j), i < j, of ``points`` (n, 3) at most
+    ``radius`` apart (``|d|² <= radius²`` in floating point) that shares a cube, sorted.
 
     Points are binned in cubes of ``_NEAR_CELLS`` × radius; a point within ``radius`` of a cube's
     face is also put in the cube across it, so every near pair shares a cube; the pairs in each

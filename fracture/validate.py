@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import kernel
+from .crossings import star_shaped
 from .errors import (
     InsideOutError,
     NoMeshError,
@@ -20,7 +21,18 @@ from .errors import (
     TooLargeError,
     ZeroVolumeError,
 )
-from .geometry import components, edge_key, edge_runs, near_pairs, volume
+from .geometry import (
+    bounds,
+    components,
+    connected_labels,
+    corner_volume,
+    corners,
+    edge_key,
+    edge_runs,
+    near_pairs,
+    stable_order,
+    volume,
+)
 from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Asset, Surface
 from .tolerances import TOL
@@ -84,21 +96,26 @@ def to_surface(asset: Asset) -> Surface:
     if not prims or asset.triangle_count == 0:
         raise NoMeshError("the file holds no triangles")
     offsets = np.cumsum([0] + [len(p.positions) for p in prims])
-    positions = np.concatenate([p.positions for p in prims])
-    faces = np.concatenate([p.faces + offsets[i] for i, p in enumerate(prims)])
+    # one primitive (most files): its arrays as they are, not copies (positions are shifted below)
+    if len(prims) == 1:
+        positions, faces = prims[0].positions, prims[0].faces + offsets[0]
+    else:
+        positions = np.concatenate([p.positions for p in prims])
+        faces = np.concatenate([p.faces + offsets[i] for i, p in enumerate(prims)])
     face_material = np.concatenate(
         [np.full(len(p.faces), -1 if p.material is None else p.material, dtype=np.int64) for p in prims]
     )
     has_normals = all(p.normals is not None for p in prims)
     has_uvs = any(p.uvs is not None for p in prims)
     has_colors = any(p.colors is not None for p in prims)
-    uvs = np.concatenate([p.uvs if p.uvs is not None else np.zeros((len(p.positions), 2)) for p in prims])
-    colors = np.concatenate([p.colors if p.colors is not None else np.ones((len(p.positions), 4)) for p in prims])
-    bad = ~np.isfinite(positions).all(axis=1)
-    if bad.any():
+    uvs = _joined([p.uvs for p in prims], [len(p.positions) for p in prims], 0.0, 2)
+    colors = _joined([p.colors for p in prims], [len(p.positions) for p in prims], 1.0, 4)
+    # whole-array tests first (a row-wise reduction of an (n, 3) array is ten times slower)
+    if not np.isfinite(positions).all():
+        bad = ~np.isfinite(positions).all(axis=1)
         raise NonFiniteError(f"{int(bad.sum())} vertex positions are NaN or infinite", count=int(bad.sum()))
-    huge = (np.abs(positions) > MAX_COORDINATE).any(axis=1)
-    if huge.any():
+    if len(positions) and float(np.abs(positions).max()) > MAX_COORDINATE:
+        huge = (np.abs(positions) > MAX_COORDINATE).any(axis=1)
         raise NonFiniteError(
             f"{int(huge.sum())} vertex positions lie beyond ±{MAX_COORDINATE:.0e} (the largest is "
             f"{float(np.abs(positions).max()):.3g}): volumes and distances would overflow; rescale the asset",
@@ -130,6 +147,13 @@ def to_surface(asset: Asset) -> Surface:
     )
 
 
+def _joined(parts: list[F64 | None], counts: list[int], fill: float, width: int) -> F64:
+    """One attribute of every primitive, concatenated (a copy), ``fill`` where a primitive has none."""
+    if len(parts) == 1:
+        return np.full((counts[0], width), fill) if parts[0] is None else parts[0].copy()
+    return np.concatenate([np.full((c, width), fill) if p is None else p for p, c in zip(parts, counts, strict=True)])
+
+
 def local_origin(positions: F64) -> F64:
     """Where the engine puts its origin: the box centre of a mesh that lies farther from the world
     origin than its own size, else the world origin (so most assets' numbers stay as they are).
@@ -137,7 +161,10 @@ def local_origin(positions: F64) -> F64:
     Signed volumes sum products of coordinates, and the kernel's and Qhull's precision is
     relative to the coordinates' size: a unit sphere 1e6 from the origin came out with pieces
     141 times its volume, and a box at 1e9 as one piece of 4e-5 of it."""
-    lo, hi = positions.min(axis=0), positions.max(axis=0)
+    lo, hi = bounds(positions)
+    if np.any((lo == 0) & (hi == 0)):
+        # an axis flat at 0: the centre's zero takes its sign from the reduction's order
+        lo, hi = positions.min(axis=0), positions.max(axis=0)
     centre = 0.5 * (lo + hi)
     if float(np.abs(centre).max()) <= float((hi - lo).max()):
         return np.zeros(3)
@@ -167,14 +194,17 @@ def _exact_classes(positions: F64) -> tuple[I64, I64]:
     h ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
     h ^= bits[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
     order = np.argsort(h)
-    hs, sorted_rows = h[order], bits[order]
-    same_hash = hs[1:] == hs[:-1]
-    if np.any(same_hash & np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)):
+    hs = h[order]
+    new = np.empty(len(order), dtype=bool)
+    new[:1] = True
+    np.not_equal(hs[1:], hs[:-1], out=new[1:])
+    again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
+    if len(again) and np.any(bits[order[again]] != bits[order[again + 1]]):
         return same_position(positions)
-    starts = np.flatnonzero(np.concatenate([[True], ~same_hash]))
+    starts = np.flatnonzero(new)
     first = np.minimum.reduceat(order, starts)
     inverse = np.empty(len(order), dtype=np.int64)
-    inverse[order] = np.cumsum(np.concatenate([[0], ~same_hash])).astype(np.int64)
+    inverse[order] = np.cumsum(new) - 1
     return first.astype(np.int64), inverse
 
 
@@ -183,12 +213,12 @@ def weld_by_position(positions: F64) -> I64:
     n = len(positions)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    scale = float(np.ptp(positions, axis=0).max()) or 1.0
+    lo, hi = bounds(positions)
+    scale = float((hi - lo).max()) or 1.0
     radius = TOL.weld * scale
-    # Exact duplicates first (cheap), then near-duplicates through a k-d tree.
+    # Exact duplicates first (cheap), then near-duplicates (``near_pairs``: almost never any).
     first, inverse = _exact_classes(positions)
     uniq = positions[first]
-    # an unbalanced tree builds in half the time, and the pairs within ``radius`` are the same
     pairs = near_pairs(uniq, radius)
     if len(pairs):
         _, label = components(len(uniq), pairs[:, 0], pairs[:, 1])
@@ -199,69 +229,98 @@ def weld_by_position(positions: F64) -> I64:
 
 
 def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
-    """Area-weighted normals on welded vertices, copied to every seam copy."""
-    tri = positions[welded_faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    # bincount adds in the same order as np.add.at over the three corners did (same bits), 10× faster
-    corner = welded_faces.T.reshape(-1)
-    acc = np.stack(
-        [np.bincount(corner, weights=np.tile(fn[:, c], 3), minlength=len(positions)) for c in range(3)], axis=1
-    )
-    acc = acc[weld]
-    length = np.linalg.norm(acc, axis=1, keepdims=True)
-    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+    """Area-weighted normals on welded vertices, copied to every seam copy.
+
+    Bit for bit what ``np.add.at`` of ``np.cross(b - a, c - a)`` over the three corners and
+    ``np.linalg.norm`` gave: the same products and differences, added per vertex in the same
+    order by bincount, one coordinate (a contiguous row) at a time."""
+    n = len(positions)
+    x, y, z = (np.ascontiguousarray(positions[:, k]) for k in range(3))
+    f0, f1, f2 = np.ascontiguousarray(welded_faces.T)
+    x0, y0, z0 = x[f0], y[f0], z[f0]
+    ux, uy, uz = x[f1] - x0, y[f1] - y0, z[f1] - z0
+    vx, vy, vz = x[f2] - x0, y[f2] - y0, z[f2] - z0
+    corner = np.concatenate([f0, f1, f2])
+    acc = []
+    for c in (uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx):
+        acc.append(np.bincount(corner, weights=np.concatenate([c, c, c]), minlength=n))
+    ax, ay, az = acc
+    length = np.sqrt(ax * ax + ay * ay + az * az)
+    unit = np.zeros((n, 3))
+    fine = length > 0
+    for k, a in enumerate(acc):
+        np.divide(a, length, out=unit[:, k], where=fine)
+    return unit[weld]
 
 
 def topology(positions: F64, welded_faces: I64) -> Topology:
     """Count open, non-manifold and mis-oriented edges, holes and bodies."""
-    f = welded_faces
+    f = np.ascontiguousarray(welded_faces, dtype=np.int64)
     m = len(f)
     n = max(len(positions), int(f.max()) + 1 if m else 0, 1)
-    directed = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
-    keep = directed[:, 0] != directed[:, 1]  # degenerate (collapsed) edges do not count
-    directed = directed[keep]
-    lo, hi = np.minimum(directed[:, 0], directed[:, 1]), np.maximum(directed[:, 0], directed[:, 1])
-    order, run_sorted, starts = edge_runs(edge_key(lo, hi, n))
-    counts = np.diff(np.append(starts, len(order)))
-    inverse = np.empty(len(order), dtype=np.int64)
-    inverse[order] = run_sorted
+    # half edge 3 f + k runs from corner k of face f to corner k + 1
+    tail = f.reshape(-1)
+    head = f[:, [1, 2, 0]].reshape(-1)
+    keep = tail != head  # degenerate (collapsed) edges do not count
+    kept = None if keep.all() else np.flatnonzero(keep)
+    if kept is not None:
+        tail, head = tail[kept], head[kept]
+    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
+    order, keys = stable_order(lo * n + hi)  # edge_key(tail, head, n)
+    e = len(order)
+    new_run = np.empty(e, dtype=bool)
+    new_run[:1] = True
+    np.not_equal(keys[1:], keys[:-1], out=new_run[1:])
+    starts = np.flatnonzero(new_run)
+    counts = np.diff(np.append(starts, e))
     open_runs = order[starts[counts == 1]]
     boundary = np.stack([lo[open_runs], hi[open_runs]], axis=1)
     nonmanifold = int((counts > 2).sum())
     # A closed, consistently wound edge is used once in each direction.
-    forward = (directed[:, 0] < directed[:, 1]).astype(np.int64)
-    fwd_count = np.bincount(inverse, weights=forward, minlength=len(starts))
-    misoriented = int(((counts == 2) & (fwd_count != 1)).sum())
+    forward = (tail < head)[order]
+    two = starts[counts == 2]
+    once_each = forward[two] != forward[two + 1]
+    misoriented = len(two) - int(np.count_nonzero(once_each))
     holes = 0
     if len(boundary):
         nodes, local = np.unique(boundary.ravel(), return_inverse=True)
         local = local.reshape(-1, 2)
-        holes = components(len(nodes), local[:, 0], local[:, 1])[0]
-    bodies = 0
-    if m:
-        face_of_edge = np.repeat(np.arange(m), 3)[keep]
-        same = run_sorted[1:] == run_sorted[:-1]
-        a, b = face_of_edge[order][:-1][same], face_of_edge[order][1:][same]
-        bodies = components(m, a, b)[0]
+        holes = _count_components(len(nodes), local[:, 0], local[:, 1])
     # the twins: runs of two uses in opposite directions (one of them forward), as half-edge ids
     # (before ``keep``)
-    pair = starts[(counts == 2) & (fwd_count == 1)]
+    pair = two[once_each]
     h0, h1 = order[pair], order[pair + 1]
-    if not keep.all():
-        kept = np.flatnonzero(keep)
+    if kept is not None:
         h0, h1 = kept[h0], kept[h1]
     twins = np.full(3 * m, -1, dtype=np.int64)
     twins[h0] = h1
     twins[h1] = h0
+    corner = corners(positions, f)  # for the volume and the certificate
+    bodies = 0
+    if m and len(boundary) == 0 and nonmanifold == 0 and misoriented == 0 and star_shaped(positions, f, twins, corner):
+        bodies = 1  # a closed surface star-shaped about a point is one body (crossings.star_shaped)
+    elif m:
+        face = (order if kept is None else kept[order]) // 3
+        same = ~new_run[1:]
+        bodies = _count_components(m, face[:-1][same], face[1:][same])
     return Topology(
         boundary_edges=len(boundary),
         holes=holes,
         nonmanifold_edges=nonmanifold,
         misoriented_edges=misoriented,
         bodies=bodies,
-        volume=volume(positions, f),
+        volume=corner_volume(corner),
         twins=twins,
     )
+
+
+def _count_components(n: int, a: I64, b: I64) -> int:
+    """How many connected components ``n`` nodes joined by the edges (a[i], b[i]) form (each
+    component's least node is its own label: ``components``' count without numbering them)."""
+    if n == 0:
+        return 0
+    label = connected_labels(n, np.asarray(a, np.int64), np.asarray(b, np.int64))
+    return int(np.count_nonzero(label == np.arange(n)))
 
 
 def check(surface: Surface, limits: Limits) -> Topology:
@@ -290,7 +349,8 @@ def check(surface: Surface, limits: Limits) -> Topology:
             f"mesh winding is inconsistent: {topo.misoriented_edges} edges join faces facing opposite ways" + hint,
             **topo.as_dict(),
         )
-    extent = float(np.ptp(surface.positions, axis=0).max())
+    lo, hi = bounds(surface.positions)
+    extent = float((hi - lo).max())
     if extent <= 0 or abs(topo.volume) <= TOL.zero_volume * extent**3:
         raise ZeroVolumeError("mesh encloses no volume (it is flat or empty)", **topo.as_dict())
     if topo.volume < 0:
