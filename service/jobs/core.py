@@ -375,20 +375,19 @@ class JobCore:
 
     async def wait(self, job_id: str, timeout: float) -> Job | None:
         """The job once it has ended, or as it is after ``timeout`` seconds (on the event loop)."""
-        job = await self.states.read(job_id)
-        if job is None or job.terminal or timeout <= 0:
-            return job
+        if timeout <= 0:
+            return await self.states.read(job_id)
+        last: Job | None = None
 
-        async def until_terminal() -> Job | None:
-            last = None
-            async for update in self.subscribe(job_id):
+        async def until_terminal() -> None:
+            nonlocal last
+            async for update in self.subscribe(job_id):  # the job now, then each change
                 last = update
-            return last
 
         with contextlib.suppress(asyncio.TimeoutError):
-            ended = await asyncio.wait_for(until_terminal(), timeout)
-            if ended is not None and ended.terminal:
-                return ended  # the job as it ended, from the subscription: no second read of the state
+            await asyncio.wait_for(until_terminal(), timeout)
+        if last is not None and last.terminal:
+            return last  # the job as it ended, from the subscription: no second read of the state
         return await self.states.read(job_id)
 
     # -- saved patterns -----------------------------------------------------------------
