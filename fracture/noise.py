@@ -47,6 +47,9 @@ _NOTE_BELOW = 0.75
 #: a crack is subdivided more coarsely than cell / ``detail`` (h) while its flat triangles would
 #: stay within this share of h of its displacement (``_spacings``), up to 4 h (``_STEPS``)
 DEVIATION = 0.125
+#: the displaced faces' quadric edge collapses stop at (this × the tolerance)² (``_simplify_faces``);
+#: a face whose result does not hold tries the next, and keeps its fine mesh after the last
+_QUADRICS = (2.0, 0.5)
 #: the spacings tried, as multiples of h
 _STEPS = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0)
 #: the side of the patch, in mean cell sizes, on which the noise's interpolation error is measured
@@ -167,9 +170,12 @@ def cell_meshes(
     faces = [(fid, f) for fid, f in enumerate(tiling.faces) if f is not None]
     wanted = np.array([noisy and f.b != BOX and fid not in skip for fid, f in faces], dtype=bool)
     spacing = np.full(len(faces), math.inf)
+    h_min = cell_size / noise.detail if noise is not None and noisy else math.inf
+    planes: Planes = {}
     if wanted.any():
         assert noise is not None
-        spacing[wanted] = _spacings(tiling, [faces[k] for k in np.flatnonzero(wanted)], noise, seed, cell_size)
+        planes = _cell_planes(tiling)
+        spacing[wanted] = _spacings(tiling, planes, [faces[k] for k in np.flatnonzero(wanted)], noise, seed, cell_size)
     border = _borders(points, [f.ring for _, f in faces], spacing)
     normals = np.array([f.normal for _, f in faces], dtype=np.float64).reshape(-1, 3)
     todo = np.flatnonzero(wanted)
@@ -205,7 +211,7 @@ def cell_meshes(
     if inner_keys:
         assert noise is not None
         asked = _asked(tiling, pos, inner_keys, noise, seed, cell_size)
-        bound_in, bound_out = _bounds(tiling, {fid: pos[keys] for fid, keys in inner_keys.items()})
+        bound_in, bound_out = _bounds(tiling, {fid: pos[keys] for fid, keys in inner_keys.items()}, planes)
         for fid, keys in inner_keys.items():
             disp[keys] = np.clip(asked[fid], -SAFETY * bound_in[fid], SAFETY * bound_out[fid])
         moving = np.zeros(len(pos), dtype=bool)
@@ -220,6 +226,9 @@ def cell_meshes(
                 "under 30° of slope (so their planar UVs stretch by 15% at most) and from folding where cells "
                 "are thin; a lower frequency allows more displacement. Every piece is still closed"
             )
+        pos, disp, face_tris, inner_keys = _simplify_faces(
+            tiling, planes, pos, disp, face_tris, inner_keys, DEVIATION * h_min
+        )
     moved = pos.copy()
     for fid, keys in inner_keys.items():
         moving_face = tiling.faces[fid]
@@ -250,7 +259,137 @@ def cell_meshes(
     return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
 
-def _spacings(tiling: Tiling, faces: list[tuple[int, Face]], noise: NoiseOptions, seed: int, cell_size: float) -> F64:
+def _simplify_faces(
+    tiling: Tiling,
+    planes: Planes,
+    pos: F64,
+    disp: F64,
+    face_tris: dict[int, I64],
+    inner_keys: dict[int, I64],
+    tol: float,
+) -> tuple[F64, F64, dict[int, I64], dict[int, I64]]:
+    """The displaced faces' meshes simplified where their surface is nearly flat: (flat positions,
+    displacements, face triangles, each face's moving keys), with new keys for the moved vertices.
+
+    Each face's mesh (a disc in its plane's frame, height = displacement) goes through quadric
+    edge collapses (``fast_simplification``) that keep its border points, with the quadrics'
+    threshold at (``_QUADRICS[0]`` × ``tol``)²: on the benchmark's sphere the simplified surface stays
+    within ``tol`` of the fine one at every vertex taken away (tests/engine/test_engine_noise.py
+    holds it within 2 ``tol``). What the argument of this module needs is checked again after:
+    each new vertex is a point of its face moved along the normal, held within its bisector
+    bounds and slope-limited (``_limit_slope``'s passes); a face any of whose new points that
+    moves by more than a quarter of the threshold, or whose mesh is not counter-clockwise in its
+    plane (a height field), keeps its fine mesh.
+    """
+    face_tris = dict(face_tris)
+    inner_keys = dict(inner_keys)
+    todo = sorted(inner_keys)
+    for quadric in _QUADRICS:  # a face that failed tries again with a finer threshold
+        if not todo:
+            break
+        pos, disp, done = _collapse(tiling, planes, pos, disp, face_tris, inner_keys, todo, quadric * tol)
+        for f, (tris, keys) in done.items():
+            face_tris[f], inner_keys[f] = tris, keys
+        todo = [f for f in todo if f not in done]
+    return pos, disp, face_tris, inner_keys
+
+
+def _collapse(
+    tiling: Tiling,
+    planes: Planes,
+    pos: F64,
+    disp: F64,
+    face_tris: dict[int, I64],
+    inner_keys: dict[int, I64],
+    fids: list[int],
+    threshold: float,
+) -> tuple[F64, F64, dict[int, tuple[I64, I64]]]:
+    """One pass of ``_simplify_faces`` over the faces ``fids``: (flat positions and displacements,
+    new vertices appended; per face that holds, its triangles and moving keys)."""
+    import fast_simplification  # noisy cracks only
+
+    n_keys = len(pos)
+    sizes = np.array([len(face_tris[f]) for f in fids], dtype=np.int64)
+    tri_face = np.repeat(np.arange(len(fids)), sizes)
+    # every face a mesh of its own: a border point shared by faces is one vertex per face
+    vertex, local = np.unique(tri_face[:, None] * n_keys + np.vstack([face_tris[f] for f in fids]), return_inverse=True)
+    local = local.reshape(-1, 3)
+    v_face, v_key = vertex // n_keys, vertex % n_keys
+    normals = np.array([tiling.faces[f].normal for f in fids], dtype=np.float64)  # type: ignore[union-attr]
+    ref = np.where(np.abs(normals[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    across = cross(normals, ref)
+    across /= np.linalg.norm(across, axis=1, keepdims=True)
+    up = cross(normals, across)  # (across, up, normal) right-handed: counter-clockwise in 2D is about the normal
+    count = np.bincount(v_face, minlength=len(fids)).astype(np.float64)
+    sums = [np.bincount(v_face, weights=pos[v_key, k], minlength=len(fids)) for k in range(3)]
+    origin = np.asarray(np.stack(sums, axis=1) / count[:, None], dtype=np.float64)
+    rel = pos[v_key] - origin[v_face]
+    frame_xy = np.stack([np.einsum("ij,ij->i", rel, across[v_face]), np.einsum("ij,ij->i", rel, up[v_face])], axis=1)
+    # the quadrics' threshold is 1e-9 in the simplifier's units, where every pass takes what is under it
+    scale = math.sqrt(1e-9) / threshold
+    points = np.column_stack([frame_xy, disp[v_key]]) * scale
+    out_pts, out_tris, collapses = fast_simplification.simplify(
+        points, local, target_count=1, agg=0.0, preserve_border=True, return_collapses=True
+    )
+    gone = np.zeros(len(vertex), dtype=bool)
+    gone[np.asarray(collapses, dtype=np.int64)[:, 1]] = True
+    kept = np.flatnonzero(~gone)  # the simplifier numbers what is left in its input's order
+    moving = np.zeros(n_keys, dtype=bool)
+    for f in fids:
+        moving[inner_keys[f]] = True
+    border = ~moving[v_key]
+    if len(kept) != len(out_pts) or border[gone].any():
+        return pos, disp, {}
+    out_pts = np.asarray(out_pts, dtype=np.float64) / scale
+    tris = kept[np.asarray(out_tris, dtype=np.int64)]
+    # the kept vertices: border points as they were, inner ones as new keys where the simplifier put them
+    inner = kept[~border[kept]]
+    new_key = np.full(len(vertex), -1, dtype=np.int64)
+    new_key[border] = v_key[border]
+    new_key[inner] = n_keys + np.arange(len(inner))
+    xy_new = out_pts[np.searchsorted(kept, inner)]
+    f_in = v_face[inner]
+    flat_new = origin[f_in] + xy_new[:, 0:1] * across[f_in] + xy_new[:, 1:2] * up[f_in]
+    pos = np.vstack([pos, flat_new])
+    disp = np.concatenate([disp, xy_new[:, 2]])
+    face_of = v_face[tris[:, 0]]
+    order = np.argsort(face_of, kind="stable")
+    tris, face_of = tris[order], face_of[order]
+    cuts = np.searchsorted(face_of, np.arange(len(fids) + 1))
+    new_inner = {fids[k]: n_keys + np.flatnonzero(f_in == k) for k in range(len(fids))}
+    keyed = new_key[tris]
+    # a face keeps its fine mesh where the simplified one does not hold: a new point well past its
+    # bisector bounds or slope limit, or a triangle no longer counter-clockwise in the plane (not a
+    # height field)
+    bound_in, bound_out = _bounds(tiling, {f: pos[keys] for f, keys in new_inner.items() if len(keys)}, planes)
+    # where the fine crack sat on its bound or its slope limit, the new surface may overshoot it a
+    # little: held back to it, each new point by no more than a quarter of the threshold, or the
+    # face keeps its fine mesh
+    before = disp[n_keys:].copy()
+    for f, keys in new_inner.items():
+        if len(keys):
+            disp[keys] = np.clip(disp[keys], -SAFETY * bound_in[f], SAFETY * bound_out[f])
+    moving_new = np.zeros(len(pos), dtype=bool)
+    moving_new[n_keys:] = True
+    held = _limit_slope(disp, moving_new, keyed, normals[face_of], pos, MAX_SLOPE, envelope=False)
+    disp[n_keys:] = held[n_keys:]  # the fine meshes' points (fixed here, so zeroed in ``held``) stay
+    change = np.zeros(len(fids))
+    np.maximum.at(change, f_in, np.abs(disp[n_keys:] - before))
+    xy_local = frame_xy.copy()  # per face's own vertex: a shared border point has one per face
+    xy_local[inner] = xy_new[:, :2]
+    a, b, c = xy_local[tris[:, 0]], xy_local[tris[:, 1]], xy_local[tris[:, 2]]
+    twice = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    folded = (change > 0.25 * threshold) | (np.bincount(face_of, weights=twice <= 0, minlength=len(fids)) > 0)
+    return (
+        pos,
+        disp,
+        {f: (keyed[cuts[k] : cuts[k + 1]], new_inner[f]) for k, f in enumerate(fids) if not folded[k]},
+    )
+
+
+def _spacings(
+    tiling: Tiling, planes: Planes, faces: list[tuple[int, Face]], noise: NoiseOptions, seed: int, cell_size: float
+) -> F64:
     """How far apart each face's points are meant to be: the largest of ``_STEPS`` × h (h = cell
     / ``detail``) at which its flat triangles would stay within ``DEVIATION`` × h of its noise.
 
@@ -271,7 +410,7 @@ def _spacings(tiling: Tiling, faces: list[tuple[int, Face]], noise: NoiseOptions
         centres.append(c)
         inradius.append(float(np.abs(off).min(initial=np.inf)))
     where = {fid: centres[k][None] for k, (fid, _) in enumerate(faces)}
-    bound_in, bound_out = _bounds(tiling, where)
+    bound_in, bound_out = _bounds(tiling, where, planes)
     room = np.array(
         [
             min(noise.amplitude * cell_size, SAFETY * float(bound_in[fid][0]), SAFETY * float(bound_out[fid][0]))
@@ -859,11 +998,12 @@ def _asked(
     return out
 
 
-def _bounds(tiling: Tiling, where: dict[int, F64]) -> tuple[dict[int, F64], dict[int, F64]]:
-    """How far each point of a face (``where``: face id -> (k, 3) points on it) may go in (into
-    cell a) and out (along the face's normal) before it reaches the bisector of its face and
-    another face of the cell it moves into."""
-    planes: dict[int, tuple[F64, F64, I64]] = {}
+Planes = dict[int, tuple[F64, F64, I64]]
+
+
+def _cell_planes(tiling: Tiling) -> Planes:
+    """Each cell's planes: (outward normals (p, 3), offsets (p,), face ids (p,)), sorted by face id."""
+    planes: Planes = {}
     for c in tiling.cells:
         fids = sorted(tiling.cells[c])
         ns, offs = [], []
@@ -872,6 +1012,13 @@ def _bounds(tiling: Tiling, where: dict[int, F64]) -> tuple[dict[int, F64], dict
             ns.append(n)
             offs.append(o)
         planes[c] = (np.array(ns).reshape(-1, 3), np.array(offs), np.array(fids, dtype=np.int64))
+    return planes
+
+
+def _bounds(tiling: Tiling, where: dict[int, F64], planes: Planes) -> tuple[dict[int, F64], dict[int, F64]]:
+    """How far each point of a face (``where``: face id -> (k, 3) points on it) may go in (into
+    cell a) and out (along the face's normal) before it reaches the bisector of its face and
+    another face of the cell it moves into (``planes``: ``_cell_planes``)."""
 
     def bound(cell: int, fid: int, outward: F64, x: F64) -> F64:
         """Distance x may move against ``outward`` (into ``cell``) and stay in the face's region."""
@@ -894,7 +1041,9 @@ def _bounds(tiling: Tiling, where: dict[int, F64]) -> tuple[dict[int, F64], dict
     return bound_in, bound_out
 
 
-def _limit_slope(disp: F64, moving: np.ndarray, tris: I64, normals: F64, pos: F64, slope: float) -> F64:
+def _limit_slope(
+    disp: F64, moving: np.ndarray, tris: I64, normals: F64, pos: F64, slope: float, envelope: bool = True
+) -> F64:
     """``disp`` moved towards 0 (never past it) until no triangle's surface rises more than
     ``slope`` over its plane; fixed points (not ``moving``) stay at 0.
 
@@ -903,17 +1052,19 @@ def _limit_slope(disp: F64, moving: np.ndarray, tris: I64, normals: F64, pos: F6
     by its value: one Dijkstra each). That leaves only triangles whose corners differ across a
     short side steeper than their edges: their corners are scaled towards 0 by how much too
     steep they are, pass by pass over the triangles around what changed, until none is (after
-    many passes, the corners of any still too steep are set to 0).
+    many passes, the corners of any still too steep are set to 0). Without ``envelope``, only the
+    passes (for a surface that is within the limit but for a few triangles).
     """
     d = np.where(moving, disp, 0.0)
-    both = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    key = np.sort(np.minimum(both[:, 0], both[:, 1]) * len(d) + np.maximum(both[:, 0], both[:, 1]))
-    key = key[np.r_[True, key[1:] != key[:-1]]]  # each edge once: the sparse graph would add up repeats
-    edges = np.stack([key // len(d), key % len(d)], axis=1)
-    length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
-    d = np.where(d > 0, _envelope(np.maximum(d, 0.0), edges, length, 0.7 * slope), 0.0) - np.where(
-        d < 0, _envelope(np.maximum(-d, 0.0), edges, length, 0.7 * slope), 0.0
-    )
+    if envelope:
+        both = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        key = np.sort(np.minimum(both[:, 0], both[:, 1]) * len(d) + np.maximum(both[:, 0], both[:, 1]))
+        key = key[np.r_[True, key[1:] != key[:-1]]]  # each edge once: the sparse graph would add up repeats
+        edges = np.stack([key // len(d), key % len(d)], axis=1)
+        length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+        d = np.where(d > 0, _envelope(np.maximum(d, 0.0), edges, length, 0.7 * slope), 0.0) - np.where(
+            d < 0, _envelope(np.maximum(-d, 0.0), edges, length, 0.7 * slope), 0.0
+        )
     p0, p1, p2 = pos[tris[:, 0]], pos[tris[:, 1]], pos[tris[:, 2]]
     twice = np.einsum("ij,ij->i", cross(p1 - p0, p2 - p0), normals)  # twice the area, > 0
     ok = twice > 0

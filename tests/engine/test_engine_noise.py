@@ -338,3 +338,106 @@ def test_same_bytes_across_processes() -> None:
     )
     digests.add(hashlib.sha256(here.zip_bytes()).hexdigest())
     assert len(digests) == 1, digests
+
+
+def _captured_cells(name: str, seed: int, pieces: int, amplitude: float, detail: int) -> tuple:
+    """The arguments the job handed ``noise.cell_meshes`` (tiling, noise, seed, cell size, flat faces)."""
+    import fracture.sites as sites_mod
+
+    seen: list[tuple] = []
+    real = sites_mod.cell_meshes
+
+    def spy(*a: object, **k: object) -> object:
+        seen.append(a)
+        return real(*a, **k)  # type: ignore[arg-type]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sites_mod, "cell_meshes", spy)
+        run(
+            generated(name).glb,
+            pieces=pieces,
+            seed=seed,
+            output=FAST_OUTPUT,
+            min_piece_volume=0,
+            noise={"amplitude": amplitude, "detail": detail},
+        )
+    assert seen
+    return seen[0]
+
+
+def _heights(mesh: object, fid: int, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A crack's mesh as a height field: (2D points in the crack's plane, heights, triangles)."""
+    tris = mesh.face_tris[fid]  # type: ignore[attr-defined]
+    used, local = np.unique(tris, return_inverse=True)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, ref)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    flat = mesh.flat[used]  # type: ignore[attr-defined]
+    xy = np.stack([flat @ e1, flat @ e2], axis=1)
+    height = (mesh.moved[used] - flat) @ normal  # type: ignore[attr-defined]
+    return xy, height, local.reshape(-1, 3)
+
+
+def _interpolate(xy: np.ndarray, height: np.ndarray, tris: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The height field's value at the points ``at`` (NaN where no triangle holds one)."""
+    a, b, c = xy[tris[:, 0]], xy[tris[:, 1]], xy[tris[:, 2]]
+    d1, d2 = (b - a)[None], (c - a)[None]
+    r = at[:, None, :] - a[None]
+    den = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+    w1 = (r[..., 0] * d2[..., 1] - r[..., 1] * d2[..., 0]) / den
+    w2 = (d1[..., 0] * r[..., 1] - d1[..., 1] * r[..., 0]) / den
+    inside = (w1 >= -1e-9) & (w2 >= -1e-9) & (1 - w1 - w2 >= -1e-9)
+    value = height[tris[:, 0]][None] * (1 - w1 - w2) + height[tris[:, 1]][None] * w1 + height[tris[:, 2]][None] * w2
+    pick = np.argmax(inside, axis=1)
+    out = value[np.arange(len(at)), pick]
+    return np.where(inside.any(axis=1), out, np.nan)
+
+
+@settings(max_examples=4, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    amplitude=st.floats(0.03, 0.3),
+    pieces=st.integers(3, 8),
+    name=st.sampled_from(["cube", "sphere"]),
+)
+def test_simplified_cracks_stay_near_the_fine_ones(seed: int, amplitude: float, pieces: int, name: str) -> None:
+    """The displaced cracks are simplified (``noise._simplify_faces``): every crack keeps its border
+    points, stays a counter-clockwise height field over its plane, has fewer triangles, and lies
+    within 2 × ``DEVIATION`` × cell / detail of the same crack unsimplified (at every fine vertex),
+    and no triangle of it rises more than 30° over its plane."""
+    from fracture import noise
+
+    detail = 12
+    tiling, opts, job_seed, cell_size, flat = _captured_cells(name, seed, pieces, amplitude, detail)
+    coarse = noise.cell_meshes(tiling, opts, job_seed, cell_size, flat)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(noise, "_simplify_faces", lambda tiling, planes, *rest: rest[:4])
+        fine = noise.cell_meshes(tiling, opts, job_seed, cell_size, flat)
+    tol = noise.DEVIATION * cell_size / detail
+    displaced = [f for f, d in fine.face_dmax.items() if d > 0]
+    assert displaced
+    assert sum(len(coarse.face_tris[f]) for f in displaced) < sum(len(fine.face_tris[f]) for f in displaced)
+    worst = 0.0
+    for fid in displaced:
+        normal = np.asarray(tiling.faces[fid].normal)
+        fxy, fz, ftri = _heights(fine, fid, normal)
+        cxy, cz, ctri = _heights(coarse, fid, normal)
+        # the border (the fine mesh's open edges) is all there, where it was
+        edges = np.sort(np.concatenate([ftri[:, [0, 1]], ftri[:, [1, 2]], ftri[:, [2, 0]]]), axis=1)
+        uniq, count = np.unique(edges, axis=0, return_counts=True)
+        border = np.unique(uniq[count == 1])
+        kept = {tuple(p) for p in np.round(cxy, 12).tolist()}
+        assert all(tuple(p) in kept for p in np.round(fxy[border], 12).tolist()), fid
+        a, b, c = cxy[ctri[:, 0]], cxy[ctri[:, 1]], cxy[ctri[:, 2]]
+        twice = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        assert (twice > 0).all(), fid
+        dz1, dz2 = cz[ctri[:, 1]] - cz[ctri[:, 0]], cz[ctri[:, 2]] - cz[ctri[:, 0]]
+        e1, e2 = b - a, c - a
+        gx = (dz1 * e2[:, 1] - dz2 * e1[:, 1]) / twice
+        gy = (dz2 * e1[:, 0] - dz1 * e2[:, 0]) / twice
+        assert np.hypot(gx, gy).max() <= noise.MAX_SLOPE * (1 + 1e-6), fid
+        near = _interpolate(cxy, cz, ctri, fxy)
+        assert not np.isnan(near).any(), fid
+        worst = max(worst, float(np.abs(near - fz).max()))
+    assert worst <= 2 * tol, (worst, tol)
