@@ -15,6 +15,10 @@ Why the pieces stay exact (closed, no overlap, volumes summing to the input's):
   dist_G = 0 for a neighbouring G: the displacement is 0 there and cracks join watertight
   where three or more cells meet.
 - Both cells use the same vertices (opposite windings), so the noisy cells still tile space.
+- A face is meshed only as finely as its noise needs (``_spacings``, at most ``detail`` per cell)
+  and simplified where it is nearly flat (``_simplify_faces``): its border points all stay, its
+  other points are still points of F moved along n within the bound above, and its mesh is a
+  counter-clockwise height field over F, which is all this argument uses.
 
 The displacement is fractal gradient noise (``octaves`` octaves of Perlin's improved noise,
 seeded from the job's seed), ``amplitude`` × the mean cell size at its peaks, clamped as above,
@@ -1019,23 +1023,38 @@ def _bounds(tiling: Tiling, where: dict[int, F64], planes: Planes) -> tuple[dict
     """How far each point of a face (``where``: face id -> (k, 3) points on it) may go in (into
     cell a) and out (along the face's normal) before it reaches the bisector of its face and
     another face of the cell it moves into (``planes``: ``_cell_planes``)."""
-
-    def bound(cell: int, fid: int, outward: F64, x: F64) -> F64:
-        """Distance x may move against ``outward`` (into ``cell``) and stay in the face's region."""
-        ns, offs, fids = planes[cell]
-        cos = ns @ outward
-        keep = (fids != fid) & (cos < 1.0 - 1e-9)  # coplanar planes (a brick's other top) do not bound it
-        dist = offs[keep][None, :] - x @ ns[keep].T
-        return np.asarray(np.maximum(dist / (1.0 - cos[keep])[None, :], 0.0).min(axis=1, initial=np.inf))
-
-    bound_in: dict[int, F64] = {}
-    bound_out: dict[int, F64] = {}
+    # every (face, side) asks its points' distance into one cell: grouped by cell, one product each
+    asks: dict[int, list[tuple[int, int, F64, F64]]] = {}
     for fid, x in where.items():
         f = tiling.faces[fid]
         assert f is not None
-        bound_in[fid] = bound(f.a, fid, f.normal, x)
+        asks.setdefault(f.a, []).append((fid, 0, f.normal, x))
         if f.shared:
-            bound_out[fid] = bound(f.b, fid, -f.normal, x)
+            asks.setdefault(f.b, []).append((fid, 1, -f.normal, x))
+    got: dict[tuple[int, int], F64] = {}
+    for cell, rows in asks.items():
+        ns, offs, fids = planes[cell]
+        x = np.vstack([r[3] for r in rows])
+        owner = np.repeat(np.array([r[0] for r in rows], dtype=np.int64), [len(r[3]) for r in rows])
+        outward = np.repeat(np.array([r[2] for r in rows]).reshape(-1, 3), [len(r[3]) for r in rows], axis=0)
+        cos = outward @ ns.T
+        # coplanar planes (a brick's other top) do not bound it, nor does its own
+        keep = (fids[None, :] != owner[:, None]) & (cos < 1.0 - 1e-9)
+        dist = offs[None, :] - x @ ns.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(keep, np.maximum(dist / (1.0 - cos), 0.0), np.inf).min(axis=1, initial=np.inf)
+        at = 0
+        for fid, side, _, pts in rows:
+            got[(fid, side)] = np.asarray(room[at : at + len(pts)], dtype=np.float64)
+            at += len(pts)
+    bound_in: dict[int, F64] = {}
+    bound_out: dict[int, F64] = {}
+    for fid in where:
+        f = tiling.faces[fid]
+        assert f is not None
+        bound_in[fid] = got[(fid, 0)]
+        if f.shared:
+            bound_out[fid] = got[(fid, 1)]
         else:  # a gap's face: out by at most a quarter of the gap, so it stays in its own unshrunk cell
             bound_out[fid] = np.minimum(bound_in[fid], f.gap / (4 * SAFETY))
     return bound_in, bound_out

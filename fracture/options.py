@@ -228,8 +228,8 @@ class NoiseOptions(_Strict):
         default=16,
         ge=2,
         le=64,
-        description="finest subdivisions of a crack per mean cell size; coarser (to 4x) where its flat triangles "
-        "stay within 1/8 of that spacing of its noise",
+        description="finest subdivisions of a crack per mean cell size; coarser where the crack's surface stays "
+        "within 1/8 of that spacing of its noise",
     )
 
 

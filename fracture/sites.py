@@ -312,21 +312,29 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     if not fids:
         return set()
     centres_a = np.array(centres)
-    near = tree.query_ball_point(centres_a, np.array(radii))
+    radii_a = np.array(radii)
+    # how many triangles each face comes near (counts only: the lists of hits cost more than the rest)
+    counts = np.asarray(tree.query_ball_point(centres_a, radii_a, return_length=True))
     flat: set[int] = set()
-    clear = [k for k, hits in enumerate(near) if not hits]
+    clear = np.flatnonzero(counts == 0).tolist()
     if clear:
         outside = ~inside(centres_a[clear])
         flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
-    # faces in the plane of a triangle they come near: the pairs with parallel normals first
-    counts = np.array([len(h) for h in near])
-    pair_face = np.repeat(np.arange(len(near)), counts)
-    pair_tri = np.concatenate([np.asarray(h, dtype=np.int64) for h in near]) if counts.sum() else np.zeros(0, int)
+    # faces in the plane of a triangle they come near: the pairs with parallel normals first (a
+    # tree of the faces' normals and their opposites finds the few triangles that may be parallel)
     normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
-    parallel = np.abs(np.einsum("pj,pj->p", tri_normal[pair_tri], normals[pair_face])) > 1.0 - 1e-9
-    for k, t in zip(pair_face[parallel].tolist(), pair_tri[parallel].tolist(), strict=True):
-        if fids[k] in flat:
+    directions = cKDTree(np.vstack([normals, -normals]))
+    some = np.flatnonzero(np.asarray(directions.query_ball_point(tri_normal, 1e-4, return_length=True)))
+    pairs: set[tuple[int, int]] = set()
+    for t, hits in zip(some.tolist(), directions.query_ball_point(tri_normal[some], 1e-4), strict=True):
+        pairs.update((k % len(fids), t) for k in hits)
+    for k in sorted({k for k, _ in pairs}):
+        if counts[k] == 0:
             continue
-        if np.abs((rings[k] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
-            flat.add(fids[k])
+        near = set(tree.query_ball_point(centres_a[k], radii_a[k]))
+        for t in sorted(t for kk, t in pairs if kk == k and t in near):
+            if abs(float(tri_normal[t] @ normals[k])) <= 1.0 - 1e-9 or fids[k] in flat:
+                continue
+            if np.abs((rings[k] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
+                flat.add(fids[k])
     return flat
