@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .geometry import Corners, bounds, components, corners, cycle_labels, edge_key, ragged_arange, stable_order
+from .geometry import bounds, components, cycle_labels, edge_key, face_blocks, ragged_arange, stable_order
 from .model import F64, I64
 
 B = npt.NDArray[np.bool_]
@@ -102,7 +102,7 @@ def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
 _RAY = (0.5698402909980532, 0.7548776662466927, 0.3247179572447460)
 
 
-def star_shaped(positions: F64, faces: I64, twin: I64, corner: Corners | None = None) -> bool:
+def star_shaped(positions: F64, faces: I64, twin: I64) -> bool:
     """Whether the closed surface ``faces`` is shown to cross itself nowhere, and to be one body,
     by being star-shaped about the centre p of its box (a rock, a sphere, any convex solid).
 
@@ -116,51 +116,50 @@ def star_shaped(positions: F64, faces: I64, twin: I64, corner: Corners | None = 
     body winds at least once about p). w is the number of faces one ray from p passes through:
     the few faces near its line are found from signs per vertex, and the ray's side of their
     edges is decided with exact predicates (a ray that grazes an edge or a vertex decides nothing).
-
-    ``corner``: the faces' ``geometry.corners`` where the caller has them.
     """
     m = len(faces)
     if m < 4 or len(twin) != 3 * m or int(twin.min()) < 0:
         return False
     if len(positions) > 3 * m:  # a part of a larger mesh: work on its own vertices
         used = np.unique(faces)
-        positions, faces, corner = positions[used], np.searchsorted(used, faces), None
-    if corner is None:
-        corner = corners(positions, faces)
+        positions, faces = positions[used], np.searchsorted(used, faces)
     lo, hi = bounds(positions)
     p = 0.5 * (lo + hi)
     size = float(np.abs(np.concatenate([lo, hi])).max())
-    xa, ya, za, xb, yb, zb, xc, yc, zc = corner
-    # det[a - p, b - p, c - p] as (a - p) · ((b - a) × (c - a)): its rounding stays far below
-    # 1e-12 of the largest coordinate cubed (a few hundred ulps at most)
-    ux, uy, uz = xb - xa, yb - ya, zb - za
-    vx, vy, vz = xc - xa, yc - ya, zc - za
-    det = (xa - p[0]) * (uy * vz - uz * vy)
-    det += (ya - p[1]) * (uz * vx - ux * vz)
-    det += (za - p[2]) * (ux * vy - uy * vx)
-    if not bool((det > 1e-12 * size**3).all()):
-        return False
+    # det[a - p, b - p, c - p] as (a - p) · ((b - a) × (c - a)) from the corners less p: its
+    # rounding stays under 2,000 ulps of the largest coordinate cubed, far below this
+    least = 1e-11 * size**3
+    x, y, z = (positions[:, k] - p[k] for k in range(3))
+    for _, _, (a, b, c) in face_blocks(faces):
+        xa, ya, za = x[a], y[a], z[a]
+        ux, uy, uz = x[b] - xa, y[b] - ya, z[b] - za
+        vx, vy, vz = x[c] - xa, y[c] - ya, z[c] - za
+        det = xa * (uy * vz - uz * vy)
+        det += ya * (uz * vx - ux * vz)
+        det += za * (ux * vy - uy * vx)
+        if not bool((det > least).all()):
+            return False
     # the faces whose closure may meet the line through p along the ray: per vertex, which side
     # of two planes through that line it may lie on (with a margin far above the rounding)
     q = np.array(_RAY)
     e1 = np.cross(q, (1.0, 0.0, 0.0))
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(q, e1)
-    d = [positions[:, k] - p[k] for k in range(3)]
     margin = 1e-10 * size
     code = np.zeros(len(positions), dtype=np.uint8)
     for bit, e in ((1, e1), (4, e2)):
-        s = d[0] * e[0] + d[1] * e[1] + d[2] * e[2]
+        s = x * e[0] + y * e[1] + z * e[2]
         code |= (s > -margin).astype(np.uint8) * np.uint8(bit)
         code |= (s < margin).astype(np.uint8) * np.uint8(2 * bit)
-    f = np.ascontiguousarray(faces.T)
-    near = np.flatnonzero((code[f[0]] | code[f[1]] | code[f[2]]) == 15)
+    near = np.concatenate(
+        [first + np.flatnonzero((code[a] | code[b] | code[c]) == 15) for first, _, (a, b, c) in face_blocks(faces)]
+    )
     cols = np.ascontiguousarray(positions.T)
     tip = p + size * q  # the ray runs from p through this point
     rays = np.repeat(tip[:, None], len(near), axis=1)
     centre = np.repeat(p[:, None], len(near), axis=1)
-    a, b, c = (cols[:, f[k][near]] for k in range(3))
-    sides = np.stack([_orient(rays, a, b, centre), _orient(rays, b, c, centre), _orient(rays, c, a, centre)])
+    pa, pb, pc = (cols[:, faces[near, k]] for k in range(3))
+    sides = np.stack([_orient(rays, pa, pb, centre), _orient(rays, pb, pc, centre), _orient(rays, pc, pa, centre)])
     inside = (sides > 0).all(axis=0)
     grazed = (sides >= 0).all(axis=0) & ~inside
     return int(inside.sum()) == 1 and not grazed.any()

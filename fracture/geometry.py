@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,25 +31,27 @@ def bounds(points: F64) -> tuple[F64, F64]:
 
 def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
     """Signed volume enclosed by a closed triangle mesh."""
-    return corner_volume(corners(positions, faces))
-
-
-Corners = tuple[F64, F64, F64, F64, F64, F64, F64, F64, F64]
-
-
-def corners(positions: F64, faces: npt.NDArray[np.int64]) -> Corners:
-    """The coordinates of every face's corners, as nine (m,) rows: x, y, z of corner 0, then of
-    corners 1 and 2 (gathered once for the several sums a validation takes over them)."""
     x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers
-    a, b, c = np.ascontiguousarray(faces.T)
-    return x[a], y[a], z[a], x[b], y[b], z[b], x[c], y[c], z[c]
-
-
-def corner_volume(c: Corners) -> float:
-    """``volume`` of the faces whose ``corners`` these are."""
-    xa, ya, za, xb, yb, zb, xc, yc, zc = c
-    det = xa * (yb * zc - zb * yc) + ya * (zb * xc - xb * zc) + za * (xb * yc - yb * xc)
+    det = np.empty(len(faces))
+    for first, last, (a, b, c) in face_blocks(faces):
+        det[first:last] = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c])
+        det[first:last] += z[a] * (x[b] * y[c] - y[b] * x[c])
     return float(det.sum()) / 6.0
+
+
+#: faces per block of a per-face sum: a block's gathered corners and temporaries stay in cache,
+#: and whole-mesh temporaries are not allocated (at 320k faces each is 2.6 MB of fresh pages)
+FACE_BLOCK = 1 << 13
+
+
+def face_blocks(faces: npt.NDArray[np.int64]) -> Iterator[tuple[int, int, tuple[I64, I64, I64]]]:
+    """(first, last, (a, b, c)): the faces first..last-1 in blocks of ``FACE_BLOCK``, with their
+    corners' indices."""
+    m = len(faces)
+    for first in range(0, m, FACE_BLOCK):
+        last = min(first + FACE_BLOCK, m)
+        block = faces[first:last]
+        yield first, last, (block[:, 0], block[:, 1], block[:, 2])
 
 
 def edge_key(a: I64, b: I64, n: int) -> I64:
@@ -56,14 +59,15 @@ def edge_key(a: I64, b: I64, n: int) -> I64:
     return np.minimum(a, b) * n + np.maximum(a, b)
 
 
-def stable_order(key: npt.NDArray[np.integer]) -> tuple[I64, npt.NDArray[np.integer]]:
+def stable_order(key: npt.NDArray[np.integer], *, consume: bool = False) -> tuple[I64, npt.NDArray[np.integer]]:
     """``(order, key[order])`` with ``order = np.argsort(key, kind="stable")``, faster.
 
     Each key is packed with its index into one int64 (the index in the low bits), so all are
     distinct and any sort gives the stable order: numpy's SIMD quicksort then does it (a million
     edge keys: 13 ms, against 100 ms for its stable argsort), and shifts and masks unpack it (an
     int64 division costs more than the sort's share per key). Keys too wide to pack fall back to
-    the stable argsort.
+    the stable argsort. ``consume``: an int64 ``key`` the caller no longer needs is packed and
+    sorted in place (each 8 MB array less is some 2,000 page faults fewer).
     """
     n = len(key)
     if n == 0 or key.dtype.kind not in "iu":
@@ -74,11 +78,11 @@ def stable_order(key: npt.NDArray[np.integer]) -> tuple[I64, npt.NDArray[np.inte
     if (hi - lo + 1) << bits >= 2**63:
         order = np.argsort(key, kind="stable")
         return order, key[order]
-    packed = key.astype(np.int64)
+    packed = key if consume and key.dtype == np.int64 else key.astype(np.int64)
     if lo:
-        packed = packed - lo
+        packed -= lo
     packed <<= bits
-    packed |= np.arange(n, dtype=np.int64)
+    np.bitwise_or(packed, np.arange(n, dtype=np.int32 if n < 2**31 else np.int64), out=packed)
     packed.sort()
     order = packed & ((1 << bits) - 1)
     packed >>= bits
@@ -265,53 +269,74 @@ def near_pairs(points: F64, radius: float) -> I64:
     The pairs are those of ``_near_pairs_grid``: points binned in cubes of ``_NEAR_CELLS`` ×
     radius, a point within ``radius`` of a cube's lower face also put in the cube below it, every
     pair sharing a cube measured. Found here without binning every point: the points are sorted
-    along a generic direction w, and two points at most ``radius`` apart lie at most
-    ``|w|₁ · radius`` apart along it (plus a bound on the rounding of the projections), so only
-    the pairs that close along w are measured, and only the near ones have their cubes compared.
-    At a weld's radius (1e-9 of the mesh) that is a few dozen pairs of a 160k-vertex mesh; where
-    the projections crowd (more than a few candidates per point) the grid does it.
+    along a generic direction w (``projection``), and ``near_in_order`` measures only the pairs
+    that close along it.
     """
     n = len(points)
     if n < 2 or radius <= 0:
         return np.zeros((0, 2), dtype=np.int64)
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    proj = x + _NEAR_W[1] * y
-    proj += _NEAR_W[2] * z
+    lo, hi = bounds(points)
+    proj = projection(points)
     order = np.argsort(proj)
-    s = proj[order]
+    slots = near_in_order(points, order, proj[order], radius, lo, hi)
+    if slots is None:
+        return _near_pairs_grid(points, radius)
+    a, b = order[slots[:, 0]], order[slots[:, 1]]
+    key = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
+    return np.stack([key // n, key % n], axis=1).astype(np.int64)
+
+
+def projection(points: F64) -> F64:
+    """Each of (n, 3) ``points`` along ``_NEAR_W`` (the sort key of ``near_in_order``)."""
+    proj = points[:, 0] + _NEAR_W[1] * points[:, 1]
+    proj += _NEAR_W[2] * points[:, 2]
+    return proj
+
+
+def near_in_order(points: F64, order: I64, s: F64, radius: float, lo: F64, hi: F64) -> I64 | None:
+    """``near_pairs`` of the points ``points[order]``, whose ``projection`` is ``s`` (ascending), as
+    (k, 2) positions i < j in that order; ``lo``, ``hi``: the points' ``bounds``. None where the
+    projections crowd (more than a few candidates per point): ``_near_pairs_grid`` is then faster.
+
+    Two points at most ``radius`` apart lie at most ``|w|₁ · radius`` apart along w (plus a bound
+    on the rounding of the projections), so only the pairs that close along w are measured, and
+    the near ones keep the pairs that share one of the grid's cubes, computed as the grid does.
+    At a weld's radius (1e-9 of the mesh) that is a few dozen pairs of a 160k-vertex mesh.
+    """
+    k = len(s)
+    none = np.zeros((0, 2), dtype=np.int64)
+    if k < 2:
+        return none
     # |w · d| <= |w|₁ |d|; each projection is off by under 4 ulps of |w|₁ max |coordinate|
     w1 = 1.0 + _NEAR_W[1] + _NEAR_W[2]
-    reach = w1 * (radius * (1.0 + 1e-9) + 1e-14 * float(max(np.abs(x).max(), np.abs(y).max(), np.abs(z).max())))
+    biggest = float(max(np.abs(lo).max(), np.abs(hi).max()))
+    reach = w1 * (radius * (1.0 + 1e-9) + 1e-14 * biggest)
     end = np.searchsorted(s, s + reach, side="right")
-    count = end - np.arange(1, n + 1)
+    count = end - np.arange(1, k + 1)
     total = int(count.sum())
-    if total > 4 * n + 1024:
-        return _near_pairs_grid(points, radius)
-    none = np.zeros((0, 2), dtype=np.int64)
+    if total > 4 * k + 1024:
+        return None
     if total == 0:
         return none
-    i = np.repeat(np.arange(n), count)
+    i = np.repeat(np.arange(k), count)
     j = i + 1 + ragged_arange(count)
     pi, pj = order[i], order[j]
     d = points[pi] - points[pj]
     close = np.einsum("ij,ij->i", d, d) <= radius * radius
-    pi, pj = pi[close], pj[close]
-    if len(pi) == 0:
+    i, j, pi, pj = i[close], j[close], pi[close], pj[close]
+    if len(i) == 0:
         return none
     # the grid's cubes of both points, as the grid computes them (``_near_pairs_grid``)
     size = radius * _NEAR_CELLS
-    lo = np.array([x.min(), y.min(), z.min()])
     both = np.concatenate([pi, pj])
     grid = np.floor((points[both] - lo) / size).astype(np.int64)
     frac = (points[both] - lo) / size - grid
     low = frac * size <= radius
-    k = len(pi)
-    gi, gj, li, lj = grid[:k], grid[k:], low[:k], low[k:]
+    c = len(pi)
+    gi, gj, li, lj = grid[:c], grid[c:], low[:c], low[c:]
     # a point is in the cubes g - s over the subsets s of its low axes: per axis g, or g - 1 where low
     shared = np.all((gi == gj) | (li & (gi - 1 == gj)) | (lj & (gj - 1 == gi)), axis=1)
-    a, b = np.minimum(pi, pj)[shared], np.maximum(pi, pj)[shared]
-    key = np.sort(a * n + b)
-    return np.stack([key // n, key % n], axis=1).astype(np.int64)
+    return np.stack([i[shared], j[shared]], axis=1).astype(np.int64)
 
 
 #: the direction ``near_pairs`` sorts along (any with no simple ratio between its coordinates: a

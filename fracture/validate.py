@@ -25,11 +25,12 @@ from .geometry import (
     bounds,
     components,
     connected_labels,
-    corner_volume,
-    corners,
     edge_key,
     edge_runs,
+    face_blocks,
+    near_in_order,
     near_pairs,
+    projection,
     stable_order,
     volume,
 )
@@ -128,7 +129,7 @@ def to_surface(asset: Asset) -> Surface:
     if has_normals:
         normals = np.concatenate([p.normals for p in prims if p.normals is not None])
     else:
-        normals = vertex_normals(positions, weld[faces], weld)
+        normals = vertex_normals(positions, weld[faces.T].T, weld)  # (corners, faces) in memory: no transposed copy
     return Surface(
         positions=positions,
         faces=faces,
@@ -209,19 +210,39 @@ def _exact_classes(positions: F64) -> tuple[I64, I64]:
 
 
 def weld_by_position(positions: F64) -> I64:
-    """For each vertex, the lowest index of the vertices at (almost) the same position."""
+    """For each vertex, the lowest index of the vertices at (almost) the same position.
+
+    One sort of the positions along a generic direction (``geometry.projection``) gives both:
+    bit-equal positions are runs of equal projections, and near ones (within the weld's radius)
+    are found among the classes in that order (``geometry.near_in_order``: almost never any).
+    Where two different positions project alike, or the projections crowd, the classes come from
+    ``_exact_classes`` and the pairs from ``near_pairs`` instead (the same weld)."""
     n = len(positions)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     lo, hi = bounds(positions)
     scale = float((hi - lo).max()) or 1.0
     radius = TOL.weld * scale
-    # Exact duplicates first (cheap), then near-duplicates (``near_pairs``: almost never any).
-    first, inverse = _exact_classes(positions)
-    uniq = positions[first]
-    pairs = near_pairs(uniq, radius)
+    proj = projection(positions)
+    order = np.argsort(proj)
+    s = proj[order]
+    new = np.empty(n, dtype=bool)
+    new[:1] = True
+    np.not_equal(s[1:], s[:-1], out=new[1:])
+    again = np.flatnonzero(~new[1:])  # sorted positions i + 1 projected as i: they must be equal
+    pairs: I64 | None = None
+    if len(again) == 0 or bool((positions[order[again]] == positions[order[again + 1]]).all()):
+        starts = np.flatnonzero(new)
+        first = np.minimum.reduceat(order, starts)
+        inverse = np.empty(n, dtype=np.int64)
+        inverse[order] = np.cumsum(new) - 1
+        pairs = near_in_order(positions, first, s[starts], radius, lo, hi)
+    else:
+        first, inverse = _exact_classes(positions)
+    if pairs is None:
+        pairs = near_pairs(positions[first], radius)
     if len(pairs):
-        _, label = components(len(uniq), pairs[:, 0], pairs[:, 1])
+        _, label = components(len(first), pairs[:, 0], pairs[:, 1])
         rep_of_label = np.full(label.max() + 1, n, dtype=np.int64)
         np.minimum.at(rep_of_label, label, first)
         return rep_of_label[label[inverse]]
@@ -232,18 +253,25 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     """Area-weighted normals on welded vertices, copied to every seam copy.
 
     Bit for bit what ``np.add.at`` of ``np.cross(b - a, c - a)`` over the three corners and
-    ``np.linalg.norm`` gave: the same products and differences, added per vertex in the same
-    order by bincount, one coordinate (a contiguous row) at a time."""
-    n = len(positions)
+    ``np.linalg.norm`` gave: the same products and differences (in blocks of faces), added per
+    vertex in the same order by bincount, one coordinate at a time."""
+    n, m = len(positions), len(welded_faces)
     x, y, z = (np.ascontiguousarray(positions[:, k]) for k in range(3))
-    f0, f1, f2 = np.ascontiguousarray(welded_faces.T)
-    x0, y0, z0 = x[f0], y[f0], z[f0]
-    ux, uy, uz = x[f1] - x0, y[f1] - y0, z[f1] - z0
-    vx, vy, vz = x[f2] - x0, y[f2] - y0, z[f2] - z0
-    corner = np.concatenate([f0, f1, f2])
+    cross = np.empty((3, m))
+    for first, last, (a, b, c) in face_blocks(welded_faces):
+        xa, ya, za = x[a], y[a], z[a]
+        ux, uy, uz = x[b] - xa, y[b] - ya, z[b] - za
+        vx, vy, vz = x[c] - xa, y[c] - ya, z[c] - za
+        np.subtract(uy * vz, uz * vy, out=cross[0, first:last])
+        np.subtract(uz * vx, ux * vz, out=cross[1, first:last])
+        np.subtract(ux * vy, uy * vx, out=cross[2, first:last])
+    corner = np.ascontiguousarray(welded_faces.T).reshape(-1)  # corner 0 of every face, then 1, then 2
+    weights = np.empty(3 * m)
     acc = []
-    for c in (uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx):
-        acc.append(np.bincount(corner, weights=np.concatenate([c, c, c]), minlength=n))
+    for k in range(3):
+        weights[:m] = weights[m : 2 * m] = weights[2 * m :] = cross[k]
+        acc.append(np.bincount(corner, weights=weights, minlength=n))
+    del cross, weights, corner
     ax, ay, az = acc
     length = np.sqrt(ax * ax + ay * ay + az * az)
     unit = np.zeros((n, 3))
@@ -254,32 +282,45 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
 
 
 def topology(positions: F64, welded_faces: I64) -> Topology:
-    """Count open, non-manifold and mis-oriented edges, holes and bodies."""
-    f = np.ascontiguousarray(welded_faces, dtype=np.int64)
+    """Count open, non-manifold and mis-oriented edges, holes and bodies.
+
+    One sort of the half edges' edge keys gives them all, and the twins. The half-edge arrays are
+    dropped as soon as the key is made (at 320k faces each is 8 MB of fresh pages)."""
+    f = np.asarray(welded_faces, dtype=np.int64)
     m = len(f)
     n = max(len(positions), int(f.max()) + 1 if m else 0, 1)
     # half edge 3 f + k runs from corner k of face f to corner k + 1
-    tail = f.reshape(-1)
-    head = f[:, [1, 2, 0]].reshape(-1)
+    tail = np.ascontiguousarray(f).reshape(-1)
+    head = np.empty_like(tail)
+    head.reshape(-1, 3)[:, :2] = f[:, 1:]
+    head.reshape(-1, 3)[:, 2] = f[:, 0]
     keep = tail != head  # degenerate (collapsed) edges do not count
     kept = None if keep.all() else np.flatnonzero(keep)
+    del keep
     if kept is not None:
         tail, head = tail[kept], head[kept]
-    lo, hi = np.minimum(tail, head), np.maximum(tail, head)
-    order, keys = stable_order(lo * n + hi)  # edge_key(tail, head, n)
+    forward = tail < head
+    key = np.minimum(tail, head)
+    key *= n
+    key += np.maximum(tail, head)  # edge_key(tail, head, n)
+    del tail, head
+    order, keys = stable_order(key, consume=True)
+    del key
     e = len(order)
     new_run = np.empty(e, dtype=bool)
     new_run[:1] = True
     np.not_equal(keys[1:], keys[:-1], out=new_run[1:])
     starts = np.flatnonzero(new_run)
     counts = np.diff(np.append(starts, e))
-    open_runs = order[starts[counts == 1]]
-    boundary = np.stack([lo[open_runs], hi[open_runs]], axis=1)
+    open_keys = keys[starts[counts == 1]]
+    del keys
+    boundary = np.stack([open_keys // n, open_keys % n], axis=1)
     nonmanifold = int((counts > 2).sum())
     # A closed, consistently wound edge is used once in each direction.
-    forward = (tail < head)[order]
+    forward = forward[order]
     two = starts[counts == 2]
     once_each = forward[two] != forward[two + 1]
+    del forward
     misoriented = len(two) - int(np.count_nonzero(once_each))
     holes = 0
     if len(boundary):
@@ -295,9 +336,9 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     twins = np.full(3 * m, -1, dtype=np.int64)
     twins[h0] = h1
     twins[h1] = h0
-    corner = corners(positions, f)  # for the volume and the certificate
+    del h0, h1, pair
     bodies = 0
-    if m and len(boundary) == 0 and nonmanifold == 0 and misoriented == 0 and star_shaped(positions, f, twins, corner):
+    if m and len(boundary) == 0 and nonmanifold == 0 and misoriented == 0 and star_shaped(positions, f, twins):
         bodies = 1  # a closed surface star-shaped about a point is one body (crossings.star_shaped)
     elif m:
         face = (order if kept is None else kept[order]) // 3
@@ -309,7 +350,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         nonmanifold_edges=nonmanifold,
         misoriented_edges=misoriented,
         bodies=bodies,
-        volume=corner_volume(corner),
+        volume=volume(positions, f),
         twins=twins,
     )
 
