@@ -105,6 +105,8 @@ class LocalBlobStore:
         self._lock = threading.Lock()
         self._lru: OrderedDict[str, int] = OrderedDict()
         self._verified: dict[str, tuple[tuple[int, int, int, int], float]] = {}
+        #: blobs this process put as durable (their fsync done or queued)
+        self._durable: set[str] = set()
         self.total_bytes = 0
         self.evictions = 0
         self.corruptions = 0
@@ -144,14 +146,28 @@ class LocalBlobStore:
 
     def put_file(self, path: Path, sha256: str, durable: bool = True) -> Blob:
         """Move ``path`` (hashing to ``sha256``) into the cache; ``durable``: it and its name are
-        fsynced soon, in the background (an input; a result can be made again)."""
+        fsynced soon, in the background (an input; a result can be made again).
+
+        A blob already there, verified intact moments ago and (if asked) made durable, is kept
+        and ``path`` dropped: the same mesh submitted again with other options is the common
+        case, and a rename over an existing file is ~0.5 ms here (ext4 writes the new file's
+        data out before such a rename), plus a second fsync of the same bytes.
+        """
         target = self.path_of(sha256)
         size = path.stat().st_size
+        if self._holds_intact(sha256, target, durable):
+            path.unlink()
+            with self._lock:
+                if sha256 in self._lru:
+                    self._lru.move_to_end(sha256)
+            return Blob(sha256, size, target)
         target.parent.mkdir(exist_ok=True)
         os.replace(path, target)
         if durable:
             self._syncer.submit(_make_durable, target)
         with self._lock:
+            if durable:
+                self._durable.add(sha256)
             if sha256 in self._lru:
                 self.total_bytes -= self._lru[sha256]
             self._lru[sha256] = size
@@ -160,6 +176,24 @@ class LocalBlobStore:
             self._verified[sha256] = (self._stat_key(target), time.monotonic())
         self._evict()
         return Blob(sha256, size, target)
+
+    def _holds_intact(self, sha256: str, target: Path, durable: bool) -> bool:
+        """Whether ``target`` is the blob as verified within ``VERIFY_TTL_S`` (unchanged since),
+        and, for ``durable``, put by this process with its fsync requested."""
+        try:
+            key = self._stat_key(target)
+        except FileNotFoundError:
+            return False
+        with self._lock:
+            memo = self._verified.get(sha256)
+            if durable and sha256 not in self._durable:
+                return False
+            return (
+                sha256 in self._lru
+                and memo is not None
+                and memo[0] == key
+                and time.monotonic() - memo[1] < VERIFY_TTL_S
+            )
 
     def put_bytes(self, data: bytes) -> Blob:
         sha = hashlib.sha256(data).hexdigest()
@@ -221,6 +255,7 @@ class LocalBlobStore:
         if size is not None:
             self.total_bytes -= size
         self._verified.pop(sha256, None)
+        self._durable.discard(sha256)
 
     def _evict(self) -> None:
         if self.total_bytes <= self.max_bytes:

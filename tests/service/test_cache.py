@@ -91,3 +91,24 @@ def test_cache_is_bounded_with_lru_eviction(make_server: object) -> None:
         assert r2.json()["status"] == "succeeded"
         r = c.get(first["links"]["result"])
     assert r.status_code == 200 and r.headers["etag"] == first["result"]["etag"]
+
+
+def test_the_same_mesh_again_keeps_its_stored_input_unless_it_was_damaged(server: Server, client: httpx.Client) -> None:
+    """An input blob verified moments ago is kept (no rename over it, no second fsync); one whose
+    file changed since is replaced by the upload's bytes."""
+    mesh = box_glb(1.0 + unique_seed() / 1000)
+    path = blob_path(server, hashlib.sha256(mesh).hexdigest())
+
+    def fracture_with_a_new_seed() -> None:
+        r = submit(client, mesh, {"pieces": 3, "seed": unique_seed()}, wait=30)
+        assert r.json()["status"] == "succeeded", r.text
+
+    fracture_with_a_new_seed()
+    kept = path.stat().st_ino
+    fracture_with_a_new_seed()
+    assert path.stat().st_ino == kept and path.read_bytes() == mesh
+    damaged = bytearray(mesh)
+    damaged[-1] ^= 0xFF
+    path.write_bytes(bytes(damaged))
+    fracture_with_a_new_seed()
+    assert path.read_bytes() == mesh and path.stat().st_ino != kept
