@@ -51,6 +51,9 @@ _NOTE_BELOW = 0.75
 #: a crack is subdivided more coarsely than cell / ``detail`` (h) while its flat triangles would
 #: stay within this share of h of its displacement (``_spacings``), up to 4 h (``_STEPS``)
 DEVIATION = 0.125
+#: a crack's border is cut this many times coarser than its inside: the displacement is 0 along
+#: it, so its points only set where the triangles next to it meet it (and are kept by every face)
+_BORDER = 2.0
 #: the displaced faces' quadric edge collapses stop at (this × the tolerance)² (``_simplify_faces``);
 #: a face whose result does not hold tries the next, and keeps its fine mesh after the last
 _QUADRICS = (2.0, 0.5)
@@ -483,8 +486,9 @@ class _Borders:
 
 
 def _borders(points: F64, rings: list[list[int]], spacing: F64) -> _Borders:
-    """The faces' borders: an edge of a face is cut into pieces at most the face's ``spacing``
-    long (infinite: left whole), and so it is for every face that holds it (the finest wins)."""
+    """The faces' borders: an edge of a face is cut into pieces at most ``_BORDER`` × the face's
+    ``spacing`` long (infinite: left whole), and so it is for every face that holds it (the
+    finest wins)."""
     nv = len(points)
     ring_len = np.array([len(r) for r in rings], dtype=np.int64)
     ring_v = np.concatenate([np.asarray(r, dtype=np.int64) for r in rings]) if rings else np.zeros(0, np.int64)
@@ -495,7 +499,7 @@ def _borders(points: F64, rings: list[list[int]], spacing: F64) -> _Borders:
     v = ring_v[ring_start[face_of] + (local + 1) % np.maximum(ring_len[face_of], 1)]
     length = np.linalg.norm(points[v] - points[u], axis=1)
     with np.errstate(divide="ignore"):  # an unmeshed face's spacing is infinite
-        need = np.maximum(1.0, np.ceil(length / spacing[face_of])).astype(np.int64)
+        need = np.maximum(1.0, np.ceil(length / (_BORDER * spacing[face_of]))).astype(np.int64)
     edge_keys, edge_of = np.unique(np.minimum(u, v) * nv + np.maximum(u, v), return_inverse=True)
     edge_of = edge_of.reshape(-1)
     n_edge = np.ones(len(edge_keys), dtype=np.int64)
