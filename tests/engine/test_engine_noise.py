@@ -294,11 +294,13 @@ def test_large_amplitude_is_clamped_and_noted() -> None:
     check_volume_sum(unz, ref)
 
 
-def test_noisy_gap_keeps_pieces_apart() -> None:
-    """With a gap, each piece's faces move on their own and never reach the middle of the gap."""
+@pytest.mark.parametrize("amplitude", [0.3, 0.05])
+def test_noisy_gap_keeps_pieces_apart(amplitude: float) -> None:
+    """With a gap, each piece's faces move on their own and never reach the middle of the gap (at
+    0.3 the cracks keep their fine meshes, at 0.05 they are simplified: ``noise._simplify_faces``)."""
     ref = reference("sphere")
     gap = 0.04
-    result, unz = run(ref.source, pieces=8, seed=2, gap=gap, output=FAST_OUTPUT, noise={"amplitude": 0.3})
+    result, unz = run(ref.source, pieces=8, seed=2, gap=gap, output=FAST_OUTPUT, noise={"amplitude": amplitude})
     fr = result.fracture
     assert fr is not None and any(c.noisy for c in fr.cells)
     check_closed_pieces(unz)
