@@ -70,8 +70,11 @@ def test_schemathesis_finds_no_server_error_and_no_schema_mismatch(server: Serve
         "10",
         "--seed",
         "1",
+        # one thread: with two, hypothesis parses lambdas' sources (ast.parse) in both at once, and
+        # CPython 3.11 then fails now and then with "SystemError: AST constructor recursion depth
+        # mismatch" in the tool itself, every check passed (the faster the service, the oftener)
         "--workers",
-        "2",
+        "1",
         "--no-color",
         "--request-timeout",
         "30",
