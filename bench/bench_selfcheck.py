@@ -1,11 +1,15 @@
-"""What the self-crossing check costs: its time as a fraction of a 320k-triangle × 100-piece job,
-both measured in this run (the machine is shared and noisy: only the ratios mean anything).
+"""What validation and the self-crossing check cost: their times as fractions of a 320k-triangle ×
+100-piece job, all measured in this run (the machine is shared and noisy: only the ratios mean
+anything; CPU times, which a neighbour's load disturbs less, are given beside the wall times).
 
 Usage: python bench/bench_selfcheck.py [--reps N]
 
-Also timed, on the same mesh: the geometry kernel's way to notice a self-crossing solid (build it,
-unite it with itself, compare the union's volume with the divergence-theorem volume), and the
-check on the Khronos assets that cross themselves (when ../shared/assets/khronos exists).
+The validate stage (issue 13: at most 0.2 s at 320k) in its parts: ``to_surface`` (the weld by
+position and the vertex normals), ``check`` (the topology) and ``resolve_crossings`` (the check,
+which the sphere passes by the star-shaped certificate; also timed without it, through its
+patches). Also timed, on the same mesh: the geometry kernel's way to notice a self-crossing solid
+(build it, unite it with itself, compare the union's volume with the divergence-theorem volume),
+and the check on the Khronos assets that cross themselves (when ../shared/assets/khronos exists).
 """
 
 from __future__ import annotations
@@ -26,10 +30,12 @@ import manifold3d as m3d  # noqa: E402
 import trimesh  # noqa: E402
 
 import fracture  # noqa: E402
+from fracture import crossings  # noqa: E402
 from fracture.crossings import crossing_pairs  # noqa: E402
 from fracture.geometry import volume  # noqa: E402
 from fracture.pipeline import load_asset, validate_surface  # noqa: E402
-from fracture.validate import Limits, topology  # noqa: E402
+from fracture.selfcrossing import resolve_crossings  # noqa: E402
+from fracture.validate import Limits, check, to_surface, topology  # noqa: E402
 
 KHRONOS = REPO.parent / "shared" / "assets" / "khronos"
 CROSSING_ASSETS = ["Duck.glb", "SheenChair/SheenChair.gltf", "BrainStem.glb", "DamagedHelmet.glb"]
@@ -37,12 +43,32 @@ CROSSING_ASSETS = ["Duck.glb", "SheenChair/SheenChair.gltf", "BrainStem.glb", "D
 
 def timed(fn: Callable[[], object], reps: int) -> float:
     """Median wall time of ``fn`` over ``reps`` runs."""
-    times = []
+    return timed_both(fn, reps)[0]
+
+
+def timed_both(fn: Callable[[], object], reps: int) -> tuple[float, float]:
+    """Median wall and CPU time of ``fn`` over ``reps`` runs."""
+    wall, cpu = [], []
     for _ in range(reps):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def without_certificate(fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` with ``crossings.star_shaped`` saying no: the check goes through its patches."""
+
+    def run() -> object:
+        keep = crossings.star_shaped
+        crossings.star_shaped = lambda *_: False  # type: ignore[assignment]
+        try:
+            return fn()
+        finally:
+            crossings.star_shaped = keep  # type: ignore[assignment]
+
+    return run
 
 
 def kernel_check(positions: np.ndarray, faces: np.ndarray) -> bool:
@@ -62,20 +88,36 @@ def main() -> None:
     args = parser.parse_args()
 
     sphere = trimesh.creation.icosphere(subdivisions=7)  # 327,680 triangles
-    surface = validate_surface(load_asset(sphere, Limits()), False, Limits())
+    glb = bytes(sphere.export(file_type="glb"))  # as bench_engine.py hands it to a job
+    asset = load_asset(glb, Limits())
+    surface = validate_surface(asset, False, Limits())
     welded = surface.welded_faces()
     options = {"pieces": 100, "seed": 0}
-    job = timed(lambda: fracture.fracture(sphere, options), args.reps)
-    check = timed(lambda: crossing_pairs(surface.positions, welded), args.reps)
-    # as the pipeline runs it: the half-edge twins come from the topology's edge sort (its
-    # own cost there is the few lines that read the twins off the sorted runs)
+    job = timed(lambda: fracture.fracture(glb, options), args.reps)
+    checked = check(surface, Limits())
+    stages = {
+        "to_surface (weld, normals)": lambda: to_surface(asset),
+        "check (topology)": lambda: check(surface, Limits()),
+        "resolve_crossings (the check)": lambda: resolve_crossings(surface, bodies=checked.bodies, twins=checked.twins),
+        "validate_surface (all of it)": lambda: validate_surface(asset, False, Limits()),
+    }
+    print(f"sphere GLB, {len(welded):,} triangles, {options['pieces']} pieces (medians of {args.reps})")
+    print(f"  whole job (fracture.fracture, check included) {job:8.3f} s")
+    print("  the validate stage:                              wall       CPU")
+    for name, fn in stages.items():
+        wall, cpu = timed_both(fn, args.reps)
+        print(f"    {name:44s} {wall:8.3f} s {cpu:8.3f} s  = {wall / job:6.1%} of the job")
+    check_alone = timed(lambda: crossing_pairs(surface.positions, welded), args.reps)
+    # as the pipeline runs it: the half-edge twins come from the topology's edge sort
     twins = topology(surface.positions, welded).twins
     in_job = timed(lambda: crossing_pairs(surface.positions, welded, twins), args.reps)
+    patches = timed(without_certificate(lambda: crossing_pairs(surface.positions, welded, twins)), args.reps)
     kernel = timed(lambda: kernel_check(surface.positions[surface.weld], welded), 1)
-    print(f"sphere, {len(welded):,} triangles, {options['pieces']} pieces (medians of {args.reps})")
-    print(f"  whole job (fracture.fracture, check included) {job:8.3f} s")
-    print(f"  self-crossing check (crossings.crossing_pairs)  {check:8.3f} s  = {check / job:6.1%} of the job")
+    print(
+        f"  self-crossing check (crossings.crossing_pairs)  {check_alone:8.3f} s  = {check_alone / job:6.1%} of the job"
+    )
     print(f"  the same given the topology's twins (the job's)  {in_job:8.3f} s  = {in_job / job:6.1%} of the job")
+    print(f"  ... without the star-shaped certificate (patches) {patches:7.3f} s  = {patches / job:6.1%} of the job")
     print(f"  kernel: solid ∪ solid vs its volume (one run)   {kernel:8.3f} s  = {kernel / job:6.1%} of the job")
     if KHRONOS.is_dir():
         print("Khronos assets that cross themselves (after repair), the check alone:")

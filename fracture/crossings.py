@@ -6,6 +6,11 @@ share no vertex and of which an edge of one passes through the other (touching a
 contact do not count), with exact predicates, in about the time it takes to sort the mesh's
 edges: most of the mesh is shown not to cross itself without looking at pairs at all.
 
+A closed surface star-shaped about the centre of its box (a sphere, a rock, any convex solid)
+is certified whole first, in one pass over its faces (``star_shaped``): every face seen from
+that point from inside, and one face on a ray from it. The rest of this docstring is for the
+surfaces that are not.
+
 Why most pairs need no test (the *certified patches*). Take a set S of triangles, all facing
 the same side of a direction d (n · d > 0 for each face normal n), whose interior edges each
 join two of its faces wound opposite ways. Project S along d onto a plane. Each triangle

@@ -338,7 +338,8 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     twins[h1] = h0
     del h0, h1, pair
     bodies = 0
-    if m and len(boundary) == 0 and nonmanifold == 0 and misoriented == 0 and star_shaped(positions, f, twins):
+    closed = len(boundary) == 0 and nonmanifold == 0 and misoriented == 0
+    if m >= _STAR_BODIES and closed and star_shaped(positions, f, twins):
         bodies = 1  # a closed surface star-shaped about a point is one body (crossings.star_shaped)
     elif m:
         face = (order if kept is None else kept[order]) // 3
@@ -353,6 +354,11 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         volume=volume(positions, f),
         twins=twins,
     )
+
+
+#: faces from which the topology tries the star-shaped certificate for its body count (fewer
+#: are counted faster than certified: a piece, a body being repaired)
+_STAR_BODIES = 2048
 
 
 def _count_components(n: int, a: I64, b: I64) -> int:

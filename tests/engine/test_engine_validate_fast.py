@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from test_engine_crossings import brute_force_pairs
 
 from fracture.crossings import crossing_pairs, star_shaped
-from fracture.geometry import _near_pairs_grid, components, near_pairs, volume
+from fracture.geometry import _near_pairs_grid, components, near_pairs, stable_order, volume
 from fracture.tolerances import TOL
 from fracture.validate import same_position, topology, vertex_normals, weld_by_position
 
@@ -101,17 +101,20 @@ def reference_normals(positions: np.ndarray, welded_faces: np.ndarray, weld: np.
 # -- generated meshes -----------------------------------------------------------------------------
 
 
-def _surface(kind: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _surface(kind: int, rng: np.random.Generator, big: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A generated surface; ``big``: spheres past ``validate._STAR_BODIES`` faces, where the
+    topology counts bodies by the star-shaped certificate."""
     if kind == 0:  # a sphere, smooth or bumpy (star-shaped or folded)
-        s = trimesh.creation.icosphere(int(rng.integers(1, 4)))
+        s = trimesh.creation.icosphere(4 if big else int(rng.integers(1, 4)))
         noise = rng.choice([0.0, 0.01, 0.05, 0.3])
         return s.vertices * (1 + rng.normal(0, noise, (len(s.vertices), 1))), s.faces
     if kind == 1:  # a torus (not star-shaped about its centre)
         t = trimesh.creation.torus(1, 0.3, 24, 12)
         return t.vertices * rng.uniform(0.5, 2, 3), t.faces
     if kind == 2:  # two spheres about one point, nested or crossing: winding 2 there
-        a = trimesh.creation.icosphere(2)
-        b = trimesh.creation.icosphere(2, radius=rng.uniform(0.5, 1.5)).apply_translation(rng.uniform(-0.3, 0.3, 3))
+        a = trimesh.creation.icosphere(4 if big else 2)
+        b = trimesh.creation.icosphere(3 if big else 2, radius=rng.uniform(0.5, 1.5))
+        b.apply_translation(rng.uniform(-0.3, 0.3, 3))
         mesh = trimesh.util.concatenate([a, b])
         return mesh.vertices, mesh.faces
     if kind == 3:  # a box and boxes, touching and overlapping (exactly equal coordinates)
@@ -121,7 +124,7 @@ def _surface(kind: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
         mesh = trimesh.util.concatenate(parts)
         return mesh.vertices, mesh.faces
     # a sphere with vertices pulled through the far side
-    s = trimesh.creation.icosphere(2)
+    s = trimesh.creation.icosphere(4 if big else 2)
     v = s.vertices.copy()
     v[rng.integers(0, len(v), 2)] *= -1.5
     return v, s.faces
@@ -144,11 +147,16 @@ def _damaged(positions: np.ndarray, faces: np.ndarray, rng: np.random.Generator,
     return f
 
 
-@settings(max_examples=80, deadline=None, derandomize=True, database=None)
-@given(kind=st.integers(0, 4), seed=st.integers(0, 2**31), how=st.integers(0, 15))
-def test_topology_is_the_reference_topology(kind: int, seed: int, how: int) -> None:
+@settings(max_examples=100, deadline=None, derandomize=True, database=None)
+@given(
+    kind=st.integers(0, 4),
+    seed=st.integers(0, 2**31),
+    how=st.just(0) | st.integers(0, 15),  # undamaged half the time: closed, where the certificate counts
+    big=st.booleans(),
+)
+def test_topology_is_the_reference_topology(kind: int, seed: int, how: int, big: bool) -> None:
     rng = np.random.default_rng(seed)
-    positions, faces = _surface(kind, rng)
+    positions, faces = _surface(kind, rng, big)
     positions = np.asarray(positions, dtype=np.float64)
     f = _damaged(positions, faces, rng, how)
     got = topology(positions, f)
@@ -258,3 +266,13 @@ def test_the_certificate_says_yes_to_a_sphere_and_no_where_the_surface_winds_twi
     poked = v.copy()
     poked[0] *= -1.5
     assert not star_shaped(poked, f, topology(poked, f).twins)
+
+
+@settings(max_examples=100, deadline=None, derandomize=True, database=None)
+@given(n=st.integers(0, 3000), top=st.sampled_from([1, 5, 2**20, 2**40]), seed=st.integers(0, 2**31))
+def test_stable_order_in_place_is_the_stable_argsort(n: int, top: int, seed: int) -> None:
+    """``consume=True`` packs and sorts the key in its own buffer: the same order and keys."""
+    key = np.random.default_rng(seed).integers(-top, top, n)
+    want = np.argsort(key, kind="stable")
+    order, keys = stable_order(key.copy(), consume=True)
+    assert np.array_equal(order, want) and np.array_equal(keys, key[want])
