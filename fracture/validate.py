@@ -97,7 +97,7 @@ def to_surface(asset: Asset) -> Surface:
     if not prims or asset.triangle_count == 0:
         raise NoMeshError("the file holds no triangles")
     offsets = np.cumsum([0] + [len(p.positions) for p in prims])
-    # one primitive (most files): its arrays as they are, not copies (positions are shifted below)
+    # one primitive (most files): no concatenated copies (its positions are shifted into new ones below)
     if len(prims) == 1:
         positions, faces = prims[0].positions, prims[0].faces + offsets[0]
     else:
