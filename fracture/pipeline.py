@@ -120,7 +120,7 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
         return resolve_crossings(surface)
     # a surface that crosses itself would give pieces that overlap where it does (the check walks
     # the edges the topology already paired)
-    return resolve_crossings(surface, bodies=topo.bodies, twins=topo.twins)
+    return resolve_crossings(surface, bodies=topo.bodies, twins=topo.twins, crossing_free=topo.crossing_free)
 
 
 def compute(

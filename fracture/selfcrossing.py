@@ -61,10 +61,15 @@ _SPECK = 1e-6
 _PINCH_STEP = 1e-6
 
 
-def resolve_crossings(surface: Surface, bodies: int | None = None, twins: I64 | None = None) -> Surface:
+def resolve_crossings(
+    surface: Surface, bodies: int | None = None, twins: I64 | None = None, crossing_free: bool = False
+) -> Surface:
     """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``;
     ``bodies``: how many the surface has, where the caller counted them (one body nests in nothing);
-    ``twins``: its welded faces' half-edge twins, where the caller has them (``Topology.twins``)."""
+    ``twins``: its welded faces' half-edge twins, where the caller has them (``Topology.twins``);
+    ``crossing_free``: the caller's topology already certified it (``Topology.crossing_free``)."""
+    if crossing_free and bodies == 1:
+        return surface
     pairs = crossing_pairs(surface.positions, surface.welded_faces(), twins)
     notes: list[str] = []
     if len(pairs) == 0:

@@ -69,6 +69,9 @@ class Topology:
     #: The self-crossing check's patches walk it (``crossings.crossing_pairs``); made here from
     #: the edge sort the counts already did
     twins: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False, compare=False)
+    #: the surface is certified to cross itself nowhere (``crossings.star_shaped``, tried from
+    #: ``_STAR_BODIES`` faces): the self-crossing check need not run again
+    crossing_free: bool = field(default=False, repr=False, compare=False)
 
     @property
     def closed(self) -> bool:
@@ -339,7 +342,8 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     del h0, h1, pair
     bodies = 0
     closed = len(boundary) == 0 and nonmanifold == 0 and misoriented == 0
-    if m >= _STAR_BODIES and closed and star_shaped(positions, f, twins):
+    star = m >= _STAR_BODIES and closed and star_shaped(positions, f, twins)
+    if star:
         bodies = 1  # a closed surface star-shaped about a point is one body (crossings.star_shaped)
     elif m:
         face = (order if kept is None else kept[order]) // 3
@@ -353,6 +357,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         bodies=bodies,
         volume=volume(positions, f),
         twins=twins,
+        crossing_free=star,
     )
 
 

@@ -246,14 +246,14 @@ def test_the_certificate_says_yes_to_a_sphere_and_no_where_the_surface_winds_twi
     sphere = trimesh.creation.icosphere(4)
     v, f = np.asarray(sphere.vertices), np.asarray(sphere.faces, dtype=np.int64)
     assert star_shaped(v, f, topology(v, f).twins)
-    assert topology(v, f).bodies == 1
+    assert topology(v, f).bodies == 1 and topology(v, f).crossing_free  # 5,120 faces: the topology tries it
     # two spheres about the same point, one through the other: every face faces the centre, but
     # the surface winds twice about it (and crosses itself)
     other = trimesh.creation.icosphere(3, radius=1.05).apply_translation((0.2, 0.0, 0.0))
     mesh = trimesh.util.concatenate([sphere, other])
     v2, f2 = np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64)
     t = topology(v2, f2)
-    assert t.bodies == 2
+    assert t.bodies == 2 and not t.crossing_free
     assert not star_shaped(v2, f2, t.twins)
     assert len(crossing_pairs(v2, f2, t.twins)) > 0
     # nested: no crossing, two bodies
