@@ -572,10 +572,10 @@ class _Reader:
         normal_matrix = linear.copy()
         if invertible.any():
             normal_matrix[invertible] = np.linalg.inv(linear[invertible]).transpose(0, 2, 1)
-        world = np.matmul(local.positions[None], linear.transpose(0, 2, 1)) + matrices[:, None, :3, 3]
+        world = _transformed(local.positions, linear, matrices[:, :3, 3])
         normals = None
         if local.normals is not None:
-            nrm = np.matmul(local.normals[None], normal_matrix.transpose(0, 2, 1))
+            nrm = _transformed(local.normals, normal_matrix, np.zeros((len(matrices), 3)))
             length = np.linalg.norm(nrm, axis=2, keepdims=True)
             normals = np.divide(nrm, length, out=np.zeros_like(nrm), where=length > 0)
         flipped = local.faces[:, ::-1].copy()
@@ -751,3 +751,17 @@ def _sniff_mime(blob: bytes) -> str:
     if blob[:4] == b"RIFF" and blob[8:12] == b"WEBP":
         return "image/webp"
     return "application/octet-stream"
+
+
+def _transformed(points: F64, linear: F64, shift: F64) -> F64:
+    """``points`` (n, 3) under each of ``linear`` (k, 3, 3) and ``shift`` (k, 3): (k, n, 3).
+
+    Column by column in plain numpy arithmetic, not a matrix product: numpy hands a large one to
+    BLAS, whose kernels (FMA or not) depend on the CPU, and whose threads then spin for a while
+    on a busy machine (a 320k-vertex mesh: a core of CPU for as long as validation takes)."""
+    out = np.empty((len(linear), len(points), 3))
+    x, y, z = (np.ascontiguousarray(points[:, c])[None, :] for c in range(3))
+    for row in range(3):
+        a, b, c = (linear[:, row, col, None] for col in range(3))
+        out[:, :, row] = x * a + y * b + z * c + shift[:, row, None]
+    return out
