@@ -87,19 +87,28 @@ def voronoi(sites: F64, lo: F64, hi: F64) -> list[tuple[F64, I64]]:
             elif sound[row]:
                 out[k] = cells[row]
             else:  # the kernel's hull folded (coplanar dual points): Qhull decides this cell
-                out[k] = _qhull_cell(sites, k, candidates[k], box_n, box_o)
+                out[k] = _qhull_cell(sites, k, candidates[k], box_o)
         todo = todo[redo]
     return [c for c in out if c is not None]
 
 
-def _planes_of(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F64, F64, I64]:
-    """The bisector planes of site k with ``cand`` and the box's faces: normals, offsets, ids."""
-    s = sites[k]
-    other = sites[cand]
+def _planes_all(sites: F64, ks: I64, cands: list[I64], box_o: F64) -> tuple[F64, F64, I64, I64]:
+    """The planes of each cell (site ``ks[r]`` and its candidates ``cands[r]``), the box's faces
+    first: normals (unscaled), offsets, ids (a candidate, or -1 - f for box face f), owner row."""
+    nb = len(box_o)
+    n_p = nb + np.array([len(c) for c in cands], dtype=np.int64)
+    owner = np.repeat(np.arange(len(ks)), n_p)
+    slot = ragged_arange(n_p)
+    is_box = slot < nb
+    ids = -1 - slot
+    ids[~is_box] = np.concatenate(cands)
+    s = sites[ks[owner]]
+    other = sites[np.maximum(ids, 0)]
     n = other - s
-    o = np.einsum("ij,ij->i", n, 0.5 * (other + s))
-    ids = np.concatenate([-1 - np.arange(len(box_o)), cand])
-    return np.vstack([box_n, n]), np.concatenate([box_o, o]), ids
+    face = np.minimum(slot, nb - 1)
+    normals = np.where(is_box[:, None], BOX_NORMALS[face], n)
+    offsets = np.where(is_box, box_o[face], np.einsum("ij,ij->i", n, 0.5 * (other + s)))
+    return normals, offsets, ids, owner
 
 
 def _sound_all(
@@ -114,18 +123,8 @@ def _sound_all(
         return np.zeros(0, dtype=bool)
     nb = len(box_o)
     n_c = np.array([len(c) for c, _ in cells], dtype=np.int64)
-    n_k = np.array([len(c) for c in cands], dtype=np.int64)
-    n_p = nb + n_k
-    # each cell's planes, the box's faces first: normals, offsets, ids (-1 - f for face f)
-    p_owner = np.repeat(np.arange(m), n_p)
-    slot = ragged_arange(n_p)
-    is_box = slot < nb
-    ids = -1 - slot
-    ids[~is_box] = np.concatenate(cands)
-    s = sites[ks[p_owner]]
-    other = sites[np.maximum(ids, 0)]
-    normals = np.where(is_box[:, None], BOX_NORMALS[np.minimum(slot, nb - 1)], other - s)
-    offsets = np.where(is_box, box_o[np.minimum(slot, nb - 1)], np.einsum("ij,ij->i", other - s, 0.5 * (other + s)))
+    normals, offsets, ids, p_owner = _planes_all(sites, ks, cands, box_o)
+    n_p = np.bincount(p_owner, minlength=m)
     scale = np.sqrt(np.einsum("ij,ij->i", normals, normals))
     corners = np.vstack([c for c, _ in cells])
     c_start = np.cumsum(n_c) - n_c
@@ -165,11 +164,11 @@ def _sound_all(
     return ok
 
 
-def _qhull_cell(sites: F64, k: int, cand: I64, box_n: F64, box_o: F64) -> tuple[F64, I64]:
+def _qhull_cell(sites: F64, k: int, cand: I64, box_o: F64) -> tuple[F64, I64]:
     """The cell by Qhull's half-space intersection (imported only for this rare case)."""
     from scipy.spatial import HalfspaceIntersection
 
-    normals, offsets, ids = _planes_of(sites, k, cand, box_n, box_o)
+    normals, offsets, ids, _ = _planes_all(sites, np.array([k]), [cand], box_o)
     hs = HalfspaceIntersection(np.hstack([normals, -offsets[:, None]]), sites[k])
     corners = np.asarray(hs.intersections, dtype=np.float64)
     size = float(np.ptp(corners, axis=0).max()) or 1.0
