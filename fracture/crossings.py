@@ -61,20 +61,21 @@ _SLACK = 1e-9
 _ORIENT_ERR = 4e-15
 
 
-def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None) -> I64:
+def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None, certify: bool = True) -> I64:
     """(k, 2) face indices (a < b, sorted) of the triangles that cross each other.
 
     ``faces`` index ``positions`` (welded: a vertex shared by two faces is one index). Pairs of
     triangles that share a vertex are never reported; neither is touching or coplanar contact.
     ``twins``: the half edges' twins of these faces where the caller has them
-    (``validate.Topology.twins``, the same as ``_twins(faces)``), else found here.
+    (``validate.Topology.twins``, the same as ``_twins(faces)``), else found here; ``certify``:
+    try the star-shaped certificate first (False where the caller's topology tried it and it failed).
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     m = len(faces)
     if m < 2:
         return np.zeros((0, 2), dtype=np.int64)
     twin = twins if twins is not None and len(twins) == 3 * m else _twins(faces)
-    if star_shaped(positions, faces, twin):
+    if certify and star_shaped(positions, faces, twin):
         return np.zeros((0, 2), dtype=np.int64)
     cols = np.ascontiguousarray(np.asarray(positions, dtype=np.float64).T)
     lo, hi, centre, normal = _face_geometry(cols, faces)

@@ -21,9 +21,10 @@ def cross(a: F64, b: F64) -> F64:
 
 
 def bounds(points: F64) -> tuple[F64, F64]:
-    """(lo, hi): the least and greatest coordinate of (n, 3) ``points`` on each axis, as
-    ``points.min(axis=0)`` and ``points.max(axis=0)`` give them, twenty times faster (a reduction
-    down the rows of an (n, 3) array is not vectorised; one down a column is)."""
+    """(lo, hi): the least and greatest coordinate of (n, 3) ``points`` on each axis, the values
+    ``points.min(axis=0)`` and ``points.max(axis=0)`` give (a zero's sign may differ: see
+    ``validate.local_origin``), twenty times faster (a reduction down the rows of an (n, 3) array
+    is not vectorised; one down a column is)."""
     lo = np.array([points[:, k].min() for k in range(3)])
     hi = np.array([points[:, k].max() for k in range(3)])
     return lo, hi
@@ -219,16 +220,19 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     for c in range(1, k):
         h ^= bits[:, c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))
     order = np.argsort(h)
-    hs, sorted_rows = h[order], bits[order]
-    same_hash = hs[1:] == hs[:-1]
-    if np.any(same_hash & np.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)):
+    hs = h[order]
+    new = np.empty(n, dtype=bool)
+    new[:1] = True
+    np.not_equal(hs[1:], hs[:-1], out=new[1:])
+    again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
+    if len(again) and np.any(bits[order[again]] != bits[order[again + 1]]):
         as_bytes = bits.view(np.dtype((np.void, 8 * k))).reshape(-1)
         _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
         return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
-    starts = np.flatnonzero(np.concatenate([[True], ~same_hash]))
+    starts = np.flatnonzero(new)
     first = np.minimum.reduceat(order, starts)
     inverse = np.empty(n, dtype=np.int64)
-    inverse[order] = np.cumsum(np.concatenate([[0], ~same_hash])).astype(np.int64)
+    inverse[order] = np.cumsum(new) - 1
     return first.astype(np.int64), inverse
 
 
@@ -266,7 +270,7 @@ def near_pairs(points: F64, radius: float) -> I64:
     """Every pair (i, j), i < j, of ``points`` (n, 3) at most ``radius`` apart, sorted: what
     ``scipy.spatial.cKDTree.query_pairs`` gives, for the tiny radii of a weld.
 
-    The pairs are those of ``_near_pairs_grid``: points binned in cubes of ``_NEAR_CELLS`` ×
+    The pairs are those of ``near_pairs_grid``: points binned in cubes of ``_NEAR_CELLS`` ×
     radius, a point within ``radius`` of a cube's lower face also put in the cube below it, every
     pair sharing a cube measured. Found here without binning every point: the points are sorted
     along a generic direction w (``projection``), and ``near_in_order`` measures only the pairs
@@ -280,9 +284,9 @@ def near_pairs(points: F64, radius: float) -> I64:
     order = np.argsort(proj)
     slots = near_in_order(points, order, proj[order], radius, lo, hi)
     if slots is None:
-        return _near_pairs_grid(points, radius)
+        return near_pairs_grid(points, radius)
     a, b = order[slots[:, 0]], order[slots[:, 1]]
-    key = np.sort(np.minimum(a, b) * n + np.maximum(a, b))
+    key = np.sort(edge_key(a, b, n))
     return np.stack([key // n, key % n], axis=1).astype(np.int64)
 
 
@@ -296,7 +300,7 @@ def projection(points: F64) -> F64:
 def near_in_order(points: F64, order: I64, s: F64, radius: float, lo: F64, hi: F64) -> I64 | None:
     """``near_pairs`` of the points ``points[order]``, whose ``projection`` is ``s`` (ascending), as
     (k, 2) positions i < j in that order; ``lo``, ``hi``: the points' ``bounds``. None where the
-    projections crowd (more than a few candidates per point): ``_near_pairs_grid`` is then faster.
+    projections crowd (more than a few candidates per point): ``near_pairs_grid`` is then faster.
 
     Two points at most ``radius`` apart lie at most ``|w|₁ · radius`` apart along w (plus a bound
     on the rounding of the projections), so only the pairs that close along w are measured, and
@@ -326,7 +330,7 @@ def near_in_order(points: F64, order: I64, s: F64, radius: float, lo: F64, hi: F
     i, j, pi, pj = i[close], j[close], pi[close], pj[close]
     if len(i) == 0:
         return none
-    # the grid's cubes of both points, as the grid computes them (``_near_pairs_grid``)
+    # the grid's cubes of both points, as the grid computes them (``near_pairs_grid``)
     size = radius * _NEAR_CELLS
     both = np.concatenate([pi, pj])
     grid = np.floor((points[both] - lo) / size).astype(np.int64)
@@ -344,7 +348,7 @@ def near_in_order(points: F64, order: I64, s: F64, radius: float, lo: F64, hi: F
 _NEAR_W = (1.0, 0.7548776662466927, 0.5698402909980532)
 
 
-def _near_pairs_grid(points: F64, radius: float) -> I64:
+def near_pairs_grid(points: F64, radius: float) -> I64:
     """``near_pairs`` by its definition: every pair (i, j), i < j, of ``points`` (n, 3) at most
     ``radius`` apart (``|d|² <= radius²`` in floating point) that shares a cube, sorted.
 

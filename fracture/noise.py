@@ -179,13 +179,13 @@ def cell_meshes(
     spacing = np.full(len(faces), math.inf)
     h_min = cell_size / noise.detail if noise is not None and noisy else math.inf
     planes: Planes = {}
-    if wanted.any():
+    todo = np.flatnonzero(wanted)
+    if len(todo):
         assert noise is not None
         planes = _cell_planes(tiling)
-        spacing[wanted] = _spacings(tiling, planes, [faces[k] for k in np.flatnonzero(wanted)], noise, seed, cell_size)
+        spacing[todo] = _spacings(tiling, planes, [faces[k] for k in todo], noise, seed, cell_size)
     border = _borders(points, [f.ring for _, f in faces], spacing)
     normals = np.array([f.normal for _, f in faces], dtype=np.float64).reshape(-1, 3)
-    todo = np.flatnonzero(wanted)
     meshed = _mesh_faces(_ring_table(border, normals, todo, spacing[todo])) if len(todo) else {}
 
     parts_pos = [border.positions]
@@ -498,8 +498,8 @@ def _borders(points: F64, rings: list[list[int]], spacing: F64) -> _Borders:
     u = ring_v
     v = ring_v[ring_start[face_of] + (local + 1) % np.maximum(ring_len[face_of], 1)]
     length = np.linalg.norm(points[v] - points[u], axis=1)
-    with np.errstate(divide="ignore"):  # an unmeshed face's spacing is infinite
-        need = np.maximum(1.0, np.ceil(length / (_BORDER * spacing[face_of]))).astype(np.int64)
+    # an unmeshed face's spacing is infinite: one piece per edge
+    need = np.maximum(1.0, np.ceil(length / (_BORDER * spacing[face_of]))).astype(np.int64)
     edge_keys, edge_of = np.unique(np.minimum(u, v) * nv + np.maximum(u, v), return_inverse=True)
     edge_of = edge_of.reshape(-1)
     n_edge = np.ones(len(edge_keys), dtype=np.int64)

@@ -105,6 +105,7 @@ def load_asset(source: Source, limits: Limits) -> Asset:
 
 def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
     surface = to_surface(asset)
+    topo = None
     if repair:
         topo = topology(surface.positions, surface.welded_faces())
         if not (topo.closed and topo.misoriented_edges == 0 and topo.volume > 0):
@@ -113,7 +114,7 @@ def validate_surface(asset: Asset, repair: bool, limits: Limits) -> Surface:
             surface = repair_surface(surface)  # unites overlapping bodies too
             check(surface, limits)
             return resolve_crossings(surface)
-    topo = check(surface, limits)
+    topo = check(surface, limits, topo)  # a surface that needed no repair: the topology made above
     if topo.bodies > 1:
         # closed bodies that overlap (a head and its eyes) would count the overlap twice: cut their union
         surface = unite_bodies(surface)

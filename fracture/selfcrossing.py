@@ -62,15 +62,16 @@ _PINCH_STEP = 1e-6
 
 
 def resolve_crossings(
-    surface: Surface, bodies: int | None = None, twins: I64 | None = None, crossing_free: bool = False
+    surface: Surface, bodies: int | None = None, twins: I64 | None = None, crossing_free: bool | None = None
 ) -> Surface:
     """``surface`` with no two triangles crossing (see the module docstring), or ``SelfIntersectingError``;
     ``bodies``: how many the surface has, where the caller counted them (one body nests in nothing);
     ``twins``: its welded faces' half-edge twins, where the caller has them (``Topology.twins``);
-    ``crossing_free``: the caller's topology already certified it (``Topology.crossing_free``)."""
+    ``crossing_free``: the caller's topology's star-shaped certificate (``Topology.crossing_free``:
+    True, certified; False, tried and failed, so the check does not try it again; None, not tried)."""
     if crossing_free and bodies == 1:
         return surface
-    pairs = crossing_pairs(surface.positions, surface.welded_faces(), twins)
+    pairs = crossing_pairs(surface.positions, surface.welded_faces(), twins, certify=crossing_free is None)
     notes: list[str] = []
     if len(pairs) == 0:
         if bodies == 1:

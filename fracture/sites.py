@@ -325,14 +325,17 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
     directions = cKDTree(np.vstack([normals, -normals]))
     some = np.flatnonzero(np.asarray(directions.query_ball_point(tri_normal, 1e-4, return_length=True)))
-    pairs: set[tuple[int, int]] = set()
+    # the maybe-parallel triangles of each face (grouped by face: a flat, finely meshed input has
+    # many faces parallel to many triangles)
+    parallel: dict[int, set[int]] = {}
     for t, hits in zip(some.tolist(), directions.query_ball_point(tri_normal[some], 1e-4), strict=True):
-        pairs.update((k % len(fids), t) for k in hits)
-    for k in sorted({k for k, _ in pairs}):
+        for k in hits:
+            parallel.setdefault(k % len(fids), set()).add(t)
+    for k in sorted(parallel):
         if counts[k] == 0:
             continue
         near = set(tree.query_ball_point(centres_a[k], radii_a[k]))
-        for t in sorted(t for kk, t in pairs if kk == k and t in near):
+        for t in sorted(parallel[k] & near):
             if abs(float(tri_normal[t] @ normals[k])) <= 1.0 - 1e-9 or fids[k] in flat:
                 continue
             if np.abs((rings[k] - tri[t, 0]) @ tri_normal[t]).max() <= tol:

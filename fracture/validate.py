@@ -27,9 +27,11 @@ from .geometry import (
     connected_labels,
     edge_key,
     edge_runs,
+    exact_classes,
     face_blocks,
     near_in_order,
     near_pairs,
+    near_pairs_grid,
     projection,
     stable_order,
     volume,
@@ -69,9 +71,10 @@ class Topology:
     #: The self-crossing check's patches walk it (``crossings.crossing_pairs``); made here from
     #: the edge sort the counts already did
     twins: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False, compare=False)
-    #: the surface is certified to cross itself nowhere (``crossings.star_shaped``, tried from
-    #: ``_STAR_BODIES`` faces): the self-crossing check need not run again
-    crossing_free: bool = field(default=False, repr=False, compare=False)
+    #: the star-shaped certificate (``crossings.star_shaped``, tried on closed surfaces from
+    #: ``_STAR_BODIES`` faces): True, the surface crosses itself nowhere; False, it was tried and
+    #: failed (the self-crossing check need not try it again); None, not tried
+    crossing_free: bool | None = field(default=None, repr=False, compare=False)
 
     @property
     def closed(self) -> bool:
@@ -153,8 +156,6 @@ def to_surface(asset: Asset) -> Surface:
 
 def _joined(parts: list[F64 | None], counts: list[int], fill: float, width: int) -> F64:
     """One attribute of every primitive, concatenated (a copy), ``fill`` where a primitive has none."""
-    if len(parts) == 1:
-        return np.full((counts[0], width), fill) if parts[0] is None else parts[0].copy()
     return np.concatenate([np.full((c, width), fill) if p is None else p for p, c in zip(parts, counts, strict=True)])
 
 
@@ -187,31 +188,6 @@ def same_position(positions: F64) -> tuple[I64, I64]:
     return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
 
 
-def _exact_classes(positions: F64) -> tuple[I64, I64]:
-    """``same_position``'s classes (the first vertex of each, and each vertex's class), numbered in
-    another order, which is all ``weld_by_position`` needs: a 64-bit hash of each position sorted
-    by numpy's SIMD quicksort, three times faster than sorting the 24-byte rows. Equal hashes of
-    different positions (never seen; possible) fall back to ``same_position``."""
-    rows = np.ascontiguousarray(positions, dtype=np.float64) + 0.0
-    bits = rows.view(np.uint64)
-    h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
-    h ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F) + (h >> np.uint64(29))
-    h ^= bits[:, 2] * np.uint64(0x165667B19E3779F9) + (h >> np.uint64(31))
-    order = np.argsort(h)
-    hs = h[order]
-    new = np.empty(len(order), dtype=bool)
-    new[:1] = True
-    np.not_equal(hs[1:], hs[:-1], out=new[1:])
-    again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
-    if len(again) and np.any(bits[order[again]] != bits[order[again + 1]]):
-        return same_position(positions)
-    starts = np.flatnonzero(new)
-    first = np.minimum.reduceat(order, starts)
-    inverse = np.empty(len(order), dtype=np.int64)
-    inverse[order] = np.cumsum(new) - 1
-    return first.astype(np.int64), inverse
-
-
 def weld_by_position(positions: F64) -> I64:
     """For each vertex, the lowest index of the vertices at (almost) the same position.
 
@@ -219,7 +195,7 @@ def weld_by_position(positions: F64) -> I64:
     bit-equal positions are runs of equal projections, and near ones (within the weld's radius)
     are found among the classes in that order (``geometry.near_in_order``: almost never any).
     Where two different positions project alike, or the projections crowd, the classes come from
-    ``_exact_classes`` and the pairs from ``near_pairs`` instead (the same weld)."""
+    ``geometry.exact_classes`` and the pairs from ``near_pairs`` instead (the same weld)."""
     n = len(positions)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
@@ -233,16 +209,16 @@ def weld_by_position(positions: F64) -> I64:
     new[:1] = True
     np.not_equal(s[1:], s[:-1], out=new[1:])
     again = np.flatnonzero(~new[1:])  # sorted positions i + 1 projected as i: they must be equal
-    pairs: I64 | None = None
     if len(again) == 0 or bool((positions[order[again]] == positions[order[again + 1]]).all()):
         starts = np.flatnonzero(new)
         first = np.minimum.reduceat(order, starts)
         inverse = np.empty(n, dtype=np.int64)
         inverse[order] = np.cumsum(new) - 1
-        pairs = near_in_order(positions, first, s[starts], radius, lo, hi)
+        near = near_in_order(positions, first, s[starts], radius, lo, hi)
+        # crowded projections: the grid (``near_pairs`` would sort the same projections again)
+        pairs = near if near is not None else near_pairs_grid(positions[first], radius)
     else:
-        first, inverse = _exact_classes(positions)
-    if pairs is None:
+        first, inverse = exact_classes(positions)
         pairs = near_pairs(positions[first], radius)
     if len(pairs):
         _, label = components(len(first), pairs[:, 0], pairs[:, 1])
@@ -342,7 +318,8 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     del h0, h1, pair
     bodies = 0
     closed = len(boundary) == 0 and nonmanifold == 0 and misoriented == 0
-    star = m >= _STAR_BODIES and closed and star_shaped(positions, f, twins)
+    tried = m >= _STAR_BODIES and closed
+    star = tried and star_shaped(positions, f, twins)
     if star:
         bodies = 1  # a closed surface star-shaped about a point is one body (crossings.star_shaped)
     elif m:
@@ -357,7 +334,7 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
         bodies=bodies,
         volume=volume(positions, f),
         twins=twins,
-        crossing_free=star,
+        crossing_free=star if tried else None,
     )
 
 
@@ -375,15 +352,17 @@ def _count_components(n: int, a: I64, b: I64) -> int:
     return int(np.count_nonzero(label == np.arange(n)))
 
 
-def check(surface: Surface, limits: Limits) -> Topology:
-    """Raise the typed error that says what is wrong, or return the topology of a good solid."""
+def check(surface: Surface, limits: Limits, topo: Topology | None = None) -> Topology:
+    """Raise the typed error that says what is wrong, or return the topology of a good solid
+    (``topo``: the surface's, where the caller has it already)."""
     if surface.triangle_count > limits.max_triangles:
         raise TooLargeError(
             f"mesh has {surface.triangle_count} triangles; the limit is {limits.max_triangles}",
             triangles=surface.triangle_count,
             limit=limits.max_triangles,
         )
-    topo = topology(surface.positions, surface.welded_faces())
+    if topo is None:
+        topo = topology(surface.positions, surface.welded_faces())
     hint = "; turn on repair to try to fix it"
     if topo.nonmanifold_edges:
         raise NonManifoldError(

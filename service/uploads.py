@@ -129,7 +129,8 @@ class _Sink:
         # not fsynced here: the blob store makes an input durable while its job runs
         self.file.flush()
         self.file.close()
-        return _sniff(self.path, self.size)
+        # an upload held whole in memory (a small one) is sniffed there, not read back
+        return _sniff(self.path, self.size, data if len(data) == self.size else None)
 
     def discard(self) -> None:
         self._pending.clear()
@@ -141,9 +142,11 @@ def too_large(limit: int) -> PayloadTooLarge:
     return PayloadTooLarge(f"the upload is larger than this server's limit of {limit} bytes", limit=limit)
 
 
-def _sniff(path: Path, size: int) -> str:
+def _sniff(path: Path, size: int, whole: bytes | None = None) -> str:
     fmt = None
-    if size:
+    if size and whole is not None:
+        fmt = sniff_format(whole)
+    elif size:
         with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
             fmt = sniff_format(data)  # type: ignore[arg-type]  # mmap slices like bytes
     if fmt is None:

@@ -185,15 +185,9 @@ class LocalBlobStore:
         except FileNotFoundError:
             return False
         with self._lock:
-            memo = self._verified.get(sha256)
             if durable and sha256 not in self._durable:
                 return False
-            return (
-                sha256 in self._lru
-                and memo is not None
-                and memo[0] == key
-                and time.monotonic() - memo[1] < VERIFY_TTL_S
-            )
+            return sha256 in self._lru and self._fresh(sha256, key)
 
     def put_bytes(self, data: bytes) -> Blob:
         sha = hashlib.sha256(data).hexdigest()
@@ -204,6 +198,12 @@ class LocalBlobStore:
     def flush(self) -> None:
         """Wait until every input put so far is durable (at shutdown)."""
         self._syncer.submit(lambda: None).result()
+
+    def _fresh(self, sha256: str, key: tuple[int, int, int, int]) -> bool:
+        """Whether the blob was verified within ``VERIFY_TTL_S`` and its file is unchanged since
+        (``key``: its stat now); ``_lock`` held."""
+        memo = self._verified.get(sha256)
+        return memo is not None and memo[0] == key and time.monotonic() - memo[1] < VERIFY_TTL_S
 
     @staticmethod
     def _stat_key(path: Path) -> tuple[int, int, int, int]:
@@ -220,8 +220,7 @@ class LocalBlobStore:
                 self._forget(sha256)
             return None
         with self._lock:
-            memo = self._verified.get(sha256)
-        fresh = memo is not None and memo[0] == key and time.monotonic() - memo[1] < VERIFY_TTL_S
+            fresh = self._fresh(sha256, key)
         if not fresh:
             if sha256_file(path) != sha256:
                 self.corruptions += 1

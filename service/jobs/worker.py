@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import hashlib
-import json
 import os
 import signal
 import sys
@@ -201,7 +200,7 @@ def run_task(
         out_dir.mkdir(parents=True, exist_ok=True)
         artifacts = {"zip": _write(out_dir, "result.zip", zip_bytes)}
         # the zip's own manifest.json bytes (``zip_bytes`` zips ``files``), not read back from the zip
-        manifest_bytes = result.files.get("manifest.json") or json.dumps(result.manifest, sort_keys=True).encode()
+        manifest_bytes = result.files["manifest.json"]
         artifacts["manifest"] = _write(out_dir, "manifest.json", manifest_bytes)
         if result.preview_png:
             artifacts["preview"] = _write(out_dir, "preview.png", result.preview_png)

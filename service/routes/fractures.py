@@ -12,7 +12,6 @@ import os
 import re
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from email.utils import formatdate
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Request, Response
@@ -343,13 +342,12 @@ async def _artifact(
         metrics.bytes_served.labels(name).inc(blob.size)
     if download_name:
         headers["Content-Disposition"] = f'attachment; filename="{download_name}"'
-    if stored.data is not None and stored.stat is not None:
-        # the headers FileResponse would send, with the body in hand
-        headers["Accept-Ranges"] = "bytes"
-        headers["Last-Modified"] = formatdate(stored.stat.st_mtime, usegmt=True)
-        return Response(stored.data, media_type=media_type, headers=headers)
     if blob.path is not None:  # a HEAD gets FileResponse's headers (Content-Length from the file), no body
-        return BlobFileResponse(blob.path, media_type=media_type, headers=headers, stat_result=stored.stat)
+        file_response = BlobFileResponse(blob.path, media_type=media_type, headers=headers, stat_result=stored.stat)
+        if stored.data is not None and stored.stat is not None:
+            # FileResponse's headers (made from the stat, no I/O), with the body in hand
+            return Response(stored.data, headers=dict(file_response.headers))
+        return file_response
     headers["Content-Length"] = str(blob.size)
     return StreamingResponse(blob.iter_bytes(), media_type=media_type, headers=headers)
 

@@ -39,7 +39,8 @@ def test_many_equal_keys_keep_their_order() -> None:
 def test_exact_classes_are_same_positions_classes(n: int, seed: int) -> None:
     """The hashed classes group exactly the bit-equal positions (-0.0 with 0.0), each with its
     lowest vertex, as the 24-byte row sort does."""
-    from fracture.validate import _exact_classes, same_position
+    from fracture.geometry import exact_classes as _exact_classes
+    from fracture.validate import same_position
 
     rng = np.random.default_rng(seed)
     base = rng.choice([-1.0, -0.0, 0.0, 0.5, 1e-300, 3.0], size=(max(1, n // 3), 3))

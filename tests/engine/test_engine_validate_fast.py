@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from test_engine_crossings import brute_force_pairs
 
 from fracture.crossings import crossing_pairs, star_shaped
-from fracture.geometry import _near_pairs_grid, components, near_pairs, stable_order, volume
+from fracture.geometry import components, near_pairs, near_pairs_grid, stable_order, volume
 from fracture.tolerances import TOL
 from fracture.validate import same_position, topology, vertex_normals, weld_by_position
 
@@ -77,7 +77,7 @@ def reference_weld(positions: np.ndarray) -> np.ndarray:
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     first, inverse = same_position(positions)
     uniq = positions[first]
-    pairs = _near_pairs_grid(uniq, TOL.weld * scale)
+    pairs = near_pairs_grid(uniq, TOL.weld * scale)
     if len(pairs):
         _, label = components(len(uniq), pairs[:, 0], pairs[:, 1])
         rep_of_label = np.full(label.max() + 1, n, dtype=np.int64)
@@ -199,7 +199,7 @@ def test_near_pairs_are_the_grids(n: int, seed: int, radius: float, lattice: boo
     points = base[rng.integers(0, len(base), n)] + rng.normal(0, 1, (n, 3)) * radius * rng.choice([0.0, 0.3, 1, 3])
     if lattice:
         points = np.round(points / radius) * radius
-    assert np.array_equal(near_pairs(points, radius), _near_pairs_grid(points, radius))
+    assert np.array_equal(near_pairs(points, radius), near_pairs_grid(points, radius))
 
 
 @settings(max_examples=40, deadline=None, derandomize=True, database=None)
