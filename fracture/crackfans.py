@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import cross, cycle_labels, exact_classes
+from .geometry import cycle_labels, exact_classes, plane_frame
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -377,10 +377,7 @@ def _patches(flat: F64, tris: I64, tri_face: I64, normals: F64, clear: npt.NDArr
     rank = _rank_in_cycle(nxt, loop)
     # every set's loops, each from its least half-edge on, sets in order of their least triangle
     by_loop = np.lexsort((rank, loop, bc))
-    ref = np.where(np.abs(normals[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    e1 = cross(normals, ref)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = cross(normals, e1)  # (e1, e2) turn counter-clockwise about the normal
+    e1, e2 = plane_frame(normals)  # (e1, e2) turn counter-clockwise about the normal
     vert = start[b][by_loop]
     face = tri_face[he_tri[b]][by_loop]
     set_of = bc[by_loop]

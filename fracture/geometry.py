@@ -20,6 +20,16 @@ def cross(a: F64, b: F64) -> F64:
     return out
 
 
+def plane_frame(normals: F64) -> tuple[F64, F64]:
+    """Two unit axes (across, up) in the plane of each of (n, 3) unit ``normals``, with (across, up,
+    normal) right-handed: counter-clockwise in the plane's 2D is about the normal. (Not
+    ``interior.tangent_frame``, whose second axis turns the other way.)"""
+    ref = np.where(np.abs(normals[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    across = cross(normals, ref)
+    across /= np.linalg.norm(across, axis=1, keepdims=True)
+    return across, cross(normals, across)
+
+
 def bounds(points: F64) -> tuple[F64, F64]:
     """(lo, hi): the least and greatest coordinate of (n, 3) ``points`` on each axis, the values
     ``points.min(axis=0)`` and ``points.max(axis=0)`` give (a zero's sign may differ: see

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, ragged_arange
+from .geometry import cross, exact_classes, plane_frame, ragged_arange
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Face, Tiling
@@ -323,10 +323,7 @@ def _collapse(
     local = local.reshape(-1, 3)
     v_face, v_key = vertex // n_keys, vertex % n_keys
     normals = np.array([tiling.faces[f].normal for f in fids], dtype=np.float64)  # type: ignore[union-attr]
-    ref = np.where(np.abs(normals[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    across = cross(normals, ref)
-    across /= np.linalg.norm(across, axis=1, keepdims=True)
-    up = cross(normals, across)  # (across, up, normal) right-handed: counter-clockwise in 2D is about the normal
+    across, up = plane_frame(normals)  # counter-clockwise in 2D is about the normal
     count = np.bincount(v_face, minlength=len(fids)).astype(np.float64)
     sums = [np.bincount(v_face, weights=pos[v_key, k], minlength=len(fids)) for k in range(3)]
     origin = np.asarray(np.stack(sums, axis=1) / count[:, None], dtype=np.float64)
@@ -563,10 +560,7 @@ def _ring_table(border: _Borders, normals: F64, todo: I64, h: F64) -> _RingTable
     sums = np.stack([np.bincount(local_face, weights=pts[:, k], minlength=len(todo)) for k in range(3)], axis=1)
     centre = np.asarray(sums / counts[:, None], dtype=np.float64)
     n = normals[todo]
-    ref = np.where(np.abs(n[:, 0:1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    across = cross(n, ref)
-    across /= np.linalg.norm(across, axis=1, keepdims=True)
-    frame = np.stack([across, cross(n, across)], axis=1)  # counter-clockwise about the normal
+    frame = np.stack(plane_frame(n), axis=1)  # counter-clockwise about the normal
     rel = pts - centre[local_face]
     xy = np.stack([np.einsum("ij,ij->i", rel, frame[local_face, k]) for k in range(2)], axis=1)
     place = border.place[at]
