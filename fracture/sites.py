@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 
 import numpy as np
@@ -290,7 +291,7 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     face: displaced, it would weave in and out of the surface and pinch the pieces there)."""
     s = solid.surface
     tri = s.positions[s.weld[s.faces]]
-    centroid = tri.mean(axis=1)
+    centroid = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0  # tri.mean(axis=1), the same floats, without its strides
     tri_radius = float(np.linalg.norm(tri - centroid[:, None, :], axis=2).max(initial=0.0))
     geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(geo, axis=1)
@@ -298,21 +299,19 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     tol = TOL.on_plane * (float(np.max(solid.hi - solid.lo)) or 1.0)
     from scipy.spatial import cKDTree  # noisy cells only: importing it costs ~0.4 s
 
-    tree = cKDTree(centroid)
-    fids, centres, radii, rings = [], [], [], []
-    for fid, f in enumerate(tiling.faces):
-        if f is None:
-            continue
-        ring = np.array([tiling.points[v] for v in f.ring])
-        c = ring.mean(axis=0)
-        fids.append(fid)
-        centres.append(c)
-        rings.append(ring)
-        radii.append(float(np.linalg.norm(ring - c, axis=1).max()) + reach + tri_radius)
+    fids = [fid for fid, f in enumerate(tiling.faces) if f is not None]
     if not fids:
         return set()
-    centres_a = np.array(centres)
-    radii_a = np.array(radii)
+    # unbalanced: built in a third of the time, and the counts it answers are the same
+    tree = cKDTree(centroid, balanced_tree=False)
+    live = [tiling.faces[fid] for fid in fids]
+    lengths = np.fromiter((len(f.ring) for f in live), dtype=np.int64, count=len(live))  # type: ignore[union-attr]
+    starts = np.cumsum(lengths) - lengths
+    ring_ids = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), dtype=np.int64)  # type: ignore[union-attr]
+    ring_pts = np.asarray(tiling.points, dtype=np.float64).reshape(-1, 3)[ring_ids]
+    centres_a = np.add.reduceat(ring_pts, starts, axis=0) / lengths[:, None]
+    spread = np.linalg.norm(ring_pts - np.repeat(centres_a, lengths, axis=0), axis=1)
+    radii_a = np.maximum.reduceat(spread, starts) + reach + tri_radius
     # how many triangles each face comes near (counts only: the lists of hits cost more than the rest)
     counts = np.asarray(tree.query_ball_point(centres_a, radii_a, return_length=True))
     flat: set[int] = set()
@@ -323,14 +322,16 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     # faces in the plane of a triangle they come near: the pairs with parallel normals first (a
     # tree of the faces' normals and their opposites finds the few triangles that may be parallel)
     normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
-    directions = cKDTree(np.vstack([normals, -normals]))
-    some = np.flatnonzero(np.asarray(directions.query_ball_point(tri_normal, 1e-4, return_length=True)))
+    # (a tree of the triangles' normals asked about the faces' few: the same pairs as the other
+    # way round, for a fraction of the cost)
+    directions = cKDTree(tri_normal, balanced_tree=False)
+    hits_of = directions.query_ball_point(np.vstack([normals, -normals]), 1e-4)
     # the maybe-parallel triangles of each face (grouped by face: a flat, finely meshed input has
     # many faces parallel to many triangles)
     parallel: dict[int, set[int]] = {}
-    for t, hits in zip(some.tolist(), directions.query_ball_point(tri_normal[some], 1e-4), strict=True):
-        for k in hits:
-            parallel.setdefault(k % len(fids), set()).add(t)
+    for k, hits in enumerate(hits_of):
+        if hits:
+            parallel.setdefault(k % len(fids), set()).update(hits)
     for k in sorted(parallel):
         if counts[k] == 0:
             continue
@@ -338,6 +339,6 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
         for t in sorted(parallel[k] & near):
             if abs(float(tri_normal[t] @ normals[k])) <= 1.0 - 1e-9 or fids[k] in flat:
                 continue
-            if np.abs((rings[k] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
+            if np.abs((ring_pts[starts[k] : starts[k] + lengths[k]] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
                 flat.add(fids[k])
     return flat
