@@ -1150,13 +1150,17 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
     lowest = int(crack.min(initial=0))
     _, slot = _dense_labels(crack - lowest)
     _, group = _dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
-    own = np.repeat(geo, 3, axis=0)
-    summed = np.stack([np.bincount(group, weights=own[:, j]) for j in range(3)], axis=1)
-    n = summed[group]
-    length = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
-    own_len = np.sqrt(np.einsum("ij,ij->i", own, own))[:, None]
-    flat = np.divide(own, own_len, out=np.zeros_like(own), where=own_len > 0)
-    out = np.where(length > 0, n / np.where(length > 0, length, 1.0), flat)
+    # bincount adds each group's corners in corner order, as a sum over the corners' repeated
+    # normals would; lengths and quotients are taken once per group and then spread (the same
+    # floats with fewer rows); a face's own normal only where its group's sum is zero
+    summed = np.stack([np.bincount(group, weights=np.repeat(geo[:, j], 3)) for j in range(3)], axis=1)
+    length = np.sqrt(np.einsum("ij,ij->i", summed, summed))[:, None]
+    some = length[:, 0] > 0
+    out = (summed / np.where(some[:, None], length, 1.0))[group]
+    if not some.all():
+        geo_len = np.sqrt(np.einsum("ij,ij->i", geo, geo))[:, None]
+        flat = np.repeat(np.divide(geo, geo_len, out=np.zeros_like(geo), where=geo_len > 0), 3, axis=0)
+        out = np.where(some[group][:, None], out, flat)
     return out.reshape(-1, 3, 3)
 
 
