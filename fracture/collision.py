@@ -222,6 +222,10 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     shapes = []
     degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
     small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
+    concave = np.flatnonzero(~convex).tolist()
+    hulls = dict(
+        zip(concave, convex_hulls([pieces[k].positions for k in concave], [extents[k] for k in concave]), strict=True)
+    )
     for k, piece in enumerate(pieces):
         if convex[k]:
             lo, hi = vert_start[k], vert_start[k] + n_verts[k]
@@ -238,7 +242,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
                 piece.positions, pins[k], 1.0, facets, int(distinct[k]), exact, welded, piece.volume, extents[k]
             )
         else:
-            exact = convex_hull(piece.positions, extent=extents[k])
+            exact = hulls[k]
             convexity = 1.0 if exact.volume <= 0 else min(1.0, piece.volume / exact.volume)
             facets = _facets(exact.positions, exact.faces)
             shape = PieceShape(
@@ -939,23 +943,44 @@ def convex_hull(points: F64, *, strict: bool = False, extent: float | None = Non
     """The exact convex hull of ``points`` (n, 3), faces outward, its corners points of ``points``.
 
     The kernel's hull (the fastest). On these point sets (many points on each crack plane, noisy
-    cracks' nearly flat sheets) it returns a wrong surface for about one piece in eight: folded
-    (faces turned inward across the solid) or missing a corner. Each result is checked: its surface
-    convex, and the points lie inside it (``strict``: all of them; else those extreme along
-    ``_PROBES``, which finds every gross miss for a fraction of the cost). Where the check fails,
-    the points are hulled again pushed outward from their centre by about ``_PUSH`` of their extent
-    (seeded, so that they are in general position: no fold was seen then) and the hull's corners
-    mapped back to the points they came from; points still outside are hulled again with its
-    corners. Qhull (scipy, imported only then) is the last resort."""
-    if extent is None:
-        extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
-    solid = kernel.hull(points)
-    positions, faces = kernel.positions_and_faces(solid)
-    tested = None if strict else _extreme(points)
-    if len(faces) >= 4 and _holds(points, positions, faces, extent, tested) is None:
-        return Hull(positions, faces, float(solid.volume()))
-    found = _pushed_hull(points, extent, tested)
-    return found if found is not None else _qhull(points)
+    cracks' nearly flat sheets) it returns a wrong surface for about one piece in eight (one in two
+    of a noisy job's): folded (faces turned inward across the solid) or missing a corner. Each
+    result is checked: its surface convex, and the points lie inside it (``strict``: all of them;
+    else those extreme along ``_PROBES``, which finds every gross miss for a fraction of the cost).
+    Where the check fails, the points are hulled again pushed outward from their centre by about
+    ``_PUSH`` of their extent (seeded, so that they are in general position: no fold was seen then)
+    and the hull's corners mapped back to the points they came from; points still outside are
+    hulled again with its corners. Qhull (scipy, imported only then) is the last resort."""
+    return convex_hulls([points], [extent], strict=strict)[0]
+
+
+def convex_hulls(point_sets: list[F64], extents: list[float | None], *, strict: bool = False) -> list[Hull]:
+    """``convex_hull`` of each point set: the kernel's hulls one by one, their checks (and those of
+    the pushed hulls that replace the failed ones) all at once. A check costs as much as the hull
+    on these sizes, nearly all of it numpy's per-call overhead on arrays of a few hundred rows, so
+    one pass over every piece's faces costs a few of them. The same hulls as one at a time."""
+    count = len(point_sets)
+    sizes = [float(np.ptp(p, axis=0).max()) if len(p) else 0.0 for p in point_sets]
+    span = [sizes[k] if e is None else float(e) for k, e in enumerate(extents)]
+    solids = [kernel.hull(p) for p in point_sets]
+    built = [kernel.positions_and_faces(s) for s in solids]
+    tested = [np.arange(len(p)) if strict else _extreme(p) for p in point_sets]
+    closed = [k for k in range(count) if len(built[k][1]) >= 4]
+    verdict = _holds_many(
+        [point_sets[k] for k in closed],
+        [built[k] for k in closed],
+        [span[k] for k in closed],
+        [tested[k] for k in closed],
+    )
+    out: list[Hull | None] = [None] * count
+    for k, bad in zip(closed, verdict, strict=True):
+        if bad is None:
+            out[k] = Hull(built[k][0], built[k][1], float(solids[k].volume()))
+    failed = [k for k in range(count) if out[k] is None]
+    pushed = _pushed_hulls([point_sets[k] for k in failed], [span[k] for k in failed], [tested[k] for k in failed])
+    for k, found in zip(failed, pushed, strict=True):
+        out[k] = found if found is not None else _qhull(point_sets[k])
+    return out  # type: ignore[return-value]
 
 
 #: the kernel's hull is taken again of the points pushed out from their centre by up to this × extent
@@ -987,6 +1012,47 @@ def _extreme(points: F64) -> I64:
     return np.unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
 
 
+def _holds_many(
+    point_sets: list[F64], surfaces: list[tuple[F64, I64]], extents: list[float], tested: list[I64]
+) -> list[I64 | None]:
+    """``_holds`` of each (points, surface, extent, tested points), over all of them at once (the
+    same tests: the surface's mean corner within every face's plane, then the tested points within
+    every non-degenerate face's plane, to ``_FOLD`` × the extent)."""
+    count = len(surfaces)
+    if count == 0:
+        return []
+    n_pos = np.array([len(p) for p, _ in surfaces], dtype=np.int64)
+    n_tri = np.array([len(f) for _, f in surfaces], dtype=np.int64)
+    pos_start = np.cumsum(n_pos) - n_pos
+    positions = np.concatenate([p for p, _ in surfaces])
+    face_of = np.repeat(np.arange(count), n_tri)
+    faces = np.concatenate([f for _, f in surfaces]) + pos_start[face_of][:, None]
+    x, y, z = positions.T.copy()  # columns: their gathers are several times cheaper than rows'
+    unit, length = _face_normals((x, y, z), faces)
+    a = faces[:, 0]
+    offset = unit[:, 0] * x[a] + unit[:, 1] * y[a] + unit[:, 2] * z[a]
+    # ``_convex_surface``: its own extent (the corners'), the mean corner below every face
+    at = np.minimum(pos_start, max(len(positions) - 1, 0))
+    own = (np.maximum.reduceat(positions, at) - np.minimum.reduceat(positions, at)).max(axis=1)
+    mean = np.add.reduceat(positions, at) / np.maximum(n_pos, 1)[:, None]
+    inside = np.einsum("ij,ij->i", unit, mean[face_of]) - offset
+    folded = np.bincount(face_of, weights=inside > _FOLD * own[face_of], minlength=count) > 0
+    out: list[I64 | None] = [np.zeros(0, dtype=np.int64) if folded[k] else None for k in range(count)]
+    # ``_outside`` of the tested points, hull by hull (one product each), over its faces with an area
+    mine = np.flatnonzero(~folded[face_of] & (length > 0))
+    unit, offset = unit[mine], offset[mine]
+    bounds = np.searchsorted(face_of[mine], np.arange(count + 1))
+    for k in np.flatnonzero(~folded).tolist():
+        lo, hi = bounds[k], bounds[k + 1]
+        if lo == hi:
+            continue  # no face with an area: nothing to be outside of
+        height = _times(unit[lo:hi], point_sets[k][tested[k]]) - offset[lo:hi, None]
+        away = height.max(axis=0) > _FOLD * extents[k]
+        if away.any():
+            out[k] = tested[k][away]
+    return out
+
+
 def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 | None) -> I64 | None:
     """None when the surface (``positions``, ``faces``) is convex and holds the ``tested`` points
     (all of them when None) to ``_FOLD`` × ``extent``; else the indices of the points found
@@ -1002,23 +1068,52 @@ def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 |
 def _pushed_hull(points: F64, extent: float, tested: I64 | None) -> Hull | None:
     """``convex_hull`` of the points pushed apart (see there), checked (``_holds``); None when
     every try fails."""
-    rng = np.random.default_rng(_PUSH_SEED)
-    centre = points.mean(axis=0)
-    for _ in range(_PUSH_TRIES):
-        subset = np.arange(len(points))
-        for _ in range(_REPAIRS + 1):
-            found = _hull_of_pushed(points[subset], centre, extent, rng)
+    return _pushed_hulls([points], [extent], [np.arange(len(points)) if tested is None else tested])[0]
+
+
+def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]) -> list[Hull | None]:
+    """``_pushed_hull`` of each point set, in rounds: each round every set still without a hull
+    takes its next step (a fresh try, or a repair with the points its last hull missed), the
+    round's hulls checked together. Each set has its own seeded pushes: its hull depends on its
+    points only."""
+    count = len(point_sets)
+    out: list[Hull | None] = [None] * count
+    rngs = [np.random.default_rng(_PUSH_SEED) for _ in range(count)]
+    centres = [p.mean(axis=0) for p in point_sets]
+    subsets = [np.arange(len(p)) for p in point_sets]
+    tries = [0] * count  # the try each set is on, and its repairs within it
+    repairs = [0] * count
+    active = list(range(count))
+
+    def again(k: int) -> None:  # the next try of set k, afresh
+        tries[k] += 1
+        repairs[k] = 0
+        subsets[k] = np.arange(len(point_sets[k]))
+
+    while active:
+        round_ = []
+        for k in active:
+            found = _hull_of_pushed(point_sets[k][subsets[k]], centres[k], extents[k], rngs[k])
             if found is None:
-                break
-            corners, faces = found
-            positions = points[subset][corners]
-            outside = _holds(points, positions, faces, extent, tested)
+                again(k)
+            else:
+                round_.append((k, point_sets[k][subsets[k]][found[0]], found[0], found[1]))
+        verdict = _holds_many(
+            [point_sets[k] for k, *_ in round_],
+            [(positions, faces) for _, positions, _, faces in round_],
+            [extents[k] for k, *_ in round_],
+            [tested[k] for k, *_ in round_],
+        )
+        for (k, positions, corners, faces), outside in zip(round_, verdict, strict=True):
             if outside is None:
-                return Hull(positions, faces, volume(positions, faces))
-            if not len(outside):  # not convex: push again
-                break
-            subset = np.union1d(subset[corners], outside)  # its corners and the points it missed
-    return None
+                out[k] = Hull(positions, faces, volume(positions, faces))
+            elif not len(outside) or repairs[k] == _REPAIRS:  # not convex: push again
+                again(k)
+            else:
+                repairs[k] += 1
+                subsets[k] = np.union1d(subsets[k][corners], outside)  # its corners and the points it missed
+        active = [k for k in active if out[k] is None and tries[k] < _PUSH_TRIES]
+    return out
 
 
 def _hull_of_pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -> tuple[I64, I64] | None:
