@@ -1071,30 +1071,42 @@ def _limit_slope(
     steep they are, pass by pass over the triangles around what changed, until none is (after
     many passes, the corners of any still too steep are set to 0). Without ``envelope``, only the
     passes (for a surface that is within the limit but for a few triangles).
+
+    ``tris`` are consistently oriented discs (the displaced faces' meshes) whose moving points
+    are inside, not on the border: every edge at a moving point is then the half-edge of two
+    triangles, one each way, and the triangles' half-edges are the graph's edges both ways.
     """
     d = np.where(moving, disp, 0.0)
-    if envelope:
-        both = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-        key = np.sort(np.minimum(both[:, 0], both[:, 1]) * len(d) + np.maximum(both[:, 0], both[:, 1]))
-        key = key[np.r_[True, key[1:] != key[:-1]]]  # each edge once: the sparse graph would add up repeats
-        edges = np.stack([key // len(d), key % len(d)], axis=1)
-        length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
-        d = np.where(d > 0, _envelope(np.maximum(d, 0.0), edges, length, 0.7 * slope), 0.0) - np.where(
-            d < 0, _envelope(np.maximum(-d, 0.0), edges, length, 0.7 * slope), 0.0
-        )
+    n = len(d)
     p0, p1, p2 = pos[tris[:, 0]], pos[tris[:, 1]], pos[tris[:, 2]]
     twice = np.einsum("ij,ij->i", cross(p1 - p0, p2 - p0), normals)  # twice the area, > 0
     ok = twice > 0
-    tris, normals, twice = tris[ok], normals[ok], twice[ok]
-    p0, p1, p2 = p0[ok], p1[ok], p2[ok]
+    every = bool(ok.all())
+    corner = tris.reshape(-1)
+    # the corners grouped by vertex: the triangles around a vertex (the passes) and, as each corner
+    # starts a half-edge, the graph's rows (the envelope)
+    by_vertex = np.argsort(corner, kind="stable") if envelope or every else np.zeros(0, dtype=np.int64)
+    if envelope:
+        # every half-edge (corner k to k + 1) once: an edge at a moving point comes both ways,
+        # one with both ends fixed may come once or twice (both ends are at the source's hair:
+        # no path through it is shorter), so the distances are those of the undirected edges
+        tail = corner[by_vertex]
+        head = tris[:, [1, 2, 0]].reshape(-1)[by_vertex]
+        length = np.linalg.norm(pos[tail] - pos[head], axis=1)
+        d = np.where(d > 0, _envelope(np.maximum(d, 0.0), tail, head, length, 0.7 * slope), 0.0) - np.where(
+            d < 0, _envelope(np.maximum(-d, 0.0), tail, head, length, 0.7 * slope), 0.0
+        )
+    if not every:
+        tris, normals, twice = tris[ok], normals[ok], twice[ok]
+        p0, p1, p2 = p0[ok], p1[ok], p2[ok]
+        corner = tris.reshape(-1)
+        by_vertex = np.argsort(corner, kind="stable")
+    vertex_start = np.concatenate([[0], np.cumsum(np.bincount(corner, minlength=n))])
     # gradient of the hat function of each corner: n × (opposite edge) / twice the area
     g = (
         np.stack([cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)], axis=1)
         / twice[:, None, None]
     )
-    corner = tris.reshape(-1)
-    by_vertex = np.argsort(corner, kind="stable")
-    vertex_start = np.searchsorted(corner[by_vertex], np.arange(len(d) + 1))
     active = np.arange(len(tris))
     for sweep in range(10_000):
         grad = np.einsum("tkj,tk->tj", g[active], d[tris[active]])
@@ -1105,11 +1117,11 @@ def _limit_slope(
         bad = active[too]
         factor = slope / steep[too] * (1 - 1e-9)
         corners = tris[bad].reshape(-1)
-        scale = np.ones(len(d))
+        scale = np.ones(n)
         np.minimum.at(scale, corners, np.repeat(factor, 3))
         if sweep >= 100:
             scale[corners] = 0.0
-        mark = np.zeros(len(d), dtype=bool)
+        mark = np.zeros(n, dtype=bool)
         mark[corners] = True
         changed = np.flatnonzero(mark)
         d[changed] *= scale[changed]
@@ -1122,18 +1134,25 @@ def _limit_slope(
     return d
 
 
-def _envelope(value: F64, edges: I64, length: F64, slope: float) -> F64:
-    """The largest function under ``value`` (>= 0) that rises at most ``slope`` × length along each edge."""
+def _envelope(value: F64, tail: I64, head: I64, length: F64, slope: float) -> F64:
+    """The largest function under ``value`` (>= 0) that rises at most ``slope`` × length along each
+    edge (``tail`` to ``head``, ``length`` long, in ``tail`` order), where ``value`` > 0 (0 elsewhere)."""
     n = len(value)
     # a source joined to every vertex by value / slope (plus a hair: zero weights are no edges)
     hair = 1e-12 * (float(length.max(initial=0.0)) or 1.0)
-    rows = np.concatenate([edges[:, 0], edges[:, 1], np.full(n, n)])
-    cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(n)])
-    weight = np.concatenate([length, length, value / slope + hair])
-    from scipy.sparse import coo_matrix  # noisy cracks only: importing scipy costs ~0.3 s
+    # a vertex at 0 is at the least distance there is (the hair): a shortest path to a positive
+    # vertex starts at its last one, and only edges into positive vertices count (about half)
+    into = value[head] > 0
+    counts = np.bincount(tail[into], minlength=n)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    joined = np.flatnonzero((value > 0) | (counts > 0))  # the vertices these paths may start at
+    indptr = np.concatenate([start, [start[-1] + len(joined)]])
+    indices = np.concatenate([head[into], joined])
+    weight = np.concatenate([length[into], value[joined] / slope + hair])
+    from scipy.sparse import csr_matrix  # noisy cracks only: importing scipy costs ~0.3 s
     from scipy.sparse.csgraph import dijkstra
 
-    graph = coo_matrix((weight, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+    graph = csr_matrix((weight, indices, indptr), shape=(n + 1, n + 1))
     dist = np.asarray(dijkstra(graph, directed=True, indices=n))[:n]
     return np.asarray(np.minimum(value, np.maximum(dist - hair, 0.0) * slope), dtype=np.float64)
 
