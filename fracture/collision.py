@@ -224,7 +224,11 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     concave = np.flatnonzero(~convex).tolist()
     hulls = dict(
-        zip(concave, convex_hulls([pieces[k].positions for k in concave], [extents[k] for k in concave]), strict=True)
+        zip(
+            concave,
+            _hulls_with_facets([pieces[k].positions for k in concave], [extents[k] for k in concave]),
+            strict=True,
+        )
     )
     for k, piece in enumerate(pieces):
         if convex[k]:
@@ -242,9 +246,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
                 piece.positions, pins[k], 1.0, facets, int(distinct[k]), exact, welded, piece.volume, extents[k]
             )
         else:
-            exact = hulls[k]
+            exact, facets = hulls[k]
             convexity = 1.0 if exact.volume <= 0 else min(1.0, piece.volume / exact.volume)
-            facets = _facets(exact.positions, exact.faces)
             shape = PieceShape(
                 piece.positions, pins[k], convexity, facets, len(exact.positions), exact, extent=extents[k]
             )
@@ -959,6 +962,16 @@ def convex_hulls(point_sets: list[F64], extents: list[float | None], *, strict: 
     the pushed hulls that replace the failed ones) all at once. A check costs as much as the hull
     on these sizes, nearly all of it numpy's per-call overhead on arrays of a few hundred rows, so
     one pass over every piece's faces costs a few of them. The same hulls as one at a time."""
+    return [hull for hull, _ in _hulls_with_facets(point_sets, extents, strict=strict)]
+
+
+Facets = tuple[F64, F64]  # a hull's non-degenerate faces: unit normals (m, 3), areas (m,)
+
+
+def _hulls_with_facets(
+    point_sets: list[F64], extents: list[float | None], *, strict: bool = False
+) -> list[tuple[Hull, Facets]]:
+    """``convex_hulls``, each with its facets (``_facets``' floats, measured by the check)."""
     count = len(point_sets)
     sizes = [float(np.ptp(p, axis=0).max()) if len(p) else 0.0 for p in point_sets]
     span = [sizes[k] if e is None else float(e) for k, e in enumerate(extents)]
@@ -966,20 +979,23 @@ def convex_hulls(point_sets: list[F64], extents: list[float | None], *, strict: 
     built = [kernel.positions_and_faces(s) for s in solids]
     tested = [np.arange(len(p)) if strict else _extreme(p) for p in point_sets]
     closed = [k for k in range(count) if len(built[k][1]) >= 4]
-    verdict = _holds_many(
+    verdict, facets = _holds_many(
         [point_sets[k] for k in closed],
         [built[k] for k in closed],
         [span[k] for k in closed],
         [tested[k] for k in closed],
     )
-    out: list[Hull | None] = [None] * count
-    for k, bad in zip(closed, verdict, strict=True):
-        if bad is None:
-            out[k] = Hull(built[k][0], built[k][1], float(solids[k].volume()))
+    out: list[tuple[Hull, Facets] | None] = [None] * count
+    for k, bad, facet in zip(closed, verdict, facets, strict=True):
+        if bad is None and facet is not None:
+            out[k] = (Hull(built[k][0], built[k][1], float(solids[k].volume())), facet)
     failed = [k for k in range(count) if out[k] is None]
     pushed = _pushed_hulls([point_sets[k] for k in failed], [span[k] for k in failed], [tested[k] for k in failed])
     for k, found in zip(failed, pushed, strict=True):
-        out[k] = found if found is not None else _qhull(point_sets[k])
+        if found is None:
+            hull = _qhull(point_sets[k])
+            found = (hull, _facets(hull.positions, hull.faces))
+        out[k] = found
     return out  # type: ignore[return-value]
 
 
@@ -1014,13 +1030,14 @@ def _extreme(points: F64) -> I64:
 
 def _holds_many(
     point_sets: list[F64], surfaces: list[tuple[F64, I64]], extents: list[float], tested: list[I64]
-) -> list[I64 | None]:
+) -> tuple[list[I64 | None], list[Facets | None]]:
     """``_holds`` of each (points, surface, extent, tested points), over all of them at once (the
     same tests: the surface's mean corner within every face's plane, then the tested points within
-    every non-degenerate face's plane, to ``_FOLD`` × the extent)."""
+    every non-degenerate face's plane, to ``_FOLD`` × the extent); and the facets of each convex
+    surface (``_facets``' floats: the same products, taken column by column)."""
     count = len(surfaces)
     if count == 0:
-        return []
+        return [], []
     n_pos = np.array([len(p) for p, _ in surfaces], dtype=np.int64)
     n_tri = np.array([len(f) for _, f in surfaces], dtype=np.int64)
     pos_start = np.cumsum(n_pos) - n_pos
@@ -1038,19 +1055,21 @@ def _holds_many(
     inside = np.einsum("ij,ij->i", unit, mean[face_of]) - offset
     folded = np.bincount(face_of, weights=inside > _FOLD * own[face_of], minlength=count) > 0
     out: list[I64 | None] = [np.zeros(0, dtype=np.int64) if folded[k] else None for k in range(count)]
+    facets: list[Facets | None] = [None] * count
     # ``_outside`` of the tested points, hull by hull (one product each), over its faces with an area
     mine = np.flatnonzero(~folded[face_of] & (length > 0))
-    unit, offset = unit[mine], offset[mine]
+    unit, offset, area = unit[mine], offset[mine], 0.5 * length[mine]
     bounds = np.searchsorted(face_of[mine], np.arange(count + 1))
     for k in np.flatnonzero(~folded).tolist():
         lo, hi = bounds[k], bounds[k + 1]
+        facets[k] = (unit[lo:hi], area[lo:hi])
         if lo == hi:
             continue  # no face with an area: nothing to be outside of
         height = _times(unit[lo:hi], point_sets[k][tested[k]]) - offset[lo:hi, None]
         away = height.max(axis=0) > _FOLD * extents[k]
         if away.any():
             out[k] = tested[k][away]
-    return out
+    return out, facets
 
 
 def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 | None) -> I64 | None:
@@ -1068,16 +1087,17 @@ def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 |
 def _pushed_hull(points: F64, extent: float, tested: I64 | None) -> Hull | None:
     """``convex_hull`` of the points pushed apart (see there), checked (``_holds``); None when
     every try fails."""
-    return _pushed_hulls([points], [extent], [np.arange(len(points)) if tested is None else tested])[0]
+    found = _pushed_hulls([points], [extent], [np.arange(len(points)) if tested is None else tested])[0]
+    return found[0] if found is not None else None
 
 
-def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]) -> list[Hull | None]:
-    """``_pushed_hull`` of each point set, in rounds: each round every set still without a hull
-    takes its next step (a fresh try, or a repair with the points its last hull missed), the
-    round's hulls checked together. Each set has its own seeded pushes: its hull depends on its
-    points only."""
+def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]) -> list[tuple[Hull, Facets] | None]:
+    """``_pushed_hull`` of each point set (with its facets), in rounds: each round every set still
+    without a hull takes its next step (a fresh try, or a repair with the points its last hull
+    missed), the round's hulls mapped back and checked together. Each set has its own seeded
+    pushes: its hull depends on its points only."""
     count = len(point_sets)
-    out: list[Hull | None] = [None] * count
+    out: list[tuple[Hull, Facets] | None] = [None] * count
     rngs = [np.random.default_rng(_PUSH_SEED) for _ in range(count)]
     centres = [p.mean(axis=0) for p in point_sets]
     subsets = [np.arange(len(p)) for p in point_sets]
@@ -1091,49 +1111,68 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
         subsets[k] = np.arange(len(point_sets[k]))
 
     while active:
-        round_ = []
+        moved = {k: _pushed(point_sets[k][subsets[k]], centres[k], extents[k], rngs[k]) for k in active}
+        built = {k: kernel.positions_and_faces(kernel.hull(moved[k])) for k in active}
         for k in active:
-            found = _hull_of_pushed(point_sets[k][subsets[k]], centres[k], extents[k], rngs[k])
-            if found is None:
+            if len(built[k][1]) < 4:  # flat
                 again(k)
-            else:
-                round_.append((k, point_sets[k][subsets[k]][found[0]], found[0], found[1]))
-        verdict = _holds_many(
-            [point_sets[k] for k, *_ in round_],
-            [(positions, faces) for _, positions, _, faces in round_],
-            [extents[k] for k, *_ in round_],
-            [tested[k] for k, *_ in round_],
+        round_ = [k for k in active if len(built[k][1]) >= 4]
+        corners = _which_points([moved[k] for k in round_], [built[k][0] for k in round_])
+        for k, c in zip(round_, corners, strict=True):
+            if c is None:  # a corner that is none of the moved points
+                again(k)
+        good = [(k, c) for k, c in zip(round_, corners, strict=True) if c is not None]
+        verdict, facets = _holds_many(
+            [point_sets[k] for k, _ in good],
+            [(point_sets[k][subsets[k]][c], built[k][1]) for k, c in good],
+            [extents[k] for k, _ in good],
+            [tested[k] for k, _ in good],
         )
-        for (k, positions, corners, faces), outside in zip(round_, verdict, strict=True):
-            if outside is None:
-                out[k] = Hull(positions, faces, volume(positions, faces))
-            elif not len(outside) or repairs[k] == _REPAIRS:  # not convex: push again
+        for (k, c), outside, facet in zip(good, verdict, facets, strict=True):
+            positions, faces = point_sets[k][subsets[k]][c], built[k][1]
+            if outside is None and facet is not None:
+                out[k] = (Hull(positions, faces, volume(positions, faces)), facet)
+            elif outside is None or not len(outside) or repairs[k] == _REPAIRS:  # not convex: push again
                 again(k)
             else:
                 repairs[k] += 1
-                subsets[k] = np.union1d(subsets[k][corners], outside)  # its corners and the points it missed
+                subsets[k] = np.union1d(subsets[k][c], outside)  # its corners and the points it missed
         active = [k for k in active if out[k] is None and tries[k] < _PUSH_TRIES]
     return out
 
 
-def _hull_of_pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -> tuple[I64, I64] | None:
-    """The kernel's hull of ``points`` each pushed away from ``centre`` by 0.5-1 × ``_PUSH`` ×
-    ``extent`` (and taken about it): (which points are its corners, its faces on them), or None
-    when it comes out flat."""
+def _pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -> F64:
+    """``points`` each pushed away from ``centre`` by 0.5-1 × ``_PUSH`` × ``extent``, about it (the
+    kernel's tolerance is relative to the largest coordinate)."""
     away = points - centre
     length = np.linalg.norm(away, axis=1, keepdims=True)
     push = _PUSH * extent * rng.uniform(0.5, 1.0, (len(points), 1))
-    # about the centre: the kernel's tolerance is relative to the largest coordinate
-    moved = away + away / np.maximum(length, 1e-300) * push
-    positions, faces = kernel.positions_and_faces(kernel.hull(moved))
-    if len(faces) < 4:
-        return None
-    # the kernel's hull keeps its corners bit for bit: each is one of the moved points
-    first, inverse = exact_classes(np.vstack([moved, positions]))
-    corners = first[inverse[len(moved) :]]
-    if np.any(corners >= len(moved)):
-        return None
-    return corners, faces
+    return np.asarray(away + away / np.maximum(length, 1e-300) * push, dtype=np.float64)
+
+
+def _which_points(point_sets: list[F64], corner_sets: list[F64]) -> list[I64 | None]:
+    """For each (points, a hull's corners), which point each corner is (the kernel's hull keeps its
+    corners bit for bit), or None where a corner is none of them: one ``exact_classes`` for all."""
+    if not point_sets:
+        return []
+    n_points = np.array([len(p) for p in point_sets], dtype=np.int64)
+    n_corners = np.array([len(c) for c in corner_sets], dtype=np.int64)
+    label = np.arange(len(point_sets), dtype=np.float64)
+    rows = np.vstack(
+        [
+            np.column_stack([np.repeat(label, n_points), np.concatenate(point_sets)]),
+            np.column_stack([np.repeat(label, n_corners), np.concatenate(corner_sets)]),
+        ]
+    )
+    first, inverse = exact_classes(rows)
+    index = first[inverse[len(rows) - int(n_corners.sum()) :]]  # a row of the points, or a corner's own
+    point_start = np.cumsum(n_points) - n_points
+    corner_start = np.cumsum(n_corners) - n_corners
+    out: list[I64 | None] = []
+    for k in range(len(point_sets)):
+        mine = index[corner_start[k] : corner_start[k] + n_corners[k]] - point_start[k]
+        out.append(mine if np.all((mine >= 0) & (mine < n_points[k])) else None)
+    return out
 
 
 #: a hull's corner farther than this (× its extent) beyond one of its faces' planes: a fold, not rounding

@@ -165,7 +165,12 @@ def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     # centre lies farther from the centroid, less its reach, than some face's centre is not nearer)
     point = centroid[c.face_pair]
     to_centre = np.linalg.norm(point - c.face_centre, axis=1)
-    reach = np.linalg.norm(c.face_triangles - c.face_centre[:, None, :], axis=2).max(axis=1)
+    # (the farthest corner's squared distance, then its root: ``norm`` of each and their ``max``, the same float)
+    square = []
+    for i in range(3):
+        gap = c.face_triangles[:, i] - c.face_centre
+        square.append(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1] + gap[:, 2] * gap[:, 2])
+    reach = np.sqrt(np.maximum(np.maximum(square[0], square[1]), square[2]))
     bound = np.full(len(c.area), np.inf)
     np.minimum.at(bound, c.face_pair, to_centre)
     maybe = np.flatnonzero(to_centre - reach <= bound[c.face_pair] + 1e-9 * extent)
@@ -245,10 +250,17 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     neighbour = np.concatenate([p.face_neighbour for p in pieces])
     chosen = np.flatnonzero((material == INTERIOR) & (neighbour >= 0) & (neighbour < n_cells))
     owner = np.repeat(np.arange(n_pieces), counts)[chosen]
-    positions = np.concatenate([p.positions for p in pieces])
-    faces = np.concatenate([p.faces + v for p, v in zip(pieces, vert_start, strict=True)])[chosen]
-    triangles = positions[faces]
-    doubled = cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
+    x, y, z = np.concatenate([p.positions for p in pieces]).T.copy()
+    faces = np.concatenate([p.faces for p in pieces])[chosen] + vert_start[owner][:, None]
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    xa, ya, za = x[a], y[a], z[a]
+    e1 = (x[b] - xa, y[b] - ya, z[b] - za)
+    e2 = (x[c] - xa, y[c] - ya, z[c] - za)
+    doubled = np.empty((len(faces), 3))  # geometry.cross of the edges, the same floats
+    doubled[:, 0] = e1[1] * e2[2] - e1[2] * e2[1]
+    doubled[:, 1] = e1[2] * e2[0] - e1[0] * e2[2]
+    doubled[:, 2] = e1[0] * e2[1] - e1[1] * e2[0]
     areas = 0.5 * np.sqrt(np.einsum("ij,ij->i", doubled, doubled))  # geometry.triangle_areas
     # groups: the cut faces of piece a towards cell j, with their summed area
     key = owner * n_cells + neighbour[chosen]
@@ -333,12 +345,17 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     pair_lo, pair_hi = lo[pick], hi[pick]
     index = {pair: k for k, pair in enumerate(zip(pair_lo.tolist(), pair_hi.tolist(), strict=True))}
     counted = np.flatnonzero(partner >= 0)
-    f_lo, f_hi = np.minimum(owner[counted], partner[counted]), np.maximum(owner[counted], partner[counted])
+    mine, theirs = owner[counted], partner[counted]
+    f_key = np.minimum(mine, theirs) * n_pieces + np.maximum(mine, theirs)
     pair_key = pair_lo * n_pieces + pair_hi
-    at = np.minimum(np.searchsorted(pair_key, f_lo * n_pieces + f_hi), len(pair_key) - 1)
-    known = pair_key[at] == f_lo * n_pieces + f_hi
+    at = np.minimum(np.searchsorted(pair_key, f_key), len(pair_key) - 1)
+    known = pair_key[at] == f_key
     counted, at = counted[known], at[known]
-    tri = triangles[counted]
+    # the counted faces' corners (f, 3, 3), gathered column by column
+    tri = np.empty((len(counted), 3, 3))
+    for i in range(3):
+        corner = faces[counted, i]
+        tri[:, i, 0], tri[:, i, 1], tri[:, i, 2] = x[corner], y[corner], z[corner]
     return _Contacts(
         pair_lo,
         pair_hi,
