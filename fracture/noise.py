@@ -188,26 +188,46 @@ def cell_meshes(
     normals = np.array([f.normal for _, f in faces], dtype=np.float64).reshape(-1, 3)
     meshed = _mesh_faces(_ring_table(border, normals, todo, spacing[todo])) if len(todo) else {}
 
-    parts_pos = [border.positions]
-    next_key = len(border.positions)
+    # every face's own points after the tiling's and the borders': a flat face's centre (the hub
+    # of its fan), a meshed face's inner points
+    n_faces = len(faces)
+    b_len = np.diff(border.face_start)
+    own_len = np.ones(n_faces, dtype=np.int64)
+    for k, (inner3, _) in meshed.items():
+        own_len[k] = len(inner3)
+    own_start = len(border.positions) + np.cumsum(own_len) - own_len
+    # the fans of the flat faces, all at once: (hub, border point, the next one round the ring)
+    flat_k = np.array([k for k in range(n_faces) if k not in meshed], dtype=np.int64)
+    f_len = b_len[flat_k]
+    f_at = np.repeat(border.face_start[flat_k], f_len) + ragged_arange(f_len)
+    f_next = np.repeat(border.face_start[flat_k], f_len) + (ragged_arange(f_len) + 1) % np.repeat(f_len, f_len)
+    fans = np.stack([np.repeat(own_start[flat_k], f_len), border.keys[f_at], border.keys[f_next]], axis=1)
+    fan_start = np.cumsum(f_len) - f_len
+    ring_len = np.array([len(faces[k][1].ring) for k in flat_k.tolist()], dtype=np.int64)
+    ring_v = np.array([v for k in flat_k.tolist() for v in faces[k][1].ring], dtype=np.int64)
+    ring_of = np.repeat(np.arange(len(flat_k)), ring_len)
+    # the mean of each ring's points, summed in ring order as ``mean(axis=0)`` sums them
+    sums = [np.bincount(ring_of, weights=points[ring_v, j], minlength=len(flat_k)) for j in range(3)]
+    centres = np.stack(sums, axis=1) / ring_len[:, None].astype(np.float64)
+    parts_pos: list[F64] = [border.positions]
     face_tris: dict[int, I64] = {}
     inner_keys: dict[int, I64] = {}  # displaced face -> keys of its moving vertices
     face_tri_list: list[I64] = []
     face_normal_list: list[F64] = []
+    slot = 0
     for k, (fid, f) in enumerate(faces):
-        b = border.keys[border.face_start[k] : border.face_start[k + 1]]
         mesh = meshed.get(k)
-        if mesh is None:  # flat: a fan from the centre
-            centre = points[f.ring].mean(axis=0)
-            parts_pos.append(centre[None])
-            face_tris[fid] = np.stack([np.full(len(b), next_key), b, np.roll(b, -1)], axis=1)
-            next_key += 1
+        if mesh is None:
+            face_tris[fid] = fans[fan_start[slot] : fan_start[slot] + f_len[slot]]
+            parts_pos.append(centres[slot : slot + 1])
+            slot += 1
             continue
+        b = border.keys[border.face_start[k] : border.face_start[k + 1]]
         inner3, tris = mesh
-        keys = np.concatenate([b, np.arange(next_key, next_key + len(inner3), dtype=np.int64)])
+        start = int(own_start[k])
+        keys = np.concatenate([b, np.arange(start, start + len(inner3), dtype=np.int64)])
         parts_pos.append(inner3)
         inner_keys[fid] = keys[len(b) :]
-        next_key += len(inner3)
         face_tris[fid] = keys[tris]
         face_tri_list.append(face_tris[fid])
         face_normal_list.append(np.broadcast_to(f.normal, (len(tris), 3)))
@@ -237,32 +257,31 @@ def cell_meshes(
             tiling, planes, pos, disp, face_tris, inner_keys, DEVIATION * h_min
         )
     moved = pos.copy()
-    for fid, keys in inner_keys.items():
-        moving_face = tiling.faces[fid]
-        assert moving_face is not None
-        moved[keys] += disp[keys, None] * moving_face.normal
-    face_dmax = {fid: float(np.abs(disp[keys]).max(initial=0.0)) for fid, keys in inner_keys.items()}
+    if inner_keys:
+        # each moving point belongs to one face: moved along that face's normal, all at once
+        moving_fids = list(inner_keys)
+        counts = np.array([len(inner_keys[fid]) for fid in moving_fids], dtype=np.int64)
+        all_keys = np.concatenate([inner_keys[fid] for fid in moving_fids])
+        along = np.array([tiling.faces[fid].normal for fid in moving_fids], dtype=np.float64)  # type: ignore[union-attr]
+        moved[all_keys] += disp[all_keys, None] * np.repeat(along.reshape(-1, 3), counts, axis=0)
+        peak = np.zeros(len(moving_fids))
+        np.maximum.at(peak, np.repeat(np.arange(len(moving_fids)), counts), np.abs(disp[all_keys]))
+        face_dmax = dict(zip(moving_fids, peak.tolist(), strict=True))
+    else:
+        face_dmax = {}
 
     surfaces: dict[int, tuple[F64, I64, I64]] = {}
     displacement: dict[int, F64] = {}
     for c in sorted(tiling.cells):
         fids = sorted(tiling.cells[c])
-        tri = []
-        which = []
-        dmax = np.zeros(len(fids))
-        for slot, fid in enumerate(fids):
-            own = tiling.faces[fid]
-            assert own is not None
-            ft = face_tris[fid]
-            tri.append(ft if own.a == c else ft[:, ::-1])
-            which.append(np.full(len(ft), slot, dtype=np.int64))
-            dmax[slot] = face_dmax.get(fid, 0.0)
-        if not tri:
+        if not fids:
             continue
+        tri = [face_tris[fid] if tiling.faces[fid].a == c else face_tris[fid][:, ::-1] for fid in fids]  # type: ignore[union-attr]
         keys = np.vstack(tri)
-        used, local = np.unique(keys, return_inverse=True)
-        surfaces[c] = (moved[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(which))
-        displacement[c] = dmax
+        used, local = _dense_labels(keys.reshape(-1))  # np.unique's (sorted keys, inverse), without a sort
+        which = np.repeat(np.arange(len(fids), dtype=np.int64), [len(t) for t in tri])
+        surfaces[c] = (moved[used], local.reshape(-1, 3), which)
+        displacement[c] = np.array([face_dmax.get(fid, 0.0) for fid in fids], dtype=np.float64)
     return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
 
