@@ -7,6 +7,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import os
 import signal
 import sys
@@ -90,5 +92,44 @@ def main(argv: list[str] | None = None) -> int:
     return engine_main(args)
 
 
+#: the engine's verbs: one job (or one report) and the process ends
+ONE_SHOT = ("run", "info")
+#: glibc's mallopt parameters, and what a one-shot run sets them to: arrays up to 32 MiB come from
+#: the heap, and freed memory stays there (up to 1 GiB) for the next array, instead of each large
+#: temporary being mapped, faulted in page by page and unmapped again (the dynamic threshold only
+#: rises once a mapping is freed): a third fewer page faults on a 20k-triangle sphere into 100
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD = 32 << 20  # glibc's ceiling for it on 64-bit systems
+_TRIM_THRESHOLD = 1 << 30
+
+
+def _keep_freed_memory() -> None:
+    """Tune glibc's allocator for one job that then exits (see above); elsewhere, nothing."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
+        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD)
+
+
+def entry() -> None:
+    """The ``fracture`` command (the console script): ``main`` in a process of its own.
+
+    A one-shot verb tunes the allocator first, and ends the process without the interpreter's
+    teardown once its output is flushed: freeing every module and array on the way out took
+    40-100 ms of a 0.8 s ``fracture run``, and nothing is left to write (the zip is closed, there
+    are no threads). ``serve`` ends the usual way, and so does a test calling ``main``."""
+    args = sys.argv[1:]
+    one_shot = bool(args) and args[0] in ONE_SHOT
+    if one_shot:
+        _keep_freed_memory()
+    status = main(args)
+    if not one_shot:
+        sys.exit(status)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            stream.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
