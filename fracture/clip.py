@@ -189,19 +189,29 @@ def _clip(positions: F64, welded: I64, pair_tri: I64, pair_cell: I64, planes: _P
     g = planes.start[pair_cell][:, None] + slot[None, :]  # (q, width) global plane ids
     real = slot[None, :] < np.diff(planes.start)[pair_cell][:, None]
     g = np.where(real, g, 0)
-    n, o, owns = planes.normals[g], planes.offsets[g], planes.owns_on_plane[g]
-    d = np.stack([_dist(corners[:, c, 0:1], corners[:, c, 1:2], corners[:, c, 2:3], n, o) for c in range(3)], axis=2)
-    ins = _inside(d, owns[:, :, None]) | ~real[:, :, None]
-    outside: Bools = ~ins
-    dropped = np.any(np.all(outside, axis=2), axis=1)  # wholly outside one plane: nothing of it in the cell
-    cutting = np.any(outside, axis=2) & ~dropped[:, None]
+    # the planes' normals gathered a column at a time: contiguous (q, width) arrays, the products
+    # ``_dist`` makes of the rows of ``normals[g]`` in the same order, faster to multiply
+    nx, ny, nz = (planes.normals[:, k][g] for k in range(3))
+    o, owns = planes.offsets[g], planes.owns_on_plane[g]
+    # each corner against each plane, the corners one at a time (boolean (q, width) arrays, not
+    # reductions over an axis of three)
+    unreal = ~real
+    ins0, ins1, ins2 = (
+        _inside(((corners[:, c, 0:1] * nx + corners[:, c, 1:2] * ny) + corners[:, c, 2:3] * nz) - o, owns) | unreal
+        for c in range(3)
+    )
+    # wholly outside one plane: nothing of it in the cell
+    dropped = np.any(~(ins0 | ins1 | ins2), axis=1)
+    cutting = ~(ins0 & ins1 & ins2) & ~dropped[:, None]
     keep = ~dropped
     pair_tri, pair_cell, corners, cutting, g = pair_tri[keep], pair_cell[keep], corners[keep], cutting[keep], g[keep]
     q = len(pair_tri)
-    # the planes that cut each pair, in slot order, one round per plane
+    # the planes that cut each pair, in slot order, one round per plane (np.nonzero walks each
+    # row's slots in order: the r-th of a row is its r-th cutting plane)
     n_cut = cutting.sum(axis=1)
-    order = np.argsort(~cutting, axis=1, kind="stable")
-    cut_planes = np.take_along_axis(g, order, axis=1)
+    cq, cs = np.nonzero(cutting)
+    cut_planes = np.zeros((q, int(n_cut.max()) if q else 0), dtype=g.dtype)
+    cut_planes[cq, np.arange(len(cq)) - (np.cumsum(n_cut) - n_cut)[cq]] = g[cq, cs]
     v = 3 + int(n_cut.max()) if q else 3
     polys = _Polygons(
         tri=pair_tri,
@@ -436,8 +446,13 @@ class _Rings:
 def _rings(cells: list[Cell], planes: _Planes) -> tuple[_Rings, F64, I64]:
     """The faces' rings, and the cells' corners as points (positions, owner cell)."""
     points = np.vstack([c.vertices for c in cells])
-    owner = np.repeat(np.arange(len(cells)), [len(c.vertices) for c in cells])
-    size = np.array([float(np.ptp(c.vertices, axis=0).max()) or 1.0 for c in cells])
+    n_corners = np.array([len(c.vertices) for c in cells], dtype=np.int64)
+    owner = np.repeat(np.arange(len(cells)), n_corners)
+    # each cell's largest extent (np.ptp's floats: the max less the min of each axis), all at once
+    first = np.cumsum(n_corners) - n_corners
+    extent = np.maximum.reduceat(points, first, axis=0) - np.minimum.reduceat(points, first, axis=0)
+    size = extent.max(axis=1)
+    size[size == 0] = 1.0
     # every corner against every plane of its own cell
     per = np.diff(planes.start)[owner]
     iv_all = np.repeat(np.arange(len(points)), per)
@@ -836,17 +851,25 @@ def _triangulate_loops(
         b = pts[all_pts[b0 + (k + 1) % all_n[owner]]]
         out_t.append(np.stack([np.repeat(centre, tri_n, axis=0), a, b], axis=1))
         out_g.append(all_g[owner])
-    # everything else, face by face, by the kernel
+    # everything else, face by face, by the kernel: each face's loops are a run of ``by_g`` (split
+    # once, not searched per face), and their triangles' corners gathered once for all faces
     rest = np.flatnonzero(~(single & convex))
     faces_rest = np.unique(all_g[rest])
-    for g in faces_rest.tolist():
-        loops = by_g[np.searchsorted(all_g[by_g], g) : np.searchsorted(all_g[by_g], g, side="right")]
-        polys = [all_pts[all_start[i] : all_start[i] + all_n[i]] for i in loops]
-        flat = [np.stack([pts[lp] @ rings.u[g], pts[lp] @ rings.w[g]], axis=1) for lp in polys]
-        tri = kernel.triangulate(flat)
-        every = np.concatenate(polys)
-        out_t.append(pts[every[tri]])
-        out_g.append(np.full(len(tri), g, dtype=np.int64))
+    if len(faces_rest):
+        sorted_g = all_g[by_g]
+        bounds = np.searchsorted(sorted_g, np.stack([faces_rest, faces_rest + 1], axis=1)).tolist()
+        u, w = rings.u[faces_rest], rings.w[faces_rest]
+        starts, ns = all_start.tolist(), all_n.tolist()
+        corner_ids: list[I64] = []
+        counts: list[int] = []
+        for j, (a, b) in enumerate(bounds):
+            polys = [all_pts[starts[i] : starts[i] + ns[i]] for i in by_g[a:b].tolist()]
+            flat = [np.stack([pts[lp] @ u[j], pts[lp] @ w[j]], axis=1) for lp in polys]
+            tri = kernel.triangulate(flat)
+            corner_ids.append((polys[0] if len(polys) == 1 else np.concatenate(polys))[tri])
+            counts.append(len(tri))
+        out_t.append(pts[np.concatenate(corner_ids)])
+        out_g.append(np.repeat(faces_rest, counts))
     if not out_t:
         return np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64)
     return np.concatenate(out_t), np.concatenate(out_g)
@@ -889,49 +912,65 @@ def _assemble(
     key = cell * m + island
     by_key, keys_sorted = stable_order(key)
     cuts = np.flatnonzero(np.diff(keys_sorted)) + 1
-    groups = np.split(by_key, cuts) if m else []
+    n_groups = len(cuts) + 1 if m else 0
+    face_start = np.r_[0, cuts, m].tolist() if m else [0]
     x, y, z = props[:, 0], props[:, 1], props[:, 2]
     fa, fb, fc = faces[:, 0], faces[:, 1], faces[:, 2]
     det = x[fa] * (y[fb] * z[fc] - z[fb] * y[fc]) + y[fa] * (z[fb] * x[fc] - x[fb] * z[fc])
     det += z[fa] * (x[fb] * y[fc] - y[fb] * x[fc])
     # each group's vertices, numbered in order of their original index (one sort for all groups)
     group_of = np.empty(m, dtype=np.int64)
-    for gi, sel in enumerate(groups):
-        group_of[sel] = gi
+    group_of[by_key] = np.repeat(np.arange(n_groups), np.diff(face_start))
     corner_group = np.repeat(group_of, 3)
     n_props = len(props)
     uniq, local_all = np.unique(corner_group * n_props + faces.reshape(-1), return_inverse=True)
     u_group = uniq // n_props
-    u_start = np.searchsorted(u_group, np.arange(len(groups) + 1))
-    local_all = (local_all.reshape(-1) - u_start[corner_group]).reshape(-1, 3)
+    vert_start = np.searchsorted(u_group, np.arange(n_groups + 1))
+    local_all = (local_all.reshape(-1) - vert_start[corner_group]).reshape(-1, 3)
     volumes = (np.add.reduceat(det[by_key], np.r_[0, cuts]) / 6.0).tolist() if m else []
+    # every group's arrays made at once, in group order (vertices by group, faces by ``by_key``):
+    # a piece is a run of rows of each, a slice rather than a gather
+    vertex_props = props[uniq - u_group * n_props]
+    positions = np.ascontiguousarray(vertex_props[:, :3])
+    normals = np.ascontiguousarray(vertex_props[:, 3:6])
+    uvs = np.ascontiguousarray(vertex_props[:, 6:8])
+    colors = np.ascontiguousarray(vertex_props[:, 8:12])
+    plane = cap_plane[by_key]
+    is_cap = plane >= 0
+    safe = np.maximum(plane, 0)
+    piece_faces = local_all[by_key]
+    piece_material = material[by_key]
+    neighbour = np.where(is_cap, planes.neighbours[safe], -3)
+    normal = np.where(is_cap[:, None], planes.normals[safe], 0.0)
+    group_cell = cell[by_key[face_start[:-1]]].tolist() if m else []
+    vert_bounds = vert_start.tolist()
     pieces: list[Piece] = []
-    for gi, sel in enumerate(groups):
-        k = int(cell[sel[0]])
+    for gi in range(n_groups):
+        k = group_cell[gi]
         if k in bad_cells:
             continue
         if volumes[gi] <= 0:
             bad_cells.add(k)  # an island facing in (a cavity cut off alone): the kernel decides
             continue
-        used = uniq[u_start[gi] : u_start[gi + 1]] - gi * n_props
-        plane = cap_plane[sel]
-        is_cap = plane >= 0
+        a, b = face_start[gi], face_start[gi + 1]
+        va, vb = vert_bounds[gi], vert_bounds[gi + 1]
         pieces.append(
             Piece(
                 cell=cells[k].index,
-                positions=np.ascontiguousarray(props[used, :3]),
-                faces=local_all[sel],
-                normals=props[used, 3:6],
-                uvs=props[used, 6:8],
-                colors=props[used, 8:12],
-                face_material=material[sel],
-                face_neighbour=np.where(is_cap, planes.neighbours[np.maximum(plane, 0)], -3),
-                face_normal=np.where(is_cap[:, None], planes.normals[np.maximum(plane, 0)], 0.0),
+                positions=positions[va:vb],
+                faces=piece_faces[a:b],
+                normals=normals[va:vb],
+                uvs=uvs[va:vb],
+                colors=colors[va:vb],
+                face_material=piece_material[a:b],
+                face_neighbour=neighbour[a:b],
+                face_normal=normal[a:b],
                 volume=volumes[gi],
             )
         )
     failed |= bad_cells
-    pieces = [p for p in pieces if p.cell not in {cells[k].index for k in failed}]
+    gone = {cells[k].index for k in failed}
+    pieces = [p for p in pieces if p.cell not in gone]
     return Clipped(pieces, [cells[k] for k in sorted(failed)])
 
 
