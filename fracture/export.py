@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import zipfile
+import zlib
 from typing import Any
 
 import numpy as np
@@ -414,12 +416,58 @@ _DEFLATE_LEVEL = 1
 
 
 def zip_files(files: dict[str, bytes]) -> bytes:
-    """A zip with sorted entries, fixed timestamps and permissions: same files, same bytes."""
+    """A zip with sorted entries, fixed timestamps and permissions: same files, same bytes.
+
+    Written here, record by record, as ``zipfile`` writes them (``_zip_by_zipfile``, the same
+    bytes, kept for archives that need zip64): zipfile's ``writestr`` cost ~40 µs an entry (a
+    ZipInfo, a seek back to rewrite each local header), 4 ms of a 100-piece job."""
+    names = sorted(files)
+    if len(names) >= 0xFFFF or sum(len(files[n]) for n in names) > _ZIP64_LIMIT // 2:
+        return _zip_by_zipfile(files)
+    chunks: list[bytes] = []
+    directory: list[bytes] = []
+    offset = 0
+    for name in names:
+        data = files[name]
+        if name.endswith(_STORED):
+            method, body = zipfile.ZIP_STORED, data
+        else:
+            packer = zlib.compressobj(_DEFLATE_LEVEL, zlib.DEFLATED, -15)
+            method, body = zipfile.ZIP_DEFLATED, packer.compress(data) + packer.flush()
+        try:
+            encoded, flags = name.encode("ascii"), 0
+        except UnicodeEncodeError:
+            encoded, flags = name.encode("utf-8"), 0x800
+        crc, size, packed = zlib.crc32(data), len(data), len(body)
+        common = (flags, method, _DOS_TIME, _DOS_DATE, crc, packed, size, len(encoded))
+        chunks += [_LOCAL.pack(b"PK\x03\x04", _VERSION, 0, *common, 0), encoded, body]
+        directory += [_CENTRAL.pack(b"PK\x01\x02", _VERSION, 3, _VERSION, 0, *common, 0, 0, 0, 0, _MODE, offset)]
+        directory.append(encoded)
+        offset += _LOCAL.size + len(encoded) + packed
+    size = sum(len(d) for d in directory)
+    end = _END.pack(b"PK\x05\x06", 0, 0, len(names), len(names), size, offset, 0)
+    return b"".join(chunks + directory + [end])
+
+
+#: the records zipfile writes (its structFileHeader, structCentralDir, structEndArchive), version
+#: 2.0 to create and extract, made on Unix (3), mode rw-r--r--, at ``ZIP_DATE``
+_LOCAL = struct.Struct("<4s2B4HL2L2H")
+_CENTRAL = struct.Struct("<4s4B4HL2L5H2L")
+_END = struct.Struct("<4s4H2LH")
+_VERSION = 20
+_MODE = 0o644 << 16
+_DOS_DATE = (ZIP_DATE[0] - 1980) << 9 | ZIP_DATE[1] << 5 | ZIP_DATE[2]
+_DOS_TIME = ZIP_DATE[3] << 11 | ZIP_DATE[4] << 5 | ZIP_DATE[5] // 2
+_ZIP64_LIMIT = (1 << 31) - 1
+
+
+def _zip_by_zipfile(files: dict[str, bytes]) -> bytes:
+    """``zip_files`` by ``zipfile`` (zip64 where an archive needs it)."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
         for name in sorted(files):
             info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
-            info.external_attr = 0o644 << 16
+            info.external_attr = _MODE
             info.create_system = 3
             stored = name.endswith(_STORED)
             info.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED

@@ -87,6 +87,29 @@ def test_zip_is_deterministic_and_well_formed() -> None:
     assert sum(n.startswith("pieces/piece_") for n in names) == result.manifest["totals"]["pieces"]
 
 
+def test_zip_writer_writes_zipfiles_bytes() -> None:
+    """The zip written record by record is the one zipfile writes (stored and deflated entries,
+    an empty one, a non-ASCII name), and reads back with every entry intact."""
+    from fracture.export import _zip_by_zipfile, zip_files
+
+    rng = np.random.default_rng(5)
+    files = {
+        "manifest.json": json.dumps({"pieces": list(range(400))}).encode(),
+        "pieces/piece_0000.glb": rng.bytes(70_001),
+        "pieces/texture_0000.png": rng.bytes(13),
+        "pieces/t\u00e9xture.jpg": b"",
+        "notes.txt": b"",
+        "scene.glb": rng.bytes(4),
+    }
+    data = zip_files(files)
+    assert data == _zip_by_zipfile(files)
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        assert zf.testzip() is None
+        assert {n: zf.read(n) for n in zf.namelist()} == files
+        assert zf.getinfo("manifest.json").compress_type == zipfile.ZIP_DEFLATED
+        assert zf.getinfo("pieces/piece_0000.glb").compress_type == zipfile.ZIP_STORED
+
+
 def test_textures_stored_once(tmp_path: Path) -> None:
     result = fracture.fracture(khronos("BoxTextured"), {"pieces": 6, "seed": 1})
     unz = unzip_result(result.zip_bytes())
