@@ -189,7 +189,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
 
     One pass over all the pieces finds the convex ones by their edges (a closed surface convex at
     every edge bounds a convex solid): such a piece is its own hull, welded, with convexity 1, and
-    needs no hull built. The others get theirs from ``convex_hull``."""
+    needs no hull built. The others get theirs from ``convex_hulls``, all together; a noisy piece's
+    is taken pushed straight away (see ``_hulls_with_facets``)."""
     n_verts = np.array([len(p.positions) for p in pieces], dtype=np.int64)
     n_faces = np.array([len(p.faces) for p in pieces], dtype=np.int64)
     vert_start = np.cumsum(n_verts) - n_verts
@@ -223,10 +224,13 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
     small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     concave = np.flatnonzero(~convex).tolist()
+    noisy = _noisy(unit[cut], normals[cut], area[cut], face_piece[cut], len(pieces))
     hulls = dict(
         zip(
             concave,
-            _hulls_with_facets([pieces[k].positions for k in concave], [extents[k] for k in concave]),
+            _hulls_with_facets(
+                [pieces[k].positions for k in concave], [extents[k] for k in concave], fold_likely=noisy[concave]
+            ),
             strict=True,
         )
     )
@@ -487,6 +491,16 @@ def _separating(pieces: list[Piece], shapes: list[PieceShape]) -> list[F64]:
                     out[a] = np.vstack([out[a], candidates[best]])
                     out[b] = np.vstack([out[b], -candidates[best]])
     return out
+
+
+def _noisy(unit: F64, plane: F64, area: F64, piece: I64, n_pieces: int) -> np.ndarray:
+    """Which pieces have noisy cracks: most of their cut faces' area (``unit``: their own normals)
+    turned from their cell planes' normals (``plane``). (A flat crack's faces lie in its plane: on
+    Voronoi and noisy jobs of a sphere, the Duck and the Fox, none of their area turned; a noisy
+    piece's turned 97-100 %.)"""
+    turned = np.einsum("ij,ij->i", unit, plane) < 1.0 - 1e-9
+    share = np.bincount(piece, weights=area * turned, minlength=n_pieces)
+    return np.asarray(share > 0.5 * np.bincount(piece, weights=area, minlength=n_pieces))
 
 
 def _pins(normals: F64, area: F64, piece: I64, n_pieces: int) -> list[F64]:
@@ -969,16 +983,24 @@ Facets = tuple[F64, F64]  # a hull's non-degenerate faces: unit normals (m, 3), 
 
 
 def _hulls_with_facets(
-    point_sets: list[F64], extents: list[float | None], *, strict: bool = False
+    point_sets: list[F64],
+    extents: list[float | None],
+    *,
+    strict: bool = False,
+    fold_likely: np.ndarray | None = None,
 ) -> list[tuple[Hull, Facets]]:
-    """``convex_hulls``, each with its facets (``_facets``' floats, measured by the check)."""
+    """``convex_hulls``, each with its facets (``_facets``' floats, measured by the check).
+
+    ``fold_likely``: the sets whose kernel hull would likely fold (a noisy piece's: one in two did,
+    against one in eight of flat concave pieces), hulled pushed straight away (no fold of a pushed
+    hull was seen: the kernel's hull of the points themselves would mostly be built in vain)."""
     count = len(point_sets)
-    sizes = [float(np.ptp(p, axis=0).max()) if len(p) else 0.0 for p in point_sets]
-    span = [sizes[k] if e is None else float(e) for k, e in enumerate(extents)]
-    solids = [kernel.hull(p) for p in point_sets]
-    built = [kernel.positions_and_faces(s) for s in solids]
+    span = [float(e) if e is not None else _extent(p) for p, e in zip(point_sets, extents, strict=True)]
+    first = [k for k in range(count) if fold_likely is None or not fold_likely[k]]
+    solids = {k: kernel.hull(point_sets[k]) for k in first}
+    built = {k: kernel.positions_and_faces(s) for k, s in solids.items()}
     tested = [np.arange(len(p)) if strict else _extreme(p) for p in point_sets]
-    closed = [k for k in range(count) if len(built[k][1]) >= 4]
+    closed = [k for k in first if len(built[k][1]) >= 4]
     verdict, facets = _holds_many(
         [point_sets[k] for k in closed],
         [built[k] for k in closed],
@@ -997,6 +1019,10 @@ def _hulls_with_facets(
             found = (hull, _facets(hull.positions, hull.faces))
         out[k] = found
     return out  # type: ignore[return-value]
+
+
+def _extent(points: F64) -> float:
+    return float(np.ptp(points, axis=0).max()) if len(points) else 0.0
 
 
 #: the kernel's hull is taken again of the points pushed out from their centre by up to this × extent

@@ -20,6 +20,7 @@ from physics_util import bodies, convex_solid, hull_volume, outside
 from scipy.spatial import ConvexHull
 
 import fracture
+from fracture import collision
 from fracture.collision import CONVEX_ENOUGH
 from fracture.tolerances import TOL
 
@@ -207,3 +208,91 @@ def test_khronos_asset_decomposed() -> None:
     """A real asset: the Duck's concave pieces under decompose keep every invariant."""
     unz = _run(khronos("Duck"), pieces=4, seed=2, collision={"mode": "decompose", "max_hulls": 4})
     check_colliders(unz, max_hulls=4)
+
+
+# ------------------------------------------------------------------------------ exact hulls, many at once
+
+
+def _job_pieces(name: str, pieces: int, noisy: bool) -> list:  # type: ignore[type-arg]
+    options: dict = {"pieces": pieces, "seed": 2, "output": {"scene": False, "preview": False}}
+    options["collision"] = {"mode": "none"}
+    if noisy:
+        options["noise"] = {"amplitude": 0.05, "detail": 8}
+    result = fracture.fracture(generated(name).glb, options)
+    assert result.fracture is not None
+    return result.fracture.pieces
+
+
+def _same_hull(a: collision.Hull, b: collision.Hull) -> bool:
+    return bool(np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces) and a.volume == b.volume)
+
+
+def _exact(points: np.ndarray, hull: collision.Hull, strict: bool) -> None:
+    """Every point inside (to the fold tolerance where ``strict``, else to the colliders': only the
+    points extreme along the probes are checked then), a convex surface, corners among the points,
+    and Qhull's volume."""
+    extent = float(np.ptp(points, axis=0).max())
+    within = collision._FOLD if strict else TOL.collider
+    assert collision._outside(points, hull.positions, hull.faces).max() <= within * extent
+    assert collision._convex_surface(hull.positions, hull.faces)
+    assert all(np.any(np.all(points == c, axis=1)) for c in hull.positions)
+    assert abs(hull.volume / ConvexHull(points).volume - 1.0) <= 1e-6
+
+
+def test_hulls_checked_together_are_the_hulls_one_at_a_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``convex_hulls`` checks every kernel hull (and every pushed retry) in one pass: the same
+    hulls, bit for bit, as ``convex_hull`` of each set, strict or not, retries included."""
+    sets = [p.positions for p in _job_pieces("sphere", 12, noisy=True)] + [
+        p.positions for p in _job_pieces("torus", 10, noisy=False)
+    ]
+    pushed = []
+    one_by_one = collision._pushed_hulls
+
+    def counted(point_sets, extents, tested):  # type: ignore[no-untyped-def]
+        pushed.extend(point_sets)
+        return one_by_one(point_sets, extents, tested)
+
+    monkeypatch.setattr(collision, "_pushed_hulls", counted)
+    for strict in (False, True):
+        together = collision.convex_hulls(sets, [None] * len(sets), strict=strict)
+        assert len(pushed) >= 3  # some kernel hulls failed their check: the retries are in it
+        pushed.clear()
+        alone = [collision.convex_hull(p, strict=strict) for p in sets]
+        assert all(_same_hull(a, b) for a, b in zip(together, alone, strict=True))
+        for points, hull in zip(sets, together, strict=True):
+            _exact(points, hull, strict)
+
+
+def test_noisy_pieces_are_hulled_pushed_first() -> None:
+    """A noisy crack's piece (its kernel hull folds one time in two) skips the kernel's hull of its
+    own points: its hull is the pushed one, exact; a flat job's concave pieces (a torus', and a merged
+    piece's, that lies in no one cell) keep the kernel's."""
+    noisy = _job_pieces("sphere", 10, noisy=True)
+    shapes = collision.piece_shapes(noisy)
+    concave = [k for k, s in enumerate(shapes) if s.welded is None]
+    assert len(concave) >= 5
+    for k in concave:
+        points = noisy[k].positions
+        extent = float(np.ptp(points, axis=0).max())
+        pushed = collision._pushed_hull(points, extent, collision._extreme(points))
+        assert pushed is not None and _same_hull(shapes[k].hull(), pushed)
+        _exact(points, shapes[k].hull(), strict=False)
+    flat = _job_pieces("torus", 8, noisy=False)
+    shapes = collision.piece_shapes(flat)
+    concave = [k for k, s in enumerate(shapes) if s.welded is None]
+    assert concave
+    for k in concave:
+        assert _same_hull(shapes[k].hull(), collision.convex_hull(flat[k].positions))
+
+
+def test_which_points_finds_each_corner_or_none() -> None:
+    rng = np.random.default_rng(7)
+    sets = [rng.normal(size=(n, 3)) for n in (5, 1, 9)]
+    picks = [np.array([4, 0, 2]), np.array([0]), np.array([8, 8, 1])]
+    found = collision._which_points(sets, [s[p] for s, p in zip(sets, picks, strict=True)])
+    assert all(f is not None and np.array_equal(f, p) for f, p in zip(found, picks, strict=True))
+    # a corner of the second set that is a point of the first only: none of its own
+    (missing,) = collision._which_points([sets[1]], [sets[0][:1]])
+    assert missing is None
+    first, second = collision._which_points(sets[:2], [sets[1], sets[0][:1]])
+    assert first is None and second is None
