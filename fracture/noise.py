@@ -1140,7 +1140,13 @@ def _limit_slope(
         # no path through it is shorter), so the distances are those of the undirected edges
         tail = corner[by_vertex]
         head = tris[:, [1, 2, 0]].reshape(-1)[by_vertex]
-        length = np.linalg.norm(pos[tail] - pos[head], axis=1)
+        # each half-edge's length from the corners at hand, the sum of squares as ``norm`` adds them
+        step = np.empty((len(tris), 3, 3))
+        np.subtract(p0, p1, out=step[:, 0])
+        np.subtract(p1, p2, out=step[:, 1])
+        np.subtract(p2, p0, out=step[:, 2])
+        sq = np.square(step.reshape(-1, 3), out=step.reshape(-1, 3))
+        length = np.sqrt(sq[:, 0] + sq[:, 1] + sq[:, 2])[by_vertex]
         d = np.where(d > 0, _envelope(np.maximum(d, 0.0), tail, head, length, 0.7 * slope), 0.0) - np.where(
             d < 0, _envelope(np.maximum(-d, 0.0), tail, head, length, 0.7 * slope), 0.0
         )
@@ -1151,13 +1157,15 @@ def _limit_slope(
         by_vertex = np.argsort(corner, kind="stable")
     vertex_start = np.concatenate([[0], np.cumsum(np.bincount(corner, minlength=n))])
     # gradient of the hat function of each corner: n × (opposite edge) / twice the area
-    g = (
-        np.stack([cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)], axis=1)
-        / twice[:, None, None]
-    )
+    g = np.empty((len(tris), 3, 3))
+    g[:, 0], g[:, 1], g[:, 2] = cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)
+    g /= twice[:, None, None]
     active = np.arange(len(tris))
     for sweep in range(10_000):
-        grad = np.einsum("tkj,tk->tj", g[active], d[tris[active]])
+        if sweep == 0:  # every triangle: the arrays themselves rather than copies of them
+            grad = np.einsum("tkj,tk->tj", g, d[tris])
+        else:
+            grad = np.einsum("tkj,tk->tj", g[active], d[tris[active]])
         steep = np.sqrt(np.einsum("ij,ij->i", grad, grad))
         too = steep > slope
         if not too.any():
