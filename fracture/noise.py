@@ -689,12 +689,16 @@ def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
         if min(p[0] * q[1] - p[1] * q[0] for p, q in ends) <= 1e-15:
             break  # two neighbours no longer turn left: closed up (or never open: collinear corners)
         best, best_j = math.inf, -1
+        # corner j (where edge j - 1 meets edge j), now and one unit deeper: each edge runs from
+        # its corner to the next one's
+        here = [corner(p, q, depth) for p, q in ends]
+        deeper = [corner(p, q, depth + 1.0) for p, q in ends]
         for j in range(m):
-            a, i, b = lines[alive[j - 1]], lines[alive[j]], lines[alive[(j + 1) % m]]
-            _, x0, y0 = corner(a, i, depth)
-            _, x1, y1 = corner(i, b, depth)
-            _, x0b, y0b = corner(a, i, depth + 1.0)
-            _, x1b, y1b = corner(i, b, depth + 1.0)
+            i = lines[alive[j]]
+            _, x0, y0 = here[j]
+            _, x1, y1 = here[(j + 1) % m]
+            _, x0b, y0b = deeper[j]
+            _, x1b, y1b = deeper[(j + 1) % m]
             # length along the edge's direction (-ny, nx), now and one unit deeper
             now = (x1 - x0) * -i[1] + (y1 - y0) * i[0]
             later = (x1b - x0b) * -i[1] + (y1b - y0b) * i[0]
