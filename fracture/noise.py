@@ -1165,6 +1165,7 @@ def _limit_slope(
     g[:, 0], g[:, 1], g[:, 2] = cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)
     g /= twice[:, None, None]
     active = np.arange(len(tris))
+    scale = np.ones(n)  # back to 1 after each pass: a pass costs what it touches
     for sweep in range(10_000):
         if sweep == 0:  # every triangle: the arrays themselves rather than copies of them
             grad = np.einsum("tkj,tk->tj", g, d[tris])
@@ -1177,19 +1178,15 @@ def _limit_slope(
         bad = active[too]
         factor = slope / steep[too] * (1 - 1e-9)
         corners = tris[bad].reshape(-1)
-        scale = np.ones(n)
         np.minimum.at(scale, corners, np.repeat(factor, 3))
         if sweep >= 100:
             scale[corners] = 0.0
-        mark = np.zeros(n, dtype=bool)
-        mark[corners] = True
-        changed = np.flatnonzero(mark)
+        changed = np.unique(corners)
         d[changed] *= scale[changed]
+        scale[changed] = 1.0
         # next pass: the triangles around the corners that moved
         counts = vertex_start[changed + 1] - vertex_start[changed]
-        around = np.zeros(len(tris), dtype=bool)
-        around[by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3] = True
-        active = np.flatnonzero(around)
+        active = np.unique(by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3)
     d[~moving] = 0.0
     return d
 
