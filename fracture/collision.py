@@ -217,20 +217,29 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
     area = 0.5 * length
     normals = np.concatenate([p.face_normal for p in pieces])
-    pins = _pins(normals[cut], area[cut], face_piece[cut], len(pieces))
+    which = np.flatnonzero(cut)
+    unit_cut, normals_cut, area_cut, piece_cut = unit[which], normals[which], area[which], face_piece[which]
+    pins = _pins(normals_cut, area_cut, piece_cut, len(pieces))
     # a piece's distinct positions: its vertices that are their own class's first
-    distinct = np.bincount(owner[weld == np.arange(len(weld))], minlength=len(pieces))
+    first = weld == np.arange(len(weld))
+    distinct = np.bincount(owner[first], minlength=len(pieces))
     shapes = []
     degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
     small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     concave = np.flatnonzero(~convex).tolist()
-    noisy = _noisy(unit[cut], normals[cut], area[cut], face_piece[cut], len(pieces))
+    noisy = _noisy(unit_cut, normals_cut, area_cut, piece_cut, len(pieces))
+    # a noisy piece's distinct positions only (a quarter of its vertices are copies, along its seams):
+    # each copy would be pushed its own way, all but one inside the hull, and cost the kernel time
+    sets = [
+        positions[vert_start[k] : vert_start[k] + n_verts[k]][first[vert_start[k] : vert_start[k] + n_verts[k]]]
+        if noisy[k]
+        else pieces[k].positions
+        for k in concave
+    ]
     hulls = dict(
         zip(
             concave,
-            _hulls_with_facets(
-                [pieces[k].positions for k in concave], [extents[k] for k in concave], fold_likely=noisy[concave]
-            ),
+            _hulls_with_facets(sets, [extents[k] for k in concave], fold_likely=noisy[concave]),
             strict=True,
         )
     )
@@ -510,7 +519,11 @@ def _pins(normals: F64, area: F64, piece: I64, n_pieces: int) -> list[F64]:
         return out
     # a crack's faces come one after another, with their plane's very normal: runs of them first
     rows = np.hstack([piece[:, None].astype(np.float64), normals])
-    run = np.flatnonzero(np.concatenate([[True], np.any(rows[1:] != rows[:-1], axis=1)]))
+    changed = piece[1:] != piece[:-1]
+    for j in range(3):  # column by column: a reduction along an (n, 4) array's rows is not vectorised
+        column = normals[:, j]
+        changed |= column[1:] != column[:-1]
+    run = np.flatnonzero(np.concatenate([[True], changed]))
     rows, piece, normals, area = rows[run], piece[run], normals[run], np.add.reduceat(area, run)
     first, inverse = exact_classes(rows)
     group_area = np.bincount(inverse, weights=area)
@@ -1083,9 +1096,13 @@ def _holds_many(
     out: list[I64 | None] = [np.zeros(0, dtype=np.int64) if folded[k] else None for k in range(count)]
     facets: list[Facets | None] = [None] * count
     # ``_outside`` of the tested points, hull by hull (one product each), over its faces with an area
-    mine = np.flatnonzero(~folded[face_of] & (length > 0))
-    unit, offset, area = unit[mine], offset[mine], 0.5 * length[mine]
-    bounds = np.searchsorted(face_of[mine], np.arange(count + 1))
+    keep = ~folded[face_of] & (length > 0)
+    if keep.all():  # (as a rule: no fold, no face without an area)
+        area, kept_of = 0.5 * length, face_of
+    else:
+        mine = np.flatnonzero(keep)
+        unit, offset, area, kept_of = unit[mine], offset[mine], 0.5 * length[mine], face_of[mine]
+    bounds = np.searchsorted(kept_of, np.arange(count + 1))
     for k in np.flatnonzero(~folded).tolist():
         lo, hi = bounds[k], bounds[k + 1]
         facets[k] = (unit[lo:hi], area[lo:hi])
@@ -1178,7 +1195,28 @@ def _pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -
 
 def _which_points(point_sets: list[F64], corner_sets: list[F64]) -> list[I64 | None]:
     """For each (points, a hull's corners), which point each corner is (the kernel's hull keeps its
-    corners bit for bit), or None where a corner is none of them: one ``exact_classes`` for all."""
+    corners bit for bit), or None where a corner is none of them. Pushed points have distinct x
+    (their pushes are random): a search by x, its finds compared whole; a set with repeated x goes
+    to ``_which_rows``."""
+    out: list[I64 | None] = []
+    rest = []
+    for k, (points, corners) in enumerate(zip(point_sets, corner_sets, strict=True)):
+        x = points[:, 0]
+        order = np.argsort(x)
+        sorted_x = x[order]
+        at = order[np.minimum(np.searchsorted(sorted_x, corners[:, 0]), max(len(x) - 1, 0))]
+        if len(x) and np.all(sorted_x[1:] != sorted_x[:-1]) and np.array_equal(points[at], corners):
+            out.append(at)
+        else:
+            out.append(None)
+            rest.append(k)
+    for k, found in zip(rest, _which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest]), strict=True):
+        out[k] = found
+    return out
+
+
+def _which_rows(point_sets: list[F64], corner_sets: list[F64]) -> list[I64 | None]:
+    """``_which_points`` by ``exact_classes``, all the sets in one."""
     if not point_sets:
         return []
     n_points = np.array([len(p) for p in point_sets], dtype=np.int64)

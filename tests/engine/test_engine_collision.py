@@ -274,7 +274,9 @@ def test_noisy_pieces_are_hulled_pushed_first() -> None:
     for k in concave:
         points = noisy[k].positions
         extent = float(np.ptp(points, axis=0).max())
-        pushed = collision._pushed_hull(points, extent, collision._extreme(points))
+        # of its distinct positions, in order (a copy of a point would be pushed its own way)
+        distinct = points[np.sort(np.unique(points, axis=0, return_index=True)[1])]
+        pushed = collision._pushed_hull(distinct, extent, collision._extreme(distinct))
         assert pushed is not None and _same_hull(shapes[k].hull(), pushed)
         _exact(points, shapes[k].hull(), strict=False)
     flat = _job_pieces("torus", 8, noisy=False)
@@ -296,3 +298,7 @@ def test_which_points_finds_each_corner_or_none() -> None:
     assert missing is None
     first, second = collision._which_points(sets[:2], [sets[1], sets[0][:1]])
     assert first is None and second is None
+    # points sharing their x (the search by x cannot tell them apart): the exact classes do
+    level = np.array([[0.0, 1.0, 2.0], [0.0, 1.0, 3.0], [-0.0, 5.0, 2.0], [1.0, 1.0, 2.0]])
+    (found,) = collision._which_points([level], [level[[2, 1, 3]] + 0.0])
+    assert found is not None and found.tolist() == [2, 1, 3]
