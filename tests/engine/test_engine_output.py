@@ -18,6 +18,7 @@ import pytest
 from engine_util import REPO, VALIDATOR, VALIDATOR_MODULES, generated, khronos, make_glb, read_glb, unzip_result
 
 import fracture
+from fracture.errors import FractureError
 
 SCRIPT = (
     "import hashlib, json, sys; import fracture; "
@@ -85,6 +86,26 @@ def test_zip_is_deterministic_and_well_formed() -> None:
             assert info.date_time == (1980, 1, 1, 0, 0, 0)
     assert {"manifest.json", "scene.glb", "preview.png"} <= set(names)
     assert sum(n.startswith("pieces/piece_") for n in names) == result.manifest["totals"]["pieces"]
+
+
+def test_job_leaves_the_garbage_collector_as_it_found_it() -> None:
+    """A job pauses the cyclic collector (pipeline._collector_paused) and gives it back as it
+    was, on success and on failure alike."""
+    import gc
+
+    glb = generated("cube").glb
+    assert gc.isenabled()
+    fracture.fracture(glb, {"pieces": 3, "seed": 1, "output": {"scene": False, "preview": False}})
+    assert gc.isenabled()
+    with pytest.raises(FractureError):
+        fracture.fracture(b"not a mesh", {"pieces": 3})
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        fracture.fracture(glb, {"pieces": 3, "seed": 1, "output": {"scene": False, "preview": False}})
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
 
 
 def test_zip_writer_writes_zipfiles_bytes() -> None:
