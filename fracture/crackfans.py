@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import cycle_labels, exact_classes, plane_frame
+from .geometry import bounds, cycle_labels, exact_classes, plane_frame
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -194,28 +194,36 @@ def put_back(
     if not is_fan.any():
         return props, faces, material, fan, fid
     patch = fid[is_fan] - FAN_FACE_BASE
-    present, count = np.unique(patch, return_counts=True)
+    f = cf.fans
+    if patch.max() >= len(f.fan_size):
+        return None
+    # counts, sorted ids and first-seen marks by bincount and mark arrays (np.unique sorts: the
+    # same values, several times slower on these small sets)
+    counts = np.bincount(patch, minlength=len(f.fan_size))
+    present = np.flatnonzero(counts)
+    count = counts[present]
     k = np.searchsorted(cf.patches, present)
     if np.any(k >= len(cf.patches)) or np.any(cf.patches[np.minimum(k, len(cf.patches) - 1)] != present):
         return None
-    if np.any(count != cf.fans.fan_size[present]):
+    if np.any(count != f.fan_size[present]):
         return None
-    f = cf.fans
     lo, hi = f.patch_start[present], f.patch_start[present + 1]
     sizes = hi - lo
     rows = np.repeat(lo - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
     tri = f.patch_tris[rows]
     flip = np.repeat(cf.flip[k], sizes)
     tri = np.where(flip[:, None], tri[:, ::-1], tri)
-    used, local = np.unique(tri, return_inverse=True)
+    used, local = _compact(tri, len(f.positions))
     # the patches' border vertices are the fans' own, which the island has (the same floats): the
     # patches take those, and new vertices inside
-    fan_verts = np.unique(faces[is_fan])
+    fan_verts, _ = _compact(faces[is_fan], len(props))
     _, cls = exact_classes(np.vstack([props[fan_verts, :3], f.positions[used]]))
     island_of = np.full(int(cls.max()) + 1, -1, dtype=np.int64)
     island_of[cls[: len(fan_verts)]] = fan_verts
     index = island_of[cls[len(fan_verts) :]]
-    if len(np.unique(index[index >= 0])) != len(fan_verts):
+    hit = np.zeros(len(props), dtype=bool)
+    hit[index[index >= 0]] = True
+    if int(np.count_nonzero(hit)) != len(fan_verts):
         return None  # a fan's vertex moved: the patch would not fit
     new = index < 0
     index[new] = len(props) + np.arange(int(new.sum()))
@@ -229,6 +237,17 @@ def put_back(
         np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
         np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),
     )
+
+
+def _compact(keys: I64, n: int) -> tuple[I64, I64]:
+    """(the sorted distinct values of ``keys``, each key's place among them): ``np.unique`` with
+    ``return_inverse`` for values in [0, n), by a mark array instead of a sort."""
+    mark = np.zeros(n, dtype=bool)
+    mark[keys] = True
+    used = np.flatnonzero(mark)
+    place = np.empty(n, dtype=np.int64)
+    place[used] = np.arange(len(used))
+    return used, place[keys]
 
 
 def _eligible_faces(tiling: Tiling, face_dmax: dict[int, float]) -> list[int]:
@@ -269,8 +288,7 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
     half = 0.5 * (hi - lo).max(axis=1)
     if len(surface_tri) == 0:
         return np.ones(len(tris), dtype=bool)
-    s_lo = surface_tri.reshape(-1, 3).min(axis=0)
-    s_hi = surface_tri.reshape(-1, 3).max(axis=0)
+    s_lo, s_hi = bounds(surface_tri.reshape(-1, 3))
     # voxels sized so that most prisms fit; the few larger ones are simply not clear
     size = float(np.quantile(half, 0.98)) / _REACH if len(half) else 1.0
     pad = _REACH + 2
@@ -295,7 +313,11 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
 
 def _surface_samples(tri: F64, spacing: float) -> F64:
     """Points on the triangles (m, 3, 3), every point of them within ``spacing`` of one."""
-    edge = np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2).max(axis=1)
+    d = tri - tri[:, [1, 2, 0]]
+    # each edge's length, summed in the order np.linalg.norm sums (the same floats), column by
+    # column: a reduction along a short inner axis is not vectorised
+    length = np.sqrt(d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2])
+    edge = np.maximum(np.maximum(length[:, 0], length[:, 1]), length[:, 2])
     k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
     out = []
     for n in np.unique(k).tolist():
