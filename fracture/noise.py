@@ -1057,57 +1057,41 @@ def _bounds(tiling: Tiling, where: dict[int, F64], planes: Planes) -> tuple[dict
     """How far each point of a face (``where``: face id -> (k, 3) points on it) may go in (into
     cell a) and out (along the face's normal) before it reaches the bisector of its face and
     another face of the cell it moves into (``planes``: ``_cell_planes``)."""
-    fids = list(where)
-    counts = np.array([len(where[fid]) for fid in fids], dtype=np.int64)
-    x = np.vstack([where[fid] for fid in fids]) if fids else np.zeros((0, 3))
-    room_in, room_out = _rooms(tiling, fids, counts, x, planes)
-    cuts = np.concatenate([[0], np.cumsum(counts)]).tolist()
-    bound_in = {fid: room_in[cuts[k] : cuts[k + 1]] for k, fid in enumerate(fids)}
-    bound_out = {fid: room_out[cuts[k] : cuts[k + 1]] for k, fid in enumerate(fids)}
-    return bound_in, bound_out
-
-
-def _rooms(tiling: Tiling, fids: list[int], counts: I64, x: F64, planes: Planes) -> tuple[F64, F64]:
-    """``_bounds`` of the points ``x``, face ``fids[k]``'s ``counts[k]`` after the one before's:
-    (in, out) per point."""
     # every (face, side) asks its points' distance into one cell: grouped by cell, one product each
-    # (each cell's rows in the faces' order, as they always were: the same products)
-    asks: dict[int, list[int]] = {}  # cell -> face slot * 2 + side
-    gap_faces = []
-    normals = np.zeros((len(fids), 3))
-    for k, fid in enumerate(fids):
+    asks: dict[int, list[tuple[int, int, F64, F64]]] = {}
+    for fid, x in where.items():
         f = tiling.faces[fid]
         assert f is not None
-        normals[k] = f.normal
-        asks.setdefault(f.a, []).append(2 * k)
+        asks.setdefault(f.a, []).append((fid, 0, f.normal, x))
         if f.shared:
-            asks.setdefault(f.b, []).append(2 * k + 1)
-        else:
-            gap_faces.append((k, f.gap))
-    start = np.cumsum(counts) - counts
-    fid_arr = np.array(fids, dtype=np.int64)
-    room = np.zeros((2, len(x)))
+            asks.setdefault(f.b, []).append((fid, 1, -f.normal, x))
+    got: dict[tuple[int, int], F64] = {}
     for cell, rows in asks.items():
-        ns, offs, cell_fids = planes[cell]
-        row = np.array(rows, dtype=np.int64)
-        slot, side = row // 2, row % 2
-        n_pts = counts[slot]
-        at = np.repeat(start[slot], n_pts) + ragged_arange(n_pts)
-        owner = np.repeat(fid_arr[slot], n_pts)
-        outward = np.repeat(np.where(side[:, None] == 0, normals[slot], -normals[slot]), n_pts, axis=0)
+        ns, offs, fids = planes[cell]
+        x = np.vstack([r[3] for r in rows])
+        owner = np.repeat(np.array([r[0] for r in rows], dtype=np.int64), [len(r[3]) for r in rows])
+        outward = np.repeat(np.array([r[2] for r in rows]).reshape(-1, 3), [len(r[3]) for r in rows], axis=0)
         cos = outward @ ns.T
         # coplanar planes (a brick's other top) do not bound it, nor does its own
-        keep = (cell_fids[None, :] != owner[:, None]) & (cos < 1.0 - 1e-9)
-        dist = offs[None, :] - x[at] @ ns.T
-        # dist / (1 - cos) where kept, else no bound; under 0 (past the bisector already): 0
-        ratio = np.divide(dist, np.subtract(1.0, cos, out=cos), out=np.full_like(dist, np.inf), where=keep)
-        got = np.maximum(ratio, 0.0, out=ratio).min(axis=1, initial=np.inf)
-        room[np.repeat(side, n_pts), at] = got
-    room_in, room_out = room[0], room[1]
-    for k, gap in gap_faces:  # a gap's face: out by at most a quarter of the gap, so it stays in its own unshrunk cell
-        sl = slice(int(start[k]), int(start[k] + counts[k]))
-        room_out[sl] = np.minimum(room_in[sl], gap / (4 * SAFETY))
-    return room_in, room_out
+        keep = (fids[None, :] != owner[:, None]) & (cos < 1.0 - 1e-9)
+        dist = offs[None, :] - x @ ns.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(keep, np.maximum(dist / (1.0 - cos), 0.0), np.inf).min(axis=1, initial=np.inf)
+        at = 0
+        for fid, side, _, pts in rows:
+            got[(fid, side)] = room[at : at + len(pts)]
+            at += len(pts)
+    bound_in: dict[int, F64] = {}
+    bound_out: dict[int, F64] = {}
+    for fid in where:
+        f = tiling.faces[fid]
+        assert f is not None
+        bound_in[fid] = got[(fid, 0)]
+        if f.shared:
+            bound_out[fid] = got[(fid, 1)]
+        else:  # a gap's face: out by at most a quarter of the gap, so it stays in its own unshrunk cell
+            bound_out[fid] = np.minimum(bound_in[fid], f.gap / (4 * SAFETY))
+    return bound_in, bound_out
 
 
 def _limit_slope(
