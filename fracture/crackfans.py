@@ -171,7 +171,7 @@ def crack_fans(
                 slots.append(slot)
                 flips.append(back)
         keys = np.vstack(parts)
-        used, local = np.unique(keys, return_inverse=True)
+        used, local = _compact(keys, len(fans.positions))
         by_id = np.argsort(mine, kind="stable")
         out[c] = CellFans(
             surface=(fans.positions[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(ids)),
