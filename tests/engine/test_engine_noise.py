@@ -443,3 +443,297 @@ def test_simplified_cracks_stay_near_the_fine_ones(seed: int, amplitude: float, 
         assert not np.isnan(near).any(), fid
         worst = max(worst, float(np.abs(near - fz).max()))
     assert worst <= 2 * tol, (worst, tol)
+
+
+# The replaced implementations, as they were, to hold the faster ones to: the same floats.
+
+
+def _crack_normals_before(positions: np.ndarray, faces: np.ndarray, crack: np.ndarray) -> np.ndarray:
+    from fracture.geometry import cross, exact_classes
+    from fracture.noise import _dense_labels
+
+    tri = positions[faces]
+    geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    used, corner = _dense_labels(faces.reshape(-1))
+    _, cls = exact_classes(positions[used])
+    lowest = int(crack.min(initial=0))
+    _, slot = _dense_labels(crack - lowest)
+    _, group = _dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
+    own = np.repeat(geo, 3, axis=0)
+    summed = np.stack([np.bincount(group, weights=own[:, j]) for j in range(3)], axis=1)
+    n = summed[group]
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
+    own_len = np.sqrt(np.einsum("ij,ij->i", own, own))[:, None]
+    flat = np.divide(own, own_len, out=np.zeros_like(own), where=own_len > 0)
+    out = np.where(length > 0, n / np.where(length > 0, length, 1.0), flat)
+    return out.reshape(-1, 3, 3)
+
+
+def _limit_slope_before(disp, moving, tris, normals, pos, slope, envelope=True):  # type: ignore[no-untyped-def]
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from fracture.geometry import cross, ragged_arange
+
+    def env(value, edges, length, slope):  # type: ignore[no-untyped-def]
+        n = len(value)
+        hair = 1e-12 * (float(length.max(initial=0.0)) or 1.0)
+        rows = np.concatenate([edges[:, 0], edges[:, 1], np.full(n, n)])
+        cols = np.concatenate([edges[:, 1], edges[:, 0], np.arange(n)])
+        weight = np.concatenate([length, length, value / slope + hair])
+        graph = coo_matrix((weight, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+        dist = np.asarray(dijkstra(graph, directed=True, indices=n))[:n]
+        return np.minimum(value, np.maximum(dist - hair, 0.0) * slope)
+
+    d = np.where(moving, disp, 0.0)
+    if envelope:
+        both = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        key = np.sort(np.minimum(both[:, 0], both[:, 1]) * len(d) + np.maximum(both[:, 0], both[:, 1]))
+        key = key[np.r_[True, key[1:] != key[:-1]]]
+        edges = np.stack([key // len(d), key % len(d)], axis=1)
+        length = np.linalg.norm(pos[edges[:, 0]] - pos[edges[:, 1]], axis=1)
+        d = np.where(d > 0, env(np.maximum(d, 0.0), edges, length, 0.7 * slope), 0.0) - np.where(
+            d < 0, env(np.maximum(-d, 0.0), edges, length, 0.7 * slope), 0.0
+        )
+    p0, p1, p2 = pos[tris[:, 0]], pos[tris[:, 1]], pos[tris[:, 2]]
+    twice = np.einsum("ij,ij->i", cross(p1 - p0, p2 - p0), normals)
+    ok = twice > 0
+    tris, normals, twice = tris[ok], normals[ok], twice[ok]
+    p0, p1, p2 = p0[ok], p1[ok], p2[ok]
+    g = (
+        np.stack([cross(normals, p2 - p1), cross(normals, p0 - p2), cross(normals, p1 - p0)], axis=1)
+        / twice[:, None, None]
+    )
+    corner = tris.reshape(-1)
+    by_vertex = np.argsort(corner, kind="stable")
+    vertex_start = np.searchsorted(corner[by_vertex], np.arange(len(d) + 1))
+    active = np.arange(len(tris))
+    for sweep in range(10_000):
+        grad = np.einsum("tkj,tk->tj", g[active], d[tris[active]])
+        steep = np.sqrt(np.einsum("ij,ij->i", grad, grad))
+        too = steep > slope
+        if not too.any():
+            break
+        bad = active[too]
+        factor = slope / steep[too] * (1 - 1e-9)
+        corners = tris[bad].reshape(-1)
+        scale = np.ones(len(d))
+        np.minimum.at(scale, corners, np.repeat(factor, 3))
+        if sweep >= 100:
+            scale[corners] = 0.0
+        mark = np.zeros(len(d), dtype=bool)
+        mark[corners] = True
+        changed = np.flatnonzero(mark)
+        d[changed] *= scale[changed]
+        counts = vertex_start[changed + 1] - vertex_start[changed]
+        around = np.zeros(len(tris), dtype=bool)
+        around[by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3] = True
+        active = np.flatnonzero(around)
+    d[~moving] = 0.0
+    return d
+
+
+def _discs(seed: int, n_discs: int, size: int, jitter: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Faces as ``cell_meshes`` hands them to ``_limit_slope``: discs (jittered grids, each
+    square split along a random diagonal, counter-clockwise about the disc's normal) in random
+    planes, the border points fixed; the second disc of each pair shares the first's last column.
+    (points, moving, triangles, each triangle's normal)."""
+    rng = np.random.default_rng(seed)
+    pts: list[np.ndarray] = []
+    moving: list[np.ndarray] = []
+    tris: list[np.ndarray] = []
+    normals: list[np.ndarray] = []
+    base = 0
+    shared: np.ndarray | None = None
+    for k in range(n_discs):
+        normal = rng.normal(size=3)
+        normal /= np.linalg.norm(normal)
+        if shared is not None and k % 2 == 1:
+            normal = normals[-1][0]  # the same plane as the disc whose column it shares
+        across = np.cross(normal, [0.3, 0.5, 0.8])
+        across /= np.linalg.norm(across)
+        up = np.cross(normal, across)
+        i, j = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+        xy = np.stack([i.ravel(), j.ravel()], axis=1).astype(float)
+        inside = (i.ravel() > 0) & (i.ravel() < size - 1) & (j.ravel() > 0) & (j.ravel() < size - 1)
+        xy[inside] += rng.uniform(-jitter, jitter, size=(int(inside.sum()), 2))
+        origin = rng.normal(size=3) * 3
+        if shared is not None and k % 2 == 1:
+            origin = shared[0]
+        p = origin + xy[:, :1] * across * 0.1 + xy[:, 1:] * up * 0.1
+        index = base + np.arange(size * size)
+        if shared is not None and k % 2 == 1:
+            index[:size] = shared[1]  # its first column is the other's last
+            p = p[size:]
+            index[size:] = base + np.arange(size * size - size)
+        grid = index.reshape(size, size)
+        for a in range(size - 1):
+            for b in range(size - 1):
+                q = [grid[a, b], grid[a + 1, b], grid[a + 1, b + 1], grid[a, b + 1]]
+                if rng.random() < 0.5:
+                    tris += [np.array([q[0], q[1], q[2]]), np.array([q[0], q[2], q[3]])]
+                else:
+                    tris += [np.array([q[0], q[1], q[3]]), np.array([q[1], q[2], q[3]])]
+        normals.append(np.broadcast_to(normal, (2 * (size - 1) ** 2, 3)))
+        pts.append(p)
+        m = inside.copy()
+        m[rng.random(len(m)) < 0.05] = False  # a few fixed points inside too
+        moving.append(m[size:] if shared is not None and k % 2 == 1 else m)
+        base += len(p)
+        last = grid[size - 1]
+        shared = (origin + (size - 1) * across * 0.1, last) if k % 2 == 0 else None  # type: ignore[assignment]
+    return np.vstack(pts), np.concatenate(moving), np.stack(tris).astype(np.int64), np.vstack(normals)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_discs=st.integers(1, 4),
+    size=st.integers(3, 12),
+    jitter=st.floats(0.0, 0.7),
+    height=st.floats(0.001, 2.0),
+    envelope=st.booleans(),
+)
+def test_limit_slope_as_before(
+    seed: int, n_discs: int, size: int, jitter: float, height: float, envelope: bool
+) -> None:
+    """``noise._limit_slope`` (its envelope's graph from the triangles' half-edges, each sign's Dijkstra
+    over the edges into its own vertices; passes that touch only what changed) gives the very
+    floats the sort-and-COO version gave, on discs with shared borders, fixed points inside,
+    folded triangles and displacements of either sign; and no triangle is left too steep."""
+    from fracture.noise import MAX_SLOPE, _limit_slope
+
+    pos, moving, tris, normals = _discs(seed, n_discs, size, jitter)
+    rng = np.random.default_rng(seed + 1)
+    disp = rng.normal(size=len(pos)) * height * 0.1
+    disp[rng.random(len(pos)) < 0.1] = 0.0
+    got = _limit_slope(disp.copy(), moving, tris, normals, pos, MAX_SLOPE, envelope)
+    want = _limit_slope_before(disp.copy(), moving, tris, normals, pos, MAX_SLOPE, envelope)
+    assert np.array_equal(got, want), np.abs(got - want).max()
+    assert (got[~moving] == 0).all() and (np.abs(got) <= np.abs(np.where(moving, disp, 0.0))).all()
+    assert (got * np.where(moving, disp, 0.0) >= 0).all()  # towards 0, never past it
+    # the slope of each (unfolded) triangle's surface over its plane
+    p0, p1, p2 = (pos[tris[:, k]] for k in range(3))
+    twice = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), normals)
+    ok = twice > 0
+    h = got[tris[ok]]
+    moved = [pos[tris[ok, k]] + h[:, k : k + 1] * normals[ok] for k in range(3)]
+    rise = np.cross(moved[1] - moved[0], moved[2] - moved[0])
+    cos = np.einsum("ij,ij->i", rise, normals[ok]) / np.linalg.norm(rise, axis=1)
+    assert (np.sqrt(np.maximum(1 / cos**2 - 1, 0)) <= MAX_SLOPE * (1 + 1e-6)).all()
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_points=st.integers(3, 40),
+    n_faces=st.integers(1, 80),
+    cracks=st.integers(1, 5),
+    flipped=st.floats(0.0, 0.5),
+)
+def test_crack_normals_as_before(seed: int, n_points: int, n_faces: int, cracks: int, flipped: float) -> None:
+    """``noise.crack_normals`` (lengths and quotients once per group, a face's own normal only where
+    its group sums to zero) gives the very floats the per-corner version gave: with vertices at
+    the same position, faces repeated the other way round (groups that sum to zero), degenerate
+    faces and several cracks."""
+    from fracture.noise import crack_normals
+
+    rng = np.random.default_rng(seed)
+    positions = rng.normal(size=(n_points, 3))
+    positions = np.vstack([positions, positions[rng.integers(0, n_points, n_points // 2)]])  # the same places twice
+    faces = np.stack([rng.choice(len(positions), 3, replace=False) for _ in range(n_faces)])
+    flip = rng.random(n_faces) < flipped
+    faces = np.vstack([faces, faces[flip][:, ::-1]])  # the same face the other way: its group sums to 0
+    if len(faces) > 2:
+        faces[-1] = [faces[-1, 0], faces[-1, 0], faces[-1, 1]]  # degenerate: no area
+    crack = rng.integers(-1, cracks, len(faces)) * 7
+    crack[n_faces:] = crack[:n_faces][flip]
+    got = crack_normals(positions, faces, crack)
+    want = _crack_normals_before(positions, faces, crack)
+    assert got.shape == want.shape and np.array_equal(got, want)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(3, 14), stretch=st.floats(1.0, 8.0))
+def test_skeleton_as_before(seed: int, k: int, stretch: float) -> None:
+    """``noise._skeleton`` (each corner once per step) gives the very depths the version that
+    computed each corner for both its edges gave."""
+    import math
+
+    from fracture.noise import _skeleton
+
+    def before(lines: list[list[float]]) -> tuple[list[float], float]:
+        alive = list(range(len(lines)))
+        vanish = [math.inf] * len(lines)
+        depth = 0.0
+
+        def corner(a: list[float], b: list[float], d: float) -> tuple[float, float, float]:
+            det = a[0] * b[1] - a[1] * b[0]
+            ca, cb = a[2] - d, b[2] - d
+            return det, (ca * b[1] - cb * a[1]) / det, (a[0] * cb - b[0] * ca) / det
+
+        while len(alive) >= 3:
+            m = len(alive)
+            ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
+            if min(p[0] * q[1] - p[1] * q[0] for p, q in ends) <= 1e-15:
+                break
+            best, best_j = math.inf, -1
+            for j in range(m):
+                a, i, b = lines[alive[j - 1]], lines[alive[j]], lines[alive[(j + 1) % m]]
+                _, x0, y0 = corner(a, i, depth)
+                _, x1, y1 = corner(i, b, depth)
+                _, x0b, y0b = corner(a, i, depth + 1.0)
+                _, x1b, y1b = corner(i, b, depth + 1.0)
+                now = (x1 - x0) * -i[1] + (y1 - y0) * i[0]
+                later = (x1b - x0b) * -i[1] + (y1b - y0b) * i[0]
+                rate = now - later
+                if rate > 0:
+                    when = depth + max(now, 0.0) / rate
+                    if when < best:
+                        best, best_j = when, j
+            if best_j < 0 or best == math.inf:
+                break
+            depth = best
+            if m == 3:
+                for e in alive:
+                    vanish[e] = depth
+                break
+            vanish[alive[best_j]] = depth
+            del alive[best_j]
+        for e in alive:
+            vanish[e] = min(vanish[e], depth)
+        return vanish, depth
+
+    rng = np.random.default_rng(seed)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, k))
+    ring = np.stack([np.cos(angles) * stretch, np.sin(angles)], axis=1) * rng.uniform(0.5, 1.5, (k, 1))
+    from scipy.spatial import ConvexHull
+
+    ring = ring[ConvexHull(ring).vertices]  # convex, counter-clockwise
+    edge = np.roll(ring, -1, axis=0) - ring
+    n = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / np.linalg.norm(edge, axis=1, keepdims=True)
+    lines = np.column_stack([n, np.einsum("ij,ij->i", n, ring)]).tolist()
+    assert _skeleton(lines) == before(lines)
+
+
+def test_flat_faces_are_fans_about_their_rings_means() -> None:
+    """Without noise every face of every cell is a fan from its ring's mean (summed as ``mean`` sums)
+    over its border points in ring order, and each cell's mesh holds what its faces' fans hold."""
+    from fracture import noise
+
+    tiling, _, job_seed, cell_size, _ = _captured_cells("sphere", 4, 6, 0.1, 8)
+    flat = noise.cell_meshes(tiling, None, job_seed, cell_size)
+    points = np.asarray(tiling.points, dtype=np.float64)
+    for fid, tris in flat.face_tris.items():
+        face = tiling.faces[fid]
+        assert face is not None
+        hub = np.unique(tris[:, 0])
+        assert len(hub) == 1 and np.array_equal(flat.moved[hub[0]], points[face.ring].mean(axis=0))
+        assert np.array_equal(tris[:, 2], np.roll(tris[:, 1], -1))
+        assert tris[0, 1] == face.ring[0]
+    for c, (verts, tris, which) in flat.surfaces.items():
+        fids = sorted(tiling.cells[c])
+        for slot, fid in enumerate(fids):
+            mine = verts[tris[which == slot]]
+            own = flat.face_tris[fid] if tiling.faces[fid].a == c else flat.face_tris[fid][:, ::-1]  # type: ignore[union-attr]
+            assert np.array_equal(mine, flat.moved[own])
