@@ -31,6 +31,7 @@ gap, so it never leaves its own unshrunk cell and pieces never meet.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -429,7 +430,7 @@ def _spacings(
     which the noise's own interpolation error (``_interpolation_error``) fits the tolerance.
     """
     h = cell_size / noise.detail
-    error = _interpolation_error(Fbm(seed, noise.octaves, noise.frequency), np.array(_STEPS) / noise.detail)
+    error = _noise_error(seed, noise.octaves, noise.frequency, noise.detail)
     # each face's centre (its ring's mean) and inradius about it (the least distance to an edge's
     # line), every face's ring at once: the ring's points summed in ring order, as ``mean`` does
     ring_len = np.array([len(f.ring) for _, f in faces], dtype=np.int64)
@@ -461,6 +462,15 @@ def _spacings(
     fits[:, 0] = True  # h itself: ``detail`` is the finest a crack is ever meshed
     coarsest = np.cumprod(fits, axis=1).sum(axis=1) - 1  # the steps all fit up to it
     return np.asarray(steps[coarsest], dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=64)
+def _noise_error(seed: int, octaves: int, frequency: float, detail: int) -> F64:
+    """``_interpolation_error`` of the job's noise at ``_STEPS`` / ``detail``: a pure function of
+    these four, kept for the next job that asks the same (the default seed is 0: most do)."""
+    error = _interpolation_error(Fbm(seed, octaves, frequency), np.array(_STEPS) / detail)
+    error.flags.writeable = False  # shared between jobs
+    return error
 
 
 def _interpolation_error(fbm: Fbm, spacings: F64) -> F64:
