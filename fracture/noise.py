@@ -687,31 +687,30 @@ def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
     alive = list(range(k))
     vanish = [math.inf] * k
     depth = 0.0
-
-    def corner(a: list[float], b: list[float], d: float) -> tuple[float, float, float]:
-        det = a[0] * b[1] - a[1] * b[0]  # > 0: checked before
-        ca, cb = a[2] - d, b[2] - d
-        return det, (ca * b[1] - cb * a[1]) / det, (a[0] * cb - b[0] * ca) / det
-
     while len(alive) >= 3:
         m = len(alive)
         ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
-        if min(p[0] * q[1] - p[1] * q[0] for p, q in ends) <= 1e-15:
+        dets = [p[0] * q[1] - p[1] * q[0] for p, q in ends]
+        if min(dets) <= 1e-15:
             break  # two neighbours no longer turn left: closed up (or never open: collinear corners)
+        # corner j (where edge j - 1 meets edge j), now and one unit deeper, each once: an edge
+        # runs from its corner to the next one's
+        deeper = depth + 1.0
+        xs, ys, xbs, ybs = [], [], [], []
+        for (p, q), det in zip(ends, dets, strict=True):
+            ca, cb = p[2] - depth, q[2] - depth
+            xs.append((ca * q[1] - cb * p[1]) / det)
+            ys.append((p[0] * cb - q[0] * ca) / det)
+            ca, cb = p[2] - deeper, q[2] - deeper
+            xbs.append((ca * q[1] - cb * p[1]) / det)
+            ybs.append((p[0] * cb - q[0] * ca) / det)
         best, best_j = math.inf, -1
-        # corner j (where edge j - 1 meets edge j), now and one unit deeper: each edge runs from
-        # its corner to the next one's
-        here = [corner(p, q, depth) for p, q in ends]
-        deeper = [corner(p, q, depth + 1.0) for p, q in ends]
         for j in range(m):
-            i = lines[alive[j]]
-            _, x0, y0 = here[j]
-            _, x1, y1 = here[(j + 1) % m]
-            _, x0b, y0b = deeper[j]
-            _, x1b, y1b = deeper[(j + 1) % m]
+            i = ends[j][1]
+            n = (j + 1) % m
             # length along the edge's direction (-ny, nx), now and one unit deeper
-            now = (x1 - x0) * -i[1] + (y1 - y0) * i[0]
-            later = (x1b - x0b) * -i[1] + (y1b - y0b) * i[0]
+            now = (xs[n] - xs[j]) * -i[1] + (ys[n] - ys[j]) * i[0]
+            later = (xbs[n] - xbs[j]) * -i[1] + (ybs[n] - ybs[j]) * i[0]
             rate = now - later
             if rate > 0:
                 when = depth + max(now, 0.0) / rate
