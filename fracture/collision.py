@@ -1143,7 +1143,7 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
     out: list[tuple[Hull, Facets] | None] = [None] * count
     rngs = [np.random.default_rng(_PUSH_SEED) for _ in range(count)]
     centres = [p.mean(axis=0) for p in point_sets]
-    subsets = [np.arange(len(p)) for p in point_sets]
+    subsets: list[I64 | None] = [None] * count  # the points hulled (None: all of them)
     tries = [0] * count  # the try each set is on, and its repairs within it
     repairs = [0] * count
     active = list(range(count))
@@ -1151,10 +1151,11 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
     def again(k: int) -> None:  # the next try of set k, afresh
         tries[k] += 1
         repairs[k] = 0
-        subsets[k] = np.arange(len(point_sets[k]))
+        subsets[k] = None
 
     while active:
-        moved = {k: _pushed(point_sets[k][subsets[k]], centres[k], extents[k], rngs[k]) for k in active}
+        members = {k: point_sets[k] if subsets[k] is None else point_sets[k][subsets[k]] for k in active}
+        moved = {k: _pushed(members[k], centres[k], extents[k], rngs[k]) for k in active}
         built = {k: kernel.positions_and_faces(kernel.hull(moved[k])) for k in active}
         for k in active:
             if len(built[k][1]) < 4:  # flat
@@ -1164,22 +1165,24 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
         for k, c in zip(round_, corners, strict=True):
             if c is None:  # a corner that is none of the moved points
                 again(k)
-        good = [(k, c) for k, c in zip(round_, corners, strict=True) if c is not None]
+        good = [(k, members[k][c], c) for k, c in zip(round_, corners, strict=True) if c is not None]
         verdict, facets = _holds_many(
-            [point_sets[k] for k, _ in good],
-            [(point_sets[k][subsets[k]][c], built[k][1]) for k, c in good],
-            [extents[k] for k, _ in good],
-            [tested[k] for k, _ in good],
+            [point_sets[k] for k, _, _ in good],
+            [(positions, built[k][1]) for k, positions, _ in good],
+            [extents[k] for k, _, _ in good],
+            [tested[k] for k, _, _ in good],
         )
-        for (k, c), outside, facet in zip(good, verdict, facets, strict=True):
-            positions, faces = point_sets[k][subsets[k]][c], built[k][1]
+        for (k, positions, c), outside, facet in zip(good, verdict, facets, strict=True):
+            faces = built[k][1]
             if outside is None and facet is not None:
                 out[k] = (Hull(positions, faces, volume(positions, faces)), facet)
             elif outside is None or not len(outside) or repairs[k] == _REPAIRS:  # not convex: push again
                 again(k)
             else:
                 repairs[k] += 1
-                subsets[k] = np.union1d(subsets[k][c], outside)  # its corners and the points it missed
+                subset = subsets[k]
+                hulled = c if subset is None else subset[c]
+                subsets[k] = np.union1d(hulled, outside)  # its corners and the points it missed
         active = [k for k in active if out[k] is None and tries[k] < _PUSH_TRIES]
     return out
 
