@@ -893,13 +893,23 @@ def _mesh_faces(table: _RingTable) -> dict[int, tuple[F64, I64]]:
     band_ok &= ~bad_ring[bo] & ~bad_ring[bi]
     face_ok = np.ones(n_faces, dtype=bool)
     strip_bad = np.bincount(fan_face_ring, weights=~positive(fan), minlength=len(last)) > 0
-    for j in np.flatnonzero(strip_bad).tolist():  # the kernel's triangulator for a strip that folded
+    # the kernel's triangulator for a strip that folded: its triangles leave the strips' and its
+    # new ones follow them, strip after strip (all at once, not a copy of the strips each)
+    redone: list[I64] = []
+    redone_ring: list[I64] = []
+    redone_j: list[int] = []
+    for j in np.flatnonzero(strip_bad).tolist():
         gi = int(last[j])
         t2 = kernel.triangulate([xy_all[r_start[gi] : r_start[gi] + r_len[gi]]]) + r_start[gi]
         if len(t2) == r_len[gi] - 2 and positive(t2).all():
-            fan = np.vstack([fan[fan_face_ring != j], t2])
-            fan_face_ring = np.concatenate([fan_face_ring[fan_face_ring != j], np.full(len(t2), j)])
+            redone.append(t2)
+            redone_ring.append(np.full(len(t2), j))
+            redone_j.append(j)
             strip_bad[j] = False
+    if redone:
+        stays = ~np.isin(fan_face_ring, redone_j)
+        fan = np.vstack([fan[stays], *redone])
+        fan_face_ring = np.concatenate([fan_face_ring[stays], *redone_ring])
     face_ok[ring_face_a[last][strip_bad]] = False
     face_ok[ring_face_a[bad_ring]] = False
     band_tris: dict[int, I64] = {}
