@@ -252,14 +252,24 @@ def _compact(keys: I64, n: int) -> tuple[I64, I64]:
 
 def _eligible_faces(tiling: Tiling, face_dmax: dict[int, float]) -> list[int]:
     """Displaced faces shared by two cells neither of which has two coplanar planes."""
-    coplanar: set[int] = set()
-    for c, fs in tiling.cells.items():
-        rows = []
+    # every cell's planes as rows (the outward normal rounded to 9 places, and the offset), all
+    # cells at once: a cell with two equal rows (next to each other once sorted) is coplanar
+    ids = list(tiling.cells)
+    owner_list, normal_list, offset_list = [], [], []
+    for k, (c, fs) in enumerate(tiling.cells.items()):
         for f in fs:
             _, n, o = tiling.oriented(f, c)
-            rows.append((*np.round(n, 9).tolist(), round(o, 9)))
-        if len(set(rows)) < len(rows):
-            coplanar.add(c)
+            owner_list.append(k)
+            normal_list.append(n)
+            offset_list.append(round(o, 9))
+    coplanar: set[int] = set()
+    if owner_list:
+        owner = np.array(owner_list)
+        rows = np.column_stack([np.round(np.array(normal_list, dtype=np.float64).reshape(-1, 3), 9), offset_list])
+        order = np.lexsort((rows[:, 3], rows[:, 2], rows[:, 1], rows[:, 0], owner))
+        r, who = rows[order], owner[order]
+        same = (who[1:] == who[:-1]) & np.all(r[1:] == r[:-1], axis=1)
+        coplanar = {ids[k] for k in np.unique(who[1:][same]).tolist()}
     out = []
     for f in sorted(face_dmax):
         face = tiling.faces[f]
