@@ -1108,8 +1108,9 @@ def _holds_many(
         facets[k] = (unit[lo:hi], area[lo:hi])
         if lo == hi:
             continue  # no face with an area: nothing to be outside of
-        height = _times(unit[lo:hi], point_sets[k][tested[k]]) - offset[lo:hi, None]
-        away = height.max(axis=0) > _FOLD * extents[k]
+        # (points, faces): each point's heights along its own contiguous row, whose max is the fastest
+        height = _times(point_sets[k][tested[k]], unit[lo:hi]) - offset[lo:hi]
+        away = height.max(axis=1) > _FOLD * extents[k]
         if away.any():
             out[k] = tested[k][away]
     return out, facets
