@@ -240,11 +240,12 @@ def cell_meshes(
         assert noise is not None
         asked = _asked(tiling, pos, inner_keys, noise, seed, cell_size)
         bound_in, bound_out = _bounds(tiling, {fid: pos[keys] for fid, keys in inner_keys.items()}, planes)
-        for fid, keys in inner_keys.items():
-            disp[keys] = np.clip(asked[fid], -SAFETY * bound_in[fid], SAFETY * bound_out[fid])
+        every_key = np.concatenate(list(inner_keys.values()))
+        low = -SAFETY * np.concatenate([bound_in[fid] for fid in inner_keys])
+        high = SAFETY * np.concatenate([bound_out[fid] for fid in inner_keys])
+        disp[every_key] = np.clip(np.concatenate([asked[fid] for fid in inner_keys]), low, high)
         moving = np.zeros(len(pos), dtype=bool)
-        for keys in inner_keys.values():
-            moving[keys] = True
+        moving[every_key] = True
         disp = _limit_slope(disp, moving, np.vstack(face_tri_list), np.vstack(face_normal_list), pos, MAX_SLOPE)
         want = float(sum(np.abs(t).sum() for t in asked.values()))
         got = float(np.abs(disp).sum())
@@ -359,8 +360,7 @@ def _collapse(
     gone[np.asarray(collapses, dtype=np.int64)[:, 1]] = True
     kept = np.flatnonzero(~gone)  # the simplifier numbers what is left in its input's order
     moving = np.zeros(n_keys, dtype=bool)
-    for f in fids:
-        moving[inner_keys[f]] = True
+    moving[np.concatenate([inner_keys[f] for f in fids])] = True
     border = ~moving[v_key]
     if len(kept) != len(out_pts) or border[gone].any():
         return pos, disp, {}
@@ -380,7 +380,9 @@ def _collapse(
     order = np.argsort(face_of, kind="stable")
     tris, face_of = tris[order], face_of[order]
     cuts = np.searchsorted(face_of, np.arange(len(fids) + 1))
-    new_inner = {fids[k]: n_keys + np.flatnonzero(f_in == k) for k in range(len(fids))}
+    # the new points come face after face (kept in (face, key) order): each face's are one run
+    runs = np.searchsorted(f_in, np.arange(len(fids) + 1)).tolist()
+    new_inner = {fids[k]: n_keys + np.arange(runs[k], runs[k + 1]) for k in range(len(fids))}
     keyed = new_key[tris]
     # a face keeps its fine mesh where the simplified one does not hold: a new point well past its
     # bisector bounds or slope limit, or a triangle no longer counter-clockwise in the plane (not a
@@ -390,9 +392,9 @@ def _collapse(
     # little: held back to it, each new point by no more than a quarter of the threshold, or the
     # face keeps its fine mesh
     before = disp[n_keys:].copy()
-    for f, keys in new_inner.items():
-        if len(keys):
-            disp[keys] = np.clip(disp[keys], -SAFETY * bound_in[f], SAFETY * bound_out[f])
+    if len(bound_in):  # the runs in order cover every new point: one clip for all
+        low = -SAFETY * np.concatenate(list(bound_in.values()))
+        disp[n_keys:] = np.clip(disp[n_keys:], low, SAFETY * np.concatenate(list(bound_out.values())))
     moving_new = np.zeros(len(pos), dtype=bool)
     moving_new[n_keys:] = True
     held = _limit_slope(disp, moving_new, keyed, normals[face_of], pos, MAX_SLOPE, envelope=False)
