@@ -197,7 +197,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     face_start = np.cumsum(n_faces) - n_faces
     positions = np.concatenate([p.positions for p in pieces])
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
-    faces = np.concatenate([p.faces for p in pieces]) + vert_start[face_piece][:, None]
+    faces = np.concatenate([p.faces + s for p, s in zip(pieces, vert_start.tolist(), strict=True)])
     owner = np.repeat(np.arange(len(pieces)), n_verts)
     weld = weld_by_piece(positions, owner)
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
@@ -1082,7 +1082,7 @@ def _holds_many(
     pos_start = np.cumsum(n_pos) - n_pos
     positions = np.concatenate([p for p, _ in surfaces])
     face_of = np.repeat(np.arange(count), n_tri)
-    faces = np.concatenate([f for _, f in surfaces]) + pos_start[face_of][:, None]
+    faces = np.concatenate([f + s for (_, f), s in zip(surfaces, pos_start.tolist(), strict=True)])
     x, y, z = positions.T.copy()  # columns: their gathers are several times cheaper than rows'
     unit, length = _face_normals((x, y, z), faces)
     a = faces[:, 0]
