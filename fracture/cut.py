@@ -254,14 +254,20 @@ def _cells_off_the_surface(
     faces = np.vstack([s.faces[band.band_faces], band.fan_faces]) if len(band.fan_faces) else s.faces[band.band_faces]
     welded = np.where(faces < n, s.weld[np.minimum(faces, n - 1)], faces)
     tri = verts[welded]
-    t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
+    # corner by corner: a reduction along the short corner axis is not vectorised (only compared)
+    t_lo = np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])
+    t_hi = np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])
     candidates = [k for k, c in enumerate(cells) if c.index not in with_patch]
     free: list[int] = []
     for start in range(0, len(candidates), 16):  # boxes of 16 cells against all triangle boxes at once
         block = candidates[start : start + 16]
-        lo = np.array([cells[k].lo for k in block])[:, None, :]
-        hi = np.array([cells[k].hi for k in block])[:, None, :]
-        meets = np.all((t_hi[None] >= lo) & (t_lo[None] <= hi), axis=2).any(axis=1)
+        lo = np.array([cells[k].lo for k in block])
+        hi = np.array([cells[k].hi for k in block])
+        # axis by axis (np.all along the short axis of three is not vectorised)
+        over = (t_hi[None, :, 0] >= lo[:, None, 0]) & (t_lo[None, :, 0] <= hi[:, None, 0])
+        for a in (1, 2):
+            over &= (t_hi[None, :, a] >= lo[:, None, a]) & (t_lo[None, :, a] <= hi[:, None, a])
+        meets = np.asarray(over.any(axis=1))
         free.extend(k for k, m in zip(block, meets, strict=True) if not m)
     if not free:
         return [], cells
