@@ -364,28 +364,43 @@ def voronoi_tiling(sites: F64, guards: F64, scale: float) -> Tiling:
     for v in np.unique(rep).tolist():
         new_id[v] = tiling.add_point(verts[v])
         used_of[int(new_id[v])] = v
+    # the rings first (merged vertices, refusals in ridge order), then every plane and winding at once
+    kept: list[tuple[int, int, list[int]]] = []
     for (a, b), ring in zip(np.asarray(vor.ridge_points).tolist(), vor.ridge_vertices, strict=True):
         if a >= k and b >= k:
             continue
         if -1 in ring:
             raise EngineError(f"Voronoi cell {min(a, b)} is unbounded")
-        lo_site, hi_site = (a, b) if a < b else (b, a)
-        # the plane as voronoi_cells computes it for the lower site
-        d = pts[hi_site] - sites[lo_site]
-        normal = d / np.linalg.norm(d)
-        offset = float(np.dot(normal, 0.5 * (pts[hi_site] + sites[lo_site])))
         ids = [int(new_id[rep[v]]) for v in ring]
         ids = [v for i, v in enumerate(ids) if v != ids[i - 1]] if len(set(ids)) > 1 else []
         if len(set(ids)) < 3:
             continue  # a ridge merged down to a segment or a point
         if len(set(ids)) != len(ids):
             raise EngineError(f"Voronoi ridge between sites {a} and {b} is not a simple polygon")
-        poly = verts[[int(used_of[v]) for v in ids]]
-        e1, e2 = poly[1:-1] - poly[0], poly[2:] - poly[0]
-        area = (e1[:, [1, 2, 0]] * e2[:, [2, 0, 1]] - e1[:, [2, 0, 1]] * e2[:, [1, 2, 0]]).sum(axis=0)
-        if float(area @ normal) < 0:
-            ids = ids[::-1]
-        tiling.add_face(Face(ids, normal, offset, lo_site, hi_site if hi_site < k else BOX))
+        kept.append((min(a, b), max(a, b), ids))
+    if kept:
+        lo_site = np.array([r[0] for r in kept], dtype=np.int64)
+        hi_site = np.array([r[1] for r in kept], dtype=np.int64)
+        # the planes as voronoi_cells computes them for the lower site
+        d = pts[hi_site] - sites[lo_site]
+        normals = d / np.linalg.norm(d, axis=1, keepdims=True)
+        offsets = np.einsum("ij,ij->i", normals, 0.5 * (pts[hi_site] + sites[lo_site]))
+        # each ring's area vector: the fan from its first corner, summed ring by ring
+        sizes = np.array([len(r[2]) for r in kept], dtype=np.int64)
+        start = np.cumsum(sizes) - sizes
+        corner = verts[np.array([used_of[v] for r in kept for v in r[2]], dtype=np.int64)]
+        fans = sizes - 2
+        fan_start = np.cumsum(fans) - fans
+        tri_ring = np.repeat(np.arange(len(kept)), fans)
+        first = start[tri_ring]
+        inner = first + 1 + np.arange(len(tri_ring)) - fan_start[tri_ring]
+        e1, e2 = corner[inner] - corner[first], corner[inner + 1] - corner[first]
+        twice = e1[:, [1, 2, 0]] * e2[:, [2, 0, 1]] - e1[:, [2, 0, 1]] * e2[:, [1, 2, 0]]
+        area = np.add.reduceat(twice, fan_start, axis=0)
+        backwards = np.einsum("ij,ij->i", area, normals) < 0
+        for r, (lo, hi, ids) in enumerate(kept):
+            ring = ids[::-1] if backwards[r] else ids
+            tiling.add_face(Face(ring, normals[r].copy(), float(offsets[r]), lo, hi if hi < k else BOX))
     for i in range(k):
         tiling.cells.setdefault(i, set())
     return tiling
