@@ -1105,9 +1105,10 @@ def _holds_many(
     bounds = np.searchsorted(kept_of, np.arange(count + 1))
     for k in np.flatnonzero(~folded).tolist():
         lo, hi = bounds[k], bounds[k + 1]
+        if lo == hi:  # closed, yet no face with an area: not a hull (pushed or Qhull's instead)
+            out[k] = np.zeros(0, dtype=np.int64)
+            continue
         facets[k] = (unit[lo:hi], area[lo:hi])
-        if lo == hi:
-            continue  # no face with an area: nothing to be outside of
         # (points, faces): each point's heights along its own contiguous row, whose max is the fastest
         height = _times(point_sets[k][tested[k]], unit[lo:hi]) - offset[lo:hi]
         away = height.max(axis=1) > _FOLD * extents[k]

@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import bounds, cycle_labels, exact_classes, plane_frame
+from .geometry import bounds, cycle_labels, dense_labels, exact_classes, plane_frame
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -171,10 +171,10 @@ def crack_fans(
                 slots.append(slot)
                 flips.append(back)
         keys = np.vstack(parts)
-        used, local = _compact(keys, len(fans.positions))
+        used, local = dense_labels(keys, len(fans.positions))
         by_id = np.argsort(mine, kind="stable")
         out[c] = CellFans(
-            surface=(fans.positions[used], local.reshape(-1, 3).astype(np.int64), np.concatenate(ids)),
+            surface=(fans.positions[used], local, np.concatenate(ids)),
             fans=fans,
             patches=np.array(mine, dtype=np.int64)[by_id],
             slot=np.array(slots, dtype=np.int64)[by_id],
@@ -213,10 +213,10 @@ def put_back(
     tri = f.patch_tris[rows]
     flip = np.repeat(cf.flip[k], sizes)
     tri = np.where(flip[:, None], tri[:, ::-1], tri)
-    used, local = _compact(tri, len(f.positions))
+    used, local = dense_labels(tri, len(f.positions))
     # the patches' border vertices are the fans' own, which the island has (the same floats): the
     # patches take those, and new vertices inside
-    fan_verts, _ = _compact(faces[is_fan], len(props))
+    fan_verts, _ = dense_labels(faces[is_fan], len(props))
     _, cls = exact_classes(np.vstack([props[fan_verts, :3], f.positions[used]]))
     island_of = np.full(int(cls.max()) + 1, -1, dtype=np.int64)
     island_of[cls[: len(fan_verts)]] = fan_verts
@@ -237,17 +237,6 @@ def put_back(
         np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
         np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),
     )
-
-
-def _compact(keys: I64, n: int) -> tuple[I64, I64]:
-    """(the sorted distinct values of ``keys``, each key's place among them): ``np.unique`` with
-    ``return_inverse`` for values in [0, n), by a mark array instead of a sort."""
-    mark = np.zeros(n, dtype=bool)
-    mark[keys] = True
-    used = np.flatnonzero(mark)
-    place = np.empty(n, dtype=np.int64)
-    place[used] = np.arange(len(used))
-    return used, place[keys]
 
 
 def _eligible_faces(tiling: Tiling, face_dmax: dict[int, float]) -> list[int]:

@@ -25,7 +25,7 @@ from .band import Band, find_band, no_band
 from .cells import BOX_FACE, Cell, cell_kernel_solid, cell_solid, choose_planes, clipped_vertices
 from .clip import clip_cells
 from .crackfans import put_back
-from .geometry import cross, volume
+from .geometry import cross, dense_labels, volume
 from .kernel import Manifold, mesh_arrays, run_faces
 from .model import F64, I64, INTERIOR, Piece, Solid, Surface
 from .tolerances import TOL
@@ -412,7 +412,7 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
         group_patches = patches[group[0]] if len(group) == 1 else np.unique(np.concatenate([patches[i] for i in group]))
         if len(group_patches):
             pf = np.concatenate([band.patch_faces[int(p)] for p in group_patches])
-            verts, local = _compact(solid.surface.faces[pf], len(solid.surface.positions))
+            verts, local = dense_labels(solid.surface.faces[pf], len(solid.surface.positions))
             parts_props.append(_surface_props(solid.surface, verts))
             parts_faces.append(local + offset)
             parts_mat.append(solid.surface.face_material[pf])
@@ -437,16 +437,6 @@ def _planes_from_ids(piece: Piece, cell: Cell, face_id: npt.NDArray[np.integer])
     piece.face_neighbour[cut_faces] = cell.neighbours[plane]
     piece.face_normal[cut_faces] = cell.normals[plane]
     return piece
-
-
-def _compact(faces: I64, n: int) -> tuple[I64, I64]:
-    """The vertices ``faces`` use and the faces re-indexed onto them (a mark array: no sort)."""
-    used = np.zeros(n, dtype=bool)
-    used[faces] = True
-    verts = np.flatnonzero(used)
-    remap = np.empty(n, dtype=np.int64)
-    remap[verts] = np.arange(len(verts))
-    return verts, remap[faces]
 
 
 def _surface_props(s: Surface, verts: I64) -> F64:

@@ -208,6 +208,28 @@ def mass_properties_many(
     return MassProperties(np.where(empty, 0.0, vol), c + shift, inertia, lo, hi), areas
 
 
+def dense_labels(keys: npt.NDArray[np.integer], n: int | None = None) -> tuple[I64, I64]:
+    """``np.unique(keys, return_inverse=True)`` for non-negative integers below ``n`` (their largest
+    + 1 when None): (the sorted distinct values, each key's place among them, in ``keys``' shape).
+
+    A mark array over [0, n) instead of a sort where the keys are not far fewer than n; where they
+    are (a cell's keys into a whole job's vertices, once per cell), the sort: a mark array would
+    cost n each time."""
+    flat = np.asarray(keys).reshape(-1)
+    if len(flat) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(np.shape(keys), dtype=np.int64)
+    size = int(flat.max()) + 1 if n is None else n
+    if 8 * len(flat) < size:
+        used, place = np.unique(flat, return_inverse=True)
+        return used.astype(np.int64), place.reshape(np.shape(keys)).astype(np.int64)
+    mark = np.zeros(size, dtype=bool)
+    mark[flat] = True
+    used = np.flatnonzero(mark)
+    index = np.empty(size, dtype=np.int64)
+    index[used] = np.arange(len(used))
+    return used, index[flat].reshape(np.shape(keys))
+
+
 _HASH_MULTIPLIERS = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
 
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, plane_frame, ragged_arange
+from .geometry import cross, dense_labels, exact_classes, plane_frame, ragged_arange
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Face, Tiling
@@ -280,9 +280,9 @@ def cell_meshes(
             continue
         tri = [face_tris[fid] if tiling.faces[fid].a == c else face_tris[fid][:, ::-1] for fid in fids]  # type: ignore[union-attr]
         keys = np.vstack(tri)
-        used, local = _dense_labels(keys.reshape(-1))  # np.unique's (sorted keys, inverse), without a sort
+        used, local = dense_labels(keys, len(moved))
         which = np.repeat(np.arange(len(fids), dtype=np.int64), [len(t) for t in tri])
-        surfaces[c] = (moved[used], local.reshape(-1, 3), which)
+        surfaces[c] = (moved[used], local, which)
         displacement[c] = np.array([face_dmax.get(fid, 0.0) for fid in fids], dtype=np.float64)
     return CellMeshes(surfaces, displacement, notes, moved, pos, face_tris, face_dmax)
 
@@ -1226,11 +1226,11 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
     geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length: twice the area
     # corners at the very same position on the same crack are one group: positions classed once
     # per vertex the faces use, then (class, crack) pairs numbered
-    used, corner = _dense_labels(faces.reshape(-1))
+    used, corner = dense_labels(faces.reshape(-1))
     _, cls = exact_classes(positions[used])
     lowest = int(crack.min(initial=0))
-    _, slot = _dense_labels(crack - lowest)
-    _, group = _dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
+    _, slot = dense_labels(crack - lowest)
+    _, group = dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
     # bincount adds each group's corners in corner order, as a sum over the corners' repeated
     # normals would; lengths and quotients are taken once per group and then spread (the same
     # floats with fewer rows); a face's own normal only where its group's sum is zero
@@ -1243,13 +1243,3 @@ def crack_normals(positions: F64, faces: I64, crack: I64) -> F64:
         flat = np.repeat(np.divide(geo, geo_len, out=np.zeros_like(geo), where=geo_len > 0), 3, axis=0)
         out = np.where(some[group][:, None], out, flat)
     return out.reshape(-1, 3, 3)
-
-
-def _dense_labels(values: I64) -> tuple[I64, I64]:
-    """``np.unique(values, return_inverse=True)`` for small non-negative integers, without a sort."""
-    if len(values) == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    seen = np.zeros(int(values.max()) + 1, dtype=bool)
-    seen[values] = True
-    rank = np.cumsum(seen) - 1
-    return np.flatnonzero(seen).astype(np.int64), rank[values].astype(np.int64)

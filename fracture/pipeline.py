@@ -301,7 +301,8 @@ def _collector_paused() -> Iterator[None]:
     Yet each 700 allocations start a young-generation pass, and every tenth of those an older
     one, which scan what the job holds: ~15 young passes per 100-piece job, and now and then a
     full pass over the ~85k objects an engine process keeps alive (numpy, scipy, pydantic), which
-    took ~45 ms here. Paused, the collector runs once after the job instead."""
+    took ~45 ms here. Paused, it only resumes after the job (what the job freed, reference counting
+    already freed)."""
     was = gc.isenabled()
     gc.disable()
     try:

@@ -319,8 +319,7 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     if clear:
         outside = ~inside(centres_a[clear])
         flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
-    # faces in the plane of a triangle they come near: the pairs with parallel normals first (a
-    # tree of the faces' normals and their opposites finds the few triangles that may be parallel)
+    # faces in the plane of a triangle they come near: the pairs with parallel normals first
     normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
     # (a tree of the triangles' normals asked about the faces' few: the same pairs as the other
     # way round, for a fraction of the cost)

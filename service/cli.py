@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import os
 import signal
 import sys
+from typing import NoReturn
 
 SERVE_HELP = "serve the HTTP API, the browser page and the worker pool"
 
@@ -104,14 +104,19 @@ _TRIM_THRESHOLD = 1 << 30
 
 
 def _keep_freed_memory() -> None:
-    """Tune glibc's allocator for one job that then exits (see above); elsewhere, nothing."""
-    with contextlib.suppress(OSError, AttributeError):
+    """Tune glibc's allocator for one job that then exits (see above); elsewhere, or where the
+    user tunes it already (``MALLOC_*``, ``GLIBC_TUNABLES``), nothing."""
+    if any(name.startswith("MALLOC_") or name == "GLIBC_TUNABLES" for name in os.environ):
+        return
+    with contextlib.suppress(ImportError, OSError, AttributeError):
+        import ctypes
+
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
         libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD)
 
 
-def entry() -> None:
+def entry() -> NoReturn:
     """The ``fracture`` command (the console script): ``main`` in a process of its own.
 
     A one-shot verb tunes the allocator first, and ends the process without the interpreter's

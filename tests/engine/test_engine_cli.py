@@ -167,8 +167,10 @@ def test_sites_shortcuts() -> None:
 
 
 def _cli(*args: str, cwd: Path, stdout: Any = subprocess.PIPE) -> subprocess.CompletedProcess[str]:
+    """The ``fracture`` command as installed: ``service.cli.entry`` (``python -m service``), which
+    hands run/info to ``fracture.cli`` and ends their process with ``os._exit`` once flushed."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "fracture.cli", *args], cwd=cwd, env=env, stdout=stdout,
+    return subprocess.run([sys.executable, "-m", "service", *args], cwd=cwd, env=env, stdout=stdout,
                           stderr=subprocess.PIPE, text=True, timeout=120)  # fmt: skip
 
 
@@ -185,6 +187,20 @@ def test_run_with_generated_flags_gives_the_librarys_bytes(tmp_path: Path) -> No
     assert opts["min_piece_volume"] == FractureOptions().min_piece_volume  # the model's default, untouched
     same = {"pieces": 4, "seed": 2, "density": 500, "collision": {"mode": "none"}, "output": {"preview": False}}
     assert out.read_bytes() == fracture.fracture(generated("cube").glb, same).zip_bytes()
+
+
+def test_run_and_info_print_their_whole_json_before_the_process_ends(tmp_path: Path) -> None:
+    """The command skips the interpreter's teardown (``os._exit``): what it printed must be whole,
+    and its status the command's, on success and on a refusal alike."""
+    src = tmp_path / "cube.glb"
+    src.write_bytes(generated("cube").glb)
+    with open(tmp_path / "summary.json", "w") as stdout:
+        proc = _cli("run", str(src), "-n", "3", "-o", str(tmp_path / "o.zip"), "--json", cwd=tmp_path, stdout=stdout)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["pieces"] == 3 == unzip_result((tmp_path / "o.zip").read_bytes()).manifest["totals"]["pieces"]
+    proc = _cli("info", str(tmp_path / "missing.glb"), "--json", cwd=tmp_path)
+    assert proc.returncode == 2 and "error" in json.loads(proc.stdout), (proc.stdout, proc.stderr)
 
 
 def test_a_bad_flag_value_is_one_line_naming_the_field(tmp_path: Path) -> None:

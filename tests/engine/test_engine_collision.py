@@ -263,6 +263,55 @@ def test_hulls_checked_together_are_the_hulls_one_at_a_time(monkeypatch: pytest.
             _exact(points, hull, strict)
 
 
+# ``convex_hull`` as it was before its checks were batched (one set at a time), to hold the batched
+# one to: the same hulls, bit for bit, where a set is not hulled pushed first.
+
+
+def _convex_hull_before(points: np.ndarray, strict: bool) -> collision.Hull:
+    from fracture import kernel
+    from fracture.geometry import exact_classes, volume
+
+    extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    solid = kernel.hull(points)
+    positions, faces = kernel.positions_and_faces(solid)
+    tested = None if strict else collision._extreme(points)
+    if len(faces) >= 4 and collision._holds(points, positions, faces, extent, tested) is None:
+        return collision.Hull(positions, faces, float(solid.volume()))
+    rng = np.random.default_rng(collision._PUSH_SEED)
+    centre = points.mean(axis=0)
+    for _ in range(collision._PUSH_TRIES):
+        subset = np.arange(len(points))
+        for _ in range(collision._REPAIRS + 1):
+            away = points[subset] - centre
+            length = np.linalg.norm(away, axis=1, keepdims=True)
+            push = collision._PUSH * extent * rng.uniform(0.5, 1.0, (len(away), 1))
+            moved = away + away / np.maximum(length, 1e-300) * push
+            positions, faces = kernel.positions_and_faces(kernel.hull(moved))
+            if len(faces) < 4:
+                break
+            first, inverse = exact_classes(np.vstack([moved, positions]))
+            corners = first[inverse[len(moved) :]]
+            if np.any(corners >= len(moved)):
+                break
+            positions = points[subset][corners]
+            outside = collision._holds(points, positions, faces, extent, tested)
+            if outside is None:
+                return collision.Hull(positions, faces, volume(positions, faces))
+            if not len(outside):
+                break
+            subset = np.union1d(subset[corners], outside)
+    return collision._qhull(points)
+
+
+def test_batched_hulls_are_the_hulls_of_before() -> None:
+    sets = [p.positions for p in _job_pieces("sphere", 12, noisy=True)] + [
+        p.positions for p in _job_pieces("torus", 10, noisy=False)
+    ]
+    for strict in (False, True):
+        now = collision.convex_hulls(sets, [None] * len(sets), strict=strict)
+        assert all(_same_hull(a, _convex_hull_before(p, strict)) for a, p in zip(now, sets, strict=True))
+
+
 def test_noisy_pieces_are_hulled_pushed_first() -> None:
     """A noisy crack's piece (its kernel hull folds one time in two) skips the kernel's hull of its
     own points: its hull is the pushed one, exact; a flat job's concave pieces (a torus', and a merged

@@ -450,15 +450,18 @@ def test_simplified_cracks_stay_near_the_fine_ones(seed: int, amplitude: float, 
 
 def _crack_normals_before(positions: np.ndarray, faces: np.ndarray, crack: np.ndarray) -> np.ndarray:
     from fracture.geometry import cross, exact_classes
-    from fracture.noise import _dense_labels
+
+    def labels(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # sorted distinct, inverse
+        used, inverse = np.unique(values, return_inverse=True)
+        return used, inverse.reshape(-1)
 
     tri = positions[faces]
     geo = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    used, corner = _dense_labels(faces.reshape(-1))
+    used, corner = labels(faces.reshape(-1))
     _, cls = exact_classes(positions[used])
     lowest = int(crack.min(initial=0))
-    _, slot = _dense_labels(crack - lowest)
-    _, group = _dense_labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
+    _, slot = labels(crack - lowest)
+    _, group = labels(cls[corner] * (int(slot.max(initial=0)) + 1) + np.repeat(slot, 3))
     own = np.repeat(geo, 3, axis=0)
     summed = np.stack([np.bincount(group, weights=own[:, j]) for j in range(3)], axis=1)
     n = summed[group]

@@ -95,7 +95,13 @@ def test_job_leaves_the_garbage_collector_as_it_found_it() -> None:
 
     glb = generated("cube").glb
     assert gc.isenabled()
-    fracture.fracture(glb, {"pieces": 3, "seed": 1, "output": {"scene": False, "preview": False}})
+    during: list[bool] = []
+    fracture.fracture(
+        glb,
+        {"pieces": 3, "seed": 1, "output": {"scene": False, "preview": False}},
+        progress=lambda stage, fraction: during.append(gc.isenabled()),
+    )
+    assert during and not any(during)  # paused while the stages ran
     assert gc.isenabled()
     with pytest.raises(FractureError):
         fracture.fracture(b"not a mesh", {"pieces": 3})

@@ -35,7 +35,7 @@ def _planes_agree(sites: np.ndarray) -> int:
     return compared
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     count=st.integers(3, 80),
