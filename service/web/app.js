@@ -712,7 +712,8 @@ function updateProgress(job) {
     state.lastStatusLabel = label;
     $('status').textContent = `${label}…`;
   }
-  setState(job.status);
+  // 'succeeded' once the result is shown (showResult): until then the page is still fetching it
+  setState(job.status === 'succeeded' ? 'loading-result' : job.status);
 }
 
 async function submit(event) {
