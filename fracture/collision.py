@@ -632,7 +632,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
         if shape.welded is not None:  # a convex piece: its own surface
             return shape.hull()
         exact = shape.hull()
-        extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
+        extent = shape.extent if shape.extent is not None else _extent(points)
         # the kernel's hull as the collider itself: it must hold every point
         if _outside(points, exact.positions, exact.faces).max() > _FOLD * extent:
             pushed = _pushed_hull(points, extent, None)
@@ -648,7 +648,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
     if keep and len(unit):
         on_pin = _times(unit, kept).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
         unit, area = unit[~on_pin], area[~on_pin]
-    extent = shape.extent if shape.extent is not None else float(np.ptp(points, axis=0).max())
+    extent = shape.extent if shape.extent is not None else _extent(points)
     return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
 
 
@@ -1130,8 +1130,8 @@ def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 |
 
 
 def _pushed_hull(points: F64, extent: float, tested: I64 | None) -> Hull | None:
-    """``convex_hull`` of the points pushed apart (see there), checked (``_holds``); None when
-    every try fails."""
+    """``convex_hull`` of the points pushed apart (see there), checked (``_holds_many``); None
+    when every try fails."""
     found = _pushed_hulls([points], [extent], [np.arange(len(points)) if tested is None else tested])[0]
     return found[0] if found is not None else None
 
@@ -1250,8 +1250,8 @@ _FOLD = 1e-7
 
 def _convex_surface(positions: F64, faces: I64) -> bool:
     """Whether a hull's surface is convex, cheaply: the solid's mean corner lies inside every face's
-    plane, and across every edge the neighbour's far corner lies on or below it. (A fold of the
-    kernel's hull turns faces inward across the solid: the mean corner is then outside them.)"""
+    plane. (A fold of the kernel's hull turns faces inward across the solid: the mean corner is
+    then outside them.)"""
     tri = positions[faces]
     doubled = cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(doubled, axis=1)

@@ -208,6 +208,23 @@ def mass_properties_many(
     return MassProperties(np.where(empty, 0.0, vol), c + shift, inertia, lo, hi), areas
 
 
+def ring_means(points: F64, rings: list[list[int]]) -> tuple[F64, I64, I64, F64]:
+    """Each ring's mean point, every ring at once: (means (r, 3), each ring's length and first row,
+    the rings' points (sum of lengths, 3) one ring after another). Each mean is its points summed
+    in ring order and divided by their count, the floats of ``points[ring].mean(axis=0)``."""
+    lengths = np.fromiter((len(r) for r in rings), dtype=np.int64, count=len(rings))
+    first = np.cumsum(lengths) - lengths
+    ring_pts = points[np.fromiter((v for r in rings for v in r), dtype=np.int64, count=int(lengths.sum()))]
+    if not len(rings):
+        return np.zeros((0, 3)), lengths, first, ring_pts.reshape(0, 3)
+    # bincount adds each ring's points in order, as ``mean`` does (``np.add.reduceat`` does not:
+    # its sums differ in the last bits on most rings)
+    ring_of = np.repeat(np.arange(len(rings)), lengths)
+    sums = [np.bincount(ring_of, weights=ring_pts[:, j], minlength=len(rings)) for j in range(3)]
+    means = np.stack(sums, axis=1) / lengths[:, None].astype(np.float64)
+    return means, lengths, first, ring_pts
+
+
 def dense_labels(keys: npt.NDArray[np.integer], n: int | None = None) -> tuple[I64, I64]:
     """``np.unique(keys, return_inverse=True)`` for non-negative integers below ``n`` (their largest
     + 1 when None): (the sorted distinct values, each key's place among them, in ``keys``' shape).

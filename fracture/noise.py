@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .geometry import cross, dense_labels, exact_classes, plane_frame, ragged_arange
+from .geometry import cross, dense_labels, exact_classes, plane_frame, ragged_arange, ring_means
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Face, Tiling
@@ -204,12 +204,7 @@ def cell_meshes(
     f_next = np.repeat(border.face_start[flat_k], f_len) + (ragged_arange(f_len) + 1) % np.repeat(f_len, f_len)
     fans = np.stack([np.repeat(own_start[flat_k], f_len), border.keys[f_at], border.keys[f_next]], axis=1)
     fan_start = np.cumsum(f_len) - f_len
-    ring_len = np.array([len(faces[k][1].ring) for k in flat_k.tolist()], dtype=np.int64)
-    ring_v = np.array([v for k in flat_k.tolist() for v in faces[k][1].ring], dtype=np.int64)
-    ring_of = np.repeat(np.arange(len(flat_k)), ring_len)
-    # the mean of each ring's points, summed in ring order as ``mean(axis=0)`` sums them
-    sums = [np.bincount(ring_of, weights=points[ring_v, j], minlength=len(flat_k)) for j in range(3)]
-    centres = np.stack(sums, axis=1) / ring_len[:, None].astype(np.float64)
+    centres, _, _, _ = ring_means(points, [faces[k][1].ring for k in flat_k.tolist()])
     parts_pos: list[F64] = [border.positions]
     face_tris: dict[int, I64] = {}
     inner_keys: dict[int, I64] = {}  # displaced face -> keys of its moving vertices
@@ -435,12 +430,8 @@ def _spacings(
     error = _noise_error(seed, noise.octaves, noise.frequency, noise.detail)
     # each face's centre (its ring's mean) and inradius about it (the least distance to an edge's
     # line), every face's ring at once: the ring's points summed in ring order, as ``mean`` does
-    ring_len = np.array([len(f.ring) for _, f in faces], dtype=np.int64)
-    ring = points[np.array([v for _, f in faces for v in f.ring], dtype=np.int64)]
+    centres, ring_len, first, ring = ring_means(points, [f.ring for _, f in faces])
     face_of = np.repeat(np.arange(len(faces)), ring_len)
-    first = np.cumsum(ring_len) - ring_len
-    sums = [np.bincount(face_of, weights=ring[:, j], minlength=len(faces)) for j in range(3)]
-    centres = np.stack(sums, axis=1) / ring_len[:, None].astype(np.float64)
     edge = ring[first[face_of] + (ragged_arange(ring_len) + 1) % ring_len[face_of]] - ring
     arm = cross(edge, centres[face_of] - ring)
     # the normal's product face by face: a matrix-vector product of the same rows as before

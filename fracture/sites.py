@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Mapping
 
 import numpy as np
@@ -10,6 +9,7 @@ import numpy as np
 from .cells import Cell, tiling_cells, voronoi_cells, voronoi_guards
 from .crackfans import crack_fans
 from .errors import OptionsError
+from .geometry import ring_means
 from .inside import InsideTest
 from .model import F64, Solid
 from .noise import cell_meshes
@@ -304,12 +304,9 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
         return set()
     # unbalanced: built in a third of the time, and the counts it answers are the same
     tree = cKDTree(centroid, balanced_tree=False)
-    live = [tiling.faces[fid] for fid in fids]
-    lengths = np.fromiter((len(f.ring) for f in live), dtype=np.int64, count=len(live))  # type: ignore[union-attr]
-    starts = np.cumsum(lengths) - lengths
-    ring_ids = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), dtype=np.int64)  # type: ignore[union-attr]
-    ring_pts = np.asarray(tiling.points, dtype=np.float64).reshape(-1, 3)[ring_ids]
-    centres_a = np.add.reduceat(ring_pts, starts, axis=0) / lengths[:, None]
+    rings = [tiling.faces[fid].ring for fid in fids]  # type: ignore[union-attr]
+    points = np.asarray(tiling.points, dtype=np.float64).reshape(-1, 3)
+    centres_a, lengths, starts, ring_pts = ring_means(points, rings)
     spread = np.linalg.norm(ring_pts - np.repeat(centres_a, lengths, axis=0), axis=1)
     radii_a = np.maximum.reduceat(spread, starts) + reach + tri_radius
     # how many triangles each face comes near (counts only: the lists of hits cost more than the rest)

@@ -53,3 +53,20 @@ def test_tiling_planes_on_a_lattice() -> None:
     axis = np.linspace(-1.0, 1.0, 4)
     lattice = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
     assert _planes_agree(lattice + np.random.default_rng(3).normal(0.0, 1e-6, lattice.shape)) > 50
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(0, 200))
+def test_ring_means_are_the_rings_own_means(seed: int, count: int) -> None:
+    """``geometry.ring_means`` (the faces' centres of the noisy path) gives each ring's
+    ``mean(axis=0)``, bit for bit (``np.add.reduceat`` would not)."""
+    from fracture.geometry import ring_means
+
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(500, 3)) * np.array([1.0, 1e3, 1e-3])
+    rings = [[int(v) for v in rng.integers(0, 500, int(rng.integers(3, 12)))] for _ in range(count)]
+    means, lengths, first, ring_pts = ring_means(points, rings)
+    assert means.shape == (count, 3) and lengths.tolist() == [len(r) for r in rings]
+    for k, ring in enumerate(rings):
+        assert np.array_equal(means[k], points[ring].mean(axis=0))
+        assert np.array_equal(ring_pts[first[k] : first[k] + lengths[k]], points[ring])
