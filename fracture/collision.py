@@ -1010,8 +1010,7 @@ def _hulls_with_facets(
     count = len(point_sets)
     span = [float(e) if e is not None else _extent(p) for p, e in zip(point_sets, extents, strict=True)]
     first = [k for k in range(count) if fold_likely is None or not fold_likely[k]]
-    solids = {k: kernel.hull(point_sets[k]) for k in first}
-    built = {k: kernel.positions_and_faces(s) for k, s in solids.items()}
+    built = {k: kernel.hull_mesh(point_sets[k]) for k in first}
     tested = [np.arange(len(p)) if strict else _extreme(p) for p in point_sets]
     closed = [k for k in first if len(built[k][1]) >= 4]
     verdict, facets = _holds_many(
@@ -1023,7 +1022,8 @@ def _hulls_with_facets(
     out: list[tuple[Hull, Facets] | None] = [None] * count
     for k, bad, facet in zip(closed, verdict, facets, strict=True):
         if bad is None and facet is not None:
-            out[k] = (Hull(built[k][0], built[k][1], float(solids[k].volume())), facet)
+            # the volume summed in the faces' fixed order (the kernel's sum follows its own order)
+            out[k] = (Hull(built[k][0], built[k][1], volume(*built[k])), facet)
     failed = [k for k in range(count) if out[k] is None]
     pushed = _pushed_hulls([point_sets[k] for k in failed], [span[k] for k in failed], [tested[k] for k in failed])
     for k, found in zip(failed, pushed, strict=True):
@@ -1158,7 +1158,7 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
     while active:
         members = {k: point_sets[k] if subsets[k] is None else point_sets[k][subsets[k]] for k in active}
         moved = {k: _pushed(members[k], centres[k], extents[k], rngs[k]) for k in active}
-        built = {k: kernel.positions_and_faces(kernel.hull(moved[k])) for k in active}
+        built = {k: kernel.hull_mesh(moved[k]) for k in active}
         for k in active:
             if len(built[k][1]) < 4:  # flat
                 again(k)

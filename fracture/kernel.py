@@ -91,6 +91,24 @@ def hull(points: F64) -> m3d.Manifold:
     return m3d.Manifold.hull_points(np.ascontiguousarray(points, dtype=np.float64))
 
 
+def hull_mesh(points: F64) -> tuple[F64, I64]:
+    """The convex hull of ``points`` (k, 3) as (its positions, its faces in a fixed
+    order: each face from its lowest vertex id, winding kept, then sorted).
+
+    Why: manifold3d builds large hulls in parallel and orders their faces by a spatial code whose
+    ties keep the order the threads left them in: the same points gave another face order in
+    another process (a 4k-point piece: 30 orders in 30 calls), and what the collision stage builds
+    from a hull (reduced hulls, the volume summed face by face) followed it, so the same job's
+    bytes differed between runs. The positions come out the same every time."""
+    positions, faces = positions_and_faces(hull(points))
+    if len(faces):
+        first = np.argmin(faces, axis=1)
+        turn = (first[:, None] + np.arange(3)[None, :]) % 3
+        faces = np.take_along_axis(faces, turn, axis=1)
+        faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
+    return positions, faces
+
+
 def union(solids: Sequence[m3d.Manifold], what: str) -> m3d.Manifold:
     return checked(m3d.Manifold.batch_boolean(list(solids), m3d.OpType.Add), what)
 

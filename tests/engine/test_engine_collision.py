@@ -272,11 +272,12 @@ def _convex_hull_before(points: np.ndarray, strict: bool) -> collision.Hull:
     from fracture.geometry import exact_classes, volume
 
     extent = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
-    solid = kernel.hull(points)
-    positions, faces = kernel.positions_and_faces(solid)
+    # the kernel's hull in its fixed face order, its volume summed in that order (since the kernel's
+    # own face order was seen to change from one process to the next)
+    positions, faces = kernel.hull_mesh(points)
     tested = None if strict else collision._extreme(points)
     if len(faces) >= 4 and collision._holds(points, positions, faces, extent, tested) is None:
-        return collision.Hull(positions, faces, float(solid.volume()))
+        return collision.Hull(positions, faces, volume(positions, faces))
     rng = np.random.default_rng(collision._PUSH_SEED)
     centre = points.mean(axis=0)
     for _ in range(collision._PUSH_TRIES):
@@ -286,7 +287,7 @@ def _convex_hull_before(points: np.ndarray, strict: bool) -> collision.Hull:
             length = np.linalg.norm(away, axis=1, keepdims=True)
             push = collision._PUSH * extent * rng.uniform(0.5, 1.0, (len(away), 1))
             moved = away + away / np.maximum(length, 1e-300) * push
-            positions, faces = kernel.positions_and_faces(kernel.hull(moved))
+            positions, faces = kernel.hull_mesh(moved)
             if len(faces) < 4:
                 break
             first, inverse = exact_classes(np.vstack([moved, positions]))
@@ -351,3 +352,23 @@ def test_which_points_finds_each_corner_or_none() -> None:
     level = np.array([[0.0, 1.0, 2.0], [0.0, 1.0, 3.0], [-0.0, 5.0, 2.0], [1.0, 1.0, 2.0]])
     (found,) = collision._which_points([level], [level[[2, 1, 3]] + 0.0])
     assert found is not None and found.tolist() == [2, 1, 3]
+
+
+def test_kernel_hulls_come_in_one_face_order() -> None:
+    """``kernel.hull_mesh``: the same points give the same faces, call after call (manifold3d
+    orders a large hull's faces differently from one call to the next: 5 orders in 8 calls on these
+    points), each face from its lowest vertex id with its winding kept, the kernel's faces all there."""
+    from fracture import kernel
+
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=(5000, 3))
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    got = [kernel.hull_mesh(points) for _ in range(8)]
+    positions, faces = got[0]
+    assert all(np.array_equal(p, positions) and np.array_equal(f, faces) for p, f in got[1:])
+    assert np.all(faces[:, 0] < faces[:, 1]) and np.all(faces[:, 0] < faces[:, 2])
+    assert np.all(np.diff(faces[:, 0]) >= 0)
+    raw_positions, raw = kernel.positions_and_faces(kernel.hull(points))
+    assert np.array_equal(raw_positions, positions)
+    turned = [tuple(np.roll(f, -int(np.argmin(f)))) for f in raw.tolist()]
+    assert sorted(turned) == [tuple(f) for f in faces.tolist()]

@@ -11,6 +11,7 @@ and the same request gives the same bytes in another process.
 from __future__ import annotations
 
 import hashlib
+import json
 import subprocess
 import sys
 
@@ -319,26 +320,49 @@ def test_noisy_gap_keeps_pieces_apart(amplitude: float) -> None:
 
 
 _SCRIPT = """
-import hashlib, sys
+import hashlib, json, sys
 sys.path.insert(0, {repo!r})
 sys.path.insert(0, {tests!r})
 from engine_util import generated
 import fracture
-r = fracture.fracture(generated("torus").glb, {{"pieces": 7, "seed": 11, "noise": {{"amplitude": 0.2, "octaves": 4}}}})
+import trimesh
+source = {source}
+r = fracture.fracture(source, json.loads({options!r}))
 print(hashlib.sha256(r.zip_bytes()).hexdigest())
 """
 
+def _fine_sphere() -> bytes:
+    import trimesh
 
-def test_same_bytes_across_processes() -> None:
-    script = _SCRIPT.format(repo=str(REPO), tests=str(REPO / "tests" / "engine"))
+    return bytes(trimesh.creation.icosphere(subdivisions=5).export(file_type="glb"))
+
+
+# (the source as the script builds it, the same here)
+_SOURCES = {
+    "torus": ('generated("torus").glb', lambda: generated("torus").glb),
+    # three pieces of a 20k-triangle sphere: thousands of vertices each, whose kernel hulls came out
+    # with their faces in another order in each process (and the reduced hulls and volumes with them)
+    "fine-sphere": ('bytes(trimesh.creation.icosphere(subdivisions=5).export(file_type="glb"))', _fine_sphere),
+}
+
+
+@pytest.mark.parametrize(
+    ("source", "options"),
+    [
+        ("torus", {"pieces": 7, "seed": 11, "noise": {"amplitude": 0.2, "octaves": 4}}),
+        ("fine-sphere", {"pieces": 3, "seed": 1, "sites": {"mode": "pattern", "name": "slice"}, "noise": {"amplitude": 0.05}}),
+    ],
+)
+def test_same_bytes_across_processes(source: str, options: dict) -> None:
+    expression, make = _SOURCES[source]
+    script = _SCRIPT.format(
+        repo=str(REPO), tests=str(REPO / "tests" / "engine"), source=expression, options=json.dumps(options)
+    )
     digests = {
         subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip()
         for _ in range(2)
     }
-    here = fracture.fracture(
-        generated("torus").glb, {"pieces": 7, "seed": 11, "noise": {"amplitude": 0.2, "octaves": 4}}
-    )
-    digests.add(hashlib.sha256(here.zip_bytes()).hexdigest())
+    digests.add(hashlib.sha256(fracture.fracture(make(), options).zip_bytes()).hexdigest())
     assert len(digests) == 1, digests
 
 
