@@ -350,7 +350,10 @@ _SOURCES = {
     ("source", "options"),
     [
         ("torus", {"pieces": 7, "seed": 11, "noise": {"amplitude": 0.2, "octaves": 4}}),
-        ("fine-sphere", {"pieces": 3, "seed": 1, "sites": {"mode": "pattern", "name": "slice"}, "noise": {"amplitude": 0.05}}),
+        (
+            "fine-sphere",
+            {"pieces": 3, "seed": 1, "sites": {"mode": "pattern", "name": "slice"}, "noise": {"amplitude": 0.05}},
+        ),
     ],
 )
 def test_same_bytes_across_processes(source: str, options: dict) -> None:
