@@ -99,6 +99,27 @@ class CellFans:
     patches: I64
     slot: I64
     flip: npt.NDArray[np.bool_]
+    back: PatchesBack | None = None
+
+
+@dataclass
+class PatchesBack:
+    """All of one cell's patches as ``put_back`` puts them back when an island has every one (the
+    usual case), made for all cells at once in ``crack_fans``.
+
+    positions : (u, 3) their vertices (sorted by key), ``local`` (t, 3) their triangles over them
+                (patch by patch, as the cell sees them), ``slot`` (t,) each triangle's plane
+    x, order  : the vertices' x coordinates' bits (of x + 0.0, so -0.0 is 0.0), sorted, and
+                whose each is: an island's fan vertex is found by its x
+    distinct  : no two vertices share an x (else put_back matches whole positions instead)
+    """
+
+    positions: F64
+    local: I64
+    slot: I64
+    x: npt.NDArray[np.uint64]
+    order: I64
+    distinct: bool
 
 
 def crack_fans(
@@ -150,37 +171,138 @@ def crack_fans(
     face_patches: dict[int, list[int]] = {}
     for p, f in enumerate(fans.patch_face.tolist()):
         face_patches.setdefault(f, []).append(p)
-    out: dict[int, CellFans] = {}
+    # every cell's surface gathered at once from one table (each face's remaining triangles, then
+    # every fan), and its vertices compacted by one sort over all cells: per cell, this was ~20
+    # small numpy calls (most of the cost of crack_fans beyond the clearance test)
+    table_faces = sorted({f for c in tiling.cells for f in tiling.cells[c]} & set(face_tris))
+    own_parts = [face_rest.get(f, face_tris[f]) for f in table_faces]
+    own_start = dict(zip(table_faces, np.cumsum([0] + [len(t) for t in own_parts[:-1]]).tolist(), strict=True))
+    own_size = {f: len(t) for f, t in zip(table_faces, own_parts, strict=True)}
+    fan_at = int(sum(own_size.values()))
+    table = np.vstack([*own_parts, fan]) if own_parts else fan
+    seg_start: list[int] = []
+    seg_size: list[int] = []
+    seg_back: list[bool] = []
+    seg_id: list[int] = []
+    cell_ids: list[int] = []
+    cell_segs = [0]
+    per_cell: list[tuple[list[int], list[int], list[bool]]] = []
     for c in sorted(tiling.cells):
         fs = sorted(tiling.cells[c])
         if not any(f in face_patches for f in fs):
             continue
-        parts, ids, mine, slots, flips = [], [], [], [], []
+        mine, slots, flips = [], [], []
         for slot, f in enumerate(fs):
             face = tiling.faces[f]
             assert face is not None
             back = face.a != c
-            own = face_rest.get(f, face_tris[f])
-            parts.append(own[:, ::-1] if back else own)
-            ids.append(np.full(len(own), slot, dtype=np.uint64))
+            seg_start.append(own_start[f])
+            seg_size.append(own_size[f])
+            seg_back.append(back)
+            seg_id.append(slot)
             for p in face_patches.get(f, []):
-                t = fan[fan_start[p] : fan_start[p + 1]]
-                parts.append(t[:, ::-1] if back else t)
-                ids.append(np.full(len(t), FAN_FACE_BASE + p, dtype=np.uint64))
+                seg_start.append(fan_at + int(fan_start[p]))
+                seg_size.append(int(fan_size[p]))
+                seg_back.append(back)
+                seg_id.append(FAN_FACE_BASE + p)
                 mine.append(p)
                 slots.append(slot)
                 flips.append(back)
-        keys = np.vstack(parts)
-        used, local = dense_labels(keys, len(fans.positions))
-        by_id = np.argsort(mine, kind="stable")
+        cell_ids.append(c)
+        cell_segs.append(len(seg_start))
+        per_cell.append((mine, slots, flips))
+    out: dict[int, CellFans] = {}
+    if not cell_ids:
+        return out
+    sizes = np.array(seg_size, dtype=np.int64)
+    rows = _segments(np.array(seg_start, dtype=np.int64), sizes)
+    keys = table[rows]
+    back_row = np.repeat(np.array(seg_back, dtype=bool), sizes)
+    keys[back_row] = keys[back_row][:, ::-1]
+    ids = np.repeat(np.array(seg_id, dtype=np.uint64), sizes)
+    tri_at = np.concatenate([[0], np.cumsum(sizes)])[cell_segs]  # each cell's first triangle
+    n_pos = len(fans.positions)
+    n_cells = len(cell_ids)
+    used_all, local_all, vert_at = _labels_by_group(
+        keys, np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(tri_at)), n_cells, n_pos
+    )
+    # every cell's patches put back whole, sorted by patch (as put_back takes them)
+    by_ids = [np.argsort(mine, kind="stable") for mine, _, _ in per_cell]
+    cell_patch = [np.array(mine, dtype=np.int64)[o] for (mine, _, _), o in zip(per_cell, by_ids, strict=True)]
+    cell_slot = [np.array(slots, dtype=np.int64)[o] for (_, slots, _), o in zip(per_cell, by_ids, strict=True)]
+    cell_flip = [np.array(flips, dtype=bool)[o] for (_, _, flips), o in zip(per_cell, by_ids, strict=True)]
+    all_patch = np.concatenate(cell_patch)
+    p_size = patch_start[all_patch + 1] - patch_start[all_patch]
+    b_rows = _segments(patch_start[all_patch], p_size)
+    b_tri = fans.patch_tris[b_rows]
+    b_flip = np.repeat(np.concatenate(cell_flip), p_size)
+    b_tri[b_flip] = b_tri[b_flip][:, ::-1]
+    b_slot = np.repeat(np.concatenate(cell_slot), p_size)
+    patches_at = np.concatenate([[0], np.cumsum([len(p) for p in cell_patch])])
+    b_at = np.concatenate([[0], np.cumsum(p_size)])[patches_at]
+    b_used, b_local, b_vert_at = _labels_by_group(
+        b_tri, np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(b_at)), n_cells, n_pos
+    )
+    b_pos = fans.positions[b_used]
+    b_x = (b_pos[:, 0] + 0.0).view(np.uint64)
+    b_cell = np.repeat(np.arange(n_cells, dtype=np.int64), np.diff(b_vert_at))
+    b_order = np.lexsort((b_x, b_cell))
+    b_xs = b_x[b_order]
+    twice = np.flatnonzero((b_xs[1:] == b_xs[:-1]) & (b_cell[b_order[1:]] == b_cell[b_order[:-1]]))
+    shared_x = np.zeros(n_cells, dtype=bool)
+    shared_x[b_cell[b_order[twice]]] = True
+    for k, c in enumerate(cell_ids):
+        v0, v1 = int(vert_at[k]), int(vert_at[k + 1])
+        span = slice(int(tri_at[k]), int(tri_at[k + 1]))
+        u0, u1 = int(b_vert_at[k]), int(b_vert_at[k + 1])
+        b_span = slice(int(b_at[k]), int(b_at[k + 1]))
         out[c] = CellFans(
-            surface=(fans.positions[used], local, np.concatenate(ids)),
+            surface=(fans.positions[used_all[v0:v1]], local_all[span], ids[span]),
             fans=fans,
-            patches=np.array(mine, dtype=np.int64)[by_id],
-            slot=np.array(slots, dtype=np.int64)[by_id],
-            flip=np.array(flips, dtype=bool)[by_id],
+            patches=cell_patch[k],
+            slot=cell_slot[k],
+            flip=cell_flip[k],
+            back=PatchesBack(
+                positions=b_pos[u0:u1],
+                local=b_local[b_span],
+                slot=b_slot[b_span],
+                x=b_xs[u0:u1],
+                order=b_order[u0:u1] - u0,
+                distinct=not bool(shared_x[k]),
+            ),
         )
     return out
+
+
+def _segments(start: I64, size: I64) -> I64:
+    """The rows start[i], start[i] + 1, ... (size[i] of them), segment after segment."""
+    first = np.cumsum(size) - size
+    return np.asarray(np.repeat(start - first, size) + np.arange(int(size.sum())), dtype=np.int64)
+
+
+def _labels_by_group(keys: I64, group: I64, n_groups: int, n: int) -> tuple[I64, I64, I64]:
+    """``np.unique(k, return_inverse=True)`` of each group's keys k (rows of ``keys`` below ``n``;
+    ``group`` (r,) sorted), all groups at once: (the groups' sorted distinct keys one group after
+    another, each key's place among its group's, where each group's distinct keys start).
+
+    Each group's keys are moved to a range of their own and labelled together: by a mark array
+    over all the ranges where it is not far larger than the keys (pages no key touches are never
+    written), else one sort; per group, this was several small numpy calls and a sort each."""
+    spread = (keys + (group * n)[:, None]).reshape(-1)
+    size = n_groups * n
+    if size <= 64 * len(spread):
+        mark = np.zeros(size, dtype=bool)
+        mark[spread] = True
+        distinct = np.flatnonzero(mark)
+        index = np.empty(size, dtype=np.int64)
+        index[distinct] = np.arange(len(distinct))
+        place = index[spread]
+    else:
+        distinct, place = np.unique(spread, return_inverse=True)
+    at = np.searchsorted(distinct, np.arange(n_groups + 1, dtype=np.int64) * n)
+    local = place.reshape(keys.shape).astype(np.int64) - at[group][:, None]
+    own = distinct.astype(np.int64) - np.repeat(np.arange(n_groups, dtype=np.int64) * n, np.diff(at))
+    return own, local, at
 
 
 def put_back(
@@ -207,6 +329,8 @@ def put_back(
         return None
     if np.any(count != f.fan_size[present]):
         return None
+    if cf.back is not None and cf.back.distinct and len(present) == len(cf.patches):
+        return _put_back_all(cf.back, props, faces, material, fan, fid, is_fan)
     lo, hi = f.patch_start[present], f.patch_start[present + 1]
     sizes = hi - lo
     rows = np.repeat(lo - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
@@ -236,6 +360,43 @@ def put_back(
         np.concatenate([material[keep], np.full(len(tri), INTERIOR, dtype=np.int64)]),
         np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
         np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),
+    )
+
+
+def _put_back_all(
+    b: PatchesBack,
+    props: F64,
+    faces: I64,
+    material: I64,
+    fan: npt.NDArray[np.bool_],
+    fid: I64,
+    is_fan: npt.NDArray[np.bool_],
+) -> tuple[F64, I64, I64, npt.NDArray[np.bool_], I64] | None:
+    """``put_back`` of an island that has every patch of its cell (checked), from ``PatchesBack``:
+    the same arrays. Each fan vertex is the patch vertex of its x (no two share one), if their
+    positions are equal: the pairs ``put_back`` finds by classes of equal positions."""
+    fan_verts, _ = dense_labels(faces[is_fan], len(props))
+    mine = props[fan_verts, :3]
+    at = np.minimum(np.searchsorted(b.x, (mine[:, 0] + 0.0).view(np.uint64)), len(b.x) - 1)
+    match = b.order[at]
+    if not np.array_equal(b.positions[match], mine):
+        return None  # a fan's vertex moved: the patch would not fit
+    index = np.full(len(b.positions), -1, dtype=np.int64)
+    index[match] = fan_verts
+    new = index < 0
+    n_new = int(np.count_nonzero(new))
+    if len(index) - n_new != len(fan_verts):
+        return None  # two fan vertices at one place: the patch would not fit
+    index[new] = len(props) + np.arange(n_new)
+    extra = np.zeros((n_new, props.shape[1]))
+    extra[:, :3] = b.positions[new]
+    keep = ~is_fan
+    return (
+        np.vstack([props, extra]),
+        np.vstack([faces[keep], index[b.local]]),
+        np.concatenate([material[keep], np.full(len(b.local), INTERIOR, dtype=np.int64)]),
+        np.concatenate([fan[keep], np.zeros(len(b.local), dtype=bool)]),
+        np.concatenate([fid[keep], b.slot]),
     )
 
 
@@ -299,7 +460,10 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
     dims = (np.ceil(span / size).astype(np.int64) + 2 * pad).tolist()
     occupied = np.zeros(dims, dtype=bool)
     samples = _surface_samples(surface_tri, size)
-    v = np.floor((samples - origin) / size).astype(np.int64)
+    # (samples - origin) / size, floored, in place (the same floats; the samples are ours)
+    samples -= origin
+    samples /= size
+    v = np.floor(samples, out=samples).astype(np.int64)
     occupied[v[:, 0], v[:, 1], v[:, 2]] = True
     near = _dilate(occupied, _REACH + 1)
     at = np.floor((centre - origin) / size).astype(np.int64)
@@ -318,16 +482,21 @@ def _surface_samples(tri: F64, spacing: float) -> F64:
     length = np.sqrt(d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2])
     edge = np.maximum(np.maximum(length[:, 0], length[:, 1]), length[:, 2])
     k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
+    kinds = np.unique(k).tolist()
     out = []
-    for n in np.unique(k).tolist():
-        sel = tri[k == n]
+    for n in kinds:
+        sel = tri if len(kinds) == 1 else tri[k == n]  # one kind (the usual case): no copy
         i, j = np.triu_indices(n + 1)  # i <= j: (i, j - i) runs over i + j' <= n
         u = i / n
         w = (j - i) / n
         a, b, c = sel[:, 0], sel[:, 1], sel[:, 2]
-        pts = a[:, None, :] + u[None, :, None] * (b - a)[:, None, :] + w[None, :, None] * (c - a)[:, None, :]
+        # a + u (b - a) + w (c - a), summed in that order (the same floats), in place: the
+        # temporaries of the whole (m, points, 3) expression cost more than the arithmetic
+        pts = u[None, :, None] * (b - a)[:, None, :]
+        pts += a[:, None, :]
+        pts += w[None, :, None] * (c - a)[:, None, :]
         out.append(pts.reshape(-1, 3))
-    return np.vstack(out)
+    return out[0] if len(out) == 1 else np.vstack(out)
 
 
 def _dilate(grid: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:

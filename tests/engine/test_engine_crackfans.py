@@ -10,6 +10,7 @@ as measured.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -362,3 +363,276 @@ def test_cut_faces_take_their_crack_from_the_kernel(options: dict[str, object]) 
     for p, q in zip(result.pieces, measured.pieces, strict=True):
         assert np.array_equal(p.face_neighbour, q.face_neighbour), p.cell
         assert np.array_equal(p.face_normal, q.face_normal), p.cell
+
+
+# ---- the faster crack_fans / put_back / surface samples held to the code they replaced, bit for bit
+
+
+def _reference_surface_samples(tri: np.ndarray, spacing: float) -> np.ndarray:
+    """``crackfans._surface_samples`` before it worked in place (the reference)."""
+    d = tri - tri[:, [1, 2, 0]]
+    length = np.sqrt(d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2])
+    edge = np.maximum(np.maximum(length[:, 0], length[:, 1]), length[:, 2])
+    k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
+    out = []
+    for n in np.unique(k).tolist():
+        sel = tri[k == n]
+        i, j = np.triu_indices(n + 1)
+        u = i / n
+        w = (j - i) / n
+        a, b, c = sel[:, 0], sel[:, 1], sel[:, 2]
+        pts = a[:, None, :] + u[None, :, None] * (b - a)[:, None, :] + w[None, :, None] * (c - a)[:, None, :]
+        out.append(pts.reshape(-1, 3))
+    return np.vstack(out)
+
+
+def _reference_prisms_clear(
+    flat: np.ndarray, tris: np.ndarray, normal: np.ndarray, reach: np.ndarray, surface_tri: np.ndarray
+) -> np.ndarray:
+    """``crackfans._prisms_clear`` before its samples were floored in place (the reference)."""
+    a, b, c = flat[tris[:, 0]], flat[tris[:, 1]], flat[tris[:, 2]]
+    spread = np.abs(normal) * reach[:, None]
+    lo = np.minimum(np.minimum(a, b), c) - spread
+    hi = np.maximum(np.maximum(a, b), c) + spread
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo).max(axis=1)
+    if len(surface_tri) == 0:
+        return np.ones(len(tris), dtype=bool)
+    s_lo, s_hi = surface_tri.reshape(-1, 3).min(axis=0), surface_tri.reshape(-1, 3).max(axis=0)
+    reach_v = crackfans._REACH
+    size = float(np.quantile(half, 0.98)) / reach_v if len(half) else 1.0
+    pad = reach_v + 2
+    span = np.maximum(s_hi - s_lo, 1e-300)
+    size = max(size, float(np.prod(span)) ** (1 / 3) / 1e4, 1e-300)
+    while float(np.prod(np.ceil(span / size) + 2 * pad)) > crackfans._MAX_VOXELS:
+        size *= 1.25
+    origin = s_lo - pad * size
+    dims = (np.ceil(span / size).astype(np.int64) + 2 * pad).tolist()
+    occupied = np.zeros(dims, dtype=bool)
+    samples = _reference_surface_samples(surface_tri, size)
+    v = np.floor((samples - origin) / size).astype(np.int64)
+    occupied[v[:, 0], v[:, 1], v[:, 2]] = True
+    near = crackfans._dilate(occupied, reach_v + 1)
+    at = np.floor((centre - origin) / size).astype(np.int64)
+    inside_grid = np.all((at >= 0) & (at < np.array(dims)), axis=1)
+    hit = np.zeros(len(tris), dtype=bool)
+    ci = at[inside_grid]
+    hit[inside_grid] = near[ci[:, 0], ci[:, 1], ci[:, 2]]
+    return np.asarray(~hit & (half <= reach_v * size))
+
+
+def _reference_crack_fans(tiling, moved, flat, face_tris, face_dmax, surface_tri, margin):  # type: ignore[no-untyped-def]
+    """``crackfans.crack_fans`` before it built the cells' surfaces all at once (the reference):
+    {cell: (surface, patches, slot, flip)}."""
+    from fracture.geometry import dense_labels
+
+    eligible = crackfans._eligible_faces(tiling, face_dmax)
+    if not eligible:
+        return {}
+    fids = np.array(eligible, dtype=np.int64)
+    tris = np.vstack([face_tris[f] for f in eligible])
+    tri_face = np.repeat(np.arange(len(fids)), [len(face_tris[f]) for f in eligible])
+    normals = np.array([tiling.faces[f].normal for f in eligible])
+    dmax = np.array([face_dmax[f] for f in eligible])
+    clear = crackfans._prisms_clear(flat, tris, normals[tri_face], dmax[tri_face] + margin, surface_tri)
+    patch_of, coarse = crackfans._patches(flat, tris, tri_face, normals, clear)
+    n_patch = len(coarse)
+    if n_patch == 0:
+        return {}
+    in_patch = np.flatnonzero(patch_of >= 0)
+    order = in_patch[np.argsort(patch_of[in_patch], kind="stable")]
+    patch_start = np.searchsorted(patch_of[order], np.arange(n_patch + 1))
+    fan = np.vstack(coarse)
+    fan_size = np.array([len(c) for c in coarse], dtype=np.int64)
+    fan_start = np.concatenate([[0], np.cumsum(fan_size)])
+    patch_face = fids[tri_face[order[patch_start[:-1]]]]
+    rest = np.flatnonzero(patch_of < 0)
+    bounds = np.searchsorted(tri_face[rest], np.arange(len(fids) + 1))
+    face_rest = {int(fids[k]): tris[rest[bounds[k] : bounds[k + 1]]] for k in range(len(fids))}
+    face_patches: dict[int, list[int]] = {}
+    for p, f in enumerate(patch_face.tolist()):
+        face_patches.setdefault(f, []).append(p)
+    out = {}
+    for c in sorted(tiling.cells):
+        fs = sorted(tiling.cells[c])
+        if not any(f in face_patches for f in fs):
+            continue
+        parts, ids, mine, slots, flips = [], [], [], [], []
+        for slot, f in enumerate(fs):
+            face = tiling.faces[f]
+            back = face.a != c
+            own = face_rest.get(f, face_tris[f])
+            parts.append(own[:, ::-1] if back else own)
+            ids.append(np.full(len(own), slot, dtype=np.uint64))
+            for p in face_patches.get(f, []):
+                t = fan[fan_start[p] : fan_start[p + 1]]
+                parts.append(t[:, ::-1] if back else t)
+                ids.append(np.full(len(t), crackfans.FAN_FACE_BASE + p, dtype=np.uint64))
+                mine.append(p)
+                slots.append(slot)
+                flips.append(back)
+        used, local = dense_labels(np.vstack(parts), len(moved))
+        by_id = np.argsort(mine, kind="stable")
+        out[c] = (
+            (moved[used], local, np.concatenate(ids)),
+            np.array(mine, dtype=np.int64)[by_id],
+            np.array(slots, dtype=np.int64)[by_id],
+            np.array(flips, dtype=bool)[by_id],
+        )
+    return out
+
+
+def _reference_put_back(cf, props, faces, material, fan, face_id):  # type: ignore[no-untyped-def]
+    """``crackfans.put_back`` before its path for an island with all its cell's patches (the
+    reference): every island by classes of equal positions."""
+    from fracture.geometry import dense_labels, exact_classes
+
+    fid = np.asarray(face_id).astype(np.int64)
+    is_fan = (fid >= crackfans.FAN_FACE_BASE) & (material == INTERIOR) & ~fan
+    if not is_fan.any():
+        return props, faces, material, fan, fid
+    patch = fid[is_fan] - crackfans.FAN_FACE_BASE
+    f = cf.fans
+    if patch.max() >= len(f.fan_size):
+        return None
+    counts = np.bincount(patch, minlength=len(f.fan_size))
+    present = np.flatnonzero(counts)
+    count = counts[present]
+    k = np.searchsorted(cf.patches, present)
+    if np.any(k >= len(cf.patches)) or np.any(cf.patches[np.minimum(k, len(cf.patches) - 1)] != present):
+        return None
+    if np.any(count != f.fan_size[present]):
+        return None
+    lo, hi = f.patch_start[present], f.patch_start[present + 1]
+    sizes = hi - lo
+    rows = np.repeat(lo - np.cumsum(sizes) + sizes, sizes) + np.arange(int(sizes.sum()))
+    tri = f.patch_tris[rows]
+    flip = np.repeat(cf.flip[k], sizes)
+    tri = np.where(flip[:, None], tri[:, ::-1], tri)
+    used, local = dense_labels(tri, len(f.positions))
+    fan_verts, _ = dense_labels(faces[is_fan], len(props))
+    _, cls = exact_classes(np.vstack([props[fan_verts, :3], f.positions[used]]))
+    island_of = np.full(int(cls.max()) + 1, -1, dtype=np.int64)
+    island_of[cls[: len(fan_verts)]] = fan_verts
+    index = island_of[cls[len(fan_verts) :]]
+    hit = np.zeros(len(props), dtype=bool)
+    hit[index[index >= 0]] = True
+    if int(np.count_nonzero(hit)) != len(fan_verts):
+        return None
+    new = index < 0
+    index[new] = len(props) + np.arange(int(new.sum()))
+    extra = np.zeros((int(new.sum()), props.shape[1]))
+    extra[:, :3] = f.positions[used[new]]
+    keep = ~is_fan
+    return (
+        np.vstack([props, extra]),
+        np.vstack([faces[keep], index[local.reshape(-1, 3)]]),
+        np.concatenate([material[keep], np.full(len(tri), INTERIOR, dtype=np.int64)]),
+        np.concatenate([fan[keep], np.zeros(len(tri), dtype=bool)]),
+        np.concatenate([fid[keep], np.repeat(cf.slot[k], sizes)]),
+    )
+
+
+def _bits(a: np.ndarray, b: np.ndarray) -> None:
+    """The same array: dtype, shape and bytes."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, (a.dtype, b.dtype, a.shape, b.shape)
+    assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes()
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 300), spread=st.floats(0.01, 3.0), spacing=st.floats(0.02, 2.0))
+def test_surface_samples_and_clearance_are_the_reference(seed: int, m: int, spread: float, spacing: float) -> None:
+    """The samples (worked in place) and the clearance test (floored in place) are the floats and
+    answers of the code they replaced, with triangles of one size and of many (several kinds of
+    subdivision, each kind its own block of samples, in order of kind)."""
+    rng = np.random.default_rng(seed)
+    tri = rng.uniform(-1, 1, (m, 1, 3)) + rng.normal(0, spread, (m, 3, 3)) * rng.uniform(0, 1, (m, 1, 1))
+    _bits(crackfans._surface_samples(tri, spacing), _reference_surface_samples(tri, spacing))
+    flat = rng.uniform(-1.5, 1.5, (400, 3))
+    tris = rng.integers(0, 400, (300, 3))
+    normal = rng.normal(size=(300, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    reach = rng.uniform(0, 0.2, 300)
+    _bits(
+        crackfans._prisms_clear(flat, tris, normal, reach, tri), _reference_prisms_clear(flat, tris, normal, reach, tri)
+    )
+
+
+@pytest.mark.parametrize(("seed", "pieces", "amplitude", "detail"), [(3, 20, 0.3, 16), (1, 24, 0.05, 16)])
+def test_crack_fans_and_put_back_are_the_reference(seed: int, pieces: int, amplitude: float, detail: int) -> None:
+    """On real jobs: every cell's kernel surface, patches, slots and flips are those of the per-cell
+    loop they replaced, and every island put back (all its cell's patches, the fast path; some of
+    them; x coordinates shared, so whole positions matched; a fan vertex moved; a fan triangle
+    lost) is the reference's, array for array, or None where it is."""
+    ref = reference("sphere")
+    options = _job("sphere", seed, pieces, amplitude, detail)
+    calls: list[tuple[object, ...]] = []
+    islands: list[tuple[object, ...]] = []
+    real_fans, real_put_back = sitesmod.crack_fans, cutmod.put_back
+
+    def crack_fans(*a: object) -> object:
+        calls.append(a)
+        return real_fans(*a)  # type: ignore[arg-type]
+
+    def put_back(*a: object) -> object:
+        islands.append(a)
+        return real_put_back(*a)  # type: ignore[arg-type]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sitesmod, "crack_fans", crack_fans)
+        mp.setattr(cutmod, "put_back", put_back)
+        fracture.fracture(ref.source, options)
+    assert len(calls) == 1 and islands
+    fans = crackfans.crack_fans(*calls[0])  # type: ignore[arg-type]
+    expect = _reference_crack_fans(*calls[0])
+    assert list(fans) == list(expect) and fans
+    for c, (surface, patches, slot, flip) in expect.items():
+        for x, y in zip(fans[c].surface, surface, strict=True):
+            _bits(x, y)
+        _bits(fans[c].patches, patches)
+        _bits(fans[c].slot, slot)
+        _bits(fans[c].flip, flip)
+
+    def same(*a: object) -> None:
+        got, want = crackfans.put_back(*a), _reference_put_back(*a)  # type: ignore[arg-type]
+        assert (got is None) == (want is None)
+        if got is not None:
+            for x, y in zip(got, want, strict=True):
+                _bits(x, y)
+
+    fast = 0
+    for cf, props, faces, material, fan, face_id in islands:
+        assert isinstance(cf, crackfans.CellFans) and cf.back is not None
+        props, faces, material, fan = (np.asarray(x) for x in (props, faces, material, fan))  # type: ignore[call-overload]
+        fid = np.asarray(face_id).astype(np.int64)
+        same(cf, props, faces, material, fan, face_id)
+        stand = np.flatnonzero((fid >= crackfans.FAN_FACE_BASE) & (material == INTERIOR) & ~fan)
+        if len(stand) == 0:
+            continue
+        patch = fid[stand] - crackfans.FAN_FACE_BASE
+        fast += len(np.unique(patch)) == len(cf.patches)
+        # one patch's fan gone whole (the island has some patches: the general path)
+        keep = fid != fid[stand[0]]
+        same(cf, props, faces[keep], material[keep], fan[keep], fid[keep])
+        # a fan triangle lost, a fan vertex moved, two fan vertices at one place
+        keep = np.ones(len(faces), dtype=bool)
+        keep[stand[0]] = False
+        same(cf, props, faces[keep], material[keep], fan[keep], fid[keep])
+        moved = props.copy()
+        moved[faces[stand[0], 0], 0] += 1e-9
+        same(cf, moved, faces, material, fan, fid)
+        dup = props.copy()
+        dup[faces[stand[0], 1], :3] = dup[faces[stand[0], 0], :3]
+        same(cf, dup, faces, material, fan, fid)
+        # the patches' vertices taken as sharing an x: matched by whole positions instead
+        shared = dataclasses.replace(cf, back=dataclasses.replace(cf.back, distinct=False))
+        got, want = (
+            crackfans.put_back(shared, props, faces, material, fan, fid),
+            crackfans.put_back(cf, props, faces, material, fan, fid),
+        )
+        assert (got is None) == (want is None)
+        if got is not None and want is not None:
+            for g, w in zip(got, want, strict=True):
+                _bits(g, w)
+    assert fast > 0
