@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, stable_order, volume
+from .geometry import cross, exact_classes, face_blocks, stable_order
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -654,8 +654,10 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
 
 #: corners of a halfspace intersection closer than this (× the extent) are one
 _MERGE = 1e-9
-#: padded facets × directions per chunk of ``_cluster_many`` (bounds its memory to tens of MB)
-_CLUSTER_CHUNK = 1 << 22
+#: padded facets × directions per chunk of ``_cluster_many``: a chunk's arrays (a few MB) stay in
+#: cache over its rounds (at 1 << 22 a noisy 50-piece job's one chunk ran twice as slow). The chunks
+#: do not change the floats: each facet's product with a direction is its own three-term dot product
+_CLUSTER_CHUNK = 1 << 20
 
 
 def _cluster_many(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
@@ -698,12 +700,13 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
     centres = np.empty((p, k, 3))
     centres[:, 0] = unit[rows, np.argmax(area, axis=1)]
     nearest = _along(unit, centres[:, 0])
+    score = np.empty_like(nearest)  # (in place each round: the same floats, no fresh arrays)
     for s in range(1, k):
-        score = area * (1.0 - nearest)
+        np.multiply(area, np.subtract(1.0, nearest, out=score), out=score)
         far = np.argmax(score, axis=1)
         # nothing left uncovered (fewer distinct normals than directions): repeat the first
         centres[:, s] = np.where((score[rows, far] > 0)[:, None], unit[rows, far], centres[:, 0])
-        nearest = np.maximum(nearest, _along(unit, centres[:, s]))
+        np.maximum(nearest, _along(unit, centres[:, s]), out=nearest)
     return [centres[j, : counts[j]] for j in range(p)]
 
 
@@ -1013,17 +1016,17 @@ def _hulls_with_facets(
     built = {k: kernel.hull_mesh(point_sets[k]) for k in first}
     tested = [np.arange(len(p)) if strict else _extreme(p) for p in point_sets]
     closed = [k for k in first if len(built[k][1]) >= 4]
-    verdict, facets = _holds_many(
+    verdict, facets, volumes = _holds_many(
         [point_sets[k] for k in closed],
         [built[k] for k in closed],
         [span[k] for k in closed],
         [tested[k] for k in closed],
     )
     out: list[tuple[Hull, Facets] | None] = [None] * count
-    for k, bad, facet in zip(closed, verdict, facets, strict=True):
+    for k, bad, facet, size in zip(closed, verdict, facets, volumes, strict=True):
         if bad is None and facet is not None:
             # the volume summed in the faces' fixed order (the kernel's sum follows its own order)
-            out[k] = (Hull(built[k][0], built[k][1], volume(*built[k])), facet)
+            out[k] = (Hull(built[k][0], built[k][1], size), facet)
     failed = [k for k in range(count) if out[k] is None]
     pushed = _pushed_hulls([point_sets[k] for k in failed], [span[k] for k in failed], [tested[k] for k in failed])
     for k, found in zip(failed, pushed, strict=True):
@@ -1069,14 +1072,15 @@ def _extreme(points: F64) -> I64:
 
 def _holds_many(
     point_sets: list[F64], surfaces: list[tuple[F64, I64]], extents: list[float], tested: list[I64]
-) -> tuple[list[I64 | None], list[Facets | None]]:
+) -> tuple[list[I64 | None], list[Facets | None], list[float]]:
     """``_holds`` of each (points, surface, extent, tested points), over all of them at once (the
     same tests: the surface's mean corner within every face's plane, then the tested points within
-    every non-degenerate face's plane, to ``_FOLD`` × the extent); and the facets of each convex
-    surface (``_facets``' floats: the same products, taken column by column)."""
+    every non-degenerate face's plane, to ``_FOLD`` × the extent); the facets of each convex
+    surface (``_facets``' floats: the same products, taken column by column); and each surface's
+    ``geometry.volume`` (the same floats: its faces' terms, summed over its own faces)."""
     count = len(surfaces)
     if count == 0:
-        return [], []
+        return [], [], []
     n_pos = np.array([len(p) for p, _ in surfaces], dtype=np.int64)
     n_tri = np.array([len(f) for _, f in surfaces], dtype=np.int64)
     pos_start = np.cumsum(n_pos) - n_pos
@@ -1085,6 +1089,9 @@ def _holds_many(
     faces = np.concatenate([f + s for (_, f), s in zip(surfaces, pos_start.tolist(), strict=True)])
     x, y, z = positions.T.copy()  # columns: their gathers are several times cheaper than rows'
     unit, length = _face_normals((x, y, z), faces)
+    det = _volume_terms((x, y, z), faces)
+    tri_start = (np.cumsum(n_tri) - n_tri).tolist()
+    volumes = [float(det[lo : lo + n].sum()) / 6.0 for lo, n in zip(tri_start, n_tri.tolist(), strict=True)]
     a = faces[:, 0]
     offset = unit[:, 0] * x[a] + unit[:, 1] * y[a] + unit[:, 2] * z[a]
     # ``_convex_surface``: its own extent (the corners'), the mean corner below every face
@@ -1114,7 +1121,19 @@ def _holds_many(
         away = height.max(axis=1) > _FOLD * extents[k]
         if away.any():
             out[k] = tested[k][away]
-    return out, facets
+    return out, facets, volumes
+
+
+def _volume_terms(columns: tuple[F64, F64, F64], faces: I64) -> F64:
+    """Each face's term of ``geometry.volume`` (six times its signed tetrahedron's volume about the
+    origin), the same floats: the same products in the same order (a surface's volume is the sum of
+    its faces' terms / 6)."""
+    x, y, z = columns
+    det = np.empty(len(faces))
+    for first, last, (a, b, c) in face_blocks(faces):
+        det[first:last] = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c])
+        det[first:last] += z[a] * (x[b] * y[c] - y[b] * x[c])
+    return det
 
 
 def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 | None) -> I64 | None:
@@ -1139,11 +1158,14 @@ def _pushed_hull(points: F64, extent: float, tested: I64 | None) -> Hull | None:
 def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]) -> list[tuple[Hull, Facets] | None]:
     """``_pushed_hull`` of each point set (with its facets), in rounds: each round every set still
     without a hull takes its next step (a fresh try, or a repair with the points its last hull
-    missed), the round's hulls mapped back and checked together. Each set has its own seeded
-    pushes: its hull depends on its points only."""
+    missed), the round's pushes taken together, its hulls mapped back and checked together. Each
+    set has its own seeded pushes: its hull depends on its points only."""
     count = len(point_sets)
     out: list[tuple[Hull, Facets] | None] = [None] * count
-    rngs = [np.random.default_rng(_PUSH_SEED) for _ in range(count)]
+    # every set's pushes are the draws of one seeded generator, from its first: one stream of
+    # them, shared, each set reading on from where it left off (the same floats as a generator each)
+    stream = _Draws()
+    drawn = [0] * count
     centres = [p.mean(axis=0) for p in point_sets]
     subsets: list[I64 | None] = [None] * count  # the points hulled (None: all of them)
     tries = [0] * count  # the try each set is on, and its repairs within it
@@ -1157,7 +1179,14 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
 
     while active:
         members = {k: point_sets[k] if subsets[k] is None else point_sets[k][subsets[k]] for k in active}
-        moved = {k: _pushed(members[k], centres[k], extents[k], rngs[k]) for k in active}
+        sizes = [len(members[k]) for k in active]
+        draws = [stream.take(drawn[k], n) for k, n in zip(active, sizes, strict=True)]
+        for k, n in zip(active, sizes, strict=True):
+            drawn[k] += n
+        moved_all = _pushed_many(
+            [members[k] for k in active], [centres[k] for k in active], [extents[k] for k in active], draws
+        )
+        moved = dict(zip(active, moved_all, strict=True))
         built = {k: kernel.hull_mesh(moved[k]) for k in active}
         for k in active:
             if len(built[k][1]) < 4:  # flat
@@ -1168,16 +1197,15 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
             if c is None:  # a corner that is none of the moved points
                 again(k)
         good = [(k, members[k][c], c) for k, c in zip(round_, corners, strict=True) if c is not None]
-        verdict, facets = _holds_many(
+        verdict, facets, volumes = _holds_many(
             [point_sets[k] for k, _, _ in good],
             [(positions, built[k][1]) for k, positions, _ in good],
             [extents[k] for k, _, _ in good],
             [tested[k] for k, _, _ in good],
         )
-        for (k, positions, c), outside, facet in zip(good, verdict, facets, strict=True):
-            faces = built[k][1]
+        for (k, positions, c), outside, facet, size in zip(good, verdict, facets, volumes, strict=True):
             if outside is None and facet is not None:
-                out[k] = (Hull(positions, faces, volume(positions, faces)), facet)
+                out[k] = (Hull(positions, built[k][1], size), facet)
             elif outside is None or not len(outside) or repairs[k] == _REPAIRS:  # not convex: push again
                 again(k)
             else:
@@ -1189,34 +1217,86 @@ def _pushed_hulls(point_sets: list[F64], extents: list[float], tested: list[I64]
     return out
 
 
-def _pushed(points: F64, centre: F64, extent: float, rng: np.random.Generator) -> F64:
-    """``points`` each pushed away from ``centre`` by 0.5-1 × ``_PUSH`` × ``extent``, about it (the
-    kernel's tolerance is relative to the largest coordinate)."""
-    away = points - centre
+class _Draws:
+    """The draws of ``rng.uniform(0.5, 1.0)`` of ``default_rng(_PUSH_SEED)``, in order, made as far
+    as asked for. (A generator's uniform draws of n and then m values are its draws of n + m: each
+    value is its own 64 bits of the stream, scaled; so this is every fresh generator's sequence.)"""
+
+    def __init__(self) -> None:
+        self._rng = np.random.default_rng(_PUSH_SEED)
+        self._values = np.zeros((0, 1))
+
+    def take(self, start: int, count: int) -> F64:
+        """Draws ``start`` to ``start + count`` (a (count, 1) column)."""
+        short = start + count - len(self._values)
+        if short > 0:
+            # at least double what is there: few, large draws
+            more = self._rng.uniform(0.5, 1.0, (max(short, len(self._values)), 1))
+            self._values = np.vstack([self._values, more])
+        return self._values[start : start + count]
+
+
+def _pushed_many(point_sets: list[F64], centres: list[F64], extents: list[float], draws: list[F64]) -> list[F64]:
+    """Each point set pushed away from its centre, each point by its draw (0.5-1) × ``_PUSH`` × the
+    set's extent (the kernel's tolerance is relative to the largest coordinate), all the sets at
+    once: the same floats as set by set (each row's arithmetic is its own; its length's sum runs
+    along its own row)."""
+    sizes = [len(p) for p in point_sets]
+    if not point_sets:
+        return []
+    points = np.concatenate(point_sets)
+    away = points - np.repeat(np.asarray(centres, dtype=np.float64).reshape(-1, 3), sizes, axis=0)
     length = np.linalg.norm(away, axis=1, keepdims=True)
-    push = _PUSH * extent * rng.uniform(0.5, 1.0, (len(points), 1))
-    return np.asarray(away + away / np.maximum(length, 1e-300) * push, dtype=np.float64)
+    scale = np.repeat(np.array([_PUSH * e for e in extents], dtype=np.float64), sizes)[:, None]
+    push = scale * np.concatenate(draws)
+    moved = np.asarray(away + away / np.maximum(length, 1e-300) * push, dtype=np.float64)
+    bounds = np.cumsum([0, *sizes]).tolist()
+    return [moved[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def _which_points(point_sets: list[F64], corner_sets: list[F64]) -> list[I64 | None]:
     """For each (points, a hull's corners), which point each corner is (the kernel's hull keeps its
     corners bit for bit), or None where a corner is none of them. Pushed points have distinct x
     (their pushes are random): a search by x, its finds compared whole; a set with repeated x goes
-    to ``_which_rows``."""
-    out: list[I64 | None] = []
-    rest = []
-    for k, (points, corners) in enumerate(zip(point_sets, corner_sets, strict=True)):
-        x = points[:, 0]
-        order = np.argsort(x)
-        sorted_x = x[order]
-        at = order[np.minimum(np.searchsorted(sorted_x, corners[:, 0]), max(len(x) - 1, 0))]
-        if len(x) and np.all(sorted_x[1:] != sorted_x[:-1]) and np.array_equal(points[at], corners):
-            out.append(at)
-        else:
-            out.append(None)
-            rest.append(k)
-    for k, found in zip(rest, _which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest]), strict=True):
-        out[k] = found
+    to ``_which_rows``. The sorts and searches set by set, the rest for all the sets at once."""
+    count = len(point_sets)
+    if count == 0:
+        return []
+    n_points = np.array([len(p) for p in point_sets], dtype=np.int64)
+    n_corners = np.array([len(c) for c in corner_sets], dtype=np.int64)
+    start = np.cumsum(n_points) - n_points
+    points = np.concatenate(point_sets)
+    corners = np.concatenate(corner_sets)
+    x = points[:, 0]
+    order = np.concatenate([np.argsort(p[:, 0]) + s for p, s in zip(point_sets, start.tolist(), strict=True)])
+    sorted_x = x[order]
+    label = np.repeat(np.arange(count), n_points)
+    # two equal x within a set (the sets' sorted runs lie side by side: a pair across two is no tie)
+    tie = (sorted_x[1:] == sorted_x[:-1]) & (label[1:] == label[:-1])
+    searched = (n_points > 0) & (np.bincount(label[1:], weights=tie, minlength=count) == 0)
+    last = np.maximum(n_points - 1, 0)
+    at = np.concatenate(
+        [
+            np.minimum(np.searchsorted(sorted_x[lo : lo + n], c[:, 0]), m) + lo
+            for c, lo, n, m in zip(corner_sets, start.tolist(), n_points.tolist(), last.tolist(), strict=True)
+        ]
+    )
+    corner_of = np.repeat(np.arange(count), n_corners)
+    if len(points):
+        found = order[np.minimum(at, len(order) - 1)]
+        missed = np.bincount(corner_of, weights=np.any(points[found] != corners, axis=1), minlength=count) > 0
+    else:
+        found, missed = at, np.ones(count, dtype=bool)
+    searched &= ~missed
+    c_start = (np.cumsum(n_corners) - n_corners).tolist()
+    out: list[I64 | None] = [
+        found[c : c + m] - s if ok else None
+        for c, m, s, ok in zip(c_start, n_corners.tolist(), start.tolist(), searched.tolist(), strict=True)
+    ]
+    rest = [k for k in range(count) if out[k] is None]
+    rows = _which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest])
+    for k, by_rows in zip(rest, rows, strict=True):
+        out[k] = by_rows
     return out
 
 

@@ -372,3 +372,245 @@ def test_kernel_hulls_come_in_one_face_order() -> None:
     assert np.array_equal(raw_positions, positions)
     turned = [tuple(np.roll(f, -int(np.argmin(f)))) for f in raw.tolist()]
     assert sorted(turned) == [tuple(f) for f in faces.tolist()]
+
+
+# ``_pushed_hulls`` as it was before its pushes were batched: a generator per set, one set's pushes
+# and corner search at a time, each hull's volume by ``geometry.volume``. The batched one must give
+# the same hulls, facets and volumes, bit for bit, retries and repairs included.
+
+
+def _pushed_before(points: np.ndarray, centre: np.ndarray, extent: float, rng: np.random.Generator) -> np.ndarray:
+    away = points - centre
+    length = np.linalg.norm(away, axis=1, keepdims=True)
+    push = collision._PUSH * extent * rng.uniform(0.5, 1.0, (len(points), 1))
+    return np.asarray(away + away / np.maximum(length, 1e-300) * push, dtype=np.float64)
+
+
+def _which_points_before(point_sets: list, corner_sets: list) -> list:  # type: ignore[type-arg]
+    out: list = []  # type: ignore[type-arg]
+    rest = []
+    for k, (points, corners) in enumerate(zip(point_sets, corner_sets, strict=True)):
+        x = points[:, 0]
+        order = np.argsort(x)
+        sorted_x = x[order]
+        at = order[np.minimum(np.searchsorted(sorted_x, corners[:, 0]), max(len(x) - 1, 0))]
+        if len(x) and np.all(sorted_x[1:] != sorted_x[:-1]) and np.array_equal(points[at], corners):
+            out.append(at)
+        else:
+            out.append(None)
+            rest.append(k)
+    found = collision._which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest])
+    for k, f in zip(rest, found, strict=True):
+        out[k] = f
+    return out
+
+
+def _pushed_hulls_before(point_sets: list, extents: list, tested: list) -> list:  # type: ignore[type-arg]
+    from fracture import kernel
+    from fracture.geometry import volume
+
+    count = len(point_sets)
+    out: list = [None] * count  # type: ignore[type-arg]
+    rngs = [np.random.default_rng(collision._PUSH_SEED) for _ in range(count)]
+    centres = [p.mean(axis=0) for p in point_sets]
+    subsets: list = [None] * count  # type: ignore[type-arg]
+    tries, repairs = [0] * count, [0] * count
+    active = list(range(count))
+
+    def again(k: int) -> None:
+        tries[k] += 1
+        repairs[k] = 0
+        subsets[k] = None
+
+    while active:
+        members = {k: point_sets[k] if subsets[k] is None else point_sets[k][subsets[k]] for k in active}
+        moved = {k: _pushed_before(members[k], centres[k], extents[k], rngs[k]) for k in active}
+        built = {k: kernel.hull_mesh(moved[k]) for k in active}
+        for k in active:
+            if len(built[k][1]) < 4:
+                again(k)
+        round_ = [k for k in active if len(built[k][1]) >= 4]
+        corners = _which_points_before([moved[k] for k in round_], [built[k][0] for k in round_])
+        for k, c in zip(round_, corners, strict=True):
+            if c is None:
+                again(k)
+        good = [(k, members[k][c], c) for k, c in zip(round_, corners, strict=True) if c is not None]
+        verdict, facets, _ = collision._holds_many(
+            [point_sets[k] for k, _, _ in good],
+            [(positions, built[k][1]) for k, positions, _ in good],
+            [extents[k] for k, _, _ in good],
+            [tested[k] for k, _, _ in good],
+        )
+        for (k, positions, c), missed, facet in zip(good, verdict, facets, strict=True):
+            faces = built[k][1]
+            if missed is None and facet is not None:
+                out[k] = (collision.Hull(positions, faces, volume(positions, faces)), facet)
+            elif missed is None or not len(missed) or repairs[k] == collision._REPAIRS:
+                again(k)
+            else:
+                repairs[k] += 1
+                hulled = c if subsets[k] is None else subsets[k][c]
+                subsets[k] = np.union1d(hulled, missed)
+        active = [k for k in active if out[k] is None and tries[k] < collision._PUSH_TRIES]
+    return out
+
+
+def _unlucky_kernel(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """``kernel.hull_mesh`` made to fail by the points' bits (the same points fail the same way in
+    either version): a flat hull (a fresh try), or the hull of half the points (a repair with the
+    points it missed), or none of them; the kinds of failure seen."""
+    from fracture import kernel
+
+    real = kernel.hull_mesh
+    seen: list[str] = []
+
+    def unlucky(points: np.ndarray):  # type: ignore[no-untyped-def]
+        kind = int(np.ascontiguousarray(points).view(np.uint64)[0, 0] % np.uint64(5))
+        if kind == 0 and len(points) > 8:
+            seen.append("repair")
+            return real(points[: len(points) // 2])
+        if kind == 1:
+            seen.append("flat")
+            positions, faces = real(points)
+            return positions, faces[:0]
+        return real(points)
+
+    monkeypatch.setattr(kernel, "hull_mesh", unlucky)
+    return seen
+
+
+def _same_found(a: tuple | None, b: tuple | None) -> bool:  # type: ignore[type-arg]
+    if a is None or b is None:
+        return a is None and b is None
+    return (
+        _same_hull(a[0], b[0])
+        and np.array_equal(a[1][0], b[1][0])
+        and np.array_equal(a[1][1], b[1][1])
+        and type(a[0].volume) is type(b[0].volume)
+    )
+
+
+def _noisy_point_sets() -> tuple[list, list, list]:  # type: ignore[type-arg]
+    """Distinct positions of a noisy job's pieces and a flat torus job's, their extents, and their
+    points to check both ways (extreme ones, and all)."""
+    sets = [
+        p.positions[np.sort(np.unique(p.positions, axis=0, return_index=True)[1])]
+        for p in _job_pieces("sphere", 12, noisy=True)
+    ] + [p.positions for p in _job_pieces("torus", 10, noisy=False)]
+    extents = [float(np.ptp(p, axis=0).max()) for p in sets]
+    tested = [collision._extreme(p) if k % 2 else np.arange(len(p)) for k, p in enumerate(sets)]
+    return sets, extents, tested
+
+
+def test_batched_pushes_are_the_pushes_of_before(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The pushed hulls of real pieces, all together, are those of a generator per set, bit for bit:
+    as they come, and with the kernel made to fail (every set then takes several rounds, its draws
+    read on from where its last round left off)."""
+    sets, extents, tested = _noisy_point_sets()
+    now = collision._pushed_hulls(sets, extents, tested)
+    before = _pushed_hulls_before(sets, extents, tested)
+    assert all(f is not None for f in now)
+    assert all(_same_found(a, b) for a, b in zip(now, before, strict=True))
+    seen = _unlucky_kernel(monkeypatch)
+    now = collision._pushed_hulls(sets, extents, tested)
+    assert "repair" in seen and "flat" in seen
+    seen.clear()
+    before = _pushed_hulls_before(sets, extents, tested)
+    assert sum(f is not None for f in now) >= len(sets) // 2
+    assert all(_same_found(a, b) for a, b in zip(now, before, strict=True))
+
+
+def test_draws_are_each_generators_draws() -> None:
+    draws = collision._Draws()
+    got = [draws.take(0, 5), draws.take(3, 40), draws.take(40, 1), draws.take(0, 300)]
+    rng = np.random.default_rng(collision._PUSH_SEED)
+    stream = rng.uniform(0.5, 1.0, (300, 1))
+    assert np.array_equal(got[0], stream[:5]) and np.array_equal(got[1], stream[3:43])
+    assert np.array_equal(got[2], stream[40:41]) and np.array_equal(got[3], stream)
+
+
+def test_corner_search_of_all_sets_is_the_search_of_before() -> None:
+    """``_which_points`` over many sets at once against the set-by-set search: the pushed points of
+    real pieces with their kernel hulls' corners, and sets that must fall back (repeated x, a corner
+    from another set, an empty set)."""
+    from fracture import kernel
+
+    sets, extents, _ = _noisy_point_sets()
+    rng = np.random.default_rng(3)
+    moved = [_pushed_before(p, p.mean(axis=0), e, rng) for p, e in zip(sets, extents, strict=True)]
+    corners = [kernel.hull_mesh(m)[0] for m in moved]
+    tied = sets[0].copy()
+    tied[1, 0] = tied[0, 0]
+    point_sets = [*moved, tied, moved[1], np.zeros((0, 3)), moved[2]]
+    corner_sets = [*corners, tied[[1, 0, 5]], corners[0][:3], np.zeros((0, 3)), corners[2][::-1]]
+    now = collision._which_points(point_sets, corner_sets)
+    before = _which_points_before(point_sets, corner_sets)
+    assert now[-4] is not None and now[-3] is None and now[-1] is not None
+    assert all(
+        (a is None and b is None) or (a is not None and np.array_equal(a, b)) for a, b in zip(now, before, strict=True)
+    )
+
+
+def test_surfaces_checked_together_give_their_volumes() -> None:
+    """``_holds_many``'s volumes are ``geometry.volume`` of each surface, bit for bit."""
+    from fracture import kernel
+    from fracture.geometry import volume
+
+    sets, extents, tested = _noisy_point_sets()
+    surfaces = [kernel.hull_mesh(p) for p in sets]
+    _, _, volumes = collision._holds_many(sets, surfaces, extents, tested)
+    assert volumes == [volume(p, f) for p, f in surfaces]
+
+
+def _cluster_many_before(items: list, ks: list) -> list:  # type: ignore[type-arg]
+    """``_cluster_many`` as it was: chunks of up to 1 << 22 padded facets × directions, fresh arrays
+    each round."""
+    out: list = [np.zeros((0, 3))] * len(items)  # type: ignore[type-arg]
+    chunk: list[int] = []
+    widest = 0
+
+    def run(chunk: list[int]) -> None:
+        part = [items[j] for j in chunk]
+        counts = np.array([min(ks[j], len(items[j][0])) for j in chunk], dtype=np.int64)
+        p, m, k = len(part), max(len(u) for u, _ in part), int(counts.max(initial=0))
+        if k == 0 or m == 0:
+            return
+        unit, area = np.zeros((p, m, 3)), np.zeros((p, m))
+        for j, (u, a) in enumerate(part):
+            unit[j, : len(u)], area[j, : len(a)] = u, a
+        rows = np.arange(p)
+        centres = np.empty((p, k, 3))
+        centres[:, 0] = unit[rows, np.argmax(area, axis=1)]
+        nearest = collision._along(unit, centres[:, 0])
+        for s in range(1, k):
+            score = area * (1.0 - nearest)
+            far = np.argmax(score, axis=1)
+            centres[:, s] = np.where((score[rows, far] > 0)[:, None], unit[rows, far], centres[:, 0])
+            nearest = np.maximum(nearest, collision._along(unit, centres[:, s]))
+        for j, c in zip(chunk, [centres[j, : counts[j]] for j in range(p)], strict=True):
+            out[j] = c
+
+    for i in sorted(range(len(items)), key=lambda i: (len(items[i][0]), i)):
+        widest = max(widest, ks[i], 1)
+        if chunk and len(items[i][0]) * widest * (len(chunk) + 1) > 1 << 22:
+            run(chunk)
+            chunk, widest = [], max(ks[i], 1)
+        chunk.append(i)
+    if chunk:
+        run(chunk)
+    return out
+
+
+def test_directions_in_small_chunks_are_the_directions_of_before(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The directions picked for a noisy job's pieces and a flat one's, in chunks small enough to
+    stay in cache (here smaller still: many chunks), are those picked in the large chunks of before
+    (all these in one), bit for bit."""
+    pieces = _job_pieces("sphere", 40, noisy=True) + _job_pieces("torus", 30, noisy=False)
+    shapes = collision.piece_shapes(pieces)
+    for max_vertices, chunk in ((64, collision._CLUSTER_CHUNK), (64, 1 << 13), (16, 1 << 11), (32, 1 << 14)):
+        monkeypatch.setattr(collision, "_CLUSTER_CHUNK", chunk)
+        todo = [p for p in (collision._plan(s, max_vertices) for s in shapes) if isinstance(p, collision._Plan)]
+        assert len(todo) >= 20
+        items, ks = [(p.unit, p.area) for p in todo], [p.free for p in todo]
+        now, before = collision._cluster_many(items, ks), _cluster_many_before(items, ks)
+        assert all(np.array_equal(a, b) for a, b in zip(now, before, strict=True))
