@@ -20,6 +20,7 @@ face (no T-junctions) except where a builder puts them on purpose (``brick``).
 from __future__ import annotations
 
 import itertools
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -131,6 +132,9 @@ class Tiling:
         crossing, far_only, face_lo, face_hi = self._sides(sign, keep_far)
         if not crossing and not far_only:
             return
+        if not keep_far:
+            self._clip(normal, offset, s, sign, crossing, far_only, face_lo, face_hi, cap_neighbour, cap_gap)
+            return
         next_id = max(self.cells) + 1 if self.cells else 0
         far_of: dict[int, int] = {}
         for c in crossing:
@@ -197,6 +201,131 @@ class Tiling:
             for c in [far_of[c] for c in crossing] + far_only:
                 self._drop_cell(c)
 
+    def _clip(
+        self,
+        normal: F64,
+        offset: float,
+        s: F64,
+        sign: I64,
+        crossing: list[int],
+        far_only: list[int],
+        face_lo: I64,
+        face_hi: I64,
+        cap_neighbour: int | None,
+        cap_gap: float,
+    ) -> None:
+        """``split`` with ``keep_far`` False: what the general path leaves, written directly.
+
+        The general path builds every far part (the far half of each crossing face, the far
+        faces relabelled to the far cells, a cap on each far part) and then drops those cells,
+        which leaves their slots None and turns the caps into outer faces of the near parts.
+        Here the far parts are never built: their face ids are only counted (so every later id
+        is the one the general path gives), the near halves and the caps are made once, and the
+        cells' face sets see the same adds and discards in the same order (their iteration order
+        is then the same too, which the caps' chaining reads). Cut vertices are made all at once,
+        in the order the general path meets their edges, with the same float operations.
+        """
+        faces, cells = self.faces, self.cells
+        rows = self.__dict__["_rows_cache"]  # as _sides left it: up to date
+        assert isinstance(rows, _FaceRows)
+        side = sign.tolist()
+        next_id = max(cells) + 1 if cells else 0
+        far_ids = [next_id + i for i in range(len(crossing))]
+        fo = np.array(sorted({fid for c in crossing for fid in cells[c]}), dtype=np.int64)
+        flo, fhi = face_lo[fo], face_hi[fo]
+        cross = (flo < 0) & (fhi > 0)
+        # wholly on the far side and so relabelled to a far part (the general path's test
+        # a_far != a or b_far != b: a, or a shared face's b, is a crossing cell)
+        a_fo, b_fo = rows.a[rows.row_of[fo]], rows.b[rows.row_of[fo]]
+        top = max(next_id, int(a_fo.max()) + 1, int(b_fo.max()) + 1) if len(fo) else next_id
+        is_cut = np.zeros(top + 1, dtype=bool)
+        is_cut[crossing] = True  # and its last entry, which BOX (-1) reads, False
+        far = ~cross & (fhi > 0) & (is_cut[a_fo] | is_cut[b_fo])
+        step = 2 * cross.astype(np.int64) + far
+        touched = np.flatnonzero(step)
+        slots = (len(faces) + np.cumsum(step) - step)[touched].tolist()
+        new_faces: list[Face | None] = [None] * int(step.sum())  # far halves and far faces stay None
+        base = len(faces)
+        cut_vertex: dict[tuple[int, int], int] = {}
+        cut_lo: list[int] = []
+        cut_hi: list[int] = []
+        first_new = len(self.points)
+        for fid, halved, slot in zip(fo[touched].tolist(), cross[touched].tolist(), slots, strict=True):
+            face = faces[fid]
+            assert face is not None
+            a, b = face.a, face.b
+            # drop_face's discards (its slot is emptied below)
+            if a in cells:
+                cells[a].discard(fid)
+            if b in cells:
+                cells[b].discard(fid)
+            faces[fid] = None
+            rows.seen[fid] = None
+            if not halved:
+                continue
+            near: list[int] = []
+            ring = face.ring
+            for u, v in zip(ring, ring[1:] + ring[:1], strict=True):
+                su = side[u]
+                if su <= 0:
+                    near.append(u)
+                if su * side[v] < 0:
+                    key = (u, v) if u < v else (v, u)
+                    w = cut_vertex.get(key)
+                    if w is None:
+                        w = first_new + len(cut_lo)
+                        cut_lo.append(key[0])
+                        cut_hi.append(key[1])
+                        cut_vertex[key] = w
+                    near.append(w)
+            cells.setdefault(a, set()).add(slot)
+            if face.shared and b != BOX:
+                cells.setdefault(b, set()).add(slot)
+            new_faces[slot - base] = Face(near, face.normal, face.offset, a, b, face.shared, face.gap)
+        rows.forget(fo[touched])
+        if cut_lo:
+            pts = self._points_array()
+            lo_i = np.array(cut_lo, dtype=np.int64)
+            hi_i = np.array(cut_hi, dtype=np.int64)
+            t = s[lo_i] / (s[lo_i] - s[hi_i])
+            made = pts[lo_i] + t[:, None] * (pts[hi_i] - pts[lo_i])
+            self.points.extend(list(made))
+        faces.extend(new_faces)
+        # caps: each cut cell's on-plane edges, as its near part's faces see them, reversed; the
+        # new vertices lie on the plane, and an old face with fewer than two vertices on it has
+        # no edge there (the rows hold the old faces' rings)
+        on = (sign == 0).tolist() + [True] * len(cut_lo)
+        few = np.ones(len(rows.seen), dtype=bool)
+        if len(rows.ids):
+            zeros = np.add.reduceat((sign[rows.flat] == 0).astype(np.int64), rows.starts)
+            few[rows.ids[rows.alive]] = zeros[rows.alive] < 2
+        edgeless = few.tolist()
+        first_slot = len(edgeless)
+        for c in crossing:
+            nxt: dict[int, int] = {}
+            for fid in cells[c]:
+                if fid < first_slot and edgeless[fid]:
+                    continue
+                f = faces[fid]
+                assert f is not None
+                ring = f.ring if f.a == c else f.ring[::-1]
+                for u, v in zip(ring, ring[1:] + ring[:1], strict=True):
+                    if on[u] and on[v]:
+                        nxt[v] = u
+            cap = _chain(nxt)
+            if cap is None:
+                raise EngineError("splitting a cell by a plane: its cut is not one loop")
+            cells[c].add(len(faces))
+            # as the general path leaves it: the far part's drop turns the cap into an outer face
+            if cap_neighbour is None:
+                faces.append(Face(cap, normal.copy(), float(offset), c, BOX, True, cap_gap))
+            else:
+                faces.append(Face(cap, normal.copy(), float(offset), c, cap_neighbour, False, cap_gap))
+        for c in far_ids:
+            self.site.pop(c, None)
+        for c in far_only:
+            self._drop_cell(c)
+
     def _points_array(self) -> F64:
         """``points`` as one array, kept between calls (points are only ever appended)."""
         cached = self.__dict__.get("_points_cache")
@@ -207,23 +336,54 @@ class Tiling:
         self.__dict__["_points_cache"] = cached
         return cached
 
+    def _face_rows(self) -> _FaceRows:
+        """The live faces as arrays (``_FaceRows``), kept between calls like ``_points_cache``.
+
+        Faces are values here: a slot whose face is replaced (not changed in place) is read
+        again, found by identity against the faces last read; slots added since are appended.
+        """
+        faces = self.faces
+        rows = self.__dict__.get("_rows_cache")
+        if not isinstance(rows, _FaceRows) or len(rows.seen) > len(faces):
+            rows = _FaceRows()
+        seen = rows.seen
+        n = len(seen)
+        try:
+            fresh = seen == faces[:n]  # item by item, identity first: quick when nothing changed
+        except ValueError:  # two distinct faces compared by value: numpy normals
+            fresh = False
+        read: list[int] = []
+        if not fresh:
+            for fid in np.flatnonzero(~np.fromiter(map(operator.is_, seen, faces), bool, count=n)).tolist():
+                seen[fid] = faces[fid]
+                rows.forget([fid])
+                if faces[fid] is not None:
+                    read.append(fid)
+        if len(faces) > n:
+            seen.extend(faces[n:])
+            rows.row_of = np.concatenate([rows.row_of, np.full(len(faces) - n, -1, dtype=np.int64)])
+            read.extend(fid for fid in range(n, len(faces)) if faces[fid] is not None)
+        if read:
+            rows.read(read, faces)
+        if rows.dead > len(rows.ids) - rows.dead:
+            rows.compact()
+        self.__dict__["_rows_cache"] = rows
+        return rows
+
     def _sides(self, sign: I64, keep_far: bool) -> tuple[list[int], list[int], I64, I64]:
         """(cells with vertices on both sides of a plane, cells wholly beyond it unless
-        ``keep_far``, in id order; each face's least and greatest side, by face id) from each
-        vertex's side (-1, 0, 1): all faces at once."""
-        pairs = [(fid, f) for fid, f in enumerate(self.faces) if f is not None]
-        ids = [fid for fid, _ in pairs]
-        live = [f for _, f in pairs]
-        if not live:
-            return [], [], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        lengths = np.fromiter((len(f.ring) for f in live), dtype=np.int64, count=len(live))
-        total = int(lengths.sum())
-        rings = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), dtype=np.int64, count=total)
-        starts = np.cumsum(lengths) - lengths
-        face_min = np.minimum.reduceat(sign[rings], starts)
-        face_max = np.maximum.reduceat(sign[rings], starts)
-        a = np.fromiter((f.a for f in live), dtype=np.int64, count=len(live))
-        b = np.fromiter((f.b if f.shared else BOX for f in live), dtype=np.int64, count=len(live))
+        ``keep_far``, in id order; each face's least and greatest side, by face id, 0 for
+        empty slots) from each vertex's side (-1, 0, 1): all faces at once."""
+        rows = self._face_rows()
+        by_id_lo = np.zeros(len(self.faces), dtype=np.int64)
+        by_id_hi = np.zeros(len(self.faces), dtype=np.int64)
+        if len(rows.ids) == rows.dead:
+            return [], [], by_id_lo, by_id_hi
+        on = sign[rows.flat]
+        live = rows.alive
+        face_min = np.minimum.reduceat(on, rows.starts)[live]
+        face_max = np.maximum.reduceat(on, rows.starts)[live]
+        a, b = rows.a[live], rows.b[live]
         top = max(self.cells) + 1 if self.cells else 0
         lo = np.full(top, 2, dtype=np.int64)
         hi = np.full(top, -2, dtype=np.int64)
@@ -233,13 +393,13 @@ class Tiling:
         np.minimum.at(lo, b[two], face_min[two])
         np.maximum.at(hi, b[two], face_max[two])
         crossing, far_only = [], []
+        lo_c, hi_c = lo.tolist(), hi.tolist()
         for c in sorted(self.cells):
-            if lo[c] < 0 < hi[c]:
+            if lo_c[c] < 0 < hi_c[c]:
                 crossing.append(c)
-            elif hi[c] > 0 and not keep_far:
+            elif hi_c[c] > 0 and not keep_far:
                 far_only.append(c)
-        by_id_lo = np.zeros(len(self.faces), dtype=np.int64)
-        by_id_hi = np.zeros(len(self.faces), dtype=np.int64)
+        ids = rows.ids[live]
         by_id_lo[ids] = face_min
         by_id_hi[ids] = face_max
         return crossing, far_only, by_id_lo, by_id_hi
@@ -317,6 +477,56 @@ class Tiling:
             self.cells.pop(cell)
             return
         self.split(normal, offset, keep_far=False, cap_neighbour=across, cap_gap=gap)
+
+
+class _FaceRows:
+    """A tiling's faces as arrays, one row a face (``Tiling._face_rows``): the face id, its
+    ring's start in ``flat`` (all rings end to end) and length, ``a``, and ``b`` where shared,
+    else BOX. Rows of faces since dropped stay, masked by ``alive``, until they outnumber the
+    rest; ``row_of`` maps a face id to its row (-1: none), ``seen`` holds the faces read."""
+
+    def __init__(self) -> None:
+        self.seen: list[Face | None] = []
+        empty = np.zeros(0, dtype=np.int64)
+        self.ids, self.starts, self.lengths, self.flat = empty, empty, empty, empty
+        self.a, self.b, self.row_of = empty, empty, empty
+        self.alive = np.zeros(0, dtype=bool)
+        self.dead = 0
+
+    def read(self, fids: list[int], faces: list[Face | None]) -> None:
+        """Append rows for the faces ``fids`` (none of them empty)."""
+        got = [faces[fid] for fid in fids]
+        live = [f for f in got if f is not None]
+        lengths = np.fromiter(map(len, (f.ring for f in live)), dtype=np.int64, count=len(live))
+        more = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), np.int64, int(lengths.sum()))
+        first = len(self.ids)
+        self.row_of[fids] = np.arange(first, first + len(fids))
+        self.ids = np.concatenate([self.ids, np.array(fids, dtype=np.int64)])
+        self.starts = np.concatenate([self.starts, len(self.flat) + np.cumsum(lengths) - lengths])
+        self.lengths = np.concatenate([self.lengths, lengths])
+        self.flat = np.concatenate([self.flat, more])
+        self.a = np.concatenate([self.a, np.array([f.a for f in live], dtype=np.int64)])
+        self.b = np.concatenate([self.b, np.array([f.b if f.shared else BOX for f in live], dtype=np.int64)])
+        self.alive = np.concatenate([self.alive, np.ones(len(fids), dtype=bool)])
+
+    def forget(self, fids: list[int] | I64) -> None:
+        """The faces ``fids`` left their slots: their rows (where they have one) die."""
+        rows = self.row_of[fids]
+        rows = rows[rows >= 0]
+        self.dead += int(np.count_nonzero(self.alive[rows]))
+        self.alive[rows] = False
+        self.row_of[fids] = -1
+
+    def compact(self) -> None:
+        """Drop the dead rows."""
+        keep = self.alive
+        self.flat = self.flat[np.repeat(keep, self.lengths)]
+        self.ids, self.lengths, self.a, self.b = self.ids[keep], self.lengths[keep], self.a[keep], self.b[keep]
+        self.starts = np.cumsum(self.lengths) - self.lengths
+        self.alive = np.ones(len(self.ids), dtype=bool)
+        self.row_of[:] = -1
+        self.row_of[self.ids] = np.arange(len(self.ids))
+        self.dead = 0
 
 
 def _chain(nxt: dict[int, int]) -> list[int] | None:
