@@ -518,13 +518,13 @@ def _pins(normals: F64, area: F64, piece: I64, n_pieces: int) -> list[F64]:
     if len(normals) == 0:
         return out
     # a crack's faces come one after another, with their plane's very normal: runs of them first
-    rows = np.hstack([piece[:, None].astype(np.float64), normals])
     changed = piece[1:] != piece[:-1]
     for j in range(3):  # column by column: a reduction along an (n, 4) array's rows is not vectorised
         column = normals[:, j]
         changed |= column[1:] != column[:-1]
     run = np.flatnonzero(np.concatenate([[True], changed]))
-    rows, piece, normals, area = rows[run], piece[run], normals[run], np.add.reduceat(area, run)
+    piece, normals, area = piece[run], normals[run], np.add.reduceat(area, run)
+    rows = np.hstack([piece[:, None].astype(np.float64), normals])  # (of the runs only: far fewer)
     first, inverse = exact_classes(rows)
     group_area = np.bincount(inverse, weights=area)
     group_piece, group_normal = piece[first], normals[first]
@@ -933,7 +933,7 @@ def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]
     at = representative[np.concatenate([f.corner + s for f, s in zip(found, corner_start, strict=True)])]
     # each (plane, corner) once, ordered about the plane's normal
     total = len(corners)
-    pairs = np.unique(plane * total + at)
+    pairs = _sorted_unique(plane * total + at)
     plane, at = pairs // total, pairs % total
     normal = directions[plane]
     helper = np.where(np.abs(normal[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
@@ -1067,7 +1067,20 @@ _PROBES = _probe_directions()
 def _extreme(points: F64) -> I64:
     """The points extreme along ``_PROBES`` (either way)."""
     along = _times(_PROBES, points)
-    return np.unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
+    return _sorted_unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
+
+
+def _sorted_unique(values: I64) -> I64:
+    """``np.unique`` of 1-D integers (the same array: the distinct values, ascending) by one sort:
+    numpy 2's ``unique`` hashes integers first, several times slower on these sizes (8× on the
+    9,000 keys of a 50-piece job's ``_polytopes``)."""
+    ordered = np.sort(values)
+    if len(ordered) == 0:
+        return ordered
+    keep = np.empty(len(ordered), dtype=bool)
+    keep[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
+    return ordered[keep]
 
 
 def _holds_many(

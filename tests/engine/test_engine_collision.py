@@ -614,3 +614,11 @@ def test_directions_in_small_chunks_are_the_directions_of_before(monkeypatch: py
         items, ks = [(p.unit, p.area) for p in todo], [p.free for p in todo]
         now, before = collision._cluster_many(items, ks), _cluster_many_before(items, ks)
         assert all(np.array_equal(a, b) for a, b in zip(now, before, strict=True))
+
+
+def test_sorted_unique_is_numpys_unique() -> None:
+    rng = np.random.default_rng(11)
+    for n, top in ((0, 5), (1, 5), (2, 1), (84, 40), (9000, 10**7), (500, 3)):
+        values = rng.integers(-top, top + 1, n)
+        got, want = collision._sorted_unique(values), np.unique(values)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
