@@ -63,6 +63,8 @@ _SPLITS = 10
 _REACH = 2
 #: the voxel grid's size is capped: beyond it voxels grow (the test only gets more cautious)
 _MAX_VOXELS = 4_000_000
+#: keys labelled at once by ``_labels_by_group`` (a mark array and an int32 index of this many)
+_LABEL_SPAN = 1 << 22
 
 
 @dataclass
@@ -92,6 +94,8 @@ class CellFans:
               the cell for crack triangles, FAN_FACE_BASE + patch for a fan's
     patches : (q,) sorted ids of the patches on the cell's faces; ``slot`` (q,) the plane of each
               in the cell and ``flip`` (q,) whether the cell sees its face from the back
+    back    : all the cell's patches ready to be put back (``PatchesBack``); None: put_back
+              gathers them itself
     """
 
     surface: tuple[F64, I64, npt.NDArray[np.uint64]]
@@ -285,24 +289,32 @@ def _labels_by_group(keys: I64, group: I64, n_groups: int, n: int) -> tuple[I64,
     ``group`` (r,) sorted), all groups at once: (the groups' sorted distinct keys one group after
     another, each key's place among its group's, where each group's distinct keys start).
 
-    Each group's keys are moved to a range of their own and labelled together: by a mark array
-    over all the ranges where it is not far larger than the keys (pages no key touches are never
-    written), else one sort; per group, this was several small numpy calls and a sort each."""
-    spread = (keys + (group * n)[:, None]).reshape(-1)
-    size = n_groups * n
-    if size <= 64 * len(spread):
-        mark = np.zeros(size, dtype=bool)
+    Per group, this was several small numpy calls and a sort each. Here each group's keys move to
+    a range of their own and a mark array over the ranges labels them, as many groups at a time as
+    fit ``_LABEL_SPAN`` entries (the arrays stay small however many vertices the cracks have)."""
+    per = max(1, _LABEL_SPAN // max(n, 1))
+    owns: list[I64] = []
+    locals_: list[I64] = []
+    ats: list[I64] = [np.zeros(1, dtype=np.int64)]
+    done = 0
+    for g0 in range(0, n_groups, per):
+        g1 = min(g0 + per, n_groups)
+        r0, r1 = np.searchsorted(group, [g0, g1]).tolist()
+        mine = group[r0:r1] - g0
+        spread = (keys[r0:r1] + (mine * n)[:, None]).reshape(-1)
+        mark = np.zeros((g1 - g0) * n, dtype=bool)
         mark[spread] = True
         distinct = np.flatnonzero(mark)
-        index = np.empty(size, dtype=np.int64)
-        index[distinct] = np.arange(len(distinct))
-        place = index[spread]
-    else:
-        distinct, place = np.unique(spread, return_inverse=True)
-    at = np.searchsorted(distinct, np.arange(n_groups + 1, dtype=np.int64) * n)
-    local = place.reshape(keys.shape).astype(np.int64) - at[group][:, None]
-    own = distinct.astype(np.int64) - np.repeat(np.arange(n_groups, dtype=np.int64) * n, np.diff(at))
-    return own, local, at
+        index = np.empty(len(mark), dtype=np.int32)  # places below the keys' count (< 2**31)
+        index[distinct] = np.arange(len(distinct), dtype=np.int32)
+        at = np.searchsorted(distinct, np.arange(g1 - g0 + 1, dtype=np.int64) * n)
+        locals_.append(index[spread].reshape(-1, keys.shape[1]).astype(np.int64) - at[mine][:, None])
+        owns.append(distinct.astype(np.int64) - np.repeat(np.arange(g1 - g0, dtype=np.int64) * n, np.diff(at)))
+        ats.append(at[1:] + done)
+        done += len(distinct)
+    if not owns:
+        return np.zeros(0, dtype=np.int64), np.zeros(keys.shape, dtype=np.int64), np.zeros(n_groups + 1, dtype=np.int64)
+    return np.concatenate(owns), np.concatenate(locals_), np.concatenate(ats)
 
 
 def put_back(
@@ -445,7 +457,8 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
     lo = np.minimum(np.minimum(a, b), c) - spread
     hi = np.maximum(np.maximum(a, b), c) + spread
     centre = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo).max(axis=1)
+    extent = hi - lo
+    half = 0.5 * np.maximum(np.maximum(extent[:, 0], extent[:, 1]), extent[:, 2])  # max along axis 1
     if len(surface_tri) == 0:
         return np.ones(len(tris), dtype=bool)
     s_lo, s_hi = bounds(surface_tri.reshape(-1, 3))
@@ -459,12 +472,12 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
     origin = s_lo - pad * size
     dims = (np.ceil(span / size).astype(np.int64) + 2 * pad).tolist()
     occupied = np.zeros(dims, dtype=bool)
-    samples = _surface_samples(surface_tri, size)
-    # (samples - origin) / size, floored, in place (the same floats; the samples are ours)
-    samples -= origin
-    samples /= size
-    v = np.floor(samples, out=samples).astype(np.int64)
-    occupied[v[:, 0], v[:, 1], v[:, 2]] = True
+    for block in _surface_samples(surface_tri, size):
+        # (sample - origin) / size, floored, in place (the same floats; the samples are ours)
+        block -= origin[None, :, None]
+        block /= size
+        v = np.floor(block, out=block).astype(np.int64)
+        occupied[v[:, 0].reshape(-1), v[:, 1].reshape(-1), v[:, 2].reshape(-1)] = True
     near = _dilate(occupied, _REACH + 1)
     at = np.floor((centre - origin) / size).astype(np.int64)
     inside_grid = np.all((at >= 0) & (at < np.array(dims)), axis=1)
@@ -474,29 +487,34 @@ def _prisms_clear(flat: F64, tris: I64, normal: F64, reach: F64, surface_tri: F6
     return np.asarray(~hit & (half <= _REACH * size))
 
 
-def _surface_samples(tri: F64, spacing: float) -> F64:
-    """Points on the triangles (m, 3, 3), every point of them within ``spacing`` of one."""
-    d = tri - tri[:, [1, 2, 0]]
-    # each edge's length, summed in the order np.linalg.norm sums (the same floats), column by
-    # column: a reduction along a short inner axis is not vectorised
-    length = np.sqrt(d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2])
-    edge = np.maximum(np.maximum(length[:, 0], length[:, 1]), length[:, 2])
+def _surface_samples(tri: F64, spacing: float) -> list[F64]:
+    """Points on the triangles (m, 3, 3), every point of them within ``spacing`` of one: blocks
+    (points per triangle, 3, triangles), one per number of subdivisions (in increasing order), so
+    that ``block.transpose(2, 0, 1).reshape(-1, 3)`` are each triangle's points in turn.
+
+    Laid out with the triangles last: every step runs along them (along an axis of three, or
+    broadcast over one, numpy does not vectorise), each point's floats as ``a + u (b - a) +
+    w (c - a)`` summed in that order, and the edges' lengths in the order np.linalg.norm sums."""
+    t = np.ascontiguousarray(tri.transpose(1, 2, 0))  # (corner, axis, triangle)
+    length = []
+    for e in range(3):
+        d = t[e] - t[(e + 1) % 3]
+        length.append(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
+    edge = np.maximum(np.maximum(length[0], length[1]), length[2])
     k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
     kinds = np.unique(k).tolist()
     out = []
     for n in kinds:
-        sel = tri if len(kinds) == 1 else tri[k == n]  # one kind (the usual case): no copy
+        sel = t if len(kinds) == 1 else t[:, :, k == n]  # one kind (the usual case): no copy
         i, j = np.triu_indices(n + 1)  # i <= j: (i, j - i) runs over i + j' <= n
         u = i / n
         w = (j - i) / n
-        a, b, c = sel[:, 0], sel[:, 1], sel[:, 2]
-        # a + u (b - a) + w (c - a), summed in that order (the same floats), in place: the
-        # temporaries of the whole (m, points, 3) expression cost more than the arithmetic
-        pts = u[None, :, None] * (b - a)[:, None, :]
-        pts += a[:, None, :]
-        pts += w[None, :, None] * (c - a)[:, None, :]
-        out.append(pts.reshape(-1, 3))
-    return out[0] if len(out) == 1 else np.vstack(out)
+        a, b, c = sel[0], sel[1], sel[2]
+        pts = u[:, None, None] * (b - a)[None]
+        pts += a[None]
+        pts += w[:, None, None] * (c - a)[None]
+        out.append(pts)
+    return out
 
 
 def _dilate(grid: npt.NDArray[np.bool_], r: int) -> npt.NDArray[np.bool_]:

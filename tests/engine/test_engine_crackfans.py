@@ -543,12 +543,13 @@ def _bits(a: np.ndarray, b: np.ndarray) -> None:
 @settings(max_examples=25, deadline=None, derandomize=True, database=None)
 @given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 300), spread=st.floats(0.01, 3.0), spacing=st.floats(0.02, 2.0))
 def test_surface_samples_and_clearance_are_the_reference(seed: int, m: int, spread: float, spacing: float) -> None:
-    """The samples (worked in place) and the clearance test (floored in place) are the floats and
-    answers of the code they replaced, with triangles of one size and of many (several kinds of
+    """The samples (worked in place, triangles last) and the clearance test (floored in place) are
+    the floats and answers of the code they replaced, with triangles of one size and of many (several kinds of
     subdivision, each kind its own block of samples, in order of kind)."""
     rng = np.random.default_rng(seed)
     tri = rng.uniform(-1, 1, (m, 1, 3)) + rng.normal(0, spread, (m, 3, 3)) * rng.uniform(0, 1, (m, 1, 1))
-    _bits(crackfans._surface_samples(tri, spacing), _reference_surface_samples(tri, spacing))
+    blocks = crackfans._surface_samples(tri, spacing)
+    _bits(np.vstack([b.transpose(2, 0, 1).reshape(-1, 3) for b in blocks]), _reference_surface_samples(tri, spacing))
     flat = rng.uniform(-1.5, 1.5, (400, 3))
     tris = rng.integers(0, 400, (300, 3))
     normal = rng.normal(size=(300, 3))
@@ -636,3 +637,28 @@ def test_crack_fans_and_put_back_are_the_reference(seed: int, pieces: int, ampli
             for g, w in zip(got, want, strict=True):
                 _bits(g, w)
     assert fast > 0
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_groups=st.integers(1, 12),
+    n=st.integers(1, 200),
+    span=st.sampled_from([1, 50, 400, 1 << 22]),
+)
+def test_labels_by_group_are_each_groups_unique(seed: int, n_groups: int, n: int, span: int) -> None:
+    """Every group's (sorted distinct keys, places) are ``np.unique``'s of its own keys, whether
+    the groups are labelled all at once or a few at a time (a small ``_LABEL_SPAN``), with groups
+    that have no keys."""
+    rng = np.random.default_rng(seed)
+    group = np.sort(rng.integers(0, n_groups, int(rng.integers(0, 60))))
+    keys = rng.integers(0, n, (len(group), 3))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(crackfans, "_LABEL_SPAN", span)
+        own, local, at = crackfans._labels_by_group(keys, group, n_groups, n)
+    assert len(at) == n_groups + 1 and at[0] == 0 and at[-1] == len(own)
+    for g in range(n_groups):
+        rows = group == g
+        used, place = np.unique(keys[rows].reshape(-1), return_inverse=True)
+        _bits(own[at[g] : at[g + 1]], used.astype(np.int64))
+        _bits(local[rows], place.reshape(-1, 3).astype(np.int64))
