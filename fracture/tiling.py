@@ -30,6 +30,14 @@ from .model import F64, I64
 
 BOX = -1  # the other side of an outer face: nothing (cells.BOX_FACE)
 
+# a face's sides of a plane as bits (Tiling._sides): vertices before it, on it, beyond it
+_NEAR, _ON, _FAR = 1, 2, 4
+_BOTH = _NEAR | _FAR
+_SIDE_BITS = np.array([_NEAR, _ON, _FAR], dtype=np.int64)  # by side + 1
+# the columns of _FaceRows.meta, and those a dead row has -1 in
+_ID, _START, _LEN, _A, _B = range(5)
+_DEAD_COLUMNS = np.array([_ID, _A, _B], dtype=np.int64)
+
 _DOP = np.array([d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)], dtype=np.float64)
 #: the 26 directions of the axes, face diagonals and corner diagonals (a 26-DOP)
 DOP_DIRECTIONS = _DOP / np.linalg.norm(_DOP, axis=1, keepdims=True)
@@ -129,11 +137,11 @@ class Tiling:
         beyond, before = bool((sign > 0).any()), bool((sign < 0).any())
         if not beyond or (not before and keep_far):
             return  # the plane crosses no cell (and, clipping, nothing lies beyond it)
-        crossing, far_only, face_lo, face_hi = self._sides(sign, keep_far)
+        crossing, far_only, sides = self._sides(sign, keep_far)
         if not crossing and not far_only:
             return
         if not keep_far:
-            self._clip(normal, offset, s, sign, crossing, far_only, face_lo, face_hi, cap_neighbour, cap_gap)
+            self._clip(normal, offset, s, sign, crossing, far_only, sides, cap_neighbour, cap_gap)
             return
         next_id = max(self.cells) + 1 if self.cells else 0
         far_of: dict[int, int] = {}
@@ -160,7 +168,7 @@ class Tiling:
             a_far = far_of.get(face.a, face.a)
             # a face's own neighbour (not shared: a gap's) is only a name, never one of these parts
             b_far = far_of.get(face.b, face.b) if face.shared and face.b != BOX else face.b
-            if face_lo[fid] < 0 < face_hi[fid]:
+            if sides[fid] & _BOTH == _BOTH:  # vertices on both sides
                 near, far = [], []
                 k = len(face.ring)
                 for i in range(k):
@@ -176,7 +184,7 @@ class Tiling:
                 self.drop_face(fid)
                 self.add_face(Face(near, face.normal, face.offset, a_near, b_near, face.shared, face.gap))
                 self.add_face(Face(far, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
-            elif face_hi[fid] > 0 and (a_far != face.a or b_far != face.b):  # wholly on the far side
+            elif sides[fid] & _FAR and (a_far != face.a or b_far != face.b):  # wholly on the far side
                 self.drop_face(fid)
                 self.add_face(Face(face.ring, face.normal, face.offset, a_far, b_far, face.shared, face.gap))
         # caps: each split cell's on-plane edges, as its near part's faces see them, reversed
@@ -209,8 +217,7 @@ class Tiling:
         sign: I64,
         crossing: list[int],
         far_only: list[int],
-        face_lo: I64,
-        face_hi: I64,
+        sides: I64,
         cap_neighbour: int | None,
         cap_gap: float,
     ) -> None:
@@ -231,26 +238,30 @@ class Tiling:
         side = sign.tolist()
         next_id = max(cells) + 1 if cells else 0
         far_ids = [next_id + i for i in range(len(crossing))]
-        fo = np.array(sorted({fid for c in crossing for fid in cells[c]}), dtype=np.int64)
-        flo, fhi = face_lo[fo], face_hi[fo]
-        cross = (flo < 0) & (fhi > 0)
-        # wholly on the far side and so relabelled to a far part (the general path's test
-        # a_far != a or b_far != b: a, or a shared face's b, is a crossing cell)
-        a_fo, b_fo = rows.a[rows.row_of[fo]], rows.b[rows.row_of[fo]]
-        top = max(next_id, int(a_fo.max()) + 1, int(b_fo.max()) + 1) if len(fo) else next_id
-        is_cut = np.zeros(top + 1, dtype=bool)
-        is_cut[crossing] = True  # and its last entry, which BOX (-1) reads, False
-        far = ~cross & (fhi > 0) & (is_cut[a_fo] | is_cut[b_fo])
-        step = 2 * cross.astype(np.int64) + far
-        touched = np.flatnonzero(step)
-        slots = (len(faces) + np.cumsum(step) - step)[touched].tolist()
-        new_faces: list[Face | None] = [None] * int(step.sum())  # far halves and far faces stay None
-        base = len(faces)
+        cut_cells = set(crossing)
+        faces_of = sorted({fid for c in crossing for fid in cells[c]})
+        base = slot = len(faces)
+        new_faces: list[Face | None] = []  # far halves and far faces stay None
+        # a cut face with no vertex on the plane and one crossing each way: its near half's one
+        # edge on the plane (from the cut going beyond to the one coming back)
+        plain_edge: dict[int, tuple[int, int]] = {}
+        emptied: list[int] = []
         cut_vertex: dict[tuple[int, int], int] = {}
         cut_lo: list[int] = []
         cut_hi: list[int] = []
         first_new = len(self.points)
-        for fid, halved, slot in zip(fo[touched].tolist(), cross[touched].tolist(), slots, strict=True):
+        for fid, bits in zip(faces_of, sides[faces_of].tolist(), strict=True):
+            if bits & _BOTH == _BOTH:
+                halved = True
+            elif bits & _FAR:
+                face = faces[fid]
+                assert face is not None
+                # the general path's a_far != a or b_far != b: relabelled to a far part
+                if face.a not in cut_cells and not (face.shared and face.b != BOX and face.b in cut_cells):
+                    continue
+                halved = False
+            else:
+                continue
             face = faces[fid]
             assert face is not None
             a, b = face.a, face.b
@@ -261,10 +272,14 @@ class Tiling:
                 cells[b].discard(fid)
             faces[fid] = None
             rows.seen[fid] = None
+            emptied.append(fid)
             if not halved:
+                new_faces.append(None)
+                slot += 1
                 continue
             near: list[int] = []
             ring = face.ring
+            out = back = crossings = 0
             for u, v in zip(ring, ring[1:] + ring[:1], strict=True):
                 su = side[u]
                 if su <= 0:
@@ -278,11 +293,20 @@ class Tiling:
                         cut_hi.append(key[1])
                         cut_vertex[key] = w
                     near.append(w)
+                    crossings += 1
+                    if su < 0:
+                        out = w
+                    else:
+                        back = w
+            if crossings == 2 and not bits & _ON:
+                plain_edge[slot] = (out, back)
             cells.setdefault(a, set()).add(slot)
             if face.shared and b != BOX:
                 cells.setdefault(b, set()).add(slot)
-            new_faces[slot - base] = Face(near, face.normal, face.offset, a, b, face.shared, face.gap)
-        rows.forget(fo[touched])
+            new_faces.append(Face(near, face.normal, face.offset, a, b, face.shared, face.gap))
+            new_faces.append(None)
+            slot += 2
+        rows.forget(emptied)
         if cut_lo:
             pts = self._points_array()
             lo_i = np.array(cut_lo, dtype=np.int64)
@@ -291,21 +315,27 @@ class Tiling:
             made = pts[lo_i] + t[:, None] * (pts[hi_i] - pts[lo_i])
             self.points.extend(list(made))
         faces.extend(new_faces)
-        # caps: each cut cell's on-plane edges, as its near part's faces see them, reversed; the
-        # new vertices lie on the plane, and an old face with fewer than two vertices on it has
-        # no edge there (the rows hold the old faces' rings)
+        # caps: each cut cell's on-plane edges, as its near part's faces see them, reversed, in
+        # the general path's order (a plain near half gives its one edge where its ring would);
+        # the new vertices lie on the plane, and an old face with no vertex on it has no edge there
         on = (sign == 0).tolist() + [True] * len(cut_lo)
-        few = np.ones(len(rows.seen), dtype=bool)
-        if len(rows.ids):
-            zeros = np.add.reduceat((sign[rows.flat] == 0).astype(np.int64), rows.starts)
-            few[rows.ids[rows.alive]] = zeros[rows.alive] < 2
-        edgeless = few.tolist()
-        first_slot = len(edgeless)
+        edgeless = (sides[:base] & _ON == 0).tolist()
         for c in crossing:
             nxt: dict[int, int] = {}
             for fid in cells[c]:
-                if fid < first_slot and edgeless[fid]:
-                    continue
+                if fid < base:
+                    if edgeless[fid]:
+                        continue
+                else:
+                    edge = plain_edge.get(fid)
+                    if edge is not None:
+                        f = faces[fid]
+                        assert f is not None
+                        if f.a == c:
+                            nxt[edge[1]] = edge[0]
+                        else:  # the ring reversed
+                            nxt[edge[0]] = edge[1]
+                        continue
                 f = faces[fid]
                 assert f is not None
                 ring = f.ring if f.a == c else f.ring[::-1]
@@ -361,48 +391,43 @@ class Tiling:
                     read.append(fid)
         if len(faces) > n:
             seen.extend(faces[n:])
-            rows.row_of = np.concatenate([rows.row_of, np.full(len(faces) - n, -1, dtype=np.int64)])
+            rows.grow_slots(len(faces))
             read.extend(fid for fid in range(n, len(faces)) if faces[fid] is not None)
         if read:
             rows.read(read, faces)
-        if rows.dead > len(rows.ids) - rows.dead:
+        if 2 * rows.dead > rows.n:
             rows.compact()
         self.__dict__["_rows_cache"] = rows
         return rows
 
-    def _sides(self, sign: I64, keep_far: bool) -> tuple[list[int], list[int], I64, I64]:
+    def _sides(self, sign: I64, keep_far: bool) -> tuple[list[int], list[int], I64]:
         """(cells with vertices on both sides of a plane, cells wholly beyond it unless
-        ``keep_far``, in id order; each face's least and greatest side, by face id, 0 for
-        empty slots) from each vertex's side (-1, 0, 1): all faces at once."""
+        ``keep_far``, in id order; each face's sides, by face id, as bits: _NEAR, _ON, _FAR for
+        a vertex before, on and beyond the plane) from each vertex's side (-1, 0, 1): all faces
+        at once. Slots past the faces (one) and empty ones hold anything."""
         rows = self._face_rows()
-        by_id_lo = np.zeros(len(self.faces), dtype=np.int64)
-        by_id_hi = np.zeros(len(self.faces), dtype=np.int64)
-        if len(rows.ids) == rows.dead:
-            return [], [], by_id_lo, by_id_hi
-        on = sign[rows.flat]
-        live = rows.alive
-        face_min = np.minimum.reduceat(on, rows.starts)[live]
-        face_max = np.maximum.reduceat(on, rows.starts)[live]
-        a, b = rows.a[live], rows.b[live]
+        n = rows.n
+        meta = rows.meta[:n]
+        if n:
+            bits = np.bitwise_or.reduceat(_SIDE_BITS[sign + 1][rows.flat[: rows.n_flat]], meta[:, _START])
+        else:
+            bits = np.zeros(0, dtype=np.int64)
         top = max(self.cells) + 1 if self.cells else 0
-        lo = np.full(top, 2, dtype=np.int64)
-        hi = np.full(top, -2, dtype=np.int64)
-        two = b != BOX
-        np.minimum.at(lo, a, face_min)
-        np.maximum.at(hi, a, face_max)
-        np.minimum.at(lo, b[two], face_min[two])
-        np.maximum.at(hi, b[two], face_max[two])
+        # a dead row's labels and face id are -1: the extra last entry, never read
+        per_cell = np.zeros(top + 1, dtype=np.int64)
+        np.bitwise_or.at(per_cell, meta[:, _A], bits)
+        np.bitwise_or.at(per_cell, meta[:, _B], bits)
         crossing, far_only = [], []
-        lo_c, hi_c = lo.tolist(), hi.tolist()
+        cell_bits = per_cell.tolist()
         for c in sorted(self.cells):
-            if lo_c[c] < 0 < hi_c[c]:
+            got = cell_bits[c]
+            if got & _BOTH == _BOTH:
                 crossing.append(c)
-            elif hi_c[c] > 0 and not keep_far:
+            elif got & _FAR and not keep_far:
                 far_only.append(c)
-        ids = rows.ids[live]
-        by_id_lo[ids] = face_min
-        by_id_hi[ids] = face_max
-        return crossing, far_only, by_id_lo, by_id_hi
+        by_id = np.zeros(len(self.faces) + 1, dtype=np.int64)
+        by_id[meta[:, _ID]] = bits
+        return crossing, far_only, by_id
 
     def _drop_cell(self, cell: int) -> None:
         """Remove ``cell``; faces towards it from other cells become outer faces."""
@@ -480,53 +505,71 @@ class Tiling:
 
 
 class _FaceRows:
-    """A tiling's faces as arrays, one row a face (``Tiling._face_rows``): the face id, its
-    ring's start in ``flat`` (all rings end to end) and length, ``a``, and ``b`` where shared,
-    else BOX. Rows of faces since dropped stay, masked by ``alive``, until they outnumber the
-    rest; ``row_of`` maps a face id to its row (-1: none), ``seen`` holds the faces read."""
+    """A tiling's faces as arrays, one row a face (``Tiling._face_rows``): in ``meta``, the face
+    id, its ring's start in ``flat`` (all rings end to end) and length, ``a``, and ``b`` where
+    shared, else BOX; ``row_of`` maps a face id to its row (-1: none); ``seen`` holds the faces
+    read. The first ``n`` rows and ``n_flat`` ids are used (the arrays grow by doubling). A
+    dropped face's row stays, its id and labels -1, until such rows are half of them."""
 
     def __init__(self) -> None:
         self.seen: list[Face | None] = []
-        empty = np.zeros(0, dtype=np.int64)
-        self.ids, self.starts, self.lengths, self.flat = empty, empty, empty, empty
-        self.a, self.b, self.row_of = empty, empty, empty
-        self.alive = np.zeros(0, dtype=bool)
-        self.dead = 0
+        self.meta = np.zeros((64, 5), dtype=np.int64)
+        self.flat = np.zeros(256, dtype=np.int64)
+        self.row_of = np.full(64, -1, dtype=np.int64)
+        self.n = self.n_flat = self.dead = 0
+
+    def grow_slots(self, slots: int) -> None:
+        """Room in ``row_of`` for ``slots`` face ids (the new ones rowless)."""
+        if slots > len(self.row_of):
+            more = np.full(max(slots, 2 * len(self.row_of)), -1, dtype=np.int64)
+            more[: len(self.row_of)] = self.row_of
+            self.row_of = more
 
     def read(self, fids: list[int], faces: list[Face | None]) -> None:
         """Append rows for the faces ``fids`` (none of them empty)."""
-        got = [faces[fid] for fid in fids]
-        live = [f for f in got if f is not None]
-        lengths = np.fromiter(map(len, (f.ring for f in live)), dtype=np.int64, count=len(live))
-        more = np.fromiter(itertools.chain.from_iterable(f.ring for f in live), np.int64, int(lengths.sum()))
-        first = len(self.ids)
-        self.row_of[fids] = np.arange(first, first + len(fids))
-        self.ids = np.concatenate([self.ids, np.array(fids, dtype=np.int64)])
-        self.starts = np.concatenate([self.starts, len(self.flat) + np.cumsum(lengths) - lengths])
-        self.lengths = np.concatenate([self.lengths, lengths])
-        self.flat = np.concatenate([self.flat, more])
-        self.a = np.concatenate([self.a, np.array([f.a for f in live], dtype=np.int64)])
-        self.b = np.concatenate([self.b, np.array([f.b if f.shared else BOX for f in live], dtype=np.int64)])
-        self.alive = np.concatenate([self.alive, np.ones(len(fids), dtype=bool)])
+        meta: list[tuple[int, int, int, int, int]] = []
+        flat: list[int] = []
+        for fid in fids:
+            f = faces[fid]
+            assert f is not None
+            meta.append((fid, self.n_flat + len(flat), len(f.ring), f.a, f.b if f.shared else BOX))
+            flat.extend(f.ring)
+        n, m = self.n + len(meta), self.n_flat + len(flat)
+        if n > len(self.meta):
+            grown = np.zeros((max(n, 2 * len(self.meta)), 5), dtype=np.int64)
+            grown[: self.n] = self.meta[: self.n]
+            self.meta = grown
+        if m > len(self.flat):
+            longer = np.zeros(max(m, 2 * len(self.flat)), dtype=np.int64)
+            longer[: self.n_flat] = self.flat[: self.n_flat]
+            self.flat = longer
+        self.meta[self.n : n] = meta
+        self.flat[self.n_flat : m] = flat
+        self.row_of[fids] = np.arange(self.n, n)
+        self.n, self.n_flat = n, m
 
     def forget(self, fids: list[int] | I64) -> None:
         """The faces ``fids`` left their slots: their rows (where they have one) die."""
         rows = self.row_of[fids]
         rows = rows[rows >= 0]
-        self.dead += int(np.count_nonzero(self.alive[rows]))
-        self.alive[rows] = False
+        self.meta[rows[:, None], _DEAD_COLUMNS] = -1
         self.row_of[fids] = -1
+        self.dead += len(rows)
 
     def compact(self) -> None:
         """Drop the dead rows."""
-        keep = self.alive
-        self.flat = self.flat[np.repeat(keep, self.lengths)]
-        self.ids, self.lengths, self.a, self.b = self.ids[keep], self.lengths[keep], self.a[keep], self.b[keep]
-        self.starts = np.cumsum(self.lengths) - self.lengths
-        self.alive = np.ones(len(self.ids), dtype=bool)
+        meta = self.meta[: self.n]
+        keep = meta[:, _ID] >= 0
+        flat = self.flat[: self.n_flat][np.repeat(keep, meta[:, _LEN])]
+        meta = meta[keep]
+        meta[:, _START] = np.cumsum(meta[:, _LEN]) - meta[:, _LEN]
+        self.n, self.n_flat, self.dead = len(meta), len(flat), 0
+        self.meta = np.zeros((max(64, 2 * self.n), 5), dtype=np.int64)
+        self.meta[: self.n] = meta
+        self.flat = np.zeros(max(256, 2 * self.n_flat), dtype=np.int64)
+        self.flat[: self.n_flat] = flat
         self.row_of[:] = -1
-        self.row_of[self.ids] = np.arange(len(self.ids))
-        self.dead = 0
+        self.row_of[meta[:, _ID]] = np.arange(self.n)
 
 
 def _chain(nxt: dict[int, int]) -> list[int] | None:
