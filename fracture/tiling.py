@@ -384,9 +384,10 @@ class Tiling:
             fresh = False
         read: list[int] = []
         if not fresh:
-            for fid in np.flatnonzero(~np.fromiter(map(operator.is_, seen, faces), bool, count=n)).tolist():
+            changed = np.flatnonzero(~np.fromiter(map(operator.is_, seen, faces), bool, count=n))
+            rows.forget(changed)
+            for fid in changed.tolist():
                 seen[fid] = faces[fid]
-                rows.forget([fid])
                 if faces[fid] is not None:
                     read.append(fid)
         if len(faces) > n:
