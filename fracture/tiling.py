@@ -50,6 +50,9 @@ class Face:
     ``shared``: both cells hold this very ring (a tiling); otherwise it belongs to ``a`` alone
     and ``b`` is only the neighbour across it (after a gap). ``gap``: how far the face was moved
     in from the plane it shares with ``b``.
+
+    A tiling keeps its faces' rings and cells as arrays between splits (``Tiling._face_rows``),
+    found again by identity: replace a face in its slot, never change one in place.
     """
 
     ring: list[int]
