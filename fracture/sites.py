@@ -258,7 +258,8 @@ def make_cells(
         # so at the mesh's surface the outer faces hold nothing back; more only meshes crack outside it
         pad = _NOISY_PAD * extent + 2.0 * reach
         s = solid.surface
-        tiling.clip_around(s.positions[s.weld[s.faces]].reshape(-1, 3), pad)
+        # each welded vertex once (a vertex is the corner of ~6 triangles): the same maxima
+        tiling.clip_around(s.positions[np.unique(s.weld[s.faces])], pad)
         if options.gap > 0:
             tiling = tiling.shrunk(options.gap)
     fans = None
