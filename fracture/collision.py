@@ -1271,45 +1271,22 @@ def _which_points(point_sets: list[F64], corner_sets: list[F64]) -> list[I64 | N
     """For each (points, a hull's corners), which point each corner is (the kernel's hull keeps its
     corners bit for bit), or None where a corner is none of them. Pushed points have distinct x
     (their pushes are random): a search by x, its finds compared whole; a set with repeated x goes
-    to ``_which_rows``. The sorts and searches set by set, the rest for all the sets at once."""
-    count = len(point_sets)
-    if count == 0:
-        return []
-    n_points = np.array([len(p) for p in point_sets], dtype=np.int64)
-    n_corners = np.array([len(c) for c in corner_sets], dtype=np.int64)
-    start = np.cumsum(n_points) - n_points
-    points = np.concatenate(point_sets)
-    corners = np.concatenate(corner_sets)
-    x = points[:, 0]
-    order = np.concatenate([np.argsort(p[:, 0]) + s for p, s in zip(point_sets, start.tolist(), strict=True)])
-    sorted_x = x[order]
-    label = np.repeat(np.arange(count), n_points)
-    # two equal x within a set (the sets' sorted runs lie side by side: a pair across two is no tie)
-    tie = (sorted_x[1:] == sorted_x[:-1]) & (label[1:] == label[:-1])
-    searched = (n_points > 0) & (np.bincount(label[1:], weights=tie, minlength=count) == 0)
-    last = np.maximum(n_points - 1, 0)
-    at = np.concatenate(
-        [
-            np.minimum(np.searchsorted(sorted_x[lo : lo + n], c[:, 0]), m) + lo
-            for c, lo, n, m in zip(corner_sets, start.tolist(), n_points.tolist(), last.tolist(), strict=True)
-        ]
-    )
-    corner_of = np.repeat(np.arange(count), n_corners)
-    if len(points):
-        found = order[np.minimum(at, len(order) - 1)]
-        missed = np.bincount(corner_of, weights=np.any(points[found] != corners, axis=1), minlength=count) > 0
-    else:
-        found, missed = at, np.ones(count, dtype=bool)
-    searched &= ~missed
-    c_start = (np.cumsum(n_corners) - n_corners).tolist()
-    out: list[I64 | None] = [
-        found[c : c + m] - s if ok else None
-        for c, m, s, ok in zip(c_start, n_corners.tolist(), start.tolist(), searched.tolist(), strict=True)
-    ]
-    rest = [k for k in range(count) if out[k] is None]
-    rows = _which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest])
-    for k, by_rows in zip(rest, rows, strict=True):
-        out[k] = by_rows
+    to ``_which_rows``. (Set by set: the same search over all the sets at once, its checks and
+    gathers batched, was no faster, ~6 ms either way on a noisy 50-piece job.)"""
+    out: list[I64 | None] = []
+    rest = []
+    for k, (points, corners) in enumerate(zip(point_sets, corner_sets, strict=True)):
+        x = points[:, 0]
+        order = np.argsort(x)
+        sorted_x = x[order]
+        at = order[np.minimum(np.searchsorted(sorted_x, corners[:, 0]), max(len(x) - 1, 0))]
+        if len(x) and np.all(sorted_x[1:] != sorted_x[:-1]) and np.array_equal(points[at], corners):
+            out.append(at)
+        else:
+            out.append(None)
+            rest.append(k)
+    for k, found in zip(rest, _which_rows([point_sets[k] for k in rest], [corner_sets[k] for k in rest]), strict=True):
+        out[k] = found
     return out
 
 

@@ -529,10 +529,10 @@ def test_draws_are_each_generators_draws() -> None:
     assert np.array_equal(got[2], stream[40:41]) and np.array_equal(got[3], stream)
 
 
-def test_corner_search_of_all_sets_is_the_search_of_before() -> None:
-    """``_which_points`` over many sets at once against the set-by-set search: the pushed points of
-    real pieces with their kernel hulls' corners, and sets that must fall back (repeated x, a corner
-    from another set, an empty set)."""
+def test_corner_search_is_the_search_of_before() -> None:
+    """``_which_points`` against the set-by-set search of before (a batched one was tried and held
+    to it): the pushed points of real pieces with their kernel hulls' corners, and sets that must
+    fall back (repeated x, a corner from another set, an empty set)."""
     from fracture import kernel
 
     sets, extents, _ = _noisy_point_sets()
