@@ -4,19 +4,21 @@ fans while the kernel cuts, and are put back afterwards.
 The cut keeps mesh ∩ cell. Where a displaced crack is far from the mesh's surface, the kernel's
 work on it is only to decide that it is wholly inside the mesh (and keep every triangle) or
 wholly outside (and drop it). So before the cut, each such region of a crack, a *patch*, is
-replaced by a fan from the centre of its boundary loop, as ``band.py`` does for the mesh; after
-the cut a fan that came out (whole) is swapped back for its patch's triangles. The kernel then
+replaced by a coarse triangulation of its border alone (its "fan"; ``band.py`` does the like for
+the mesh); after the cut a fan that came out (whole) is swapped back for its patch's triangles. The kernel then
 sees the fine crack triangles only in a strip along the mesh's surface.
 
 Why the pieces are exactly those of the fine cells (closed, the same volumes, the same crack
 surface on both sides):
 
-- A patch P is a set of triangles of one face F's mesh (``noise.py``) that is a disc (one
-  boundary loop, no pinch), and whose fan from c, the mean of its loop's vertices, is
-  counter-clockwise about F's normal triangle by triangle, in projection on F's plane. The loop
-  is simple, so its winding about c is 1 and the fan's projection tiles P's projection exactly:
-  fan and patch are two height fields over the same region of F's plane with the same border,
-  and replacing one by the other changes the cell only by the region V between them.
+- A patch P is a connected set of triangles of one face F's mesh (``noise.py``) whose border
+  passes each vertex once (an outer loop and maybe holes, no pinch); its fan is the kernel's
+  triangulation of those loops in F's plane, kept only when it checks out (``_tile``): as many
+  triangles as such a region has, each counter-clockwise about F's normal in projection, every
+  loop edge used once and every other edge once each way. Its projection then tiles P's
+  projection exactly: fan and patch are two height fields over the same region of F's plane
+  with the same border, and replacing one by the other changes the cell only by the region V
+  between them.
 - Every vertex of F's mesh moves along F's normal by at most F's largest displacement d, so V
   lies in the union of the prisms T × [-d, d] (along the normal) over the triangles T of P; P
   is made only of triangles whose prism meets no triangle of the mesh's surface (tested
@@ -26,7 +28,7 @@ surface on both sides):
 - The fan stays clear of the cell's other faces: every moved vertex of F lies in F's
   closest-plane regions of its two cells (``noise.py``); their union Q_F is convex (at each
   edge of F the two regions' angles are half the two cells' dihedral angles, which add up to
-  less than 180°), so the fan, in the hull of P's vertices, lies in Q_F, and the faces' regions
+  less than 180°), so the fan, in the hull of P's border vertices, lies in Q_F, and the faces' regions
   have disjoint interiors. Within F the fan covers only P's region, so it meets none of F's
   other triangles. This needs the cells' planes to be Voronoi-like: a face whose cells have two
   coplanar planes (a brick's top facing two bricks), or that belongs to one cell only (a gap),
@@ -562,7 +564,9 @@ def _patches(flat: F64, tris: I64, tri_face: I64, normals: F64, clear: npt.NDArr
         inner = live[he_tri] & (twin_tri >= 0) & live[np.maximum(twin_tri, 0)]
         graph = coo_matrix((np.ones(int(inner.sum())), (he_tri[inner], twin_tri[inner])), shape=(t, t))
         _, comp = connected_components(graph, directed=False)
-        comp = np.where(live, comp, -1)
+        # scipy labels in int32, and int32 × a Python int stays int32 (NumPy 2): the keys below
+        # would wrap past 2**31 (e.g. 63k crack triangles × 34k vertices) and mislink borders
+        comp = np.where(live, comp, -1).astype(np.int64)
         boundary = live[he_tri] & ~inner
         # a vertex the border of a set passes twice (a pinch): the set's triangles there leave it
         bkey = comp[he_tri[boundary]] * n_keys + start[boundary]
