@@ -105,7 +105,11 @@ def hull_mesh(points: F64) -> tuple[F64, I64]:
         first = np.argmin(faces, axis=1)
         turn = (first[:, None] + np.arange(3)[None, :]) % 3
         faces = np.take_along_axis(faces, turn, axis=1)
-        faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
+        n = len(positions)
+        if n**3 < 2**63:  # the three ids as one integer key: one sort instead of three
+            faces = faces[np.argsort((faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2])]
+        else:
+            faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
     return positions, faces
 
 
