@@ -614,11 +614,7 @@ def _ring_table(border: _Borders, normals: F64, todo: I64, h: F64) -> _RingTable
     lines = np.stack([e[:, 1] / safe, -e[:, 0] / safe, np.zeros(len(e))], axis=1)
     lines[:, 2] = lines[:, 0] * corners[:, 0] + lines[:, 1] * corners[:, 1]
     face_ok = np.bincount(np.repeat(np.arange(len(todo)), k_of), weights=~ok, minlength=len(todo)) == 0
-    vanish = np.zeros(len(corners))
-    depth = np.zeros(len(todo))
-    for f in np.flatnonzero(face_ok & (k_of >= 3)).tolist():
-        lo, hi = int(face_corner_start[f]), int(face_corner_start[f + 1])
-        vanish[lo:hi], depth[f] = _skeleton(lines[lo:hi].tolist())
+    vanish, depth = _skeletons(lines, face_corner_start, np.flatnonzero(face_ok & (k_of >= 3)))
     count = np.where(depth > 0, np.ceil(depth / h), 0).astype(np.int64)
     rings = np.maximum(count - 1, 0)  # ring r at r * step, r = 1 .. count - 1
     step = np.where(count > 0, depth / np.maximum(count, 1), h)
@@ -667,60 +663,86 @@ def _ring_table(border: _Borders, normals: F64, todo: I64, h: F64) -> _RingTable
     )
 
 
-def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
+def _skeletons(lines: F64, start: I64, which: I64) -> tuple[F64, F64]:
     """When each edge of a convex polygon vanishes as all its edges move in at the same speed
-    (the polygon's straight skeleton), and the depth at which the polygon closes up.
+    (the polygon's straight skeleton), and the depth at which the polygon closes up: the faces
+    ``which`` (their edges ``start[f]`` up to ``start[f + 1]``), all at once; (vanish (c,), depth
+    (f,)), 0 for the faces left out.
 
     ``lines``: per edge (nx, ny, c), outward unit normal, n . p <= c inside, counter-clockwise.
     Each step, every edge's length between its neighbours shrinks linearly with the depth: the
     first to reach zero leaves and its neighbours meet; the polygon closes when three edges are
     left, or two that no longer turn left become neighbours (a slot closes along its length).
+    Every open polygon takes one step per pass, with the float operations, in the order, that
+    stepping it alone took (the test holds it to that per-polygon loop bit for bit).
     """
-    k = len(lines)
-    alive = list(range(k))
-    vanish = [math.inf] * k
-    depth = 0.0
-    while len(alive) >= 3:
-        m = len(alive)
-        ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
-        dets = [p[0] * q[1] - p[1] * q[0] for p, q in ends]
-        if min(dets) <= 1e-15:
-            break  # two neighbours no longer turn left: closed up (or never open: collinear corners)
-        # corner j (where edge j - 1 meets edge j), now and one unit deeper, each once: an edge
-        # runs from its corner to the next one's
-        deeper = depth + 1.0
-        xs, ys, xbs, ybs = [], [], [], []
-        for (p, q), det in zip(ends, dets, strict=True):
-            ca, cb = p[2] - depth, q[2] - depth
-            xs.append((ca * q[1] - cb * p[1]) / det)
-            ys.append((p[0] * cb - q[0] * ca) / det)
-            ca, cb = p[2] - deeper, q[2] - deeper
-            xbs.append((ca * q[1] - cb * p[1]) / det)
-            ybs.append((p[0] * cb - q[0] * ca) / det)
-        best, best_j = math.inf, -1
-        for j in range(m):
-            i = ends[j][1]
-            n = (j + 1) % m
+    vanish = np.zeros(len(lines))
+    depth_of = np.zeros(len(start) - 1)
+    k = start[which + 1] - start[which]
+    alive = np.repeat(start[which], k) + ragged_arange(k)  # each open polygon's edges, in order
+    owner = np.repeat(np.arange(len(which)), k)
+    depth = np.zeros(len(which))
+    vanish[alive] = np.inf
+    lx, ly, lc = lines[:, 0], lines[:, 1], lines[:, 2]
+    while len(alive):
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        m = np.diff(np.append(first, len(alive)))
+        at = np.arange(len(alive))
+        prev = at - 1
+        prev[first] = first + m - 1
+        nxt = at + 1
+        nxt[first + m - 1] = first
+        # corner j (where edge j - 1 meets edge j), now and one unit deeper
+        p, q = alive[prev], alive[at]
+        px, py, pc, qx, qy, qc = lx[p], ly[p], lc[p], lx[q], ly[q], lc[q]
+        det = px * qy - py * qx
+        # two neighbours no longer turn left: closed up (or never open: collinear corners)
+        bad = np.logical_or.reduceat(det <= 1e-15, first)
+        d = depth[owner]
+        deeper = d + 1.0
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            ca, cb = pc - d, qc - d
+            xs = (ca * qy - cb * py) / det
+            ys = (px * cb - qx * ca) / det
+            ca, cb = pc - deeper, qc - deeper
+            xbs = (ca * qy - cb * py) / det
+            ybs = (px * cb - qx * ca) / det
             # length along the edge's direction (-ny, nx), now and one unit deeper
-            now = (xs[n] - xs[j]) * -i[1] + (ys[n] - ys[j]) * i[0]
-            later = (xbs[n] - xbs[j]) * -i[1] + (ybs[n] - ybs[j]) * i[0]
+            now = (xs[nxt] - xs) * -qy + (ys[nxt] - ys) * qx
+            later = (xbs[nxt] - xbs) * -qy + (ybs[nxt] - ybs) * qx
             rate = now - later
-            if rate > 0:
-                when = depth + max(now, 0.0) / rate
-                if when < best:
-                    best, best_j = when, j
-        if best_j < 0 or best == math.inf:
-            break
-        depth = best
-        if m == 3:
-            for e in alive:
-                vanish[e] = depth
-            break
-        vanish[alive[best_j]] = depth
-        del alive[best_j]
-    for e in alive:
-        vanish[e] = min(vanish[e], depth)
-    return vanish, depth
+            # max(now, 0.0) as Python's max: now unless 0.0 is greater
+            when = np.where(rate > 0, d + np.where(now < 0.0, 0.0, now) / rate, np.inf)
+        best = np.minimum.reduceat(when, first)
+        # the first edge that reaches it (a strict < scan)
+        best_at = np.minimum.reduceat(np.where(when == np.repeat(best, m), at, len(alive)), first)
+        go = ~bad & (best < np.inf)
+        group = owner[first]
+        depth[group[go]] = best[go]
+        step = go & (m > 3)
+        vanish[alive[best_at[step]]] = best[step]
+        # closed: three edges left, or no edge shrinks, or two stopped turning left
+        done = ~step
+        drop = np.zeros(len(alive), dtype=bool)
+        drop[best_at[step]] = True
+        done_rows = np.repeat(done, m)
+        vanish[alive[done_rows]] = depth[owner[done_rows]]
+        drop |= done_rows
+        alive, owner = alive[~drop], owner[~drop]
+    depth_of[which] = depth
+    return vanish, depth_of
+
+
+def _skeleton(lines: list[list[float]]) -> tuple[list[float], float]:
+    """``_skeletons`` of one polygon (``lines``: its edges (nx, ny, c)): when each edge vanishes,
+    and the depth at which it closes up."""
+    k = len(lines)
+    vanish, depth = _skeletons(
+        np.asarray(lines, dtype=np.float64).reshape(-1, 3),
+        np.array([0, k], dtype=np.int64),
+        np.arange(1 if k >= 3 else 0, dtype=np.int64),
+    )
+    return vanish.tolist() if k >= 3 else [0.0] * k, float(depth[0])
 
 
 def _mesh_faces(table: _RingTable) -> dict[int, tuple[F64, I64]]:

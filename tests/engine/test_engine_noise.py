@@ -683,67 +683,140 @@ def test_crack_normals_as_before(seed: int, n_points: int, n_faces: int, cracks:
     assert got.shape == want.shape and np.array_equal(got, want)
 
 
-@settings(max_examples=40, deadline=None, derandomize=True, database=None)
-@given(seed=st.integers(0, 2**32 - 1), k=st.integers(3, 14), stretch=st.floats(1.0, 8.0))
-def test_skeleton_as_before(seed: int, k: int, stretch: float) -> None:
-    """``noise._skeleton`` (each corner once per step) gives the very depths the version that
-    computed each corner for both its edges gave."""
+def _skeleton_before(lines: list[list[float]]) -> tuple[list[float], float]:
+    """``noise._skeleton`` as it was, one polygon at a time in Python floats: when each edge
+    vanishes, and the depth at which the polygon closes up (the reference ``_skeletons`` must
+    match bit for bit)."""
     import math
 
-    from fracture.noise import _skeleton
+    k = len(lines)
+    alive = list(range(k))
+    vanish = [math.inf] * k
+    depth = 0.0
+    while len(alive) >= 3:
+        m = len(alive)
+        ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
+        dets = [p[0] * q[1] - p[1] * q[0] for p, q in ends]
+        if min(dets) <= 1e-15:
+            break
+        deeper = depth + 1.0
+        xs, ys, xbs, ybs = [], [], [], []
+        for (p, q), det in zip(ends, dets, strict=True):
+            ca, cb = p[2] - depth, q[2] - depth
+            xs.append((ca * q[1] - cb * p[1]) / det)
+            ys.append((p[0] * cb - q[0] * ca) / det)
+            ca, cb = p[2] - deeper, q[2] - deeper
+            xbs.append((ca * q[1] - cb * p[1]) / det)
+            ybs.append((p[0] * cb - q[0] * ca) / det)
+        best, best_j = math.inf, -1
+        for j in range(m):
+            i = ends[j][1]
+            n = (j + 1) % m
+            now = (xs[n] - xs[j]) * -i[1] + (ys[n] - ys[j]) * i[0]
+            later = (xbs[n] - xbs[j]) * -i[1] + (ybs[n] - ybs[j]) * i[0]
+            rate = now - later
+            if rate > 0:
+                when = depth + max(now, 0.0) / rate
+                if when < best:
+                    best, best_j = when, j
+        if best_j < 0 or best == math.inf:
+            break
+        depth = best
+        if m == 3:
+            for e in alive:
+                vanish[e] = depth
+            break
+        vanish[alive[best_j]] = depth
+        del alive[best_j]
+    for e in alive:
+        vanish[e] = min(vanish[e], depth)
+    return vanish, depth
 
-    def before(lines: list[list[float]]) -> tuple[list[float], float]:
-        alive = list(range(len(lines)))
-        vanish = [math.inf] * len(lines)
-        depth = 0.0
 
-        def corner(a: list[float], b: list[float], d: float) -> tuple[float, float, float]:
-            det = a[0] * b[1] - a[1] * b[0]
-            ca, cb = a[2] - d, b[2] - d
-            return det, (ca * b[1] - cb * a[1]) / det, (a[0] * cb - b[0] * ca) / det
+def _skeletons_before(lines: np.ndarray, start: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The old ``_ring_table`` loop: ``_skeleton_before`` face by face."""
+    vanish = np.zeros(len(lines))
+    depth = np.zeros(len(start) - 1)
+    for f in which.tolist():
+        lo, hi = int(start[f]), int(start[f + 1])
+        vanish[lo:hi], depth[f] = _skeleton_before(lines[lo:hi].tolist())
+    return vanish, depth
 
-        while len(alive) >= 3:
-            m = len(alive)
-            ends = [(lines[alive[j - 1]], lines[alive[j]]) for j in range(m)]
-            if min(p[0] * q[1] - p[1] * q[0] for p, q in ends) <= 1e-15:
-                break
-            best, best_j = math.inf, -1
-            for j in range(m):
-                a, i, b = lines[alive[j - 1]], lines[alive[j]], lines[alive[(j + 1) % m]]
-                _, x0, y0 = corner(a, i, depth)
-                _, x1, y1 = corner(i, b, depth)
-                _, x0b, y0b = corner(a, i, depth + 1.0)
-                _, x1b, y1b = corner(i, b, depth + 1.0)
-                now = (x1 - x0) * -i[1] + (y1 - y0) * i[0]
-                later = (x1b - x0b) * -i[1] + (y1b - y0b) * i[0]
-                rate = now - later
-                if rate > 0:
-                    when = depth + max(now, 0.0) / rate
-                    if when < best:
-                        best, best_j = when, j
-            if best_j < 0 or best == math.inf:
-                break
-            depth = best
-            if m == 3:
-                for e in alive:
-                    vanish[e] = depth
-                break
-            vanish[alive[best_j]] = depth
-            del alive[best_j]
-        for e in alive:
-            vanish[e] = min(vanish[e], depth)
-        return vanish, depth
 
-    rng = np.random.default_rng(seed)
-    angles = np.sort(rng.uniform(0, 2 * np.pi, k))
-    ring = np.stack([np.cos(angles) * stretch, np.sin(angles)], axis=1) * rng.uniform(0.5, 1.5, (k, 1))
+def _polygon_lines(rng: np.random.Generator, k: int, stretch: float, kind: str) -> np.ndarray:
+    """A convex counter-clockwise polygon's edges as ``_ring_table`` hands them over (nx, ny, c):
+    random (``kind`` "hull"), with runs of nearly collinear corners ("flat": neighbours nearly
+    parallel), or a long slot whose long sides close along their length ("slot")."""
     from scipy.spatial import ConvexHull
 
-    ring = ring[ConvexHull(ring).vertices]  # convex, counter-clockwise
+    if kind == "slot":
+        # a stretched rectangle with its short ends bent out a little: its long sides meet as
+        # neighbours when the ends vanish
+        t = np.linspace(-0.5, 0.5, max(k - 2, 2))
+        right = np.stack([stretch + 0.05 * np.cos(np.pi * t), t], axis=1)
+        ring = np.vstack([right, -right])
+    elif kind == "flat":
+        angles = np.sort(rng.uniform(0, 2 * np.pi, 3))
+        base = np.stack([np.cos(angles) * stretch, np.sin(angles)], axis=1)
+        # corners along the first edge, bowed out by a hair: their edges nearly parallel
+        t = np.sort(rng.uniform(0.05, 0.95, max(k - 3, 1)))
+        a, b = base[0], base[1]
+        out = np.array([(b - a)[1], -(b - a)[0]])
+        bulge = 10.0 ** rng.uniform(-12, -4) * t * (1 - t)
+        ring = np.vstack([base, a + t[:, None] * (b - a) + bulge[:, None] * out])
+    else:
+        angles = np.sort(rng.uniform(0, 2 * np.pi, k))
+        ring = np.stack([np.cos(angles) * stretch, np.sin(angles)], axis=1) * rng.uniform(0.5, 1.5, (k, 1))
+    hull = ConvexHull(ring, qhull_options="Qc" if kind == "flat" else "")
+    ring = ring[hull.vertices]  # convex, counter-clockwise
     edge = np.roll(ring, -1, axis=0) - ring
     n = np.stack([edge[:, 1], -edge[:, 0]], axis=1) / np.linalg.norm(edge, axis=1, keepdims=True)
-    lines = np.column_stack([n, np.einsum("ij,ij->i", n, ring)]).tolist()
-    assert _skeleton(lines) == before(lines)
+    return np.column_stack([n, np.einsum("ij,ij->i", n, ring)])
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    sizes=st.lists(st.integers(3, 14), min_size=1, max_size=12),
+    stretch=st.floats(1.0, 50.0),
+    kinds=st.lists(st.sampled_from(["hull", "flat", "slot"]), min_size=1, max_size=12),
+)
+def test_skeletons_as_before(seed: int, sizes: list[int], stretch: float, kinds: list[str]) -> None:
+    """``noise._skeletons`` (every polygon stepped at once in numpy) gives the very depths the
+    Python loop over one polygon at a time gave: random convex polygons, nearly parallel
+    neighbours, slots that close along their length, faces left out (zeros)."""
+    from fracture.noise import _skeletons
+
+    rng = np.random.default_rng(seed)
+    polys = [_polygon_lines(rng, k, stretch, kinds[i % len(kinds)]) for i, k in enumerate(sizes)]
+    lines = np.vstack(polys)
+    start = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
+    which = np.flatnonzero(rng.random(len(polys)) < 0.8)
+    got = _skeletons(lines, start, which)
+    want = _skeletons_before(lines, start, which)
+    assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
+
+
+@pytest.mark.parametrize("name,seed,pieces", [("sphere", 1, 12), ("cube", 2, 20)])
+def test_skeletons_as_before_on_a_job(name: str, seed: int, pieces: int) -> None:
+    """On the faces a real job meshes, ``_skeletons`` gives what the per-face loop gave."""
+    from fracture import noise
+
+    seen: list[tuple] = []
+    real = noise._skeletons
+
+    def spy(*a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        seen.append(a)
+        return real(*a)
+
+    tiling, opts, job_seed, cell_size, flat = _captured_cells(name, seed, pieces, 0.08, 12)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(noise, "_skeletons", spy)
+        noise.cell_meshes(tiling, opts, job_seed, cell_size, flat)
+    assert seen and len(seen[0][2]) > 10
+    for lines, start, which in seen:
+        got, want = real(lines, start, which), _skeletons_before(lines, start, which)
+        assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes()
 
 
 def test_flat_faces_are_fans_about_their_rings_means() -> None:
