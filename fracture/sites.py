@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from .options import (
 from .patterns import PATTERNS, Placement
 from .tiling import Tiling, voronoi_tiling
 from .tolerances import TOL
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: saved patterns a job may use, by id (and by display name, where it has one)
 SavedPatterns = Mapping[str, SavedPattern]
@@ -293,7 +297,12 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     s = solid.surface
     tri = s.positions[s.weld[s.faces]]
     centroid = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0  # tri.mean(axis=1), the same floats, without its strides
-    tri_radius = float(np.linalg.norm(tri - centroid[:, None, :], axis=2).max(initial=0.0))
+    # the largest corner distance as norm's sqrt of its sum of squares (summed in the same order),
+    # taken once at the largest sum: sqrt is monotonic and correctly rounded, so the same float
+    rel = tri - centroid[:, None, :]
+    square = rel * rel
+    sums = square[:, :, 0] + square[:, :, 1] + square[:, :, 2]
+    tri_radius = float(np.sqrt(sums.max(initial=0.0)))
     geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(geo, axis=1)
     tri_normal = geo / np.where(length > 0, length, 1.0)[:, None]
@@ -310,32 +319,61 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
     centres_a, lengths, starts, ring_pts = ring_means(points, rings)
     spread = np.linalg.norm(ring_pts - np.repeat(centres_a, lengths, axis=0), axis=1)
     radii_a = np.maximum.reduceat(spread, starts) + reach + tri_radius
-    # how many triangles each face comes near (counts only: the lists of hits cost more than the rest)
-    counts = np.asarray(tree.query_ball_point(centres_a, radii_a, return_length=True))
+    near_any = _near_any(tree, centres_a, radii_a)
     flat: set[int] = set()
-    clear = np.flatnonzero(counts == 0).tolist()
+    clear = np.flatnonzero(~near_any).tolist()
     if clear:
         outside = ~inside(centres_a[clear])
         flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
     # faces in the plane of a triangle they come near: the pairs with parallel normals first
     normals = np.array([tiling.faces[fid].normal for fid in fids])  # type: ignore[union-attr]
-    # (a tree of the triangles' normals asked about the faces' few: the same pairs as the other
-    # way round, for a fraction of the cost)
-    directions = cKDTree(tri_normal, balanced_tree=False)
-    hits_of = directions.query_ball_point(np.vstack([normals, -normals]), 1e-4)
-    # the maybe-parallel triangles of each face (grouped by face: a flat, finely meshed input has
-    # many faces parallel to many triangles)
-    parallel: dict[int, set[int]] = {}
-    for k, hits in enumerate(hits_of):
-        if hits:
-            parallel.setdefault(k % len(fids), set()).update(hits)
-    for k in sorted(parallel):
-        if counts[k] == 0:
-            continue
-        near = set(tree.query_ball_point(centres_a[k], radii_a[k]))
-        for t in sorted(parallel[k] & near):
+    parallel = _parallel_triangles(tri_normal, normals)
+    ask = [k for k in sorted(parallel) if near_any[k]]
+    near_of = tree.query_ball_point(centres_a[ask], radii_a[ask]) if ask else []
+    for k, hits in zip(ask, near_of, strict=True):
+        for t in sorted(parallel[k] & set(hits)):
             if abs(float(tri_normal[t] @ normals[k])) <= 1.0 - 1e-9 or fids[k] in flat:
                 continue
             if np.abs((ring_pts[starts[k] : starts[k] + lengths[k]] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
                 flat.add(fids[k])
     return flat
+
+
+def _parallel_triangles(tri_normal: F64, normals: F64) -> dict[int, set[int]]:
+    """Per face (by its index in ``normals``), the triangles whose normals lie within 1e-4 of
+    its normal or its opposite in every coordinate (those of an empty set left out): a superset
+    of the pairs with |cos| > 1 - 1e-9 (unit normals that close differ by under 5e-5), found by
+    a window on the sorted x coordinates."""
+    order = np.argsort(tri_normal[:, 0], kind="stable")
+    xs = tri_normal[order, 0]
+    ask = np.vstack([normals, -normals])
+    lo = np.searchsorted(xs, ask[:, 0] - 1e-4, side="left")
+    hi = np.searchsorted(xs, ask[:, 0] + 1e-4, side="right")
+    n = hi - lo
+    of = np.repeat(np.arange(len(ask)), n)
+    cand = order[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
+    ok = np.all(np.abs(tri_normal[cand] - ask[of]) <= 1e-4, axis=1)
+    parallel: dict[int, set[int]] = {}
+    for k, t in zip((of[ok] % max(len(normals), 1)).tolist(), cand[ok].tolist(), strict=True):
+        parallel.setdefault(k, set()).add(t)
+    return parallel
+
+
+def _near_any(tree: cKDTree, centres: F64, radii: F64) -> np.ndarray:
+    """Whether any of the tree's points lies within ``radii[k]`` of ``centres[k]``: what
+    ``query_ball_point(..., return_length=True) > 0`` answers, for about half its cost. The
+    nearest point decides, found under one bound per eighth of the faces by radius (a bound
+    prunes the search of faces far from every triangle); where its distance is within rounding
+    of the radius, the count decides, as before."""
+    order = np.argsort(radii, kind="stable")
+    d = np.empty(len(radii))
+    for part in np.array_split(order, 8):
+        if len(part):
+            bound = float(radii[part].max()) * (1 + 1e-6)
+            d[part] = tree.query(centres[part], k=1, distance_upper_bound=bound)[0]
+    near = d < radii * (1 - 1e-9)
+    unsure = np.flatnonzero(~near & (d <= radii * (1 + 1e-9)))
+    if len(unsure):
+        counts = tree.query_ball_point(centres[unsure], radii[unsure], return_length=True)
+        near[unsure] = np.asarray(counts) > 0
+    return near

@@ -177,3 +177,121 @@ def test_inside_test_gives_the_same_answer_with_and_without_its_grid() -> None:
     assert np.array_equal(swept, gridded(pts))
     radius = np.linalg.norm(pts, axis=1)
     assert np.all(swept[radius < 0.99]) and not np.any(swept[radius > 1.0])
+
+
+def _faces_off_the_mesh_before(tiling: object, solid: object, inside: object, reach: float) -> set[int]:
+    """``sites._faces_off_the_mesh`` as it was (counts of every face's nearby triangles, a second
+    tree over the triangles' normals, one ball query per maybe-parallel face): the reference."""
+    from scipy.spatial import cKDTree
+
+    from fracture.geometry import ring_means
+    from fracture.tolerances import TOL
+
+    s = solid.surface  # type: ignore[attr-defined]
+    tri = s.positions[s.weld[s.faces]]
+    centroid = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+    tri_radius = float(np.linalg.norm(tri - centroid[:, None, :], axis=2).max(initial=0.0))
+    geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(geo, axis=1)
+    tri_normal = geo / np.where(length > 0, length, 1.0)[:, None]
+    tol = TOL.on_plane * (float(np.max(solid.hi - solid.lo)) or 1.0)  # type: ignore[attr-defined]
+    faces = tiling.faces  # type: ignore[attr-defined]
+    fids = [fid for fid, f in enumerate(faces) if f is not None]
+    if not fids:
+        return set()
+    tree = cKDTree(centroid, balanced_tree=False)
+    rings = [faces[fid].ring for fid in fids]
+    points = np.asarray(tiling.points, dtype=np.float64).reshape(-1, 3)  # type: ignore[attr-defined]
+    centres_a, lengths, starts, ring_pts = ring_means(points, rings)
+    spread = np.linalg.norm(ring_pts - np.repeat(centres_a, lengths, axis=0), axis=1)
+    radii_a = np.maximum.reduceat(spread, starts) + reach + tri_radius
+    counts = np.asarray(tree.query_ball_point(centres_a, radii_a, return_length=True))
+    flat: set[int] = set()
+    clear = np.flatnonzero(counts == 0).tolist()
+    if clear:
+        outside = ~inside(centres_a[clear])  # type: ignore[operator]
+        flat |= {fids[k] for k, out in zip(clear, outside.tolist(), strict=True) if out}
+    normals = np.array([faces[fid].normal for fid in fids])
+    directions = cKDTree(tri_normal, balanced_tree=False)
+    hits_of = directions.query_ball_point(np.vstack([normals, -normals]), 1e-4)
+    parallel: dict[int, set[int]] = {}
+    for k, hits in enumerate(hits_of):
+        if hits:
+            parallel.setdefault(k % len(fids), set()).update(hits)
+    for k in sorted(parallel):
+        if counts[k] == 0:
+            continue
+        near = set(tree.query_ball_point(centres_a[k], radii_a[k]))
+        for t in sorted(parallel[k] & near):
+            if abs(float(tri_normal[t] @ normals[k])) <= 1.0 - 1e-9 or fids[k] in flat:
+                continue
+            if np.abs((ring_pts[starts[k] : starts[k] + lengths[k]] - tri[t, 0]) @ tri_normal[t]).max() <= tol:
+                flat.add(fids[k])
+    return flat
+
+
+def _captured_off_the_mesh(source: object, **options: object) -> tuple:
+    """The arguments a noisy job handed ``sites._faces_off_the_mesh``."""
+    import fracture.sites as sites_mod
+
+    seen: list[tuple] = []
+    real = sites_mod._faces_off_the_mesh
+
+    def spy(*a: object) -> set[int]:
+        seen.append(a)
+        return real(*a)  # type: ignore[arg-type]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sites_mod, "_faces_off_the_mesh", spy)
+        run(source, output=FAST_OUTPUT, min_piece_volume=0, **options)
+    assert seen
+    return seen[0]
+
+
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("sphere", {"pieces": 30, "seed": 1, "noise": {"amplitude": 0.05, "detail": 8}}),
+        ("cube", {"pieces": 20, "seed": 3, "noise": {"amplitude": 0.1, "detail": 8}}),
+        ("torus", {"pieces": 25, "seed": 2, "noise": {"amplitude": 0.08, "detail": 8}}),
+        # brick courses and slices in the planes of the box's walls: faces left flat for lying in them
+        ("cube", {"noise": {"amplitude": 0.1, "detail": 8}, "sites": {"mode": "pattern", "name": "brick"}}),
+        ("cube", {"noise": {"amplitude": 0.1, "detail": 8}, "sites": {"mode": "pattern", "name": "slice"}}),
+    ],
+)
+def test_faces_off_the_mesh_as_before(name: str, options: dict) -> None:
+    """``sites._faces_off_the_mesh`` (the nearest centroid under a bound per radius band instead of
+    every count, the parallel pairs from a window on the sorted normals, the near lists in one
+    query) leaves the very faces flat the old version left, at the job's reach and others."""
+    from fracture.sites import _faces_off_the_mesh
+
+    tiling, solid, inside, reach = _captured_off_the_mesh(generated(name).glb, **options)
+    for r in (reach, 0.0, reach * 0.5, reach * 3.0):
+        got = _faces_off_the_mesh(tiling, solid, inside, r)
+        assert got == _faces_off_the_mesh_before(tiling, solid, inside, r)
+    if "brick" in str(options):
+        assert got  # faces in the walls' planes, left flat
+
+
+@few
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 300), m=st.integers(1, 60), spread=st.floats(0.01, 3.0))
+def test_near_any_is_the_count_above_zero(seed: int, n: int, m: int, spread: float) -> None:
+    """``sites._near_any`` answers what ``query_ball_point(..., return_length=True) > 0`` answers,
+    radii exactly at a point's distance (and a rounding either side) included."""
+    from scipy.spatial import cKDTree
+
+    from fracture.sites import _near_any
+
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(n, 3))
+    tree = cKDTree(pts, balanced_tree=False)
+    centres = rng.normal(size=(m, 3)) * spread
+    radii = rng.uniform(0.0, 2.0, m) * spread
+    # some radii exactly the distance to a point, or the float either side of it
+    exact = np.linalg.norm(centres - pts[rng.integers(0, n, m)], axis=1)
+    pick = rng.random(m)
+    radii = np.where(pick < 0.2, exact, radii)
+    radii = np.where((pick >= 0.2) & (pick < 0.3), np.nextafter(exact, np.inf), radii)
+    radii = np.where((pick >= 0.3) & (pick < 0.4), np.nextafter(exact, 0.0), radii)
+    want = np.asarray(tree.query_ball_point(centres, radii, return_length=True)) > 0
+    assert np.array_equal(_near_any(tree, centres, radii), want)
