@@ -58,6 +58,8 @@ _BORDER = 2.0
 #: the displaced faces' quadric edge collapses stop at (this × the tolerance)² (``_simplify_faces``);
 #: a face whose result does not hold tries the next, and keeps its fine mesh after the last
 _QUADRICS = (2.0, 0.5)
+#: the simplifier's lossless threshold (``Simplify.h``: DBL_EPSILON), in its squared units
+_EPSILON = float(np.finfo(np.float64).eps)
 #: the spacings tried, as multiples of h
 _STEPS = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0)
 #: the side of the patch, in mean cell sizes, on which the noise's interpolation error is measured
@@ -345,11 +347,14 @@ def _collapse(
     origin = np.asarray(np.stack(sums, axis=1) / count[:, None], dtype=np.float64)
     rel = pos[v_key] - origin[v_face]
     frame_xy = np.stack([np.einsum("ij,ij->i", rel, across[v_face]), np.einsum("ij,ij->i", rel, up[v_face])], axis=1)
-    # the quadrics' threshold is 1e-9 in the simplifier's units, where every pass takes what is under it
-    scale = math.sqrt(1e-9) / threshold
+    # the quadrics' threshold is the machine epsilon in the simplifier's units: its lossless mode
+    # collapses every edge under that, pass after pass, and stops at the first pass that takes
+    # none (5 to 10 passes here); the lossy mode with a fixed threshold (agg 0) ran all its 100
+    # passes over every triangle after the last collapse (48k triangles: 120 ms against 73 ms)
+    scale = math.sqrt(_EPSILON) / threshold
     points = np.column_stack([frame_xy, disp[v_key]]) * scale
     out_pts, out_tris, collapses = fast_simplification.simplify(
-        points, local, target_count=1, agg=0.0, preserve_border=True, return_collapses=True
+        points, local, lossless=True, preserve_border=True, return_collapses=True
     )
     gone = np.zeros(len(vertex), dtype=bool)
     gone[np.asarray(collapses, dtype=np.int64)[:, 1]] = True
