@@ -331,6 +331,7 @@ r = fracture.fracture(source, json.loads({options!r}))
 print(hashlib.sha256(r.zip_bytes()).hexdigest())
 """
 
+
 def _fine_sphere() -> bytes:
     import trimesh
 
