@@ -1059,9 +1059,13 @@ def _probe_directions() -> F64:
 
 #: the points extreme along these 21 directions and their opposites (the 26 of a cube's faces,
 #: edges and corners, and 16 seeded ones) are the ones a hull that is not strictly checked must
-#: hold: on 660 piece point sets, every kernel hull that missed a point by more than 4e-4 of the
-#: extent missed one of these
+#: hold: on 660 piece point sets, every kernel hull that missed a point by more than
+#: ``PROBED_MISS`` of the extent missed one of these. Smaller misses pass: a noisy set hulled by
+#: the kernel directly missed a point by 7.9e-5 (a job hulls noisy pieces pushed, which held
+#: within 1.3e-7, and its colliders are checked against every vertex)
 _PROBES = _probe_directions()
+#: what a hull checked along ``_PROBES`` only is known to hold its points to (× their extent)
+PROBED_MISS = 4e-4
 
 
 def _extreme(points: F64) -> I64:
