@@ -73,8 +73,8 @@ _LABEL_SPAN = 1 << 22
 class CrackFans:
     """The patches of every crack and their fans, shared by the cells.
 
-    positions   : (n, 3) every crack vertex where it lies (keys of ``noise.CellMeshes``), then the
-                  fans' centres
+    positions   : (n, 3) every crack vertex where it lies (keys of ``noise.CellMeshes``); a fan
+                  has no vertex of its own (it triangulates its patch's border)
     patch_face  : (p,) the tiling face of each patch
     patch_tris  : (t, 3) the patches' triangles, counter-clockwise about their face's normal
     patch_start : (p + 1,) each patch's triangles in ``patch_tris``
@@ -178,7 +178,7 @@ def crack_fans(
     for p, f in enumerate(fans.patch_face.tolist()):
         face_patches.setdefault(f, []).append(p)
     # every cell's surface gathered at once from one table (each face's remaining triangles, then
-    # every fan), and its vertices compacted by one sort over all cells: per cell, this was ~20
+    # every fan), and its vertices labelled all cells at once (_labels_by_group): per cell, this was ~20
     # small numpy calls (most of the cost of crack_fans beyond the clearance test)
     table_faces = sorted({f for c in tiling.cells for f in tiling.cells[c]} & set(face_tris))
     own_parts = [face_rest.get(f, face_tris[f]) for f in table_faces]
@@ -293,12 +293,26 @@ def _labels_by_group(keys: I64, group: I64, n_groups: int, n: int) -> tuple[I64,
 
     Per group, this was several small numpy calls and a sort each. Here each group's keys move to
     a range of their own and a mark array over the ranges labels them, as many groups at a time as
-    fit ``_LABEL_SPAN`` entries (the arrays stay small however many vertices the cracks have)."""
+    fit ``_LABEL_SPAN`` entries; past it (more crack vertices than the span), group by group by
+    ``dense_labels``."""
     per = max(1, _LABEL_SPAN // max(n, 1))
     owns: list[I64] = []
     locals_: list[I64] = []
     ats: list[I64] = [np.zeros(1, dtype=np.int64)]
     done = 0
+    if n > _LABEL_SPAN:
+        # one group's range alone is past the span: a mark array per group would cost groups × n,
+        # so each group by ``dense_labels`` (a sort where its keys are far fewer than n)
+        bounds_ = np.searchsorted(group, np.arange(n_groups + 1)).tolist()
+        for g in range(n_groups):
+            used, place = dense_labels(keys[bounds_[g] : bounds_[g + 1]], n)
+            owns.append(used)
+            locals_.append(place)
+            done += len(used)
+            ats.append(np.array([done], dtype=np.int64))
+        if not owns:
+            return np.zeros(0, dtype=np.int64), np.zeros(keys.shape, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        return np.concatenate(owns), np.concatenate(locals_), np.concatenate(ats)
     for g0 in range(0, n_groups, per):
         g1 = min(g0 + per, n_groups)
         r0, r1 = np.searchsorted(group, [g0, g1]).tolist()

@@ -342,20 +342,20 @@ def _faces_off_the_mesh(tiling: Tiling, solid: Solid, inside: InsideTest, reach:
 def _parallel_triangles(tri_normal: F64, normals: F64) -> dict[int, set[int]]:
     """Per face (by its index in ``normals``), the triangles whose normals lie within 1e-4 of
     its normal or its opposite in every coordinate (those of an empty set left out): a superset
-    of the pairs with |cos| > 1 - 1e-9 (unit normals that close differ by under 5e-5), found by
-    a window on the sorted x coordinates."""
-    order = np.argsort(tri_normal[:, 0], kind="stable")
-    xs = tri_normal[order, 0]
+    of the pairs with |cos| > 1 - 1e-9 (unit normals that close differ by under 5e-5), by a
+    kd-tree of the triangles' normals in the max norm. (A window on the sorted x coordinates
+    alone found the same pairs, but on an axis-aligned mesh every face with x near 0 took every
+    triangle with x near 0 as a candidate: faces × triangles in memory at once.)"""
+    if len(tri_normal) == 0 or len(normals) == 0:
+        return {}
+    from scipy.spatial import cKDTree as KDTree  # noisy cells only (imported with the caller's)
+
     ask = np.vstack([normals, -normals])
-    lo = np.searchsorted(xs, ask[:, 0] - 1e-4, side="left")
-    hi = np.searchsorted(xs, ask[:, 0] + 1e-4, side="right")
-    n = hi - lo
-    of = np.repeat(np.arange(len(ask)), n)
-    cand = order[np.repeat(lo, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))]
-    ok = np.all(np.abs(tri_normal[cand] - ask[of]) <= 1e-4, axis=1)
+    hits = KDTree(tri_normal, balanced_tree=False).query_ball_point(ask, 1e-4, p=np.inf)
     parallel: dict[int, set[int]] = {}
-    for k, t in zip((of[ok] % max(len(normals), 1)).tolist(), cand[ok].tolist(), strict=True):
-        parallel.setdefault(k, set()).add(t)
+    for j, found in enumerate(hits):
+        if found:
+            parallel.setdefault(j % len(normals), set()).update(found)
     return parallel
 
 

@@ -648,8 +648,8 @@ def test_crack_fans_and_put_back_are_the_reference(seed: int, pieces: int, ampli
 )
 def test_labels_by_group_are_each_groups_unique(seed: int, n_groups: int, n: int, span: int) -> None:
     """Every group's (sorted distinct keys, places) are ``np.unique``'s of its own keys, whether
-    the groups are labelled all at once or a few at a time (a small ``_LABEL_SPAN``), with groups
-    that have no keys."""
+    the groups are labelled all at once, a few at a time (a small ``_LABEL_SPAN``) or one by one
+    by ``dense_labels`` (a span under the keys' range), with groups that have no keys."""
     rng = np.random.default_rng(seed)
     group = np.sort(rng.integers(0, n_groups, int(rng.integers(0, 60))))
     keys = rng.integers(0, n, (len(group), 3))
