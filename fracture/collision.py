@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, face_blocks, stable_order
+from .geometry import cross, exact_classes, stable_order, volume_terms
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -1106,7 +1106,7 @@ def _holds_many(
     faces = np.concatenate([f + s for (_, f), s in zip(surfaces, pos_start.tolist(), strict=True)])
     x, y, z = positions.T.copy()  # columns: their gathers are several times cheaper than rows'
     unit, length = _face_normals((x, y, z), faces)
-    det = _volume_terms((x, y, z), faces)
+    det = volume_terms((x, y, z), faces)
     tri_start = (np.cumsum(n_tri) - n_tri).tolist()
     volumes = [float(det[lo : lo + n].sum()) / 6.0 for lo, n in zip(tri_start, n_tri.tolist(), strict=True)]
     a = faces[:, 0]
@@ -1139,18 +1139,6 @@ def _holds_many(
         if away.any():
             out[k] = tested[k][away]
     return out, facets, volumes
-
-
-def _volume_terms(columns: tuple[F64, F64, F64], faces: I64) -> F64:
-    """Each face's term of ``geometry.volume`` (six times its signed tetrahedron's volume about the
-    origin), the same floats: the same products in the same order (a surface's volume is the sum of
-    its faces' terms / 6)."""
-    x, y, z = columns
-    det = np.empty(len(faces))
-    for first, last, (a, b, c) in face_blocks(faces):
-        det[first:last] = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c])
-        det[first:last] += z[a] * (x[b] * y[c] - y[b] * x[c])
-    return det
 
 
 def _holds(points: F64, positions: F64, faces: I64, extent: float, tested: I64 | None) -> I64 | None:

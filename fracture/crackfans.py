@@ -49,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import bounds, cycle_labels, dense_labels, exact_classes, plane_frame
+from .geometry import bounds, cycle_labels, dense_labels, exact_classes, plane_frame, ragged_arange
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -185,7 +185,7 @@ def crack_fans(
     own_start = dict(zip(table_faces, np.cumsum([0] + [len(t) for t in own_parts[:-1]]).tolist(), strict=True))
     own_size = {f: len(t) for f, t in zip(table_faces, own_parts, strict=True)}
     fan_at = int(sum(own_size.values()))
-    table = np.vstack([*own_parts, fan]) if own_parts else fan
+    table = np.vstack([*own_parts, fan])
     seg_start: list[int] = []
     seg_size: list[int] = []
     seg_back: list[bool] = []
@@ -221,7 +221,7 @@ def crack_fans(
     if not cell_ids:
         return out
     sizes = np.array(seg_size, dtype=np.int64)
-    rows = _segments(np.array(seg_start, dtype=np.int64), sizes)
+    rows = np.repeat(np.array(seg_start, dtype=np.int64), sizes) + ragged_arange(sizes)
     keys = table[rows]
     back_row = np.repeat(np.array(seg_back, dtype=bool), sizes)
     keys[back_row] = keys[back_row][:, ::-1]
@@ -239,7 +239,7 @@ def crack_fans(
     cell_flip = [np.array(flips, dtype=bool)[o] for (_, _, flips), o in zip(per_cell, by_ids, strict=True)]
     all_patch = np.concatenate(cell_patch)
     p_size = patch_start[all_patch + 1] - patch_start[all_patch]
-    b_rows = _segments(patch_start[all_patch], p_size)
+    b_rows = np.repeat(patch_start[all_patch], p_size) + ragged_arange(p_size)
     b_tri = fans.patch_tris[b_rows]
     b_flip = np.repeat(np.concatenate(cell_flip), p_size)
     b_tri[b_flip] = b_tri[b_flip][:, ::-1]
@@ -278,12 +278,6 @@ def crack_fans(
             ),
         )
     return out
-
-
-def _segments(start: I64, size: I64) -> I64:
-    """The rows start[i], start[i] + 1, ... (size[i] of them), segment after segment."""
-    first = np.cumsum(size) - size
-    return np.asarray(np.repeat(start - first, size) + np.arange(int(size.sum())), dtype=np.int64)
 
 
 def _labels_by_group(keys: I64, group: I64, n_groups: int, n: int) -> tuple[I64, I64, I64]:

@@ -43,11 +43,19 @@ def bounds(points: F64) -> tuple[F64, F64]:
 def volume(positions: F64, faces: npt.NDArray[np.int64]) -> float:
     """Signed volume enclosed by a closed triangle mesh."""
     x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers
+    return float(volume_terms((x, y, z), faces).sum()) / 6.0
+
+
+def volume_terms(columns: tuple[F64, F64, F64], faces: npt.NDArray[np.int64]) -> F64:
+    """Each face's term of ``volume`` (six times its signed tetrahedron's volume about the origin)
+    from the positions' coordinate columns: a surface's volume is the sum of its faces' terms / 6,
+    so several surfaces' volumes come from one pass over all their faces."""
+    x, y, z = columns
     det = np.empty(len(faces))
     for first, last, (a, b, c) in face_blocks(faces):
         det[first:last] = x[a] * (y[b] * z[c] - z[b] * y[c]) + y[a] * (z[b] * x[c] - x[b] * z[c])
         det[first:last] += z[a] * (x[b] * y[c] - y[b] * x[c])
-    return float(det.sum()) / 6.0
+    return det
 
 
 #: faces per block of a per-face sum: a block's gathered corners and temporaries stay in cache,
