@@ -477,3 +477,17 @@ def cycle_labels(succ: I64) -> I64:
         label = np.minimum(label, label[jump])
         jump = jump[jump]
     return label
+
+
+def unique_ints(values: npt.ArrayLike) -> npt.NDArray[np.integer]:
+    """``np.unique`` of integers (the same array: the distinct values, ascending, of a flattened
+    ``values``) by one sort. numpy 2's ``unique`` without an inverse or counts hashes integers
+    first, which is many times slower here: the 164k vertex ids of a 320k-triangle sphere 32 ms
+    against 1.9 ms, 200k shuffled ids 42 ms against 2.3 ms."""
+    ordered = np.sort(np.asarray(values).reshape(-1))
+    if len(ordered) == 0:
+        return ordered
+    keep = np.empty(len(ordered), dtype=bool)
+    keep[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
+    return ordered[keep]
