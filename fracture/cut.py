@@ -25,7 +25,7 @@ from .band import Band, find_band, no_band
 from .cells import BOX_FACE, Cell, cell_kernel_solid, cell_solid, choose_planes, clipped_vertices
 from .clip import clip_cells
 from .crackfans import put_back
-from .geometry import cross, dense_labels, volume
+from .geometry import cross, dense_labels, unique_ints, volume
 from .kernel import Manifold, mesh_arrays, run_faces
 from .model import F64, I64, INTERIOR, Piece, Solid, Surface
 from .tolerances import TOL
@@ -74,7 +74,7 @@ def kernel_solid(solid: Solid, band: Band) -> Manifold:
         [solid.run_ids[present], np.array([solid.fan_id] if len(band.fan_faces) else [], dtype=np.uint32)]
     )
     # compact the vertices: the kernel only sees what the band and fans use (and their weld targets)
-    used = np.unique(tri[tri < n])
+    used = unique_ints(tri[tri < n])
     used = np.union1d(used, s.weld[used])
     remap = np.full(n + len(band.loop_centres), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
@@ -409,7 +409,9 @@ def _assemble(islands: list[_Raw], cell: Cell, solid: Solid, band: Band) -> list
             parts_mat.append(r.material[keep])
             parts_id.append(r.face_id[keep])
             offset += len(r.props)
-        group_patches = patches[group[0]] if len(group) == 1 else np.unique(np.concatenate([patches[i] for i in group]))
+        group_patches = (
+            patches[group[0]] if len(group) == 1 else unique_ints(np.concatenate([patches[i] for i in group]))
+        )
         if len(group_patches):
             pf = np.concatenate([band.patch_faces[int(p)] for p in group_patches])
             verts, local = dense_labels(solid.surface.faces[pf], len(solid.surface.positions))

@@ -479,7 +479,7 @@ def cycle_labels(succ: I64) -> I64:
     return label
 
 
-def unique_ints(values: npt.ArrayLike) -> npt.NDArray[np.integer]:
+def unique_ints(values: npt.ArrayLike) -> I64:
     """``np.unique`` of integers (the same array: the distinct values, ascending, of a flattened
     ``values``) by one sort. numpy 2's ``unique`` without an inverse or counts hashes integers
     first, which is many times slower here: the 164k vertex ids of a 320k-triangle sphere 32 ms
@@ -490,4 +490,4 @@ def unique_ints(values: npt.ArrayLike) -> npt.NDArray[np.integer]:
     keep = np.empty(len(ordered), dtype=bool)
     keep[0] = True
     np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
-    return ordered[keep]
+    return ordered[keep]  # of the values' own integer type (typed I64, which every caller passes)

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel
-from .geometry import cross, dense_labels, exact_classes, plane_frame, ragged_arange, ring_means
+from .geometry import cross, dense_labels, exact_classes, plane_frame, ragged_arange, ring_means, unique_ints
 from .model import F64, I64
 from .options import NoiseOptions
 from .tiling import BOX, Face, Tiling
@@ -1204,12 +1204,12 @@ def _limit_slope(
         np.minimum.at(scale, corners, np.repeat(factor, 3))
         if sweep >= 100:
             scale[corners] = 0.0
-        changed = np.unique(corners)
+        changed = unique_ints(corners)
         d[changed] *= scale[changed]
         scale[changed] = 1.0
         # next pass: the triangles around the corners that moved
         counts = vertex_start[changed + 1] - vertex_start[changed]
-        active = np.unique(by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3)
+        active = unique_ints(by_vertex[np.repeat(vertex_start[changed], counts) + ragged_arange(counts)] // 3)
     d[~moving] = 0.0
     return d
 

@@ -25,6 +25,7 @@ from .cleanup import collapse_slivers, merge_small, simplify
 from .cut import build_solid, cut
 from .errors import OptionsError, TooLargeError
 from .export import build_outputs, zip_files
+from .geometry import unique_ints
 from .inside import InsideTest
 from .interior import interior_all
 from .io import load
@@ -219,7 +220,7 @@ def manifest_of(result: Fracture, options: FractureOptions, source_format: str) 
         "input": {
             "format": source_format,
             "triangles": s.triangle_count,
-            "vertices": int(len(np.unique(s.weld))),
+            "vertices": int(len(unique_ints(s.weld))),
             "volume": result.solid.volume,
             "bounds": [world(result.solid.lo), world(result.solid.hi)],
             "materials": len(s.materials),
@@ -332,7 +333,7 @@ def inspect(source: Source, limits: Limits | None = None) -> dict[str, Any]:
         "instances": asset.instances,
         "triangles": surface.triangle_count,
         "vertices": int(len(surface.positions)),
-        "welded_vertices": int(len(np.unique(surface.weld))),
+        "welded_vertices": int(len(unique_ints(surface.weld))),
         "materials": len(asset.materials),
         "images": len(asset.images),
         "has_normals": surface.has_normals,

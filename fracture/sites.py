@@ -10,7 +10,7 @@ import numpy as np
 from .cells import Cell, tiling_cells, voronoi_cells, voronoi_guards
 from .crackfans import crack_fans
 from .errors import OptionsError
-from .geometry import ring_means
+from .geometry import ring_means, unique_ints
 from .inside import InsideTest
 from .model import F64, Solid
 from .noise import cell_meshes
@@ -263,7 +263,7 @@ def make_cells(
         pad = _NOISY_PAD * extent + 2.0 * reach
         s = solid.surface
         # each welded vertex once (a vertex is the corner of ~6 triangles): the same maxima
-        tiling.clip_around(s.positions[np.unique(s.weld[s.faces])], pad)
+        tiling.clip_around(s.positions[unique_ints(s.weld[s.faces])], pad)
         if options.gap > 0:
             tiling = tiling.shrunk(options.gap)
     fans = None
