@@ -67,8 +67,7 @@ def _exterior_parts(
     chosen = np.flatnonzero(material != INTERIOR)
     if len(chosen) == 0:
         return []
-    mats, rank = np.unique(material[chosen], return_inverse=True)
-    rank = rank.reshape(-1)
+    mats, rank = _ranks(material[chosen])
     n_mats = len(mats)
     # faces grouped by (piece, material), in face order within a group (already, for one material)
     order: np.ndarray
@@ -77,29 +76,34 @@ def _exterior_parts(
         order, group = np.arange(len(chosen)), face_piece[chosen]
     else:
         order, group = stable_order(face_piece[chosen] * n_mats + rank)
-    chosen = chosen[order]
+        chosen = chosen[order]
     new_group = np.concatenate([[True], group[1:] != group[:-1]])
     keys = group[new_group]
     part_piece, part_rank = keys // n_mats, keys % n_mats
     part_faces = np.diff(np.append(np.flatnonzero(new_group), len(group)))
     # each (piece, material, vertex) a slot, numbered in that order: marking the used ones and
-    # counting them gives every part's vertices in index order without a sort
-    piece = face_piece[chosen]
+    # counting them gives every part's vertices in index order without a sort (one material:
+    # the slots are the vertices)
     corners = faces[chosen]
-    base = vert_start * (n_mats - 1)
-    slot = (base[piece] + rank[order] * n_verts[piece])[:, None] + corners
+    if n_mats == 1:
+        slot = corners
+    else:
+        piece = face_piece[chosen]
+        base = vert_start * (n_mats - 1)
+        slot = (base[piece] + rank[order] * n_verts[piece])[:, None] + corners
     total = int(vert_start[-1] + n_verts[-1]) * n_mats
-    mark = np.zeros(total + 1, dtype=bool)
+    mark = np.zeros(total, dtype=bool)
     mark[slot] = True
-    number = np.cumsum(mark) - 1
+    before = np.zeros(total + 1, dtype=np.int64)  # used slots before each slot
+    np.cumsum(mark, out=before[1:])
     part_lo = vert_start[part_piece] * n_mats + part_rank * n_verts[part_piece]
-    before = np.concatenate([[0], number + 1])  # used slots before each slot
     first = before[part_lo]
     part_verts = before[part_lo + n_verts[part_piece]] - first
-    used = np.flatnonzero(mark[:total])
-    of_part = np.repeat(np.arange(len(keys)), part_verts)
-    vertex = vert_start[part_piece][of_part] + (used - part_lo[of_part])
-    local = number[slot] - np.repeat(first, part_faces)[:, None]
+    used = np.flatnonzero(mark)
+    # a slot's vertex: its offset in its part's run of slots, from the piece's first vertex
+    vertex = used - np.repeat(part_lo - vert_start[part_piece], part_verts) if n_mats > 1 else used
+    # a corner's index in its part: the used slots before it, less those before its part
+    local = before[slot + 1] - np.repeat(first + 1, part_faces)[:, None]
     normals = _unit(np.concatenate([p.normals for p in pieces])[vertex])
     uvs = np.concatenate([p.uvs for p in pieces])[vertex] if surface.has_uvs else None
     colors = np.concatenate([p.colors for p in pieces])[vertex] if surface.has_colors else None
@@ -108,6 +112,14 @@ def _exterior_parts(
         np.where(m >= 0, m, n_materials).tolist(), part_verts, part_faces, shifted[vertex], normals, uvs, colors, local
     )
     return list(zip(part_piece.tolist(), encoded, strict=True))
+
+
+def _ranks(values: I64) -> tuple[I64, I64]:
+    """``np.unique(values, return_inverse=True)`` of a few small integers (material indices), by a
+    table instead of a sort: the distinct values, ascending, and each value's place among them."""
+    lo = int(values.min())
+    present = np.bincount(values - lo) > 0
+    return np.flatnonzero(present) + lo, (np.cumsum(present) - 1)[values - lo]
 
 
 def _interior_parts(
@@ -141,12 +153,12 @@ def _interior_parts(
     used = np.flatnonzero(np.bincount(corners, minlength=len(shifted)))
     spot = np.zeros(len(shifted), dtype=np.int64)
     spot[used] = weld_by_piece(shifted[used], vert_piece[used])
-    first, corner_class = _corner_classes(spot[corners], normal)
+    leader = _corner_leaders(spot[corners], normal)
     # vertices numbered by their first corner: the corners are in piece order, so are the vertices
     new = np.zeros(len(corners), dtype=bool)
-    new[first] = True
+    new[leader] = True
     number = np.cumsum(new) - 1
-    vertex_of = number[first[corner_class]]
+    vertex_of = number[leader]
     firsts = np.flatnonzero(new)
     counts = np.bincount(piece[firsts], minlength=len(pieces))
     has = np.flatnonzero(counts)
@@ -162,30 +174,31 @@ def _interior_parts(
     return list(zip(has.tolist(), encoded, strict=True))
 
 
-def _corner_classes(spot: I64, normal: F64) -> tuple[I64, I64]:
-    """(first, class): the classes of corners with the same ``spot`` (a position's id) and the
-    bit-same normal (-0.0 and 0.0 one value), the first corner of each, and each corner's class.
+def _corner_leaders(spot: I64, normal: F64) -> I64:
+    """Each corner's class leader: the first corner with the same ``spot`` (a position's id) and
+    the bit-same normal (-0.0 and 0.0 one value).
 
-    Corners are grouped by spot with one integer sort; almost every spot has one normal (a flat
-    crack's plane, or a noisy crack's smoothed normal), and only the spots where corners of
-    several normals meet are split further, exactly."""
-    order, keys = stable_order(spot)
-    new = np.concatenate([[True], keys[1:] != keys[:-1]])
-    group = np.cumsum(new) - 1  # of each sorted corner
-    starts = np.flatnonzero(new)
-    leader = order[starts]  # each spot's first corner (the order is stable)
-    differs = np.any(normal[order] != normal[leader][group], axis=1)
-    corner_class = np.empty(len(spot), dtype=np.int64)
-    corner_class[order] = group
+    Each spot's first corner comes from one ``minimum.at`` over a table of spots (no sort);
+    almost every spot has one normal (a flat crack's plane, or a noisy crack's smoothed normal),
+    and only the spots where corners of several normals meet are split further, exactly."""
+    n = len(spot)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    index = np.arange(n)
+    first_at = np.full(int(spot.max()) + 1, n, dtype=np.int64)
+    np.minimum.at(first_at, spot, index)
+    leader = first_at[spot]
+    differs = np.any(normal != normal[leader], axis=1)
     if not differs.any():
-        return leader, corner_class
+        return leader
     # spots with several normals: their corners classed again by (spot, normal), in corner order
-    mixed = np.bincount(group, weights=differs, minlength=len(starts)) > 0
-    members = np.sort(order[mixed[group]])
+    mixed = np.zeros(len(first_at), dtype=bool)
+    mixed[spot[differs]] = True
+    members = np.flatnonzero(mixed[spot])
     rows = np.column_stack([spot[members].astype(np.float64), normal[members]])
     first_of, inverse = exact_classes(rows)
-    corner_class[members] = len(starts) + inverse
-    return np.concatenate([leader, members[first_of]]), corner_class
+    leader[members] = members[first_of][inverse]
+    return leader
 
 
 def _unit(n: F64) -> F64:

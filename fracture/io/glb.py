@@ -328,10 +328,7 @@ class GlbBuilder:
             self.doc["buffers"] = [{"byteLength": len(self.bin)}]
         # the document as json.dumps(sort_keys) writes it, the accessors and views already text
         text = {"accessors": "[" + ",".join(self.accessors) + "]", "bufferViews": "[" + ",".join(self.views) + "]"}
-        members = [
-            f'"{key}":' + (text[key] if key in text else json.dumps(value, sort_keys=True, separators=SEPARATORS))
-            for key, value in sorted({**self.doc, **text}.items())
-        ]
+        members = _members({**self.doc, **text}, text)
         payload = ("{" + ",".join(members) + "}").encode("utf-8")
         payload += b" " * ((4 - len(payload) % 4) % 4)
         total = 12 + 8 + len(payload) + (8 + len(self.bin) if self.bin else 0)
@@ -391,6 +388,25 @@ class GlbBuilder:
             self.doc["textures"] = textures
         if samplers:
             self.doc["samplers"] = samplers
+
+
+def _members(doc: dict[str, Any], text: dict[str, str]) -> list[str]:
+    """The members of ``doc`` as ``json.dumps(sort_keys)`` writes them, in key order; those in
+    ``text`` already JSON text. Each run of keys between them is one ``json.dumps`` of a dict
+    (its members are the same text, one call instead of one a key)."""
+    members: list[str] = []
+    run: dict[str, Any] = {}
+    for key, value in sorted(doc.items()):
+        if key not in text:
+            run[key] = value
+            continue
+        if run:
+            members.append(json.dumps(run, sort_keys=True, separators=SEPARATORS)[1:-1])
+            run = {}
+        members.append(f'"{key}":{text[key]}')
+    if run:
+        members.append(json.dumps(run, sort_keys=True, separators=SEPARATORS)[1:-1])
+    return members
 
 
 def material_json(mat: Material) -> dict[str, Any]:
