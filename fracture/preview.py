@@ -109,34 +109,43 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     y1 = np.clip(np.floor(np.maximum(np.maximum(ay, by), cy) - 0.5), -1, h - 1).astype(np.int64)
     rows = np.maximum(y1 - y0 + 1, 0)
     t = np.repeat(np.arange(len(keep)), rows)
-    yc = (y0[t] + ragged_arange(rows)).astype(xy.dtype) + np.float32(0.5)
-    # on a row, edge (p -> q) keeps the side where s * ((qx - px) * (yc - py) - (qy - py) * (x - px)) >= 0
-    sign = np.sign(area)[t]
+    row_y = y0[t] + ragged_arange(rows)
+    yc = row_y.astype(xy.dtype) + np.float32(0.5)
+    # on a row, edge (p -> q) keeps the side where s * ((qx - px) * (yc - py) - (qy - py) * (x - px)) >= 0.
+    # Each edge's terms are made per triangle (sign is ±1: its products are exact) and gathered
+    # once per row; the row's bound is the same floats as from the per-row products
+    sign = np.sign(area)
     lo = np.full(len(t), -np.inf, dtype=xy.dtype)
     hi = np.full(len(t), np.inf, dtype=xy.dtype)
+    bound = np.empty(len(t), dtype=xy.dtype)
     for px, py, qx, qy in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
-        slope = -(qy - py)[t] * sign  # coefficient of x
-        rest = ((qx - px)[t] * (yc - py[t]) + (qy - py)[t] * px[t]) * sign
+        dy = qy - py
+        slope = (-dy * sign)[t]  # coefficient of x
+        rest = (qx - px)[t] * (yc - py[t])
+        rest += (dy * px)[t]
+        rest *= sign[t]
         with np.errstate(divide="ignore", invalid="ignore"):
-            bound = -rest / slope
-        lo = np.where(slope > 0, np.maximum(lo, bound), lo)
-        hi = np.where(slope < 0, np.minimum(hi, bound), hi)
-        hi = np.where((slope == 0) & (rest < 0), -np.inf, hi)  # a flat edge the row lies outside of
+            np.divide(-rest, slope, out=bound)
+        np.maximum(lo, bound, out=lo, where=slope > 0)
+        np.minimum(hi, bound, out=hi, where=slope < 0)
+        hi[(slope == 0) & (rest < 0)] = -np.inf  # a flat edge the row lies outside of
     x0 = np.clip(np.ceil(lo - 0.5), 0, w).astype(np.int64)
     x1 = np.clip(np.floor(hi - 0.5), -1, w - 1).astype(np.int64)
     span = np.maximum(x1 - x0 + 1, 0)
     frag = np.repeat(np.arange(len(t)), span)
+    if len(frag) == 0:
+        return
     px_ = x0[frag] + ragged_arange(span)
-    tri = t[frag]
-    # depth as a plane over the screen, per triangle: z(x, y) = zx * x + zy * y + z0
+    # depth as a plane over the screen, per triangle: z(x, y) = zx * x + zy * y + z0, its y and
+    # constant terms taken per row (each fragment's sum in the same order: zx x, + zy y, + z0)
     da, db, dc = (depth[keep, i] for i in range(3))
     zx = ((db - da) * (cy - ay) - (dc - da) * (by - ay)) / area
     zy = ((dc - da) * (bx - ax) - (db - da) * (cx - ax)) / area
     z0 = da - zx * ax - zy * ay
-    z = zx[tri] * (px_.astype(xy.dtype) + np.float32(0.5)) + zy[tri] * yc[frag] + z0[tri]
-    pix = (yc[frag] - 0.5).astype(np.int64) * w + px_
-    if len(pix) == 0:
-        return
+    z = zx[t][frag] * (px_.astype(xy.dtype) + np.float32(0.5))
+    z += (zy[t] * yc)[frag]
+    z += z0[t][frag]
+    pix = (row_y * w)[frag] + px_
     # the nearest fragment of each pixel wins (ties: the one drawn last, the same in every process)
     zbuf = np.full(h * w, -np.inf, dtype=z.dtype)
     np.maximum.at(zbuf, pix, z)
@@ -144,6 +153,6 @@ def _rasterise(xy: F64, depth: F64, colour: np.ndarray, pixels: np.ndarray) -> N
     # the winners' triangles by pixel, then one gather of their colours: assigning 3-byte rows
     # for every winning fragment was a fifth of the rasteriser
     owner = np.full(h * w, -1, dtype=np.int64)
-    owner[pix[won]] = keep[tri[won]]
+    owner[pix[won]] = keep[t[frag[won]]]
     drawn = np.flatnonzero(owner >= 0)
     pixels.reshape(-1, 3)[drawn] = colour[owner[drawn]]
