@@ -102,26 +102,35 @@ def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
     if k < 2:
         raise OptionsError("need at least two sites", field="pieces")
     box_o = box_offsets(lo, hi)
+    found = voronoi(sites, lo, hi)
+    # every cell's planes at once (the same row-wise arithmetic as one cell at a time)
+    counts = np.array([len(planes) for _, planes in found], dtype=np.int64)
+    planes = np.concatenate([p for _, p in found]) if found else np.zeros(0, dtype=np.int64)
+    owner = np.repeat(np.arange(len(found)), counts)
+    across = planes >= 0
+    other = sites[np.maximum(planes, 0)]
+    own = sites[owner]
+    d = other - own
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    normals = np.divide(d, length, out=np.zeros_like(d), where=across[:, None])
+    offsets = np.einsum("ij,ij->i", normals, 0.5 * (other + own))
+    face = np.where(across, 0, -1 - planes)
+    normals[~across] = BOX_NORMALS[face[~across]]
+    offsets[~across] = box_o[face[~across]]
+    neighbours = np.where(across, planes, BOX_FACE)
+    if gap > 0:
+        offsets -= np.where(across, gap / 2, 0.0)
+    ends = np.cumsum(counts)
     cells: list[Cell] = []
-    for i, (corners, planes) in enumerate(voronoi(sites, lo, hi)):
-        across = planes >= 0
-        other = sites[np.maximum(planes, 0)]
-        d = other - sites[i]
-        length = np.linalg.norm(d, axis=1, keepdims=True)
-        normals = np.divide(d, length, out=np.zeros_like(d), where=across[:, None])
-        offsets = np.einsum("ij,ij->i", normals, 0.5 * (other + sites[i]))
-        face = np.where(across, 0, -1 - planes)
-        normals[~across] = BOX_NORMALS[face[~across]]
-        offsets[~across] = box_o[face[~across]]
-        neighbours = np.where(across, planes, BOX_FACE)
+    for i, (corners, _) in enumerate(found):
+        first, last = int(ends[i] - counts[i]), int(ends[i])
         verts = corners
         if gap > 0:
-            offsets = offsets - np.where(across, gap / 2, 0.0)
-            shrunk = halfspace_vertices(normals, offsets, sites[i])
+            shrunk = halfspace_vertices(normals[first:last], offsets[first:last], sites[i])
             if shrunk is None:
                 continue  # the gap swallowed the whole cell
             verts = shrunk
-        cells.append(Cell(i, sites[i], verts, normals, offsets, neighbours))
+        cells.append(Cell(i, sites[i], verts, normals[first:last], offsets[first:last], neighbours[first:last]))
     return cells
 
 
@@ -303,5 +312,3 @@ def _inside_depth(polygon: F64, normal: F64, points: F64) -> F64:
     ok = length > 0
     inward = inward[ok] / length[ok, None]
     return np.asarray(np.einsum("pkj,kj->pk", points[:, None, :] - a[ok][None], inward).min(axis=1))
-
-

@@ -117,7 +117,10 @@ def _sound_all(
     """Whether each cell (of site ``ks[r]``, from its candidates ``cands[r]``) is its planes'
     intersection: every corner inside every plane (the box's faces and the candidates'
     bisectors), on at least three of them, and the planes it lists exactly those that carry three
-    corners. All cells at once, over every (corner, plane) pair of each cell."""
+    corners. All cells at once, over every (corner, plane) pair of each cell: the corners and the
+    planes padded to the most of any cell, so each cell's distances are one (corner, plane) block
+    of whole-array arithmetic, no pair gathered (a padded plane lies infinitely far out, padded
+    corners are masked)."""
     m = len(ks)
     if m == 0:
         return np.zeros(0, dtype=bool)
@@ -128,14 +131,34 @@ def _sound_all(
     scale = np.sqrt(np.einsum("ij,ij->i", normals, normals))
     corners = np.vstack([c for c, _ in cells])
     c_start = np.cumsum(n_c) - n_c
-    p_start = np.cumsum(n_p) - n_p
-    # every (corner, plane) pair of a cell
-    per = n_c * n_p
-    owner = np.repeat(np.arange(m), per)
-    r = ragged_arange(per)
-    corner = c_start[owner] + r // n_p[owner]
-    plane = p_start[owner] + r % n_p[owner]
-    dist = (np.einsum("ij,ij->i", corners[corner], normals[plane]) - offsets[plane]) / scale[plane]  # <= 0 inside
+    width_c, width_p = max(int(n_c.max()), 1), int(n_p.max())
+    # the planes as (cell, slot) rows; a padded plane 0 · x <= inf holds every corner strictly
+    p_slot = ragged_arange(n_p)
+    normal_pad = np.zeros((3, m, width_p))
+    offset_pad = np.full((m, width_p), np.inf)
+    scale_pad = np.ones((m, width_p))
+    id_pad = np.zeros((m, width_p), dtype=np.int64)
+    for k in range(3):
+        normal_pad[k, p_owner, p_slot] = normals[:, k]
+    offset_pad[p_owner, p_slot] = offsets
+    scale_pad[p_owner, p_slot] = scale
+    id_pad[p_owner, p_slot] = ids
+    c_owner = np.repeat(np.arange(m), n_c)
+    c_slot = ragged_arange(n_c)
+    corner_pad = np.zeros((3, m, width_c))
+    for k in range(3):
+        corner_pad[k, c_owner, c_slot] = corners[:, k]
+    real = np.zeros((m, width_c), dtype=bool)
+    real[c_owner, c_slot] = True
+    # corner · normal summed as einsum("ij,ij->i") sums three terms: (x + z) + y
+    dist = np.multiply(corner_pad[0][:, :, None], normal_pad[0][:, None, :])  # (cell, corner, plane)
+    term = np.multiply(corner_pad[2][:, :, None], normal_pad[2][:, None, :])
+    dist += term
+    np.multiply(corner_pad[1][:, :, None], normal_pad[1][:, None, :], out=term)
+    dist += term
+    del term
+    dist -= offset_pad[:, None, :]
+    dist /= scale_pad[:, None, :]  # <= 0 inside
     starts = c_start[n_c > 0]
     size = np.ones(m)
     if len(starts):
@@ -143,22 +166,20 @@ def _sound_all(
     size[size == 0] = 1.0
     tol = 1e-9 * size
     ok = n_c >= 4
-    worst = np.full(m, -np.inf)
-    np.maximum.at(worst, owner, dist)
+    worst = np.where(real, dist.max(axis=2), -np.inf).max(axis=1)
     ok &= worst <= tol
-    on = np.abs(dist) <= tol[owner]
-    corner_on = np.bincount(corner[on], minlength=len(corners))
-    low = np.zeros(m, dtype=np.int64)
-    np.add.at(low, np.repeat(np.arange(m), n_c), corner_on < 3)
-    ok &= low == 0
+    on = np.abs(dist, out=dist) <= tol[:, None, None]
+    on &= real[:, :, None]
+    ok &= ~(real & (np.count_nonzero(on, axis=2) < 3)).any(axis=1)
     # the planes with three corners on them, against the planes each cell lists (ids are distinct
     # within a cell): the same count, and every listed one among them
-    face = np.bincount(plane[on], minlength=len(ids)) >= 3
+    face = np.count_nonzero(on, axis=1) >= 3  # (cell, plane)
     width = len(sites) + nb + 1
-    got = p_owner[face] * width + ids[face] + nb
+    face_owner = np.nonzero(face)[0]
+    got = face_owner * width + id_pad[face] + nb
     listed_owner = np.repeat(np.arange(m), [len(p) for _, p in cells])
     listed = listed_owner * width + (np.concatenate([p for _, p in cells]) if len(listed_owner) else 0) + nb
-    ok &= np.bincount(p_owner[face], minlength=m) == np.bincount(listed_owner, minlength=m)
+    ok &= np.count_nonzero(face, axis=1) == np.bincount(listed_owner, minlength=m)
     missing = listed_owner[~np.isin(listed, got)]
     ok[missing] = False
     return ok
@@ -208,12 +229,11 @@ def _dual_cells(sites: F64, todo: I64, candidates: list[I64], box_n: F64, box_o:
     # which plane each hull corner is: the hull keeps its input points, bit for bit
     n_pos = np.array([len(p) for p in hull_pos], dtype=np.int64)
     pos_owner = np.repeat(np.arange(m), n_pos)
-    both = np.vstack(
-        [
-            np.column_stack([owner.astype(np.float64), dual]),
-            np.column_stack([pos_owner.astype(np.float64), np.vstack(hull_pos)]),
-        ]
-    )
+    both = np.empty((len(owner) + len(pos_owner), 4))
+    both[: len(owner), 0] = owner
+    both[: len(owner), 1:] = dual
+    both[len(owner) :, 0] = pos_owner
+    both[len(owner) :, 1:] = np.vstack(hull_pos)
     first, inverse = exact_classes(both)
     of_pos = first[inverse[len(owner) :]]  # the plane row each hull corner is
     which = cand[of_pos]
@@ -236,12 +256,16 @@ def _dual_cells(sites: F64, todo: I64, candidates: list[I64], box_n: F64, box_o:
     keep = np.sort(first_c)
     c_owner, c_pos = tri_owner[keep], corners[keep]
     c_start = np.searchsorted(c_owner, np.arange(m + 1))
-    nb = np.unique(np.column_stack([pos_owner, which]), axis=0)
-    nb_start = np.searchsorted(nb[:, 0], np.arange(m + 1))
+    # each cell's distinct planes, ascending: one int64 key per (cell, plane id >= -nb) pair
+    width = len(sites) + len(box_o)
+    nb_key = np.unique(pos_owner * width + (which + len(box_o)))
+    nb_owner = nb_key // width
+    nb_plane = nb_key - nb_owner * width - len(box_o)
+    nb_start = np.searchsorted(nb_owner, np.arange(m + 1))
     out: list[tuple[F64, I64]] = []
     for r in range(m):
         corners_r: F64 = np.asarray(c_pos[c_start[r] : c_start[r + 1]], dtype=np.float64)
-        planes_r: I64 = np.asarray(nb[nb_start[r] : nb_start[r + 1], 1], dtype=np.int64)
+        planes_r: I64 = np.asarray(nb_plane[nb_start[r] : nb_start[r + 1]], dtype=np.int64)
         out.append((corners_r, planes_r))
     return out
 
