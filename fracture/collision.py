@@ -310,27 +310,38 @@ def _own_hulls(
 def weld_by_piece(positions: F64, owner: I64) -> I64:
     """For each vertex, the first vertex of its piece at the bit-same position (global indices).
 
-    ``geometry.exact_classes`` of (position, piece) without stacking them: a 64-bit hash of both
-    sorted; vertices with equal hashes are compared (equal hashes of different vertices, possible
-    and never seen, fall back to ``exact_classes``)."""
-    if len(positions) == 0:
+    ``geometry.exact_classes`` of (position, piece) without stacking them: a 64-bit hash of both,
+    its high bits packed with the vertex's index into one integer and sorted (numpy's SIMD sort: a
+    third of an argsort's time), so that equal hashes lie together, each class's first vertex at
+    its head; vertices with equal high bits are compared (equal ones of different vertices,
+    possible and never seen, fall back to ``exact_classes``)."""
+    n = len(positions)
+    if n == 0:
         return np.zeros(0, dtype=np.int64)
     bits = (np.ascontiguousarray(positions, dtype=np.float64) + 0.0).view(np.uint64)  # -0.0 is 0.0
     h = bits[:, 0] * np.uint64(_WELD_HASH[0])
     h ^= bits[:, 1] * np.uint64(_WELD_HASH[1]) + (h >> np.uint64(29))
     h ^= bits[:, 2] * np.uint64(_WELD_HASH[2]) + (h >> np.uint64(30))
     h ^= owner.astype(np.uint64) * np.uint64(_WELD_HASH[3]) + (h >> np.uint64(31))
-    order = np.argsort(h)
-    same = h[order][1:] == h[order][:-1]
+    shift = np.uint64(max(n - 1, 1).bit_length())
+    h >>= shift
+    h <<= shift
+    h |= np.arange(n, dtype=np.uint64)
+    h.sort()
+    order = (h & np.uint64((1 << int(shift)) - 1)).astype(np.int64)
+    h >>= shift
+    same = h[1:] == h[:-1]
     if same.any():
         a, b = order[:-1][same], order[1:][same]
-        if np.any(positions[a] != positions[b]) or np.any(owner[a] != owner[b]):
+        # column by column: gathers of contiguous columns are several times cheaper than of rows
+        if any(np.any(positions[a, j] != positions[b, j]) for j in range(3)) or np.any(owner[a] != owner[b]):
             first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
             return first[inverse]
-    starts = np.flatnonzero(np.concatenate([[True], ~same]))
-    first = np.minimum.reduceat(order, starts)
-    out = np.empty(len(h), dtype=np.int64)
-    out[order] = first[np.cumsum(np.concatenate([[0], ~same]))]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.logical_not(same, out=new[1:])
+    out = np.empty(n, dtype=np.int64)
+    out[order] = order[new][np.cumsum(new) - 1]  # (a class's vertices in index order: its first leads)
     return out
 
 
@@ -343,8 +354,9 @@ def _face_normals(columns: tuple[F64, F64, F64], faces: I64) -> tuple[F64, F64]:
     for lo in range(0, len(faces), _BLOCK):
         hi = min(lo + _BLOCK, len(faces))
         a, b, c = faces[lo:hi, 0], faces[lo:hi, 1], faces[lo:hi, 2]
-        ax, ay, az = x[b] - x[a], y[b] - y[a], z[b] - z[a]
-        bx, by, bz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+        xa, ya, za = x[a], y[a], z[a]
+        ax, ay, az = x[b] - xa, y[b] - ya, z[b] - za
+        bx, by, bz = x[c] - xa, y[c] - ya, z[c] - za
         nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         size = np.sqrt(nx * nx + ny * ny + nz * nz)
         length[lo:hi] = size
@@ -393,47 +405,100 @@ def _convex(
     """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
     the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin running
     the other way (a closed, consistently wound two-manifold after welding; anything else counts as
-    concave and gets its hull built). ``columns``: the x, y and z of every vertex."""
-    welded = weld[faces]
-    head = welded.reshape(-1)
-    tail = np.roll(welded, -1, axis=1).reshape(-1)
-    far = np.roll(faces, 1, axis=1).reshape(-1)  # the corner across from each edge, in its own face
-    n = len(weld)
-    # one sort by the undirected edge: an edge and its twin land side by side
-    order, keys = stable_order(np.minimum(head, tail) * n + np.maximum(head, tail))
-    first, second = order[0::2], order[1::2]
-    paired = (
-        len(order) % 2 == 0
-        and bool(np.array_equal(keys[0::2], keys[1::2]))
-        and not bool(np.any(keys[2::2] == keys[1:-1:2]))
-        and bool(np.array_equal(head[first], tail[second]))
-    )
+    concave and gets its hull built). ``columns``: the x, y and z of every vertex; ``faces``: the
+    pieces' faces in piece order (``n_faces`` of each)."""
+    head = weld[faces].reshape(-1)
+    tail = _next_corner(head, 1)
+    far = _next_corner(faces.reshape(-1), 2)  # the corner across from each edge, in its own face
+    order, keys = _edge_order(head, tail, len(weld), 3 * n_faces)
+    # a pair is one edge each way (codes 0 and 2) or two collapsed ones (1 and 1): the codes of a
+    # pair of one edge sum to 2, and a sum of 2 with a larger second edge is impossible
+    paired = False
+    if len(order) % 2 == 0:
+        k0, k1 = keys[0::2], keys[1::2]
+        pair = k0 >> 2
+        pair <<= 3
+        pair += 2
+        paired = bool(np.array_equal(k0 + k1, pair)) and not bool(np.any(keys[2::2] >> 2 == keys[1:-1:2] >> 2))
     if not paired:
         return _convex_slow(columns, faces, head, tail, far, unit, vert_start, face_piece, len(n_faces))
-    twin = np.empty(len(order), dtype=np.int64)
-    twin[first], twin[second] = second, first
-    bad = _rises(columns, faces, far[twin], unit, vert_start, face_piece)
+    # each edge's twin is its neighbour in the sorted order: the far corner across it is the twin's
+    swapped = np.empty_like(order)
+    swapped[0::2], swapped[1::2] = order[1::2], order[0::2]
+    across = np.empty(len(order), dtype=np.int64)
+    across[order] = far[swapped]
+    bad = _rises(columns, faces, across.reshape(-1, 3).T, unit, vert_start, face_piece)
     return (n_faces > 0) & (np.bincount(face_piece, weights=bad, minlength=len(n_faces)) == 0)
+
+
+def _next_corner(corners: I64, step: int) -> I64:
+    """Of the faces' corners (3m,: face after face), each one's ``step``-th next within its face
+    (``np.roll(corners.reshape(-1, 3), -step, axis=1)`` flat), by shifted copies."""
+    out = np.empty_like(corners)
+    if step == 1:
+        out[:-1] = corners[1:]
+        out[2::3] = corners[0::3]
+    else:
+        out[1:] = corners[:-1]
+        out[0::3] = corners[2::3]
+    return out
+
+
+def _edge_order(head: I64, tail: I64, n: int, n_edges: I64) -> tuple[I64, I64]:
+    """The edges (``head`` to ``tail``, vertices below ``n``; ``n_edges`` of each piece, one piece's
+    after another's) sorted by (undirected edge, way): ``(order, key[order])`` with each edge's
+    key ``(min · n + max) · 4 + 1 + sign(head − tail)``. Each key is packed with its index (as in
+    ``geometry.stable_order``) and each piece's run sorted on its own: a piece's vertices follow
+    the previous piece's, so its keys do too and the runs sorted are the whole sorted; a run stays
+    in cache and the gathers by its order stay in the piece's rows."""
+    key = np.minimum(head, tail)
+    key *= n - 1
+    key += head
+    key += tail  # min · n + max
+    key <<= 2
+    way = np.subtract(head, tail)
+    np.sign(way, out=way)
+    key += way
+    key += 1
+    bits = max(len(key) - 1, 1).bit_length()
+    bounds = np.cumsum(n_edges).tolist()
+    if len(key) == 0 or (4 * n * n) << bits >= 2**63 or bounds[-1] != len(key):
+        order, ordered = stable_order(key, consume=True)
+        return order, np.asarray(ordered, dtype=np.int64)
+    key <<= bits
+    np.bitwise_or(key, np.arange(len(key), dtype=np.int64), out=key)
+    for lo, hi in zip([0, *bounds[:-1]], bounds, strict=True):
+        if hi - lo > 1:
+            key[lo:hi].sort()
+    order = key & ((1 << bits) - 1)
+    key >>= bits
+    return order, key
 
 
 def _rises(
     columns: tuple[F64, F64, F64], faces: I64, across: I64, unit: F64, vert_start: I64, face_piece: I64
 ) -> np.ndarray:
-    """Per face: whether one of the far corners ``across`` its edges (3 per face) lies above its
-    plane by more than 1e-9 × its piece's largest coordinate."""
+    """Per face: whether one of the far corners ``across`` its edges (3, m: slot by slot) lies above
+    its plane by more than 1e-9 × its piece's largest coordinate."""
     x, y, z = columns
     top = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
     size = np.maximum.reduceat(top, np.minimum(vert_start, max(len(x) - 1, 0)))
-    corners = across.reshape(-1, 3)
     out = np.empty(len(faces), dtype=bool)
     # in blocks that stay in cache: the arithmetic is memory-bound
     for lo in range(0, len(faces), _BLOCK):
         hi = min(lo + _BLOCK, len(faces))
-        ux, uy, uz = unit[lo:hi, 0, None], unit[lo:hi, 1, None], unit[lo:hi, 2, None]
-        a = faces[lo:hi, 0, None]
-        c = corners[lo:hi]
-        rise = ux * (x[c] - x[a]) + uy * (y[c] - y[a]) + uz * (z[c] - z[a])
-        out[lo:hi] = (rise > 1e-9 * size[face_piece[lo:hi]][:, None]).any(axis=1)
+        ux, uy, uz = unit[lo:hi, 0], unit[lo:hi, 1], unit[lo:hi, 2]
+        a = faces[lo:hi, 0]
+        xa, ya, za = x[a], y[a], z[a]
+        limit = 1e-9 * size[face_piece[lo:hi]]
+        above = out[lo:hi]
+        for j in range(3):
+            c = across[j, lo:hi]
+            rise = ux * (x[c] - xa) + uy * (y[c] - ya) + uz * (z[c] - za)
+            if j:
+                above |= rise > limit
+            else:
+                np.greater(rise, limit, out=above)
     return out
 
 
@@ -464,7 +529,9 @@ def _convex_slow(
     repeated[by_key[1:][same]] = True
     repeated[by_key[:-1][same]] = True
     paired = (keys[at] == want) & ~repeated & ~repeated[twin]
-    bad = ~paired.reshape(-1, 3).all(axis=1) | _rises(columns, faces, far[twin], unit, vert_start, face_piece)
+    bad = ~paired.reshape(-1, 3).all(axis=1) | _rises(
+        columns, faces, far[twin].reshape(-1, 3).T, unit, vert_start, face_piece
+    )
     return np.bincount(face_piece, weights=bad, minlength=n_pieces) == 0
 
 
