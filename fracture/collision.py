@@ -203,7 +203,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
     x, y, z = positions.T.copy()
     unit, length = _face_normals((x, y, z), faces)
-    cut = np.concatenate([p.face_material == INTERIOR for p in pieces])
+    cuts = [p.face_material == INTERIOR for p in pieces]
+    cut = np.concatenate(cuts)
     # the edge test only for the pieces that one of their crack planes does not already show concave
     maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece)
     if maybe.all():
@@ -216,15 +217,16 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     starts = np.minimum(vert_start, max(len(positions) - 1, 0))
     extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
     area = 0.5 * length
-    normals = np.concatenate([p.face_normal for p in pieces])
     which = np.flatnonzero(cut)
-    unit_cut, normals_cut, area_cut, piece_cut = unit[which], normals[which], area[which], face_piece[which]
+    normals_cut = np.concatenate([p.face_normal[c] for p, c in zip(pieces, cuts, strict=True)])
+    unit_cut, area_cut, piece_cut = unit[which], area[which], face_piece[which]
     pins = _pins(normals_cut, area_cut, piece_cut, len(pieces))
     # a piece's distinct positions: its vertices that are their own class's first
     first = weld == np.arange(len(weld))
     distinct = np.bincount(owner[first], minlength=len(pieces))
     shapes = []
-    degenerate = np.bincount(face_piece, weights=length <= 0, minlength=len(pieces)) > 0
+    degenerate = np.zeros(len(pieces), dtype=bool)
+    degenerate[face_piece[np.flatnonzero(length <= 0)]] = True
     small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     concave = np.flatnonzero(~convex).tolist()
     noisy = _noisy(unit_cut, normals_cut, area_cut, piece_cut, len(pieces))
@@ -626,6 +628,18 @@ def _times(a: F64, b: F64) -> F64:
     return np.hstack([a @ b[lo : lo + step].T for lo in range(0, len(b), step)])
 
 
+def _row_max(a: F64, b: F64) -> F64:
+    """``_times(a, b).max(axis=1)`` for ``len(a) < len(b)``: the same slices' products, each slice's
+    row maxima taken as it comes (the whole product is never stacked)."""
+    if len(a) >= len(b) or len(a) * len(b) <= _BLAS_SLICE * 9:
+        return np.asarray(_times(a, b).max(axis=1))
+    step = max(1, _BLAS_SLICE * 9 // max(len(a), 1))
+    out = (a @ b[:step].T).max(axis=1)
+    for lo in range(step, len(b), step):
+        np.maximum(out, (a @ b[lo : lo + step].T).max(axis=1), out=out)
+    return np.asarray(out)
+
+
 def _outside(points: F64, hull_positions: F64, hull_faces: I64) -> F64:
     """How far each point lies outside a convex hull given by its faces (≤ 0: inside)."""
     unit, _ = _facets(hull_positions, hull_faces)
@@ -713,7 +727,9 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
     keep = min(len(shape.pins), planes - min(4, planes))
     kept = shape.pins[:keep]
     if keep and len(unit):
-        on_pin = _times(unit, kept).max(axis=1) > 1.0 - 1e-9  # facets on a kept plane are that plane already
+        # facets on a kept plane are that plane already (few: the rows of the products over the bound)
+        on_pin = np.zeros(len(unit), dtype=bool)
+        on_pin[np.flatnonzero(_times(unit, kept) > 1.0 - 1e-9) // keep] = True
         unit, area = unit[~on_pin], area[~on_pin]
     extent = shape.extent if shape.extent is not None else _extent(points)
     return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
@@ -834,7 +850,7 @@ def _corners_many(
     owner = np.repeat(np.arange(count), sizes)
     start = np.cumsum(sizes) - sizes
     normal = np.concatenate(directions)
-    support = np.concatenate([_times(d, p).max(axis=1) for p, d in zip(points, directions, strict=True)])
+    support = np.concatenate([_row_max(d, p) for p, d in zip(points, directions, strict=True)])
     depth = support - np.einsum("ij,ij->i", normal, np.asarray(centres)[owner])
     bounded = np.minimum.reduceat(depth, start) > 0
     dual = normal / np.where(depth > 0, depth, 1.0)[:, None]
