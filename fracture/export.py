@@ -38,8 +38,10 @@ def _piece_parts(
     vert_start = np.cumsum(n_verts) - n_verts
     face_piece = np.repeat(np.arange(n), n_faces)
     vert_piece = np.repeat(np.arange(n), n_verts)
-    shifted = np.concatenate([p.positions for p in pieces]) - origins[vert_piece]
-    faces = np.concatenate([p.faces for p in pieces]) + vert_start[face_piece][:, None]
+    shifted = np.concatenate([p.positions for p in pieces]).astype(np.float64, copy=False)
+    shifted -= np.repeat(origins, n_verts, axis=0)
+    faces = np.concatenate([p.faces for p in pieces]).astype(np.int64, copy=False)
+    faces += np.repeat(vert_start, n_faces)[:, None]
     material = np.concatenate([p.face_material for p in pieces])
     outer = _exterior_parts(pieces, shifted, faces, material, face_piece, n_verts, vert_start, n_materials, surface)
     inner = _interior_parts(pieces, shifted, faces, material, face_piece, vert_piece, options, surface)
@@ -94,16 +96,17 @@ def _exterior_parts(
     total = int(vert_start[-1] + n_verts[-1]) * n_mats
     mark = np.zeros(total, dtype=bool)
     mark[slot] = True
-    before = np.zeros(total + 1, dtype=np.int64)  # used slots before each slot
-    np.cumsum(mark, out=before[1:])
+    upto = np.cumsum(mark)  # used slots up to each slot, itself included
     part_lo = vert_start[part_piece] * n_mats + part_rank * n_verts[part_piece]
-    first = before[part_lo]
-    part_verts = before[part_lo + n_verts[part_piece]] - first
+    part_hi = part_lo + n_verts[part_piece]
+    first = np.where(part_lo > 0, upto[part_lo - 1], 0)  # used slots before each part's
+    part_verts = upto[part_hi - 1] - first
     used = np.flatnonzero(mark)
     # a slot's vertex: its offset in its part's run of slots, from the piece's first vertex
     vertex = used - np.repeat(part_lo - vert_start[part_piece], part_verts) if n_mats > 1 else used
     # a corner's index in its part: the used slots before it, less those before its part
-    local = before[slot + 1] - np.repeat(first + 1, part_faces)[:, None]
+    local = upto[slot]
+    local -= np.repeat(first + 1, part_faces)[:, None]
     normals = _unit(np.concatenate([p.normals for p in pieces])[vertex])
     uvs = np.concatenate([p.uvs for p in pieces])[vertex] if surface.has_uvs else None
     colors = np.concatenate([p.colors for p in pieces])[vertex] if surface.has_colors else None
@@ -116,8 +119,11 @@ def _exterior_parts(
 
 def _ranks(values: I64) -> tuple[I64, I64]:
     """``np.unique(values, return_inverse=True)`` of a few small integers (material indices), by a
-    table instead of a sort: the distinct values, ascending, and each value's place among them."""
-    lo = int(values.min())
+    table instead of a sort: the distinct values, ascending, and each value's place among them
+    (all 0 where all are one value, with no table)."""
+    lo, hi = int(values.min()), int(values.max())
+    if lo == hi:
+        return np.array([lo], dtype=values.dtype), np.zeros(len(values), dtype=np.int64)
     present = np.bincount(values - lo) > 0
     return np.flatnonzero(present) + lo, (np.cumsum(present) - 1)[values - lo]
 
@@ -201,6 +207,13 @@ def _corner_leaders(spot: I64, normal: F64) -> I64:
     return leader
 
 
+def _corner_classes(spot: I64, normal: F64) -> tuple[I64, I64]:
+    """(first, class): ``_corner_leaders`` as the first corner of each class (ascending) and each
+    corner's class."""
+    first, corner_class = np.unique(_corner_leaders(spot, normal), return_inverse=True)
+    return first, corner_class.reshape(-1)
+
+
 def _unit(n: F64) -> F64:
     # the rows' lengths as np.linalg.norm takes them, column by column (the same floats, faster)
     length = np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])[:, None]
@@ -243,6 +256,7 @@ def build_outputs(
         if not embed and i < len(surface.images) and surface.images[i].data:
             files[f"pieces/{texture_names[i]}"] = surface.images[i].data
     mode = options.output.physics
+    shared: dict[tuple[int, ...], str] = {}  # the materials' JSON, by the materials a GLB uses
     scene_nodes: list[NodeSpec] = []
     origins = np.array([info.centroid for info in infos], dtype=np.float64).reshape(-1, 3)
     bodies: list[Body | None] = list(_bodies(infos, origins))
@@ -257,7 +271,7 @@ def build_outputs(
             extras={"piece": info.id, "volume": info.volume, "mass": info.mass, **_level_extras(info)},
         )
         own = NodeSpec(name=node.name, parts=parts, extras=node.extras)
-        builder = GlbBuilder(materials, surface.images, embed_images=embed, image_uris=texture_names)
+        builder = GlbBuilder(materials, surface.images, embed_images=embed, image_uris=texture_names, shared=shared)
         files[f"pieces/piece_{info.id:04d}.glb"] = write_glb(builder, [own], [body], mode, scene_name=node.name)
         scene_nodes.append(node)
     if options.output.scene:

@@ -229,9 +229,13 @@ class GlbBuilder:
         *,
         embed_images: bool,
         image_uris: list[str] | None = None,
+        shared: dict[tuple[int, ...], str] | None = None,
     ) -> None:
         self.doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": GENERATOR}}
-        self.bin = bytearray()
+        # the binary chunk as the blobs it is made of (views into arrays encoded for every GLB,
+        # padding): copied once, into the GLB's bytes
+        self._blobs: list[Blob] = []
+        self._size = 0
         # accessors and buffer views as JSON text (json.dumps' bytes): a piece has a dozen of each
         self.accessors: list[str] = []
         self.views: list[str] = []
@@ -242,15 +246,21 @@ class GlbBuilder:
         self.meshes: list[dict[str, Any]] = []
         self.nodes: list[dict[str, Any]] = []
         self._drawn: list[dict[str, Any]] = []  # primitives, their "material" still the full list's
+        # ``shared``: the materials' JSON text by the materials used, for GLBs of one export (the
+        # same ``materials`` and ``images``) that write no texture: the pieces' GLBs repeat it
+        self._shared = shared
 
     def _view(self, data: Blob, target: int | None) -> int:
-        pad = -len(self.bin) % 4
+        offset = self._size
+        pad = -offset % 4
         if pad:
-            self.bin.extend(bytes(pad))
-        offset = len(self.bin)
-        self.bin.extend(data)
+            self._blobs.append(bytes(pad))
+            offset += pad
+        size = data.nbytes if isinstance(data, memoryview) else len(data)
+        self._blobs.append(data)
+        self._size = offset + size
         aim = f',"target":{target}' if target is not None else ""
-        self.views.append(f'{{"buffer":0,"byteLength":{len(self.bin) - offset},"byteOffset":{offset}{aim}}}')
+        self.views.append(f'{{"buffer":0,"byteLength":{size},"byteOffset":{offset}{aim}}}')
         return len(self.views) - 1
 
     def _accessor(self, view: int, component: int, count: int, kind: str, bounds: str = "") -> int:
@@ -322,19 +332,32 @@ class GlbBuilder:
             self.doc["extensions"] = extensions
         if extensions_used:
             self.doc["extensionsUsed"] = sorted(extensions_used)
-        self._write_materials()
-        self.bin.extend(bytes(-len(self.bin) % 4))
-        if self.bin:
-            self.doc["buffers"] = [{"byteLength": len(self.bin)}]
-        # the document as json.dumps(sort_keys) writes it, the accessors and views already text
+        # materials, then the document as json.dumps(sort_keys) writes it (embedded images add views)
+        shared = self._shared.get(tuple(used)) if self._shared is not None else None
+        if shared is None:
+            self._write_materials()
+            if self._shared is not None and not any(k in self.doc for k in ("images", "textures", "samplers")):
+                shared = json.dumps(self.doc.pop("materials"), sort_keys=True, separators=SEPARATORS)
+                self._shared[tuple(used)] = shared
+        # the accessors and views already text
         text = {"accessors": "[" + ",".join(self.accessors) + "]", "bufferViews": "[" + ",".join(self.views) + "]"}
+        if shared is not None:
+            text["materials"] = shared
+        pad = -self._size % 4
+        if pad:
+            self._blobs.append(bytes(pad))
+            self._size += pad
+        size = self._size
+        if size:
+            self.doc["buffers"] = [{"byteLength": size}]
         members = _members({**self.doc, **text}, text)
         payload = ("{" + ",".join(members) + "}").encode("utf-8")
         payload += b" " * ((4 - len(payload) % 4) % 4)
-        total = 12 + 8 + len(payload) + (8 + len(self.bin) if self.bin else 0)
+        total = 12 + 8 + len(payload) + (8 + size if size else 0)
         chunks: list[Blob] = [struct.pack("<4sIIII", b"glTF", 2, total, len(payload), 0x4E4F534A), payload]
-        if self.bin:
-            chunks += [struct.pack("<II", len(self.bin), 0x004E4942), self.bin]
+        if size:
+            chunks.append(struct.pack("<II", size, 0x004E4942))
+            chunks += self._blobs
         return b"".join(chunks)  # one copy of the binary chunk, however large
 
     def _write_materials(self) -> None:
