@@ -42,7 +42,7 @@ import numpy.typing as npt
 from . import kernel
 from .band import vertex_cells
 from .cells import Cell
-from .geometry import connected_labels, edge_key, edge_runs, exact_classes, ragged_arange, stable_order
+from .geometry import connected_labels, edge_key, exact_classes, ragged_arange, stable_order
 from .interior import tangent_frame
 from .model import F64, I64, INTERIOR, Piece, Surface
 
@@ -116,7 +116,7 @@ def clip_cells(
     polys = _clip(positions, welded, pair_tri, pair_cell, planes)
     ext = _exterior(surface, positions, welded, polys, whole, corner[:, 0])
     caps, failed = _caps(ext, planes, cells, inside)
-    return _assemble(surface, cells, planes, ext, caps, failed)
+    return _assemble(surface, cells, planes, ext, caps, failed, label)
 
 
 #: candidate (triangle, cell) pairs box-tested at once
@@ -305,13 +305,17 @@ def _clip_round(positions: F64, welded: I64, polys: _Polygons, rows: I64, plane:
 class _Exterior:
     """The exterior triangles of every cell: whole ones and fans of the clipped polygons.
 
-    cell (t,), props (vertices (u, NPROP)), faces (t, 3) into props, material (t,);
+    cell (t,), faces (t, 3) into the vertices (the original ones, then the new points), material
+    (t,); ``orig_positions`` (n, 3) the original vertices' welded positions, ``new_props`` (u,
+    NPROP) the new points' properties (the original vertices' are the surface's, looked up where
+    needed rather than copied into one table);
     cap edges: per plane edge of a polygon, reversed (from its end to its start), with the plane
     (global id), its ends as positions, and at each end the label of the polygon edge beyond it.
     """
 
     cell: I64
-    props: F64
+    orig_positions: F64
+    new_props: F64
     faces: I64
     material: I64
     cap_plane: I64
@@ -327,8 +331,8 @@ def _exterior(
     surface: Surface, positions: F64, welded: I64, polys: _Polygons, whole: Bools, whole_cell: I64
 ) -> _Exterior:
     s = surface
-    props_of = np.hstack([positions[s.weld], s.normals, s.uvs, s.colors])  # per original vertex
-    n_orig = len(props_of)
+    orig_positions = positions[s.weld]  # per original vertex
+    n_orig = len(orig_positions)
     # whole triangles keep their vertices
     w = np.flatnonzero(whole)
     q, v = polys.corner.shape
@@ -355,8 +359,7 @@ def _exterior(
     # properties of the new points: barycentric in their triangle (positions exact as computed)
     new_q = np.concatenate([qe[first], qi])
     new_i = np.concatenate([ie[first], ii])
-    new_props = _interpolate(props_of, tri_faces[new_q], polys.coords[new_q, new_i])
-    props = np.vstack([props_of, new_props])
+    new_props = _interpolate(s, orig_positions, tri_faces[new_q], polys.coords[new_q, new_i])
     # fans of the polygons
     fan_n = np.maximum(polys.count - 2, 0)
     fq = np.repeat(np.arange(q), fan_n)
@@ -373,7 +376,8 @@ def _exterior(
     met[cell] = True
     return _Exterior(
         cell=cell,
-        props=props,
+        orig_positions=orig_positions,
+        new_props=new_props,
         faces=faces,
         material=material,
         cap_plane=polys.label[qp, ip] - PLANE,
@@ -386,11 +390,17 @@ def _exterior(
     )
 
 
-def _interpolate(props: F64, corners: I64, points: F64) -> F64:
+def _orig_props(s: Surface, orig_positions: F64, ids: I64) -> F64:
+    """The properties (k, NPROP) of original vertices ``ids``: welded position, normal, UV, colour."""
+    return np.hstack([orig_positions[ids], s.normals[ids], s.uvs[ids], s.colors[ids]])
+
+
+def _interpolate(s: Surface, orig_positions: F64, corners: I64, points: F64) -> F64:
     """Properties at ``points`` (k, 3) inside triangles of original vertices ``corners`` (k, 3)."""
     if len(points) == 0:
-        return np.zeros((0, props.shape[1]))
-    a, b, c = (props[corners[:, i], :3] for i in range(3))
+        return np.zeros((0, kernel.NPROP))
+    props = [_orig_props(s, orig_positions, corners[:, i]) for i in range(3)]
+    a, b, c = (orig_positions[corners[:, i]] for i in range(3))
     e1, e2, ep = b - a, c - a, points - a
     d11 = np.einsum("ij,ij->i", e1, e1)
     d12 = np.einsum("ij,ij->i", e1, e2)
@@ -402,7 +412,7 @@ def _interpolate(props: F64, corners: I64, points: F64) -> F64:
     wb = (d22 * dp1 - d12 * dp2) / safe
     wc = (d11 * dp2 - d12 * dp1) / safe
     wa = 1.0 - wb - wc
-    out = wa[:, None] * props[corners[:, 0]] + wb[:, None] * props[corners[:, 1]] + wc[:, None] * props[corners[:, 2]]
+    out = wa[:, None] * props[0] + wb[:, None] * props[1] + wc[:, None] * props[2]
     out[:, :3] = points
     n = out[:, 3:6]
     length = np.linalg.norm(n, axis=1, keepdims=True)
@@ -876,73 +886,71 @@ def _triangulate_loops(
 
 
 def _assemble(
-    surface: Surface, cells: list[Cell], planes: _Planes, ext: _Exterior, caps: _Caps, failed: set[int]
+    surface: Surface,
+    cells: list[Cell],
+    planes: _Planes,
+    ext: _Exterior,
+    caps: _Caps,
+    failed: set[int],
+    label: I64,
 ) -> Clipped:
     """Pieces from the exterior triangles and the caps of the cells that passed: islands by shared
-    edges, each checked closed and consistently wound; a cell that fails goes to the kernel."""
-    n_ext = len(ext.props)
+    edges, each checked closed and consistently wound; a cell that fails goes to the kernel.
+    ``label``: ``vertex_cells``' cell of each original vertex, or -1."""
+    s = surface
+    n_orig = len(s.weld)
+    n_ext = n_orig + len(ext.new_props)
     n_cap = len(caps.tris)
-    props = np.vstack([ext.props, np.hstack([caps.tris.reshape(-1, 3), np.zeros((3 * n_cap, kernel.NPROP - 3))])])
     faces = np.vstack([ext.faces, n_ext + np.arange(3 * n_cap).reshape(-1, 3)])
     cell = np.concatenate([ext.cell, caps.cell])
     material = np.concatenate([ext.material, np.full(n_cap, INTERIOR, dtype=np.int64)])
     cap_plane = np.concatenate([np.full(len(ext.faces), -1, dtype=np.int64), caps.plane])
-    keep = ~np.isin(cell, sorted(failed))
-    faces, cell, material, cap_plane = faces[keep], cell[keep], material[keep], cap_plane[keep]
-    welded = _weld(surface, props, faces, cell, int(np.count_nonzero(keep[: ext.n_whole])))
-    # a cut through a vertex leaves fans with two corners at one point: no area, dropped
-    ok = (welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 2] != welded[:, 0])
-    faces, cell, material, cap_plane, welded = faces[ok], cell[ok], material[ok], cap_plane[ok], welded[ok]
-    # closed and consistently wound: every edge once in each direction, within its cell
+    n_whole = ext.n_whole
+    if failed:
+        keep = ~np.isin(cell, sorted(failed))
+        faces, cell, material, cap_plane = faces[keep], cell[keep], material[keep], cap_plane[keep]
+        n_whole = int(np.count_nonzero(keep[:n_whole]))
+    # every vertex's attributes, one table each: the original vertices, the new points, the caps'
+    cap_points = caps.tris.reshape(-1, 3)
+    pos = np.concatenate([ext.orig_positions, ext.new_props[:, :3], cap_points])
+    # the coordinates as columns too: gathers of single values are far cheaper than of rows
+    columns = (np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1]), np.ascontiguousarray(pos[:, 2]))
+    welded = _weld(s, columns, faces, cell, n_whole, label)
+    # a cut through a vertex leaves fans with two corners at one point: no area, dropped (whole
+    # triangles have three distinct corners: they are whole only so)
+    band = welded[n_whole:]
+    ok = (band[:, 0] != band[:, 1]) & (band[:, 1] != band[:, 2]) & (band[:, 2] != band[:, 0])
+    if not ok.all():
+        ok = np.concatenate([np.ones(n_whole, dtype=bool), ok])
+        faces, cell, material, cap_plane, welded = faces[ok], cell[ok], material[ok], cap_plane[ok], welded[ok]
     m = len(faces)
-    start = welded.reshape(-1)
-    end = welded[:, [1, 2, 0]].reshape(-1)
-    n_ids = int(welded.max()) + 1 if m else 1
-    order, run, first = edge_runs(edge_key(start, end, n_ids))
-    count = np.diff(np.append(first, len(order)))
-    forward = (start < end).astype(np.int64)[order]
-    fwd = np.add.reduceat(forward, first) if len(first) else np.zeros(0, np.int64)
-    bad_run = (count != 2) | (fwd != 1)
-    face_of = np.repeat(np.arange(m), 3)[order]
-    bad_cells = set(np.unique(cell[face_of[bad_run[run]]]).tolist())
-    # islands: faces joined across their shared edges
-    two = first[count == 2]
-    island = connected_labels(m, face_of[two], face_of[two + 1])
+    if m == 0:
+        return Clipped([], [cells[k] for k in sorted(failed)])
+    bad_cells, island = _closed_islands(welded, cell)
     # pieces: (cell, island) groups, cell order, then by island's first face
-    key = cell * m + island
-    by_key, keys_sorted = stable_order(key)
+    by_key, keys_sorted = stable_order(cell * m + island)
     cuts = np.flatnonzero(np.diff(keys_sorted)) + 1
-    n_groups = len(cuts) + 1 if m else 0
-    face_start = np.r_[0, cuts, m].tolist() if m else [0]
-    x, y, z = props[:, 0], props[:, 1], props[:, 2]
-    fa, fb, fc = faces[:, 0], faces[:, 1], faces[:, 2]
-    det = x[fa] * (y[fb] * z[fc] - z[fb] * y[fc]) + y[fa] * (z[fb] * x[fc] - x[fb] * z[fc])
-    det += z[fa] * (x[fb] * y[fc] - y[fb] * x[fc])
-    # each group's vertices, numbered in order of their original index (one sort for all groups)
-    group_of = np.empty(m, dtype=np.int64)
-    group_of[by_key] = np.repeat(np.arange(n_groups), np.diff(face_start))
-    corner_group = np.repeat(group_of, 3)
-    n_props = len(props)
-    uniq, local_all = np.unique(corner_group * n_props + faces.reshape(-1), return_inverse=True)
-    u_group = uniq // n_props
-    vert_start = np.searchsorted(u_group, np.arange(n_groups + 1))
-    local_all = (local_all.reshape(-1) - vert_start[corner_group]).reshape(-1, 3)
-    volumes = (np.add.reduceat(det[by_key], np.r_[0, cuts]) / 6.0).tolist() if m else []
+    n_groups = len(cuts) + 1
+    face_start = np.r_[0, cuts, m].tolist()
+    piece_corners = np.take(faces, by_key, axis=0)
+    volumes = (np.add.reduceat(_det(columns, piece_corners), np.r_[0, cuts]) / 6.0).tolist()
+    vertices, vert_start, piece_faces = _number_vertices(piece_corners, np.diff(face_start), n_ext + 3 * n_cap)
     # every group's arrays made at once, in group order (vertices by group, faces by ``by_key``):
     # a piece is a run of rows of each, a slice rather than a gather
-    vertex_props = props[uniq - u_group * n_props]
-    positions = np.ascontiguousarray(vertex_props[:, :3])
-    normals = np.ascontiguousarray(vertex_props[:, 3:6])
-    uvs = np.ascontiguousarray(vertex_props[:, 6:8])
-    colors = np.ascontiguousarray(vertex_props[:, 8:12])
+    positions = np.take(pos, vertices, axis=0)
+    zeros = np.zeros((3 * n_cap, 3))
+    new = ext.new_props
+    normals = np.take(np.concatenate([s.normals, new[:, 3:6], zeros]), vertices, axis=0)
+    uvs = np.take(np.concatenate([s.uvs, new[:, 6:8], zeros[:, :2]]), vertices, axis=0)
+    colors = np.take(np.concatenate([s.colors, new[:, 8:12], np.zeros((3 * n_cap, 4))]), vertices, axis=0)
     plane = cap_plane[by_key]
-    is_cap = plane >= 0
-    safe = np.maximum(plane, 0)
-    piece_faces = local_all[by_key]
+    cap_at = np.flatnonzero(plane >= 0)
     piece_material = material[by_key]
-    neighbour = np.where(is_cap, planes.neighbours[safe], -3)
-    normal = np.where(is_cap[:, None], planes.normals[safe], 0.0)
-    group_cell = cell[by_key[face_start[:-1]]].tolist() if m else []
+    neighbour = np.full(m, -3, dtype=np.int64)
+    neighbour[cap_at] = planes.neighbours[plane[cap_at]]
+    normal = np.zeros((m, 3))
+    normal[cap_at] = planes.normals[plane[cap_at]]
+    group_cell = cell[by_key[face_start[:-1]]].tolist()
     vert_bounds = vert_start.tolist()
     pieces: list[Piece] = []
     for gi in range(n_groups):
@@ -974,30 +982,155 @@ def _assemble(
     return Clipped(pieces, [cells[k] for k in sorted(failed)])
 
 
-def _weld(surface: Surface, props: F64, faces: I64, cell: I64, n_whole: int) -> I64:
-    """Per corner, an id equal for corners of one cell at bit-equal positions.
+def _closed_islands(welded: I64, cell: I64) -> tuple[set[int], I64]:
+    """The cells whose faces are not closed and consistently wound (every edge once in each
+    direction), and each face's island: the least face joined to it across shared edges.
+
+    ``welded`` ids tell a cell's corners apart and are never shared between cells (``_weld``), so
+    an edge is its two ids: one sort of (edge, direction) keys finds each edge's uses."""
+    m = len(welded)
+    start = welded.reshape(-1)
+    end = welded[:, [1, 2, 0]].reshape(-1)
+    n_ids = int(welded.max()) + 1
+    key = edge_key(start, end, n_ids) * 2 + (start > end)
+    order, ks = stable_order(key, consume=True)
+    # runs of one edge (the key less its direction bit)
+    edge = ks >> 1
+    new_run = np.empty(len(ks), dtype=bool)
+    new_run[0] = True
+    np.not_equal(edge[1:], edge[:-1], out=new_run[1:])
+    first = np.flatnonzero(new_run)
+    count = np.diff(np.append(first, len(ks)))
+    two = first[count == 2]
+    # a run of two is closed and wound one way when its uses run opposite ways
+    one_way = two[ks[two] == ks[two + 1]]
+    bad_first = np.concatenate([first[count != 2], one_way])
+    bad_n = np.concatenate([count[count != 2], np.full(len(one_way), 2)])
+    bad_uses = order[np.repeat(bad_first, bad_n) + ragged_arange(bad_n)]
+    bad_cells = set(np.unique(cell[bad_uses // 3]).tolist())
+    # islands: faces joined across their shared edges (half edge 3 f + k is of face f)
+    island = connected_labels(m, order[two] // 3, order[two + 1] // 3)
+    return bad_cells, island
+
+
+def _det(columns: tuple[F64, F64, F64], corners: I64) -> F64:
+    """Per triangle (ids into the coordinate ``columns``), six times its signed volume against the
+    origin."""
+    x, y, z = columns
+    fa, fb, fc = corners[:, 0], corners[:, 1], corners[:, 2]
+    det = x[fa] * (y[fb] * z[fc] - z[fb] * y[fc]) + y[fa] * (z[fb] * x[fc] - x[fb] * z[fc])
+    det += z[fa] * (x[fb] * y[fc] - y[fb] * x[fc])
+    return det
+
+
+def _number_vertices(corners: I64, group_n: I64, n_ids: int) -> tuple[I64, I64, I64]:
+    """Each group's vertices, numbered in order of their id: (the ids, group by group; where each
+    group's start; the corners as the group's own numbers). ``corners`` (t, 3), below ``n_ids``,
+    are the faces of the groups in turn, ``group_n`` faces each.
+
+    Most ids are used by one group only: then a mark per id, and a sort of the distinct ids by
+    group, do it; the one sort of all corners (group, id) is left for the rest."""
+    n_groups = len(group_n)
+    flat = corners.reshape(-1)
+    corner_group = np.repeat(np.arange(n_groups), 3 * group_n)
+    group_of = np.full(n_ids, -1, dtype=np.int64)
+    group_of[flat] = corner_group
+    if np.array_equal(group_of[flat], corner_group):
+        used = np.flatnonzero(group_of >= 0)
+        by_group, used_group = stable_order(group_of[used])
+        vertices = used[by_group]
+        vert_start = np.searchsorted(used_group, np.arange(n_groups + 1))
+        local = np.empty(n_ids, dtype=np.int64)
+        local[vertices] = np.arange(len(vertices)) - vert_start[used_group]
+        return vertices, vert_start, local[corners]
+    uniq, place = np.unique(corner_group * n_ids + flat, return_inverse=True)
+    u_group = uniq // n_ids
+    vert_start = np.searchsorted(u_group, np.arange(n_groups + 1))
+    local = (place.reshape(-1) - vert_start[corner_group]).reshape(-1, 3)
+    return uniq - u_group * n_ids, vert_start, local
+
+
+_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
+
+
+def _bits(column: npt.NDArray[np.generic]) -> npt.NDArray[np.uint64]:
+    """The 64 bits of each value (floats with -0.0 made 0.0)."""
+    if column.dtype.kind == "f":
+        return np.add(column, 0.0, dtype=np.float64).view(np.uint64)
+    return np.ascontiguousarray(column, dtype=np.int64).view(np.uint64)
+
+
+def _exact_classes(columns: list[npt.NDArray[np.generic]]) -> tuple[I64, I64]:
+    """(first, inverse): the first row of each class of bit-equal rows and each row's class, the
+    rows given as columns of 8-byte values (float64, int64; at most four; -0.0 and 0.0 are one
+    value). ``geometry.exact_classes`` without making the rows: a hash of the columns sorted,
+    equal hashes checked a column at a time (gathers of rows cost several times more); classes
+    are numbered in hash order."""
+    n = len(columns[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    bits = [_bits(c) for c in columns]
+    h = bits[0] * np.uint64(_HASH[0])
+    for c in range(1, len(bits)):
+        h ^= bits[c] * np.uint64(_HASH[c]) + (h >> np.uint64(29 + c))
+    order = np.argsort(h)
+    hs = h[order]
+    new = np.empty(n, dtype=bool)
+    new[:1] = True
+    np.not_equal(hs[1:], hs[:-1], out=new[1:])
+    again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
+    if len(again):
+        a, b = order[again], order[again + 1]
+        if any(np.any(col[a] != col[b]) for col in bits):  # a collision (never seen): sort the rows
+            rows = np.ascontiguousarray(np.stack(bits, axis=1)).view(np.dtype((np.void, 8 * len(bits))))
+            _, first, inverse = np.unique(rows.reshape(-1), return_index=True, return_inverse=True)
+            return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
+    starts = np.flatnonzero(new)
+    first = np.minimum.reduceat(order, starts)
+    inverse = np.empty(n, dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return first.astype(np.int64), inverse
+
+
+def _weld(surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_whole: int, label: I64) -> I64:
+    """Per corner, an id equal for corners of one cell at bit-equal positions, and never shared
+    between cells.
 
     Original vertices are welded already (``surface.weld``: equal positions, equal ids); the
     new points (on edges, inside triangles, of caps) are matched by their exact bits among
     themselves and with the corners of the clipped polygons (a cut through a vertex, a cap
     corner on a polygon's corner). The whole triangles (the first ``n_whole`` faces) lie strictly
-    inside their cells, away from every new point.
+    inside their cells, away from every new point, and their corners are of their cell only
+    (``label``). An original vertex that two cells use (it can only be a corner of the band) is
+    told apart by its cell, all ids then renumbered.
     """
     n_orig = len(surface.weld)
-    corner = faces.reshape(-1)
-    corner_cell = np.repeat(cell, 3)
-    ids = np.where(corner < n_orig, surface.weld[np.minimum(corner, n_orig - 1)], -1)
-    new = np.flatnonzero(corner >= n_orig)
+    band = faces[n_whole:].reshape(-1)
+    band_cell = np.repeat(cell[n_whole:], 3)
+    band_ids = surface.weld[np.minimum(band, n_orig - 1)]
+    near = np.flatnonzero(band < n_orig)
+    new = np.flatnonzero(band >= n_orig)
     if len(new):
-        near = np.flatnonzero(corner[3 * n_whole :] < n_orig) + 3 * n_whole
         both = np.concatenate([near, new])
-        rows = np.column_stack([corner_cell[both].astype(np.float64), props[corner[both], :3]])
-        first, inverse = exact_classes(rows)
+        at = band[both]
+        first, inverse = _exact_classes([band_cell[both], *(c[at] for c in pos)])
         has_orig = np.zeros(len(first), dtype=bool)
         has_orig[inverse[: len(near)]] = True
         orig_of_class = np.full(len(first), -1, dtype=np.int64)
-        orig_of_class[inverse[: len(near)]] = ids[near]
+        orig_of_class[inverse[: len(near)]] = band_ids[near]
         fresh = n_orig + np.arange(len(first))
         of_new = inverse[len(near) :]
-        ids[new] = np.where(has_orig[of_new], orig_of_class[of_new], fresh[of_new])
-    return (corner_cell * (n_orig + len(corner) + 1) + ids).reshape(-1, 3)
+        band_ids[new] = np.where(has_orig[of_new], orig_of_class[of_new], fresh[of_new])
+    ids = np.empty_like(faces)
+    ids[:n_whole] = surface.weld[faces[:n_whole]]
+    ids[n_whole:] = band_ids.reshape(-1, 3)
+    # an original vertex of the band used by another cell than its label's, or by two cells
+    orig = band_ids < n_orig
+    used, used_cell = band_ids[orig], band_cell[orig]
+    owner = label.copy()
+    free = owner[used] < 0
+    owner[used[free]] = used_cell[free]
+    if np.array_equal(owner[used], used_cell):
+        return ids
+    n_ids = int(ids.max()) + 1
+    return np.unique(np.repeat(cell, 3) * n_ids + ids.reshape(-1), return_inverse=True)[1].reshape(-1, 3)
