@@ -85,7 +85,8 @@ def stable_order(key: npt.NDArray[np.integer], *, consume: bool = False) -> tupl
     distinct and any sort gives the stable order: numpy's SIMD quicksort then does it (a million
     edge keys: 13 ms, against 100 ms for its stable argsort), and shifts and masks unpack it (an
     int64 division costs more than the sort's share per key). Keys too wide to pack fall back to
-    the stable argsort. ``consume``: an int64 ``key`` the caller no longer needs is packed and
+    the stable argsort, and so do keys nearly in order (a sixty-fourth or fewer of them below the key
+    before). ``consume``: an int64 ``key`` the caller no longer needs is packed and
     sorted in place (each 8 MB array less is some 2,000 page faults fewer).
     """
     n = len(key)
@@ -94,7 +95,9 @@ def stable_order(key: npt.NDArray[np.integer], *, consume: bool = False) -> tupl
         return order, key[order]
     lo, hi = int(key.min()), int(key.max())
     bits = max(n - 1, 1).bit_length()
-    if (hi - lo + 1) << bits >= 2**63:
+    # keys too wide to pack, or nearly in order already (few descents: numpy's stable sort, a
+    # timsort, merges the few runs faster than the packed keys are made and sorted)
+    if (hi - lo + 1) << bits >= 2**63 or 64 * int(np.count_nonzero(key[1:] < key[:-1])) <= n:
         order = np.argsort(key, kind="stable")
         return order, key[order]
     packed = key if consume and key.dtype == np.int64 else key.astype(np.int64)
@@ -265,6 +268,10 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     one value). A 64-bit hash of each row sorted by numpy's SIMD quicksort, several times faster
     than sorting the rows as bytes; equal hashes of different rows (possible, never seen) fall
     back to that sort. Classes are numbered in hash order, not first-appearance order.
+
+    The hashes are sorted with each row's index in their low bits (a sort of one uint64 array,
+    three times faster than an argsort of the hashes): where rows that differ share the rest of
+    their hash (at a million rows, one call in thirty or so), the whole hashes are argsorted.
     """
     if len(rows) == 0:  # (0, k) cannot be viewed and reshaped to (0, -1)
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -276,16 +283,37 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     h = bits[:, 0] * np.uint64(_HASH_MULTIPLIERS[0])
     for c in range(1, k):
         h ^= bits[:, c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))
+    width = max(n - 1, 1).bit_length()
+    shift = np.uint64(width)
+    packed = h >> shift
+    packed <<= shift
+    packed |= np.arange(n, dtype=np.uint64)
+    packed.sort()
+    order = (packed & np.uint64((1 << width) - 1)).view(np.int64)
+    packed >>= shift  # the hashes less their low bits, in order
+    found = _sorted_classes(bits, order, packed)
+    if found is not None:
+        return found
     order = np.argsort(h)
-    hs = h[order]
+    found = _sorted_classes(bits, order, h[order])
+    if found is not None:
+        return found
+    as_bytes = bits.view(np.dtype((np.void, 8 * k))).reshape(-1)
+    _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
+    return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
+
+
+def _sorted_classes(bits: npt.NDArray[np.uint64], order: I64, hs: npt.NDArray[np.uint64]) -> tuple[I64, I64] | None:
+    """``exact_classes`` from the rows' order by hash (``hs``: the hashes in that order), or None
+    where two rows that differ share a hash."""
+    n = len(order)
     new = np.empty(n, dtype=bool)
     new[:1] = True
     np.not_equal(hs[1:], hs[:-1], out=new[1:])
     again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
-    if len(again) and np.any(bits[order[again]] != bits[order[again + 1]]):
-        as_bytes = bits.view(np.dtype((np.void, 8 * k))).reshape(-1)
-        _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
-        return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
+    # (np.take: a fancy index of the rows gathers them several times slower)
+    if len(again) and np.any(np.take(bits, order[again], axis=0) != np.take(bits, order[again + 1], axis=0)):
+        return None
     starts = np.flatnonzero(new)
     first = np.minimum.reduceat(order, starts)
     inverse = np.empty(n, dtype=np.int64)
@@ -298,15 +326,20 @@ def connected_labels(n: int, a: I64, b: I64) -> I64:
 
     Hooking roots onto the least root across every edge, then pointer jumping to the roots, until
     no edge joins two components: a few rounds of whole-array steps (scipy's sparse
-    ``connected_components`` spends about a millisecond just building its matrix).
+    ``connected_components`` spends about a millisecond just building its matrix). An edge whose
+    ends share a root keeps them together, so each round looks only at the edges still apart
+    (the jumps stay whole-array: in node order they read memory in order, and beat jumping only
+    the nodes that move).
     """
     parent = np.arange(n, dtype=np.int64)
     while True:
         pa, pb = parent[a], parent[b]
-        apart = pa != pb
-        if not apart.any():
+        apart = np.flatnonzero(pa != pb)
+        if not len(apart):
             return parent
-        np.minimum.at(parent, np.maximum(pa, pb)[apart], np.minimum(pa, pb)[apart])
+        if len(apart) < len(a):
+            a, b, pa, pb = a[apart], b[apart], pa[apart], pb[apart]
+        np.minimum.at(parent, np.maximum(pa, pb), np.minimum(pa, pb))
         while True:
             up = parent[parent]
             if np.array_equal(up, parent):
