@@ -173,13 +173,22 @@ def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     reach = np.sqrt(np.maximum(np.maximum(square[0], square[1]), square[2]))
     bound = np.full(len(c.area), np.inf)
     np.minimum.at(bound, c.face_pair, to_centre)
-    maybe = np.flatnonzero(to_centre - reach <= bound[c.face_pair] + 1e-9 * extent)
+    tolerance = TOL.on_plane * extent
+    # most contacts hold their centroid in the face whose centre is nearest it: those keep their
+    # centroid (its nearest face point is within the tolerance, and so the nearest of all), and
+    # only the others are measured on every face that can hold it. (Half the tolerance: a float
+    # of the one-face measure cannot decide otherwise than the measure of every face would.)
+    nearest = np.flatnonzero(to_centre == bound[c.face_pair])
+    gap = np.linalg.norm(_closest_on_triangles(point[nearest], c.face_triangles[nearest]) - point[nearest], axis=1)
+    settled = np.zeros(len(c.area), dtype=bool)
+    settled[c.face_pair[nearest[gap <= 0.5 * tolerance]]] = True
+    maybe = np.flatnonzero((to_centre - reach <= bound[c.face_pair] + 1e-9 * extent) & ~settled[c.face_pair])
     pair = c.face_pair[maybe]
     near = _closest_on_triangles(point[maybe], c.face_triangles[maybe])
     dist = np.linalg.norm(near - point[maybe], axis=1)
     order = np.lexsort((dist, pair))
-    first = order[np.concatenate([[True], pair[order][1:] != pair[order][:-1]])]
-    off = dist[first] > TOL.on_plane * extent
+    first = order[np.concatenate([[True], pair[order][1:] != pair[order][:-1]])] if len(order) else order
+    off = dist[first] > tolerance
     centroid[pair[first[off]]] = near[first[off]]
     return _BondTable(c.lo, c.hi, c.area, normal, centroid)
 
@@ -197,25 +206,29 @@ def attach_bonds(
     for the manifest."""
     table = _bond_table(pieces, extent)
     lo, hi, area, normal, centroid = table.lists()
-    back = (-table.normal).tolist()
     # both sides of every bond: row k < p is lo's view, p + k hi's (its normal reversed)
     n = len(lo)
     owner = np.concatenate([table.lo, table.hi])
-    by_piece = np.lexsort((np.concatenate([table.hi, table.lo]), owner)).tolist()
+    by_piece = np.lexsort((np.concatenate([table.hi, table.lo]), owner))
     start = np.searchsorted(owner[by_piece], np.arange(len(infos) + 1)).tolist() if n else [0] * (len(infos) + 1)
+    # every row's fields, in piece order: the other piece, its bond, the world centroid
+    rows = by_piece.tolist()
+    bond_of = (by_piece % n if n else by_piece).tolist()
+    other_of = np.concatenate([table.hi, table.lo])[by_piece].tolist()
+    normals = normal + (-table.normal).tolist()  # by row
+    points = [(c[0], c[1], c[2]) for c in centroid]
     at = [world(c) for c in centroid]
+    entries = [
+        (other, Bond(area[j], (nrm[0], nrm[1], nrm[2]), points[j]))
+        for other, j, nrm in zip(other_of, bond_of, [normals[r] for r in rows], strict=True)
+    ]
+    neighbours = [
+        {"id": other, "area": area[j], "normal": normals[r], "centroid": list(at[j])}
+        for other, j, r in zip(other_of, bond_of, rows, strict=True)
+    ]
     for k, info in enumerate(infos):
-        rows = by_piece[start[k] : start[k + 1]]
-        entries = []
-        neighbours = []
-        for r in rows:
-            j = r if r < n else r - n
-            other, nrm = (hi[j], normal[j]) if r < n else (lo[j], back[j])
-            c = centroid[j]
-            entries.append((other, Bond(area[j], (nrm[0], nrm[1], nrm[2]), (c[0], c[1], c[2]))))
-            neighbours.append({"id": other, "area": area[j], "normal": nrm, "centroid": list(at[j])})
-        info.bonds = entries
-        info.neighbours = neighbours
+        info.bonds = entries[start[k] : start[k + 1]]
+        info.neighbours = neighbours[start[k] : start[k + 1]]
 
 
 @dataclass
@@ -292,9 +305,14 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     for k in np.flatnonzero(per_cell[cell] > 1).tolist():
         by_cell.setdefault(int(cell[k]), []).append(k)
     local = chosen - face_start[owner]
+    groups = set(g_key.tolist())  # ``has`` of one (piece, cell) at a time
+    cells = cell.tolist()
+    many_a: list[int] = []  # their pairs, in the loop's order (after the single islands')
+    many_b: list[int] = []
+    many_area: list[float] = []
     for g in np.flatnonzero(~single).tolist():
         a, j = int(g_piece[g]), int(g_cell[g])
-        candidates = [b for b in by_cell.get(j, []) if has(np.array([b]), cell[a : a + 1])[0]]
+        candidates = [b for b in by_cell.get(j, []) if b * n_cells + cells[a] in groups]
         if not candidates:
             continue
         members = order[bounds[g] : bounds[g + 1]]
@@ -302,9 +320,9 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
         face_area = areas[members]
         if len(candidates) == 1:
             partner[members] = candidates[0]
-            pair_a.append(np.array([a]))
-            pair_b.append(np.array([candidates[0]]))
-            pair_area.append(np.array([face_area.sum()]))
+            many_a.append(a)
+            many_b.append(candidates[0])
+            many_area.append(face_area.sum())
             continue
         p = pieces[a]
         centroids = p.positions[p.faces[sel]].mean(axis=1)
@@ -319,9 +337,12 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
         for b in candidates:
             area = float(face_area[found == b].sum())
             if area > 0:
-                pair_a.append(np.array([a]))
-                pair_b.append(np.array([b]))
-                pair_area.append(np.array([area]))
+                many_a.append(a)
+                many_b.append(b)
+                many_area.append(area)
+    pair_a.append(np.array(many_a, dtype=np.int64))
+    pair_b.append(np.array(many_b, dtype=np.int64))
+    pair_area.append(np.array(many_area, dtype=np.float64))
     ma = np.concatenate(pair_a).astype(np.int64)
     mb = np.concatenate(pair_b).astype(np.int64)
     marea = np.concatenate(pair_area).astype(np.float64)
