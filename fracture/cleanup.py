@@ -9,7 +9,7 @@ from .band import no_band
 from .cells import Cell, cell_solid
 from .cut import kernel_solid, read_piece
 from .errors import EngineError
-from .geometry import components, cross
+from .geometry import bounds, components, cross
 from .interior import tangent_frame
 from .metadata import contact_graph
 from .model import F64, I64, INTERIOR, Piece, Solid
@@ -302,29 +302,35 @@ def collapse_slivers(pieces: list[Piece]) -> int:
     closed. Here such edges are collapsed first (their ends moved onto one of them) and the
     faces that collapse with them dropped, while the rest stays closed and consistently
     wound; otherwise the piece is left as it was. Pieces without short edges (nearly all)
-    cost one vectorised pass over all pieces.
+    cost one vectorised pass over their faces each.
     """
-    if not pieces:
-        return 0
-    counts = np.array([len(p.faces) for p in pieces])
-    n_verts = np.array([len(p.positions) for p in pieces])
-    vert_start = np.concatenate([[0], np.cumsum(n_verts)[:-1]])
-    positions = np.concatenate([p.positions for p in pieces])
-    faces = np.concatenate([p.faces + s for p, s in zip(pieces, vert_start, strict=True)])
-    extent = (np.maximum.reduceat(positions, vert_start) - np.minimum.reduceat(positions, vert_start)).max(axis=1)
-    x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers than positions[faces]
-    a, b, c = faces.T
-
-    def length2(i: I64, j: I64) -> F64:
-        return np.asarray((x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 + (z[i] - z[j]) ** 2)
-
-    shortest = np.minimum(np.minimum(length2(a, b), length2(b, c)), length2(c, a))
-    limit = (SLIVER_EDGE * extent) ** 2
-    owner = np.repeat(np.arange(len(pieces)), counts)
     dropped = 0
-    for k in np.unique(owner[shortest < limit[owner]]):
-        dropped += _collapse_short_edges(pieces[int(k)], SLIVER_EDGE * float(extent[k]))
+    for piece in pieces:
+        radius = SLIVER_EDGE * _extent(piece.positions)
+        if _has_short_edge(piece.positions, piece.faces, radius * radius):
+            dropped += _collapse_short_edges(piece, radius)
     return dropped
+
+
+def _extent(positions: F64) -> float:
+    """The largest side of the box of (n, 3) ``positions``."""
+    lo, hi = bounds(positions)
+    return float((hi - lo).max())
+
+
+def _has_short_edge(positions: F64, faces: I64, limit: float) -> bool:
+    """Whether an edge of ``faces`` is shorter than sqrt(``limit``): its squared length
+    dx² + dy² + dz², summed in that order, below ``limit``. One piece at a time: its corners
+    gathered once, as (axis, corner, face) rows, and the temporaries small enough to stay in
+    cache."""
+    corner = np.take(np.ascontiguousarray(positions.T), np.ascontiguousarray(faces.T), axis=1)
+    d = np.empty_like(corner)  # edges a - b, b - c, c - a
+    np.subtract(corner[:, :2], corner[:, 1:], out=d[:, :2])
+    np.subtract(corner[:, 2], corner[:, 0], out=d[:, 2])
+    d *= d
+    length2 = d[0] + d[1]
+    length2 += d[2]
+    return bool((length2 < limit).any())
 
 
 def _length2(d: F64) -> F64:
@@ -341,7 +347,7 @@ def _collapse_short_edges(piece: Piece, radius: float) -> int:
     for _ in range(8):  # a collapse moves corners: an edge next to it may become short
         e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         e = e[e[:, 0] != e[:, 1]]
-        short = e[_length2(upos[e[:, 0]] - upos[e[:, 1]]) < radius * radius]
+        short = e[_length2(np.take(upos, e[:, 0], axis=0) - np.take(upos, e[:, 1], axis=0)) < radius * radius]
         if len(short) == 0:
             break
         _, comp = components(len(upos), short[:, 0], short[:, 1])
