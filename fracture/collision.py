@@ -197,9 +197,12 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     face_start = np.cumsum(n_faces) - n_faces
     positions = np.concatenate([p.positions for p in pieces])
     face_piece = np.repeat(np.arange(len(pieces)), n_faces)
-    faces = np.concatenate([p.faces + s for p, s in zip(pieces, vert_start.tolist(), strict=True)])
+    faces = np.empty((int(n_faces.sum()), 3), dtype=np.int64)
+    for p, lo, f0 in zip(pieces, vert_start.tolist(), face_start.tolist(), strict=True):
+        np.add(p.faces, lo, out=faces[f0 : f0 + len(p.faces)])
     owner = np.repeat(np.arange(len(pieces)), n_verts)
     weld = weld_by_piece(positions, owner)
+    welded = weld[faces]  # every face on its welded vertices
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
     x, y, z = positions.T.copy()
     unit, length = _face_normals((x, y, z), faces)
@@ -208,11 +211,19 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     # the edge test only for the pieces that one of their crack planes does not already show concave
     maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece)
     if maybe.all():
-        convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece)
+        convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece, welded=welded)
     else:
         mine = maybe[face_piece]
         convex = _convex(
-            (x, y, z), faces[mine], weld, unit[mine], vert_start, n_verts, n_faces * maybe, face_piece[mine]
+            (x, y, z),
+            faces[mine],
+            weld,
+            unit[mine],
+            vert_start,
+            n_verts,
+            n_faces * maybe,
+            face_piece[mine],
+            welded=welded[mine],
         )
     starts = np.minimum(vert_start, max(len(positions) - 1, 0))
     extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
@@ -227,7 +238,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     shapes = []
     degenerate = np.zeros(len(pieces), dtype=bool)
     degenerate[face_piece[np.flatnonzero(length <= 0)]] = True
-    small = _own_hulls(positions, faces, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
+    small = _own_hulls(positions, welded, weld, convex & (distinct <= _MOST_VERTICES), face_piece, vert_start)
     concave = np.flatnonzero(~convex).tolist()
     noisy = _noisy(unit_cut, normals_cut, area_cut, piece_cut, len(pieces))
     # a noisy piece's distinct positions only (a quarter of its vertices are copies, along its seams):
@@ -247,9 +258,8 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     )
     for k, piece in enumerate(pieces):
         if convex[k]:
-            lo, hi = vert_start[k], vert_start[k] + n_verts[k]
-            welded = (weld[lo:hi] - lo)[piece.faces]
             f0, f1 = face_start[k], face_start[k] + n_faces[k]
+            own_welded = welded[f0:f1] - vert_start[k]
             if degenerate[k]:
                 ok = length[f0:f1] > 0
                 facets = (unit[f0:f1][ok], area[f0:f1][ok])
@@ -258,7 +268,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
             own = small.get(k)
             exact = Hull(own[0], own[1], piece.volume) if own is not None else None
             shape = PieceShape(
-                piece.positions, pins[k], 1.0, facets, int(distinct[k]), exact, welded, piece.volume, extents[k]
+                piece.positions, pins[k], 1.0, facets, int(distinct[k]), exact, own_welded, piece.volume, extents[k]
             )
         else:
             exact, facets = hulls[k]
@@ -282,15 +292,15 @@ _MOST_VERTICES = 255
 
 
 def _own_hulls(
-    positions: F64, faces: I64, weld: I64, chosen: np.ndarray, face_piece: I64, vert_start: I64
+    positions: F64, welded: I64, weld: I64, chosen: np.ndarray, face_piece: I64, vert_start: I64
 ) -> dict[int, tuple[F64, I64]]:
     """The ``chosen`` (convex) pieces' own surfaces as their hulls, all at once: their welded
-    vertices in index order and their faces on them, those that collapsed left out (what
-    ``PieceShape.hull`` makes of one piece)."""
+    vertices in index order and their faces on them (``welded``: every face on its welded
+    vertices), those that collapsed left out (what ``PieceShape.hull`` makes of one piece)."""
     if not chosen.any():
         return {}
     mine = np.flatnonzero(chosen[face_piece])
-    w = weld[faces[mine]]
+    w = welded[mine]
     keep = (w[:, 0] != w[:, 1]) & (w[:, 1] != w[:, 2]) & (w[:, 2] != w[:, 0])
     w, owner = w[keep], face_piece[mine][keep]
     used = np.zeros(len(weld) + 1, dtype=bool)
@@ -403,13 +413,15 @@ def _convex(
     n_verts: I64,
     n_faces: I64,
     face_piece: I64,
+    *,
+    welded: I64 | None = None,
 ) -> np.ndarray:
     """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
     the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin running
     the other way (a closed, consistently wound two-manifold after welding; anything else counts as
     concave and gets its hull built). ``columns``: the x, y and z of every vertex; ``faces``: the
-    pieces' faces in piece order (``n_faces`` of each)."""
-    head = weld[faces].reshape(-1)
+    pieces' faces in piece order (``n_faces`` of each); ``welded``: ``weld[faces]`` where known."""
+    head = (weld[faces] if welded is None else welded).reshape(-1)
     tail = _next_corner(head, 1)
     far = _next_corner(faces.reshape(-1), 2)  # the corner across from each edge, in its own face
     order, keys = _edge_order(head, tail, len(weld), 3 * n_faces)
@@ -730,7 +742,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
         # facets on a kept plane are that plane already (few: the rows of the products over the bound)
         on_pin = np.zeros(len(unit), dtype=bool)
         on_pin[np.flatnonzero(_times(unit, kept) > 1.0 - 1e-9) // keep] = True
-        unit, area = unit[~on_pin], area[~on_pin]
+        unit, area = np.compress(~on_pin, unit, axis=0), np.compress(~on_pin, area)
     extent = shape.extent if shape.extent is not None else _extent(points)
     return _Plan(points, kept, unit, area, planes - keep, max_vertices, points.mean(axis=0), extent)
 
@@ -789,7 +801,8 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
         far = np.argmax(score, axis=1)
         # nothing left uncovered (fewer distinct normals than directions): repeat the first
         centres[:, s] = np.where((score[rows, far] > 0)[:, None], unit[rows, far], centres[:, 0])
-        np.maximum(nearest, _along(unit, centres[:, s]), out=nearest)
+        if s < k - 1:  # (after the last direction no score is needed)
+            np.maximum(nearest, _along(unit, centres[:, s]), out=nearest)
     return [centres[j, : counts[j]] for j in range(p)]
 
 
