@@ -26,6 +26,8 @@ SEPARATORS = (",", ":")
 
 #: bytes-like: a view into an array encoded for many primitives at once, or bytes
 Blob = bytes | bytearray | memoryview
+#: the zeros that pad the binary chunk to 4 bytes, by their count
+_PADS = (b"", b"\0", b"\0\0", b"\0\0\0")
 
 
 @dataclass
@@ -254,38 +256,45 @@ class GlbBuilder:
         offset = self._size
         pad = -offset % 4
         if pad:
-            self._blobs.append(bytes(pad))
+            self._blobs.append(_PADS[pad])
             offset += pad
         size = data.nbytes if isinstance(data, memoryview) else len(data)
         self._blobs.append(data)
         self._size = offset + size
-        aim = f',"target":{target}' if target is not None else ""
-        self.views.append(f'{{"buffer":0,"byteLength":{size},"byteOffset":{offset}{aim}}}')
-        return len(self.views) - 1
+        views = self.views
+        if target is None:
+            views.append(f'{{"buffer":0,"byteLength":{size},"byteOffset":{offset}}}')
+        else:
+            views.append(f'{{"buffer":0,"byteLength":{size},"byteOffset":{offset},"target":{target}}}')
+        return len(views) - 1
 
     def _accessor(self, view: int, component: int, count: int, kind: str, bounds: str = "") -> int:
-        extra = f",{bounds}" if bounds else ""
-        self.accessors.append(
-            f'{{"bufferView":{view},"componentType":{component},"count":{count}{extra},"type":"{kind}"}}'
-        )
-        return len(self.accessors) - 1
+        accessors = self.accessors
+        if bounds:
+            accessors.append(
+                f'{{"bufferView":{view},"componentType":{component},"count":{count},{bounds},"type":"{kind}"}}'
+            )
+        else:
+            accessors.append(f'{{"bufferView":{view},"componentType":{component},"count":{count},"type":"{kind}"}}')
+        return len(accessors) - 1
 
     def mesh(self, name: str, parts: Sequence[PartData]) -> int | None:
         """A drawn mesh of one primitive per part (parts without faces left out); None if none is left."""
         prims = []
+        view, accessor = self._view, self._accessor
         for part in parts:
             if part.index_count == 0:
                 continue
             n = part.count
             attrs = {
-                "POSITION": self._accessor(self._view(part.positions, 34962), 5126, n, "VEC3", part.bounds),
-                "NORMAL": self._accessor(self._view(part.normals, 34962), 5126, n, "VEC3"),
+                "POSITION": accessor(view(part.positions, 34962), 5126, n, "VEC3", part.bounds),
+                "NORMAL": accessor(view(part.normals, 34962), 5126, n, "VEC3"),
             }
             if part.uvs is not None:
-                attrs["TEXCOORD_0"] = self._accessor(self._view(part.uvs, 34962), 5126, n, "VEC2")
+                attrs["TEXCOORD_0"] = accessor(view(part.uvs, 34962), 5126, n, "VEC2")
             if part.colors is not None:
-                attrs["COLOR_0"] = self._accessor(self._view(part.colors, 34962), 5126, n, "VEC4")
-            index = self._accessor(self._view(part.indices, 34963), part.index_type, part.index_count, "SCALAR")
+                attrs["COLOR_0"] = accessor(view(part.colors, 34962), 5126, n, "VEC4")
+            index = accessor(view(part.indices, 34963), part.index_type, part.index_count, "SCALAR")
             prims.append({"attributes": attrs, "indices": index, "material": part.material, "mode": 4})
         if not prims:
             return None
@@ -345,7 +354,7 @@ class GlbBuilder:
             text["materials"] = shared
         pad = -self._size % 4
         if pad:
-            self._blobs.append(bytes(pad))
+            self._blobs.append(_PADS[pad])
             self._size += pad
         size = self._size
         if size:
