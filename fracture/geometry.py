@@ -147,7 +147,8 @@ _BLOCK = 1 << 14
 
 def _mass_terms(pts: F64, tri: npt.NDArray[np.int64], terms: F64, areas: F64) -> None:
     """Eberly's per-triangle integrals (10 of them) and areas, written into ``terms`` and ``areas``."""
-    v0, v1, v2 = pts[:, tri[:, 0]], pts[:, tri[:, 1]], pts[:, tri[:, 2]]
+    # np.take: a fancy column index gathers several times slower
+    v0, v1, v2 = (np.take(pts, tri[:, k], axis=1) for k in range(3))
     e1, e2 = v1 - v0, v2 - v0
     d = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]])
     areas[:] = 0.5 * np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])

@@ -257,7 +257,7 @@ def vertex_normals(positions: F64, welded_faces: I64, weld: I64) -> F64:
     fine = length > 0
     for k, a in enumerate(acc):
         np.divide(a, length, out=unit[:, k], where=fine)
-    return unit[weld]
+    return np.take(unit, weld, axis=0)  # (a fancy row index gathers several times slower)
 
 
 def topology(positions: F64, welded_faces: I64) -> Topology:
