@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cells import Cell
-from .geometry import components, edge_key, edge_runs, stable_order
+from .geometry import components, edge_key, edge_runs, ragged_arange, stable_order
 from .model import F64, I64, Surface
 
 #: a patch is worth replacing only when it saves the kernel this many triangles
@@ -183,8 +183,12 @@ def vertex_cells(positions: F64, used: I64, cells: list[Cell], margin: float) ->
         sel = used[order[cuts[k] : cuts[k + 1]]]
         if len(sel) == 0:
             continue
-        depth = (positions[sel] @ cell.normals.T - cell.offsets + cell.displacement).max(axis=1)
-        label[sel[depth < -margin]] = k
+        # the distances plane by plane (rows of the transpose): the same values as the (vertex,
+        # plane) array's, without an inner loop as short as the cell's planes
+        depth = np.ascontiguousarray((np.take(positions, sel, axis=0) @ cell.normals.T).T)
+        depth -= cell.offsets[:, None]
+        depth += cell.displacement[:, None]
+        label[sel[depth.max(axis=0) < -margin]] = k
     return label
 
 
@@ -201,13 +205,15 @@ def nearest_site(points: F64, sites: F64) -> I64:
     costs about 0.4 s."""
     if len(sites) <= _NEAREST_BRUTE_MAX:
         return _nearest_of(points, sites, np.arange(len(sites)))
-    lo = np.minimum(sites.min(axis=0), points.min(axis=0))
-    span = np.maximum(np.maximum(sites.max(axis=0), points.max(axis=0)) - lo, 1e-300)
+    # bounds and bins a column at a time (the same values; numpy's loops over rows of three cost
+    # several times more)
+    lo = np.minimum(_column_min(sites), _column_min(points))
+    span = np.maximum(np.maximum(_column_max(sites), _column_max(points)) - lo, 1e-300)
     per_axis = max(1, int(round((len(sites) / 4.0) ** (1 / 3))))  # about four sites a bin
 
     def bins(p: F64) -> I64:
-        b = np.clip(((p - lo) / span * per_axis).astype(np.int64), 0, per_axis - 1)
-        return np.asarray((b[:, 0] * per_axis + b[:, 1]) * per_axis + b[:, 2], dtype=np.int64)
+        b = [np.clip(((p[:, k] - lo[k]) / span[k] * per_axis).astype(np.int64), 0, per_axis - 1) for k in range(3)]
+        return np.asarray((b[0] * per_axis + b[1]) * per_axis + b[2], dtype=np.int64)
 
     site_order, site_sorted = stable_order(bins(sites))
     site_start = np.searchsorted(site_sorted, np.arange(per_axis**3 + 1))
@@ -231,9 +237,82 @@ def nearest_site(points: F64, sites: F64) -> I64:
             ids = np.concatenate(near) if near else np.zeros(0, np.int64)
             if len(ids):
                 break
+        # a bin at a time: its arrays stay in the cache
         mine = point_order[point_start[b] : point_start[b + 1]]
-        out[mine] = _nearest_of(points[mine], sites[ids], ids)
+        out[mine] = _nearest_pruned(np.take(points, mine, axis=0), sites[ids], ids)
     return out
+
+
+#: ``_nearest_pruned`` splits its points into boxes of about this many
+_PRUNE_BOX_POINTS = 32
+#: relative slack on the bounds (far above the rounding of a squared distance)
+_PRUNE_SLACK = 1e-9
+
+
+def _nearest_pruned(points: F64, sites: F64, ids: I64) -> I64:
+    """``_nearest_of(points, sites, ids)``, the same ids, measured to fewer sites: the points are
+    split into small boxes, and a site is measured for a box's points only where its distance from
+    the box is within the least farthest distance of any site from the box (with a slack far above
+    the rounding of a distance). Every site at the least distance from a point is measured for it,
+    in the sites' order, so the first least is the same site ``_nearest_of`` finds."""
+    n = len(points)
+    if n < 2 * _PRUNE_BOX_POINTS or len(sites) < 4:
+        return _nearest_of(points, sites, ids)
+    cols = [np.ascontiguousarray(points[:, k]) for k in range(3)]
+    lo = _column_min(points)
+    span = np.maximum(_column_max(points) - lo, 1e-300)
+    per = max(1, min(8, int(round((n / _PRUNE_BOX_POINTS) ** (1 / 3)))))
+    b = np.zeros(n, dtype=np.int64)
+    for k in range(3):
+        b = b * per + np.clip(((cols[k] - lo[k]) / span[k] * per).astype(np.int64), 0, per - 1)
+    order, box_sorted = stable_order(b)
+    starts = np.flatnonzero(np.r_[True, box_sorted[1:] != box_sorted[:-1]])
+    px, py, pz = (c[order] for c in cols)
+    # per box and site: the least and the greatest squared distance from the box
+    gap2 = np.zeros((len(starts), len(sites)))
+    far2 = np.zeros((len(starts), len(sites)))
+    for k, c in enumerate((px, py, pz)):
+        blo, bhi = np.minimum.reduceat(c, starts)[:, None], np.maximum.reduceat(c, starts)[:, None]
+        s = sites[:, k][None, :]
+        gap2 += np.maximum(np.maximum(blo - s, s - bhi), 0.0) ** 2
+        far2 += np.maximum(np.abs(blo - s), np.abs(bhi - s)) ** 2
+    reach = far2.min(axis=1) * (1 + _PRUNE_SLACK) + 1e-300  # (+: squares that underflow)
+    keep = gap2 * (1 - _PRUNE_SLACK) <= reach[:, None]
+    kept_n = keep.sum(axis=1)
+    kept_site = np.nonzero(keep)[1]  # box by box, in site order
+    kept_start = np.cumsum(kept_n) - kept_n
+    # a box that keeps one site: that is its points' nearest
+    box_n = np.diff(np.r_[starts, n])
+    point_n = np.repeat(kept_n, box_n)
+    out = np.empty(n, dtype=np.int64)
+    alone = point_n == 1
+    out[order[alone]] = ids[kept_site[np.repeat(kept_start, box_n)[alone]]]
+    rest = np.flatnonzero(~alone)
+    if len(rest) == 0:
+        return out
+    # every other point against its box's sites, as ``_nearest_of`` measures them
+    point_n = point_n[rest]
+    pair_point = np.repeat(rest, point_n)
+    rest_start = np.repeat(kept_start, np.where(kept_n == 1, 0, box_n))  # each other point's box's first
+    site = kept_site[np.repeat(rest_start, point_n) + ragged_arange(point_n)]
+    sx, sy, sz = (np.ascontiguousarray(sites[:, k]) for k in range(3))
+    d = (px[pair_point] - sx[site]) ** 2 + (py[pair_point] - sy[site]) ** 2
+    d += (pz[pair_point] - sz[site]) ** 2
+    first_pair = np.cumsum(point_n) - point_n
+    least = np.repeat(np.minimum.reduceat(d, first_pair), point_n)
+    first = np.minimum.reduceat(np.where(d == least, np.arange(len(d)), len(d)), first_pair)
+    if np.any(first == len(d)):  # a distance that is not a number: measure every site
+        return _nearest_of(points, sites, ids)
+    out[order[rest]] = ids[site[first]]
+    return out
+
+
+def _column_min(points: F64) -> F64:
+    return np.array([points[:, k].min() for k in range(points.shape[1])])
+
+
+def _column_max(points: F64) -> F64:
+    return np.array([points[:, k].max() for k in range(points.shape[1])])
 
 
 def _nearest_of(points: F64, sites: F64, ids: I64) -> I64:
