@@ -209,9 +209,12 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
     cuts = [p.face_material == INTERIOR for p in pieces]
     cut = np.concatenate(cuts)
     # the edge test only for the pieces that one of their crack planes does not already show concave
-    maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece)
+    size = _largest((x, y, z), vert_start)
+    maybe = _maybe_convex((x, y, z), faces, unit, cut, n_verts, face_start, face_piece, size=size)
     if maybe.all():
-        convex = _convex((x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece, welded=welded)
+        convex = _convex(
+            (x, y, z), faces, weld, unit, vert_start, n_verts, n_faces, face_piece, welded=welded, size=size
+        )
     else:
         mine = maybe[face_piece]
         convex = _convex(
@@ -224,6 +227,7 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
             n_faces * maybe,
             face_piece[mine],
             welded=welded[mine],
+            size=size,
         )
     starts = np.minimum(vert_start, max(len(positions) - 1, 0))
     extents = (np.maximum.reduceat(positions, starts) - np.minimum.reduceat(positions, starts)).max(axis=1).tolist()
@@ -385,10 +389,13 @@ def _maybe_convex(
     n_verts: I64,
     face_start: I64,
     face_piece: I64,
+    *,
+    size: F64 | None = None,
 ) -> np.ndarray:
     """Which pieces may be convex: no vertex lies above the plane of the piece's first cut face
     (a noisy crack's bumps rise above it), beyond ``_rises``' tolerance. A necessary condition,
-    for a fraction of the edge test's cost."""
+    for a fraction of the edge test's cost. ``size``: each piece's largest coordinate
+    (``_largest``), where known."""
     x, y, z = columns
     n_pieces = len(n_verts)
     cuts = np.flatnonzero(cut)
@@ -397,11 +404,28 @@ def _maybe_convex(
     u = unit[face]
     a = faces[face, 0]
     offset = u[:, 0] * x[a] + u[:, 1] * y[a] + u[:, 2] * z[a]
-    rise = np.repeat(u[:, 0], n_verts) * x + np.repeat(u[:, 1], n_verts) * y + np.repeat(u[:, 2], n_verts) * z
-    corner = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
     starts = np.cumsum(n_verts) - n_verts
-    above = np.maximum.reduceat(rise, starts) - offset
-    return np.asarray(above <= 1e-9 * np.maximum.reduceat(corner, starts))
+    if size is None:
+        size = _largest(columns, starts)
+    if n_verts.all():
+        # piece by piece: its plane's products with its own columns (the same floats as with the
+        # normals repeated per vertex), each in cache, no whole-mesh temporaries
+        highest = np.empty(n_pieces)
+        bounds = zip(starts.tolist(), (starts + n_verts).tolist(), u.tolist(), strict=True)
+        for k, (lo, hi, (ux, uy, uz)) in enumerate(bounds):
+            highest[k] = (ux * x[lo:hi] + uy * y[lo:hi] + uz * z[lo:hi]).max()
+    else:
+        rise = np.repeat(u[:, 0], n_verts) * x + np.repeat(u[:, 1], n_verts) * y + np.repeat(u[:, 2], n_verts) * z
+        highest = np.maximum.reduceat(rise, starts)
+    above = highest - offset
+    return np.asarray(above <= 1e-9 * size)
+
+
+def _largest(columns: tuple[F64, F64, F64], starts: I64) -> F64:
+    """Each piece's largest coordinate (by magnitude), its vertices from ``starts`` on."""
+    x, y, z = columns
+    corner = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
+    return np.asarray(np.maximum.reduceat(corner, np.minimum(starts, max(len(x) - 1, 0))))
 
 
 def _convex(
@@ -415,12 +439,14 @@ def _convex(
     face_piece: I64,
     *,
     welded: I64 | None = None,
+    size: F64 | None = None,
 ) -> np.ndarray:
     """Which pieces are convex: across every edge, the neighbour face's far corner lies on or below
     the face's plane (``unit``: the faces' unit normals), and every edge has exactly one twin running
     the other way (a closed, consistently wound two-manifold after welding; anything else counts as
     concave and gets its hull built). ``columns``: the x, y and z of every vertex; ``faces``: the
-    pieces' faces in piece order (``n_faces`` of each); ``welded``: ``weld[faces]`` where known."""
+    pieces' faces in piece order (``n_faces`` of each); ``welded``: ``weld[faces]`` and ``size``:
+    ``_largest``, where known."""
     head = (weld[faces] if welded is None else welded).reshape(-1)
     tail = _next_corner(head, 1)
     far = _next_corner(faces.reshape(-1), 2)  # the corner across from each edge, in its own face
@@ -441,7 +467,7 @@ def _convex(
     swapped[0::2], swapped[1::2] = order[1::2], order[0::2]
     across = np.empty(len(order), dtype=np.int64)
     across[order] = far[swapped]
-    bad = _rises(columns, faces, across.reshape(-1, 3).T, unit, vert_start, face_piece)
+    bad = _rises(columns, faces, across.reshape(-1, 3).T, unit, vert_start, face_piece, size)
     return (n_faces > 0) & (np.bincount(face_piece, weights=bad, minlength=len(n_faces)) == 0)
 
 
@@ -490,13 +516,19 @@ def _edge_order(head: I64, tail: I64, n: int, n_edges: I64) -> tuple[I64, I64]:
 
 
 def _rises(
-    columns: tuple[F64, F64, F64], faces: I64, across: I64, unit: F64, vert_start: I64, face_piece: I64
+    columns: tuple[F64, F64, F64],
+    faces: I64,
+    across: I64,
+    unit: F64,
+    vert_start: I64,
+    face_piece: I64,
+    size: F64 | None = None,
 ) -> np.ndarray:
     """Per face: whether one of the far corners ``across`` its edges (3, m: slot by slot) lies above
-    its plane by more than 1e-9 × its piece's largest coordinate."""
+    its plane by more than 1e-9 × its piece's largest coordinate (``size``, ``_largest``)."""
     x, y, z = columns
-    top = np.maximum(np.maximum(np.abs(x), np.abs(y)), np.abs(z))
-    size = np.maximum.reduceat(top, np.minimum(vert_start, max(len(x) - 1, 0)))
+    if size is None:
+        size = _largest(columns, vert_start)
     out = np.empty(len(faces), dtype=bool)
     # in blocks that stay in cache: the arithmetic is memory-bound
     for lo in range(0, len(faces), _BLOCK):
@@ -652,11 +684,13 @@ def _row_max(a: F64, b: F64) -> F64:
     return np.asarray(out)
 
 
-def _outside(points: F64, hull_positions: F64, hull_faces: I64) -> F64:
-    """How far each point lies outside a convex hull given by its faces (≤ 0: inside)."""
+def _outside(points: F64, hull_positions: F64, hull_faces: I64, *, farthest: bool = False) -> F64:
+    """How far each point lies outside a convex hull given by its faces (≤ 0: inside); only the
+    farthest, (1,), for ``farthest`` (one maximum over the whole product, not one per short row)."""
     unit, _ = _facets(hull_positions, hull_faces)
     offset = np.einsum("ij,ij->i", unit, hull_positions[hull_faces[_nondegenerate(hull_positions, hull_faces), 0]])
-    return (_times(points, unit) - offset).max(axis=1)
+    height = _times(points, unit) - offset
+    return np.asarray(height.max(keepdims=True)[0] if farthest else height.max(axis=1))
 
 
 def reduce_hull(points: F64, pins: F64, max_vertices: int) -> Hull:
@@ -727,7 +761,7 @@ def _plan(shape: PieceShape, max_vertices: int) -> Hull | _Plan:
         exact = shape.hull()
         extent = shape.extent if shape.extent is not None else _extent(points)
         # the kernel's hull as the collider itself: it must hold every point
-        if _outside(points, exact.positions, exact.faces).max() > _FOLD * extent:
+        if _outside(points, exact.positions, exact.faces, farthest=True).max() > _FOLD * extent:
             pushed = _pushed_hull(points, extent, None)
             exact = pushed if pushed is not None else _qhull(points)
         if len(exact.positions) <= max_vertices:
@@ -814,8 +848,9 @@ def _along(unit: F64, direction: F64) -> F64:
     if unit.shape[1] <= step:
         return np.asarray(np.matmul(unit, column)[..., 0])
     out = np.empty(unit.shape[:2])
+    into = out[:, :, None]  # each slice's products written in place (the same products)
     for lo in range(0, unit.shape[1], step):
-        out[:, lo : lo + step] = np.matmul(unit[:, lo : lo + step], column)[..., 0]
+        np.matmul(unit[:, lo : lo + step], column, out=into[:, lo : lo + step])
     return out
 
 
