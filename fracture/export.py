@@ -295,9 +295,106 @@ def build_outputs(
         deepest = max((info.level for info in infos), default=1)
         shown = [k for k, info in enumerate(infos) if info.level == deepest]
         files["preview.png"] = preview([pieces[k] for k in shown], [infos[k] for k in shown], surface, options)
-    # one line: json's C encoder does not indent, and its Python one took 20 ms for 100 pieces
-    files["manifest.json"] = (json.dumps(manifest, sort_keys=True, separators=(",", ":")) + "\n").encode("utf-8")
+    files["manifest.json"] = (_manifest_json(manifest) + "\n").encode("utf-8")
     return files
+
+
+def _manifest_json(manifest: dict[str, Any]) -> str:
+    """``json.dumps(manifest, sort_keys=True)`` on one line (json's C encoder does not indent, and
+    its Python one took 20 ms for 100 pieces), the pieces' neighbours written here.
+
+    Most of a manifest's floats are its bonds', each written twice (once from each piece) and
+    their reprs are most of its cost: ``_neighbours_json`` writes each bond's once. The rest goes
+    through json, each piece's neighbours a mark that its text then replaces; where a mark is
+    not found once a piece (a string of the input holding it) json writes the whole."""
+    pieces = manifest.get("pieces")
+    texts = _neighbours_json(pieces) if isinstance(pieces, list) and pieces else None
+    if pieces is None or texts is None:
+        return json.dumps(manifest, sort_keys=True, separators=_SEPARATORS)
+    marked = {**manifest, "pieces": [{**p, "neighbours": _MARK} for p in pieces]}
+    parts = json.dumps(marked, sort_keys=True, separators=_SEPARATORS).split(_MARK_JSON)
+    if len(parts) != len(texts) + 1:
+        return json.dumps(manifest, sort_keys=True, separators=_SEPARATORS)
+    out = [parts[0]]
+    for text, part in zip(texts, parts[1:], strict=True):
+        out += [text, part]
+    return "".join(out)
+
+
+_SEPARATORS = (",", ":")
+_MARK = "\x00neighbours\x00"
+_MARK_JSON = json.dumps(_MARK)
+_NEIGHBOUR_KEYS = {"area", "centroid", "id", "normal"}
+
+
+def _neighbours_json(pieces: list[Any]) -> list[str] | None:
+    """Each piece's ``neighbours`` as ``json.dumps(sort_keys=True)`` writes them; None where an
+    entry is not the ``metadata.attach_bonds`` kind (an int id, float area, three-float normal and
+    centroid) or holds a float json writes otherwise (NaN, Infinity).
+
+    A bond's two entries share its area and centroid floats (the very objects) and have opposite
+    normals: the second reuses the first's text, its normal's signs turned (exact for nonzero
+    components: -x is x with its sign bit turned, and so is its repr)."""
+    first: dict[int, tuple[Any, ...]] = {}  # by the area's id: the entry written, its texts
+    out = []
+    for p in pieces:
+        entries = p.get("neighbours") if isinstance(p, dict) else None
+        if type(entries) is not list:
+            return None
+        texts = []
+        for e in entries:
+            if type(e) is not dict or e.keys() != _NEIGHBOUR_KEYS:
+                return None
+            a, c, n, i = e["area"], e["centroid"], e["normal"], e["id"]
+            if type(a) is not float or type(i) is not int or type(c) is not list or type(n) is not list:
+                return None
+            seen = first.pop(id(a), None)  # held there, the area cannot have been freed and its id reused
+            if seen is not None and _same_bond(seen, a, c, n):
+                head, (n0, n1, n2) = seen[5], seen[6]
+                normal = f"{_turned(n0)},{_turned(n1)},{_turned(n2)}"
+            else:
+                cs, ns = _reprs(c), _reprs(n)
+                if cs is None or ns is None:
+                    return None
+                area, centroid, normal = repr(a), ",".join(cs), ",".join(ns)
+                if "n" in area or "n" in centroid or "n" in normal:  # nan, inf: json writes NaN, Infinity
+                    return None
+                head = f'{{"area":{area},"centroid":[{centroid}],"id":'
+                if seen is None:
+                    first[id(a)] = (a, c[0], c[1], c[2], n, head, ns)
+            texts.append(f'{head}{i},"normal":[{normal}]}}')
+        out.append("[" + ",".join(texts) + "]")
+    return out
+
+
+def _same_bond(seen: tuple[Any, ...], area: float, centroid: list[Any], normal: list[Any]) -> bool:
+    """Whether an entry is the other side of ``seen``'s bond: its area and centroid the very
+    floats, its normal the exact opposite, no component zero (0.0 and -0.0 compare equal)."""
+    a, c0, c1, c2, n = seen[:5]
+    return (
+        a is area
+        and len(centroid) == 3
+        and centroid[0] is c0
+        and centroid[1] is c1
+        and centroid[2] is c2
+        and len(normal) == 3
+        and all(type(x) is float and x != 0.0 and x == -y for x, y in zip(normal, n, strict=True))
+    )
+
+
+def _reprs(values: list[Any]) -> tuple[str, str, str] | None:
+    """Three floats' reprs (json writes a finite float so), or None if they are not three floats."""
+    if len(values) != 3:
+        return None
+    x, y, z = values
+    if type(x) is not float or type(y) is not float or type(z) is not float:
+        return None
+    return repr(x), repr(y), repr(z)
+
+
+def _turned(text: str) -> str:
+    """The repr of -x from the repr of a nonzero x."""
+    return text[1:] if text[0] == "-" else "-" + text
 
 
 def _level_extras(info: PieceInfo) -> dict[str, Any]:
