@@ -533,22 +533,26 @@ def _box_pairs(
         reach = 0.5 * size * (np.abs(n[0]) + np.abs(n[1]) + np.abs(n[2])) * (1 + 1e-9)
         near = np.abs(offset) <= reach
         cell, face = cell[:, near], face[near]
-    a, b = _pairs_in_cells(_cell_key(cell), patch[face])
-    a, b = face[a], face[b]
-    if len(a) == 0:
+    order, i, j = _pairs_in_cells(_cell_key(cell), patch[face])
+    if len(i) == 0:
         return none, none
-    overlap = np.ones(len(a), dtype=bool)
+    # the boxes of the entries in cell order, so each pair's tests read small arrays; an axis at a
+    # time, the pairs apart on it dropped before the next
+    face = face[order]
     for axis in range(3):
-        overlap &= (lo[axis][a] <= hi[axis][b]) & (lo[axis][b] <= hi[axis][a])
-    a, b = a[overlap], b[overlap]
+        low, high = lo[axis][face], hi[axis][face]
+        overlap = np.flatnonzero((low[i] <= high[j]) & (low[j] <= high[i]))
+        i, j = i[overlap], j[overlap]
+    a, b = face[i], face[j]
     m = len(patch)
     key = np.sort(np.minimum(a, b) * m + np.maximum(a, b))  # (np.unique hashes: 20× slower here)
     key = key[np.concatenate([[True], key[1:] != key[:-1]])]
     return key // m, key % m
 
 
-def _pairs_in_cells(cell: I64, patch: I64) -> tuple[I64, I64]:
-    """Entry pairs (i, j) in one cell with different patches (a pair sharing several cells comes
+def _pairs_in_cells(cell: I64, patch: I64) -> tuple[I64, npt.NDArray[np.int32], npt.NDArray[np.int32]]:
+    """(order, i, j): the entries sorted by cell and patch (``order``), and the pairs of places
+    i < j in that order that share a cell and not a patch (a pair sharing several cells comes
     once from each)."""
     label, _ = _compact(patch)
     n_patch = int(label.max()) + 1
@@ -564,9 +568,12 @@ def _pairs_in_cells(cell: I64, patch: I64) -> tuple[I64, I64]:
     cell_end = np.append(np.flatnonzero(new_cell)[1:], n)[np.cumsum(new_cell) - 1]
     patch_end = np.append(np.flatnonzero(new_patch)[1:], n)[np.cumsum(new_patch) - 1]
     count = cell_end - patch_end
-    i = np.repeat(np.arange(n), count)
-    j = np.repeat(patch_end, count) + ragged_arange(count)
-    return order[i], order[j]
+    # int32 places (there are fewer entries than 2**31): half the memory to repeat and gather
+    i = np.repeat(np.arange(n, dtype=np.int32), count)
+    # each entry's pairs run from its patch's end: j = patch_end + 0, 1, ... (ragged_arange folded in)
+    j = np.arange(len(i), dtype=np.int32)
+    j += np.repeat((patch_end - (np.cumsum(count) - count)).astype(np.int32), count)
+    return order, i, j
 
 
 # -- narrow phase ---------------------------------------------------------------------------------
