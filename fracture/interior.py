@@ -70,9 +70,9 @@ def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> 
     f1, f2 = tangent_frame(canonical[first])
     t1, t2 = f1[which], f2[which]
     positions = np.concatenate([p.positions for p in pieces])
-    faces = (np.concatenate([p.faces for p in pieces]) + np.repeat(np.cumsum(n_verts) - n_verts, n_faces)[:, None])[
-        chosen
-    ]
+    # the cut faces' rows, then their offsets (not every face's)
+    faces = np.concatenate([p.faces for p in pieces])[chosen].astype(np.int64, copy=False)
+    faces += (np.cumsum(n_verts) - n_verts)[owner][:, None]
     p = positions[faces]
     u = np.einsum("kcj,kj->kc", p, t1) * uv_scale
     v = np.einsum("kcj,kj->kc", p, t2) * uv_scale
