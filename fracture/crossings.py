@@ -164,7 +164,7 @@ def star_shaped(positions: F64, faces: I64, twin: I64) -> bool:
     tip = p + size * q  # the ray runs from p through this point
     rays = np.repeat(tip[:, None], len(near), axis=1)
     centre = np.repeat(p[:, None], len(near), axis=1)
-    pa, pb, pc = (cols[:, faces[near, k]] for k in range(3))
+    pa, pb, pc = (np.take(cols, faces[near, k], axis=1) for k in range(3))
     sides = np.stack([_orient(rays, pa, pb, centre), _orient(rays, pb, pc, centre), _orient(rays, pc, pa, centre)])
     inside = (sides > 0).all(axis=0)
     grazed = (sides >= 0).all(axis=0) & ~inside
@@ -254,7 +254,7 @@ def _patches(
     base = lo.min(axis=1, keepdims=True)
     size = float((hi.max(axis=1) - base[:, 0]).max()) / 2
     while len(active) and size >= _MIN_PATCH * typical:
-        cell = _cell_key(((centre[:, active] - base) / size).astype(np.int64), nonnegative=True)
+        cell = _cell_key(((np.take(centre, active, axis=1) - base) / size).astype(np.int64), nonnegative=True)
         todo = np.arange(len(active))
         # the faces of a cell, then each connected part of them, then each part facing one side
         # of an axis (a thin wall, the edge of a box)
@@ -266,7 +266,7 @@ def _patches(
             elif stage == 1:
                 label = _parts(twin, members, cell[todo])
             else:
-                axis = np.argmax(np.abs(normal[:, members]), axis=0)
+                axis = np.argmax(np.abs(np.take(normal, members, axis=1)), axis=0)
                 side = axis * 2 + (normal[axis, members] < 0)
                 label = _parts(twin, members, cell[todo] * 6 + side)
             passed = _certify(cols, faces, twin, label, members, centre, normal, unit_normal, side)
@@ -291,7 +291,7 @@ def _parts(twin: I64, members: I64, key: I64) -> I64:
     local[members] = np.arange(n)
     other = local[twin[(3 * members[:, None] + np.arange(3)).reshape(-1)] // 3]
     own = np.repeat(np.arange(n), 3)
-    joined = other >= 0
+    joined = other > own  # each edge once (from its lower face), and only between members
     joined[joined] = key[other[joined]] == key[own[joined]]
     return components(n, own[joined], other[joined])[1]
 
@@ -323,7 +323,12 @@ def _certify(
         direction = np.zeros((3, k))
         direction[first // 2, np.arange(k)] = np.where(first % 2 == 0, 1.0, -1.0)
         facing = np.ones(k, dtype=bool)
-    cosine = np.einsum("ij,ij->j", unit_normal[:, members], direction[:, label])
+    # einsum("ij,ij->j") of the gathered columns, term for term: it sums the three as (x + z) + y
+    # (np.take: a fancy column index gathers several times slower)
+    un, dl = np.take(unit_normal, members, axis=1), np.take(direction, label, axis=1)
+    cosine = un[0] * dl[0]
+    cosine += un[2] * dl[2]
+    cosine += un[1] * dl[1]
     order, sorted_label = stable_order(label)
     starts = np.flatnonzero(np.concatenate([[True], sorted_label[1:] != sorted_label[:-1]]))
     lowest = np.full(k, -np.inf)
@@ -462,7 +467,7 @@ def _near_other_patches(centre: F64, lo: F64, hi: F64, extent: F64, patch: I64, 
     big = extent > cell_size
     base = lo.min(axis=1, keepdims=True)
     small = np.flatnonzero(~big)
-    cells = [np.floor((centre[:, small] - base) / cell_size).astype(np.int64)]
+    cells = [np.floor((np.take(centre, small, axis=1) - base) / cell_size).astype(np.int64)]
     owners = [np.where(patch[small] < certified, patch[small], certified)]
     large = np.flatnonzero(big)
     if len(large):
@@ -513,8 +518,8 @@ def _box_pairs(
     size = _FINE_CELL * typical
     base = lo.min(axis=1, keepdims=True)
     while True:
-        first = np.floor((lo[:, faces_in] - base) / size).astype(np.int64)
-        span = np.floor((hi[:, faces_in] - base) / size).astype(np.int64) - first + 1
+        first = np.floor((np.take(lo, faces_in, axis=1) - base) / size).astype(np.int64)
+        span = np.floor((np.take(hi, faces_in, axis=1) - base) / size).astype(np.int64) - first + 1
         count = span[0] * span[1] * span[2]
         if int(count.sum()) <= 32 * len(faces_in) + 4096:
             break
@@ -522,7 +527,7 @@ def _box_pairs(
     entry = np.repeat(np.arange(len(faces_in)), count)
     k = ragged_arange(count)
     sx, sy = span[0][entry], span[1][entry]
-    cell = first[:, entry] + np.stack([k % sx, (k // sx) % sy, k // (sx * sy)])
+    cell = np.take(first, entry, axis=1) + np.stack([k % sx, (k // sx) % sy, k // (sx * sy)])
     face = faces_in[entry]
     if len(face) > len(faces_in):
         # the cell meets the face's plane only if its centre lies within half a cell (in the norm
@@ -583,13 +588,13 @@ def _cross(cols: F64, faces: I64, a: I64, b: I64) -> B:
     """Which pairs (a[i], b[i]) of triangles cross: an edge of one passes through the other."""
     if len(a) == 0:
         return np.zeros(0, dtype=bool)
-    pa = [cols[:, faces[a, k]] for k in range(3)]
-    pb = [cols[:, faces[b, k]] for k in range(3)]
+    pa = [np.take(cols, faces[a, k], axis=1) for k in range(3)]
+    pb = [np.take(cols, faces[b, k], axis=1) for k in range(3)]
     # the corners of each against the other's plane: both must have corners strictly on both sides
     sb = np.stack([_orient(pa[0], pa[1], pa[2], pb[k]) for k in range(3)])
     maybe = (sb.max(axis=0) > 0) & (sb.min(axis=0) < 0)
     idx = np.flatnonzero(maybe)
-    pa, pb, sb = [p[:, idx] for p in pa], [p[:, idx] for p in pb], sb[:, idx]
+    pa, pb, sb = [np.take(p, idx, axis=1) for p in pa], [np.take(p, idx, axis=1) for p in pb], sb[:, idx]
     sa = np.stack([_orient(pb[0], pb[1], pb[2], pa[k]) for k in range(3)])
     maybe = (sa.max(axis=0) > 0) & (sa.min(axis=0) < 0)
     idx = idx[maybe]
@@ -609,8 +614,8 @@ def _through(edges_of: list[F64], tri: list[F64], signs: npt.NDArray[np.int8]) -
         straddle = np.flatnonzero(signs[e] * signs[(e + 1) % 3] < 0)
         if not len(straddle):
             continue
-        ps, qs = p[:, straddle], q[:, straddle]
-        x, y, z = (t[:, straddle] for t in tri)
+        ps, qs = np.take(p, straddle, axis=1), np.take(q, straddle, axis=1)
+        x, y, z = (np.take(t, straddle, axis=1) for t in tri)
         s1, s2, s3 = _orient(ps, qs, x, y), _orient(ps, qs, y, z), _orient(ps, qs, z, x)
         inside = ((s1 > 0) & (s2 > 0) & (s3 > 0)) | ((s1 < 0) & (s2 < 0) & (s3 < 0))
         out[straddle[inside]] = True

@@ -353,8 +353,12 @@ def components(n: int, a: I64, b: I64) -> tuple[int, I64]:
     numbered in the order of their least node (as scipy's ``connected_components`` numbers them)."""
     if n == 0:
         return 0, np.zeros(0, dtype=np.int64)
-    roots, label = np.unique(connected_labels(n, np.asarray(a, np.int64), np.asarray(b, np.int64)), return_inverse=True)
-    return len(roots), label.reshape(-1).astype(np.int64)
+    least = connected_labels(n, np.asarray(a, np.int64), np.asarray(b, np.int64))
+    # each component's least node is its own label: numbered by a running count of those (what
+    # np.unique's inverse gives, without its sort)
+    root = least == np.arange(n)
+    rank = np.cumsum(root) - 1
+    return int(rank[-1]) + 1, rank[least]
 
 
 def near_pairs(points: F64, radius: float) -> I64:
