@@ -451,8 +451,8 @@ def _convex(
     tail = _next_corner(head, 1)
     far = _next_corner(faces.reshape(-1), 2)  # the corner across from each edge, in its own face
     order, keys = _edge_order(head, tail, len(weld), 3 * n_faces)
-    # a pair is one edge each way (codes 0 and 2) or two collapsed ones (1 and 1): the codes of a
-    # pair of one edge sum to 2, and a sum of 2 with a larger second edge is impossible
+    # a pair is one edge each way (ways 0 and 2) or two collapsed ones (1 and 1): its keys sum to
+    # 8 · edge + 2; a second key of a larger edge would add at least 4 more
     paired = False
     if len(order) % 2 == 0:
         k0, k1 = keys[0::2], keys[1::2]
@@ -829,12 +829,13 @@ def _cluster_chunk(items: list[tuple[F64, F64]], ks: list[int]) -> list[F64]:
     centres = np.empty((p, k, 3))
     centres[:, 0] = unit[rows, np.argmax(area, axis=1)]
     nearest = _along(unit, centres[:, 0])
-    score = np.empty_like(nearest)  # (in place each round: the same floats, no fresh arrays)
+    score = np.empty((p, m))  # (in place each round: the same floats, no fresh arrays)
+    flat_score, flat_unit, row_start = score.reshape(-1), unit.reshape(-1, 3), rows * m
     for s in range(1, k):
         np.multiply(area, np.subtract(1.0, nearest, out=score), out=score)
-        far = np.argmax(score, axis=1)
+        far = np.argmax(score, axis=1) + row_start  # (flat indices: one gather each)
         # nothing left uncovered (fewer distinct normals than directions): repeat the first
-        centres[:, s] = np.where((score[rows, far] > 0)[:, None], unit[rows, far], centres[:, 0])
+        centres[:, s] = np.where((flat_score[far] > 0)[:, None], flat_unit[far], centres[:, 0])
         if s < k - 1:  # (after the last direction no score is needed)
             np.maximum(nearest, _along(unit, centres[:, s]), out=nearest)
     return [centres[j, : counts[j]] for j in range(p)]
