@@ -194,14 +194,17 @@ def _corner_leaders(spot: I64, normal: F64) -> I64:
     first_at = np.full(int(spot.max()) + 1, n, dtype=np.int64)
     np.minimum.at(first_at, spot, index)
     leader = first_at[spot]
-    differs = np.any(normal != normal[leader], axis=1)
+    lead = normal[leader]  # (the columns compared one by one: np.any over rows costs several times more)
+    differs = (normal[:, 0] != lead[:, 0]) | (normal[:, 1] != lead[:, 1]) | (normal[:, 2] != lead[:, 2])
     if not differs.any():
         return leader
     # spots with several normals: their corners classed again by (spot, normal), in corner order
     mixed = np.zeros(len(first_at), dtype=bool)
     mixed[spot[differs]] = True
     members = np.flatnonzero(mixed[spot])
-    rows = np.column_stack([spot[members].astype(np.float64), normal[members]])
+    rows = np.empty((len(members), 4))
+    rows[:, 0] = spot[members]
+    rows[:, 1:] = normal[members]
     first_of, inverse = exact_classes(rows)
     leader[members] = members[first_of][inverse]
     return leader
