@@ -127,18 +127,22 @@ def _pairs(positions: F64, welded: I64, band: I64, cells: list[Cell]) -> tuple[I
     """(triangle, cell) for every band triangle and every cell whose box its box meets."""
     if len(band) == 0 or not cells:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    tri = positions[welded[band]]
-    t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
+    corners = [np.take(positions, welded[band, c], axis=0) for c in range(3)]
+    # the boxes a coordinate at a time (the same bounds: min and max are exact)
+    t_lo = [np.minimum(np.minimum(corners[0][:, k], corners[1][:, k]), corners[2][:, k]) for k in range(3)]
+    t_hi = [np.maximum(np.maximum(corners[0][:, k], corners[1][:, k]), corners[2][:, k]) for k in range(3)]
     c_lo = np.array([c.lo for c in cells])
     c_hi = np.array([c.hi for c in cells])
     # sorted by the box's low x, the triangles that can reach a cell start within the widest
     # triangle's width below the cell's low x and end at its high x
-    order = np.argsort(t_lo[:, 0], kind="stable")
-    lo_sorted = t_lo[order, 0]
-    widest = float(np.max(t_hi[:, 0] - t_lo[:, 0]))
+    order = np.argsort(t_lo[0], kind="stable")
+    lo_sorted = t_lo[0][order]
+    widest = float(np.max(t_hi[0] - t_lo[0]))
     first = np.searchsorted(lo_sorted, c_lo[:, 0] - widest, side="left")
-    last = np.searchsorted(lo_sorted, c_hi[:, 0], side="right")
+    last = np.searchsorted(lo_sorted, c_hi[:, 0], side="right")  # so each candidate's low x <= the cell's high x
     count = np.maximum(last - first, 0)
+    # the other bounds in the same order: a cell's candidates are a run of them
+    lo_y, lo_z, hi_x, hi_y, hi_z = (b[order] for b in (t_lo[1], t_lo[2], t_hi[0], t_hi[1], t_hi[2]))
     out_t: list[I64] = []
     out_c: list[I64] = []
     block_start = 0
@@ -149,9 +153,13 @@ def _pairs(positions: F64, welded: I64, band: I64, cells: list[Cell]) -> tuple[I
         block_end = max(int(np.searchsorted(ends, base + _PAIR_BLOCK, side="right")), block_start + 1)
         ks = np.arange(block_start, block_end)
         cell_of = np.repeat(ks, count[ks])
-        cand = order[np.repeat(first[ks], count[ks]) + ragged_arange(count[ks])]
-        meets = np.all((t_hi[cand] >= c_lo[cell_of]) & (t_lo[cand] <= c_hi[cell_of]), axis=1)
-        out_t.append(cand[meets])
+        cand = np.repeat(first[ks], count[ks]) + ragged_arange(count[ks])
+        # the box test an axis at a time, on the candidates still in (the same pairs pass)
+        for lo_b, hi_b, k in ((lo_y, hi_y, 1), (lo_z, hi_z, 2)):
+            meets = (hi_b[cand] >= c_lo[cell_of, k]) & (lo_b[cand] <= c_hi[cell_of, k])
+            cand, cell_of = cand[meets], cell_of[meets]
+        meets = hi_x[cand] >= c_lo[cell_of, 0]
+        out_t.append(order[cand[meets]])
         out_c.append(cell_of[meets])
         block_start = block_end
     pair_t, pair_c = np.concatenate(out_t), np.concatenate(out_c)
@@ -182,36 +190,35 @@ class _Polygons:
 def _clip(positions: F64, welded: I64, pair_tri: I64, pair_cell: I64, planes: _Planes) -> _Polygons:
     """Sutherland–Hodgman on every pair at once, over the planes that can cut each pair."""
     q = len(pair_tri)
-    corners = positions[welded[pair_tri]]  # (q, 3, 3)
-    # which planes of its cell have a corner of the triangle outside (only those can cut it)
-    width = int(np.max(np.diff(planes.start))) if len(planes.start) > 1 else 0
-    slot = np.arange(width)
-    g = planes.start[pair_cell][:, None] + slot[None, :]  # (q, width) global plane ids
-    real = slot[None, :] < np.diff(planes.start)[pair_cell][:, None]
-    g = np.where(real, g, 0)
-    # the planes' normals gathered a column at a time: contiguous (q, width) arrays, the products
-    # ``_dist`` makes of the rows of ``normals[g]`` in the same order, faster to multiply
+    corners = np.take(positions, welded[pair_tri], axis=0)  # (q, 3, 3)
+    # which planes of its cell have a corner of the triangle outside (only those can cut it): every
+    # (pair, plane of its cell) flat, in slot order (long loops, no padding to the most planes)
+    per = np.diff(planes.start)[pair_cell]
+    first = np.cumsum(per) - per
+    pair_of = np.repeat(np.arange(q), per)
+    g = np.repeat(planes.start[pair_cell], per) + ragged_arange(per)
     nx, ny, nz = (planes.normals[:, k][g] for k in range(3))
     o, owns = planes.offsets[g], planes.owns_on_plane[g]
-    # each corner against each plane, the corners one at a time (boolean (q, width) arrays, not
-    # reductions over an axis of three)
-    unreal = ~real
+    # each corner against each plane, the corners one at a time
     ins0, ins1, ins2 = (
-        _inside(((corners[:, c, 0:1] * nx + corners[:, c, 1:2] * ny) + corners[:, c, 2:3] * nz) - o, owns) | unreal
+        _inside(
+            ((corners[:, c, 0][pair_of] * nx + corners[:, c, 1][pair_of] * ny) + corners[:, c, 2][pair_of] * nz) - o,
+            owns,
+        )
         for c in range(3)
     )
     # wholly outside one plane: nothing of it in the cell
-    dropped = np.any(~(ins0 | ins1 | ins2), axis=1)
-    cutting = ~(ins0 & ins1 & ins2) & ~dropped[:, None]
+    dropped = np.logical_or.reduceat(~(ins0 | ins1 | ins2), first) if q else np.zeros(0, dtype=bool)
+    cutting = ~(ins0 & ins1 & ins2) & ~dropped[pair_of]
     keep = ~dropped
-    pair_tri, pair_cell, corners, cutting, g = pair_tri[keep], pair_cell[keep], corners[keep], cutting[keep], g[keep]
+    pair_tri, pair_cell, corners = pair_tri[keep], pair_cell[keep], corners[keep]
+    # the planes that cut each pair, in slot order, one round per plane (the flat order is each
+    # pair's slots in order: the r-th of a pair is its r-th cutting plane)
+    n_cut = np.add.reduceat(cutting, first)[keep] if q else np.zeros(0, dtype=np.int64)
     q = len(pair_tri)
-    # the planes that cut each pair, in slot order, one round per plane (np.nonzero walks each
-    # row's slots in order: the r-th of a row is its r-th cutting plane)
-    n_cut = cutting.sum(axis=1)
-    cq, cs = np.nonzero(cutting)
+    cq = np.repeat(np.arange(q), n_cut)
     cut_planes = np.zeros((q, int(n_cut.max()) if q else 0), dtype=g.dtype)
-    cut_planes[cq, np.arange(len(cq)) - (np.cumsum(n_cut) - n_cut)[cq]] = g[cq, cs]
+    cut_planes[cq, ragged_arange(n_cut)] = g[cutting]
     v = 3 + int(n_cut.max()) if q else 3
     polys = _Polygons(
         tri=pair_tri,
@@ -277,21 +284,21 @@ def _clip_round(positions: F64, welded: I64, polys: _Polygons, rows: I64, plane:
     # in both triangles of the edge and both cells of the plane)
     e = np.flatnonzero(on_edge)
     if len(e):
-        tri = welded[polys.tri[rows[qx[e]]]]
-        a = tri[np.arange(len(e)), lab[e]]
-        b = tri[np.arange(len(e)), (lab[e] + 1) % 3]
+        corner = 3 * polys.tri[rows[qx[e]]]  # the triangle's corners in the flat ``welded``
+        a = welded.reshape(-1)[corner + lab[e]]
+        b = welded.reshape(-1)[corner + (lab[e] + 1) % 3]
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        pa, pb = positions[lo], positions[hi]
-        ne, oe = n[qx[e]], o[qx[e]]
+        pa, pb = np.take(positions, lo, axis=0), np.take(positions, hi, axis=0)
+        ne, oe = np.take(n, qx[e], axis=0), o[qx[e]]
         da = _dist(pa[:, 0], pa[:, 1], pa[:, 2], ne, oe)
         db = _dist(pb[:, 0], pb[:, 1], pb[:, 2], ne, oe)
-        x[e] = pa + (da / (da - db))[:, None] * (pb - pa)
+        x[e] = _between(pa, pb, da / (da - db))
     # a point where two planes meet inside the triangle: made once, from the polygon's edge
     f = np.flatnonzero(~on_edge)
     if len(f):
         a_, b_ = coords[qx[f], ix[f]], coords[qx[f], nxt[qx[f], ix[f]]]
         da, db = d[qx[f], ix[f]], d[qx[f], nxt[qx[f], ix[f]]]
-        x[f] = a_ + (da / (da - db))[:, None] * (b_ - a_)
+        x[f] = _between(a_, b_, da / (da - db))
     out_coords[qx, at] = x
     out_edge[qx, at] = np.where(on_edge, lab, -1)
     out_plane[qx, at] = plane[qx]
@@ -299,6 +306,15 @@ def _clip_round(positions: F64, welded: I64, polys: _Polygons, rows: I64, plane:
     out_label[qx, at] = np.where(ins[qx, ix], PLANE + plane[qx], lab)
     polys.coords[rows], polys.corner[rows], polys.edge[rows] = out_coords, out_corner, out_edge
     polys.plane[rows], polys.label[rows], polys.count[rows] = out_plane, out_label, per.sum(axis=1)
+
+
+def _between(a: F64, b: F64, t: F64) -> F64:
+    """``a + t[:, None] * (b - a)`` for points (k, 3), a coordinate at a time (the same values;
+    numpy's loops over rows of three cost several times more)."""
+    out = np.empty_like(a)
+    for k in range(3):
+        out[:, k] = a[:, k] + t * (b[:, k] - a[:, k])
+    return out
 
 
 @dataclass
@@ -390,17 +406,11 @@ def _exterior(
     )
 
 
-def _orig_props(s: Surface, orig_positions: F64, ids: I64) -> F64:
-    """The properties (k, NPROP) of original vertices ``ids``: welded position, normal, UV, colour."""
-    return np.hstack([orig_positions[ids], s.normals[ids], s.uvs[ids], s.colors[ids]])
-
-
 def _interpolate(s: Surface, orig_positions: F64, corners: I64, points: F64) -> F64:
     """Properties at ``points`` (k, 3) inside triangles of original vertices ``corners`` (k, 3)."""
     if len(points) == 0:
         return np.zeros((0, kernel.NPROP))
-    props = [_orig_props(s, orig_positions, corners[:, i]) for i in range(3)]
-    a, b, c = (orig_positions[corners[:, i]] for i in range(3))
+    a, b, c = (np.take(orig_positions, corners[:, i], axis=0) for i in range(3))
     e1, e2, ep = b - a, c - a, points - a
     d11 = np.einsum("ij,ij->i", e1, e1)
     d12 = np.einsum("ij,ij->i", e1, e2)
@@ -412,8 +422,14 @@ def _interpolate(s: Surface, orig_positions: F64, corners: I64, points: F64) -> 
     wb = (d22 * dp1 - d12 * dp2) / safe
     wc = (d11 * dp2 - d12 * dp1) / safe
     wa = 1.0 - wb - wc
-    out = wa[:, None] * props[0] + wb[:, None] * props[1] + wc[:, None] * props[2]
+    # the attributes blended a column at a time, gathered from the surface's own arrays (the same
+    # values as rows of all properties; no (k, NPROP) tables of the corners)
+    out = np.empty((len(points), kernel.NPROP))
     out[:, :3] = points
+    columns = [(s.normals, k) for k in range(3)] + [(s.uvs, k) for k in range(2)] + [(s.colors, k) for k in range(4)]
+    for j, (attr, k) in enumerate(columns, start=3):
+        values = attr[:, k]
+        out[:, j] = wa * values[corners[:, 0]] + wb * values[corners[:, 1]] + wc * values[corners[:, 2]]
     n = out[:, 3:6]
     length = np.linalg.norm(n, axis=1, keepdims=True)
     out[:, 3:6] = np.divide(n, length, out=n.copy(), where=length > 0)  # as the kernel renormalises
