@@ -108,8 +108,8 @@ def voronoi_cells(sites: F64, lo: F64, hi: F64, gap: float = 0.0) -> list[Cell]:
     planes = np.concatenate([p for _, p in found]) if found else np.zeros(0, dtype=np.int64)
     owner = np.repeat(np.arange(len(found)), counts)
     across = planes >= 0
-    other = sites[np.maximum(planes, 0)]
-    own = sites[owner]
+    other = np.take(sites, np.maximum(planes, 0), axis=0)  # (np.take: fancy row indices gather slower)
+    own = np.take(sites, owner, axis=0)
     d = other - own
     length = np.linalg.norm(d, axis=1, keepdims=True)
     normals = np.divide(d, length, out=np.zeros_like(d), where=across[:, None])

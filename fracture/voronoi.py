@@ -60,7 +60,7 @@ def voronoi(sites: F64, lo: F64, hi: F64) -> list[tuple[F64, I64]]:
         # the farthest corner can (their bisector is nearer than that corner): test those
         n_c = np.array([len(c) for c, _ in cells], dtype=np.int64)
         c_owner = np.repeat(np.arange(len(todo)), n_c)
-        rel = np.vstack([c for c, _ in cells]) - sites[todo[c_owner]]
+        rel = np.vstack([c for c, _ in cells]) - np.take(sites, todo[c_owner], axis=0)
         reach = np.zeros(len(todo))
         np.maximum.at(reach, c_owner, 4.0 * np.sum(rel * rel, axis=1))
         outside = d2[todo] <= reach[:, None]
@@ -71,8 +71,10 @@ def voronoi(sites: F64, lo: F64, hi: F64) -> list[tuple[F64, I64]]:
         per = n_c[row_e]
         pair = np.repeat(np.arange(len(row_e)), per)
         corner = c_start[row_e][pair] + ragged_arange(per)
-        e = sites[site_e] - sites[todo[row_e]]
-        beyond = np.einsum("ij,ij->i", rel[corner], e[pair]) > 0.5 * np.sum(e * e, axis=1)[pair] * (1 + 1e-12)
+        e = np.take(sites, site_e, axis=0) - np.take(sites, todo[row_e], axis=0)
+        # (np.take: a fancy row index gathers several times slower; the same rows, laid out alike)
+        along = np.einsum("ij,ij->i", np.take(rel, corner, axis=0), np.take(e, pair, axis=0))
+        beyond = along > 0.5 * np.sum(e * e, axis=1)[pair] * (1 + 1e-12)
         redo = np.zeros(len(todo), dtype=bool)
         redo[row_e[pair[beyond]]] = True
         done = np.flatnonzero(~redo)
@@ -102,8 +104,8 @@ def _planes_all(sites: F64, ks: I64, cands: list[I64], box_o: F64) -> tuple[F64,
     is_box = slot < nb
     ids = -1 - slot
     ids[~is_box] = np.concatenate(cands)
-    s = sites[ks[owner]]
-    other = sites[np.maximum(ids, 0)]
+    s = np.take(sites, ks[owner], axis=0)
+    other = np.take(sites, np.maximum(ids, 0), axis=0)
     n = other - s
     face = np.minimum(slot, nb - 1)
     normals = np.where(is_box[:, None], BOX_NORMALS[face], n)
@@ -212,9 +214,9 @@ def _dual_cells(sites: F64, todo: I64, candidates: list[I64], box_n: F64, box_o:
     cand = -1 - slot  # the box's faces first
     rows = np.flatnonzero(~is_box)
     cand[rows] = np.concatenate(candidates) if m else np.zeros(0, np.int64)
-    s = sites[todo[owner]]
+    s = np.take(sites, todo[owner], axis=0)
     dual = np.empty((len(owner), 3))
-    rel = sites[cand[rows]] - s[rows]
+    rel = np.take(sites, cand[rows], axis=0) - np.take(s, rows, axis=0)
     dual[rows] = rel / (0.5 * np.sum(rel * rel, axis=1))[:, None]  # n / d: n = rel / |rel|, d = |rel| / 2
     b = np.flatnonzero(is_box)
     face = slot[b]
@@ -279,7 +281,7 @@ def canonical_corners(sites: F64, ids: I64, box_n: F64, box_o: F64) -> F64:
     out = np.empty((len(ids), 3))
     quad = n_box == 0
     if quad.any():
-        out[quad] = circumcentres(sites[ids[quad]])
+        out[quad] = circumcentres(np.take(sites, ids[quad], axis=0))
     rest = np.flatnonzero(~quad)
     if len(rest):
         normals = np.empty((len(rest), 3, 3))
