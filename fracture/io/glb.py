@@ -22,6 +22,9 @@ import numpy as np
 from ..model import F64, I64, Image, Material
 
 GENERATOR = "fracture-service"
+#: every GLB's ``asset``, and its JSON text
+ASSET = {"version": "2.0", "generator": GENERATOR}
+_ASSET_JSON = json.dumps(ASSET, sort_keys=True, separators=(",", ":"))
 SEPARATORS = (",", ":")
 
 #: bytes-like: a view into an array encoded for many primitives at once, or bytes
@@ -233,7 +236,7 @@ class GlbBuilder:
         image_uris: list[str] | None = None,
         shared: dict[tuple[int, ...], str] | None = None,
     ) -> None:
-        self.doc: dict[str, Any] = {"asset": {"version": "2.0", "generator": GENERATOR}}
+        self.doc: dict[str, Any] = {"asset": dict(ASSET)}
         # the binary chunk as the blobs it is made of (views into arrays encoded for every GLB,
         # padding): copied once, into the GLB's bytes
         self._blobs: list[Blob] = []
@@ -352,6 +355,8 @@ class GlbBuilder:
         text = {"accessors": "[" + ",".join(self.accessors) + "]", "bufferViews": "[" + ",".join(self.views) + "]"}
         if shared is not None:
             text["materials"] = shared
+        if self.doc["asset"] == ASSET:
+            text["asset"] = _ASSET_JSON
         pad = -self._size % 4
         if pad:
             self._blobs.append(_PADS[pad])
@@ -359,6 +364,7 @@ class GlbBuilder:
         size = self._size
         if size:
             self.doc["buffers"] = [{"byteLength": size}]
+            text["buffers"] = f'[{{"byteLength":{size}}}]'
         members = _members({**self.doc, **text}, text)
         payload = ("{" + ",".join(members) + "}").encode("utf-8")
         payload += b" " * ((4 - len(payload) % 4) % 4)
