@@ -202,7 +202,11 @@ def _clip(positions: F64, welded: I64, pair_tri: I64, pair_cell: I64, planes: _P
     # each corner against each plane, the corners one at a time
     ins0, ins1, ins2 = (
         _inside(
-            ((corners[:, c, 0][pair_of] * nx + corners[:, c, 1][pair_of] * ny) + corners[:, c, 2][pair_of] * nz) - o,
+            (
+                (np.repeat(corners[:, c, 0], per) * nx + np.repeat(corners[:, c, 1], per) * ny)
+                + np.repeat(corners[:, c, 2], per) * nz
+            )
+            - o,
             owns,
         )
         for c in range(3)
@@ -1008,6 +1012,15 @@ def _closed_islands(welded: I64, cell: I64) -> tuple[set[int], I64]:
     start = welded.reshape(-1)
     end = welded[:, [1, 2, 0]].reshape(-1)
     n_ids = int(welded.max()) + 1
+    # the common case first: the edges run one way (from the lower id) are, sorted, the very edges
+    # run the other way, each once; then every edge is used once in each direction
+    forward = start < end
+    ahead, back = np.flatnonzero(forward), np.flatnonzero(~forward)
+    if len(ahead) == len(back):
+        by_a, keys_a = stable_order(start[ahead] * n_ids + end[ahead], consume=True)
+        by_b, keys_b = stable_order(end[back] * n_ids + start[back], consume=True)
+        if np.array_equal(keys_a, keys_b) and bool(np.all(keys_a[1:] != keys_a[:-1])):
+            return set(), connected_labels(m, ahead[by_a] // 3, back[by_b] // 3)
     key = edge_key(start, end, n_ids) * 2 + (start > end)
     order, ks = stable_order(key, consume=True)
     # runs of one edge (the key less its direction bit)
