@@ -29,7 +29,7 @@ class InsideTest:
         assert self._mesh is not None
         positions, faces = self._mesh
         self._mesh = None
-        tri = positions[faces]
+        tri = np.take(positions, faces, axis=0)  # (np.take: a fancy row index gathers several times slower)
         self.tri = tri
         lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
         self.lo, self.hi = positions[:, :2].min(axis=0), positions[:, :2].max(axis=0)
@@ -68,7 +68,7 @@ class InsideTest:
         n = b - a
         pt = np.repeat(idx, n)
         cand = self.sorted_tri[np.repeat(a, n) + ragged_arange(n)]
-        return _parity(self.tri[cand], points, pt)
+        return _parity(np.take(self.tri, cand, axis=0), points, pt)
 
     def _sweep(self, points: F64) -> np.ndarray:
         """The same parity, for a few points: each triangle meets the points in its x-range."""
@@ -86,12 +86,12 @@ class InsideTest:
         y = positions[:, 1][faces[tri_id]]
         near = (y.min(axis=1) <= points[pt, 1]) & (points[pt, 1] <= y.max(axis=1))
         tri_id, pt = tri_id[near], pt[near]
-        return _parity(positions[faces[tri_id]], points, pt)
+        return _parity(np.take(positions, faces[tri_id], axis=0), points, pt)
 
 
 def _parity(t: F64, points: F64, pt: I64) -> np.ndarray:
     """Whether each point has an odd number of crossings: triangle t[i] (k, 3, 3) above point pt[i]."""
-    p = points[pt]
+    p = np.take(points, pt, axis=0)
     # barycentric coordinates of p.xy in the projected triangle
     v0, v1, v2 = t[:, 0, :2], t[:, 1, :2], t[:, 2, :2]
     d = (v1[:, 1] - v2[:, 1]) * (v0[:, 0] - v2[:, 0]) + (v2[:, 0] - v1[:, 0]) * (v0[:, 1] - v2[:, 1])

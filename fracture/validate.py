@@ -209,7 +209,9 @@ def weld_by_position(positions: F64) -> I64:
     new[:1] = True
     np.not_equal(s[1:], s[:-1], out=new[1:])
     again = np.flatnonzero(~new[1:])  # sorted positions i + 1 projected as i: they must be equal
-    if len(again) == 0 or bool((positions[order[again]] == positions[order[again + 1]]).all()):
+    if len(again) == 0 or bool(
+        (np.take(positions, order[again], axis=0) == np.take(positions, order[again + 1], axis=0)).all()
+    ):
         starts = np.flatnonzero(new)
         first = np.minimum.reduceat(order, starts)
         inverse = np.empty(n, dtype=np.int64)
