@@ -87,7 +87,7 @@ def crossing_pairs(positions: F64, faces: I64, twins: I64 | None = None, certify
     group, certified = _patches(cols, faces, twin, lo, hi, centre, normal, typical)
     near = _near_other_patches(centre, lo, hi, extent, group, certified, typical)
     a, b = _box_pairs(lo, hi, centre, normal, group, near, typical)
-    fa, fb = faces[a], faces[b]
+    fa, fb = np.take(faces, a, axis=0), np.take(faces, b, axis=0)
     shared = np.zeros(len(a), dtype=bool)
     for i in range(3):
         for j in range(3):

@@ -226,7 +226,8 @@ def ring_means(points: F64, rings: list[list[int]]) -> tuple[F64, I64, I64, F64]
     in ring order and divided by their count, the floats of ``points[ring].mean(axis=0)``."""
     lengths = np.fromiter((len(r) for r in rings), dtype=np.int64, count=len(rings))
     first = np.cumsum(lengths) - lengths
-    ring_pts = points[np.fromiter((v for r in rings for v in r), dtype=np.int64, count=int(lengths.sum()))]
+    ring_ids = np.fromiter((v for r in rings for v in r), dtype=np.int64, count=int(lengths.sum()))
+    ring_pts = np.take(points, ring_ids, axis=0)  # (a fancy row index gathers several times slower)
     if not len(rings):
         return np.zeros((0, 3)), lengths, first, ring_pts.reshape(0, 3)
     # bincount adds each ring's points in order, as ``mean`` does (``np.add.reduceat`` does not:
@@ -420,7 +421,7 @@ def near_in_order(points: F64, order: I64, s: F64, radius: float, lo: F64, hi: F
     i = np.repeat(np.arange(k), count)
     j = i + 1 + ragged_arange(count)
     pi, pj = order[i], order[j]
-    d = points[pi] - points[pj]
+    d = np.take(points, pi, axis=0) - np.take(points, pj, axis=0)
     close = np.einsum("ij,ij->i", d, d) <= radius * radius
     i, j, pi, pj = i[close], j[close], pi[close], pj[close]
     if len(i) == 0:
@@ -492,7 +493,7 @@ def near_pairs_grid(points: F64, radius: float) -> I64:
         pairs_i.append(members[:, i].reshape(-1))
         pairs_j.append(members[:, j].reshape(-1))
     pi, pj = np.concatenate(pairs_i), np.concatenate(pairs_j)
-    d = points[pi] - points[pj]
+    d = np.take(points, pi, axis=0) - np.take(points, pj, axis=0)
     close = np.einsum("ij,ij->i", d, d) <= radius * radius
     lo_ij, hi_ij = np.minimum(pi, pj)[close], np.maximum(pi, pj)[close]
     keep = lo_ij != hi_ij
