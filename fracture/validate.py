@@ -273,8 +273,8 @@ def topology(positions: F64, welded_faces: I64) -> Topology:
     # half edge 3 f + k runs from corner k of face f to corner k + 1
     tail = np.ascontiguousarray(f).reshape(-1)
     head = np.empty_like(tail)
-    head.reshape(-1, 3)[:, :2] = f[:, 1:]
-    head.reshape(-1, 3)[:, 2] = f[:, 0]
+    head[:-1] = tail[1:]  # corner k + 1 of the same face, but for k = 2 (one contiguous copy)
+    head[2::3] = tail[0::3]
     keep = tail != head  # degenerate (collapsed) edges do not count
     kept = None if keep.all() else np.flatnonzero(keep)
     del keep
