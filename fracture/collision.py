@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, stable_order, volume_terms
+from .geometry import cross, exact_classes, stable_order, unique_ints, volume_terms
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -339,6 +339,7 @@ def weld_by_piece(positions: F64, owner: I64) -> I64:
     h ^= bits[:, 1] * np.uint64(_WELD_HASH[1]) + (h >> np.uint64(29))
     h ^= bits[:, 2] * np.uint64(_WELD_HASH[2]) + (h >> np.uint64(30))
     h ^= owner.astype(np.uint64) * np.uint64(_WELD_HASH[3]) + (h >> np.uint64(31))
+    whole = h.copy()
     shift = np.uint64(max(n - 1, 1).bit_length())
     h >>= shift
     h <<= shift
@@ -347,10 +348,14 @@ def weld_by_piece(positions: F64, owner: I64) -> I64:
     order = (h & np.uint64((1 << int(shift)) - 1)).astype(np.int64)
     h >>= shift
     same = h[1:] == h[:-1]
-    if same.any():
-        a, b = order[:-1][same], order[1:][same]
-        # column by column: gathers of contiguous columns are several times cheaper than of rows
-        if any(np.any(positions[a, j] != positions[b, j]) for j in range(3)) or np.any(owner[a] != owner[b]):
+    if same.any() and _differ(positions, owner, order[:-1][same], order[1:][same]):
+        # vertices that differ share the high bits (more likely the more vertices: a few million
+        # share some): the order by the whole hash, from this one by a stable sort of a nearly
+        # sorted array (each class still in index order), and only a real tie to exact_classes
+        order = order[np.argsort(whole[order], kind="stable")]
+        h = whole[order]
+        same = h[1:] == h[:-1]
+        if same.any() and _differ(positions, owner, order[:-1][same], order[1:][same]):
             first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
             return first[inverse]
     new = np.empty(n, dtype=bool)
@@ -359,6 +364,12 @@ def weld_by_piece(positions: F64, owner: I64) -> I64:
     out = np.empty(n, dtype=np.int64)
     out[order] = order[new][np.cumsum(new) - 1]  # (a class's vertices in index order: its first leads)
     return out
+
+
+def _differ(positions: F64, owner: I64, a: I64, b: I64) -> bool:
+    """Whether any vertex a[i] lies elsewhere than b[i] or in another piece (column by column:
+    gathers of contiguous columns are several times cheaper than of rows)."""
+    return any(bool(np.any(positions[a, j] != positions[b, j])) for j in range(3)) or bool(np.any(owner[a] != owner[b]))
 
 
 def _face_normals(columns: tuple[F64, F64, F64], faces: I64) -> tuple[F64, F64]:
@@ -1065,7 +1076,7 @@ def _polytopes(found: list[_Corners], extents: list[float]) -> list[Hull | None]
     at = representative[np.concatenate([f.corner + s for f, s in zip(found, corner_start, strict=True)])]
     # each (plane, corner) once, ordered about the plane's normal
     total = len(corners)
-    pairs = _sorted_unique(plane * total + at)
+    pairs = unique_ints(plane * total + at)
     plane, at = pairs // total, pairs % total
     normal = directions[plane]
     helper = np.where(np.abs(normal[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
@@ -1203,20 +1214,7 @@ PROBED_MISS = 4e-4
 def _extreme(points: F64) -> I64:
     """The points extreme along ``_PROBES`` (either way)."""
     along = _times(_PROBES, points)
-    return _sorted_unique(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
-
-
-def _sorted_unique(values: I64) -> I64:
-    """``np.unique`` of 1-D integers (the same array: the distinct values, ascending) by one sort:
-    numpy 2's ``unique`` hashes integers first, several times slower on these sizes (8× on the
-    9,000 keys of a 50-piece job's ``_polytopes``)."""
-    ordered = np.sort(values)
-    if len(ordered) == 0:
-        return ordered
-    keep = np.empty(len(ordered), dtype=bool)
-    keep[0] = True
-    np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
-    return ordered[keep]
+    return unique_ints(np.concatenate([np.argmax(along, axis=1), np.argmin(along, axis=1)]))
 
 
 def _holds_many(

@@ -22,6 +22,7 @@ from scipy.spatial import ConvexHull
 import fracture
 from fracture import collision
 from fracture.collision import CONVEX_ENOUGH
+from fracture.geometry import exact_classes, unique_ints
 from fracture.tolerances import TOL
 
 NO_PREVIEW = {"preview": False}
@@ -617,9 +618,28 @@ def test_directions_in_small_chunks_are_the_directions_of_before(monkeypatch: py
         assert all(np.array_equal(a, b) for a, b in zip(now, before, strict=True))
 
 
-def test_sorted_unique_is_numpys_unique() -> None:
+def test_unique_ints_is_numpys_unique() -> None:
     rng = np.random.default_rng(11)
     for n, top in ((0, 5), (1, 5), (2, 1), (84, 40), (9000, 10**7), (500, 3)):
         values = rng.integers(-top, top + 1, n)
-        got, want = collision._sorted_unique(values), np.unique(values)
+        got, want = unique_ints(values), np.unique(values)
         assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def test_weld_by_piece_when_vertices_share_the_hashs_high_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Neighbouring floats (only their lowest bits differ) under a hash that keeps them apart only
+    in its low bits: the sorted high bits tie for different vertices, and the whole hash's order
+    must still give each vertex its class's first; with no hash at all, every vertex ties."""
+    rng = np.random.default_rng(5)
+    xs = [1.0]  # 64 floats one ulp apart
+    for _ in range(63):
+        xs.append(float(np.nextafter(xs[-1], 2.0)))
+    positions = np.zeros((400, 3))
+    positions[:, 0] = np.array(xs)[rng.integers(0, 64, 400)]
+    positions[:, 1] = rng.integers(0, 2, 400).astype(np.float64)
+    owner = rng.integers(0, 3, 400).astype(np.int64)
+    first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
+    want = first[inverse]
+    for multipliers in ((1, 1, 1, 1), (0, 0, 0, 0)):
+        monkeypatch.setattr(collision, "_WELD_HASH", multipliers)
+        assert np.array_equal(collision.weld_by_piece(positions, owner), want)
