@@ -196,7 +196,9 @@ def _twins(faces: I64) -> I64:
     other use of its edge, run the other way; -1 where the edge is not used exactly so twice."""
     m = len(faces)
     tail = faces.reshape(-1)
-    head = faces[:, [1, 2, 0]].reshape(-1)
+    head = np.empty_like(tail)
+    head[:-1] = tail[1:]  # corner k + 1 of the same face, but for k = 2 (one contiguous copy)
+    head[2::3] = tail[0::3]
     order, keys = stable_order(edge_key(tail, head, int(faces.max()) + 1))
     first = np.empty(len(keys), dtype=bool)
     first[:1] = True
