@@ -86,7 +86,7 @@ def _exterior_parts(
     # each (piece, material, vertex) a slot, numbered in that order: marking the used ones and
     # counting them gives every part's vertices in index order without a sort (one material:
     # the slots are the vertices)
-    corners = faces[chosen]
+    corners = np.take(faces, chosen, axis=0)  # (np.take: a fancy row index gathers several times slower)
     if n_mats == 1:
         slot = corners
     else:
@@ -107,12 +107,19 @@ def _exterior_parts(
     # a corner's index in its part: the used slots before it, less those before its part
     local = upto[slot]
     local -= np.repeat(first + 1, part_faces)[:, None]
-    normals = _unit(np.concatenate([p.normals for p in pieces])[vertex])
-    uvs = np.concatenate([p.uvs for p in pieces])[vertex] if surface.has_uvs else None
-    colors = np.concatenate([p.colors for p in pieces])[vertex] if surface.has_colors else None
+    normals = _unit(np.take(np.concatenate([p.normals for p in pieces]), vertex, axis=0))
+    uvs = np.take(np.concatenate([p.uvs for p in pieces]), vertex, axis=0) if surface.has_uvs else None
+    colors = np.take(np.concatenate([p.colors for p in pieces]), vertex, axis=0) if surface.has_colors else None
     m = mats[part_rank]
     encoded = encode_parts(
-        np.where(m >= 0, m, n_materials).tolist(), part_verts, part_faces, shifted[vertex], normals, uvs, colors, local
+        np.where(m >= 0, m, n_materials).tolist(),
+        part_verts,
+        part_faces,
+        np.take(shifted, vertex, axis=0),
+        normals,
+        uvs,
+        colors,
+        local,
     )
     return list(zip(part_piece.tolist(), encoded, strict=True))
 
@@ -152,13 +159,13 @@ def _interior_parts(
         uvs_of.append(uvs.reshape(-1, 2))
     normal = np.concatenate(normals_of)
     uv = np.concatenate(uvs_of)
-    corners = faces[chosen].reshape(-1)
+    corners = np.take(faces, chosen, axis=0).reshape(-1)
     piece = np.repeat(face_piece[chosen], 3)
-    position = shifted[corners]
+    position = np.take(shifted, corners, axis=0)
     # corners at one position (seam copies welded, within a piece) with one normal are one vertex
     used = np.flatnonzero(np.bincount(corners, minlength=len(shifted)))
     spot = np.zeros(len(shifted), dtype=np.int64)
-    spot[used] = weld_by_piece(shifted[used], vert_piece[used])
+    spot[used] = weld_by_piece(np.take(shifted, used, axis=0), vert_piece[used])
     leader = _corner_leaders(spot[corners], normal)
     # vertices numbered by their first corner: the corners are in piece order, so are the vertices
     new = np.zeros(len(corners), dtype=bool)
@@ -175,7 +182,14 @@ def _interior_parts(
     n_materials = len(surface.materials)
     at = firsts
     encoded = encode_parts(
-        [n_materials + 1] * len(has), counts[has], face_counts, position[at], normal[at], uv[at], colors, local
+        [n_materials + 1] * len(has),
+        counts[has],
+        face_counts,
+        np.take(position, at, axis=0),
+        np.take(normal, at, axis=0),
+        np.take(uv, at, axis=0),
+        colors,
+        local,
     )
     return list(zip(has.tolist(), encoded, strict=True))
 
@@ -194,7 +208,9 @@ def _corner_leaders(spot: I64, normal: F64) -> I64:
     first_at = np.full(int(spot.max()) + 1, n, dtype=np.int64)
     np.minimum.at(first_at, spot, index)
     leader = first_at[spot]
-    lead = normal[leader]  # (the columns compared one by one: np.any over rows costs several times more)
+    lead = np.take(
+        normal, leader, axis=0
+    )  # (the columns compared one by one: np.any over rows costs several times more)
     differs = (normal[:, 0] != lead[:, 0]) | (normal[:, 1] != lead[:, 1]) | (normal[:, 2] != lead[:, 2])
     if not differs.any():
         return leader
@@ -204,7 +220,7 @@ def _corner_leaders(spot: I64, normal: F64) -> I64:
     members = np.flatnonzero(mixed[spot])
     rows = np.empty((len(members), 4))
     rows[:, 0] = spot[members]
-    rows[:, 1:] = normal[members]
+    rows[:, 1:] = np.take(normal, members, axis=0)
     first_of, inverse = exact_classes(rows)
     leader[members] = members[first_of][inverse]
     return leader

@@ -62,7 +62,8 @@ def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> 
     chosen = np.flatnonzero(np.concatenate([p.face_material == INTERIOR for p in pieces]))
     owner = face_piece[chosen]
     cell = np.array([p.cell for p in pieces], dtype=np.int64)[owner]
-    n = np.concatenate([p.face_normal for p in pieces])[chosen]
+    # (np.take: a fancy row index gathers several times slower)
+    n = np.take(np.concatenate([p.face_normal for p in pieces]), chosen, axis=0)
     across = np.concatenate([p.face_neighbour for p in pieces])[chosen]
     forward = (across > cell) | (across < 0)
     canonical = np.where(forward[:, None], n, -n)
@@ -71,9 +72,9 @@ def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> 
     t1, t2 = f1[which], f2[which]
     positions = np.concatenate([p.positions for p in pieces])
     # the cut faces' rows, then their offsets (not every face's)
-    faces = np.concatenate([p.faces for p in pieces])[chosen].astype(np.int64, copy=False)
+    faces = np.take(np.concatenate([p.faces for p in pieces]), chosen, axis=0).astype(np.int64, copy=False)
     faces += (np.cumsum(n_verts) - n_verts)[owner][:, None]
-    p = positions[faces]
+    p = np.take(positions, faces, axis=0)
     u = np.einsum("kcj,kj->kc", p, t1) * uv_scale
     v = np.einsum("kcj,kj->kc", p, t2) * uv_scale
     uvs = np.stack([u, v], axis=2)

@@ -163,7 +163,7 @@ def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     # a non-convex contact (a plane through a concave mesh) can have its centroid off its faces:
     # the nearest point of its faces, measured only on the faces that can hold it (a face whose
     # centre lies farther from the centroid, less its reach, than some face's centre is not nearer)
-    point = centroid[c.face_pair]
+    point = np.take(centroid, c.face_pair, axis=0)  # (np.take: a fancy row index gathers several times slower)
     to_centre = np.linalg.norm(point - c.face_centre, axis=1)
     # (the farthest corner's squared distance, then its root: ``norm`` of each and their ``max``, the same float)
     square = []
@@ -184,8 +184,8 @@ def _bond_table(pieces: list[Piece], extent: float) -> _BondTable:
     settled[c.face_pair[nearest[gap <= 0.5 * tolerance]]] = True
     maybe = np.flatnonzero((to_centre - reach <= bound[c.face_pair] + 1e-9 * extent) & ~settled[c.face_pair])
     pair = c.face_pair[maybe]
-    near = _closest_on_triangles(point[maybe], c.face_triangles[maybe])
-    dist = np.linalg.norm(near - point[maybe], axis=1)
+    near = _closest_on_triangles(np.take(point, maybe, axis=0), np.take(c.face_triangles, maybe, axis=0))
+    dist = np.linalg.norm(near - np.take(point, maybe, axis=0), axis=1)
     order = np.lexsort((dist, pair))
     first = order[np.concatenate([[True], pair[order][1:] != pair[order][:-1]])] if len(order) else order
     off = dist[first] > tolerance
@@ -265,7 +265,7 @@ def _contacts(pieces: list[Piece]) -> _Contacts:
     owner = np.repeat(np.arange(n_pieces), counts)[chosen]
     # coordinates as contiguous columns: gathers of them are several times cheaper than of rows
     x, y, z = np.concatenate([p.positions for p in pieces]).T.copy()
-    faces = np.concatenate([p.faces for p in pieces])[chosen] + vert_start[owner][:, None]
+    faces = np.take(np.concatenate([p.faces for p in pieces]), chosen, axis=0) + vert_start[owner][:, None]
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     xa, ya, za = x[a], y[a], z[a]
     e1 = (x[b] - xa, y[b] - ya, z[b] - za)
