@@ -441,7 +441,7 @@ def _bodies(infos: list[PieceInfo], origins: F64) -> list[Body]:
     if hulls:
         owner = np.array([k for k, _ in hulls], dtype=np.int64)
         counts = np.array([len(h.positions) for _, h in hulls], dtype=np.int64)
-        positions = np.concatenate([h.positions for _, h in hulls]) - origins[np.repeat(owner, counts)]
+        positions = np.concatenate([h.positions for _, h in hulls]) - np.take(origins, np.repeat(owner, counts), axis=0)
         faces = np.concatenate([h.faces for _, h in hulls]).reshape(-1, 3)
         shapes = encode_shapes(positions, faces, counts, np.array([len(h.faces) for _, h in hulls]))
     per: list[list[ShapeData]] = [[] for _ in infos]

@@ -69,7 +69,7 @@ def interior_all(pieces: list[Piece], uv_scale: float, smooth: bool = False) -> 
     canonical = np.where(forward[:, None], n, -n)
     first, which = exact_classes(canonical)
     f1, f2 = tangent_frame(canonical[first])
-    t1, t2 = f1[which], f2[which]
+    t1, t2 = np.take(f1, which, axis=0), np.take(f2, which, axis=0)
     positions = np.concatenate([p.positions for p in pieces])
     # the cut faces' rows, then their offsets (not every face's)
     faces = np.take(np.concatenate([p.faces for p in pieces]), chosen, axis=0).astype(np.int64, copy=False)
