@@ -302,13 +302,47 @@ def collapse_slivers(pieces: list[Piece]) -> int:
     closed. Here such edges are collapsed first (their ends moved onto one of them) and the
     faces that collapse with them dropped, while the rest stays closed and consistently
     wound; otherwise the piece is left as it was. Pieces without short edges (nearly all)
-    cost one vectorised pass over their faces each.
+    cost one vectorised pass: over all pieces at once where they are small, over each one's
+    faces where they are large (its temporaries stay in cache, and nothing is concatenated).
     """
+    if not pieces:
+        return 0
+    if sum(len(p.faces) for p in pieces) < _PER_PIECE_FACES * len(pieces):
+        return _collapse_slivers_at_once(pieces)
     dropped = 0
     for piece in pieces:
         radius = SLIVER_EDGE * _extent(piece.positions)
         if _has_short_edge(piece.positions, piece.faces, radius * radius):
             dropped += _collapse_short_edges(piece, radius)
+    return dropped
+
+
+#: faces per piece from which ``collapse_slivers`` goes piece by piece (below it the per-call
+#: cost of a pass per piece outweighs the whole-array pass: 100 pieces of ~150 faces, 0.8 against 3 ms)
+_PER_PIECE_FACES = 1024
+
+
+def _collapse_slivers_at_once(pieces: list[Piece]) -> int:
+    """``collapse_slivers`` for many small pieces: every piece's edges in one pass (the same
+    squared lengths and limits as piece by piece)."""
+    counts = np.array([len(p.faces) for p in pieces])
+    n_verts = np.array([len(p.positions) for p in pieces])
+    vert_start = np.concatenate([[0], np.cumsum(n_verts)[:-1]])
+    positions = np.concatenate([p.positions for p in pieces])
+    faces = np.concatenate([p.faces + s for p, s in zip(pieces, vert_start, strict=True)])
+    extent = (np.maximum.reduceat(positions, vert_start) - np.minimum.reduceat(positions, vert_start)).max(axis=1)
+    x, y, z = positions.T.copy()  # contiguous coordinate rows: faster gathers than positions[faces]
+    a, b, c = faces.T
+
+    def length2(i: I64, j: I64) -> F64:
+        return np.asarray((x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 + (z[i] - z[j]) ** 2)
+
+    shortest = np.minimum(np.minimum(length2(a, b), length2(b, c)), length2(c, a))
+    limit = (SLIVER_EDGE * extent) ** 2
+    owner = np.repeat(np.arange(len(pieces)), counts)
+    dropped = 0
+    for k in np.unique(owner[shortest < limit[owner]]):
+        dropped += _collapse_short_edges(pieces[int(k)], SLIVER_EDGE * float(extent[k]))
     return dropped
 
 
