@@ -442,11 +442,14 @@ def _interpolate(s: Surface, orig_positions: F64, corners: I64, points: F64) -> 
 
 @dataclass
 class _Caps:
-    """Cap triangles: cell (t,) position in ``cells``, plane (t,) global id, corners (t, 3, 3)."""
+    """Cap triangles: cell (t,) position in ``cells``, plane (t,) global id, corners (t, 3, 3), and
+    each corner's point of the caps (t, 3): corners of one cell at one point share it (-1: a fan's
+    centre, of its own)."""
 
     cell: I64
     plane: I64
     tris: F64
+    points: I64
 
 
 class _CapFailed(Exception):
@@ -623,12 +626,13 @@ def _caps(
     face_in = _uncrossed_faces(
         cells, rings, point_id, corner_cell, corner_pos, crossed_face, status, planes, failed, ext, inside
     )
-    tris, tri_plane = _triangulate_loops(
+    tris, tri_plane, tri_points = _triangulate_loops(
         loop_nodes, loop_start, loop_g, face_in, rings, point_id, pts, n_pts, crossed_face
     )
     cell_of = planes.owner[tri_plane]
     keep = ~failed[cell_of]
-    return _Caps(cell_of[keep], tri_plane[keep], tris[keep]), set(np.flatnonzero(failed).tolist())
+    caps = _Caps(cell_of[keep], tri_plane[keep], tris[keep], tri_points[keep])
+    return caps, set(np.flatnonzero(failed).tolist())
 
 
 def _border_position(rings: _Rings, plane: I64, point: F64, label: I64, pts: F64) -> F64:
@@ -826,10 +830,11 @@ def _triangulate_loops(
     pts: F64,
     n_pts: int,
     crossed_face: Bools,
-) -> tuple[F64, I64]:
-    """Triangles (t, 3, 3) and their face: per face its loops, and the whole ring of a face inside
-    the mesh that no path crosses; a face of one loop that is convex is a fan (about its centroid
-    where it has straight runs), any other by the kernel's polygon triangulation."""
+) -> tuple[F64, I64, I64]:
+    """Triangles (t, 3, 3), their face and their corners' points (t, 3, ids into ``pts``; -1 a
+    fan's centre): per face its loops, and the whole ring of a face inside the mesh that no path
+    crosses; a face of one loop that is convex is a fan (about its centroid where it has straight
+    runs), any other by the kernel's polygon triangulation."""
     loop_n = np.diff(np.r_[loop_start, len(loop_nodes)])
     loop_pts = loop_nodes % n_pts
     # whole faces as loops of their ring (holes: the closed loops already on them)
@@ -860,6 +865,7 @@ def _triangulate_loops(
     has_straight = np.maximum.reduceat(straight, all_start) if len(all_start) else np.zeros(0, bool)
     out_t: list[F64] = []
     out_g: list[I64] = []
+    out_p: list[I64] = []
     plain = np.flatnonzero(single & convex & ~has_straight)
     if len(plain):
         tri_n = all_n[plain] - 2
@@ -869,6 +875,7 @@ def _triangulate_loops(
         tri = np.stack([all_pts[b0], all_pts[b0 + k], all_pts[b0 + k + 1]], axis=1)
         out_t.append(pts[tri])
         out_g.append(all_g[owner])
+        out_p.append(tri)
     centred = np.flatnonzero(single & convex & has_straight)
     if len(centred):
         # straight runs (a cut along a flat side) would give a fan triangles of no area
@@ -877,10 +884,10 @@ def _triangulate_loops(
         owner = np.repeat(centred, tri_n)
         k = ragged_arange(tri_n)
         b0 = all_start[owner]
-        a = pts[all_pts[b0 + k]]
-        b = pts[all_pts[b0 + (k + 1) % all_n[owner]]]
-        out_t.append(np.stack([np.repeat(centre, tri_n, axis=0), a, b], axis=1))
+        a_pt, b_pt = all_pts[b0 + k], all_pts[b0 + (k + 1) % all_n[owner]]
+        out_t.append(np.stack([np.repeat(centre, tri_n, axis=0), pts[a_pt], pts[b_pt]], axis=1))
         out_g.append(all_g[owner])
+        out_p.append(np.stack([np.full(len(a_pt), -1, dtype=np.int64), a_pt, b_pt], axis=1))
     # everything else, face by face, by the kernel: each face's loops are a run of ``by_g`` (split
     # once, not searched per face), and their triangles' corners gathered once for all faces
     rest = np.flatnonzero(~(single & convex))
@@ -900,9 +907,10 @@ def _triangulate_loops(
             counts.append(len(tri))
         out_t.append(pts[np.concatenate(corner_ids)])
         out_g.append(np.repeat(faces_rest, counts))
+        out_p.append(np.concatenate(corner_ids))
     if not out_t:
-        return np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64)
-    return np.concatenate(out_t), np.concatenate(out_g)
+        return np.zeros((0, 3, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64)
+    return np.concatenate(out_t), np.concatenate(out_g), np.concatenate(out_p)
 
 
 def _assemble(
@@ -935,7 +943,9 @@ def _assemble(
     pos = np.concatenate([ext.orig_positions, ext.new_props[:, :3], cap_points])
     # the coordinates as columns too: gathers of single values are far cheaper than of rows
     columns = (np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1]), np.ascontiguousarray(pos[:, 2]))
-    welded = _weld(s, columns, faces, cell, n_whole, label)
+    # a cap corner's row of properties is that of the first corner at its point (the same bits)
+    same = np.concatenate([np.arange(n_ext), _cap_corners_alike(caps.points.reshape(-1), n_ext)])
+    welded = _weld(s, columns, faces, cell, n_whole, label, same)
     # a cut through a vertex leaves fans with two corners at one point: no area, dropped (whole
     # triangles have three distinct corners: they are whole only so)
     band = welded[n_whole:]
@@ -1121,7 +1131,22 @@ def _exact_classes(columns: list[npt.NDArray[np.generic]]) -> tuple[I64, I64]:
     return first.astype(np.int64), inverse
 
 
-def _weld(surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_whole: int, label: I64) -> I64:
+def _cap_corners_alike(points: I64, n_ext: int) -> I64:
+    """Per cap corner (``points``: its point of the caps, or -1), the vertex id of a cap corner at
+    the same point (itself for a fan's centre); the caps' vertices are ``n_ext`` on."""
+    own = n_ext + np.arange(len(points))
+    at = np.flatnonzero(points >= 0)
+    if len(at) == 0:
+        return own
+    mark = np.empty(int(points.max()) + 1, dtype=np.int64)
+    mark[points[at]] = own[at]
+    own[at] = mark[points[at]]
+    return own
+
+
+def _weld(
+    surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_whole: int, label: I64, same: I64
+) -> I64:
     """Per corner, an id equal for corners of one cell at bit-equal positions, and never shared
     between cells.
 
@@ -1131,7 +1156,8 @@ def _weld(surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_
     corner on a polygon's corner). The whole triangles (the first ``n_whole`` faces) lie strictly
     inside their cells, away from every new point, and their corners are of their cell only
     (``label``). An original vertex that two cells use (it can only be a corner of the band) is
-    told apart by its cell, all ids then renumbered.
+    told apart by its cell, all ids then renumbered. ``same``: per vertex, a vertex of the same
+    cell and bits (the corners at one of them are matched once).
     """
     n_orig = len(surface.weld)
     band = faces[n_whole:].reshape(-1)
@@ -1140,7 +1166,13 @@ def _weld(surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_
     near = np.flatnonzero(band < n_orig)
     new = np.flatnonzero(band >= n_orig)
     if len(new):
-        both = np.concatenate([near, new])
+        # one row for the new corners at one vertex, or at vertices ``same`` says are alike
+        alike = same[band[new]]
+        slot = np.empty(len(same), dtype=np.int64)
+        slot[alike] = np.arange(len(new))
+        lead = slot[alike]  # the corner that stands for each
+        leaders = np.flatnonzero(lead == np.arange(len(new)))
+        both = np.concatenate([near, new[leaders]])
         at = band[both]
         first, inverse = _exact_classes([band_cell[both], *(c[at] for c in pos)])
         has_orig = np.zeros(len(first), dtype=bool)
@@ -1148,7 +1180,9 @@ def _weld(surface: Surface, pos: tuple[F64, F64, F64], faces: I64, cell: I64, n_
         orig_of_class = np.full(len(first), -1, dtype=np.int64)
         orig_of_class[inverse[: len(near)]] = band_ids[near]
         fresh = n_orig + np.arange(len(first))
-        of_new = inverse[len(near) :]
+        class_of = np.empty(len(new), dtype=np.int64)
+        class_of[leaders] = inverse[len(near) :]
+        of_new = class_of[lead]
         band_ids[new] = np.where(has_orig[of_new], orig_of_class[of_new], fresh[of_new])
     ids = np.empty_like(faces)
     ids[:n_whole] = surface.weld[faces[:n_whole]]
