@@ -273,7 +273,8 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
 
     The hashes are sorted with each row's index in their low bits (a sort of one uint64 array,
     three times faster than an argsort of the hashes): where rows that differ share the rest of
-    their hash (at a million rows, one call in thirty or so), the whole hashes are argsorted.
+    their hash (at a million rows, one call in thirty or so; at five million, most), that order is
+    sorted again by the whole hashes (stable, nearly in order already: about linear time).
     """
     if len(rows) == 0:  # (0, k) cannot be viewed and reshaped to (0, -1)
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -296,7 +297,9 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     found = _sorted_classes(bits, order, packed)
     if found is not None:
         return found
-    order = np.argsort(h)
+    # rows that differ share the hash's high bits (likely past a few million rows): the order by
+    # the whole hash, from this one by a stable sort of a nearly sorted array rather than afresh
+    order = order[np.argsort(h[order], kind="stable")]
     found = _sorted_classes(bits, order, h[order])
     if found is not None:
         return found

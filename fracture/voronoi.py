@@ -33,6 +33,9 @@ from .model import F64, I64
 _FIRST_CANDIDATES = 32
 #: corners of one cell closer than this × the cell's size are one corner (co-spherical sites)
 _SAME_CORNER = 1e-10
+#: ``_sound_all`` pads every cell's (corner, plane) distances to the largest cell's: at most this
+#: many entries at once (a few float arrays of 32 MB), more in blocks of like cells
+_SOUND_BLOCK = 1 << 22
 
 
 #: the faces of the bounding box have neighbour ids -1 - f, f = 0..5 for +x, +y, +z, -x, -y, -z
@@ -128,6 +131,9 @@ def _sound_all(
         return np.zeros(0, dtype=bool)
     nb = len(box_o)
     n_c = np.array([len(c) for c, _ in cells], dtype=np.int64)
+    n_cand = np.array([len(c) for c in cands], dtype=np.int64) + nb
+    if m > 1 and m * int(n_c.max()) * int(n_cand.max()) > _SOUND_BLOCK:
+        return _sound_in_blocks(sites, ks, cells, cands, box_o, n_c, n_cand)
     normals, offsets, ids, p_owner = _planes_all(sites, ks, cands, box_o)
     n_p = np.bincount(p_owner, minlength=m)
     scale = np.sqrt(np.einsum("ij,ij->i", normals, normals))
@@ -185,6 +191,29 @@ def _sound_all(
     missing = listed_owner[~np.isin(listed, got)]
     ok[missing] = False
     return ok
+
+
+def _sound_in_blocks(
+    sites: F64, ks: I64, cells: list[tuple[F64, I64]], cands: list[I64], box_o: F64, n_c: I64, n_p: I64
+) -> npt.NDArray[np.bool_]:
+    """``_sound_all`` over blocks of cells of like size (``n_c`` corners, at most ``n_p`` planes
+    each), each block's padded (cell, corner, plane) arrays within ``_SOUND_BLOCK`` entries (or
+    one cell): one cell far larger than the rest (clustered sites) would pad every cell to its
+    size. A cell's verdict is its own rows' arithmetic whatever it is padded to."""
+    order = np.argsort(n_c * n_p, kind="stable")
+    out = np.empty(len(ks), dtype=bool)
+    start = 0
+    while start < len(order):
+        end, wide_c, wide_p = start + 1, int(n_c[order[start]]), int(n_p[order[start]])
+        while end < len(order):
+            c, p = max(wide_c, int(n_c[order[end]])), max(wide_p, int(n_p[order[end]]))
+            if (end + 1 - start) * c * p > _SOUND_BLOCK:
+                break
+            end, wide_c, wide_p = end + 1, c, p
+        idx = order[start:end]
+        out[idx] = _sound_all(sites, ks[idx], [cells[i] for i in idx], [cands[i] for i in idx], box_o)
+        start = end
+    return out
 
 
 def _qhull_cell(sites: F64, k: int, cand: I64, box_o: F64) -> tuple[F64, I64]:

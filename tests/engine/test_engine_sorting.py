@@ -4,6 +4,7 @@ the weld's hashed exact classes, and vertex normals summed by bincount."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -70,6 +71,7 @@ def test_vertex_normals_add_in_the_order_add_at_did() -> None:
     want = acc / np.linalg.norm(acc, axis=1, keepdims=True)
     assert np.array_equal(vertex_normals(pos, faces, weld), want)
 
+
 def test_exact_classes_of_no_rows_are_empty() -> None:
     """A piece wholly inside one cell has no cut faces: no rows give no classes, of any width."""
     from fracture.geometry import exact_classes
@@ -79,3 +81,28 @@ def test_exact_classes_of_no_rows_are_empty() -> None:
         assert first.shape == (0,) and cls.shape == (0,)
         first, cls = exact_classes(np.zeros((0, k), dtype=np.int64))
         assert first.shape == (0,) and cls.shape == (0,)
+
+
+@pytest.mark.parametrize("multipliers", [(1, 1, 1, 1), (0, 0, 0, 0)])
+def test_exact_classes_when_rows_share_the_hashs_high_bits(
+    monkeypatch: pytest.MonkeyPatch, multipliers: tuple[int, int, int, int]
+) -> None:
+    """Rows one ulp apart under a hash that tells them apart only in its low bits (the packed
+    sort ties, the whole hash does not), or under no hash at all (every row ties): the same
+    classes, each led by its first row, as numpy's unique of the rows' bytes."""
+    from fracture import geometry
+
+    rng = np.random.default_rng(9)
+    xs = [1.0]
+    for _ in range(63):
+        xs.append(float(np.nextafter(xs[-1], 2.0)))
+    rows = np.zeros((500, 3))
+    rows[:, 0] = np.array(xs)[rng.integers(0, 64, 500)]
+    rows[:, 2] = rng.integers(0, 3, 500).astype(np.float64)
+    monkeypatch.setattr(geometry, "_HASH_MULTIPLIERS", multipliers)
+    first, inverse = geometry.exact_classes(rows)
+    _, want_first, want_inverse = np.unique(
+        rows.view(np.dtype((np.void, 24))).reshape(-1), return_index=True, return_inverse=True
+    )
+    assert np.array_equal(first[inverse], want_first[want_inverse.reshape(-1)])
+    assert len(first) == len(want_first)

@@ -12,6 +12,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fracture import voronoi
 from fracture.voronoi import BOX_NORMALS, _dual_cells, _sound_all, box_offsets
 
 
@@ -89,6 +90,13 @@ def test_all_cells_at_once_decide_as_one_at_a_time(seed: int, n: int, lattice: b
     got = _sound_all(sites, todo, cells, cand, box_o)
     want = [sound_one(sites, k, c, p, cand[k]) for k, (c, p) in enumerate(cells)]
     assert got.tolist() == want
+    # in blocks of like cells (one cell each, or a few), as when one cell is far larger than the rest
+    for block in (1, 2000):
+        old, voronoi._SOUND_BLOCK = voronoi._SOUND_BLOCK, block
+        try:
+            assert _sound_all(sites, todo, cells, cand, box_o).tolist() == want
+        finally:
+            voronoi._SOUND_BLOCK = old
     if how == 0 and not lattice:
         assert all(want)  # random sites: every dual-hull cell is sound
 
