@@ -311,6 +311,8 @@ def collapse_slivers(pieces: list[Piece]) -> int:
         return _collapse_slivers_at_once(pieces)
     dropped = 0
     for piece in pieces:
+        if len(piece.faces) == 0:  # nothing to collapse (and no box to measure)
+            continue
         radius = SLIVER_EDGE * _extent(piece.positions)
         if _has_short_edge(piece.positions, piece.faces, radius * radius):
             dropped += _collapse_short_edges(piece, radius)

@@ -325,7 +325,8 @@ def _certify(
         direction = np.zeros((3, k))
         direction[first // 2, np.arange(k)] = np.where(first % 2 == 0, 1.0, -1.0)
         facing = np.ones(k, dtype=bool)
-    # einsum("ij,ij->j") of the gathered columns, term for term: it sums the three as (x + z) + y
+    # einsum("ij,ij->j") of the gathered columns, term for term: numpy's einsum on this build sums
+    # the three as (x + z) + y (checked equal on 49k faces; an explicit order, whatever the build)
     # (np.take: a fancy column index gathers several times slower)
     un, dl = np.take(unit_normal, members, axis=1), np.take(direction, label, axis=1)
     cosine = un[0] * dl[0]

@@ -158,7 +158,8 @@ def _sound_all(
         corner_pad[k, c_owner, c_slot] = corners[:, k]
     real = np.zeros((m, width_c), dtype=bool)
     real[c_owner, c_slot] = True
-    # corner · normal summed as einsum("ij,ij->i") sums three terms: (x + z) + y
+    # corner · normal summed as einsum("ij,ij->i") on this build sums three terms, (x + z) + y:
+    # the same floats as before (checked), in an explicit order whatever the build
     dist = np.multiply(corner_pad[0][:, :, None], normal_pad[0][:, None, :])  # (cell, corner, plane)
     term = np.multiply(corner_pad[2][:, :, None], normal_pad[2][:, None, :])
     dist += term
