@@ -25,6 +25,7 @@ import numpy as np
 from . import kernel
 from .crackfans import CellFans
 from .errors import OptionsError
+from .geometry import unique_ints
 from .model import F64, I64
 from .tiling import BOX, Tiling
 from .voronoi import BOX_NORMALS, box_offsets, halfspace_vertices, voronoi
@@ -229,7 +230,7 @@ def plane_scores(h: F64, slot: I64, blocked: np.ndarray) -> F64:
     of the same (merged) piece. Among cells, the one whose farthest plane is nearest wins.
     """
     score = np.full(h.shape, np.inf)
-    for s in np.unique(slot[slot >= 0]).tolist():
+    for s in unique_ints(slot[slot >= 0]).tolist():
         mine = slot == s
         top = np.where(mine, h, -np.inf).max(axis=1, keepdims=True)
         best = mine & (h == top) & ~blocked

@@ -9,7 +9,7 @@ from .band import no_band
 from .cells import Cell, cell_solid
 from .cut import kernel_solid, read_piece
 from .errors import EngineError
-from .geometry import bounds, components, cross
+from .geometry import bounds, components, cross, unique_ints
 from .interior import tangent_frame
 from .metadata import contact_graph
 from .model import F64, I64, INTERIOR, Piece, Solid
@@ -343,7 +343,7 @@ def _collapse_slivers_at_once(pieces: list[Piece]) -> int:
     limit = (SLIVER_EDGE * extent) ** 2
     owner = np.repeat(np.arange(len(pieces)), counts)
     dropped = 0
-    for k in np.unique(owner[shortest < limit[owner]]):
+    for k in unique_ints(owner[shortest < limit[owner]]):
         dropped += _collapse_short_edges(pieces[int(k)], SLIVER_EDGE * float(extent[k]))
     return dropped
 

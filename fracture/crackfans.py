@@ -49,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import bounds, cycle_labels, dense_labels, exact_classes, plane_frame, ragged_arange
+from .geometry import bounds, cycle_labels, dense_labels, exact_classes, plane_frame, ragged_arange, unique_ints
 from .model import F64, I64, INTERIOR
 from .tiling import BOX, Tiling
 
@@ -441,7 +441,7 @@ def _eligible_faces(tiling: Tiling, face_dmax: dict[int, float]) -> list[int]:
         order = np.lexsort((rows[:, 3], rows[:, 2], rows[:, 1], rows[:, 0], owner))
         r, who = rows[order], owner[order]
         same = (who[1:] == who[:-1]) & np.all(r[1:] == r[:-1], axis=1)
-        coplanar = {ids[k] for k in np.unique(who[1:][same]).tolist()}
+        coplanar = {ids[k] for k in unique_ints(who[1:][same]).tolist()}
     out = []
     for f in sorted(face_dmax):
         face = tiling.faces[f]
@@ -512,7 +512,7 @@ def _surface_samples(tri: F64, spacing: float) -> list[F64]:
         length.append(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
     edge = np.maximum(np.maximum(length[0], length[1]), length[2])
     k = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
-    kinds = np.unique(k).tolist()
+    kinds = unique_ints(k).tolist()
     out = []
     for n in kinds:
         sel = t if len(kinds) == 1 else t[:, :, k == n]  # one kind (the usual case): no copy

@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .geometry import bounds, components, cycle_labels, edge_key, face_blocks, ragged_arange, stable_order
+from .geometry import bounds, components, cycle_labels, edge_key, face_blocks, ragged_arange, stable_order, unique_ints
 from .model import F64, I64
 
 B = npt.NDArray[np.bool_]
@@ -127,7 +127,7 @@ def star_shaped(positions: F64, faces: I64, twin: I64) -> bool:
     if m < 4 or len(twin) != 3 * m or int(twin.min()) < 0:
         return False
     if len(positions) > 3 * m:  # a part of a larger mesh: work on its own vertices
-        used = np.unique(faces)
+        used = unique_ints(faces)
         positions, faces = positions[used], np.searchsorted(used, faces)
     lo, hi = bounds(positions)
     p = 0.5 * (lo + hi)

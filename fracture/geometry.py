@@ -489,7 +489,7 @@ def near_pairs_grid(points: F64, radius: float) -> I64:
     # all pairs within each crowded cube (small groups: near-duplicates), the cubes of one size at once
     pairs_i: list[I64] = []
     pairs_j: list[I64] = []
-    for size in np.unique(count[crowded]).tolist():
+    for size in unique_ints(count[crowded]).tolist():
         cubes = crowded[count[crowded] == size]
         members = idx[order[starts[cubes][:, None] + np.arange(size)[None, :]]]  # (cubes, size)
         i, j = np.triu_indices(size, 1)

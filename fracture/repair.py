@@ -30,7 +30,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from .errors import NotClosedError, SelfIntersectingError, ZeroVolumeError
-from .geometry import cross, edge_key, edge_runs
+from .geometry import cross, edge_key, edge_runs, unique_ints
 from .holes import boundary_loops, dominant, flat_fill
 from .model import F64, I64, Surface
 from .tolerances import TOL
@@ -183,7 +183,7 @@ def _turn_round(draft: Draft, bodies: list[I64], shapes: list[Topology]) -> None
     for k, (idx, t) in enumerate(zip(bodies, shapes, strict=True)):
         if t.closed and t.misoriented_edges == 0 and t.volume < -no_volume and filled[idx].any():
             draft.faces[idx] = draft.faces[idx, ::-1]
-            for hole in np.unique(draft.fill_loop[idx[filled[idx]]]):
+            for hole in unique_ints(draft.fill_loop[idx[filled[idx]]]):
                 draft.loops[int(hole)] = draft.loops[int(hole)][::-1]
             shapes[k] = topology(draft.positions, draft.welded()[idx])
 
@@ -355,7 +355,7 @@ def _refill_flat(
     (a long, bent opening); a triangulation of the rim's projection does not.
     """
     fill = idx[filled[idx]]
-    bad = np.unique(fill_loop[fill[hit]])
+    bad = unique_ints(fill_loop[fill[hit]])
     f = welded[idx]
     edges = {(int(a), int(b)) for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist()}
     tris = [flat_fill(positions, loops[int(k)], edges) for k in bad]
@@ -389,7 +389,7 @@ def _self_crossing_error(
         fill = idx[filled[idx]]
         n, hit = _crossings(positions, welded[fill], welded[idx], first_only=False)
         pairs += n
-        holes.update(int(h) for h in np.unique(fill_loop[fill[hit]]))
+        holes.update(int(h) for h in unique_ints(fill_loop[fill[hit]]))
     bodies = len(crossing)
     return SelfIntersectingError(
         f"repair could not make a solid: {len(holes)} of {n_holes} filled hole{'s' if n_holes != 1 else ''} "

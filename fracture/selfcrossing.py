@@ -36,7 +36,7 @@ import numpy.typing as npt
 from . import kernel
 from .crossings import crossing_pairs
 from .errors import SelfIntersectingError
-from .geometry import components, edge_key, near_pairs, volume
+from .geometry import components, edge_key, near_pairs, unique_ints, volume
 from .holes import boundary_loops, dominant, flat_fill
 from .kernel import mesh_arrays, run_faces
 from .model import F64, I64, Surface
@@ -157,7 +157,7 @@ def _fix_folds(surface: Surface, pairs: I64, notes: list[str]) -> Surface:
     drop = np.zeros(len(surface.faces), dtype=bool)
     additions: list[_Addition] = []
     budget = _SELF_UNION_FACES  # faces the kernel may unite with themselves, all bodies together
-    for body in np.unique(labels[pairs[same, 0]]):
+    for body in unique_ints(labels[pairs[same, 0]]):
         faces = np.flatnonzero(labels == body)
         mine = same & (labels[pairs[:, 0]] == body)
         fixed, how = None, "replaced by its union with itself"
@@ -166,7 +166,7 @@ def _fix_folds(surface: Surface, pairs: I64, notes: list[str]) -> Surface:
             fixed = _self_union(surface, faces)
         if fixed is None:
             fixed, how = (
-                _refill(surface, faces, np.unique(pairs[mine]), REFILL_SHARE * total),
+                _refill(surface, faces, unique_ints(pairs[mine]), REFILL_SHARE * total),
                 "refilled where it folds",
             )
         if fixed is not None:
@@ -203,8 +203,8 @@ def _crossing_groups(labels: I64, pairs: I64) -> list[I64]:
     a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
     n = int(labels.max()) + 1
     _, comp = components(n, a, b)
-    involved = np.unique(np.concatenate([a, b]))
-    return [involved[comp[involved] == c] for c in np.unique(comp[involved])]
+    involved = unique_ints(np.concatenate([a, b]))
+    return [involved[comp[involved] == c] for c in unique_ints(comp[involved])]
 
 
 @dataclass
@@ -289,7 +289,7 @@ def _sound(surface: Surface, faces: I64 | None = None) -> bool:
 
 def _kernel_solid(surface: Surface, parts: list[I64]) -> tuple[list[kernel.Manifold], dict[int, int]]:
     """Each part (face indices of one closed body) as a kernel solid with its attributes."""
-    materials = np.unique(surface.face_material)
+    materials = unique_ints(surface.face_material)
     first_id = kernel.reserve_ids(len(materials))
     run_material = {first_id + k: int(m) for k, m in enumerate(materials)}
     return [body_manifold(surface, f, materials, first_id, face_ids=True) for f in parts], run_material
@@ -319,7 +319,7 @@ def _far_apart(body: Surface) -> bool:
     each other: closer ones could be joined when the pieces are written in float32 (SheenChair's
     union left such a pair, and a piece came out with edges of four faces)."""
     welded = body.welded_faces()
-    reps = np.unique(welded)
+    reps = unique_ints(welded)
     extent = float(np.ptp(body.positions[reps], axis=0).max())
     close = near_pairs(body.positions[reps], 0.25 * _PINCH_STEP * extent)
     if len(close) == 0:
@@ -371,7 +371,7 @@ def _read_exact(result: kernel.Manifold, like: Surface, run_material: dict[int, 
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     # corners of one kernel vertex are one vertex of the surface
     _, first = np.unique(joined[corner], return_index=True)
-    weld = first[np.searchsorted(np.unique(joined[corner]), joined[corner])]
+    weld = first[np.searchsorted(unique_ints(joined[corner]), joined[corner])]
     return replace(
         like,
         positions=positions,
@@ -403,7 +403,7 @@ def _apart(body: Surface) -> Surface:
     the middle of their own neighbours, so that a weld by position (a float32 file, an importer)
     cannot join what the kernel keeps apart. (The caller checks that this crosses nothing.)"""
     classes = weld_by_position(body.positions)
-    reps = np.unique(body.welded_faces())
+    reps = unique_ints(body.welded_faces())
     counts = np.bincount(classes[reps], minlength=len(body.positions))
     pinched = reps[counts[classes[reps]] > 1]
     if len(pinched) == 0:
@@ -412,7 +412,7 @@ def _apart(body: Surface) -> Surface:
     step = _PINCH_STEP * float(np.ptp(body.positions[reps], axis=0).max())
     positions = body.positions.copy()
     for v in pinched:
-        ring = np.unique(welded[(welded == v).any(axis=1)])
+        ring = unique_ints(welded[(welded == v).any(axis=1)])
         toward = body.positions[ring[ring != v]].mean(axis=0) - body.positions[v]
         length = float(np.linalg.norm(toward))
         if length > 0:
@@ -536,7 +536,7 @@ def _leave_out(surface: Surface, pairs: I64, notes: list[str]) -> Surface:
     parts = label_groups(labels, n)
     body_volume = np.array([abs(volume(surface.positions[surface.weld], surface.faces[f])) for f in parts])
     total = float(body_volume.sum()) or 1.0
-    involved = np.unique(labels[pairs.ravel()])
+    involved = unique_ints(labels[pairs.ravel()])
     left = set()
     remaining = pairs
     for body in involved[np.argsort(body_volume[involved], kind="stable")]:

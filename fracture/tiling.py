@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import EngineError
+from .geometry import unique_ints
 from .model import F64, I64
 
 BOX = -1  # the other side of an outer face: nothing (cells.BOX_FACE)
@@ -618,7 +619,7 @@ def voronoi_tiling(sites: F64, guards: F64, scale: float) -> Tiling:
     tiling = Tiling([], [], {}, {i: sites[i] for i in range(k)}, scale)
     new_id = np.full(len(verts), -1, dtype=np.int64)
     used_of = {}
-    for v in np.unique(rep).tolist():
+    for v in unique_ints(rep).tolist():
         new_id[v] = tiling.add_point(verts[v])
         used_of[int(new_id[v])] = v
     # the rings first (merged vertices, refusals in ridge order), then every plane and winding at once

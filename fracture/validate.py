@@ -34,6 +34,7 @@ from .geometry import (
     near_pairs_grid,
     projection,
     stable_order,
+    unique_ints,
     volume,
 )
 from .kernel import mesh_arrays, run_faces
@@ -456,7 +457,7 @@ def unite_bodies(surface: Surface) -> Surface:
     np.fill_diagonal(touch, False)
     if not touch.any():
         return surface
-    materials = np.unique(surface.face_material)
+    materials = unique_ints(surface.face_material)
     first_id = kernel.reserve_ids(len(materials))
     run_material = {first_id + k: int(m) for k, m in enumerate(materials)}
     solids = [body_manifold(surface, f, materials, first_id) for f in bodies]
@@ -506,7 +507,7 @@ def body_manifold(
     used, local = np.unique(tri, return_inverse=True)
     rep = surface.weld[used]
     # seam copies are merged onto the copy of their position class that this body uses first
-    rep_local = np.searchsorted(np.unique(rep), rep)
+    rep_local = np.searchsorted(unique_ints(rep), rep)
     first = np.full(rep_local.max() + 1, len(used), dtype=np.int64)
     np.minimum.at(first, rep_local, np.arange(len(used)))
     target = first[rep_local]

@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import kernel
-from .geometry import exact_classes, ragged_arange
+from .geometry import exact_classes, ragged_arange, unique_ints
 from .model import F64, I64
 
 #: neighbour candidates to start with (enough for almost every cell of random sites)
@@ -290,7 +290,7 @@ def _dual_cells(sites: F64, todo: I64, candidates: list[I64], box_n: F64, box_o:
     c_start = np.searchsorted(c_owner, np.arange(m + 1))
     # each cell's distinct planes, ascending: one int64 key per (cell, plane id >= -nb) pair
     width = len(sites) + len(box_o)
-    nb_key = np.unique(pos_owner * width + (which + len(box_o)))
+    nb_key = unique_ints(pos_owner * width + (which + len(box_o)))
     nb_owner = nb_key // width
     nb_plane = nb_key - nb_owner * width - len(box_o)
     nb_start = np.searchsorted(nb_owner, np.arange(m + 1))
