@@ -42,7 +42,7 @@ import numpy.typing as npt
 from . import kernel
 from .band import vertex_cells
 from .cells import Cell
-from .geometry import connected_labels, edge_key, exact_classes, ragged_arange, stable_order
+from .geometry import connected_labels, edge_key, exact_classes, exact_classes_of_columns, ragged_arange, stable_order
 from .interior import tangent_frame
 from .model import F64, I64, INTERIOR, Piece, Surface
 
@@ -1089,48 +1089,6 @@ def _number_vertices(corners: I64, group_n: I64, n_ids: int) -> tuple[I64, I64, 
     return uniq - u_group * n_ids, vert_start, local
 
 
-_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
-
-
-def _bits(column: npt.NDArray[np.generic]) -> npt.NDArray[np.uint64]:
-    """The 64 bits of each value (floats with -0.0 made 0.0)."""
-    if column.dtype.kind == "f":
-        return np.add(column, 0.0, dtype=np.float64).view(np.uint64)
-    return np.ascontiguousarray(column, dtype=np.int64).view(np.uint64)
-
-
-def _exact_classes(columns: list[npt.NDArray[np.generic]]) -> tuple[I64, I64]:
-    """(first, inverse): the first row of each class of bit-equal rows and each row's class, the
-    rows given as columns of 8-byte values (float64, int64; at most four; -0.0 and 0.0 are one
-    value). ``geometry.exact_classes`` without making the rows: a hash of the columns sorted,
-    equal hashes checked a column at a time (gathers of rows cost several times more); classes
-    are numbered in hash order."""
-    n = len(columns[0])
-    if n == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    bits = [_bits(c) for c in columns]
-    h = bits[0] * np.uint64(_HASH[0])
-    for c in range(1, len(bits)):
-        h ^= bits[c] * np.uint64(_HASH[c]) + (h >> np.uint64(29 + c))
-    order = np.argsort(h)
-    hs = h[order]
-    new = np.empty(n, dtype=bool)
-    new[:1] = True
-    np.not_equal(hs[1:], hs[:-1], out=new[1:])
-    again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
-    if len(again):
-        a, b = order[again], order[again + 1]
-        if any(np.any(col[a] != col[b]) for col in bits):  # a collision (never seen): sort the rows
-            rows = np.ascontiguousarray(np.stack(bits, axis=1)).view(np.dtype((np.void, 8 * len(bits))))
-            _, first, inverse = np.unique(rows.reshape(-1), return_index=True, return_inverse=True)
-            return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
-    starts = np.flatnonzero(new)
-    first = np.minimum.reduceat(order, starts)
-    inverse = np.empty(n, dtype=np.int64)
-    inverse[order] = np.cumsum(new) - 1
-    return first.astype(np.int64), inverse
-
-
 def _cap_corners_alike(points: I64, n_ext: int) -> I64:
     """Per cap corner (``points``: its point of the caps, or -1), the vertex id of a cap corner at
     the same point (itself for a fan's centre); the caps' vertices are ``n_ext`` on."""
@@ -1174,7 +1132,7 @@ def _weld(
         leaders = np.flatnonzero(lead == np.arange(len(new)))
         both = np.concatenate([near, new[leaders]])
         at = band[both]
-        first, inverse = _exact_classes([band_cell[both], *(c[at] for c in pos)])
+        first, inverse = exact_classes_of_columns([band_cell[both], *(c[at] for c in pos)])
         has_orig = np.zeros(len(first), dtype=bool)
         has_orig[inverse[: len(near)]] = True
         orig_of_class = np.full(len(first), -1, dtype=np.int64)

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from . import kernel
-from .geometry import cross, exact_classes, stable_order, unique_ints, volume_terms
+from .geometry import cross, exact_classes, exact_classes_of_columns, stable_order, unique_ints, volume_terms
 from .model import F64, I64, INTERIOR, Piece
 from .options import CollisionOptions
 
@@ -288,7 +288,6 @@ def piece_shapes(pieces: list[Piece]) -> list[PieceShape]:
 
 
 #: the multipliers of ``weld_by_piece``'s hash of a vertex's coordinates and piece
-_WELD_HASH = (0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93)
 
 
 #: the most vertices a collider may have (``CollisionOptions.max_vertices``' bound)
@@ -324,52 +323,12 @@ def _own_hulls(
 
 
 def weld_by_piece(positions: F64, owner: I64) -> I64:
-    """For each vertex, the first vertex of its piece at the bit-same position (global indices).
-
-    ``geometry.exact_classes`` of (position, piece) without stacking them: a 64-bit hash of both,
-    its high bits packed with the vertex's index into one integer and sorted (numpy's SIMD sort: a
-    third of an argsort's time), so that equal hashes lie together, each class's first vertex at
-    its head; vertices with equal high bits are compared (equal ones of different vertices,
-    possible and never seen, fall back to ``exact_classes``)."""
-    n = len(positions)
-    if n == 0:
+    """For each vertex, the first vertex of its piece at the bit-same position (global indices):
+    ``geometry.exact_classes_of_columns`` of (x, y, z, piece), without stacking them."""
+    if len(positions) == 0:
         return np.zeros(0, dtype=np.int64)
-    bits = (np.ascontiguousarray(positions, dtype=np.float64) + 0.0).view(np.uint64)  # -0.0 is 0.0
-    h = bits[:, 0] * np.uint64(_WELD_HASH[0])
-    h ^= bits[:, 1] * np.uint64(_WELD_HASH[1]) + (h >> np.uint64(29))
-    h ^= bits[:, 2] * np.uint64(_WELD_HASH[2]) + (h >> np.uint64(30))
-    h ^= owner.astype(np.uint64) * np.uint64(_WELD_HASH[3]) + (h >> np.uint64(31))
-    whole = h.copy()
-    shift = np.uint64(max(n - 1, 1).bit_length())
-    h >>= shift
-    h <<= shift
-    h |= np.arange(n, dtype=np.uint64)
-    h.sort()
-    order = (h & np.uint64((1 << int(shift)) - 1)).astype(np.int64)
-    h >>= shift
-    same = h[1:] == h[:-1]
-    if same.any() and _differ(positions, owner, order[:-1][same], order[1:][same]):
-        # vertices that differ share the high bits (more likely the more vertices: a few million
-        # share some): the order by the whole hash, from this one by a stable sort of a nearly
-        # sorted array (each class still in index order), and only a real tie to exact_classes
-        order = order[np.argsort(whole[order], kind="stable")]
-        h = whole[order]
-        same = h[1:] == h[:-1]
-        if same.any() and _differ(positions, owner, order[:-1][same], order[1:][same]):
-            first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
-            return first[inverse]
-    new = np.empty(n, dtype=bool)
-    new[0] = True
-    np.logical_not(same, out=new[1:])
-    out = np.empty(n, dtype=np.int64)
-    out[order] = order[new][np.cumsum(new) - 1]  # (a class's vertices in index order: its first leads)
-    return out
-
-
-def _differ(positions: F64, owner: I64, a: I64, b: I64) -> bool:
-    """Whether any vertex a[i] lies elsewhere than b[i] or in another piece (column by column:
-    gathers of contiguous columns are several times cheaper than of rows)."""
-    return any(bool(np.any(positions[a, j] != positions[b, j])) for j in range(3)) or bool(np.any(owner[a] != owner[b]))
+    first, inverse = exact_classes_of_columns([positions[:, 0], positions[:, 1], positions[:, 2], owner])
+    return first[inverse]
 
 
 def _face_normals(columns: tuple[F64, F64, F64], faces: I64) -> tuple[F64, F64]:

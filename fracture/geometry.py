@@ -267,25 +267,33 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     """(first, inverse): the first row of each class of bit-equal rows and each row's class.
 
     ``rows`` is (n, k) of 8-byte values (float64 positions, int64 ids; k ≤ 4; -0.0 and 0.0 are
-    one value). A 64-bit hash of each row sorted by numpy's SIMD quicksort, several times faster
-    than sorting the rows as bytes; equal hashes of different rows (possible, never seen) fall
-    back to that sort. Classes are numbered in hash order, not first-appearance order.
-
-    The hashes are sorted with each row's index in their low bits (a sort of one uint64 array,
-    three times faster than an argsort of the hashes): where rows that differ share the rest of
-    their hash (at a million rows, one call in thirty or so; at five million, most), that order is
-    sorted again by the whole hashes (stable, nearly in order already: about linear time).
-    """
-    if len(rows) == 0:  # (0, k) cannot be viewed and reshaped to (0, -1)
+    one value): ``exact_classes_of_columns`` of its columns."""
+    if len(rows) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    data = np.ascontiguousarray(rows)
-    if data.dtype.kind == "f":
-        data = data + 0.0
-    bits = data.view(np.uint64).reshape(len(data), -1)
-    n, k = bits.shape
-    h = bits[:, 0] * np.uint64(_HASH_MULTIPLIERS[0])
-    for c in range(1, k):
-        h ^= bits[:, c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))
+    data = np.asarray(rows)
+    return exact_classes_of_columns([data[:, c] for c in range(data.shape[1])])
+
+
+def exact_classes_of_columns(columns: list[npt.NDArray[np.generic]]) -> tuple[I64, I64]:
+    """``exact_classes`` of the rows whose columns these are (float64 or int64, at most four),
+    without making the rows.
+
+    A 64-bit hash of each row sorted by numpy's SIMD quicksort, several times faster than sorting
+    the rows as bytes; equal hashes of different rows (possible, never seen) fall back to that
+    sort. Classes are numbered in hash order, not first-appearance order. The hashes are sorted
+    with each row's index in their low bits (a sort of one uint64 array, three times faster than
+    an argsort of the hashes): where rows that differ share the rest of their hash (at a million
+    rows, one call in thirty or so; at five million, most), that order is sorted again by the
+    whole hashes (stable, nearly in order already: about linear time). Rows of one hash are
+    compared a column at a time (gathers of whole rows cost several times more).
+    """
+    n = len(columns[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    bits = [_bits(c) for c in columns]
+    h = bits[0] * np.uint64(_HASH_MULTIPLIERS[0])
+    for c in range(1, len(bits)):
+        h ^= bits[c] * np.uint64(_HASH_MULTIPLIERS[c]) + (h >> np.uint64(29 + c))
     width = max(n - 1, 1).bit_length()
     shift = np.uint64(width)
     packed = h >> shift
@@ -303,12 +311,21 @@ def exact_classes(rows: npt.NDArray[np.generic]) -> tuple[I64, I64]:
     found = _sorted_classes(bits, order, h[order])
     if found is not None:
         return found
-    as_bytes = bits.view(np.dtype((np.void, 8 * k))).reshape(-1)
-    _, first, inverse = np.unique(as_bytes, return_index=True, return_inverse=True)
+    as_bytes = np.ascontiguousarray(np.stack(bits, axis=1)).view(np.dtype((np.void, 8 * len(bits))))
+    _, first, inverse = np.unique(as_bytes.reshape(-1), return_index=True, return_inverse=True)
     return first.astype(np.int64), inverse.reshape(-1).astype(np.int64)
 
 
-def _sorted_classes(bits: npt.NDArray[np.uint64], order: I64, hs: npt.NDArray[np.uint64]) -> tuple[I64, I64] | None:
+def _bits(column: npt.NDArray[np.generic]) -> npt.NDArray[np.uint64]:
+    """The 64 bits of each value (floats with -0.0 made 0.0)."""
+    if column.dtype.kind == "f":
+        return np.add(column, 0.0, dtype=np.float64).view(np.uint64)
+    return np.ascontiguousarray(column, dtype=np.int64).view(np.uint64)
+
+
+def _sorted_classes(
+    bits: list[npt.NDArray[np.uint64]], order: I64, hs: npt.NDArray[np.uint64]
+) -> tuple[I64, I64] | None:
     """``exact_classes`` from the rows' order by hash (``hs``: the hashes in that order), or None
     where two rows that differ share a hash."""
     n = len(order)
@@ -316,9 +333,10 @@ def _sorted_classes(bits: npt.NDArray[np.uint64], order: I64, hs: npt.NDArray[np
     new[:1] = True
     np.not_equal(hs[1:], hs[:-1], out=new[1:])
     again = np.flatnonzero(~new[1:])  # sorted rows i + 1 with the hash of row i: they must be equal
-    # (np.take: a fancy index of the rows gathers them several times slower)
-    if len(again) and np.any(np.take(bits, order[again], axis=0) != np.take(bits, order[again + 1], axis=0)):
-        return None
+    if len(again):
+        a, b = order[again], order[again + 1]
+        if any(bool(np.any(np.take(col, a) != np.take(col, b))) for col in bits):
+            return None
     starts = np.flatnonzero(new)
     first = np.minimum.reduceat(order, starts)
     inverse = np.empty(n, dtype=np.int64)

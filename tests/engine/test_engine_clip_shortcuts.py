@@ -13,8 +13,8 @@ import trimesh
 
 from fracture.band import _nearest_of, _nearest_pruned, nearest_site
 from fracture.cells import voronoi_cells
-from fracture.clip import _exact_classes, _number_vertices, clip_cells
-from fracture.geometry import exact_classes
+from fracture.clip import _number_vertices, clip_cells
+from fracture.geometry import exact_classes, exact_classes_of_columns
 from fracture.inside import InsideTest
 from fracture.pipeline import load_asset, validate_surface
 from fracture.validate import Limits
@@ -53,7 +53,7 @@ def test_column_classes_are_the_row_classes(seed: int) -> None:
     values = rng.integers(0, 4, (3000, 3)).astype(np.float64) * 0.25
     values[rng.random(values.shape) < 0.1] = -0.0  # -0.0 and 0.0 are one value
     cell = rng.integers(0, 3, 3000)
-    first, inverse = _exact_classes([cell, values[:, 0], values[:, 1], values[:, 2]])
+    first, inverse = exact_classes_of_columns([cell, values[:, 0], values[:, 1], values[:, 2]])
     ref_first, ref_inverse = exact_classes(np.column_stack([cell.astype(np.float64), values]))
     assert np.array_equal(np.sort(first), np.sort(ref_first))
     assert np.array_equal(first[inverse], ref_first[ref_inverse])

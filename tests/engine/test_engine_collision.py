@@ -20,7 +20,7 @@ from physics_util import bodies, convex_solid, hull_volume, outside
 from scipy.spatial import ConvexHull
 
 import fracture
-from fracture import collision
+from fracture import collision, geometry
 from fracture.collision import CONVEX_ENOUGH
 from fracture.geometry import exact_classes, unique_ints
 from fracture.tolerances import TOL
@@ -641,5 +641,5 @@ def test_weld_by_piece_when_vertices_share_the_hashs_high_bits(monkeypatch: pyte
     first, inverse = exact_classes(np.hstack([positions, owner[:, None].astype(np.float64)]))
     want = first[inverse]
     for multipliers in ((1, 1, 1, 1), (0, 0, 0, 0)):
-        monkeypatch.setattr(collision, "_WELD_HASH", multipliers)
+        monkeypatch.setattr(geometry, "_HASH_MULTIPLIERS", multipliers)
         assert np.array_equal(collision.weld_by_piece(positions, owner), want)
