@@ -277,6 +277,8 @@ def _nearest_pruned(points: F64, sites: F64, ids: I64) -> I64:
         gap2 += np.maximum(np.maximum(blo - s, s - bhi), 0.0) ** 2
         far2 += np.maximum(np.abs(blo - s), np.abs(bhi - s)) ** 2
     reach = far2.min(axis=1) * (1 + _PRUNE_SLACK) + 1e-300  # (+: squares that underflow)
+    if not np.isfinite(reach).all():  # a coordinate that is not a finite number: no box to prune by
+        return _nearest_of(points, sites, ids)
     keep = gap2 * (1 - _PRUNE_SLACK) <= reach[:, None]
     kept_n = keep.sum(axis=1)
     kept_site = np.nonzero(keep)[1]  # box by box, in site order

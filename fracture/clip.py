@@ -194,6 +194,9 @@ def _clip(positions: F64, welded: I64, pair_tri: I64, pair_cell: I64, planes: _P
     # which planes of its cell have a corner of the triangle outside (only those can cut it): every
     # (pair, plane of its cell) flat, in slot order (long loops, no padding to the most planes)
     per = np.diff(planes.start)[pair_cell]
+    # reduceat over runs of planes: every cell has some (a convex cell has four at least), or an
+    # empty run would read its neighbour's first element
+    assert not len(per) or int(per.min()) > 0, "a cell without planes"
     first = np.cumsum(per) - per
     pair_of = np.repeat(np.arange(q), per)
     g = np.repeat(planes.start[pair_cell], per) + ragged_arange(per)
