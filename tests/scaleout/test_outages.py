@@ -163,9 +163,17 @@ def test_time_limits_fail_the_job_as_timeout(topology, apis: list[httpx.Client])
     topology.start_worker("worker-limits", extra_env=limits)
     try:
         before = metric(a, "fracture_jobs_finished_total", 'code="job-timeout"')
-        # ~6 s on an idle 2-core machine (sphere(6) × 200 took 1.7 s once the engine got faster)
+        # a few seconds of work (320k triangles into 500 pieces), held stopped past the soft limit
+        # rather than raced against the engine's speed (it finished inside 3 s once the engine got
+        # faster): the limit's signal waits for the process and is taken as soon as it runs again,
+        # over a second before the hard limit
         heavy = sphere(7)
         soft_id = submit(a, heavy, {"pieces": 500, "seed": 15}).json()["id"]
+        pid = _running_pid(topology, "worker-limits", soft_id)
+        held = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(max(0.0, held + 3.5 - time.monotonic()))
+        os.kill(pid, signal.SIGCONT)
         soft = wait_done(b, soft_id, timeout=120)
         assert soft["status"] == "failed" and soft["error"]["code"] == "job-timeout", soft
         assert "Hard time limit" not in topology.log("worker-limits")
