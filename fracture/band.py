@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cells import Cell
-from .geometry import components, edge_key, edge_runs, ragged_arange, stable_order
+from .geometry import bounds, components, edge_key, edge_runs, ragged_arange, stable_order
 from .model import F64, I64, Surface
 
 #: a patch is worth replacing only when it saves the kernel this many triangles
@@ -207,8 +207,9 @@ def nearest_site(points: F64, sites: F64) -> I64:
         return _nearest_of(points, sites, np.arange(len(sites)))
     # bounds and bins a column at a time (the same values; numpy's loops over rows of three cost
     # several times more)
-    lo = np.minimum(_column_min(sites), _column_min(points))
-    span = np.maximum(np.maximum(_column_max(sites), _column_max(points)) - lo, 1e-300)
+    (s_lo, s_hi), (p_lo, p_hi) = bounds(sites), bounds(points)
+    lo = np.minimum(s_lo, p_lo)
+    span = np.maximum(np.maximum(s_hi, p_hi) - lo, 1e-300)
     per_axis = max(1, int(round((len(sites) / 4.0) ** (1 / 3))))  # about four sites a bin
 
     def bins(p: F64) -> I64:
@@ -259,8 +260,8 @@ def _nearest_pruned(points: F64, sites: F64, ids: I64) -> I64:
     if n < 2 * _PRUNE_BOX_POINTS or len(sites) < 4:
         return _nearest_of(points, sites, ids)
     cols = [np.ascontiguousarray(points[:, k]) for k in range(3)]
-    lo = _column_min(points)
-    span = np.maximum(_column_max(points) - lo, 1e-300)
+    lo, hi = bounds(points)
+    span = np.maximum(hi - lo, 1e-300)
     per = max(1, min(8, int(round((n / _PRUNE_BOX_POINTS) ** (1 / 3)))))
     b = np.zeros(n, dtype=np.int64)
     for k in range(3):
@@ -307,14 +308,6 @@ def _nearest_pruned(points: F64, sites: F64, ids: I64) -> I64:
         return _nearest_of(points, sites, ids)
     out[order[rest]] = ids[site[first]]
     return out
-
-
-def _column_min(points: F64) -> F64:
-    return np.array([points[:, k].min() for k in range(points.shape[1])])
-
-
-def _column_max(points: F64) -> F64:
-    return np.array([points[:, k].max() for k in range(points.shape[1])])
 
 
 def _nearest_of(points: F64, sites: F64, ids: I64) -> I64:

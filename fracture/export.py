@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from .collision import weld_by_piece
-from .geometry import exact_classes, stable_order
+from .geometry import dense_labels, exact_classes, stable_order
 from .interior import interior_corners
 from .io.glb import GlbBuilder, NodeSpec, PartData, ShapeData, encode_parts, encode_shapes, material_json
 from .metadata import PieceInfo
@@ -69,7 +69,9 @@ def _exterior_parts(
     chosen = np.flatnonzero(material != INTERIOR)
     if len(chosen) == 0:
         return []
-    mats, rank = _ranks(material[chosen])
+    lowest = int(material[chosen].min())
+    used, rank = dense_labels(material[chosen] - lowest)  # a few small material indices: a mark per value
+    mats = used + lowest
     n_mats = len(mats)
     # faces grouped by (piece, material), in face order within a group (already, for one material)
     order: np.ndarray
@@ -122,17 +124,6 @@ def _exterior_parts(
         local,
     )
     return list(zip(part_piece.tolist(), encoded, strict=True))
-
-
-def _ranks(values: I64) -> tuple[I64, I64]:
-    """``np.unique(values, return_inverse=True)`` of a few small integers (material indices), by a
-    table instead of a sort: the distinct values, ascending, and each value's place among them
-    (all 0 where all are one value, with no table)."""
-    lo, hi = int(values.min()), int(values.max())
-    if lo == hi:
-        return np.array([lo], dtype=values.dtype), np.zeros(len(values), dtype=np.int64)
-    present = np.bincount(values - lo) > 0
-    return np.flatnonzero(present) + lo, (np.cumsum(present) - 1)[values - lo]
 
 
 def _interior_parts(
